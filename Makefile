@@ -1,0 +1,38 @@
+# Two commands do all the set-up on a fresh machine:
+#   make demo   create .venv, install drumpiv, analyse the bundled sample video
+#   make test   create .venv, install drumpiv with its test tools, run the test suite
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: demo test test-slow bench lint clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+$(STAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e '.[dev,fast,dask]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/drumpiv analyze sample_data/demo.mp4 --out demo_out \
+		--calibration sample_data/demo_calibration.toml \
+		--grain-diameter 0.006 --omega-rpm 4
+	@echo "Results in demo_out/ (profile.csv, fit.json, figures/)"
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -m "not slow" -q
+
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -m slow -q
+
+bench: $(STAMP)
+	$(BIN)/python bench/run_all.py
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+
+clean:
+	rm -rf $(VENV) demo_out .pytest_cache

@@ -1,0 +1,52 @@
+"""Command-line entry point ``drumpiv``: one module per command, all on one typer app."""
+
+from __future__ import annotations
+
+import sys
+
+from drumpiv.cli import (  # noqa: F401  (each module registers its command on the app)
+    analyze,
+    batch,
+    calibrate,
+    fit,
+    render,
+    simulate,
+    synth,
+)
+from drumpiv.cli._app import app, debug_requested, err_console
+from drumpiv.errors import DrumpivError
+
+__all__ = ["app", "main"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the CLI; map user-facing errors to exit codes (1 bad input, 2 bad usage)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    debug = debug_requested(argv)
+    try:
+        app(args=argv, prog_name="drumpiv", standalone_mode=True)
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        return code
+    except DrumpivError as exc:
+        if debug:
+            raise
+        err_console.print(f"[bold red]error:[/bold red] {exc}", highlight=False)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        err_console.print("[yellow]interrupted[/yellow]")
+        return 130
+    except Exception as exc:  # a bug, not a bad input: say so, keep the traceback for --debug
+        if debug:
+            raise
+        err_console.print(
+            f"[bold red]internal error:[/bold red] {type(exc).__name__}: {exc}\n"
+            "Re-run with --debug for the traceback, and please report it.",
+            highlight=False,
+        )
+        return 1
+    return 0
+
+
+def _entry() -> None:
+    sys.exit(main())
