@@ -18,7 +18,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
+
+from drumpiv.errors import InputError
 
 __all__ = [
     "DrumFrame",
@@ -28,6 +31,9 @@ __all__ = [
     "drum_coordinates",
     "velocity_to_surface",
     "rotation_from_rise",
+    "RimFit",
+    "find_rim",
+    "detect_drum",
 ]
 
 ROTATIONS = ("cw", "ccw")
@@ -124,3 +130,332 @@ def velocity_to_surface(vX, vY, theta_rad: float, rotation: str):
 def rotation_from_rise(rises_to_the_right: bool) -> str:
     """Rotation sense read from the tilt: the surface rises on the side the drum carries up."""
     return "ccw" if rises_to_the_right else "cw"
+
+
+# -- the drum rim on a time-averaged image ---------------------------------------------------
+def _normalise(img: np.ndarray) -> np.ndarray:
+    """Float32 image scaled so that its 1st..99.5th percentiles span 0..1 (dtype-free)."""
+    a = np.asarray(img, dtype=np.float32)
+    lo, hi = np.percentile(a[:: max(1, a.shape[0] // 256), :: max(1, a.shape[1] // 256)], (1, 99.5))
+    if not hi > lo:
+        return np.zeros_like(a)
+    return np.clip((a - lo) / (hi - lo), 0.0, 1.0)
+
+
+def _hough_candidates(img01: np.ndarray, r_min: float, r_max: float, max_side: int = 480):
+    """Circle candidates ``(x, y, r)`` in full-resolution pixels, best first (OpenCV Hough)."""
+    h, w = img01.shape
+    scale = min(1.0, max_side / max(h, w))
+    small = cv2.resize(img01, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    small8 = cv2.GaussianBlur((small * 255).astype(np.uint8), (0, 0), 1.5)
+    found = []
+    for param2 in (0.85, 0.7, 0.5):
+        circles = cv2.HoughCircles(
+            small8,
+            cv2.HOUGH_GRADIENT_ALT,
+            dp=1.5,
+            minDist=max(4.0, 0.05 * min(small.shape)),
+            param1=60,
+            param2=param2,
+            minRadius=max(3, int(r_min * scale)),
+            maxRadius=int(np.ceil(r_max * scale)),
+        )
+        if circles is not None:
+            found = [tuple(np.asarray(c, float) / scale) for c in circles[0][:6]]
+            break
+    return found
+
+
+def _polar(img_s: np.ndarray, cx: float, cy: float, rho: np.ndarray, n_angles: int):
+    """Sample ``img_s`` on rays from ``(cx, cy)``: rows are angles, columns radii (NaN outside)."""
+    phi = np.linspace(0, 2 * np.pi, n_angles, endpoint=False, dtype=np.float32)
+    map_x = (cx + rho[None, :] * np.cos(phi)[:, None]).astype(np.float32)
+    map_y = (cy + rho[None, :] * np.sin(phi)[:, None]).astype(np.float32)
+    polar = cv2.remap(
+        img_s, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan
+    )
+    return polar, phi
+
+
+def _rim_edge_points(
+    img_s: np.ndarray,
+    cx: float,
+    cy: float,
+    r_lo: float,
+    r_hi: float,
+    n_angles: int,
+    strongest_only: bool,
+):
+    """Peaks of the absolute radial derivative on rays from ``(cx, cy)``, ``r_lo < rho < r_hi``.
+
+    Returns ``(x, y, angle_index)`` of the sub-pixel peaks (a parabola through each), all the
+    strong local maxima of each ray, or only its strongest one.
+    """
+    d_rho = 0.25
+    rho = np.arange(max(r_lo, 1.0), r_hi, d_rho, dtype=np.float32)
+    polar, phi = _polar(img_s, cx, cy, rho, n_angles)
+    g = np.nan_to_num(np.abs(np.gradient(polar, axis=1)), nan=0.0) / d_rho  # per pixel
+    gmax = g.max(axis=1)
+    if strongest_only:
+        # one edge per ray: keep faint but real ones (a dark ring over a dark empty drum)
+        # (the median step between neighbouring pixels of the image measures its noise)
+        thr = 2.0 * float(np.median(np.abs(img_s[::2, 2:] - img_s[::2, :-2])))
+    else:
+        thr = 0.3 * np.percentile(gmax, 75)
+    core = g[:, 1:-1]
+    peak = (core > g[:, :-2]) & (core >= g[:, 2:]) & (core > thr)
+    if strongest_only:
+        peak &= core >= gmax[:, None]
+    ia, ir = np.nonzero(peak)
+    ir = ir + 1
+    g0, g1, g2 = g[ia, ir - 1], g[ia, ir], g[ia, ir + 1]
+    den = g0 - 2 * g1 + g2
+    safe = np.where(den < 0, den, -1.0)
+    frac = np.where(den < 0, 0.5 * (g0 - g2) / safe, 0.0)
+    rr = rho[0] + (ir + np.clip(frac, -0.5, 0.5)) * d_rho
+    return cx + rr * np.cos(phi[ia]), cy + rr * np.sin(phi[ia]), ia
+
+
+def _fit_circle_geometric(x: np.ndarray, y: np.ndarray, c0, r0, n_iter: int = 10):
+    """Gauss-Newton geometric circle fit (minimises the orthogonal distances)."""
+    cx, cy, r = float(c0[0]), float(c0[1]), float(r0)
+    for _ in range(n_iter):
+        dx, dy = x - cx, y - cy
+        d = np.hypot(dx, dy)
+        d = np.where(d > 0, d, 1e-9)
+        res = d - r
+        J = np.column_stack([-dx / d, -dy / d, -np.ones_like(d)])
+        step, *_ = np.linalg.lstsq(J, -res, rcond=None)
+        cx, cy, r = cx + step[0], cy + step[1], r + step[2]
+        if np.abs(step).max() < 1e-4:
+            break
+    return cx, cy, r, float(np.sqrt(np.mean((np.hypot(x - cx, y - cy) - r) ** 2)))
+
+
+def _ransac_circle(x, y, tol, rng):
+    """Inlier mask of the best-supported circle through the points (None if hopeless)."""
+    from skimage.measure import CircleModel, ransac
+
+    pts = np.column_stack([x, y])
+    if len(pts) < 10:
+        return None
+    model, inliers = ransac(
+        pts, CircleModel, min_samples=3, residual_threshold=tol, max_trials=300, rng=rng
+    )
+    if model is None or inliers is None or inliers.sum() < 10:
+        return None
+    return inliers
+
+
+def _visible_rays(cx, cy, r, shape, n_angles):
+    h, w = shape
+    phi = np.linspace(0, 2 * np.pi, n_angles, endpoint=False)
+    xs, ys = cx + r * np.cos(phi), cy + r * np.sin(phi)
+    return int(((xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)).sum())
+
+
+def _refine_circle(img_s, cx, cy, r_lo, r_hi, n_angles, rng, n_iter=2):
+    """Circle through the strongest edge of each ray in ``r_lo..r_hi``, iterated from the new
+    centre; ``(cx, cy, r, rms, support, n_points)`` or None."""
+    inl = None
+    rms = np.inf
+    ia = np.zeros(0, int)
+    r = 0.5 * (r_lo + r_hi)
+    for _ in range(n_iter):
+        x, y, ia = _rim_edge_points(img_s, cx, cy, r_lo, r_hi, n_angles, strongest_only=True)
+        inl = _ransac_circle(x, y, max(0.5, 0.003 * r), rng)
+        if inl is None:
+            return None
+        cx, cy, r, rms = _fit_circle_geometric(x[inl], y[inl], (cx, cy), r)
+    support = len(np.unique(ia[inl])) / max(1, _visible_rays(cx, cy, r, img_s.shape, n_angles))
+    return float(cx), float(cy), float(r), float(rms), float(support), int(inl.sum())
+
+
+def _inner_rim_band(img_s, cx, cy, r_ref, n_angles):
+    """Radii between which the interior (bed here, empty drum there) gives way to the ring.
+
+    Inside the drum the intensity differs strongly from one ray to the next (bright bed, dark
+    empty part); on the rim ring it is the same all round. Going outward, the spread across
+    rays falls from its interior level to the ring's: the inner rim lies in that fall. Returns
+    ``(rho_lo, rho_hi, drop)`` with the drop relative to the interior level, or None.
+    """
+    from scipy.ndimage import gaussian_filter1d
+
+    d_rho = 0.5
+    rho = np.arange(0.6 * r_ref, 1.25 * r_ref, d_rho, dtype=np.float32)
+    polar, _ = _polar(img_s, cx, cy, rho, n_angles)
+    valid = np.isfinite(polar)
+    n_ok = valid.sum(axis=0)
+    good = n_ok >= 0.5 * n_angles
+    if good.sum() < 10:
+        return None
+    p = np.where(valid, polar, 0.0)
+    mean = p.sum(axis=0) / np.maximum(n_ok, 1)
+    spread = np.sqrt(np.maximum((p**2).sum(axis=0) / np.maximum(n_ok, 1) - mean**2, 0.0))
+    fill = np.median(spread[good])
+    s = gaussian_filter1d(np.where(good, spread, fill), max(1.0, 0.004 * r_ref / d_rho))
+    search = (rho >= 0.75 * r_ref) & (rho <= 1.1 * r_ref) & good
+    if not search.any():
+        return None
+    i = np.nonzero(search)[0][np.argmin(np.gradient(s)[search])]
+    s_in = np.percentile(s[(rho <= rho[i]) & good], 75)
+    s_out = s[i:][good[i:]].min()
+    if not s_in > 0:
+        return None
+    drop = float((s_in - s_out) / s_in)
+    lo = i
+    while lo > 0 and s[lo - 1] < s_out + 0.8 * (s_in - s_out):
+        lo -= 1
+    hi = i
+    while hi < len(s) - 1 and s[hi] > s_out + 0.1 * (s_in - s_out):
+        hi += 1
+    return float(rho[lo]) - 1.0, float(rho[hi]) + 1.0, drop
+
+
+@dataclass(frozen=True)
+class RimFit:
+    """Diagnostics of the rim detection (the DrumFrame is the result; this is the why)."""
+
+    center_px: tuple[float, float]
+    radius_px: float
+    rms_px: float  # RMS distance of the edge points to the circle
+    support: float  # fraction of the rays (inside the image) with an edge on the circle
+    n_points: int
+    strongest_radius_px: float  # the best-supported circle (maybe the ring's outer edge)
+    spread_drop: float  # how clearly the interior gives way to the ring (0..1)
+
+
+def find_rim(
+    mean_image: np.ndarray,
+    *,
+    min_radius_px: float | None = None,
+    max_radius_px: float | None = None,
+    n_angles: int = 720,
+    min_support: float = 0.25,
+    seed: int = 0,
+) -> RimFit:
+    """Inner rim of the drum (centre and radius, px) on a time-averaged image.
+
+    Parameters
+    ----------
+    mean_image : 2-D array
+        Time-averaged frame (any dtype): moving grains are blurred, the rim is sharp.
+    min_radius_px, max_radius_px : float, optional
+        Search range of the rim radius; default 15 % .. 55 % of the smaller image side.
+    n_angles : int
+        Rays used to collect edge points around the circle.
+    min_support : float
+        Least fraction of rays with an edge on the circle for it to count as a rim.
+    seed : int
+        Seed of the RANSAC sampling (the result is deterministic).
+
+    Returns
+    -------
+    RimFit
+
+    Raises
+    ------
+    drumpiv.errors.InputError
+        No circle with enough edge support: no drum in view.
+
+    Notes
+    -----
+    1. ``cv2.HoughCircles`` (gradient method) on a downscaled copy proposes circles.
+    2. Rays from each proposed centre sample the full-resolution image (smoothed by 1 px);
+       every peak of the radial derivative within ±20 % of the radius is an edge point, and
+       RANSAC (``skimage.measure.CircleModel``) keeps the best-supported circle. A rim ring has
+       two edges and this one may be its outer edge; its centre is what it is good for.
+    3. The inner rim is where the intensity spread *across rays* drops, going outward: inside,
+       bright bed and dark empty drum alternate around the centre; the ring looks the same all
+       round. This holds for a lit and for a dark rim, and for a dark rim over a dark empty drum
+       (then only the arc where the bed touches the rim carries edges, which suffices).
+    4. The strongest edge of each ray near that radius, RANSAC, then a geometric least-squares
+       circle (iterated from the refined centre) give the result.
+    """
+    img01 = _normalise(mean_image)
+    h, w = img01.shape
+    r_min = 0.15 * min(h, w) if min_radius_px is None else float(min_radius_px)
+    r_max = 0.55 * min(h, w) if max_radius_px is None else float(max_radius_px)
+    cands = _hough_candidates(img01, r_min, r_max)
+    if not cands:
+        raise InputError("no drum rim found: no circle of plausible size in the image")
+    img_s = cv2.GaussianBlur(img01, (0, 0), 1.0)
+    rng = np.random.default_rng(seed)
+
+    best = None
+    for cx0, cy0, r0 in cands[:3]:
+        x, y, ia = _rim_edge_points(img_s, cx0, cy0, 0.8 * r0, 1.2 * r0, n_angles, False)
+        inl = _ransac_circle(x, y, max(1.0, 0.006 * r0), rng)
+        if inl is None:
+            continue
+        cx, cy, r, _ = _fit_circle_geometric(x[inl], y[inl], (cx0, cy0), r0)
+        if not r_min <= r <= 1.05 * r_max:
+            continue
+        support = len(np.unique(ia[inl])) / max(1, _visible_rays(cx, cy, r, (h, w), n_angles))
+        if best is None or support > best[3]:
+            best = (cx, cy, r, support)
+    if best is None or best[3] < min_support:
+        raise InputError(
+            f"no drum rim found: no circle has edges on at least {min_support:.0%} of its "
+            "circumference"
+        )
+    half = max(2.0, 0.03 * best[2])
+    ref = _refine_circle(img_s, best[0], best[1], best[2] - half, best[2] + half, n_angles, rng)
+    if ref is None:
+        raise InputError("no drum rim found: the edge points do not fit a circle")
+    cx, cy, r_strong = ref[0], ref[1], ref[2]
+    band = _inner_rim_band(img_s, cx, cy, r_strong, n_angles)
+    result = ref
+    drop = 0.0
+    if band is not None and band[2] > 0.5:
+        drop = band[2]
+        inner = _refine_circle(img_s, cx, cy, band[0], band[1], n_angles, rng)
+        if inner is not None and inner[4] >= min_support:
+            result = inner
+    cx, cy, r, rms, support, n_pts = result
+    if support < min_support:
+        raise InputError(
+            f"no drum rim found: the best circle (r = {r:.1f} px) has edges on only "
+            f"{support:.0%} of its circumference"
+        )
+    return RimFit(
+        center_px=(cx, cy),
+        radius_px=r,
+        rms_px=rms,
+        support=support,
+        n_points=n_pts,
+        strongest_radius_px=float(r_strong),
+        spread_drop=float(drop),
+    )
+
+
+def detect_drum(
+    mean_image: np.ndarray,
+    *,
+    drum_diameter_m: float,
+    **find_rim_kw,
+) -> DrumFrame:
+    """Drum frame (centre, inner radius, scale) from a time-averaged image.
+
+    Parameters
+    ----------
+    mean_image : 2-D array
+        Time-averaged frame, e.g. :func:`drumpiv.video.mean_image`.
+    drum_diameter_m : float
+        Known inner diameter of the drum (0.28 m for the paper's drum); sets ``m_per_px``.
+    **find_rim_kw
+        Passed to :func:`find_rim` (radius search range, rays, support).
+
+    Returns
+    -------
+    DrumFrame
+        ``m_per_px = drum_diameter_m / (2 radius_px)``.
+    """
+    if not (np.isfinite(drum_diameter_m) and drum_diameter_m > 0):
+        raise InputError(f"drum diameter must be a positive length in m, got {drum_diameter_m!r}")
+    rim = find_rim(mean_image, **find_rim_kw)
+    return DrumFrame(
+        center_px=rim.center_px,
+        radius_px=rim.radius_px,
+        m_per_px=float(drum_diameter_m) / (2.0 * rim.radius_px),
+    )

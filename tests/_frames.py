@@ -1,0 +1,173 @@
+"""Test helpers: lab-like synthetic drum frames, videos and image folders, and a truncated mp4.
+
+The frame generator is deliberately small and independent from ``drumpiv.synth`` so that the
+geometry tests check the detectors against a truth built here, not by the code under test.
+"""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+
+def drum_frame(
+    shape=(240, 320),
+    center=(161.3, 118.7),
+    radius=101.4,
+    *,
+    theta_deg=30.0,
+    rises_to_the_right=True,
+    c_px=20.0,
+    grain_px=9.0,
+    rim="lit",
+    rim_px=6.0,
+    noise=4.0,
+    blur=1.0,
+    lone_grains=3,
+    bit_depth=8,
+    seed=0,
+    with_drum=True,
+):
+    """A grey frame of a drum: background, rim, dark empty drum, a bed of shaded grains.
+
+    The bed lies below the line at signed distance ``c_px`` from the centre (``c > 0``: below
+    half full) inclined by ``theta_deg``; the top row of grains is tangent to that line.
+    Returns a uint8 or uint16 array (values scaled to the bit depth).
+    """
+    rng = np.random.default_rng(seed)
+    h, w = shape
+    cx, cy = center
+    img = np.full(shape, 70.0 if rim == "dark" else 25.0)
+    yy, xx = np.mgrid[0:h, 0:w]
+    rr = np.hypot(xx - cx, yy - cy)
+    if with_drum:
+        img[rr < radius + rim_px] = 230.0 if rim == "lit" else 3.0
+        img[rr < radius] = 18.0
+        th = np.deg2rad(theta_deg)
+        # Drum frame: X right, Y up; the surface rises to the right: direction (cos, sin).
+        t = np.array([np.cos(th), np.sin(th) if rises_to_the_right else -np.sin(th)])
+        n_up = np.array([-t[1], t[0]])  # normal pointing up, out of the bed
+        # surface line: points p with n_up . p = -c (c > 0: the line lies below the centre)
+        r_g = grain_px / 2
+        canvas = np.zeros(shape, np.float32)
+        pitch_u = grain_px * 1.02
+        pitch_v = grain_px * 0.9
+        n_rows = int(2 * radius / pitch_v) + 2
+        n_cols = int(2 * radius / pitch_u) + 3
+        for i in range(n_rows):
+            depth = r_g + i * pitch_v  # below the line, along -n_up
+            off = (i % 2) * pitch_u / 2
+            for j in range(-n_cols, n_cols + 1):
+                u = j * pitch_u + off + rng.uniform(-0.08, 0.08) * grain_px
+                d = depth + (rng.uniform(0, 0.08) * grain_px if i else 0.0)
+                p = u * t + (-c_px - d) * n_up
+                if np.hypot(*p) > radius - 0.3 * r_g:  # wall grains touch the rim
+                    continue
+                x = cx + p[0]
+                y = cy - p[1]
+                _shaded_disk(canvas, x, y, r_g * rng.uniform(0.92, 1.0), rng.uniform(150, 210))
+        for _ in range(lone_grains):
+            # a few grains bouncing above the surface, well inside the drum
+            u = rng.uniform(-0.3, 0.3) * radius
+            p = u * t + (-c_px + rng.uniform(2.0, 4.0) * grain_px) * n_up
+            if np.hypot(*p) < radius - grain_px:
+                _shaded_disk(canvas, cx + p[0], cy - p[1], r_g, 190.0)
+        inside = rr < radius
+        img[inside] = np.maximum(img[inside], canvas[inside])
+    if blur:
+        img = cv2.GaussianBlur(img, (0, 0), blur)
+    img = img + rng.normal(0.0, noise, shape)
+    if bit_depth == 16:
+        return np.clip(img * 257.0, 0, 65535).astype(np.uint16)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _shaded_disk(canvas, x, y, r, peak):
+    """A lit sphere seen from the front: bright cap, darker edge (in place)."""
+    h, w = canvas.shape
+    x0, x1 = max(int(x - r - 1), 0), min(int(x + r + 2), w)
+    y0, y1 = max(int(y - r - 1), 0), min(int(y + r + 2), h)
+    if x1 <= x0 or y1 <= y0:
+        return
+    yy, xx = np.mgrid[y0:y1, x0:x1]
+    q = ((xx - x) ** 2 + (yy - y) ** 2) / (r * r)
+    val = np.where(q < 1.0, peak * (0.55 + 0.45 * np.sqrt(np.clip(1.0 - q, 0, 1))), 0.0)
+    np.maximum(canvas[y0:y1, x0:x1], val, out=canvas[y0:y1, x0:x1])
+
+
+def write_video(path, frames, fps=30.0, fourcc="mp4v"):
+    """Write grey uint8 frames with cv2.VideoWriter; returns the path."""
+    frames = list(frames)
+    h, w = frames[0].shape
+    wr = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), fps, (w, h), isColor=False)
+    assert wr.isOpened(), f"cannot write {path} with {fourcc}"
+    for f in frames:
+        wr.write(f)
+    wr.release()
+    return Path(path)
+
+
+def write_images(folder, frames, ext=".png", name="frame"):
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    for i, f in enumerate(frames):
+        assert cv2.imwrite(str(folder / f"{name}{i}{ext}"), f)
+    return folder
+
+
+# -- MP4 surgery: a truncated recording that still opens -----------------------------------
+def _boxes(b, start=0, end=None):
+    end = len(b) if end is None else end
+    i = start
+    while i < end:
+        size, typ = struct.unpack(">I4s", b[i : i + 8])
+        hdr = 8
+        if size == 1:
+            size = struct.unpack(">Q", b[i + 8 : i + 16])[0]
+            hdr = 16
+        if size == 0:
+            size = end - i
+        yield typ.decode("latin1"), i, size, hdr
+        i += size
+
+
+def faststart(data: bytes) -> bytes:
+    """Move the ``moov`` index of an MP4 before ``mdat`` (as cameras and ``-movflags
+    faststart`` do), shifting the chunk offsets; a cut-off copy of the result still opens."""
+    top = list(_boxes(data))
+    moov = next(t for t in top if t[0] == "moov")
+    mv = bytearray(data[moov[1] : moov[1] + moov[2]])
+    shift = len(mv)
+
+    def patch(buf, s, e):
+        for typ, i, size, hdr in _boxes(buf, s, e):
+            if typ in ("trak", "mdia", "minf", "stbl"):
+                patch(buf, i + hdr, i + size)
+            elif typ == "stco":
+                n = struct.unpack(">I", buf[i + 12 : i + 16])[0]
+                for k in range(n):
+                    o = i + 16 + 4 * k
+                    v = struct.unpack(">I", buf[o : o + 4])[0]
+                    buf[o : o + 4] = struct.pack(">I", v + shift)
+
+    patch(mv, 8, len(mv))
+    out = bytearray()
+    for typ, i, size, _ in top:
+        if typ == "moov":
+            continue
+        out += data[i : i + size]
+        if typ == "ftyp":
+            out += mv
+    return bytes(out)
+
+
+def truncated_mp4(path, frames, keep=0.5, fps=30.0):
+    """An mp4 written by cv2.VideoWriter, index moved first, then cut to ``keep`` of its bytes."""
+    full = write_video(Path(path).with_suffix(".full.mp4"), frames, fps=fps)
+    data = faststart(full.read_bytes())
+    Path(path).write_bytes(data[: int(len(data) * keep)])
+    full.unlink()
+    return Path(path)
