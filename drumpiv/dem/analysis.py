@@ -1,0 +1,1057 @@
+"""Analysis of DEM drum states: theta(t), and phi(z), stress and v_x(z) in the slice Sigma.
+
+This is the analysis half of the paper's Section III (and Appendices B-D), applied to the
+states that :mod:`drumpiv.dem.solver` saves in ``dem.nc``:
+
+1. The free surface of every saved state: the upper boundary of the grains (exact for
+   crosses) sampled every half radius, fitted by a line with outlier rejection on the
+   central part of the chord. This gives theta(t), c(t) and H(t) = R - c(t)
+   (:func:`fit_surface_line`, :func:`surface_series`), and the steady-state check of
+   Fig. Macro_mean_num_theta(a).
+2. In Sigma (width ``slice_width_r`` r, layers of ``layer_r`` r; the paper uses 40 r and 1.5 r),
+   with each state's own surface frame (:func:`drumpiv.geometry.surface_coordinates`):
+
+   * phi(z) = sum V^p / sum V_v^p (Eq_compacity_z), V_v^p the Voronoi cell of grain p clipped
+     to the drum and the free surface (:mod:`drumpiv.dem.voronoi`);
+   * sigma(z) = sum M^p / sum V_v^p (Eq_sigma_z), M^p the contact moment tensor, turned into
+     the surface frame;
+   * v_x(z), the mean grain velocity along e_x (downhill positive).
+
+   Sums run over every grain of every averaged state whose centre is in the layer, as the
+   paper's definition of q(z).
+3. z_s, phi_s, phi_c, z_c from a piecewise-linear fit of phi(z), and phi_bar, the mean phi
+   between z_s and z_c.
+4. The model check: sigma_zz and sigma_xz against eq:Pressure2 and Eq_tau2 with the measured
+   phi(z) and <theta> (and Appendix C's Eq:tau2_plus with the measured sigma_xx), as RMS
+   relative errors; the DEM-mode velocity fit (z_s from phi, xi and lambda from the velocity
+   and the fluidity) when :func:`drumpiv.fit.fit_dem_mode` is available.
+
+Sign and unit conventions (see ``docs/dem_analysis.md``)
+--------------------------------------------------------
+* ``M_ij = sum_c F_i r_j`` with F the force *on* the grain and r the contact point from the
+  grain centre, so ``sum M / V`` is the stress with tension positive. The profiles report the
+  normal stresses **compressive positive**: ``sigma_zz = -(sum M_zz)/V``,
+  ``sigma_xx = -(sum M_xx)/V``; and the shear stress as the downhill (+e_x) traction that the
+  material above a layer exerts on it: ``sigma_xz = +(sum M_xz^sym)/V``. In a steady heap flow
+  both sigma_zz and sigma_xz are then positive, as eq:Pressure2 and Eq_tau2 (and the paper's
+  figures) have them.
+* 2D: masses are kg, areas m^2, the grain density kg/m^2 and forces N, so stresses are N/m
+  (force per unit length). The model's rho_0 phi g z with rho_0 in kg/m^2 is in N/m too. The
+  columns keep the contract's names ``sigma_zz_Pa``..., and hold N/m: the value in Pa of a slab
+  of unit thickness (1 m). ``DemAnalysis.units`` and the netCDF attrs say ``N/m``.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+import xarray as xr
+
+from drumpiv.dem.voronoi import clipped_voronoi_areas
+from drumpiv.errors import InputError
+from drumpiv.geometry import ROTATIONS, surface_basis, surface_coordinates, velocity_to_surface
+
+__all__ = [
+    "DemAnalysis",
+    "SurfaceLine",
+    "analyze_states",
+    "grain_tops",
+    "grain_areas",
+    "fit_surface_line",
+    "upper_envelope",
+    "surface_series",
+    "state_revolutions",
+    "averaging_mask",
+    "fit_phi_piecewise",
+    "stress_model",
+    "stress_model_check",
+    "gather_sweep",
+]
+
+STATE_VARS = ("x_m", "y_m", "vx_m_s", "vy_m_s", "M_xx", "M_xy", "M_yx", "M_yy")
+
+PROFILE_UNITS = {
+    "z_m": "m",
+    "phi": "1",
+    "vx_m_s": "m/s",
+    "sigma_zz_Pa": "N/m",
+    "sigma_xz_Pa": "N/m",
+    "sigma_xx_Pa": "N/m",
+    "vx_std_m_s": "m/s",
+    "vx_sem_m_s": "m/s",
+    "n": "1",
+    "n_states": "1",
+    "coordination": "1",
+    "vx_drum_m_s": "m/s",
+    "sigma_zz_model_Pa": "N/m",
+    "sigma_xz_model_Pa": "N/m",
+    "sigma_xz_plus_model_Pa": "N/m",
+    "vx_model_m_s": "m/s",
+    "f_model": "1",
+    "F_phi": "1",
+}
+
+
+# --------------------------------------------------------------------------------------------
+# Free surface
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SurfaceLine:
+    """The free-surface line ``Y = slope X + intercept`` of one state, in the drum frame.
+
+    Attributes
+    ----------
+    theta_rad : float
+        Inclination, positive when the surface rises on the side the drum carries up
+        (given ``rotation``); a state tilted the other way has theta < 0.
+    rotation : str
+        ``"cw"`` or ``"ccw"`` (see :mod:`drumpiv.geometry`).
+    c_m : float
+        Signed distance from the drum centre to the line (> 0 below half full).
+    H_m : float
+        Bed height on Sigma, ``R - c``.
+    slope, intercept_m : float
+        The line in the drum frame.
+    n_samples : int
+        Envelope samples used by the final fit.
+    """
+
+    theta_rad: float
+    rotation: str
+    c_m: float
+    H_m: float
+    slope: float
+    intercept_m: float
+    n_samples: int
+
+    @property
+    def theta_deg(self) -> float:
+        return math.degrees(self.theta_rad)
+
+    @property
+    def normal(self) -> np.ndarray:
+        """Unit normal ``e_z`` of the line, out of the bed; the bed is ``normal . p <= -c``."""
+        return surface_basis(self.theta_rad, self.rotation)[1]
+
+
+def grain_tops(y_m, angle_rad, radius_m, r0_m):
+    """Height of the highest point of each grain (drum frame, Y up).
+
+    Parameters
+    ----------
+    y_m, angle_rad : array_like
+        Grain centre height and orientation.
+    radius_m, r0_m : array_like
+        Circumscribed radius r and arm half-thickness r0 of the crosses
+        (Eq_concavity_parameter: eta = (r - r0)/r; a disk has r0 = r).
+
+    Returns
+    -------
+    array
+        ``y + (r - r0) max(|sin a|, |cos a|) + r0``: exact for a cross of two perpendicular
+        capsules (arms along a and a + pi/2) and for a disk.
+    """
+    a = np.asarray(angle_rad, dtype=float)
+    arm = np.asarray(radius_m, dtype=float) - np.asarray(r0_m, dtype=float)
+    return (
+        np.asarray(y_m, dtype=float)
+        + arm * np.maximum(np.abs(np.sin(a)), np.abs(np.cos(a)))
+        + np.asarray(r0_m, dtype=float)
+    )
+
+
+def _line_to_surface(slope, intercept_m, R_m, rotation, n_samples=0) -> SurfaceLine:
+    # The normal out of the bed is (-slope, 1)/sqrt(1 + slope^2) whatever the sense, so
+    # n . p = intercept cos(atan slope) on the line, i.e. c = -intercept cos(theta).
+    theta = math.atan(slope) if rotation == "ccw" else math.atan(-slope)
+    c = -intercept_m / math.sqrt(1.0 + slope * slope)
+    return SurfaceLine(
+        theta_rad=theta,
+        rotation=rotation,
+        c_m=c,
+        H_m=R_m - c,
+        slope=float(slope),
+        intercept_m=float(intercept_m),
+        n_samples=int(n_samples),
+    )
+
+
+def _robust_line(x, y, scale, n_iter=4):
+    """Least-squares line with iterative rejection of points beyond 3 MAD (at least ``scale``)."""
+    keep = np.ones(len(x), dtype=bool)
+    a, b = 0.0, float(np.median(y))
+    for _ in range(n_iter):
+        if keep.sum() < 3:
+            break
+        a, b = np.polyfit(x[keep], y[keep], 1)
+        res = y - (a * x + b)
+        mad = 1.4826 * np.median(np.abs(res[keep]))
+        new = np.abs(res) <= max(3.0 * mad, scale)
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    return float(a), float(b), int(keep.sum())
+
+
+def upper_envelope(x_m, y_m, radius_m, r0_m, angle_rad, grid_x_m) -> np.ndarray:
+    """Height of the upper boundary of the union of the grains at the abscissae ``grid_x_m``.
+
+    Parameters
+    ----------
+    x_m, y_m, angle_rad : array_like
+        Grain centres and orientations (drum frame, Y up).
+    radius_m, r0_m : array_like
+        Circumscribed radius r and arm half-thickness r0 (a disk: r0 = r).
+    grid_x_m : array_like
+        Sorted, evenly spaced abscissae.
+
+    Returns
+    -------
+    array
+        The highest grain point above each abscissa; -inf where no grain is.
+
+    Notes
+    -----
+    Exact for crosses of two capsules (segments of half-length r - r0 along a and a + pi/2,
+    radius r0) and disks: the top of an arm is its segment lifted by r0 / |cos beta|
+    (beta its inclination) over the span of its upper edge; the end caps are disks of
+    radius r0.
+    """
+    gx = np.asarray(grid_x_m, dtype=float)
+    s = float(gx[1] - gx[0])
+    x0 = float(gx[0])
+    env = np.full(len(gx), -np.inf)
+    x = np.asarray(x_m, dtype=float)
+    y = np.asarray(y_m, dtype=float)
+    r = np.broadcast_to(np.asarray(radius_m, dtype=float), x.shape)
+    r0 = np.broadcast_to(np.asarray(r0_m, dtype=float), x.shape)
+    a = np.broadcast_to(np.asarray(angle_rad, dtype=float), x.shape)
+    L = np.maximum(r - r0, 0.0)
+    if len(x) == 0:
+        return env
+
+    def put(idx, h):
+        ok = (idx >= 0) & (idx < len(gx)) & np.isfinite(h)
+        np.maximum.at(env, idx[ok], h[ok])
+
+    # end caps (for a disk, the four caps are the disk itself)
+    caps_x, caps_y, caps_r = [], [], []
+    for phi in (0.0, 0.5 * np.pi):
+        ux, uy = np.cos(a + phi), np.sin(a + phi)
+        for sgn in (1.0, -1.0):
+            caps_x.append(x + sgn * L * ux)
+            caps_y.append(y + sgn * L * uy)
+            caps_r.append(r0)
+    cx, cy, cr = (np.concatenate(v) for v in (caps_x, caps_y, caps_r))
+    K = int(np.ceil(cr.max() / s)) + 1
+    base = np.round((cx - x0) / s).astype(int)
+    for k in range(-K, K + 1):
+        idx = base + k
+        dx = x0 + idx * s - cx
+        with np.errstate(invalid="ignore"):
+            h = cy + np.sqrt(cr * cr - dx * dx)
+        put(idx, np.where(np.abs(dx) <= cr, h, -np.inf))
+    # straight flanks of the arms
+    if L.max() > 0:
+        K = int(np.ceil(2.0 * L.max() / s)) + 1
+        for phi in (0.0, 0.5 * np.pi):
+            ux, uy = np.cos(a + phi), np.sin(a + phi)
+            # the straight top edge is the arm shifted by r0 along its upward normal
+            shift = -np.sign(ux) * uy * r0
+            xa, xb = x - L * np.abs(ux) + shift, x + L * np.abs(ux) + shift
+            slope_ok = np.abs(ux) > 1e-9
+            lift = np.where(slope_ok, r0 / np.where(slope_ok, np.abs(ux), 1.0), 0.0)
+            first = np.ceil((xa - x0) / s).astype(int)
+            for k in range(K + 1):
+                idx = first + k
+                gxk = x0 + idx * s
+                inside = slope_ok & (gxk >= xa) & (gxk <= xb)
+                h = y + (gxk - x) * np.where(slope_ok, uy / np.where(slope_ok, ux, 1.0), 0.0)
+                put(idx, np.where(inside, h + lift, -np.inf))
+    return env
+
+
+def fit_surface_line(
+    x_m,
+    y_m,
+    R_m: float,
+    *,
+    radius_m,
+    r0_m=None,
+    angle_rad=0.0,
+    sample_spacing_m: float,
+    chord_fraction: float = 0.6,
+    rotation: str | None = None,
+) -> SurfaceLine:
+    """Fit the free-surface line of one state to the upper boundary of the grains.
+
+    Parameters
+    ----------
+    x_m, y_m : array_like
+        Grain centres (drum frame, Y up).
+    R_m : float
+        Drum radius.
+    radius_m, r0_m, angle_rad : array_like or float
+        Grain shapes (:func:`upper_envelope`); ``r0_m`` defaults to ``radius_m`` (disks).
+    sample_spacing_m : float
+        Spacing of the abscissae where the envelope is sampled (about half a radius).
+    chord_fraction : float
+        The final fit uses the samples whose foot on the line lies within this fraction of
+        the half-chord from Sigma's axis (the ends of the surface curve near the wall).
+    rotation : {"cw", "ccw"}, optional
+        Sense of rotation; read from the tilt (:func:`drumpiv.geometry.rotation_from_rise`)
+        when None.
+
+    Returns
+    -------
+    SurfaceLine
+
+    Notes
+    -----
+    A first robust fit on the samples with ``|X| < R/2`` gives the chord; the second on the
+    central ``chord_fraction`` of it. Outliers (grains in flight, holes between surface
+    grains) are dropped beyond 3 MAD of the residuals (at least a quarter of the mean radius).
+    """
+    x = np.asarray(x_m, dtype=float)
+    y = np.asarray(y_m, dtype=float)
+    rad = np.broadcast_to(np.asarray(radius_m, dtype=float), x.shape)
+    r0 = rad if r0_m is None else np.broadcast_to(np.asarray(r0_m, dtype=float), x.shape)
+    ang = np.broadcast_to(np.asarray(angle_rad, dtype=float), x.shape)
+    good = np.isfinite(x) & np.isfinite(y) & np.isfinite(ang)
+    x, y, rad, r0, ang = x[good], y[good], rad[good], r0[good], ang[good]
+    s = float(sample_spacing_m)
+    if not (s > 0):
+        raise InputError("sample_spacing_m must be > 0")
+    if len(x) < 3:
+        raise InputError("too few grains to find the free surface of a state")
+    gx = np.arange(-R_m, R_m + 0.5 * s, s)
+    env = upper_envelope(x, y, rad, r0, ang, gx)
+    filled = np.isfinite(env)
+    tol = 0.25 * float(np.mean(rad))
+    first = filled & (np.abs(gx) < 0.5 * R_m)
+    if first.sum() < 3:
+        raise InputError("too few grains near the drum axis to find the free surface")
+    a, b, _ = _robust_line(gx[first], env[first], tol)
+    line = _line_to_surface(a, b, R_m, rotation or ("ccw" if a > 0 else "cw"))
+    half_chord = math.sqrt(max(R_m**2 - line.c_m**2, 0.0))
+    e_x = surface_basis(line.theta_rad, line.rotation)[0]
+    xs = gx * e_x[0] + (a * gx + b) * e_x[1]
+    sel = filled & (np.abs(xs) <= chord_fraction * half_chord)
+    n = int(first.sum())
+    if sel.sum() >= 3:
+        a, b, n = _robust_line(gx[sel], env[sel], tol)
+    return _line_to_surface(a, b, R_m, rotation or ("ccw" if a > 0 else "cw"), n)
+
+
+def state_revolutions(ds: xr.Dataset) -> np.ndarray:
+    """Drum revolutions at each saved state.
+
+    From the ``drum_angle_rad`` coordinate, taken as 0 when the rotation starts:
+    ``|drum angle| / 2 pi``; without it, ``omega t / 2 pi`` with t = 0 at the start.
+    """
+    if "drum_angle_rad" in ds.coords or "drum_angle_rad" in ds:
+        return np.abs(np.asarray(ds["drum_angle_rad"].values, dtype=float)) / (2.0 * np.pi)
+    omega = float(ds.attrs.get("omega_rad_s", 0.0))
+    t = np.asarray(ds["time_s"].values, dtype=float)
+    return np.maximum(omega * t, 0.0) / (2.0 * np.pi)
+
+
+def _r_mean(ds: xr.Dataset) -> float:
+    if "r_mean_m" in ds.attrs:
+        return float(ds.attrs["r_mean_m"])
+    return float(np.mean(ds["radius_m"].values))
+
+
+def _radii(ds):
+    r = np.asarray(ds["radius_m"].values, dtype=float)
+    r0 = np.asarray(ds["r0_m"].values, dtype=float) if "r0_m" in ds else r
+    return r, r0
+
+
+def _state(ds, i, names):
+    st = ds.isel(time=i)
+    return {k: np.asarray(st[k].values, dtype=float) for k in names if k in st}
+
+
+def _rotation_of(ds, rotation):
+    rot = rotation if rotation is not None else ds.attrs.get("rotation")
+    if rot is not None and rot not in ROTATIONS:
+        raise InputError(f"rotation must be one of {ROTATIONS}, got {rot!r}")
+    return rot
+
+
+def surface_series(
+    ds: xr.Dataset,
+    *,
+    rotation: str | None = None,
+    sample_spacing_r: float = 0.5,
+    chord_fraction: float = 0.6,
+) -> pd.DataFrame:
+    """theta(t), c(t) and H(t) of every saved state (Fig. Macro_mean_num_theta(a)).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        DEM states (the ``dem.nc`` format).
+    rotation : {"cw", "ccw"}, optional
+        Sense of rotation; default the states' ``rotation`` attribute, else the sign of the
+        tilt in most of the states after the first revolution.
+    sample_spacing_r : float
+        Spacing of the envelope samples in mean grain radii.
+    chord_fraction : float
+        See :func:`fit_surface_line`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``time_s, revolutions, theta_deg, H_m, c_m, slope, intercept_m, rotation``.
+    """
+    _check_states(ds)
+    R = float(ds.attrs["R_m"])
+    spacing = sample_spacing_r * _r_mean(ds)
+    r, r0 = _radii(ds)
+    rows = []
+    for i in range(ds.sizes["time"]):
+        st = _state(ds, i, ("x_m", "y_m", "angle_rad"))
+        ang = st.get("angle_rad", np.zeros_like(st["y_m"]))
+        line = fit_surface_line(st["x_m"], st["y_m"], R, radius_m=r, r0_m=r0, angle_rad=ang,
+                                sample_spacing_m=spacing, chord_fraction=chord_fraction,
+                                rotation="ccw")
+        rows.append((line.slope, line.intercept_m, line.n_samples))
+    rev = state_revolutions(ds)
+    slope = np.array([s for s, _, _ in rows])
+    rot = _rotation_of(ds, rotation)
+    if rot is None:
+        late = rev >= min(1.0, rev.max())
+        rot = "ccw" if np.mean(slope[late] > 0) >= 0.5 else "cw"
+    lines = [_line_to_surface(s, b, R, rot, n) for s, b, n in rows]
+    return pd.DataFrame(
+        {
+            "time_s": np.asarray(ds["time_s"].values, dtype=float),
+            "revolutions": rev,
+            "theta_deg": [ln.theta_deg for ln in lines],
+            "H_m": [ln.H_m for ln in lines],
+            "c_m": [ln.c_m for ln in lines],
+            "slope": slope,
+            "intercept_m": [ln.intercept_m for ln in lines],
+            "rotation": rot,
+        }
+    )
+
+
+def averaging_mask(revolutions, time_s, t_start_s: float | None = None):
+    """Which states enter the time averages, and the rule used.
+
+    Parameters
+    ----------
+    revolutions, time_s : array_like
+        Per state.
+    t_start_s : float, optional
+        Average the states with ``time_s >= t_start_s``. Default: the states from one
+        revolution on (the paper averages from revolution 1); a run shorter than one
+        revolution falls back, with a warning, to the second half of its rotating states, and a
+        drum that never turned to all its states.
+
+    Returns
+    -------
+    mask : bool array
+    rule : str
+    """
+    rev = np.asarray(revolutions, dtype=float)
+    t = np.asarray(time_s, dtype=float)
+    if t_start_s is not None:
+        mask = t >= t_start_s
+        rule = f"time_s >= {t_start_s:g}"
+    elif np.any(rev >= 1.0):
+        mask = rev >= 1.0
+        rule = "from one revolution on"
+    elif np.any(rev > 0):
+        turning = rev > 0
+        t_half = 0.5 * (t[turning].min() + t[turning].max())
+        mask = turning & (t >= t_half)
+        rule = "second half of the rotation (run shorter than one revolution)"
+        warnings.warn(
+            "the run is shorter than one revolution: averaging over the second half of its "
+            "rotating states, which may not be steady",
+            stacklevel=2,
+        )
+    else:
+        mask = np.ones(len(t), dtype=bool)
+        rule = "all states (the drum did not turn)"
+    if not mask.any():
+        raise InputError(f"no saved state to average ({rule})")
+    return mask, rule
+
+
+# --------------------------------------------------------------------------------------------
+# Profiles in Sigma
+# --------------------------------------------------------------------------------------------
+
+
+def grain_areas(ds: xr.Dataset) -> np.ndarray:
+    """Area V^p of each grain (m^2): mass / density, or pi r^2 for disks without a density."""
+    if "density_kg_m2" in ds.attrs and "mass_kg" in ds:
+        return np.asarray(ds["mass_kg"].values, dtype=float) / float(ds.attrs["density_kg_m2"])
+    r, r0 = _radii(ds)
+    if np.allclose(r, r0):
+        return np.pi * r**2
+    raise InputError("the states need mass_kg and the density_kg_m2 attribute for cross areas")
+
+
+def _check_states(ds):
+    missing = [k for k in ("x_m", "y_m", "radius_m", "time_s") if k not in ds]
+    if "R_m" not in ds.attrs:
+        missing.append("attrs['R_m']")
+    if missing:
+        raise InputError(f"not a DEM states dataset: missing {', '.join(missing)}")
+    if ds.sizes.get("time", 0) == 0:
+        raise InputError("the states dataset holds no saved state")
+
+
+def fit_phi_piecewise(z_m, phi, *, z_min_m=None, z_max_m=None, weights=None) -> dict:
+    """z_s, phi_s, z_c, phi_c from a continuous piecewise-linear fit of phi(z).
+
+    The fitted shape is the paper's Fig. fig_3: phi = phi_s for z < z_s, linear from phi_s to
+    phi_c between z_s and z_c (eq:phi_generic), then a second, free linear piece up to the top
+    (the dilute layer at the surface, where phi "diverges"), all continuous. Every pair of
+    breakpoints among the layer centres is tried and the three values solved by linear least
+    squares, so the global minimum is found.
+
+    Parameters
+    ----------
+    z_m, phi : array_like
+        The profile (NaN layers are skipped).
+    z_min_m, z_max_m : float, optional
+        Range fitted (exclude the wall layers and above the surface).
+    weights : array_like, optional
+        Per-layer weights (e.g. the number of grains).
+
+    Returns
+    -------
+    dict
+        ``z_s_m, phi_s, z_c_m, phi_c, phi_bar, rms`` (phi_bar: mean of the measured phi between
+        z_s and z_c); NaN when fewer than 5 layers are usable.
+    """
+    z = np.asarray(z_m, dtype=float)
+    p = np.asarray(phi, dtype=float)
+    w = np.ones_like(z) if weights is None else np.asarray(weights, dtype=float)
+    ok = np.isfinite(z) & np.isfinite(p) & (w > 0)
+    if z_min_m is not None:
+        ok &= z >= z_min_m
+    if z_max_m is not None:
+        ok &= z <= z_max_m
+    z, p, w = z[ok], p[ok], w[ok]
+    nan = {"z_s_m": np.nan, "phi_s": np.nan, "z_c_m": np.nan, "phi_c": np.nan,
+           "phi_bar": np.nan, "rms": np.nan}
+    if len(z) < 5:
+        return nan
+    order = np.argsort(z)
+    z, p, w = z[order], p[order], w[order]
+    sw = np.sqrt(w)
+    z_top = z[-1]
+    best = (np.inf, None)
+    for i in range(1, len(z) - 2):
+        zs = z[i]
+        for j in range(i + 1, len(z) - 1):
+            zc = z[j]
+            b1 = np.where(z <= zs, 1.0, np.clip((zc - z) / (zc - zs), 0.0, 1.0))
+            b2 = np.where(z <= zc, np.clip((z - zs) / (zc - zs), 0.0, 1.0),
+                          np.clip((z_top - z) / (z_top - zc), 0.0, 1.0))
+            b3 = np.clip((z - zc) / (z_top - zc), 0.0, 1.0)
+            A = np.column_stack([b1, b2, b3]) * sw[:, None]
+            coef, *_ = np.linalg.lstsq(A, p * sw, rcond=None)
+            res = float(np.sum((A @ coef - p * sw) ** 2))
+            if res < best[0]:
+                best = (res, (zs, zc, coef))
+    res, (zs, zc, coef) = best
+    liquid = (z >= zs) & (z <= zc)
+    return {
+        "z_s_m": float(zs),
+        "phi_s": float(coef[0]),
+        "z_c_m": float(zc),
+        "phi_c": float(coef[1]),
+        "phi_bar": float(np.average(p[liquid], weights=w[liquid])),
+        "rms": float(np.sqrt(res / np.sum(w))),
+    }
+
+
+def _accumulate(ds, mask, lines, *, R, half_width, dz, n_layers, areas, clip_margin_m,
+                n_circle):
+    names = STATE_VARS + ("n_contacts",)
+    acc = {k: np.zeros(n_layers) for k in
+           ("V", "Vv", "Mxx", "Mzz", "Mxz", "v", "v2", "n", "n_cell", "nc", "n_nc")}
+    per_state = []
+    for i in np.flatnonzero(mask):
+        line = lines[i]
+        st = _state(ds, i, names)
+        X, Y = st["x_m"], st["y_m"]
+        xs, z = surface_coordinates(X, Y, line.theta_rad, line.rotation, R)
+        lay = np.floor(z / dz).astype(int)
+        in_sigma = np.isfinite(xs) & (np.abs(xs) <= half_width) & (lay >= 0) & (lay < n_layers)
+        idx = np.flatnonzero(in_sigma)
+        if len(idx) == 0:
+            per_state.append(np.full(n_layers, np.nan))
+            continue
+        lay_i = lay[idx]
+        vx, _ = velocity_to_surface(st["vx_m_s"][idx], st["vy_m_s"][idx], line.theta_rad,
+                                    line.rotation)
+        n_s = np.bincount(lay_i, minlength=n_layers)
+        v_s = np.bincount(lay_i, weights=vx, minlength=n_layers)
+        acc["v"] += v_s
+        acc["v2"] += np.bincount(lay_i, weights=vx * vx, minlength=n_layers)
+        acc["n"] += n_s
+        with np.errstate(invalid="ignore", divide="ignore"):
+            per_state.append(np.where(n_s > 0, v_s / n_s, np.nan))
+        if "n_contacts" in st:
+            acc["nc"] += np.bincount(lay_i, weights=st["n_contacts"][idx], minlength=n_layers)
+            acc["n_nc"] += n_s
+        finite = np.isfinite(X) & np.isfinite(Y)
+        pts = np.column_stack([X[finite], Y[finite]])
+        sub = np.cumsum(finite) - 1
+        normal = line.normal
+        cells = clipped_voronoi_areas(
+            pts, R, surface_normal=normal, surface_offset_m=-line.c_m + clip_margin_m,
+            indices=sub[idx], n_circle=n_circle,
+        )[sub[idx]]
+        has = np.isfinite(cells)
+        if not has.any():
+            continue
+        e_x, e_z = surface_basis(line.theta_rad, line.rotation)
+        Q = np.array([e_x, e_z])
+        if all(k in st for k in ("M_xx", "M_xy", "M_yx", "M_yy")):
+            M = np.stack([[st["M_xx"][idx], st["M_xy"][idx]],
+                          [st["M_yx"][idx], st["M_yy"][idx]]])  # (2, 2, n)
+            Ms = np.einsum("ai,ijn,bj->abn", Q, M, Q)
+        else:
+            Ms = np.zeros((2, 2, len(idx)))
+        lh = lay_i[has]
+        acc["V"] += np.bincount(lh, weights=areas[idx][has], minlength=n_layers)
+        acc["Vv"] += np.bincount(lh, weights=cells[has], minlength=n_layers)
+        acc["n_cell"] += np.bincount(lh, minlength=n_layers)
+        acc["Mxx"] += np.bincount(lh, weights=Ms[0, 0][has], minlength=n_layers)
+        acc["Mzz"] += np.bincount(lh, weights=Ms[1, 1][has], minlength=n_layers)
+        acc["Mxz"] += np.bincount(lh, weights=0.5 * (Ms[0, 1] + Ms[1, 0])[has],
+                                  minlength=n_layers)
+    return acc, np.array(per_state).reshape(-1, n_layers)
+
+
+def _profiles_table(acc, per_state, dz, n_layers):
+    z = (np.arange(n_layers) + 0.5) * dz
+    n = acc["n"]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        Vv = np.where(acc["Vv"] > 0, acc["Vv"], np.nan)
+        vx = acc["v"] / n
+        var = np.maximum(acc["v2"] / n - vx**2, 0.0) * n / np.maximum(n - 1, 1)
+        ns = np.sum(np.isfinite(per_state), axis=0)
+        # Grains of one layer in one state move together, so the spread of the per-state
+        # layer means, not of single grains, sets the standard error.
+        sd_state = np.array([np.nanstd(per_state[:, k], ddof=1) if ns[k] > 1 else np.nan
+                             for k in range(n_layers)])
+        sem = sd_state / np.sqrt(ns)
+        table = pd.DataFrame(
+            {
+                "z_m": z,
+                "phi": acc["V"] / Vv,
+                "vx_m_s": vx,
+                "sigma_zz_Pa": -acc["Mzz"] / Vv,
+                "sigma_xz_Pa": acc["Mxz"] / Vv,
+                "sigma_xx_Pa": -acc["Mxx"] / Vv,
+                "vx_std_m_s": np.sqrt(var),
+                "vx_sem_m_s": sem,
+                "n": n.astype(int),
+                "n_states": ns.astype(int),
+                "coordination": np.where(acc["n_nc"] > 0, acc["nc"] / acc["n_nc"], np.nan),
+            }
+        )
+    return table[table["n"] > 0].reset_index(drop=True)
+
+
+# --------------------------------------------------------------------------------------------
+# Model check
+# --------------------------------------------------------------------------------------------
+
+
+def stress_model(z_m, phi, *, theta_rad, H_m, rho0_kg_m2, g_m_s2=9.81, d_m=None,
+                 sigma_xx=None, sigma_zz=None):
+    """Model stresses of Section II with a measured phi(z): eq:Pressure2, Eq_tau2, Eq:tau2_plus.
+
+    Parameters
+    ----------
+    z_m, phi : array_like
+        Heights above the wall and the measured packing fraction there.
+    theta_rad, H_m : float
+        Mean surface angle <theta> and bed height H.
+    rho0_kg_m2 : float
+        Grain material density (kg/m^2 in 2D, kg/m^3 in 3D).
+    g_m_s2 : float
+        Gravity.
+    d_m : float, optional
+        Grain diameter; needed with ``sigma_xx`` and ``sigma_zz`` for Eq:tau2_plus.
+    sigma_xx, sigma_zz : array_like, optional
+        Measured normal stresses for Appendix C's correction.
+
+    Returns
+    -------
+    dict of arrays
+        ``sigma_zz`` = rho0 phi g (H - z) cos<theta> (eq:Pressure2),
+        ``sigma_xz`` = rho0 phi g (H^2 - z^2)/(2H) sin<theta> (Eq_tau2) and, when the measured
+        stresses are given, ``sigma_xz_plus`` = Eq_tau2 + rho0 g d sqrt|sigma_xx^2 -
+        sigma_zz^2| / sigma_zz (Eq:tau2_plus, whose added term is dimensionless in the
+        normalised form tau/(rho0 g d), hence the factor rho0 g d here).
+    """
+    z = np.asarray(z_m, dtype=float)
+    ph = np.asarray(phi, dtype=float)
+    rg = rho0_kg_m2 * g_m_s2
+    out = {
+        "sigma_zz": rg * ph * (H_m - z) * np.cos(theta_rad),
+        "sigma_xz": rg * ph * (H_m**2 - z**2) / (2.0 * H_m) * np.sin(theta_rad),
+    }
+    if sigma_xx is not None and sigma_zz is not None and d_m is not None:
+        sxx = np.asarray(sigma_xx, dtype=float)
+        szz = np.asarray(sigma_zz, dtype=float)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            extra = np.sqrt(np.abs(sxx**2 - szz**2)) / szz
+        out["sigma_xz_plus"] = out["sigma_xz"] + rg * d_m * extra
+    return out
+
+
+def _rms_rel(meas, model, sel):
+    m, p = np.asarray(meas)[sel], np.asarray(model)[sel]
+    ok = np.isfinite(m) & np.isfinite(p)
+    if ok.sum() == 0:
+        return np.nan
+    scale = np.max(np.abs(m[ok]))
+    return float(np.sqrt(np.mean((m[ok] - p[ok]) ** 2)) / scale) if scale > 0 else np.nan
+
+
+def stress_model_check(profiles: pd.DataFrame, *, theta_rad, H_m, rho0_kg_m2, d_m,
+                       g_m_s2=9.81, z_range=(0.05, 0.92)):
+    """Compare the measured sigma_zz, sigma_xz with eq:Pressure2, Eq_tau2 and Eq:tau2_plus.
+
+    Parameters
+    ----------
+    profiles : pandas.DataFrame
+        With ``z_m, phi, sigma_zz_Pa, sigma_xz_Pa, sigma_xx_Pa``.
+    theta_rad, H_m, rho0_kg_m2, d_m, g_m_s2 : float
+        See :func:`stress_model`.
+    z_range : (float, float)
+        The errors are taken over ``z_range[0] H <= z <= z_range[1] H`` (off the wall layers
+        and the dilute top, the same band as the design's velocity bar).
+
+    Returns
+    -------
+    model : pandas.DataFrame
+        ``sigma_zz_model_Pa, sigma_xz_model_Pa, sigma_xz_plus_model_Pa`` per layer.
+    errors : dict
+        ``sigma_zz_rms_rel, sigma_xz_rms_rel, sigma_xz_plus_rms_rel``: RMS of (measured - model)
+        over the band, divided by the largest |measured| value in it.
+    """
+    p = profiles
+    mod = stress_model(p["z_m"], p["phi"], theta_rad=theta_rad, H_m=H_m,
+                       rho0_kg_m2=rho0_kg_m2, g_m_s2=g_m_s2, d_m=d_m,
+                       sigma_xx=p["sigma_xx_Pa"], sigma_zz=p["sigma_zz_Pa"])
+    z = p["z_m"].to_numpy()
+    sel = (z >= z_range[0] * H_m) & (z <= z_range[1] * H_m)
+    model = pd.DataFrame({
+        "sigma_zz_model_Pa": mod["sigma_zz"],
+        "sigma_xz_model_Pa": mod["sigma_xz"],
+        "sigma_xz_plus_model_Pa": mod["sigma_xz_plus"],
+    })
+    errors = {
+        "sigma_zz_rms_rel": _rms_rel(p["sigma_zz_Pa"], mod["sigma_zz"], sel),
+        "sigma_xz_rms_rel": _rms_rel(p["sigma_xz_Pa"], mod["sigma_xz"], sel),
+        "sigma_xz_plus_rms_rel": _rms_rel(p["sigma_xz_Pa"], mod["sigma_xz_plus"], sel),
+    }
+    return model, errors
+
+
+# --------------------------------------------------------------------------------------------
+# The whole analysis
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class DemAnalysis:
+    """Result of :func:`analyze_states`.
+
+    Attributes
+    ----------
+    profiles : pandas.DataFrame
+        One row per layer of Sigma: ``z_m, phi, vx_m_s, sigma_zz_Pa, sigma_xz_Pa`` first, then
+        ``sigma_xx_Pa, vx_std_m_s, vx_sem_m_s, n, n_states, coordination, vx_drum_m_s`` and the
+        model columns. Stresses in N/m (2D; see the module notes).
+    theta_series : pandas.DataFrame
+        ``time_s, revolutions, theta_deg, H_m, c_m, averaged`` per saved state.
+    summary : dict
+        Scalars: ``theta_deg, theta_std_deg, phi_s, phi_bar, phi_c, z_s_m, z_c_m, H_m, R_m, d_m,
+        omega_rad_s, eta, rotation, n_states_averaged``, the stress-model errors, the velocity
+        fit, the settings.
+    units : dict
+        Units of the profile columns.
+    """
+
+    profiles: pd.DataFrame
+    theta_series: pd.DataFrame
+    summary: dict
+    units: dict = field(default_factory=lambda: dict(PROFILE_UNITS))
+
+    def to_xarray(self) -> xr.Dataset:
+        """The profiles (dim ``z``) and theta(t) (dim ``time``) with units and the summary."""
+        p = self.profiles.set_index("z_m")
+        ds = xr.Dataset({k: ("z", p[k].to_numpy()) for k in p.columns},
+                        coords={"z": ("z", p.index.to_numpy(), {"units": "m"})})
+        for k in ds.data_vars:
+            ds[k].attrs["units"] = self.units.get(k, "")
+        ts = self.theta_series
+        for k in ts.columns:
+            if k == "time_s":
+                continue
+            col = ts[k].to_numpy()
+            if col.dtype == bool:
+                col = col.astype("int8")
+            ds[f"series_{k}"] = ("time", col)
+        ds = ds.assign_coords(time=("time", ts["time_s"].to_numpy(), {"units": "s"}))
+        series_units = {"revolutions": "1", "theta_deg": "deg", "H_m": "m", "c_m": "m",
+                        "averaged": "1"}
+        for k, u in series_units.items():
+            if f"series_{k}" in ds:
+                ds[f"series_{k}"].attrs["units"] = u
+        for k, v in self.summary.items():
+            if isinstance(v, bool | np.bool_):
+                ds.attrs[k] = int(v)
+            elif isinstance(v, int | float | str | np.integer | np.floating):
+                ds.attrs[k] = v
+        ds.attrs["stress_units"] = "N/m (2D: force per unit length; Pa for a 1 m thick slab)"
+        ds.attrs["stress_sign"] = ("sigma_zz, sigma_xx compressive positive; sigma_xz the "
+                                   "downhill traction of the material above a layer")
+        return ds
+
+
+def _fit_velocity_dem_mode(profiles, *, z_s_m, phi_fit, theta_rad, H_m, R_m, d_m,
+                           omega_rad_s, k, g_m_s2):
+    """DEM-mode fit through :func:`drumpiv.fit.fit_dem_mode` when it exists.
+
+    Returns a dict of results (``vx_fit_*`` keys) and the model columns, or a note when the
+    fit is unavailable or fails.
+    """
+    try:
+        from drumpiv import fit as _fit  # noqa: PLC0415  (optional until issue 2 lands)
+    except ImportError:
+        return {"vx_fit_status": "drumpiv.fit not available"}, {}
+    if not hasattr(_fit, "fit_dem_mode"):
+        return {"vx_fit_status": "drumpiv.fit.fit_dem_mode not available"}, {}
+    p = profiles
+    sel = (p["z_m"] <= H_m) & np.isfinite(p["vx_m_s"]) & np.isfinite(p["phi"])
+    try:
+        res = _fit.fit_dem_mode(
+            p["z_m"][sel].to_numpy(), p["vx_m_s"][sel].to_numpy(), p["phi"][sel].to_numpy(),
+            z_s_m=z_s_m, theta_rad=theta_rad, H_m=H_m, R_m=R_m, d_m=d_m,
+            omega_rad_s=omega_rad_s, k=k, g_m_s2=g_m_s2,
+        )
+    except Exception as exc:  # a failed fit must not lose the measured profiles
+        return {"vx_fit_status": f"failed: {exc}"}, {}
+    d = res.to_dict() if hasattr(res, "to_dict") else dict(vars(res))
+    out = {"vx_fit_status": "ok"}
+    for key in ("k", "xi", "z_s_m", "lambda_m", "z0_m", "l_m", "lambda_over_H", "z0_over_H",
+                "rmse_m_s"):
+        if key in d:
+            out[f"vx_fit_{key}"] = d[key]
+    cols = {}
+    if hasattr(res, "predict"):
+        cols["vx_model_m_s"] = np.asarray(res.predict(p["z_m"].to_numpy()))
+    return out, cols
+
+
+def analyze_states(
+    ds: xr.Dataset,
+    *,
+    slice_width_r: float = 40.0,
+    layer_r: float = 1.5,
+    t_start_s: float | None = None,
+    rotation: str | None = None,
+    k: float | None = None,
+    sample_spacing_r: float = 0.5,
+    chord_fraction: float = 0.6,
+    clip_margin_r: float = 0.0,
+    wall_exclusion_d: float = 2.0,
+    stress_z_range: tuple[float, float] = (0.05, 0.92),
+    fit_velocity: bool = True,
+    n_circle: int = 720,
+) -> DemAnalysis:
+    """Analyse DEM drum states as the paper's Section III.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        States in the ``dem.nc`` format (dims ``time, grain``; drum frame, Y up).
+    slice_width_r : float
+        Width of Sigma in mean grain radii r (the paper: 40 r).
+    layer_r : float
+        Layer thickness in r (the paper: 1.5 r).
+    t_start_s : float, optional
+        Average the states from this time on; default from one revolution on
+        (:func:`averaging_mask`).
+    rotation : {"cw", "ccw"}, optional
+        Force the sense; default the states' attribute, else the tilt.
+    k : float, optional
+        The model's k for the DEM-mode velocity fit; None lets :func:`drumpiv.fit.fit_dem_mode`
+        fit it (the paper finds k = 10 over its whole set of simulations).
+    sample_spacing_r, chord_fraction : float
+        Free-surface detection (:func:`fit_surface_line`).
+    clip_margin_r : float
+        Voronoi cells are clipped to the surface line lifted by this many r (0: at the
+        envelope of the grain tops).
+    wall_exclusion_d : float
+        The phi(z) fit ignores the layers within this many diameters of the wall, where phi
+        "diverges" (paper, Fig. packing_fraction).
+    stress_z_range : (float, float)
+        Band of z/H for the stress-model errors.
+    fit_velocity : bool
+        Run the DEM-mode velocity fit.
+    n_circle : int
+        Sides of the polygon standing for the drum circle in the Voronoi clip.
+
+    Returns
+    -------
+    DemAnalysis
+    """
+    _check_states(ds)
+    if slice_width_r <= 0 or layer_r <= 0:
+        raise InputError("slice_width_r and layer_r must be > 0")
+    R = float(ds.attrs["R_m"])
+    r_mean = _r_mean(ds)
+    d = 2.0 * r_mean
+    g = float(ds.attrs.get("g_m_s2", 9.81))
+    omega = float(ds.attrs.get("omega_rad_s", np.nan))
+    series = surface_series(ds, rotation=rotation, sample_spacing_r=sample_spacing_r,
+                            chord_fraction=chord_fraction)
+    rot = str(series["rotation"].iloc[0])
+    mask, rule = averaging_mask(series["revolutions"], series["time_s"], t_start_s)
+    lines = [_line_to_surface(s, b, R, rot) for s, b in
+             zip(series["slope"], series["intercept_m"], strict=True)]
+    dz = layer_r * r_mean
+    n_layers = int(np.ceil(2.0 * R / dz)) + 1
+    areas = grain_areas(ds)
+    acc, per_state = _accumulate(
+        ds, mask, lines, R=R, half_width=0.5 * slice_width_r * r_mean, dz=dz,
+        n_layers=n_layers, areas=areas, clip_margin_m=clip_margin_r * r_mean,
+        n_circle=n_circle,
+    )
+    prof = _profiles_table(acc, per_state, dz, n_layers)
+    th = series["theta_deg"].to_numpy()[mask]
+    theta_rad = math.radians(float(np.mean(th)))
+    H = float(series["H_m"].to_numpy()[mask].mean())
+    prof["vx_drum_m_s"] = -omega * (R - prof["z_m"])
+
+    phi_fit = _phi_fit(prof, z_min_m=wall_exclusion_d * d, z_max_m=H)
+    rho0 = _grain_density(ds, areas)
+    model, errors = stress_model_check(prof, theta_rad=theta_rad, H_m=H, rho0_kg_m2=rho0,
+                                       d_m=d, g_m_s2=g, z_range=stress_z_range)
+    prof = pd.concat([prof, model], axis=1)
+
+    rev = series["revolutions"].to_numpy()[mask]
+    drift = float(np.polyfit(rev, th, 1)[0]) if np.ptp(rev) > 0 and len(th) > 2 else np.nan
+    summary = {
+        "theta_deg": float(np.mean(th)),
+        "theta_std_deg": float(np.std(th, ddof=1)) if len(th) > 1 else 0.0,
+        "theta_drift_deg_per_rev": drift,
+        "phi_s": phi_fit["phi_s"],
+        "phi_bar": phi_fit["phi_bar"],
+        "phi_c": phi_fit["phi_c"],
+        "z_s_m": phi_fit["z_s_m"],
+        "z_c_m": phi_fit["z_c_m"],
+        "phi_fit_source": phi_fit.get("source", ""),
+        "H_m": H,
+        "H_std_m": float(np.std(series["H_m"].to_numpy()[mask])),
+        "R_m": R,
+        "d_m": d,
+        "r_mean_m": r_mean,
+        "omega_rad_s": omega,
+        "eta": float(ds.attrs.get("eta", np.nan)),
+        "rotation": rot,
+        "n_grains": int(ds.sizes.get("grain", 0)),
+        "n_states": int(ds.sizes["time"]),
+        "n_states_averaged": int(mask.sum()),
+        "averaging": rule,
+        "t_start_s": float(series["time_s"].to_numpy()[mask].min()),
+        "revolutions_averaged": float(np.ptp(rev)) if len(rev) else 0.0,
+        "rho0_kg_m2": rho0,
+        "g_m_s2": g,
+        "slice_width_r": slice_width_r,
+        "layer_r": layer_r,
+        "stress_units": "N/m",
+        **errors,
+    }
+    if fit_velocity:
+        vfit, cols = _fit_velocity_dem_mode(
+            prof, z_s_m=phi_fit["z_s_m"], phi_fit=phi_fit, theta_rad=theta_rad, H_m=H, R_m=R,
+            d_m=d, omega_rad_s=omega, k=k, g_m_s2=g)
+        summary.update(vfit)
+        for name, col in cols.items():
+            prof[name] = col
+    series = series.drop(columns=["slope", "intercept_m", "rotation"]).assign(averaged=mask)
+    return DemAnalysis(profiles=prof, theta_series=series, summary=summary)
+
+
+def _grain_density(ds, areas):
+    if "density_kg_m2" in ds.attrs:
+        return float(ds.attrs["density_kg_m2"])
+    if "mass_kg" in ds:
+        return float(np.sum(ds["mass_kg"].values) / np.sum(areas))
+    raise InputError("the states need density_kg_m2 or mass_kg for the stress model")
+
+
+def _phi_fit(prof, *, z_min_m, z_max_m):
+    """z_s, phi_s, ... through drumpiv.fit.fit_packing_fraction, else the local fit."""
+    sel = (prof["z_m"] >= z_min_m) & (prof["z_m"] <= z_max_m) & np.isfinite(prof["phi"])
+    try:
+        from drumpiv.fit import fit_packing_fraction  # noqa: PLC0415
+    except ImportError:
+        fit_packing_fraction = None
+    if fit_packing_fraction is not None and sel.sum() >= 5:
+        try:
+            pf = fit_packing_fraction(prof["z_m"][sel].to_numpy(), prof["phi"][sel].to_numpy())
+            z_s, z_c = float(pf.z_s_m), float(pf.z_c_m)
+            liquid = sel & (prof["z_m"] >= z_s) & (prof["z_m"] <= z_c)
+            return {"z_s_m": z_s, "phi_s": float(pf.phi_s), "z_c_m": z_c,
+                    "phi_c": float(pf.phi_c),
+                    "phi_bar": float(prof["phi"][liquid].mean()) if liquid.any() else np.nan,
+                    "source": "drumpiv.fit.fit_packing_fraction"}
+        except Exception:  # fall back to the local fit rather than lose the analysis
+            pass
+    out = fit_phi_piecewise(prof["z_m"], prof["phi"], z_min_m=z_min_m, z_max_m=z_max_m,
+                            weights=prof["n"])
+    out["source"] = "drumpiv.dem.analysis.fit_phi_piecewise"
+    return out
+
+
+def gather_sweep(analyses) -> pd.DataFrame:
+    """One row per run of a sweep: the scalar summary of each :class:`DemAnalysis`.
+
+    Parameters
+    ----------
+    analyses : iterable of DemAnalysis or dict
+        Results (or their ``summary`` dicts, e.g. read back from ``summary.json``).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Sorted by ``eta`` then ``omega_rad_s``, with ``omega_rpm`` added.
+    """
+    rows = []
+    for a in analyses:
+        s = a.summary if isinstance(a, DemAnalysis) else dict(a)
+        rows.append({k: v for k, v in s.items() if np.isscalar(v) or v is None})
+    if not rows:
+        return pd.DataFrame(columns=["eta", "omega_rpm", "theta_deg", "phi_s"])
+    df = pd.DataFrame(rows)
+    if "omega_rad_s" in df:
+        df.insert(1 if "eta" in df else 0, "omega_rpm", df["omega_rad_s"] * 60.0 / (2 * np.pi))
+    keys = [k for k in ("eta", "omega_rad_s") if k in df]
+    return df.sort_values(keys).reset_index(drop=True) if keys else df
