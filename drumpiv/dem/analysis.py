@@ -51,6 +51,7 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 
+from drumpiv import model
 from drumpiv.dem.voronoi import clipped_voronoi_areas
 from drumpiv.errors import InputError
 from drumpiv.geometry import ROTATIONS, surface_basis, surface_coordinates, velocity_to_surface
@@ -699,6 +700,7 @@ def stress_model(z_m, phi, *, theta_rad, H_m, rho0_kg_m2, g_m_s2=9.81, d_m=None,
     Returns
     -------
     dict of arrays
+        From :mod:`drumpiv.model` with rho = rho0 phi(z):
         ``sigma_zz`` = rho0 phi g (H - z) cos<theta> (eq:Pressure2),
         ``sigma_xz`` = rho0 phi g (H^2 - z^2)/(2H) sin<theta> (Eq_tau2) and, when the measured
         stresses are given, ``sigma_xz_plus`` = Eq_tau2 + rho0 g d sqrt|sigma_xx^2 -
@@ -706,18 +708,17 @@ def stress_model(z_m, phi, *, theta_rad, H_m, rho0_kg_m2, g_m_s2=9.81, d_m=None,
         normalised form tau/(rho0 g d), hence the factor rho0 g d here).
     """
     z = np.asarray(z_m, dtype=float)
-    ph = np.asarray(phi, dtype=float)
-    rg = rho0_kg_m2 * g_m_s2
+    rho = rho0_kg_m2 * np.asarray(phi, dtype=float)
     out = {
-        "sigma_zz": rg * ph * (H_m - z) * np.cos(theta_rad),
-        "sigma_xz": rg * ph * (H_m**2 - z**2) / (2.0 * H_m) * np.sin(theta_rad),
+        "sigma_zz": model.pressure(z, theta_rad=theta_rad, H_m=H_m, rho_kg_m3=rho,
+                                   g_m_s2=g_m_s2),
+        "sigma_xz": model.shear_stress(z, theta_rad=theta_rad, H_m=H_m, rho_kg_m3=rho,
+                                       g_m_s2=g_m_s2),
     }
     if sigma_xx is not None and sigma_zz is not None and d_m is not None:
-        sxx = np.asarray(sigma_xx, dtype=float)
-        szz = np.asarray(sigma_zz, dtype=float)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            extra = np.sqrt(np.abs(sxx**2 - szz**2)) / szz
-        out["sigma_xz_plus"] = out["sigma_xz"] + rg * d_m * extra
+        out["sigma_xz_plus"] = rho0_kg_m2 * g_m_s2 * d_m * model.corrected_shear_stress_normalised(
+            z, theta_rad=theta_rad, H_m=H_m, d_m=d_m, phi=np.asarray(phi, dtype=float),
+            sigma_xx_Pa=sigma_xx, sigma_zz_Pa=sigma_zz)
     return out
 
 
@@ -947,7 +948,7 @@ def analyze_states(
     th = series["theta_deg"].to_numpy()[mask]
     theta_rad = math.radians(float(np.mean(th)))
     H = float(series["H_m"].to_numpy()[mask].mean())
-    prof["vx_drum_m_s"] = -omega * (R - prof["z_m"])
+    prof["vx_drum_m_s"] = model.drum_velocity(prof["z_m"].to_numpy(), omega, R)
 
     phi_fit = _phi_fit(prof, z_min_m=wall_exclusion_d * d, z_max_m=H)
     rho0 = _grain_density(ds, areas)
