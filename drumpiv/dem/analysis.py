@@ -759,7 +759,7 @@ def stress_model_check(profiles: pd.DataFrame, *, theta_rad, H_m, rho0_kg_m2, d_
                        sigma_xx=p["sigma_xx_Pa"], sigma_zz=p["sigma_zz_Pa"])
     z = p["z_m"].to_numpy()
     sel = (z >= z_range[0] * H_m) & (z <= z_range[1] * H_m)
-    model = pd.DataFrame({
+    table = pd.DataFrame({
         "sigma_zz_model_Pa": mod["sigma_zz"],
         "sigma_xz_model_Pa": mod["sigma_xz"],
         "sigma_xz_plus_model_Pa": mod["sigma_xz_plus"],
@@ -769,7 +769,7 @@ def stress_model_check(profiles: pd.DataFrame, *, theta_rad, H_m, rho0_kg_m2, d_
         "sigma_xz_rms_rel": _rms_rel(p["sigma_xz_Pa"], mod["sigma_xz"], sel),
         "sigma_xz_plus_rms_rel": _rms_rel(p["sigma_xz_Pa"], mod["sigma_xz_plus"], sel),
     }
-    return model, errors
+    return table, errors
 
 
 # --------------------------------------------------------------------------------------------
@@ -952,9 +952,10 @@ def analyze_states(
 
     phi_fit = _phi_fit(prof, z_min_m=wall_exclusion_d * d, z_max_m=H)
     rho0 = _grain_density(ds, areas)
-    model, errors = stress_model_check(prof, theta_rad=theta_rad, H_m=H, rho0_kg_m2=rho0,
-                                       d_m=d, g_m_s2=g, z_range=stress_z_range)
-    prof = pd.concat([prof, model], axis=1)
+    model_cols, errors = stress_model_check(prof, theta_rad=theta_rad, H_m=H,
+                                            rho0_kg_m2=rho0, d_m=d, g_m_s2=g,
+                                            z_range=stress_z_range)
+    prof = pd.concat([prof, model_cols], axis=1)
 
     rev = series["revolutions"].to_numpy()[mask]
     drift = float(np.polyfit(rev, th, 1)[0]) if np.ptp(rev) > 0 and len(th) > 2 else np.nan
