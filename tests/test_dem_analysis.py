@@ -421,3 +421,20 @@ def test_bad_states_are_refused():
         analyze_states(ds, slice_width_r=0)
     with pytest.raises(InputError, match="rotation"):
         analyze_states(ds, rotation="sideways")
+
+
+def test_figures_are_written(tmp_path):
+    from drumpiv.dem.figures import write_run_figures, write_sweep_figures
+
+    runs = []
+    for eta, seed in [(0.0, 0), (0.5, 1)]:
+        ds = make_states(theta_deg=25 + 5 * eta, n_states=3, revolutions=(0.5, 1, 2),
+                         vx_of_z=_vx_profile, jitter=0.05, seed=seed,
+                         stress_of_z=lambda z: (R_DRUM - z, R_DRUM - z, 0.4 * (R_DRUM - z)))
+        ds.attrs["eta"] = eta
+        runs.append(analyze_states(ds, fit_velocity=False))
+    paths = write_run_figures(runs[0], tmp_path / "run") + write_sweep_figures(runs,
+                                                                               tmp_path / "sw")
+    assert len(paths) == 11
+    for p in paths:
+        assert p.exists() and p.stat().st_size > 5000
