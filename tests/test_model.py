@@ -228,3 +228,14 @@ def test_z_outside_bed_is_an_input_error():
         m.velocity_profile(np.array([0.0, 1.1 * p["H_m"]]), **p)
     with pytest.raises(InputError):
         m.shear_rate(-0.01, **_no_R(p))
+
+
+def test_velocity_depends_on_z_s_lambda_xi_only_through_z0_and_lambda_over_xi():
+    # why xi cannot be fitted from a velocity profile alone (see fit_profile_free)
+    p = _params(zs_H=0.6, lam_H=0.2, xi=2.0)
+    z0, width = p["z_s_m"] + p["lambda_m"], p["lambda_m"] / p["xi"]
+    xi2 = 3.0
+    lam2 = xi2 * width
+    q = dict(p, xi=xi2, lambda_m=lam2, z_s_m=z0 - lam2)
+    z = np.linspace(0, p["H_m"], 30)
+    np.testing.assert_allclose(m.velocity_profile(z, **q), m.velocity_profile(z, **p), rtol=1e-12)
