@@ -1,0 +1,741 @@
+"""DEM states drawn as a camera sees them, with the truth of the rendered frames.
+
+:func:`render_video` turns the saved states of a DEM run (``dem.nc``, see
+:mod:`drumpiv.dem.states`) into a lab-like grey video -- dark drum interior, a rim ring, the
+grains as their real shapes (disks, or crosses of two capsules at their orientation), lit and
+shaded, with per-grain reflectance, uneven lighting, optical blur, sensor noise and real mp4
+compression -- and writes ``truth.json`` beside it: the free-surface angle and bed height of the
+rendered frames and the true v_x(z) in the slice Sigma, from the grains' own velocities, binned
+exactly as :func:`drumpiv.pipeline.analyze` bins its PIV vectors.
+
+One streaming pass: each frame's state is read from the netCDF file (lazily, one time step, or
+the two that bracket it), drawn, finished, handed to the video writer and added to the truth
+accumulator; nothing holds more than two states and one frame.
+
+Time
+----
+Frame ``k`` shows the run at ``t_k = t_start + k / fps``. When ``t_k`` falls on saved states
+(the video's fps equals the save rate, or divides it) the saved states are drawn as they are
+(``frame_source = "saved states"``); otherwise positions, orientations and velocities are
+interpolated linearly between the two saved states around ``t_k``
+(``frame_source = "linear interpolation"``). Either way consecutive frames are the run at
+``1/fps`` apart, so the displacements between frames are the DEM's.
+
+Truth
+-----
+Per rendered frame, the free surface is the DEM analysis' line through the grains' upper
+envelope (:func:`drumpiv.dem.analysis.fit_surface_line`, exact tops of crosses); that frame's
+surface frame (:func:`drumpiv.geometry.surface_coordinates`) places every grain centre at
+``(x_s, z)``; grains with ``|x_s| <= w/2`` (``w`` = ``slice_width_d`` d, d = 2 r_mean) add their
+``v_x`` (:func:`drumpiv.geometry.velocity_to_surface`) to the bin ``floor(z / (bin_d d))``, the
+bins of ``analyze`` (edges from the wall, ``0, b, 2b, ...``). The standard error of a bin is that
+of its per-frame means by batch means over contiguous blocks of frames (consecutive frames are
+strongly correlated, so the spread of single frames would understate it).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import warnings
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numba
+import numpy as np
+import xarray as xr
+
+from drumpiv.errors import InputError
+from drumpiv.geometry import ROTATIONS, DrumFrame, surface_coordinates, velocity_to_surface
+
+__all__ = [
+    "RenderSettings",
+    "FramePlan",
+    "REQUIRED_VARIABLES",
+    "open_run",
+    "check_states",
+    "plan_frames",
+    "state_at",
+    "camera_for",
+    "draw_grains",
+    "grain_looks",
+    "SliceTruth",
+    "iter_rendered_frames",
+    "render_video",
+]
+
+#: Variables a ``dem.nc`` must hold to be rendered.
+REQUIRED_VARIABLES = ("x_m", "y_m", "angle_rad", "vx_m_s", "vy_m_s", "radius_m", "r0_m")
+#: Attributes it must carry.
+REQUIRED_ATTRS = ("R_m", "omega_rad_s", "rotation")
+
+# Light from the upper left and slightly in front (the same light as drumpiv.synth), in the
+# drum frame (Y up) with z towards the camera.
+_LIGHT = np.array([-0.35, 0.45, 0.82]) / np.linalg.norm([-0.35, 0.45, 0.82])
+_HALF = (_LIGHT + np.array([0.0, 0.0, 1.0])) / np.linalg.norm(_LIGHT + np.array([0.0, 0.0, 1.0]))
+_MARK_DEPTH = 0.25  # the darker spot each grain carries, so that a disk's rotation shows
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    """How a DEM run is filmed.
+
+    Parameters
+    ----------
+    width, height : int
+        Image size, px.
+    fps : float, optional
+        Frame rate of the video; default the save rate of the states.
+    px_per_m : float, optional
+        Scale; default the drum's inner diameter fills 88 % of the smaller image side.
+    center_px : (float, float), optional
+        Drum centre in the image ``(x, y)``; default the image centre.
+    noise : float
+        Sensor noise sigma, fraction of full scale.
+    blur_px : float
+        Optical blur, Gaussian sigma in px.
+    lighting : float
+        Relative brightness drop across the image from the lamp side (0: even light).
+    rim : {"lit", "dark"}
+        A bright rim ring on a dark housing, or a dark ring on a lighter one.
+    seed : int
+        Seed of the grains' looks and of the noise (the video is reproducible).
+    start_s, duration_s : float, optional
+        Time range of the run filmed (``time_s`` of the states); default all of it.
+    slice_width_d : float
+        Width of Sigma for the truth profile, in grain diameters d = 2 r_mean (as ``analyze``).
+    bin_d : float
+        Height of the truth profile's z bins, in d (as ``analyze``).
+    codec : str, optional
+        FourCC of the video; default 'mp4v' for .mp4 (see :func:`drumpiv.synth.write_frames`).
+    """
+
+    width: int = 640
+    height: int = 480
+    fps: float | None = None
+    px_per_m: float | None = None
+    center_px: tuple[float, float] | None = None
+    noise: float = 0.02
+    blur_px: float = 0.7
+    lighting: float = 0.12
+    rim: str = "lit"
+    seed: int = 0
+    start_s: float | None = None
+    duration_s: float | None = None
+    slice_width_d: float = 6.0
+    bin_d: float = 0.5
+    codec: str | None = None
+
+    def __post_init__(self):
+        problems = []
+        if not (int(self.width) >= 32 and int(self.height) >= 32):
+            problems.append(f"image size must be at least 32x32 px, got {self.width}x{self.height}")
+        if self.fps is not None and not (math.isfinite(self.fps) and self.fps > 0):
+            problems.append(f"fps must be > 0, got {self.fps}")
+        if self.px_per_m is not None and not (math.isfinite(self.px_per_m) and self.px_per_m > 0):
+            problems.append(f"pixel scale must be > 0 px/m, got {self.px_per_m}")
+        if not (self.noise >= 0 and self.blur_px >= 0 and 0 <= self.lighting < 1):
+            problems.append("noise and blur must be >= 0 and lighting in [0, 1)")
+        if self.rim not in ("lit", "dark"):
+            problems.append(f"rim must be lit or dark, got {self.rim!r}")
+        if self.duration_s is not None and not self.duration_s > 0:
+            problems.append(f"duration must be > 0 s, got {self.duration_s}")
+        if not (self.slice_width_d > 0 and self.bin_d > 0):
+            problems.append("slice width and bin height must be > 0 grain diameters")
+        if problems:
+            raise InputError("; ".join(problems))
+
+
+# --------------------------------------------------------------------------------------------
+# Reading the run
+# --------------------------------------------------------------------------------------------
+
+
+def check_states(ds: xr.Dataset, source: str = "the states") -> None:
+    """Refuse a dataset that is not a DEM run in the ``dem.nc`` format (InputError, says why)."""
+    missing = [v for v in REQUIRED_VARIABLES if v not in ds.variables]
+    if "time_s" not in ds.variables:
+        missing.append("time_s")
+    missing += [f"attrs['{a}']" for a in REQUIRED_ATTRS if a not in ds.attrs]
+    if missing:
+        raise InputError(f"{source} is not a DEM run: missing {', '.join(missing)}")
+    for v in ("x_m", "y_m", "angle_rad", "vx_m_s", "vy_m_s"):
+        if ds[v].dims != ("time", "grain"):
+            raise InputError(f"{source}: {v} has dims {ds[v].dims}, expected ('time', 'grain')")
+    if ds.sizes.get("time", 0) < 1 or ds.sizes.get("grain", 0) < 1:
+        raise InputError(f"{source} holds no saved state or no grain")
+    if ds.attrs["rotation"] not in ROTATIONS:
+        raise InputError(f"{source}: rotation must be one of {ROTATIONS}, "
+                         f"got {ds.attrs['rotation']!r}")
+    t = np.asarray(ds["time_s"].values, dtype=float)
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+        raise InputError(f"{source}: time_s must increase strictly")
+
+
+def open_run(run_dir: str | os.PathLike) -> xr.Dataset:
+    """Open the states of a DEM run lazily (``RUN_DIR/dem.nc``, or a ``.nc`` file).
+
+    Returns
+    -------
+    xarray.Dataset
+        Checked by :func:`check_states`; data are read from disk only when indexed. The caller
+        closes it.
+
+    Raises
+    ------
+    InputError
+        No such directory, no ``dem.nc``, an unreadable file, or not the DEM format.
+    """
+    p = Path(run_dir)
+    if not p.exists():
+        raise InputError(f"{p}: no such run directory")
+    path = p / "dem.nc" if p.is_dir() else p
+    if not path.is_file():
+        raise InputError(
+            f"{p} is not a DEM run: it holds no dem.nc (make one with drumpiv simulate)"
+        )
+    try:
+        ds = xr.open_dataset(path, engine="h5netcdf")
+    except Exception as exc:  # any reader failure is a bad input file
+        raise InputError(f"{path} cannot be read as a netCDF DEM state file ({exc})") from None
+    ds = ds.set_coords([c for c in ("time_s", "drum_angle_rad") if c in ds.variables])
+    try:
+        check_states(ds, str(path))
+    except InputError:
+        ds.close()
+        raise
+    return ds
+
+
+# --------------------------------------------------------------------------------------------
+# Time: which states make which frame
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FramePlan:
+    """For every frame ``k``: the states ``i0[k], i1[k]`` and the weight ``w[k]`` of ``i1``."""
+
+    time_s: np.ndarray
+    i0: np.ndarray
+    i1: np.ndarray
+    w: np.ndarray
+    fps: float
+    source: str  # "saved states" or "linear interpolation"
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+
+def plan_frames(time_s, fps: float | None = None, start_s: float | None = None,
+                duration_s: float | None = None, rtol: float = 1e-6) -> FramePlan:
+    """Frame times of a video and the saved states each frame is drawn from.
+
+    Parameters
+    ----------
+    time_s : array_like
+        Times of the saved states (increasing).
+    fps : float, optional
+        Frame rate; default the save rate (median spacing of ``time_s``).
+    start_s, duration_s : float, optional
+        Time range filmed; default from the first to the last state.
+    rtol : float
+        A frame time within ``rtol`` of a save interval of a state is that state.
+
+    Returns
+    -------
+    FramePlan
+        ``source`` is "saved states" when every frame falls on a saved state, else
+        "linear interpolation".
+    """
+    t = np.asarray(time_s, dtype=float)
+    if t.size < 2:
+        raise InputError("a run needs at least two saved states to be filmed (nothing moves)")
+    step = float(np.median(np.diff(t)))
+    # the save rate, freed of the float noise of the saved times (1/60 s -> 60, not 60.00000001)
+    fps = float(np.round(1.0 / step, 6)) if fps is None else float(fps)
+    t0 = t[0] if start_s is None else float(start_s)
+    t_end = t[-1] if duration_s is None else min(t[-1], t0 + float(duration_s))
+    if not (t[0] - rtol * step <= t0 <= t[-1]):
+        raise InputError(f"start {t0:g} s is outside the run's saved states "
+                         f"({t[0]:g} .. {t[-1]:g} s)")
+    n = int(math.floor((t_end - t0) * fps * (1 + 1e-12) + rtol)) + 1
+    if duration_s is not None:
+        n = min(n, int(round(float(duration_s) * fps)))
+    if n < 2:
+        raise InputError(f"the time range {t0:g} .. {t_end:g} s gives fewer than two frames at "
+                         f"{fps:g} fps")
+    tk = t0 + np.arange(n) / fps
+    tk = np.minimum(tk, t[-1])
+    i1 = np.clip(np.searchsorted(t, tk, side="left"), 0, len(t) - 1)
+    i0 = np.clip(i1 - 1, 0, len(t) - 1)
+    span = t[i1] - t[i0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w = np.where(span > 0, (tk - t[i0]) / span, 1.0)
+    w = np.clip(w, 0.0, 1.0)
+    tol = rtol * step
+    # frames that fall on a state use it alone
+    on1 = np.abs(tk - t[i1]) <= tol
+    on0 = np.abs(tk - t[i0]) <= tol
+    exact = on0 | on1
+    on = np.where(on1, i1, i0)
+    i0 = np.where(exact, on, i0)
+    i1 = np.where(exact, on, i1)
+    w = np.where(exact, 0.0, w)
+    source = "saved states" if bool(np.all(exact)) else "linear interpolation"
+    return FramePlan(tk, i0.astype(int), i1.astype(int), w, fps, source)
+
+
+_STATE_FIELDS = ("x_m", "y_m", "angle_rad", "vx_m_s", "vy_m_s")
+
+
+def _read_states(ds: xr.Dataset, start: int, stop: int) -> dict:
+    """States ``start..stop-1`` read from disk at once, as ``index -> state`` (a few states at a
+    time: one read per variable and block instead of one per variable and state)."""
+    blk = ds.isel(time=slice(int(start), int(stop)))
+    arrays = {k: np.asarray(blk[k].values, dtype=float) for k in _STATE_FIELDS}
+    return {start + j: {k: a[j] for k, a in arrays.items()} for j in range(stop - start)}
+
+
+def state_at(ds: xr.Dataset, i0: int, i1: int, w: float, cache: dict | None = None,
+             block: int = 16) -> dict:
+    """The grains at a frame: state ``i0`` (``w = 0``), ``i1`` (``w = 1``) or linearly between.
+
+    Orientations are interpolated along the shorter turn (the difference wrapped to
+    ``(-pi, pi]``): between saved states a grain turns by far less than half a turn.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The states (lazily opened).
+    i0, i1 : int
+        Saved states around the frame.
+    w : float
+        Weight of ``i1`` in ``[0, 1]``.
+    cache : dict, optional
+        Index -> state of the states already read; states are then read ``block`` at a time
+        and those before the frame dropped, so memory stays bounded by one block.
+    block : int
+        States read at once into ``cache``.
+
+    Returns
+    -------
+    dict
+        ``x_m, y_m, angle_rad, vx_m_s, vy_m_s`` arrays over the grains.
+    """
+    def get(i):
+        if cache is None:
+            return _read_states(ds, i, i + 1)[i]
+        if i not in cache:
+            for k in [k for k in cache if k < min(i0, i1)]:
+                del cache[k]
+            cache.update(_read_states(ds, i, min(i + block, ds.sizes["time"])))
+        return cache[i]
+
+    if w <= 0.0 or i0 == i1:
+        return dict(get(i0 if w <= 0.0 else i1))
+    if w >= 1.0:
+        return dict(get(i1))
+    a, b = get(i0), get(i1)
+    out = {k: (1.0 - w) * a[k] + w * b[k] for k in ("x_m", "y_m", "vx_m_s", "vy_m_s")}
+    turn = np.angle(np.exp(1j * (b["angle_rad"] - a["angle_rad"])))
+    out["angle_rad"] = a["angle_rad"] + w * turn
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Drawing
+# --------------------------------------------------------------------------------------------
+
+
+def camera_for(R_m: float, settings: RenderSettings) -> DrumFrame:
+    """Where the drum sits in the image: centre, inner rim radius (px) and scale.
+
+    Default scale: the inner diameter fills 88 % of the smaller image side (the rim ring and
+    a margin fit around it).
+    """
+    w, h = int(settings.width), int(settings.height)
+    px_per_m = settings.px_per_m or 0.44 * min(w, h) / R_m
+    cx, cy = settings.center_px or ((w - 1) / 2.0, (h - 1) / 2.0)
+    radius_px = R_m * px_per_m
+    rim_px = max(3.0, 0.035 * radius_px)
+    outer = radius_px + rim_px
+    if cx - outer < 0 or cy - outer < 0 or cx + outer > w - 1 or cy + outer > h - 1:
+        raise InputError(
+            f"the drum (radius {radius_px:.1f} px at {px_per_m:.4g} px/m, centre {cx:.1f},{cy:.1f}"
+            f" px) and its rim do not fit in a {w}x{h} image: lower --px-per-m or enlarge it"
+        )
+    return DrumFrame(center_px=(float(cx), float(cy)), radius_px=float(radius_px),
+                     m_per_px=1.0 / float(px_per_m))
+
+
+@numba.njit(cache=True)
+def _draw_crosses(img, gx, gy, ga, gl, gr0, gb, gm, lx, ly, lz, hx, hy, hz):  # pragma: no cover
+    h, w = img.shape
+    for k in range(gx.shape[0]):
+        L = gl[k]
+        r0 = gr0[k]
+        ext = L + r0 + 1.0
+        x0 = max(int(math.floor(gx[k] - ext)), 0)
+        x1 = min(int(math.ceil(gx[k] + ext)), w - 1)
+        y0 = max(int(math.floor(gy[k] - ext)), 0)
+        y1 = min(int(math.ceil(gy[k] + ext)), h - 1)
+        c = math.cos(ga[k])
+        s = math.sin(ga[k])
+        inv = 1.0 / r0
+        # the mark: on arm 1, half-way out (at half the radius for a disk)
+        mu = 0.5 * (L + r0)
+        for i in range(y0, y1 + 1):
+            Y = -(i - gy[k])  # drum-frame orientation: Y up
+            for j in range(x0, x1 + 1):
+                X = j - gx[k]
+                u = c * X + s * Y  # body frame: arm 1 along u, arm 2 along v
+                v = -s * X + c * Y
+                # nearest point of arm 1's core segment, then of arm 2's
+                cu = min(max(u, -L), L)
+                du1 = u - cu
+                dv1 = v
+                cv = min(max(v, -L), L)
+                du2 = u
+                dv2 = v - cv
+                d1 = du1 * du1 + dv1 * dv1
+                d2 = du2 * du2 + dv2 * dv2
+                if d2 < d1:
+                    du1 = du2
+                    dv1 = dv2
+                    d1 = d2
+                dist = math.sqrt(d1)
+                a = r0 - dist + 0.5
+                if a <= 0.0:
+                    continue
+                if a > 1.0:
+                    a = 1.0
+                # surface normal of the capsule (a tube with round caps), body -> drum frame
+                nu = du1 * inv
+                nv = dv1 * inv
+                rho2 = nu * nu + nv * nv
+                if rho2 > 1.0:
+                    rho2 = 1.0
+                nz = math.sqrt(1.0 - rho2)
+                nX = c * nu - s * nv
+                nY = s * nu + c * nv
+                lam = nX * lx + nY * ly + nz * lz
+                if lam < 0.0:
+                    lam = 0.0
+                sp = nX * hx + nY * hy + nz * hz
+                if sp < 0.0:
+                    sp = 0.0
+                sp = sp * sp
+                sp = sp * sp
+                sp = sp * sp
+                sp = sp * sp  # ^16: a soft highlight
+                val = gb[k] * (0.22 + 0.78 * lam) + 0.25 * sp
+                if gm[k] > 0.0:
+                    mdu = u - mu
+                    val *= 1.0 - gm[k] * math.exp(-(mdu * mdu + v * v) * 9.0 * inv * inv)
+                img[i, j] = img[i, j] * (1.0 - a) + a * val
+
+
+def draw_grains(img: np.ndarray, x_px, y_px, angle_rad, half_length_px, r0_px, brightness,
+                *, mark: float = _MARK_DEPTH) -> np.ndarray:
+    """Draw shaded grains (disks or crosses) onto a float32 image, in place, in array order.
+
+    A grain is the union of two perpendicular capsules through its centre: core segments of
+    half-length ``half_length_px`` along ``angle_rad`` and ``angle_rad + pi/2``, swept by a disk
+    of radius ``r0_px`` (a disk when ``half_length_px = 0``). Each pixel's coverage is the
+    distance to the shape's edge ramped over one pixel, so the image is a continuous function
+    of the grain's position and orientation (a 0.1 px move is drawn as such). The shading is
+    that of a tube with round caps lit from the upper left (Lambert plus a soft highlight); for
+    a disk it is drumpiv.synth's lit sphere. Later grains cover earlier ones.
+
+    Parameters
+    ----------
+    img : (h, w) float32 array, modified in place
+        Grey levels in 0..1.
+    x_px, y_px : array_like
+        Grain centres in image coordinates (pixel centres at integers, y down).
+    angle_rad : array_like
+        Orientation of arm 1, counter-clockwise in the drum frame (Y up).
+    half_length_px, r0_px : array_like
+        Arm core half-length ``r - r0`` and half-thickness ``r0`` (Eq_concavity_parameter:
+        ``eta = (r - r0)/r``).
+    brightness : array_like
+        Reflectance of each grain (about 0.6..1).
+    mark : float
+        Depth of a darker spot on arm 1 that turns with the grain (0: none).
+
+    Returns
+    -------
+    img
+    """
+    n = len(np.atleast_1d(x_px))
+
+    def arr(a):
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), (n,)))
+
+    _draw_crosses(img, arr(x_px), arr(y_px), arr(angle_rad), arr(half_length_px), arr(r0_px),
+                  arr(brightness), arr(mark), _LIGHT[0], _LIGHT[1], _LIGHT[2],
+                  _HALF[0], _HALF[1], _HALF[2])
+    return img
+
+
+def grain_looks(n_grains: int, seed: int) -> np.ndarray:
+    """Per-grain reflectance, fixed over the video (a grain keeps its look as it moves)."""
+    return np.random.default_rng([int(seed), 1]).uniform(0.62, 0.95, int(n_grains))
+
+
+def _lighting_field(shape, drum: DrumFrame, strength: float) -> np.ndarray:
+    """Smooth illumination: brightest towards the lamp (upper left), dimmer across the drum."""
+    h, w = shape
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    X = (xx - drum.center_px[0]) / drum.radius_px
+    Y = -(yy - drum.center_px[1]) / drum.radius_px
+    along = (X * _LIGHT[0] + Y * _LIGHT[1]) / math.hypot(_LIGHT[0], _LIGHT[1])
+    return (1.0 - 0.5 * strength * (1.0 - np.clip(along, -1.5, 1.5) / 1.5)).astype(np.float32)
+
+
+# --------------------------------------------------------------------------------------------
+# Truth: v_x(z) in Sigma from the grains
+# --------------------------------------------------------------------------------------------
+
+
+class SliceTruth:
+    """Streaming v_x(z) in Sigma from grain velocities, binned as ``analyze`` bins PIV.
+
+    Parameters
+    ----------
+    R_m : float
+        Drum radius.
+    d_m : float
+        Grain diameter d (2 r_mean), the unit of the slice width and of the bins.
+    slice_width_d, bin_d : float
+        Sigma's width and the bin height, in d.
+    """
+
+    def __init__(self, R_m: float, d_m: float, slice_width_d: float = 6.0, bin_d: float = 0.5):
+        self.R_m = float(R_m)
+        self.half_width_m = 0.5 * slice_width_d * d_m
+        self.bin_m = bin_d * d_m
+        # the pipeline's bins: edges 0, b, 2b, ... up to 2R
+        self.z_edges_m = np.arange(0.0, 2 * self.R_m + self.bin_m, self.bin_m)
+        nb = len(self.z_edges_m) - 1
+        self.n = np.zeros(nb)
+        self.s = np.zeros(nb)
+        self.s2 = np.zeros(nb)
+        self.frame_means: list[np.ndarray] = []
+        self.theta_rad: list[float] = []
+        self.H_m: list[float] = []
+        self.c_m: list[float] = []
+
+    def add(self, X_m, Y_m, vX_m_s, vY_m_s, theta_rad: float, rotation: str, c_m: float) -> None:
+        """Add one frame: grain centres and velocities (drum frame) and its surface line."""
+        xs, z = surface_coordinates(X_m, Y_m, theta_rad, rotation, self.R_m)
+        vx, _ = velocity_to_surface(vX_m_s, vY_m_s, theta_rad, rotation)
+        nb = len(self.n)
+        b = np.floor(z / self.bin_m).astype(int)
+        sel = np.isfinite(xs) & np.isfinite(vx) & (np.abs(xs) <= self.half_width_m)
+        sel &= (b >= 0) & (b < nb)
+        b, v = b[sel], vx[sel]
+        n = np.bincount(b, minlength=nb)
+        s = np.bincount(b, weights=v, minlength=nb)
+        self.n += n
+        self.s += s
+        self.s2 += np.bincount(b, weights=v * v, minlength=nb)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            self.frame_means.append(np.where(n > 0, s / np.maximum(n, 1), np.nan))
+        self.theta_rad.append(float(theta_rad))
+        self.H_m.append(float(self.R_m - c_m))
+        self.c_m.append(float(c_m))
+
+    def profile(self, n_blocks: int = 10) -> dict:
+        """``profile_z_m, profile_vx_m_s, profile_vx_std_m_s, profile_vx_sem_m_s, profile_n``
+        over the bins that saw grains.
+
+        The standard error is by batch means: the frames are cut into ``n_blocks`` contiguous
+        blocks (at least 2 frames each); the spread of the block means of a bin, over
+        sqrt(number of blocks), is its standard error.
+        """
+        z = 0.5 * (self.z_edges_m[:-1] + self.z_edges_m[1:])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = self.s / self.n
+            var = np.maximum(self.s2 / self.n - mean**2, 0.0) * self.n / np.maximum(self.n - 1, 1)
+        fm = np.array(self.frame_means).reshape(-1, len(z))
+        nf = fm.shape[0]
+        nb = max(2, min(n_blocks, nf // 2)) if nf >= 4 else nf
+        blocks = np.array_split(np.arange(nf), nb)
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # bins empty in some blocks
+            bm = np.array([np.nanmean(fm[ix], axis=0) for ix in blocks])
+            nbk = np.sum(np.isfinite(bm), axis=0)
+            sem = np.where(nbk > 1, np.nanstd(bm, axis=0, ddof=1) / np.sqrt(nbk), np.nan)
+        keep = self.n > 0
+        return {
+            "profile_z_m": z[keep],
+            "profile_vx_m_s": mean[keep],
+            "profile_vx_std_m_s": np.sqrt(var[keep]),
+            "profile_vx_sem_m_s": sem[keep],
+            "profile_n": self.n[keep].astype(int),
+        }
+
+
+# --------------------------------------------------------------------------------------------
+# The streaming pass
+# --------------------------------------------------------------------------------------------
+
+
+def _run_scalars(ds: xr.Dataset) -> dict:
+    R = float(ds.attrs["R_m"])
+    r = np.asarray(ds["radius_m"].values, dtype=float)
+    r0 = np.asarray(ds["r0_m"].values, dtype=float)
+    r_mean = float(ds.attrs.get("r_mean_m", np.mean(r)))
+    return {"R_m": R, "radius_m": r, "r0_m": r0, "r_mean_m": r_mean, "d_m": 2.0 * r_mean,
+            "omega_rad_s": float(ds.attrs["omega_rad_s"]), "rotation": str(ds.attrs["rotation"]),
+            "eta": float(ds.attrs.get("eta", np.nan))}
+
+
+def _surface_line(st: dict, run: dict):
+    """The state's free surface as the DEM analysis finds it (upper boundary of the grains)."""
+    from drumpiv.dem.analysis import fit_surface_line
+
+    ok = np.isfinite(st["x_m"]) & np.isfinite(st["y_m"])
+    return fit_surface_line(
+        st["x_m"][ok], st["y_m"][ok], run["R_m"], radius_m=run["radius_m"][ok],
+        r0_m=run["r0_m"][ok], angle_rad=st["angle_rad"][ok],
+        sample_spacing_m=0.5 * run["r_mean_m"], rotation=run["rotation"],
+    )
+
+
+def iter_rendered_frames(ds: xr.Dataset, settings: RenderSettings,
+                         truth: SliceTruth | None = None) -> Iterator[np.ndarray]:
+    """Yield the video's frames (uint8, ``(height, width)``) one at a time, drawn as a camera
+    would see the states; each frame's grains are added to ``truth`` as it is drawn.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        States (checked by :func:`check_states`), lazily opened.
+    settings : RenderSettings
+    truth : SliceTruth, optional
+        Receives every rendered frame's grains and surface line.
+    """
+    from drumpiv.synth import finish_frame, render_background
+
+    check_states(ds)
+    run = _run_scalars(ds)
+    drum = camera_for(run["R_m"], settings)
+    s = drum.px_per_m
+    half_px = (run["radius_m"] - run["r0_m"]) * s
+    r0_px = run["r0_m"] * s
+    if 2 * float(np.min(r0_px)) < 1.0 or 2 * run["r_mean_m"] * s < 2.0:
+        raise InputError(
+            f"grains of {2 * run['r_mean_m'] * 1e3:.3g} mm are {2 * run['r_mean_m'] * s:.2f} px at "
+            f"{s:.4g} px/m: too small to draw (raise --px-per-m or the image size)")
+    plan = plan_frames(ds["time_s"].values, settings.fps, settings.start_s, settings.duration_s)
+    shape = (int(settings.height), int(settings.width))
+    background = render_background(shape, drum.center_px, drum.radius_px, rim=settings.rim)
+    light = _lighting_field(shape, drum, settings.lighting)
+    looks = grain_looks(ds.sizes["grain"], settings.seed)
+    rng = np.random.default_rng([int(settings.seed), 2])
+    cache: dict = {}
+    for k in range(len(plan)):
+        st = state_at(ds, int(plan.i0[k]), int(plan.i1[k]), float(plan.w[k]), cache)
+        img = background.copy()
+        x_px, y_px = drum.to_image(st["x_m"], st["y_m"])
+        draw_grains(img, x_px, y_px, st["angle_rad"], half_px, r0_px, looks)
+        img *= light
+        frame = finish_frame(img, rng, blur_px=settings.blur_px, noise=settings.noise)
+        if truth is not None:
+            line = _surface_line(st, run)
+            truth.add(st["x_m"], st["y_m"], st["vx_m_s"], st["vy_m_s"], line.theta_rad,
+                      run["rotation"], line.c_m)
+        yield frame
+
+
+def render_video(ds: xr.Dataset, out_path: str | os.PathLike, settings: RenderSettings,
+                 *, source: str = "") -> dict:
+    """Film a DEM run: write the video at ``out_path`` and ``truth.json`` beside it.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The states (:func:`open_run`).
+    out_path : path
+        The video (``.mp4``, ``.avi``...; a name without suffix writes a folder of PNG images).
+    settings : RenderSettings
+    source : str
+        Where the states came from (recorded in the truth).
+
+    Returns
+    -------
+    dict
+        The truth, as written to ``truth.json``: ``theta_deg, theta_std_deg, H_m, c_m, R_m,
+        omega_rad_s, omega_rpm, rotation, eta, d_m, px_per_m, m_per_px, center_px, radius_px,
+        fps, n_frames, frame_source, t_start_s, t_end_s, slice_width_m, bin_m, profile_z_m,
+        profile_vx_m_s, profile_vx_std_m_s, profile_vx_sem_m_s, profile_n`` and the per-frame
+        ``frames_theta_deg, frames_H_m``.
+
+    Notes
+    -----
+    The video and then ``truth.json`` each appear only when complete (temporary names, then
+    renamed); a failed render leaves neither.
+    """
+    from drumpiv.io import write_json
+    from drumpiv.synth import write_frames
+
+    check_states(ds)
+    run = _run_scalars(ds)
+    drum = camera_for(run["R_m"], settings)
+    plan = plan_frames(ds["time_s"].values, settings.fps, settings.start_s, settings.duration_s)
+    truth = SliceTruth(run["R_m"], run["d_m"], settings.slice_width_d, settings.bin_d)
+    out_path = Path(out_path)
+    truth_path = out_path.parent / "truth.json"
+    if truth_path.exists():
+        truth_path.unlink()  # a stale truth must not sit beside a new video
+    path, n = write_frames(out_path, iter_rendered_frames(ds, settings, truth), fps=plan.fps,
+                           codec=settings.codec)
+    th = np.degrees(np.array(truth.theta_rad))
+    H = np.array(truth.H_m)
+    result = {
+        "kind": "dem-render",
+        "video": path.name,
+        "source": source,
+        "theta_deg": float(np.mean(th)),
+        "theta_std_deg": float(np.std(th, ddof=1)) if len(th) > 1 else 0.0,
+        "H_m": float(np.mean(H)),
+        "H_std_m": float(np.std(H, ddof=1)) if len(H) > 1 else 0.0,
+        "c_m": float(np.mean(truth.c_m)),
+        "R_m": run["R_m"],
+        "omega_rad_s": run["omega_rad_s"],
+        "omega_rpm": run["omega_rad_s"] * 60.0 / (2.0 * math.pi),
+        "rotation": run["rotation"],
+        "eta": run["eta"],
+        "d_m": run["d_m"],
+        "r_mean_m": run["r_mean_m"],
+        "n_grains": int(ds.sizes["grain"]),
+        "px_per_m": drum.px_per_m,
+        "m_per_px": drum.m_per_px,
+        "center_px": list(drum.center_px),
+        "radius_px": drum.radius_px,
+        "image_shape": [int(settings.height), int(settings.width)],
+        "fps": plan.fps,
+        "n_frames": int(n),
+        "frame_source": plan.source,
+        "t_start_s": float(plan.time_s[0]),
+        "t_end_s": float(plan.time_s[-1]),
+        "surface_method": "line through the grains' upper boundary "
+                          "(drumpiv.dem.analysis.fit_surface_line), per rendered frame",
+        "slice_width_d": settings.slice_width_d,
+        "bin_d": settings.bin_d,
+        "slice_width_m": 2.0 * truth.half_width_m,
+        "bin_m": truth.bin_m,
+        "profile_method": "mean v_x of the grain centres in Sigma per z bin over the rendered "
+                          "frames; sem by batch means over blocks of frames",
+        **truth.profile(),
+        "frames_time_s": plan.time_s,
+        "frames_theta_deg": th,
+        "frames_H_m": H,
+        "settings": asdict(settings),
+    }
+    write_json(truth_path, result)
+    return result
