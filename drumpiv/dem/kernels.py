@@ -1,0 +1,531 @@
+"""numba kernels of the 2D DEM: neighbour lists, contacts and forces, time integration.
+
+Everything here works on flat arrays (structure of arrays) and runs on one core, in a fixed
+order, so a run is bit-for-bit reproducible for a seed (no parallel force reduction).
+
+Grains
+    Disks (``n_arms == 1``) or crosses (``n_arms == 2``): arm ``k`` of grain ``i`` is the
+    segment through the centre along ``angle_i + k π/2`` of half-length ``a_i``, swept by a
+    disk of radius ``r0_i``. Its end points (the cap centres) are tip ``k`` (``+a``) and tip
+    ``k + 2`` (``-a``).
+
+Contacts between two arms (capsule–capsule)
+    In 2D two non-crossing segments are closest at an end point of one of them. Every end
+    point that projects inside the other segment gives one end-to-segment contact; so two
+    parallel arms lying side by side get two contacts (the two ends of their overlap), as the
+    paper does for line-to-line contacts, and an arm resting on another at an angle gets one.
+    When no end point projects inside the other segment the contact is cap-to-cap (the
+    nearest pair of end points).
+
+Contact law
+    Linear spring–dashpot in the normal direction, ``F_n = k_n δ − γ_n v_n`` with
+    ``γ_n = 2 ζ sqrt(m_eff k_n)``, ``ζ = −ln e / sqrt(π² + ln² e)`` so that an isolated
+    collision has restitution ``e``; ``m_eff`` is the effective mass along the normal at the
+    contact point, ``1/m_eff = Σ (1/m + (r × n)²/I)``, so arm-tip impacts also get ``e``.
+    Tangential spring ``k_t`` with history (Cundall–Strack) and dashpot ``γ_t``, capped by
+    Coulomb ``|F_t| <= μ max(F_n, 0)`` (LAMMPS ``gran/hooke/history`` rule for the capped
+    spring). In 2D the tangent is one direction ``t = (−n_y, n_x)``, so the history is one
+    scalar per contact slot.
+
+Contact slots (history kept per grain pair)
+    Pair ``(i, j)``, ``i < j``: slot ``tip_i * n_arms + arm_j`` for a tip of ``i`` on an arm of
+    ``j`` (cap-to-cap contacts use the slot of the tip of ``i``), and
+    ``2 n_arms² + tip_j * n_arms + arm_i`` for a tip of ``j`` on an arm of ``i``. Disks use
+    one slot. Grain–wall: one slot per tip. A slot not in contact at a step is reset to 0.
+
+Integration
+    Velocity Verlet (kick–drift–kick) for positions and for the scalar 2D rotation; the
+    dashpots see the half-step velocities (as LAMMPS). The neighbour list (pairs whose
+    circumscribed circles are closer than ``skin``) is rebuilt from a cell list when a grain
+    could have moved more than ``skin / 2`` since the last build; the check is made before a
+    step moves anything, so a failed rebuild (list too small) leaves the state untouched.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "damping_ratio",
+    "build_pairs",
+    "compute_forces",
+    "advance",
+    "STATUS_OK",
+    "STATUS_PAIRS_FULL",
+]
+
+STATUS_OK = 0
+STATUS_PAIRS_FULL = 1
+
+
+def damping_ratio(restitution: float) -> float:
+    """Damping ratio ζ of a linear spring–dashpot giving restitution ``e`` (0 < e <= 1)."""
+    if restitution >= 1.0:
+        return 0.0
+    le = math.log(restitution)
+    return -le / math.sqrt(math.pi**2 + le * le)
+
+
+@njit(cache=True)
+def build_pairs(
+    x, y, rad, skin, box_min, cell_size, pair_i, pair_j, head, nxt, jbuf
+):  # pragma: no cover - compiled
+    """Pairs ``i < j`` whose circumscribed circles are within ``skin``, sorted by ``(i, j)``.
+
+    Returns the number of pairs, or ``-1`` if ``pair_i`` is too small (nothing else changed
+    in the caller's state).
+    """
+    n = x.shape[0]
+    nc = head.shape[0]
+    ncell = nc * nc
+    flat = head.reshape(ncell)
+    for c in range(ncell):
+        flat[c] = -1
+    # insert in reverse so each cell's list runs in increasing grain index
+    for i in range(n - 1, -1, -1):
+        cx = int((x[i] - box_min) / cell_size)
+        cy = int((y[i] - box_min) / cell_size)
+        cx = min(max(cx, 0), nc - 1)
+        cy = min(max(cy, 0), nc - 1)
+        c = cy * nc + cx
+        nxt[i] = flat[c]
+        flat[c] = i
+    cap = pair_i.shape[0]
+    npairs = 0
+    for i in range(n):
+        cx = int((x[i] - box_min) / cell_size)
+        cy = int((y[i] - box_min) / cell_size)
+        cx = min(max(cx, 0), nc - 1)
+        cy = min(max(cy, 0), nc - 1)
+        nb = 0
+        for oy in range(-1, 2):
+            yy = cy + oy
+            if yy < 0 or yy >= nc:
+                continue
+            for ox in range(-1, 2):
+                xx = cx + ox
+                if xx < 0 or xx >= nc:
+                    continue
+                j = flat[yy * nc + xx]
+                while j >= 0:
+                    if j > i:
+                        dx = x[j] - x[i]
+                        dy = y[j] - y[i]
+                        lim = rad[i] + rad[j] + skin
+                        if dx * dx + dy * dy < lim * lim:
+                            if nb < jbuf.shape[0]:
+                                jbuf[nb] = j
+                            nb += 1
+                    j = nxt[j]
+        if nb > jbuf.shape[0] or npairs + nb > cap:
+            return -1
+        # insertion sort: the list must be ordered to carry history across rebuilds
+        for a in range(1, nb):
+            v = jbuf[a]
+            b = a - 1
+            while b >= 0 and jbuf[b] > v:
+                jbuf[b + 1] = jbuf[b]
+                b -= 1
+            jbuf[b + 1] = v
+        for a in range(nb):
+            pair_i[npairs] = i
+            pair_j[npairs] = jbuf[a]
+            npairs += 1
+    return npairs
+
+
+@njit(cache=True, inline="always")
+def _apply_contact(
+    i, j, cxp, cyp, nx, ny, delta, hist, p, slot, kn, kt, zeta, gt_ratio, mu, dt,
+    x, y, vx, vy, w, inv_m, inv_I, fx, fy, tq, rec, M, ncont, acc,
+):  # pragma: no cover - compiled
+    """Force of one grain–grain contact on ``i`` (along +n, n from j to i) and ``j``.
+
+    ``hist[p, slot]`` is the contact's tangential spring; it is updated in place.
+    """
+    rix = cxp - x[i]
+    riy = cyp - y[i]
+    rjx = cxp - x[j]
+    rjy = cyp - y[j]
+    # relative velocity of i with respect to j at the contact point
+    vrx = (vx[i] - w[i] * riy) - (vx[j] - w[j] * rjy)
+    vry = (vy[i] + w[i] * rix) - (vy[j] + w[j] * rjx)
+    vn = vrx * nx + vry * ny
+    tx = -ny
+    ty = nx
+    vt = vrx * tx + vry * ty
+    cni = rix * ny - riy * nx
+    cnj = rjx * ny - rjy * nx
+    inv_meff = inv_m[i] + inv_I[i] * cni * cni + inv_m[j] + inv_I[j] * cnj * cnj
+    gn = 2.0 * zeta * math.sqrt(kn / inv_meff)
+    fn = kn * delta - gn * vn
+    gt = gt_ratio * gn
+    s = hist[p, slot] + vt * dt
+    ft = -kt * s - gt * vt
+    fmax = mu * max(fn, 0.0)
+    aft = abs(ft)
+    if aft > fmax:
+        if aft > 0.0:
+            ratio = fmax / aft
+            s = ratio * (s + gt * vt / kt) - gt * vt / kt
+            ft = ft * ratio
+        else:
+            s = 0.0
+    hist[p, slot] = s
+    Fx = fn * nx + ft * tx
+    Fy = fn * ny + ft * ty
+    fx[i] += Fx
+    fy[i] += Fy
+    tq[i] += rix * Fy - riy * Fx
+    fx[j] -= Fx
+    fy[j] -= Fy
+    tq[j] -= rjx * Fy - rjy * Fx
+    if rec:
+        M[i, 0] += Fx * rix
+        M[i, 1] += Fx * riy
+        M[i, 2] += Fy * rix
+        M[i, 3] += Fy * riy
+        M[j, 0] -= Fx * rjx
+        M[j, 1] -= Fx * rjy
+        M[j, 2] -= Fy * rjx
+        M[j, 3] -= Fy * rjy
+        ncont[i] += 1
+        ncont[j] += 1
+        acc[0] += 0.5 * kn * delta * delta + 0.5 * kt * s * s
+
+
+@njit(cache=True, inline="always")
+def _point_segment(px, py, qx, qy, ux, uy, a):
+    """Parameter (clamped to ``[-a, a]``) of the point of segment ``q + t u`` nearest ``p``."""
+    t = (px - qx) * ux + (py - qy) * uy
+    inside = (t > -a) and (t < a)
+    if t < -a:
+        t = -a
+    elif t > a:
+        t = a
+    return t, inside
+
+
+@njit(cache=True, inline="always")
+def _arm_pair_contacts(xi, yi, uix, uiy, ai, r0i, si, xj, yj, ujx, ujy, aj, r0j, sj, half,
+                       cand):  # pragma: no cover - compiled
+    """Contacts between arm ``si`` of grain i and arm ``sj`` of grain j, into ``cand``.
+
+    Rows of ``cand``: contact point x, y; normal x, y (from j to i); overlap; slot;
+    abscissa along arm i; kind (0 end-to-segment, 1 cap-to-cap). Returns the count.
+
+    An end point projecting strictly inside the other arm gives an end-to-segment contact.
+    An end point ``P`` of i clamped to the end ``Q`` of j gives a cap-to-cap contact only if
+    ``Q`` is clamped back to ``P`` (the pair is then a true local minimum of the distance),
+    so each cap-to-cap contact is counted once, and it turns continuously into an
+    end-to-segment contact when one end starts projecting inside the other arm.
+    """
+    rc = r0i + r0j
+    nc = 0
+    for e in range(2):
+        sg = 1.0 - 2.0 * e
+        px = xi + sg * ai * uix
+        py = yi + sg * ai * uiy
+        t, inside = _point_segment(px, py, xj, yj, ujx, ujy, aj)
+        if not inside:
+            # clamped to the end f of arm j: keep it only if that end clamps back to P
+            qx = xj + t * ujx
+            qy = yj + t * ujy
+            tb, inb = _point_segment(qx, qy, xi, yi, uix, uiy, ai)
+            if inb or tb * sg <= 0.0 and ai > 0.0:
+                continue
+        qx = xj + t * ujx
+        qy = yj + t * ujy
+        ddx = px - qx
+        ddy = py - qy
+        dd2 = ddx * ddx + ddy * ddy
+        if dd2 >= rc * rc:
+            continue
+        dd = math.sqrt(dd2)
+        if dd > 0.0:
+            nx = ddx / dd
+            ny = ddy / dd
+        else:
+            nx = -ujy
+            ny = ujx
+        delta = rc - dd
+        cand[nc, 0] = qx + nx * (r0j - 0.5 * delta)
+        cand[nc, 1] = qy + ny * (r0j - 0.5 * delta)
+        cand[nc, 2] = nx
+        cand[nc, 3] = ny
+        cand[nc, 4] = delta
+        cand[nc, 5] = (si + 2 * e) * 2 + sj
+        cand[nc, 6] = sg * ai
+        cand[nc, 7] = 0.0 if inside else 1.0
+        nc += 1
+    for e in range(2):
+        sg = 1.0 - 2.0 * e
+        px = xj + sg * aj * ujx
+        py = yj + sg * aj * ujy
+        t, inside = _point_segment(px, py, xi, yi, uix, uiy, ai)
+        if not inside:
+            continue  # cap-to-cap pairs are counted from grain i's side
+        qx = xi + t * uix
+        qy = yi + t * uiy
+        ddx = qx - px
+        ddy = qy - py
+        dd2 = ddx * ddx + ddy * ddy
+        if dd2 >= rc * rc:
+            continue
+        dd = math.sqrt(dd2)
+        if dd > 0.0:
+            nx = ddx / dd
+            ny = ddy / dd
+        else:
+            nx = -uiy
+            ny = uix
+        delta = rc - dd
+        cand[nc, 0] = px + nx * (r0j - 0.5 * delta)
+        cand[nc, 1] = py + ny * (r0j - 0.5 * delta)
+        cand[nc, 2] = nx
+        cand[nc, 3] = ny
+        cand[nc, 4] = delta
+        cand[nc, 5] = half + (sj + 2 * e) * 2 + si
+        cand[nc, 6] = t
+        cand[nc, 7] = 0.0
+        nc += 1
+    return nc
+
+
+@njit(cache=True)
+def compute_forces(
+    x, y, th, vx, vy, w, rad, r0, a, inv_m, inv_I, n_arms,
+    pair_i, pair_j, npairs, hist, whist,
+    kn, kt, zeta, gt_ratio, mu_gg, mu_gw, g, R, omega_wall, dt,
+    fx, fy, tq, rec, M, ncont, acc,
+):  # pragma: no cover - compiled
+    """All contact and gravity forces and torques at the current positions.
+
+    ``rec`` switches on the per-grain contact moment tensor ``M`` (columns xx, xy, yx, yy
+    of ``Σ_c F_i r_j``), the contact counts, and ``acc`` = [elastic energy, wall force x,
+    wall force y, torque of the grains on the wall about the drum centre].
+    """
+    n = x.shape[0]
+    for i in range(n):
+        fx[i] = 0.0
+        fy[i] = -g / inv_m[i]
+        tq[i] = 0.0
+    if rec:
+        for i in range(n):
+            M[i, 0] = 0.0
+            M[i, 1] = 0.0
+            M[i, 2] = 0.0
+            M[i, 3] = 0.0
+            ncont[i] = 0
+        for k in range(4):
+            acc[k] = 0.0
+    ntips = 1 if n_arms == 1 else 4
+    S = hist.shape[1]
+    cand = np.zeros((8, 8))
+    half = 2 * n_arms * n_arms
+    # tip directions of every grain are needed many times: cache per pair evaluation
+    for p in range(npairs):
+        i = pair_i[p]
+        j = pair_j[p]
+        dx = x[i] - x[j]
+        dy = y[i] - y[j]
+        d2 = dx * dx + dy * dy
+        lim = rad[i] + rad[j]
+        if d2 >= lim * lim:
+            for s in range(S):
+                hist[p, s] = 0.0
+            continue
+        if n_arms == 1:
+            d = math.sqrt(d2)
+            delta = lim - d
+            if d > 0.0:
+                nx = dx / d
+                ny = dy / d
+            else:
+                nx = 0.0
+                ny = 1.0
+            # contact point in the middle of the overlap
+            cxp = x[j] + nx * (rad[j] - 0.5 * delta)
+            cyp = y[j] + ny * (rad[j] - 0.5 * delta)
+            _apply_contact(i, j, cxp, cyp, nx, ny, delta, hist, p, 0, kn, kt, zeta,
+                           gt_ratio, mu_gg, dt, x, y, vx, vy, w, inv_m, inv_I, fx, fy, tq,
+                           rec, M, ncont, acc)
+            continue
+        touched = 0
+        rc = r0[i] + r0[j]
+        for si in range(2):
+            uix = math.cos(th[i] + si * 0.5 * math.pi)
+            uiy = math.sin(th[i] + si * 0.5 * math.pi)
+            for sj in range(2):
+                ujx = math.cos(th[j] + sj * 0.5 * math.pi)
+                ujy = math.sin(th[j] + sj * 0.5 * math.pi)
+                nc = _arm_pair_contacts(x[i], y[i], uix, uiy, a[i], r0[i], si,
+                                        x[j], y[j], ujx, ujy, a[j], r0[j], sj, half, cand)
+                if nc == 0:
+                    continue
+                # two end-to-segment contacts of (nearly) parallel arms: weight them so the
+                # force is continuous with the single cap-to-cap contact when their overlap
+                # length L shrinks to 0 (weight 1/2 each), and full (1 each) for L >= r0i+r0j
+                wgt = 1.0
+                if nc == 2 and cand[0, 7] == 0.0 and cand[1, 7] == 0.0:
+                    L = abs(cand[0, 6] - cand[1, 6])
+                    wgt = 0.5 + 0.5 * min(1.0, L / rc)
+                for c in range(nc):
+                    slot = int(cand[c, 5])
+                    touched |= 1 << slot
+                    _apply_contact(i, j, cand[c, 0], cand[c, 1], cand[c, 2], cand[c, 3],
+                                   cand[c, 4], hist, p, slot, wgt * kn, wgt * kt, zeta,
+                                   gt_ratio, mu_gg, dt, x, y, vx, vy, w, inv_m, inv_I,
+                                   fx, fy, tq, rec, M, ncont, acc)
+        for s in range(S):
+            if not (touched >> s) & 1:
+                hist[p, s] = 0.0
+
+    # grain–wall contacts: the farthest points of an arm from the centre are its tips
+    for i in range(n):
+        ri = math.sqrt(x[i] * x[i] + y[i] * y[i])
+        if ri + rad[i] <= R:
+            for k in range(ntips):
+                whist[i, k] = 0.0
+            continue
+        for k in range(ntips):
+            if n_arms == 1:
+                px = x[i]
+                py = y[i]
+            else:
+                ang = th[i] + k * 0.5 * math.pi
+                px = x[i] + a[i] * math.cos(ang)
+                py = y[i] + a[i] * math.sin(ang)
+            rho = math.sqrt(px * px + py * py)
+            delta = rho + r0[i] - R
+            if delta <= 0.0 or rho == 0.0:
+                whist[i, k] = 0.0
+                continue
+            nx = -px / rho
+            ny = -py / rho
+            cxp = -nx * (R + 0.5 * delta)
+            cyp = -ny * (R + 0.5 * delta)
+            rix = cxp - x[i]
+            riy = cyp - y[i]
+            vrx = (vx[i] - w[i] * riy) - (-omega_wall * cyp)
+            vry = (vy[i] + w[i] * rix) - (omega_wall * cxp)
+            vn = vrx * nx + vry * ny
+            tx = -ny
+            ty = nx
+            vt = vrx * tx + vry * ty
+            cni = rix * ny - riy * nx
+            inv_meff = inv_m[i] + inv_I[i] * cni * cni
+            gn = 2.0 * zeta * math.sqrt(kn / inv_meff)
+            fn = kn * delta - gn * vn
+            gt = gt_ratio * gn
+            s = whist[i, k] + vt * dt
+            ft = -kt * s - gt * vt
+            fmax = mu_gw * max(fn, 0.0)
+            aft = abs(ft)
+            if aft > fmax:
+                if aft > 0.0:
+                    ratio = fmax / aft
+                    s = ratio * (s + gt * vt / kt) - gt * vt / kt
+                    ft = ft * ratio
+                else:
+                    s = 0.0
+            whist[i, k] = s
+            Fx = fn * nx + ft * tx
+            Fy = fn * ny + ft * ty
+            fx[i] += Fx
+            fy[i] += Fy
+            tq[i] += rix * Fy - riy * Fx
+            if rec:
+                M[i, 0] += Fx * rix
+                M[i, 1] += Fx * riy
+                M[i, 2] += Fy * rix
+                M[i, 3] += Fy * riy
+                ncont[i] += 1
+                acc[0] += 0.5 * kn * delta * delta + 0.5 * kt * s * s
+                acc[1] -= Fx
+                acc[2] -= Fy
+                acc[3] -= cxp * Fy - cyp * Fx
+
+
+@njit(cache=True)
+def _carry_history(old_i, old_j, n_old, old_hist, new_i, new_j, n_new, new_hist):
+    """Copy each surviving pair's tangential history into the new (sorted) pair list."""
+    S = old_hist.shape[1]
+    q = 0
+    for p in range(n_new):
+        while q < n_old and (old_i[q] < new_i[p] or (old_i[q] == new_i[p]
+                                                    and old_j[q] < new_j[p])):
+            q += 1
+        if q < n_old and old_i[q] == new_i[p] and old_j[q] == new_j[p]:
+            for s in range(S):
+                new_hist[p, s] = old_hist[q, s]
+        else:
+            for s in range(S):
+                new_hist[p, s] = 0.0
+
+
+@njit(cache=True)
+def advance(
+    n_steps, rec_last,
+    x, y, th, vx, vy, w, fx, fy, tq, rad, r0, a, inv_m, inv_I, n_arms,
+    pair_i, pair_j, npairs_arr, hist, whist, xref, yref,
+    tmp_i, tmp_j, tmp_hist, head, nxt, jbuf,
+    skin, box_min, cell_size,
+    kn, kt, zeta, gt_ratio, mu_gg, mu_gw, g, R, omega_wall, dt,
+    M, ncont, acc, counters,
+):  # pragma: no cover - compiled
+    """Advance ``n_steps`` velocity-Verlet steps; record ``M`` etc. on the last if asked.
+
+    ``npairs_arr[0]`` is the current pair count; ``counters`` = [steps done, rebuilds].
+    ``fx, fy, tq`` must hold the forces at the current state on entry (they do on exit).
+    Returns ``STATUS_OK`` or ``STATUS_PAIRS_FULL`` (the pair arrays must grow; the state is
+    left at the last completed step and the call can be repeated).
+    """
+    n = x.shape[0]
+    half_skin = 0.5 * skin
+    for step in range(n_steps):
+        # will any grain be farther than skin/2 from where the list was built after this step?
+        dmax2 = 0.0
+        for i in range(n):
+            hx = vx[i] + 0.5 * dt * fx[i] * inv_m[i]
+            hy = vy[i] + 0.5 * dt * fy[i] * inv_m[i]
+            d = math.sqrt((x[i] - xref[i]) ** 2 + (y[i] - yref[i]) ** 2)
+            d += math.sqrt(hx * hx + hy * hy) * dt
+            if d > dmax2:
+                dmax2 = d
+        if dmax2 > half_skin:
+            np_new = build_pairs(x, y, rad, skin, box_min, cell_size, tmp_i, tmp_j, head, nxt, jbuf)
+            if np_new < 0:
+                return STATUS_PAIRS_FULL
+            _carry_history(pair_i, pair_j, npairs_arr[0], hist, tmp_i, tmp_j, np_new, tmp_hist)
+            for p in range(np_new):
+                pair_i[p] = tmp_i[p]
+                pair_j[p] = tmp_j[p]
+                for s in range(hist.shape[1]):
+                    hist[p, s] = tmp_hist[p, s]
+            npairs_arr[0] = np_new
+            for i in range(n):
+                xref[i] = x[i]
+                yref[i] = y[i]
+            counters[1] += 1
+        for i in range(n):
+            vx[i] += 0.5 * dt * fx[i] * inv_m[i]
+            vy[i] += 0.5 * dt * fy[i] * inv_m[i]
+            w[i] += 0.5 * dt * tq[i] * inv_I[i]
+            x[i] += vx[i] * dt
+            y[i] += vy[i] * dt
+            th[i] += w[i] * dt
+        rec = rec_last and step == n_steps - 1
+        compute_forces(x, y, th, vx, vy, w, rad, r0, a, inv_m, inv_I, n_arms,
+                       pair_i, pair_j, npairs_arr[0], hist, whist,
+                       kn, kt, zeta, gt_ratio, mu_gg, mu_gw, g, R, omega_wall, dt,
+                       fx, fy, tq, rec, M, ncont, acc)
+        for i in range(n):
+            vx[i] += 0.5 * dt * fx[i] * inv_m[i]
+            vy[i] += 0.5 * dt * fy[i] * inv_m[i]
+            w[i] += 0.5 * dt * tq[i] * inv_I[i]
+        counters[0] += 1
+    return STATUS_OK

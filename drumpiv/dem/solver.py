@@ -1,0 +1,886 @@
+"""The 2D DEM rotating drum: grains, parameters, filling, and the time loop.
+
+:class:`DemSystem` holds the grains and the contact state and advances them with the numba
+kernels of :mod:`drumpiv.dem.kernels`. :func:`fill_drum` deposits randomly oriented grains
+into the still drum; :func:`run_drum` fills, then rotates the drum while saving states
+(:mod:`drumpiv.dem.states`) and checkpoints.
+
+Parameters and their reasons (see ``docs/dem.md``)
+-------------------------------------------------
+* Grain size: circumscribed radius uniform in ``[0.8, 1.2] r̄`` (the paper: 1.6–2.4 mm,
+  ``r̄ = 2 mm``). Drum radius ``R = drum_radius_grains · r̄`` (default 40; the paper 150).
+* Mass: a grain of radius ``r̄`` has the same mass whatever eta (the paper adjusts the density):
+  the 2D density is ``density_disk_kg_m2 · π r̄² / A(eta, r̄)``.
+* Normal stiffness from the target overlap under the bed's weight (:func:`stiffness_for_overlap`);
+  the time step from the stiffness and the smallest effective mass at a contact
+  (:func:`stable_time_step`).
+* Friction grain–grain 0.2, grain–wall 0.9 (the paper); restitution 0.3 (the paper's contact
+  dynamics has no restitution parameter: a low value, chosen here); ``k_t = 2/7 k_n`` and
+  ``γ_t = γ_n / 2`` (LAMMPS defaults). No rolling resistance.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+
+from drumpiv.dem import kernels
+from drumpiv.dem.shapes import cross_shape, polydisperse_radii
+from drumpiv.errors import DrumpivError, InputError
+from drumpiv.geometry import ROTATIONS
+
+__all__ = [
+    "DemConfig",
+    "DemSystem",
+    "DemBlowUp",
+    "validate_config",
+    "grain_density",
+    "number_density_estimate",
+    "bed_depth",
+    "stiffness_for_overlap",
+    "stable_time_step",
+    "fill_drum",
+    "signed_omega",
+    "quick_theta_deg",
+]
+
+
+class DemBlowUp(DrumpivError):
+    """The simulation became unphysical (NaN, grains out of the drum); message says when."""
+
+    exit_code = 1
+
+
+@dataclass(frozen=True)
+class DemConfig:
+    """Every parameter of a drum run (SI units; Ω is a magnitude, the sense is ``rotation``).
+
+    ``kn_N_m`` and ``dt_s`` default to :func:`stiffness_for_overlap` and
+    :func:`stable_time_step`; ``dt_s`` is then lowered so that ``save_every_s`` is a whole
+    number of steps.
+    """
+
+    eta: float = 0.0
+    omega_rad_s: float = 10.0 * 2.0 * math.pi / 60.0
+    rotation: str = "cw"
+    drum_radius_grains: float = 40.0
+    r_mean_m: float = 2.0e-3
+    size_spread: float = 0.2
+    fill: float = 0.5
+    revolutions: float = 1.0
+    duration_s: float | None = None
+    restitution: float = 0.3
+    mu_gg: float = 0.2
+    mu_gw: float = 0.9
+    g_m_s2: float = 9.81
+    density_disk_kg_m2: float = 10.0
+    overlap_target: float = 0.01
+    kn_N_m: float | None = None
+    kt_over_kn: float = 2.0 / 7.0
+    gt_over_gn: float = 0.5
+    steps_per_period: float = 50.0
+    dt_s: float | None = None
+    skin_over_r: float = 0.4
+    save_every_s: float = 1.0 / 60.0
+    seed: int = 0
+    settle_ke_ratio: float = 1e-5
+    max_settle_s: float = 4.0
+
+    @property
+    def R_m(self) -> float:
+        return self.drum_radius_grains * self.r_mean_m
+
+    @property
+    def d_m(self) -> float:
+        return 2.0 * self.r_mean_m
+
+    def rotation_time_s(self) -> float:
+        """Simulated time with the drum turning."""
+        if self.duration_s is not None:
+            return float(self.duration_s)
+        return self.revolutions * 2.0 * math.pi / self.omega_rad_s
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def signed_omega(omega_rad_s: float, rotation: str) -> float:
+    """Angular velocity about +z (out of the screen, Y up): ``ccw`` is positive."""
+    return omega_rad_s if rotation == "ccw" else -omega_rad_s
+
+
+def grain_density(eta: float, r_mean_m: float, density_disk_kg_m2: float) -> float:
+    """2D density (kg/m²) giving a grain of radius ``r̄`` the mass of the disk of radius ``r̄``."""
+    return density_disk_kg_m2 * math.pi * r_mean_m**2 / cross_shape(eta, r_mean_m).area_m2
+
+
+def number_density_estimate(eta: float, r_mean_m: float) -> float:
+    """Grains per unit area of a settled bed (1/m²), interpolated from the paper's counts.
+
+    The paper half-fills a drum of radius 150 r with 9 104 disks (eta = 0) and 20 707 crosses
+    (eta = 0.9); that is 0.258 and 0.586 grains per r̄², interpolated linearly in eta. Used
+    to size the deposit (which is trimmed to the fill afterwards) and the stiffness.
+    """
+    half = 0.5 * math.pi * 150.0**2
+    n0, n9 = 9104 / half, 20707 / half
+    return (n0 + (n9 - n0) * min(eta, 0.95) / 0.9) / r_mean_m**2
+
+
+def bed_depth(fill: float, R_m: float) -> float:
+    """Depth of a flat bed filling a fraction ``fill`` of the disk of radius ``R_m``.
+
+    Solves the circular-segment area ``R² (α − sin α) / 2 = fill · π R²`` for the angle α;
+    the depth is ``R (1 − cos(α/2))``.
+    """
+    target = 2.0 * math.pi * fill
+    lo, hi = 0.0, 2.0 * math.pi
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        if mid - math.sin(mid) < target:
+            lo = mid
+        else:
+            hi = mid
+    return R_m * (1.0 - math.cos(0.5 * lo))
+
+
+def stiffness_for_overlap(cfg: DemConfig) -> float:
+    """Normal stiffness ``k_n`` (N/m) giving an overlap ``overlap_target · d`` at the bottom.
+
+    Notes
+    -----
+    At the bottom of a bed of depth ``h`` the 2D pressure is ``p = n m g h`` (N/m), with
+    ``n`` grains per unit area of mass ``m``; a grain carries about ``p d`` on its contacts
+    below, so ``δ = p d / k_n = overlap_target · d`` gives
+    ``k_n = n m g h / overlap_target``.
+    """
+    m = cfg.density_disk_kg_m2 * math.pi * cfg.r_mean_m**2
+    n = number_density_estimate(cfg.eta, cfg.r_mean_m)
+    h = bed_depth(cfg.fill, cfg.R_m)
+    return n * m * cfg.g_m_s2 * h / cfg.overlap_target
+
+
+def _extreme_inverse_masses(eta, r_min, r_max, rho):
+    """Largest ``1/m_eff`` over normal and tangential directions at grain–grain contacts."""
+    sh = cross_shape(eta, r_min)
+    m = rho * sh.area_m2
+    I_ = rho * sh.polar_moment_m4
+    # a contact point is at most r from the centre; for a disk the normal has no lever arm
+    lever_n = 0.0 if eta == 0.0 else r_min
+    inv_n = 2.0 * (1.0 / m + lever_n**2 / I_)
+    inv_t = 2.0 * (1.0 / m + r_min**2 / I_)
+    return inv_n, inv_t
+
+
+def stable_time_step(cfg: DemConfig, kn_N_m: float) -> tuple[float, float]:
+    """Time step and the shortest contact oscillation period ``(dt_s, period_s)``.
+
+    Notes
+    -----
+    ``ω² = max(k_n / m_eff,n , k_t / m_eff,t)``, with the smallest effective masses at a
+    contact between two of the smallest grains: ``1/m_eff = 2 (1/m + r⊥²/I)``, ``r⊥ <= r``
+    (an arm tip hit sideways; zero along the normal of two disks). ``dt = (2π/ω) /
+    steps_per_period``; velocity Verlet is unstable beyond ``2/ω`` (period / π).
+    """
+    rho = grain_density(cfg.eta, cfg.r_mean_m, cfg.density_disk_kg_m2)
+    r_min = (1.0 - cfg.size_spread) * cfg.r_mean_m
+    inv_n, inv_t = _extreme_inverse_masses(cfg.eta, r_min, None, rho)
+    omega2 = max(kn_N_m * inv_n, cfg.kt_over_kn * kn_N_m * inv_t)
+    period = 2.0 * math.pi / math.sqrt(omega2)
+    return period / cfg.steps_per_period, period
+
+
+def resolved_parameters(cfg: DemConfig) -> tuple[float, float, int]:
+    """``(kn_N_m, dt_s, steps_per_save)`` of a configuration (dt divides the save interval)."""
+    kn = cfg.kn_N_m if cfg.kn_N_m is not None else stiffness_for_overlap(cfg)
+    dt_max, _ = stable_time_step(cfg, kn)
+    dt_req = cfg.dt_s if cfg.dt_s is not None else dt_max
+    n_save = max(1, math.ceil(cfg.save_every_s / dt_req - 1e-9))
+    return kn, cfg.save_every_s / n_save, n_save
+
+
+def validate_config(cfg: DemConfig) -> None:
+    """Refuse impossible parameters with the reason, before anything runs (InputError)."""
+    if not (0.0 <= cfg.eta < 1.0):
+        raise InputError(f"eta must be in [0, 1) (eta = (r - r0)/r), got {cfg.eta}")
+    if not math.isfinite(cfg.omega_rad_s) or cfg.omega_rad_s < 0:
+        raise InputError(f"the drum speed is a magnitude and must be >= 0, got {cfg.omega_rad_s}")
+    if cfg.rotation not in ROTATIONS:
+        raise InputError(f"rotation must be one of {ROTATIONS}, got {cfg.rotation!r}")
+    if not (0.0 < cfg.fill <= 0.8):
+        raise InputError(f"fill must be in (0, 0.8] (fraction of the drum area), got {cfg.fill}")
+    if cfg.drum_radius_grains < 6:
+        raise InputError(
+            f"drum radius of {cfg.drum_radius_grains} grain radii is too small for a flow "
+            "(at least 6)")
+    if not (0.0 <= cfg.size_spread < 0.5):
+        raise InputError(f"size spread must be in [0, 0.5), got {cfg.size_spread}")
+    if not (0.0 < cfg.restitution <= 1.0):
+        raise InputError(f"restitution must be in (0, 1], got {cfg.restitution}")
+    if cfg.mu_gg < 0 or cfg.mu_gw < 0:
+        raise InputError("friction coefficients must be >= 0")
+    if cfg.r_mean_m <= 0 or cfg.density_disk_kg_m2 <= 0 or cfg.g_m_s2 < 0:
+        raise InputError("grain radius and density must be > 0 and gravity >= 0")
+    if cfg.save_every_s <= 0:
+        raise InputError(f"save interval must be > 0, got {cfg.save_every_s}")
+    if cfg.omega_rad_s == 0 and cfg.duration_s is None:
+        raise InputError("a still drum (omega = 0) needs a duration in seconds, not revolutions")
+    if cfg.duration_s is None and cfg.revolutions <= 0:
+        raise InputError(f"revolutions must be > 0, got {cfg.revolutions}")
+    if cfg.duration_s is not None and cfg.duration_s < 0:
+        raise InputError(f"duration must be >= 0, got {cfg.duration_s}")
+    if cfg.kn_N_m is not None and cfg.kn_N_m <= 0:
+        raise InputError(f"stiffness must be > 0, got {cfg.kn_N_m}")
+    if cfg.steps_per_period < 10:
+        raise InputError(
+            f"{cfg.steps_per_period} steps per contact period is unstable or inaccurate "
+            "(velocity Verlet diverges below π; use at least 10)")
+    kn = cfg.kn_N_m if cfg.kn_N_m is not None else stiffness_for_overlap(cfg)
+    _, period = stable_time_step(cfg, kn)
+    if cfg.dt_s is not None and cfg.dt_s > period / 10.0:
+        raise InputError(
+            f"time step {cfg.dt_s:.3g} s is unstable: the stiffest contact oscillates with "
+            f"period {period:.3g} s, so dt must be below {period / 10:.3g} s "
+            "(at least 10 steps per period)")
+    # the grains must fit: the deposit below the fill level plus room to rain in
+    n_est = cfg.fill * math.pi * cfg.R_m**2 * number_density_estimate(cfg.eta, cfg.r_mean_m)
+    if n_est < 20:
+        raise InputError(
+            f"fill {cfg.fill} of a drum of {cfg.drum_radius_grains} r holds only ~{n_est:.0f} "
+            "grains: too few for a flow (at least 20)")
+
+
+# ---------------------------------------------------------------------------------------
+# The system
+# ---------------------------------------------------------------------------------------
+
+
+@dataclass
+class DemSystem:
+    """Grains in a circular drum, their contacts, and the contact law.
+
+    Build it with :meth:`create`; advance it with :meth:`advance`. All arrays are SI and in
+    the drum frame (origin at the centre, Y up). ``omega_wall`` is the signed wall angular
+    velocity (ccw > 0).
+    """
+
+    eta: float
+    R_m: float
+    x: np.ndarray
+    y: np.ndarray
+    angle: np.ndarray
+    vx: np.ndarray
+    vy: np.ndarray
+    w: np.ndarray
+    radius: np.ndarray
+    r0: np.ndarray
+    half_length: np.ndarray
+    mass: np.ndarray
+    inertia: np.ndarray
+    density_kg_m2: float
+    kn: float
+    dt: float
+    restitution: float = 0.3
+    mu_gg: float = 0.2
+    mu_gw: float = 0.9
+    g: float = 9.81
+    kt_over_kn: float = 2.0 / 7.0
+    gt_over_gn: float = 0.5
+    omega_wall: float = 0.0
+    skin: float = 0.0
+    time_s: float = 0.0
+    n_steps: int = 0
+    n_rebuilds: int = 0
+    _arrays: dict = field(default_factory=dict, repr=False)
+
+    # -- construction ------------------------------------------------------------------
+    @classmethod
+    def create(cls, x, y, angle, radius, *, eta, R_m, kn, dt, density_kg_m2,
+               vx=None, vy=None, w=None, skin=None, **law) -> DemSystem:
+        """Grains of concavity ``eta`` and circumscribed radii ``radius`` at rest (by default).
+
+        ``law`` takes ``restitution, mu_gg, mu_gw, g, kt_over_kn, gt_over_gn, omega_wall``.
+        """
+        x = np.array(x, dtype=float)
+        n = x.size
+        radius = np.broadcast_to(np.asarray(radius, dtype=float), (n,)).copy()
+        unit = cross_shape(eta, 1.0)
+        zeros = np.zeros(n)
+        sysm = cls(
+            eta=float(eta), R_m=float(R_m), x=x, y=np.array(y, dtype=float),
+            angle=np.array(np.broadcast_to(angle, (n,)), dtype=float),
+            vx=zeros.copy() if vx is None else np.array(vx, dtype=float),
+            vy=zeros.copy() if vy is None else np.array(vy, dtype=float),
+            w=zeros.copy() if w is None else np.array(w, dtype=float),
+            radius=radius, r0=(1.0 - eta) * radius, half_length=eta * radius,
+            mass=density_kg_m2 * unit.area_m2 * radius**2,
+            inertia=density_kg_m2 * unit.polar_moment_m4 * radius**4,
+            density_kg_m2=float(density_kg_m2), kn=float(kn), dt=float(dt),
+            skin=float(0.4 * np.mean(radius) if skin is None else skin), **law,
+        )
+        sysm._allocate()
+        sysm.rebuild()
+        return sysm
+
+    @property
+    def n(self) -> int:
+        return self.x.size
+
+    @property
+    def n_arms(self) -> int:
+        return 1 if self.eta == 0.0 else 2
+
+    @property
+    def slots(self) -> int:
+        return 1 if self.n_arms == 1 else 16
+
+    @property
+    def tips(self) -> int:
+        return 1 if self.n_arms == 1 else 4
+
+    def _allocate(self, pair_capacity: int | None = None) -> None:
+        n = self.n
+        A = self._arrays
+        cap = pair_capacity or max(64, n * (4 if self.n_arms == 1 else 10))
+        old = {k: A[k] for k in ("pair_i", "pair_j", "hist") if k in A}
+        A["pair_i"] = np.zeros(cap, np.int64)
+        A["pair_j"] = np.zeros(cap, np.int64)
+        A["hist"] = np.zeros((cap, self.slots))
+        A["tmp_i"] = np.zeros(cap, np.int64)
+        A["tmp_j"] = np.zeros(cap, np.int64)
+        A["tmp_hist"] = np.zeros((cap, self.slots))
+        if old:
+            m = old["pair_i"].size
+            A["pair_i"][:m] = old["pair_i"]
+            A["pair_j"][:m] = old["pair_j"]
+            A["hist"][:m] = old["hist"]
+        A.setdefault("npairs", np.zeros(1, np.int64))
+        if "whist" not in A or A["whist"].shape[0] != n:
+            A["whist"] = np.zeros((n, self.tips))
+            A["xref"] = np.full(n, np.inf)
+            A["yref"] = np.full(n, np.inf)
+            A["fx"] = np.zeros(n)
+            A["fy"] = np.zeros(n)
+            A["tq"] = np.zeros(n)
+            A["M"] = np.zeros((n, 4))
+            A["ncont"] = np.zeros(n, np.int64)
+            A["nxt"] = np.zeros(n, np.int64)
+        A["acc"] = np.zeros(4)
+        A["counters"] = np.zeros(2, np.int64)
+        A["jbuf"] = np.zeros(512, np.int64)
+        r_max = float(np.max(self.radius)) if n else 1.0
+        self._cell = 2.0 * r_max + self.skin
+        nc = int(math.ceil(2.0 * (self.R_m + 2 * self._cell) / self._cell))
+        self._box_min = -(self.R_m + 2 * self._cell)
+        A["head"] = np.zeros((nc, nc), np.int64)
+
+    def rebuild(self) -> None:
+        """Rebuild the neighbour list now (history kept for surviving pairs) and the forces."""
+        self._build_now()
+        self._forces(record=True)
+
+    def _build_now(self) -> None:
+        A = self._arrays
+        while True:
+            npn = kernels.build_pairs(self.x, self.y, self.radius, self.skin, self._box_min,
+                                      self._cell, A["tmp_i"], A["tmp_j"], A["head"], A["nxt"],
+                                      A["jbuf"])
+            if npn >= 0:
+                break
+            self._allocate(2 * A["pair_i"].size)
+        kernels._carry_history(A["pair_i"], A["pair_j"], int(A["npairs"][0]), A["hist"],
+                               A["tmp_i"], A["tmp_j"], npn, A["tmp_hist"])
+        A["pair_i"][:npn] = A["tmp_i"][:npn]
+        A["pair_j"][:npn] = A["tmp_j"][:npn]
+        A["hist"][:npn] = A["tmp_hist"][:npn]
+        A["npairs"][0] = npn
+        A["xref"][:] = self.x
+        A["yref"][:] = self.y
+
+    def _law(self):
+        zeta = kernels.damping_ratio(self.restitution)
+        return (self.kn, self.kt_over_kn * self.kn, zeta, self.gt_over_gn, self.mu_gg,
+                self.mu_gw, self.g, self.R_m, self.omega_wall, self.dt)
+
+    def _forces(self, record: bool) -> None:
+        A = self._arrays
+        kernels.compute_forces(
+            self.x, self.y, self.angle, self.vx, self.vy, self.w, self.radius, self.r0,
+            self.half_length, 1.0 / self.mass, 1.0 / self.inertia, self.n_arms,
+            A["pair_i"], A["pair_j"], int(A["npairs"][0]), A["hist"], A["whist"],
+            *self._law(), A["fx"], A["fy"], A["tq"], record, A["M"], A["ncont"], A["acc"])
+
+    # -- time loop -----------------------------------------------------------------------
+    def advance(self, n_steps: int, record: bool = False) -> None:
+        """Advance ``n_steps`` steps of ``dt``; with ``record`` the last step fills
+        :attr:`moment_tensor`, :attr:`n_contacts`, :attr:`elastic_energy`, :attr:`wall_force`.
+        """
+        A = self._arrays
+        inv_m = 1.0 / self.mass
+        inv_I = 1.0 / self.inertia
+        done = 0
+        while done < n_steps:
+            A["counters"][:] = 0
+            status = kernels.advance(
+                n_steps - done, record,
+                self.x, self.y, self.angle, self.vx, self.vy, self.w, A["fx"], A["fy"], A["tq"],
+                self.radius, self.r0, self.half_length, inv_m, inv_I, self.n_arms,
+                A["pair_i"], A["pair_j"], A["npairs"], A["hist"], A["whist"], A["xref"],
+                A["yref"], A["tmp_i"], A["tmp_j"], A["tmp_hist"], A["head"], A["nxt"],
+                A["jbuf"], self.skin, self._box_min, self._cell, *self._law(),
+                A["M"], A["ncont"], A["acc"], A["counters"])
+            steps = int(A["counters"][0])
+            done += steps
+            self.n_steps += steps
+            self.n_rebuilds += int(A["counters"][1])
+            self.time_s += steps * self.dt
+            if status == kernels.STATUS_PAIRS_FULL:
+                self._allocate(2 * A["pair_i"].size)
+
+    # -- observables ---------------------------------------------------------------------
+    @property
+    def moment_tensor(self) -> np.ndarray:
+        """``(n, 4)``: M_xx, M_xy, M_yx, M_yy (N·m) = Σ_c F_i r_j, at the last recorded step."""
+        return self._arrays["M"][: self.n]
+
+    @property
+    def n_contacts(self) -> np.ndarray:
+        return self._arrays["ncont"][: self.n]
+
+    @property
+    def elastic_energy(self) -> float:
+        """Energy stored in the contact springs at the last recorded step (J)."""
+        return float(self._arrays["acc"][0])
+
+    @property
+    def wall_force(self) -> np.ndarray:
+        """Force of the grains on the wall (N, N) and their torque about the centre (N·m)."""
+        return self._arrays["acc"][1:4].copy()
+
+    def kinetic_energy(self) -> float:
+        return float(0.5 * np.sum(self.mass * (self.vx**2 + self.vy**2))
+                     + 0.5 * np.sum(self.inertia * self.w**2))
+
+    def potential_energy(self) -> float:
+        """Gravitational energy relative to the drum centre."""
+        return float(np.sum(self.mass * self.g * self.y))
+
+    def check_sane(self) -> str | None:
+        """A reason if the state is unphysical (NaN, a grain centre outside the drum)."""
+        arrs = (self.x, self.y, self.vx, self.vy, self.w, self.angle)
+        if not all(np.all(np.isfinite(a)) for a in arrs):
+            return "non-finite positions or velocities (NaN/inf)"
+        rho = np.hypot(self.x, self.y)
+        out = rho > self.R_m
+        if np.any(out):
+            return f"{int(out.sum())} grain(s) left the drum (centre beyond the wall)"
+        return None
+
+    def remove(self, keep: np.ndarray) -> None:
+        """Keep only the grains where ``keep`` is True (contacts are rebuilt, history lost)."""
+        keep = np.asarray(keep, dtype=bool)
+        for name in ("x", "y", "angle", "vx", "vy", "w", "radius", "r0", "half_length",
+                     "mass", "inertia"):
+            setattr(self, name, getattr(self, name)[keep].copy())
+        self._arrays.clear()
+        self._allocate()
+        self.rebuild()
+
+    # -- checkpoint ----------------------------------------------------------------------
+    def state_arrays(self) -> dict:
+        """Everything needed to continue bit-for-bit (see :meth:`from_state_arrays`)."""
+        A = self._arrays
+        npn = int(A["npairs"][0])
+        out = {k: getattr(self, k) for k in ("x", "y", "angle", "vx", "vy", "w", "radius",
+                                             "r0", "half_length", "mass", "inertia")}
+        out.update(pair_i=A["pair_i"][:npn], pair_j=A["pair_j"][:npn], hist=A["hist"][:npn],
+                   whist=A["whist"], xref=A["xref"], yref=A["yref"], fx=A["fx"], fy=A["fy"],
+                   tq=A["tq"], pair_capacity=np.int64(A["pair_i"].size))
+        scal = {k: getattr(self, k) for k in ("eta", "R_m", "density_kg_m2", "kn", "dt",
+                                              "restitution", "mu_gg", "mu_gw", "g",
+                                              "kt_over_kn", "gt_over_gn", "omega_wall", "skin",
+                                              "time_s", "n_steps", "n_rebuilds")}
+        out.update({f"s_{k}": np.asarray(v) for k, v in scal.items()})
+        return out
+
+    @classmethod
+    def from_state_arrays(cls, d) -> DemSystem:
+        scal = {k[2:]: d[k].item() for k in d if k.startswith("s_")}
+        arrs = {k: np.array(d[k]) for k in ("x", "y", "angle", "vx", "vy", "w", "radius", "r0",
+                                            "half_length", "mass", "inertia")}
+        sysm = cls(**arrs, **scal)
+        sysm.n_steps = int(sysm.n_steps)
+        sysm.n_rebuilds = int(sysm.n_rebuilds)
+        sysm._allocate(int(d["pair_capacity"]))
+        A = sysm._arrays
+        npn = d["pair_i"].size
+        A["pair_i"][:npn] = d["pair_i"]
+        A["pair_j"][:npn] = d["pair_j"]
+        A["hist"][:npn] = d["hist"]
+        A["npairs"][0] = npn
+        for k in ("whist", "xref", "yref", "fx", "fy", "tq"):
+            A[k][...] = d[k]
+        return sysm
+
+
+# ---------------------------------------------------------------------------------------
+# Filling
+# ---------------------------------------------------------------------------------------
+
+
+def _free_sites(sysm_xy, sysm_r, R, r_new_max, rng, spacing):
+    """Jittered lattice sites inside the drum clear of the existing grains' circles."""
+    g = np.arange(-R, R + spacing, spacing)
+    X, Y = np.meshgrid(g, g)
+    X = X.ravel() + rng.uniform(-0.05, 0.05, X.size) * spacing
+    Y = Y.ravel() + rng.uniform(-0.05, 0.05, Y.size) * spacing
+    inside = np.hypot(X, Y) < R - 1.02 * r_new_max
+    X, Y = X[inside], Y[inside]
+    if sysm_xy is not None and sysm_xy[0].size:
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(np.column_stack(sysm_xy))
+        d, _ = tree.query(np.column_stack([X, Y]))
+        ok = d > (np.max(sysm_r) + r_new_max) * 1.02
+        X, Y = X[ok], Y[ok]
+    order = rng.permutation(X.size)
+    return X[order], Y[order]
+
+
+def fill_drum(cfg: DemConfig, progress: Callable[[str, float], None] | None = None) -> DemSystem:
+    """Deposit randomly oriented grains into the still drum up to ``cfg.fill``.
+
+    Grains rain in batches from loose random sites (a jittered lattice clear of the grains
+    already in), fall and settle with the drum at rest until the kinetic energy per grain
+    is below ``settle_ke_ratio · m g d``; the deposit is made ~8 % too large and the grains
+    above the fill level (a flat bed of area ``fill · π R²``) are then removed and the rest
+    settled again.
+
+    Returns
+    -------
+    DemSystem
+        Settled, with ``omega_wall = 0``; ``n_steps`` counts every step of the filling.
+    """
+    validate_config(cfg)
+    rng = np.random.default_rng(cfg.seed)
+    R = cfg.R_m
+    kn, dt, _ = resolved_parameters(cfg)
+    rho = grain_density(cfg.eta, cfg.r_mean_m, cfg.density_disk_kg_m2)
+    n_total = int(round(1.08 * cfg.fill * math.pi * R**2
+                        * number_density_estimate(cfg.eta, cfg.r_mean_m)))
+    radii = polydisperse_radii(n_total, cfg.r_mean_m, rng, cfg.size_spread)
+    angles = rng.uniform(0.0, 2.0 * math.pi, n_total)
+    r_max = (1.0 + cfg.size_spread) * cfg.r_mean_m
+    spacing = 2.05 * r_max
+    law = {"restitution": cfg.restitution, "mu_gg": cfg.mu_gg, "mu_gw": cfg.mu_gw,
+           "g": cfg.g_m_s2, "kt_over_kn": cfg.kt_over_kn, "gt_over_gn": cfg.gt_over_gn,
+           "omega_wall": 0.0}
+    skin = cfg.skin_over_r * cfg.r_mean_m
+    placed = 0
+    sysm = None
+    fall_s = math.sqrt(4.0 * R / max(cfg.g_m_s2, 1e-9))
+    n_fall = max(1, int(fall_s / dt))
+    m_ref = cfg.density_disk_kg_m2 * math.pi * cfg.r_mean_m**2
+    ke_ref = m_ref * cfg.g_m_s2 * cfg.d_m
+    while placed < n_total:
+        xy = None if sysm is None else (sysm.x, sysm.y)
+        X, Y = _free_sites(xy, None if sysm is None else sysm.radius, R, r_max, rng, spacing)
+        k = min(X.size, n_total - placed)
+        if k == 0:
+            if sysm is None:
+                raise InputError("no room to place grains in the drum")
+            sysm.advance(n_fall)  # let the bed compact and make room
+            continue
+        sl = slice(placed, placed + k)
+        vx0 = rng.normal(0.0, 0.01, k) * math.sqrt(cfg.g_m_s2 * cfg.d_m)
+        if sysm is None:
+            sysm = DemSystem.create(X[:k], Y[:k], angles[sl], radii[sl], eta=cfg.eta, R_m=R,
+                                    kn=kn, dt=dt, density_kg_m2=rho, vx=vx0, skin=skin, **law)
+        else:
+            _append_grains(sysm, X[:k], Y[:k], angles[sl], radii[sl], vx0)
+        placed += k
+        sysm.advance(n_fall)
+        if progress is not None:
+            progress("filling", placed / n_total)
+    _settle(sysm, ke_ref, cfg.settle_ke_ratio, cfg.max_settle_s)
+    # trim to the fill level: grains whose centre is above the flat surface go
+    y_surf = -R + bed_depth(cfg.fill, R)
+    keep = sysm.y <= y_surf
+    if np.count_nonzero(keep) < 20:
+        raise InputError("the deposit holds fewer than 20 grains below the fill level")
+    steps, rebuilds = sysm.n_steps, sysm.n_rebuilds
+    sysm.remove(keep)
+    sysm.n_steps, sysm.n_rebuilds = steps, rebuilds
+    _settle(sysm, ke_ref, cfg.settle_ke_ratio, 0.5 * cfg.max_settle_s)
+    if progress is not None:
+        progress("settled", 1.0)
+    return sysm
+
+
+def _append_grains(sysm: DemSystem, X, Y, angles, radii, vx0) -> None:
+    unit = cross_shape(sysm.eta, 1.0)
+    add = {"x": X, "y": Y, "angle": angles, "vx": vx0, "vy": np.zeros_like(X),
+           "w": np.zeros_like(X), "radius": radii, "r0": (1.0 - sysm.eta) * radii,
+           "half_length": sysm.eta * radii,
+           "mass": sysm.density_kg_m2 * unit.area_m2 * radii**2,
+           "inertia": sysm.density_kg_m2 * unit.polar_moment_m4 * radii**4}
+    for k, v in add.items():
+        setattr(sysm, k, np.concatenate([getattr(sysm, k), np.asarray(v, dtype=float)]))
+    # carry old pair history (indices of the old grains are unchanged), then rebuild
+    A = sysm._arrays
+    old = {k: A[k] for k in ("pair_i", "pair_j", "hist", "npairs", "whist")}
+    A.clear()
+    sysm._allocate(old["pair_i"].size)
+    npn = int(old["npairs"][0])
+    A["pair_i"][:npn] = old["pair_i"][:npn]
+    A["pair_j"][:npn] = old["pair_j"][:npn]
+    A["hist"][:npn] = old["hist"][:npn]
+    A["npairs"][0] = npn
+    A["whist"][: old["whist"].shape[0]] = old["whist"]
+    sysm.rebuild()
+
+
+def _settle(sysm: DemSystem, ke_ref: float, ratio: float, max_s: float) -> None:
+    chunk = max(1, int(0.05 / sysm.dt))
+    t_end = sysm.time_s + max_s
+    while sysm.time_s < t_end:
+        sysm.advance(chunk)
+        bad = sysm.check_sane()
+        if bad:
+            raise DemBlowUp(f"the deposit blew up while settling: {bad}")
+        if sysm.kinetic_energy() / sysm.n < ratio * ke_ref:
+            break
+
+
+# ---------------------------------------------------------------------------------------
+# A minimal free-surface angle (the full analysis is drumpiv.dem.analysis)
+# ---------------------------------------------------------------------------------------
+
+
+def quick_theta_deg(x_m, y_m, R_m: float, r_mean_m: float, chord_fraction: float = 0.6) -> float:
+    """Free-surface angle (degrees, magnitude) from the top grain centre per column.
+
+    Columns of width ``2 r̄`` over the central ``chord_fraction`` of the chord; a least-squares
+    line through the highest centre of each column. For tests and progress only.
+    """
+    x = np.asarray(x_m, dtype=float)
+    y = np.asarray(y_m, dtype=float)
+    half = chord_fraction * R_m * 0.8
+    edges = np.arange(-half, half + 1e-12, 2.0 * r_mean_m)
+    idx = np.digitize(x, edges) - 1
+    xs, ys = [], []
+    for k in range(edges.size - 1):
+        sel = idx == k
+        if np.any(sel):
+            j = np.argmax(np.where(sel, y, -np.inf))
+            xs.append(x[j])
+            ys.append(y[j])
+    if len(xs) < 3:
+        return float("nan")
+    slope = np.polyfit(xs, ys, 1)[0]
+    return float(np.degrees(np.arctan(abs(slope))))
+
+
+def config_with(cfg: DemConfig, **changes) -> DemConfig:
+    """A copy of ``cfg`` with some fields changed (validated)."""
+    new = replace(cfg, **changes)
+    validate_config(new)
+    return new
+
+
+def wall_clock() -> float:
+    return time.perf_counter()
+
+
+# ---------------------------------------------------------------------------------------
+# A whole run: fill, rotate, save states, checkpoint
+# ---------------------------------------------------------------------------------------
+
+STATES_FILE = "dem.nc"
+CHECKPOINT_FILE = "checkpoint.npz"
+
+
+@dataclass
+class RunInfo:
+    """What :func:`run_drum` did (all counts include the filling)."""
+
+    n_grains: int
+    n_steps: int
+    n_fill_steps: int
+    n_rebuilds: int
+    n_states: int
+    dt_s: float
+    kn_N_m: float
+    wall_s: float
+    fill_wall_s: float
+    rotation_wall_s: float
+    particle_steps_per_s: float
+    states_path: str
+    resumed: bool = False
+
+
+def _config_json(cfg: DemConfig) -> str:
+    import json
+
+    return json.dumps(cfg.to_dict(), sort_keys=True)
+
+
+def run_attrs(cfg: DemConfig, sysm: DemSystem, kn: float, dt: float) -> dict:
+    """Attributes of ``dem.nc`` (the analysis reads these)."""
+    return {
+        "eta": cfg.eta, "omega_rad_s": cfg.omega_rad_s, "rotation": cfg.rotation,
+        "omega_signed_rad_s": signed_omega(cfg.omega_rad_s, cfg.rotation),
+        "R_m": cfg.R_m, "g_m_s2": cfg.g_m_s2, "mu_gg": cfg.mu_gg, "mu_gw": cfg.mu_gw,
+        "restitution": cfg.restitution, "kn_N_m": kn, "kt_N_m": cfg.kt_over_kn * kn,
+        "dt_s": dt, "density_kg_m2": sysm.density_kg_m2, "seed": cfg.seed, "fill": cfg.fill,
+        "r_mean_m": cfg.r_mean_m, "d_m": cfg.d_m, "size_spread": cfg.size_spread,
+        "drum_radius_grains": cfg.drum_radius_grains, "save_every_s": cfg.save_every_s,
+        "n_grains": sysm.n, "shape": "disk" if cfg.eta == 0 else "cross of two capsules",
+        "source": "drumpiv.dem (soft-contact DEM, velocity Verlet)",
+    }
+
+
+def _static(sysm: DemSystem) -> dict:
+    return {"radius_m": sysm.radius, "r0_m": sysm.r0, "mass_kg": sysm.mass,
+            "inertia_kg_m2": sysm.inertia}
+
+
+def _grains(sysm: DemSystem) -> dict:
+    M = sysm.moment_tensor
+    return {"x_m": sysm.x, "y_m": sysm.y, "angle_rad": sysm.angle, "vx_m_s": sysm.vx,
+            "vy_m_s": sysm.vy, "omega_rad_s": sysm.w, "M_xx": M[:, 0], "M_xy": M[:, 1],
+            "M_yx": M[:, 2], "M_yy": M[:, 3], "n_contacts": sysm.n_contacts}
+
+
+def run_drum(
+    cfg: DemConfig,
+    out_dir,
+    *,
+    progress: Callable[[str, dict], None] | None = None,
+    checkpoint_every_s: float = 60.0,
+    resume: bool = False,
+) -> RunInfo:
+    """Fill the drum, turn it for ``cfg.revolutions`` (or ``cfg.duration_s``), save states.
+
+    Parameters
+    ----------
+    cfg : DemConfig
+        The run; validated first (:func:`validate_config`), so impossible parameters are
+        refused before anything runs.
+    out_dir : path
+        Receives ``dem.nc`` (states every ``cfg.save_every_s``, see :mod:`drumpiv.dem.states`)
+        and ``checkpoint.npz`` (every ``checkpoint_every_s`` of wall time and at the end).
+    progress : callable, optional
+        ``progress(phase, info)`` with ``phase`` "filling" or "rotating" and ``info`` holding
+        ``fraction, time_s, revolutions, n_grains``.
+    resume : bool
+        Continue from ``checkpoint.npz`` if present (bit-for-bit the uninterrupted run); the
+        configuration must be the same.
+
+    Returns
+    -------
+    RunInfo
+
+    Raises
+    ------
+    DemBlowUp
+        NaN or grains out of the drum; ``dem.nc`` keeps the good states, ``checkpoint.npz`` the
+        last good checkpoint.
+    """
+    from pathlib import Path
+
+    from drumpiv.dem import states as st
+
+    validate_config(cfg)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    nc_path = out / STATES_FILE
+    ck_path = out / CHECKPOINT_FILE
+    kn, dt, n_save = resolved_parameters(cfg)
+    n_blocks = max(1, int(round(cfg.rotation_time_s() / cfg.save_every_s)))
+    t0 = time.perf_counter()
+    resumed = False
+    if resume and ck_path.exists() and nc_path.exists():
+        arrays, meta = st.read_checkpoint(ck_path)
+        if meta.get("config") != _config_json(cfg):
+            raise InputError(
+                f"cannot resume: {ck_path} was written by a different configuration "
+                "(same eta, omega, seed, drum... are needed); remove it or drop --resume")
+        sysm = DemSystem.from_state_arrays(arrays)
+        block0 = int(meta["block"])
+        n_fill = int(meta["n_fill_steps"])
+        wall_before = float(meta["wall_s"])
+        fill_wall = float(meta["fill_wall_s"])
+        rot_wall_before = float(meta["rotation_wall_s"])
+        rot_steps_before = int(meta["rotation_particle_steps"])
+        writer = st.StateWriter(nc_path, _static(sysm), {}, resume_at=int(meta["n_saved"]))
+        resumed = True
+    else:
+        def fill_progress(phase, frac):
+            if progress is not None:
+                progress("filling", {"fraction": frac, "time_s": 0.0, "revolutions": 0.0})
+
+        sysm = fill_drum(cfg, fill_progress)
+        sysm.omega_wall = signed_omega(cfg.omega_rad_s, cfg.rotation)
+        sysm.time_s = 0.0
+        n_fill = sysm.n_steps
+        block0 = 0
+        wall_before = 0.0
+        fill_wall = time.perf_counter() - t0
+        rot_wall_before = 0.0
+        rot_steps_before = 0
+        writer = st.StateWriter(nc_path, _static(sysm), run_attrs(cfg, sysm, kn, dt))
+    t_rot = time.perf_counter()
+
+    def meta(block):
+        now = time.perf_counter()
+        return {"config": _config_json(cfg), "block": block, "n_saved": writer.n_saved,
+                "n_fill_steps": n_fill, "wall_s": wall_before + now - t0,
+                "fill_wall_s": fill_wall,
+                "rotation_wall_s": rot_wall_before + now - t_rot,
+                "rotation_particle_steps": rot_steps_before
+                + (block - block0) * n_save * sysm.n}
+
+    def checkpoint(block):
+        writer.flush()
+        st.write_checkpoint(ck_path, sysm.state_arrays(), meta(block))
+
+    if not resumed:
+        checkpoint(0)
+    last_ck = time.perf_counter()
+    omega_s = signed_omega(cfg.omega_rad_s, cfg.rotation)
+    period = 2.0 * math.pi / cfg.omega_rad_s if cfg.omega_rad_s > 0 else math.inf
+    try:
+        for b in range(block0, n_blocks):
+            sysm.advance(n_save, record=True)
+            t_state = (b + 1) * cfg.save_every_s
+            bad = sysm.check_sane()
+            if bad:
+                raise DemBlowUp(
+                    f"the run blew up at t = {t_state:.4g} s of rotation: {bad}. The states "
+                    f"before are in {nc_path}; the last good checkpoint is {ck_path} "
+                    "(a smaller time step, --steps-per-period, or a softer contact may help)")
+            wf = sysm.wall_force
+            writer.append(t_state, omega_s * t_state, _grains(sysm),
+                          {"wall_fx_N": wf[0], "wall_fy_N": wf[1], "wall_torque_N_m": wf[2],
+                           "kinetic_energy_J": sysm.kinetic_energy()})
+            if progress is not None:
+                progress("rotating", {"fraction": (b + 1) / n_blocks, "time_s": t_state,
+                                      "revolutions": t_state / period, "n_grains": sysm.n})
+            if time.perf_counter() - last_ck > checkpoint_every_s:
+                checkpoint(b + 1)
+                last_ck = time.perf_counter()
+        checkpoint(n_blocks)
+    finally:
+        writer.close()
+    m = meta(n_blocks)
+    rot_wall = m["rotation_wall_s"]
+    return RunInfo(
+        n_grains=sysm.n, n_steps=sysm.n_steps, n_fill_steps=n_fill, n_rebuilds=sysm.n_rebuilds,
+        n_states=writer.n_saved, dt_s=dt, kn_N_m=kn, wall_s=m["wall_s"], fill_wall_s=fill_wall,
+        rotation_wall_s=rot_wall,
+        particle_steps_per_s=m["rotation_particle_steps"] / rot_wall if rot_wall > 0 else 0.0,
+        states_path=str(nc_path), resumed=resumed)

@@ -1,0 +1,175 @@
+"""The DEM state file ``dem.nc`` and the solver checkpoint.
+
+``dem.nc`` (netCDF4/HDF5 written with h5netcdf, readable by xarray) holds the saved states
+of a run, appended one block at a time so a run never sits in memory:
+
+dims ``(time, grain)``
+    ``x_m, y_m`` (drum frame: origin at the drum centre, Y up), ``angle_rad`` (arm 1 from
+    +X, ccw), ``vx_m_s, vy_m_s, omega_rad_s`` (grain spin, ccw > 0), the contact moment
+    tensor ``M_xx, M_xy, M_yx, M_yy`` (N·m) = Σ_c F_i r_j (F the force on the grain at
+    contact c, r the contact point from the grain centre, wall contacts included; the
+    paper's Eq_sigma_z), ``n_contacts``.
+dims ``(grain,)``
+    ``radius_m`` (circumscribed), ``r0_m`` (arm half-thickness), ``mass_kg``, ``inertia_kg_m2``.
+dims ``(time,)``
+    coords ``time_s`` (0 when the drum starts turning), ``drum_angle_rad`` (signed, ccw > 0);
+    ``wall_fx_N, wall_fy_N, wall_torque_N_m`` (force of the grains on the wall and its torque
+    about the centre), ``kinetic_energy_J``.
+attrs
+    ``eta, omega_rad_s, rotation, R_m, g_m_s2, mu_gg, mu_gw, restitution, kn_N_m, dt_s,
+    density_kg_m2, seed, fill, r_mean_m`` and more; every variable has ``attrs["units"]``.
+
+The checkpoint (``checkpoint.npz``) holds the complete solver state and the number of
+states already in ``dem.nc``, so a resumed run continues bit-for-bit.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import h5netcdf
+import numpy as np
+import xarray as xr
+
+from drumpiv.io import atomic_path
+
+__all__ = [
+    "StateWriter",
+    "read_states",
+    "write_checkpoint",
+    "read_checkpoint",
+    "STATE_UNITS",
+]
+
+STATE_UNITS = {
+    "x_m": "m", "y_m": "m", "angle_rad": "rad", "vx_m_s": "m/s", "vy_m_s": "m/s",
+    "omega_rad_s": "rad/s", "M_xx": "N m", "M_xy": "N m", "M_yx": "N m", "M_yy": "N m",
+    "n_contacts": "1", "radius_m": "m", "r0_m": "m", "mass_kg": "kg",
+    "inertia_kg_m2": "kg m2", "time_s": "s", "drum_angle_rad": "rad", "wall_fx_N": "N",
+    "wall_fy_N": "N", "wall_torque_N_m": "N m", "kinetic_energy_J": "J",
+}
+
+_GRAIN_TIME = ("x_m", "y_m", "angle_rad", "vx_m_s", "vy_m_s", "omega_rad_s",
+               "M_xx", "M_xy", "M_yx", "M_yy")
+_TIME = ("drum_angle_rad", "wall_fx_N", "wall_fy_N", "wall_torque_N_m", "kinetic_energy_J")
+_ATTR_UNITS = {"omega_rad_s": "rad/s", "R_m": "m", "g_m_s2": "m/s2", "kn_N_m": "N/m",
+               "dt_s": "s", "density_kg_m2": "kg/m2", "r_mean_m": "m"}
+
+
+def _attr_value(v):
+    if isinstance(v, bool | np.bool_):
+        return int(v)
+    if v is None:
+        return "none"
+    return v
+
+
+class StateWriter:
+    """Append states to ``dem.nc`` one at a time (the file is valid after every append).
+
+    Parameters
+    ----------
+    path : path
+        The netCDF file. Created (replacing any old file) unless ``resume_at`` is given.
+    static : dict
+        Per-grain arrays ``radius_m, r0_m, mass_kg, inertia_kg_m2``.
+    attrs : dict
+        Run attributes (scalars/strings).
+    resume_at : int, optional
+        Open an existing file and cut it back to its first ``resume_at`` states.
+    """
+
+    def __init__(self, path, static: dict, attrs: dict, resume_at: int | None = None):
+        self.path = Path(path)
+        n = int(np.asarray(static["radius_m"]).size)
+        if resume_at is not None:
+            self._f = h5netcdf.File(self.path, "a")
+            self._f.resize_dimension("time", int(resume_at))
+            self.n_saved = int(resume_at)
+            return
+        if self.path.exists():
+            os.remove(self.path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        f = h5netcdf.File(self.path, "w")
+        f.dimensions = {"time": None, "grain": n}
+        chunk = (1, n)
+        v = f.create_variable("time_s", ("time",), "f8", chunks=(256,))
+        v.attrs["units"] = "s"
+        v.attrs["long_name"] = "time since the drum started turning"
+        v = f.create_variable("grain", ("grain",), "i4")
+        v[:] = np.arange(n, dtype=np.int32)
+        for name in _TIME:
+            v = f.create_variable(name, ("time",), "f8", chunks=(256,))
+            v.attrs["units"] = STATE_UNITS[name]
+        for name in _GRAIN_TIME:
+            v = f.create_variable(name, ("time", "grain"), "f8", chunks=chunk)
+            v.attrs["units"] = STATE_UNITS[name]
+        v = f.create_variable("n_contacts", ("time", "grain"), "i4", chunks=chunk)
+        v.attrs["units"] = "1"
+        for name in ("radius_m", "r0_m", "mass_kg", "inertia_kg_m2"):
+            v = f.create_variable(name, ("grain",), "f8")
+            v[:] = np.asarray(static[name], dtype=float)
+            v.attrs["units"] = STATE_UNITS[name]
+        f.variables["drum_angle_rad"].attrs["long_name"] = "drum rotation angle, ccw positive"
+        f.variables["angle_rad"].attrs["long_name"] = "orientation of arm 1 from +X, ccw"
+        f.variables["omega_rad_s"].attrs["long_name"] = "grain angular velocity, ccw positive"
+        f.variables["M_xx"].attrs["long_name"] = "contact moment tensor sum_c F_x r_x"
+        for k, val in attrs.items():
+            f.attrs[k] = _attr_value(val)
+        for k, u in _ATTR_UNITS.items():
+            f.attrs[f"{k}_units"] = u
+        f.attrs["frame"] = "drum frame: origin at the drum centre, X right, Y up (camera view)"
+        f.attrs["coordinates_note"] = "time_s and drum_angle_rad are coordinates of dim time"
+        f.flush()
+        self._f = f
+        self.n_saved = 0
+
+    def append(self, time_s: float, drum_angle_rad: float, grains: dict, extra: dict) -> None:
+        """Add one state: ``grains`` holds the (grain,) arrays, ``extra`` the (time,) scalars."""
+        f = self._f
+        k = self.n_saved
+        f.resize_dimension("time", k + 1)
+        f.variables["time_s"][k] = time_s
+        f.variables["drum_angle_rad"][k] = drum_angle_rad
+        for name in _GRAIN_TIME:
+            f.variables[name][k, :] = grains[name]
+        f.variables["n_contacts"][k, :] = grains["n_contacts"]
+        for name in _TIME[1:]:
+            f.variables[name][k] = extra.get(name, np.nan)
+        self.n_saved = k + 1
+
+    def flush(self) -> None:
+        self._f.flush()
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+
+
+def read_states(path) -> xr.Dataset:
+    """Open ``dem.nc`` lazily as an xarray Dataset with ``time_s`` and ``drum_angle_rad`` as
+    coordinates of ``time`` (the caller closes it, or uses it in a ``with`` block)."""
+    ds = xr.open_dataset(path, engine="h5netcdf")
+    return ds.set_coords([c for c in ("time_s", "drum_angle_rad") if c in ds.variables])
+
+
+def write_checkpoint(path, arrays: dict, meta: dict) -> Path:
+    """Write the solver state atomically (``np.savez``); ``meta`` values become 0-d arrays."""
+    path = Path(path)
+    data = dict(arrays)
+    for k, v in meta.items():
+        data[f"meta_{k}"] = np.asarray(v)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **data)
+    return path
+
+
+def read_checkpoint(path) -> tuple[dict, dict]:
+    """``(arrays, meta)`` of a checkpoint written by :func:`write_checkpoint`."""
+    with np.load(path, allow_pickle=False) as z:
+        data = {k: z[k] for k in z.files}
+    meta = {k[5:]: data.pop(k).item() for k in list(data) if k.startswith("meta_")}
+    return data, meta
