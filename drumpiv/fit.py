@@ -986,7 +986,7 @@ def fit_packing_fraction(z_m, phi, *, z_min_m=None, z_max_m=None) -> PackingFit:
 
 @dataclass
 class DemFit:
-    """Result of :func:`fit_dem_mode`: xi and lambda with z_s fixed from phi(z)."""
+    """Result of :func:`fit_dem_mode`: xi and lambda (and k if asked) with z_s fixed from phi(z)."""
 
     xi: float
     lambda_m: float
@@ -998,6 +998,8 @@ class DemFit:
     k: float
     xi_err: float
     lambda_err_m: float
+    k_err: float | None
+    k_fitted: bool
     phi_s: float
     phi_0: float
     rmse_m_s: float
@@ -1005,8 +1007,12 @@ class DemFit:
     r2: float
     n_points: int
     at_bound_params: list[str]
-    velocity_fit: ProfileFit
+    velocity_fit: ProfileFit = field(repr=False)
     packing: PackingFit | None = None
+
+    def predict(self, z_m):
+        """The fitted model's v_x at heights ``z_m`` (m/s)."""
+        return self.velocity_fit.predict(z_m)
 
     def fluidity_check(self, z_m, phi):
         """Table z, phi, f(z) (eq:orig_f) and F(phi(z)) (eq:Fphi) at the fitted xi, lambda."""
@@ -1024,9 +1030,10 @@ class DemFit:
 
 
 def fit_dem_mode(
-    z_m, vx_m_s, phi, *, z_s_m, theta_rad, H_m, R_m, d_m, omega_rad_s, k, sem_m_s=None,
+    z_m, vx_m_s, phi, *, z_s_m, theta_rad, H_m, R_m, d_m, omega_rad_s, k=None, sem_m_s=None,
     packing: PackingFit | None = None, phi_s=None, velocity_sigma_m_s=None, fluidity_sigma=0.02,
-    xi_bounds=(0.5, 8.0), z_min_m=None, z_max_m=None, g_m_s2=model.G_M_S2,
+    xi_bounds=(0.5, 8.0), k_bounds=(0.05, 200.0), z_min_m=None, z_max_m=None,
+    g_m_s2=model.G_M_S2,
 ) -> DemFit:
     """Section III fit: z_s fixed from phi(z); xi and lambda from v_x(z) and F(phi(z)) ~ f(z).
 
@@ -1036,8 +1043,11 @@ def fit_dem_mode(
         Heights (m), downhill velocities (m/s) and packing fractions on the same z.
     z_s_m : float
         Fixed z_s, e.g. from :func:`fit_packing_fraction`.
-    theta_rad, H_m, R_m, d_m, omega_rad_s, k : float
-        Geometry, drum speed and the batch k (k = 10 in the paper's 2D simulations).
+    theta_rad, H_m, R_m, d_m, omega_rad_s : float
+        Geometry and drum speed.
+    k : float, optional
+        The batch k (k = 10 in the paper's 2D simulations). None fits k too (with z_s fixed,
+        (lambda, xi, k) are identifiable from one profile, if loosely).
     sem_m_s : array_like, optional
         Standard errors of vx.
     packing : PackingFit, optional
@@ -1050,8 +1060,8 @@ def fit_dem_mode(
         range of the relative velocity).
     fluidity_sigma : float
         Scale of the fluidity residuals F(phi(z)) - f(z).
-    xi_bounds : tuple of float
-        Bounds of xi.
+    xi_bounds, k_bounds : tuple of float
+        Bounds of xi and k.
 
     Returns
     -------
@@ -1063,7 +1073,8 @@ def fit_dem_mode(
     (F(phi(z)) - f(z))/sigma_f (eq:Fphi against eq:orig_f with z_0 = z_s + lambda and
     l = lambda/(xi sqrt 8)). Where phi is exactly linear F(phi(z)) = f(z) for any xi, so the
     fluidity term is informative only where phi departs from the line (the solid bed and the
-    collisional layer); the velocity term carries most of the information on xi.
+    collisional layer); the velocity term carries most of the information on xi (it fixes
+    z_0 and lambda/xi, hence lambda = z_0 - z_s and xi).
     """
     geo = dict(theta_rad=theta_rad, H_m=H_m, R_m=R_m, d_m=d_m, omega_rad_s=omega_rad_s)
     c = validate_profile(z_m, vx_m_s, sem_m_s=sem_m_s, z_min_m=z_min_m, z_max_m=z_max_m, **geo)
@@ -1073,11 +1084,11 @@ def fit_dem_mode(
     ph = ph_all[c.keep]
     if not np.all(np.isfinite(ph)):
         raise InputError("phi contains NaN or inf in the fitted range")
+    if z_s_m is None or not 0.0 <= z_s_m <= H_m:
+        raise InputError(f"z_s must lie within [0, H]; got {z_s_m}")
     if packing is None:
         packing = fit_packing_fraction(c.z, ph)
     phs = packing.phi_s if phi_s is None else float(phi_s)
-    if not 0.0 <= z_s_m <= H_m:
-        raise InputError(f"z_s must lie within [0, H]; got {z_s_m}")
     vr = c.v - model.drum_velocity(c.z, omega_rad_s, R_m)
     if c.sem is not None:
         sig_v = c.sem
@@ -1086,16 +1097,18 @@ def fit_dem_mode(
         sig_v = np.full_like(c.v, max(s, 1e-300))
     lam_min = d_m / 10.0
     lam_max = max(H_m - z_s_m, 2 * lam_min) * 2.0
-    lo = np.array([xi_bounds[0], lam_min])
-    hi = np.array([xi_bounds[1], lam_max])
+    fit_k = k is None
+    lo = np.array([xi_bounds[0], lam_min] + ([k_bounds[0]] if fit_k else []))
+    hi = np.array([xi_bounds[1], lam_max] + ([k_bounds[1]] if fit_k else []))
 
     def phi0_of(lam):
         return packing.phi_at(z_s_m + lam) if phi_s is None else (
             phs + packing.slope_liquid_per_m * lam)
 
     def resid(x):
-        xi, lam = x
-        v = model.velocity_profile(c.z, **geo, k=k, xi=xi, z_s_m=z_s_m, lambda_m=lam,
+        xi, lam = x[0], x[1]
+        kk = x[2] if fit_k else k
+        v = model.velocity_profile(c.z, **geo, k=kk, xi=xi, z_s_m=z_s_m, lambda_m=lam,
                                    g_m_s2=g_m_s2)
         phi0 = phi0_of(lam)
         den = phs - phi0
@@ -1105,35 +1118,43 @@ def fit_dem_mode(
         f = model.fluidity(c.z, z0_m=z_s_m + lam, l_m=model.l_from(lam, xi))
         return np.concatenate([(v - c.v) / sig_v, (F - f) / fluidity_sigma])
 
+    starts = [[xi0, lf * (H_m - z_s_m) + lam_min] for xi0 in (1.5, 2.0, 3.0, 4.5)
+              for lf in (0.05, 0.15, 0.4)]
+    if fit_k:
+        # a velocity-only start: (lambda, xi, k) with z_s fixed, as in fit_profile_free
+        free = fit_profile_free(c.z, c.v, **geo, sem_m_s=c.sem, z_s_m=z_s_m, k_bounds=k_bounds,
+                                xi_bounds=xi_bounds, g_m_s2=g_m_s2)
+        starts = [[free.xi, free.lambda_m, free.k]] + [s_ + [free.k] for s_ in starts[::3]]
     best = None
-    for xi0 in (1.5, 2.0, 3.0, 4.5):
-        for lf in (0.05, 0.15, 0.4):
-            x0 = np.clip([xi0, lf * (H_m - z_s_m) + lam_min], lo * 1.0001, hi * 0.9999)
-            r = optimize.least_squares(resid, x0, bounds=(lo, hi), x_scale=hi - lo,
-                                       xtol=1e-10, ftol=1e-12)
-            if best is None or r.cost < best.cost:
-                best = r
-    xi, lam = best.x
-    cov, _ = _covariance(best.jac, best.cost, best.fun.size, 2)
+    for x0 in starts:
+        x0 = np.clip(x0, lo + 1e-6 * (hi - lo), hi - 1e-6 * (hi - lo))
+        r = optimize.least_squares(resid, x0, bounds=(lo, hi), x_scale=hi - lo,
+                                   xtol=1e-10, ftol=1e-12)
+        if best is None or r.cost < best.cost:
+            best = r
+    xi, lam = best.x[0], best.x[1]
+    k_val = float(best.x[2]) if fit_k else float(k)
+    cov, _ = _covariance(best.jac, best.cost, best.fun.size, best.x.size)
     err = np.sqrt(np.clip(np.diag(cov), 0, None))
-    v = model.velocity_profile(c.z, **geo, k=k, xi=xi, z_s_m=z_s_m, lambda_m=lam, g_m_s2=g_m_s2)
-    rmse, r2, _, _ = _stats(c, v, 2)
+    v = model.velocity_profile(c.z, **geo, k=k_val, xi=xi, z_s_m=z_s_m, lambda_m=lam,
+                               g_m_s2=g_m_s2)
+    rmse, r2, _, _ = _stats(c, v, best.x.size)
     n = c.z.size
     rmse_f = float(np.sqrt(np.mean((best.fun[n:] * fluidity_sigma) ** 2)))
-    prob = _ProfileProblem(c, **geo, k=k, xi=xi, g_m_s2=g_m_s2)
-    x_v = np.array([z_s_m, lam])
+    prob = _ProfileProblem(c, **geo, k=k_val, xi=xi, g_m_s2=g_m_s2)
     lo_v, hi_v, _ = _bounds(H_m, d_m, None)
-    x_v = np.clip(x_v, lo_v, hi_v)
+    x_v = np.clip(np.array([z_s_m, lam]), lo_v, hi_v)
     res_v = optimize.OptimizeResult(x=x_v, cost=0.5 * float(np.sum(prob.fun(x_v) ** 2)))
     vfit = _build_fit(c, prob, res_v, multiple=False, lo=lo_v, hi=hi_v, **geo, g_m_s2=g_m_s2)
     d = model.derived_quantities(z_s_m=z_s_m, lambda_m=lam, xi=xi, H_m=H_m)
+    names = ["xi", "lambda_m"] + (["k"] if fit_k else [])
     return DemFit(
         xi=float(xi), lambda_m=float(lam), z_s_m=float(z_s_m), z0_m=d["z0_m"], l_m=d["l_m"],
-        lambda_over_H=d["lambda_over_H"], z0_over_H=d["z0_over_H"], k=float(k),
-        xi_err=float(err[0]), lambda_err_m=float(err[1]), phi_s=float(phs),
+        lambda_over_H=d["lambda_over_H"], z0_over_H=d["z0_over_H"], k=k_val,
+        xi_err=float(err[0]), lambda_err_m=float(err[1]),
+        k_err=float(err[2]) if fit_k else None, k_fitted=fit_k, phi_s=float(phs),
         phi_0=float(phi0_of(lam)), rmse_m_s=rmse, rmse_fluidity=rmse_f, r2=r2, n_points=n,
-        at_bound_params=_at_bound(best.x, lo, hi, ["xi", "lambda_m"]), velocity_fit=vfit,
-        packing=packing,
+        at_bound_params=_at_bound(best.x, lo, hi, names), velocity_fit=vfit, packing=packing,
     )
 
 

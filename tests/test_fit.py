@@ -328,3 +328,13 @@ def test_compare_models_ranks_an_alternative_best_on_its_own_data(which):
     df = F.compare_models(z, v, **geo, sem_m_s=np.full(z.size, sig))
     assert df.loc[0, "model"] == which
     assert df.loc[1, "delta_aic"] > 10
+
+
+def test_dem_mode_can_fit_k_too():
+    geo, z, v, phi = _dem_like(seed=5)
+    d = F.fit_dem_mode(z, v, phi, z_s_m=0.055, **geo)  # k=None: fitted with xi and lambda
+    assert d.k_fitted and d.k_err is not None
+    assert d.k == pytest.approx(10.0, rel=0.1)
+    assert d.xi == pytest.approx(2.0, rel=0.15)
+    np.testing.assert_allclose(d.predict(z), v, atol=0.02 * np.ptp(v))
+    json.dumps(to_jsonable(d.to_dict()))
