@@ -6,7 +6,12 @@ Two levels, one renderer:
   :func:`drum_frame` returns a grey frame -- dark drum interior, a visible rim (lit or dark),
   a dark outside, and a dense bed of lit, shaded grains below a line of known angle -- and a
   :class:`FrameTruth` (centre, radius, theta, c, H in pixels).
-* **Moving grains** (added in a later step, see :func:`iter_synth_frames`).
+* **Moving grains with an exact, prescribed flow**: :class:`SynthParams` (the whole video,
+  validated at construction), :class:`GrainFlow` (grains advected by solid-body rotation plus
+  a shear parallel to the surface whose profile on Sigma is exactly
+  :func:`drumpiv.model.velocity_profile`), :func:`iter_synth_frames` (a generator of frames,
+  optionally with each frame's :class:`GrainSnapshot`), :func:`synth_truth` (the truth dict)
+  and :func:`write_synth_video` (video or image folder + ``truth.json`` beside it).
 
 Writers stream frame by frame: :func:`write_frames` writes an iterable of frames to a video
 (``.mp4`` with 'mp4v', ``.avi`` with 'MJPG', ...) or to a folder of images (png/tif, 8 or 16 bit).
@@ -49,6 +54,13 @@ from drumpiv.errors import InputError
 from drumpiv.geometry import ROTATIONS, surface_basis
 
 __all__ = [
+    "SynthParams",
+    "GrainFlow",
+    "GrainSnapshot",
+    "iter_synth_frames",
+    "synth_truth",
+    "write_synth_video",
+    "RPM",
     "FrameTruth",
     "RIMS",
     "VIDEO_SUFFIXES",
@@ -71,6 +83,7 @@ _LEVELS = {
     "dark": {"interior": 0.10, "rim": 0.01, "outside": 0.32},
 }
 # Light from the upper left, slightly in front: grains get a lit side and a highlight.
+GRAIN_MARK = 0.25  # depth of the dark spot each grain carries (shows its rotation)
 _LIGHT = np.array([-0.35, 0.45, 0.82]) / np.linalg.norm([-0.35, 0.45, 0.82])
 
 
@@ -175,8 +188,30 @@ def _check_geometry(shape, center_px, radius_px, theta_deg, rotation, c_px, d_px
 
 
 @numba.njit(cache=True)
-def _dart_throw(ex, ey, cx, cy, s_min, x0, y0, nx, ny):  # pragma: no cover - numba
-    """Accept candidates (cx, cy) in order if no grain (existing or accepted) is within s_min."""
+def _lens_area(a, rho, Rd):  # pragma: no cover - numba
+    """Area of a circle of radius a, centred at distance rho from the origin, inside the
+    disk of radius Rd about the origin."""
+    if rho + a <= Rd:
+        return math.pi * a * a
+    if rho >= a + Rd:
+        return 0.0
+    if rho + Rd <= a:
+        return math.pi * Rd * Rd
+    c1 = (rho * rho + a * a - Rd * Rd) / (2.0 * rho * a)
+    c2 = (rho * rho + Rd * Rd - a * a) / (2.0 * rho * Rd)
+    c1 = min(max(c1, -1.0), 1.0)
+    c2 = min(max(c2, -1.0), 1.0)
+    k = (-rho + a + Rd) * (rho + a - Rd) * (rho - a + Rd) * (rho + a + Rd)
+    return a * a * math.acos(c1) + Rd * Rd * math.acos(c2) - 0.5 * math.sqrt(max(k, 0.0))
+
+
+@numba.njit(cache=True)
+def _dart_throw(
+    ex, ey, cx, cy, s_min, x0, y0, nx, ny, count_r, max_density, dom_r, slack
+):  # pragma: no cover - numba
+    """Accept candidates (cx, cy) in order if no grain (existing or accepted) is within s_min
+    and, when ``count_r > 0``, if fewer grains than ``max_density`` times the area of the
+    counting circle (clipped to the disk of radius ``dom_r``) lie within ``count_r``."""
     n_e = ex.shape[0]
     n_c = cx.shape[0]
     head = np.full(nx * ny, -1, np.int64)
@@ -194,24 +229,36 @@ def _dart_throw(ex, ey, cx, cy, s_min, x0, y0, nx, ny):  # pragma: no cover - nu
         n += 1
     accepted = np.zeros(n_c, np.bool_)
     s2 = s_min * s_min
+    reach = 1
+    if count_r > 0.0:
+        reach = max(1, int(math.ceil(count_r / s_min)))
+    c2 = count_r * count_r
     for k in range(n_c):
         ix = min(max(int((cx[k] - x0) / s_min), 0), nx - 1)
         iy = min(max(int((cy[k] - y0) / s_min), 0), ny - 1)
         ok = True
-        for jy in range(max(iy - 1, 0), min(iy + 2, ny)):
-            for jx in range(max(ix - 1, 0), min(ix + 2, nx)):
+        count = 0
+        for jy in range(max(iy - reach, 0), min(iy + reach + 1, ny)):
+            for jx in range(max(ix - reach, 0), min(ix + reach + 1, nx)):
                 m = head[jy * nx + jx]
                 while m >= 0:
                     ddx = px[m] - cx[k]
                     ddy = py[m] - cy[k]
-                    if ddx * ddx + ddy * ddy < s2:
+                    dd = ddx * ddx + ddy * ddy
+                    if dd < s2:
                         ok = False
                         break
+                    if dd < c2:
+                        count += 1
                     m = nxt[m]
                 if not ok:
                     break
             if not ok:
                 break
+        if ok and count_r > 0.0:
+            area = _lens_area(count_r, math.sqrt(cx[k] * cx[k] + cy[k] * cy[k]), dom_r)
+            # the dart itself would add one: accept while the count stays at the target
+            ok = count + 1.0 <= max_density * area - slack
         if ok:
             accepted[k] = True
             px[n] = cx[k]
@@ -241,6 +288,9 @@ def pack_bed(
     existing_xy: np.ndarray | None = None,
     allowed=None,
     n_darts: int | None = None,
+    max_density: float | None = None,
+    count_radius: float | None = None,
+    density_slack: float = 0.0,
 ) -> np.ndarray:
     """Random dense packing of grain centres in the bed (drum frame, px, ``Y`` up).
 
@@ -264,6 +314,10 @@ def pack_bed(
         Extra restriction of where new grains may go (e.g. away from the slice Sigma).
     n_darts : int, optional
         Number of darts; default 36 per grain of a saturated bed.
+    max_density : float, optional
+        Number of grain centres per unit area not to exceed around a new grain (counted
+        within ``count_radius``, default ``2.5 d``, of it, the count circle clipped to the
+        disk of radius ``radius_px``): holes are refilled to the bed's density, not beyond.
 
     Returns
     -------
@@ -297,6 +351,10 @@ def pack_bed(
         -R,
         n_cells,
         n_cells,
+        0.0 if max_density is None else float(count_radius or 2.5 * d),
+        0.0 if max_density is None else float(max_density),
+        R,
+        float(density_slack),
     )
     return np.column_stack([X[acc], Y[acc]])
 
@@ -344,7 +402,7 @@ def _default_rim_width(radius_px: float) -> float:
 
 
 @numba.njit(cache=True)
-def _render_grains(img, gx, gy, gr, gb, lx, ly, lz, hx, hy, hz):  # pragma: no cover - numba
+def _render_grains(img, gx, gy, gr, gb, gmx, gmy, gmd, lx, ly, lz, hx, hy, hz):  # pragma: no cover
     h, w = img.shape
     for k in range(gx.shape[0]):
         r = gr[k]
@@ -381,6 +439,11 @@ def _render_grains(img, gx, gy, gr, gb, lx, ly, lz, hx, hy, hz):  # pragma: no c
                 sp = sp * sp
                 sp = sp * sp  # ^16: a soft highlight
                 val = gb[k] * (0.22 + 0.78 * lam) + 0.25 * sp
+                if gmd[k] > 0.0:
+                    # a darker mark on the grain that turns with it (grains roll in a lab drum)
+                    mx = dx - gmx[k]
+                    my = dy - gmy[k]
+                    val *= 1.0 - gmd[k] * math.exp(-(mx * mx + my * my) * 9.0 * inv_r * inv_r)
                 img[i, j] = img[i, j] * (1.0 - a) + a * val
 
 
@@ -390,6 +453,9 @@ def render_grains(
     y_px: np.ndarray,
     radius_px: np.ndarray,
     brightness: np.ndarray,
+    *,
+    angle_rad: np.ndarray | None = None,
+    mark: float = 0.0,
 ) -> np.ndarray:
     """Draw shaded grains onto a float32 image in place, at sub-pixel centres, in array order.
 
@@ -404,7 +470,21 @@ def render_grains(
         Grain centres in image coordinates (pixel centres at integers).
     radius_px, brightness : arrays
         Per-grain radius (px) and brightness (about 0.6-1).
+    angle_rad : array, optional
+        Per-grain orientation (drum frame, counter-clockwise) of a darker mark drawn at half
+        the radius, so that the grains' rotation shows; no mark when None.
+    mark : float
+        Depth of the mark (0: none, 0.3: a visible spot).
     """
+    n = len(x_px)
+    if angle_rad is None or mark <= 0:
+        mdx = mdy = np.zeros(n)
+        depth = np.zeros(n)
+    else:
+        # the image's y axis points down: a counter-clockwise angle goes up in the image
+        mdx = 0.5 * np.asarray(radius_px) * np.cos(angle_rad)
+        mdy = -0.5 * np.asarray(radius_px) * np.sin(angle_rad)
+        depth = np.full(n, float(mark))
     view = np.array([0.0, 0.0, 1.0])
     half = _LIGHT + view
     half /= np.linalg.norm(half)
@@ -414,6 +494,9 @@ def render_grains(
         np.ascontiguousarray(y_px, dtype=np.float64),
         np.ascontiguousarray(radius_px, dtype=np.float64),
         np.ascontiguousarray(brightness, dtype=np.float64),
+        np.ascontiguousarray(mdx, dtype=np.float64),
+        np.ascontiguousarray(mdy, dtype=np.float64),
+        np.ascontiguousarray(depth, dtype=np.float64),
         _LIGHT[0],
         _LIGHT[1],
         _LIGHT[2],
@@ -449,10 +532,12 @@ def finish_frame(
 
 
 def _grain_looks(rng: np.random.Generator, n: int, d_px: float):
-    """Per-grain radius (3 % spread) and brightness (lit grains, varying reflectance)."""
+    """Per-grain radius (3 % spread), brightness (lit grains, varying reflectance) and the
+    orientation of the mark each carries."""
     radius = 0.5 * d_px * np.clip(1.0 + 0.03 * rng.standard_normal(n), 0.9, 1.1)
     bright = rng.uniform(0.62, 0.95, n)
-    return radius, bright
+    angle = rng.uniform(0.0, 2.0 * math.pi, n)
+    return radius, bright, angle
 
 
 def _coverage_fraction(X, Y, radius, *, R, c, e_z, step=1.0):
@@ -568,9 +653,17 @@ def drum_frame(
         rotation=rotation,
         grain_diameter_px=grain_diameter_px,
     )
-    radius, bright = _grain_looks(rng, len(xy), grain_diameter_px)
+    radius, bright, angle = _grain_looks(rng, len(xy), grain_diameter_px)
     img = render_background((h, w), center_px, radius_px, rim=rim, rim_width_px=rim_width_px)
-    render_grains(img, center_px[0] + xy[:, 0], center_px[1] - xy[:, 1], radius, bright)
+    render_grains(
+        img,
+        center_px[0] + xy[:, 0],
+        center_px[1] - xy[:, 1],
+        radius,
+        bright,
+        angle_rad=angle,
+        mark=GRAIN_MARK,
+    )
     frame = finish_frame(img, rng, blur_px=blur_px, noise=noise, bit_depth=bit_depth)
     area = float("nan")
     if measure_area_fraction:
@@ -645,8 +738,9 @@ def write_frames(
     suffix = path.suffix.lower()
     path.parent.mkdir(parents=True, exist_ok=True)
     if suffix in VIDEO_SUFFIXES:
-        return _write_video(path, frames, fps=fps, codec=codec or VIDEO_SUFFIXES[suffix],
-                            quality=quality)
+        return _write_video(
+            path, frames, fps=fps, codec=codec or VIDEO_SUFFIXES[suffix], quality=quality
+        )
     if suffix:
         raise InputError(
             f"unknown video suffix {suffix!r} for {path}: use one of {sorted(VIDEO_SUFFIXES)} "
@@ -721,3 +815,690 @@ def _write_folder(path: Path, frames, *, image_format):
         if tmp.exists():
             shutil.rmtree(tmp)
     return path, n
+
+
+# --------------------------------------------------------------------------------------------
+# moving grains: a prescribed, divergence-free flow with an exact profile on Sigma
+
+RPM = 2.0 * math.pi / 60.0  # rad/s per rpm
+DENSITY_SLACK = 0.0
+INIT_DARTS = 60
+RESEED_DARTS = 30.0  # darts per grain area of the edge ring, per frame
+COUNT_RADIUS_D = 2.5
+RESEED_RING_D = 1.5
+
+
+@dataclass(frozen=True)
+class SynthParams:
+    """Everything that defines a synthetic drum video (SI inside; pixels where named ``_px``).
+
+    Construction validates the parameters and raises :class:`~drumpiv.errors.InputError` with
+    the reason for impossible ones (surface outside the drum, grains bigger than the bed, no
+    flowing layer, fps or size nonsense).
+
+    Attributes
+    ----------
+    width_px, height_px : int
+        Image size.
+    fps : float
+        Frame rate.
+    duration_s : float
+        Video length; ``n_frames = round(duration_s * fps)`` unless ``n_frames`` is given.
+    n_frames : int, optional
+        Number of frames (overrides ``duration_s``).
+    drum_diameter_m : float
+        Inner drum diameter (the paper's drum: 0.28 m).
+    drum_diameter_px : float, optional
+        Its size in the image; default ``0.88 * min(width, height)``. Sets the scale.
+    center_px : (float, float), optional
+        Drum centre ``(x, y)``; default the image centre.
+    d_m : float
+        Grain diameter (the paper's grains: 12 mm).
+    theta_deg : float
+        Mean free-surface angle.
+    rotation : {"ccw", "cw"}
+        Rotation sense as the camera sees it (``"ccw"``: surface rises on the right).
+    h_over_r : float
+        Fill, ``H/R`` in (0, 2) (1: half full).
+    omega_rad_s : float
+        Drum speed magnitude (the CLI takes rpm).
+    k, xi : float
+        Model constants (eq:shear_rate).
+    zs_over_h, lambda_over_h : float
+        ``z_s/H`` and ``lambda/H`` of the model (``z0 = z_s + lambda``).
+    noise : float
+        Sensor noise sigma, fraction of full scale.
+    blur_px : float
+        Optical blur, Gaussian sigma in px.
+    bit_depth : {8, 16}
+        Frames' depth (videos are written 8 bit; image folders keep 16).
+    jpeg_quality : int, optional
+        Pass every frame through JPEG at this quality (compression artefacts of any codec).
+    codec : str, optional
+        Video FourCC (default 'mp4v' for .mp4, 'MJPG' for .avi).
+    quality : int, optional
+        Encoder quality where the backend honours it (MJPG).
+    image_format : {"png", "tif"}
+        Format of image-folder output.
+    theta_jitter_deg : float
+        Standard deviation of a slow random walk of the surface angle about ``theta_deg``
+        (an Ornstein-Uhlenbeck process of correlation time ``theta_jitter_time_s``).
+    theta_jitter_time_s : float
+    rim : {"lit", "dark"}
+    grain_mark : float
+        Depth of the dark spot that shows each grain's rotation (0: none).
+    substeps : int
+        RK4 steps per frame interval.
+    seed : int
+        Random seed; the same parameters give the same video.
+    """
+
+    width_px: int = 1280
+    height_px: int = 720
+    fps: float = 60.0
+    duration_s: float = 2.0
+    n_frames: int | None = None
+    drum_diameter_m: float = 0.28
+    drum_diameter_px: float | None = None
+    center_px: tuple[float, float] | None = None
+    d_m: float = 0.012
+    theta_deg: float = 30.0
+    rotation: str = "ccw"
+    h_over_r: float = 1.0
+    omega_rad_s: float = 4.0 * RPM
+    k: float = 1.0
+    xi: float = 2.0
+    zs_over_h: float = 0.6
+    lambda_over_h: float = 0.3
+    noise: float = 0.02
+    blur_px: float = 0.7
+    bit_depth: int = 8
+    jpeg_quality: int | None = None
+    codec: str | None = None
+    quality: int | None = None
+    image_format: str = "png"
+    theta_jitter_deg: float = 0.0
+    theta_jitter_time_s: float = 0.5
+    rim: str = "lit"
+    grain_mark: float = GRAIN_MARK
+    substeps: int = 2
+    seed: int = 0
+
+    def __post_init__(self):
+        _validate_params(self)
+
+    # derived quantities, SI
+    @property
+    def frames(self) -> int:
+        """Number of frames of the video."""
+        if self.n_frames is not None:
+            return int(self.n_frames)
+        return int(round(self.duration_s * self.fps))
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / self.fps
+
+    @property
+    def R_m(self) -> float:
+        return 0.5 * self.drum_diameter_m
+
+    @property
+    def H_m(self) -> float:
+        return self.h_over_r * self.R_m
+
+    @property
+    def c_m(self) -> float:
+        return self.R_m - self.H_m
+
+    @property
+    def z_s_m(self) -> float:
+        return self.zs_over_h * self.H_m
+
+    @property
+    def lambda_m(self) -> float:
+        return self.lambda_over_h * self.H_m
+
+    @property
+    def theta_rad(self) -> float:
+        return math.radians(self.theta_deg)
+
+    @property
+    def radius_px(self) -> float:
+        dpx = self.drum_diameter_px
+        if dpx is None:
+            dpx = 0.88 * min(self.width_px, self.height_px)
+        return 0.5 * float(dpx)
+
+    @property
+    def px_per_m(self) -> float:
+        return self.radius_px / self.R_m
+
+    @property
+    def d_px(self) -> float:
+        return self.d_m * self.px_per_m
+
+    @property
+    def center(self) -> tuple[float, float]:
+        if self.center_px is not None:
+            return (float(self.center_px[0]), float(self.center_px[1]))
+        return ((self.width_px - 1) / 2.0, (self.height_px - 1) / 2.0)
+
+    def model_kwargs(self) -> dict:
+        """Keyword arguments of :func:`drumpiv.model.velocity_profile` for this drum."""
+        return {
+            "theta_rad": self.theta_rad,
+            "H_m": self.H_m,
+            "R_m": self.R_m,
+            "d_m": self.d_m,
+            "omega_rad_s": self.omega_rad_s,
+            "k": self.k,
+            "xi": self.xi,
+            "z_s_m": self.z_s_m,
+            "lambda_m": self.lambda_m,
+        }
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _validate_params(p: SynthParams) -> None:
+    def need(cond, msg):
+        if not cond:
+            raise InputError(msg)
+
+    def finite(*names):
+        for n in names:
+            v = getattr(p, n)
+            need(
+                isinstance(v, int | float) and math.isfinite(v),
+                f"{n} must be a finite number, got {v!r}",
+            )
+
+    finite(
+        "fps",
+        "duration_s",
+        "drum_diameter_m",
+        "d_m",
+        "theta_deg",
+        "h_over_r",
+        "omega_rad_s",
+        "k",
+        "xi",
+        "zs_over_h",
+        "lambda_over_h",
+        "noise",
+        "blur_px",
+        "theta_jitter_deg",
+        "theta_jitter_time_s",
+        "grain_mark",
+    )
+    need(
+        32 <= p.width_px <= 8192 and 32 <= p.height_px <= 8192,
+        f"image size must be 32..8192 px a side, got {p.width_px}x{p.height_px}",
+    )
+    need(0.1 <= p.fps <= 10000, f"fps must be in [0.1, 10000], got {p.fps}")
+    need(
+        p.n_frames is None or p.n_frames >= 2,
+        f"a video needs at least 2 frames, got n_frames={p.n_frames}",
+    )
+    need(p.n_frames is not None or p.duration_s > 0, f"duration must be > 0 s, got {p.duration_s}")
+    need(
+        2 <= p.frames <= 1_000_000,
+        f"a video needs 2 to 1e6 frames; duration {p.duration_s} s at {p.fps} fps gives {p.frames}",
+    )
+    need(p.drum_diameter_m > 0, f"drum diameter must be > 0 m, got {p.drum_diameter_m}")
+    need(p.d_m > 0, f"grain diameter must be > 0 m, got {p.d_m}")
+    need(p.rotation in ROTATIONS, f"rotation must be one of {ROTATIONS}, got {p.rotation!r}")
+    need(0.0 < p.theta_deg < 90.0, f"theta must be in (0, 90) degrees, got {p.theta_deg}")
+    need(
+        0.0 < p.h_over_r < 2.0,
+        f"fill H/R = {p.h_over_r} puts the free surface outside the drum: use 0 < H/R < 2",
+    )
+    need(p.omega_rad_s >= 0, f"drum speed is a magnitude (>= 0), got {p.omega_rad_s} rad/s")
+    need(p.k > 0 and p.xi > 0, f"k and xi must be > 0, got k={p.k}, xi={p.xi}")
+    need(p.lambda_over_h > 0, f"lambda/H must be > 0, got {p.lambda_over_h}")
+    need(-2.0 <= p.zs_over_h <= 2.0, f"z_s/H must be within [-2, 2], got {p.zs_over_h}")
+    need(0 <= p.noise <= 0.5, f"noise must be in [0, 0.5] of full scale, got {p.noise}")
+    need(0 <= p.blur_px <= 20, f"blur must be in [0, 20] px, got {p.blur_px}")
+    need(p.bit_depth in (8, 16), f"bit depth must be 8 or 16, got {p.bit_depth}")
+    need(
+        p.jpeg_quality is None or 1 <= p.jpeg_quality <= 100,
+        f"JPEG quality must be 1..100, got {p.jpeg_quality}",
+    )
+    need(p.quality is None or 0 <= p.quality <= 100, f"quality must be 0..100, got {p.quality}")
+    need(
+        p.codec is None or (isinstance(p.codec, str) and len(p.codec) == 4),
+        f"codec must be a four-character code such as 'mp4v', got {p.codec!r}",
+    )
+    need(
+        p.image_format in IMAGE_FORMATS,
+        f"image format must be one of {IMAGE_FORMATS}, got {p.image_format!r}",
+    )
+    need(
+        0 <= p.theta_jitter_deg <= 5,
+        f"theta jitter must be in [0, 5] deg, got {p.theta_jitter_deg}",
+    )
+    need(p.theta_jitter_time_s > 0, "theta jitter time must be > 0 s")
+    need(p.rim in RIMS, f"rim must be one of {RIMS}, got {p.rim!r}")
+    need(0 <= p.grain_mark <= 1, f"grain mark must be in [0, 1], got {p.grain_mark}")
+    need(isinstance(p.substeps, int) and 1 <= p.substeps <= 100, "substeps must be 1..100")
+    if p.drum_diameter_px is not None:
+        need(p.drum_diameter_px > 0, f"drum diameter in px must be > 0, got {p.drum_diameter_px}")
+    R_px = p.radius_px
+    _check_geometry(
+        (p.height_px, p.width_px),
+        p.center,
+        R_px,
+        p.theta_deg,
+        p.rotation,
+        p.c_m * p.px_per_m,
+        p.d_px,
+        _default_rim_width(R_px),
+    )
+    # the flow: a flowing layer must exist, and move less than a quarter drum per frame
+    from drumpiv.model import drum_velocity, velocity_profile
+
+    v_top = float(velocity_profile(np.array([p.H_m]), **p.model_kwargs())[0])
+    vr_top = v_top - float(drum_velocity(np.array([p.H_m]), p.omega_rad_s, p.R_m)[0])
+    vr_top_px = vr_top * p.px_per_m / p.fps
+    need(
+        v_top > 0 and vr_top_px >= 0.05,
+        f"no flowing layer: with z_s/H = {p.zs_over_h}, lambda/H = {p.lambda_over_h}, "
+        f"k = {p.k} the surface moves at {v_top:.3g} m/s (relative to the drum "
+        f"{vr_top_px:.3g} px/frame); the surface must flow downhill",
+    )
+    need(
+        max(abs(v_top), p.omega_rad_s * p.R_m) * p.px_per_m / p.fps <= 0.25 * R_px,
+        f"the grains move more than a quarter of the drum radius per frame "
+        f"({v_top * p.px_per_m / p.fps:.1f} px at {p.fps} fps): raise the fps",
+    )
+
+
+def _theta_series(p: SynthParams, rng: np.random.Generator) -> np.ndarray:
+    """Surface angle per frame (rad): constant, or an Ornstein-Uhlenbeck walk about the mean
+    whose stationary standard deviation is ``theta_jitter_deg``."""
+    n = p.frames
+    if p.theta_jitter_deg <= 0:
+        return np.full(n, p.theta_rad)
+    a = math.exp(-p.dt_s / p.theta_jitter_time_s)
+    sig = math.radians(p.theta_jitter_deg)
+    x = np.empty(n)
+    x[0] = sig * rng.standard_normal()
+    kicks = sig * math.sqrt(1 - a * a) * rng.standard_normal(n)
+    for i in range(1, n):
+        x[i] = a * x[i - 1] + kicks[i]
+    x -= x.mean()  # the truth's mean angle is exactly theta_deg
+    return p.theta_rad + x
+
+
+@dataclass
+class GrainSnapshot:
+    """Grain state at one frame (drum frame, metres; image pixels for drawing).
+
+    ``ids`` are stable over the video; ``visible`` marks the grains drawn (their disk lies in
+    the bed). ``theta_rad`` and ``c_m`` give that frame's surface line.
+    """
+
+    frame: int
+    time_s: float
+    ids: np.ndarray
+    X_m: np.ndarray
+    Y_m: np.ndarray
+    visible: np.ndarray
+    theta_rad: float
+    c_m: float
+
+
+class GrainFlow:
+    """Grains advected by solid-body rotation plus a shear flow parallel to the surface.
+
+    The field (drum frame) is ``u(P) = Omega-rotation(P) + v_r(z(P)) e_x`` with
+    ``v_r(z) = v_model(z) - v_d(z)``, ``v_d(z) = -Omega (R - z)`` and ``z(P) = e_z . P + R``;
+    ``v_model`` is :func:`drumpiv.model.velocity_profile` (eq:shear_rate integrated). Along
+    ``e_x`` the rotation contributes ``-Omega (R - z)`` at every ``x_s``, so ``u . e_x`` is
+    exactly ``v_model(z)`` on Sigma (and everywhere); rotation and a parallel shear are both
+    divergence-free, so the grain density is conserved along the flow.
+
+    Grains fill a reservoir disk larger than the drum (the drum plus a few diameters), also
+    above the surface line; only those whose disk lies in the bed are drawn. Material that
+    enters the bed (through the line on the downhill side, where the rotation pushes it in,
+    or through the wall near the chord's ends) thus comes from a reservoir of the same
+    density, and the bed never opens holes. Grains that leave the reservoir are dropped;
+    holes open only in its edge ring (wider than a frame's displacement, invisible), where
+    new grains are seeded by random sequential addition up to the initial number density.
+    No grain is ever created or removed in the bed itself: grains only enter and leave it
+    by crossing the wall or the surface line, far from Sigma's axis (the rotation's normal
+    velocity at the line is ``Omega x_s``). Between non-interacting grains, the shear opens
+    gaps and overlaps in the flowing layer; the coarse density stays that of the packing.
+
+    Positions are integrated with RK4 (``substeps`` per frame); ``v_r`` is tabulated on a
+    fine grid in ``z`` from the model (linear interpolation error < 1e-6 of max|v|), constant
+    above the surface and zero below the wall.
+    """
+
+    def __init__(self, params: SynthParams, rng: np.random.Generator | None = None):
+        from drumpiv.model import drum_velocity, velocity_profile
+
+        p = params
+        self.p = p
+        self.rng = np.random.default_rng(p.seed) if rng is None else rng
+        self.R = p.R_m
+        # the reservoir: the drum plus an invisible margin; its edge ring, where new grains
+        # are seeded, is wider than the largest displacement per frame
+        self.sign = 1.0 if p.rotation == "ccw" else -1.0
+        self.theta = _theta_series(p, self.rng)
+        self.frame = 0
+        zg = np.linspace(0.0, p.H_m, 8193)
+        self._zg = zg
+        self._vr = velocity_profile(zg, **p.model_kwargs()) - drum_velocity(
+            zg, p.omega_rad_s, p.R_m
+        )
+        self._vr[0] = 0.0
+        self._ar = np.gradient(self._vr, zg)  # dv_r/dz, for the grains' spin only
+        # the reservoir: the drum plus an invisible margin; its edge ring, where new grains
+        # are seeded, is wider than the largest displacement per frame
+        v_max = float(np.max(np.abs(self._vr))) + p.omega_rad_s * (p.R_m + 3.0 * p.d_m)
+        self.ring_m = max(RESEED_RING_D * p.d_m, 1.5 * v_max * p.dt_s)
+        self.r_res = p.R_m + 2.0 * p.d_m + self.ring_m
+        # initial packing of the whole reservoir disk (the bed and its surroundings)
+        d_res = 2.0 * self.r_res
+        xy = pack_bed(
+            self.rng,
+            radius_px=self.r_res,
+            c_px=-self.r_res + 1e-9,  # line above everything: the whole disk
+            theta_rad=p.theta_rad,
+            rotation=p.rotation,
+            grain_diameter_px=p.d_m,
+            n_darts=int(INIT_DARTS * d_res * d_res / (0.25 * math.pi * (0.76 * p.d_m) ** 2)),
+        )
+        self.X = xy[:, 0].copy()
+        self.Y = xy[:, 1].copy()
+        # the bed's number density, away from the packing's edge: holes are refilled to it
+        r_in = self.r_res - 3.0 * p.d_m
+        self.density_m2 = float(np.sum(self.X**2 + self.Y**2 < r_in**2)) / (math.pi * r_in**2)
+        n = len(self.X)
+        self.ids = np.arange(n)
+        self._next_id = n
+        self.radius_m, self.bright, self.angle = _grain_looks(self.rng, n, p.d_m)
+
+    # ---- the field
+    def surface(self, frame_or_time: float):
+        """(theta_rad, c_m) of the surface line at a (fractional) frame index.
+
+        With theta jitter the line turns about its foot on Sigma's axis of the mean line, so
+        ``c = c_mean cos(theta - theta_mean)``.
+        """
+        i = min(max(frame_or_time, 0.0), len(self.theta) - 1.0)
+        i0 = int(math.floor(i))
+        i1 = min(i0 + 1, len(self.theta) - 1)
+        th = self.theta[i0] + (i - i0) * (self.theta[i1] - self.theta[i0])
+        return th, self.p.c_m * math.cos(th - self.p.theta_rad)
+
+    def v_relative(self, z_m):
+        """v_r(z) = v_model(z) - v_d(z) (m/s), constant above H, zero below the wall."""
+        return np.interp(z_m, self._zg, self._vr)
+
+    def velocity(self, X, Y, frame_or_time: float):
+        """Field ``u`` at drum-frame points (m) -> (u_X, u_Y) in m/s."""
+        th, c = self.surface(frame_or_time)
+        e_x, e_z = surface_basis(th, self.p.rotation)
+        z = X * e_z[0] + Y * e_z[1] + self.R
+        vr = self.v_relative(z)
+        om = self.sign * self.p.omega_rad_s
+        return -om * Y + vr * e_x[0], om * X + vr * e_x[1]
+
+    def spin(self, X, Y, frame_or_time: float):
+        """Local rotation rate of the grains, half the vorticity (rad/s, counter-clockwise)."""
+        th, _ = self.surface(frame_or_time)
+        e_x, e_z = surface_basis(th, self.p.rotation)
+        z = X * e_z[0] + Y * e_z[1] + self.R
+        a = np.interp(z, self._zg, self._ar, left=0.0, right=0.0)
+        det = e_x[0] * e_z[1] - e_x[1] * e_z[0]
+        return self.sign * self.p.omega_rad_s - 0.5 * det * a
+
+    # ---- one frame
+    def visible(self, X=None, Y=None, frame=None):
+        X = self.X if X is None else X
+        Y = self.Y if Y is None else Y
+        th, c = self.surface(self.frame if frame is None else frame)
+        _, e_z = surface_basis(th, self.p.rotation)
+        r = self.radius_m
+        return (X * X + Y * Y <= (self.R - r) ** 2) & (X * e_z[0] + Y * e_z[1] <= -c - r)
+
+    def snapshot(self) -> GrainSnapshot:
+        th, c = self.surface(self.frame)
+        return GrainSnapshot(
+            frame=self.frame,
+            time_s=self.frame * self.p.dt_s,
+            ids=self.ids.copy(),
+            X_m=self.X.copy(),
+            Y_m=self.Y.copy(),
+            visible=self.visible(),
+            theta_rad=th,
+            c_m=c,
+        )
+
+    def step(self) -> None:
+        """Advance one frame interval: RK4 sub-steps, spin, drop what left, seed holes."""
+        p = self.p
+        n_sub = p.substeps
+        h = p.dt_s / n_sub
+        X, Y = self.X, self.Y
+        f0 = float(self.frame)
+        for k in range(n_sub):
+            t = f0 + k / n_sub
+            th = 0.5 / n_sub
+            k1x, k1y = self.velocity(X, Y, t)
+            k2x, k2y = self.velocity(X + 0.5 * h * k1x, Y + 0.5 * h * k1y, t + th)
+            k3x, k3y = self.velocity(X + 0.5 * h * k2x, Y + 0.5 * h * k2y, t + th)
+            k4x, k4y = self.velocity(X + h * k3x, Y + h * k3y, t + 2 * th)
+            Xn = X + h / 6.0 * (k1x + 2 * k2x + 2 * k3x + k4x)
+            Yn = Y + h / 6.0 * (k1y + 2 * k2y + 2 * k3y + k4y)
+            self.angle = self.angle + h * self.spin(0.5 * (X + Xn), 0.5 * (Y + Yn), t + th)
+            X, Y = Xn, Yn
+        self.X, self.Y = X, Y
+        self.frame += 1
+        keep = X * X + Y * Y <= self.r_res**2
+        if not keep.all():
+            self._select(keep)
+        self._reseed()
+
+    def _select(self, keep):
+        self.X, self.Y, self.ids = self.X[keep], self.Y[keep], self.ids[keep]
+        self.radius_m, self.bright = self.radius_m[keep], self.bright[keep]
+        self.angle = self.angle[keep]
+
+    def _reseed(self) -> None:
+        p = self.p
+        # darts in the reservoir's edge ring only, where material flows in (the ring is
+        # wider than what flows in per frame); inside, the flow is incompressible and conserves
+        # the density: filling the gaps that shear opens between non-interacting grains would
+        # densify the bed.
+        r1 = self.r_res
+        r0 = r1 - self.ring_m
+        area = math.pi * (r1 * r1 - r0 * r0)
+        n_darts = int(RESEED_DARTS * area / (0.25 * math.pi * (0.76 * p.d_m) ** 2)) + 1
+        rr = np.sqrt(self.rng.uniform(r0 * r0, r1 * r1, n_darts))
+        ph = self.rng.uniform(0.0, 2.0 * math.pi, n_darts)
+        cx, cy = rr * np.cos(ph), rr * np.sin(ph)
+        s_min = 0.76 * p.d_m
+        n_cells = int(math.ceil(2 * r1 / s_min))
+        acc = _dart_throw(
+            self.X, self.Y, cx, cy, s_min, -r1, -r1, n_cells, n_cells,
+            COUNT_RADIUS_D * p.d_m, self.density_m2, r1, DENSITY_SLACK,
+        )  # fmt: skip
+        m = int(acc.sum())
+        if m:
+            rad, br, ang = _grain_looks(self.rng, m, p.d_m)
+            self.X = np.concatenate([self.X, cx[acc]])
+            self.Y = np.concatenate([self.Y, cy[acc]])
+            self.ids = np.concatenate([self.ids, np.arange(self._next_id, self._next_id + m)])
+            self._next_id += m
+            self.radius_m = np.concatenate([self.radius_m, rad])
+            self.bright = np.concatenate([self.bright, br])
+            self.angle = np.concatenate([self.angle, ang])
+
+
+def _jpeg_roundtrip(frame: np.ndarray, quality: int) -> np.ndarray:
+    f8 = _to_8bit(frame)
+    ok, buf = cv2.imencode(".jpg", f8, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    out = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+    if frame.dtype == np.uint16:
+        return out.astype(np.uint16) * 257
+    return out
+
+
+def iter_synth_frames(params: SynthParams, *, grains: bool = False):
+    """Generate the frames of a synthetic drum video one by one (nothing holds the video).
+
+    Parameters
+    ----------
+    params : SynthParams
+    grains : bool
+        Also yield each frame's :class:`GrainSnapshot` (positions before drawing), for tests
+        and for checking the truth.
+
+    Yields
+    ------
+    frame : (height, width) uint8/uint16 array
+        or ``(frame, GrainSnapshot)`` when ``grains`` is true.
+    """
+    p = params
+    rng = np.random.default_rng(p.seed)
+    flow = GrainFlow(p, rng)
+    noise_rng = np.random.default_rng([p.seed, 1])
+    cx, cy = p.center
+    R_px = p.radius_px
+    s = p.px_per_m
+    background = render_background((p.height_px, p.width_px), (cx, cy), R_px, rim=p.rim)
+    for i in range(p.frames):
+        if i > 0:
+            flow.step()
+        vis = flow.visible()
+        img = background.copy()
+        render_grains(
+            img,
+            cx + flow.X[vis] * s,
+            cy - flow.Y[vis] * s,
+            flow.radius_m[vis] * s,
+            flow.bright[vis],
+            angle_rad=flow.angle[vis],
+            mark=p.grain_mark,
+        )
+        frame = finish_frame(
+            img, noise_rng, blur_px=p.blur_px, noise=p.noise, bit_depth=p.bit_depth
+        )
+        if p.jpeg_quality is not None:
+            frame = _jpeg_roundtrip(frame, p.jpeg_quality)
+        yield (frame, flow.snapshot()) if grains else frame
+
+
+def synth_truth(params: SynthParams, theta_rad_per_frame=None) -> dict:
+    """The truth of a synthetic video (what ``truth.json`` holds), from its parameters.
+
+    ``profile_vx_m_s`` is :func:`drumpiv.model.velocity_profile` on ``profile_z_m`` (steps of
+    d/4 from 0 to H): the exact v_x(z) along Sigma.
+    """
+    from drumpiv.model import derived_quantities, drum_velocity, velocity_profile
+
+    p = params
+    z = np.arange(0.0, p.H_m, 0.25 * p.d_m)
+    z = np.append(z, p.H_m) if p.H_m - z[-1] > 1e-12 else z
+    vx = velocity_profile(z, **p.model_kwargs())
+    der = derived_quantities(z_s_m=p.z_s_m, lambda_m=p.lambda_m, xi=p.xi, H_m=p.H_m)
+    truth = {
+        "generator": "drumpiv synth (prescribed field, no DEM)",
+        "theta_deg": p.theta_deg,
+        "H_m": p.H_m,
+        "R_m": p.R_m,
+        "c_m": p.c_m,
+        "h_over_r": p.h_over_r,
+        "d_m": p.d_m,
+        "d_px": p.d_px,
+        "omega_rad_s": p.omega_rad_s,
+        "omega_rpm": p.omega_rad_s / RPM,
+        "rotation": p.rotation,
+        "px_per_m": p.px_per_m,
+        "m_per_px": 1.0 / p.px_per_m,
+        "center_px": list(p.center),
+        "radius_px": p.radius_px,
+        "drum_diameter_m": p.drum_diameter_m,
+        "width_px": p.width_px,
+        "height_px": p.height_px,
+        "fps": p.fps,
+        "n_frames": p.frames,
+        "bit_depth": p.bit_depth,
+        "k": p.k,
+        "xi": p.xi,
+        "z_s_m": p.z_s_m,
+        "lambda_m": p.lambda_m,
+        "z0_m": der["z0_m"],
+        "l_m": der["l_m"],
+        "zs_over_H": p.zs_over_h,
+        "z0_over_H": der["z0_over_H"],
+        "lambda_over_H": der["lambda_over_H"],
+        "surface_definition": "grain disks lie below the line z = H (their tops touch it)",
+        "max_speed_px_per_frame": float(np.max(np.abs(vx))) * p.px_per_m / p.fps,
+        "profile_z_m": z,
+        "profile_vx_m_s": vx,
+        "profile_vd_m_s": drum_velocity(z, p.omega_rad_s, p.R_m),
+        "params": p.to_dict(),
+    }
+    if theta_rad_per_frame is not None and p.theta_jitter_deg > 0:
+        th = np.asarray(theta_rad_per_frame)
+        truth["theta_deg_per_frame"] = np.degrees(th)
+        truth["H_m_per_frame"] = p.R_m - p.c_m * np.cos(th - p.theta_rad)
+        truth["theta_deg_std"] = float(np.degrees(th).std())
+    return truth
+
+
+def write_synth_video(
+    path: str | os.PathLike,
+    params: SynthParams,
+    *,
+    truth_path: str | os.PathLike | None = None,
+    progress=None,
+) -> dict:
+    """Write a synthetic drum video (or image folder) and ``truth.json`` beside it.
+
+    Parameters
+    ----------
+    path : path
+        ``.mp4`` (default codec 'mp4v'), ``.avi`` ('MJPG'), ``.mov``, ``.mkv``; a path with no
+        suffix is a folder of images (``params.image_format``, 8 or 16 bit).
+    params : SynthParams
+    truth_path : path, optional
+        Default ``truth.json`` in the folder that holds ``path``.
+    progress : callable ``(i, n)``, optional
+        Called after each frame.
+
+    Returns
+    -------
+    dict
+        The truth (also written), plus ``video`` and ``truth_path``.
+    """
+    from drumpiv.io import write_json
+
+    path = Path(path)
+    truth_path = Path(truth_path) if truth_path is not None else path.parent / "truth.json"
+    p = params
+    gen = iter_synth_frames(p, grains=True)
+    thetas = []
+
+    def frames():
+        for i, (frame, snap) in enumerate(gen):
+            thetas.append(snap.theta_rad)
+            yield frame
+            if progress is not None:
+                progress(i + 1, p.frames)
+
+    out, n = write_frames(
+        path, frames(), fps=p.fps, codec=p.codec, quality=p.quality, image_format=p.image_format
+    )
+    truth = synth_truth(p, theta_rad_per_frame=thetas)
+    truth["video"] = str(out)
+    truth["n_frames"] = n
+    write_json(truth_path, truth)
+    truth["truth_path"] = str(truth_path)
+    return truth

@@ -42,7 +42,7 @@ def _bed_edge_theta(frame, truth, keep=0.7):
         p0 = np.array([cx, slope * cx + icpt])
         along = (bx - p0[0]) * u[0] + (by - p0[1]) * u[1]
         height = (bx - p0[0]) * n[0] + (by - p0[1]) * n[1]
-        half_chord = keep * math.sqrt(max(R**2 - (np.hypot(*(p0 - (cx, cy))))**2, 0.0))
+        half_chord = keep * math.sqrt(max(R**2 - (np.hypot(*(p0 - (cx, cy)))) ** 2, 0.0))
         pts = []
         for a in np.arange(-half_chord, half_chord - step, step):
             m = (along >= a) & (along < a + step)
@@ -92,8 +92,15 @@ def test_static_frame_shows_its_true_surface(theta_deg, rotation, h_over_r, bit_
 
 
 def test_static_frame_is_lab_like():
-    frame, truth = drum_frame((360, 480), theta_deg=30, h_over_r=0.9, grain_diameter_px=12.0,
-                              seed=1, rim="lit", measure_area_fraction=True)
+    frame, truth = drum_frame(
+        (360, 480),
+        theta_deg=30,
+        h_over_r=0.9,
+        grain_diameter_px=12.0,
+        seed=1,
+        rim="lit",
+        measure_area_fraction=True,
+    )
     img = frame.astype(float) / 255
     cx, cy = truth.center_px
     R = truth.radius_px
@@ -166,8 +173,10 @@ def test_write_video_and_read_back(tmp_path):
 
 @pytest.mark.parametrize(("fmt", "bit_depth"), [("png", 16), ("tif", 8), ("tif", 16)])
 def test_write_image_folder_keeps_depth(tmp_path, fmt, bit_depth):
-    frames = [drum_frame((100, 120), grain_diameter_px=5.0, seed=s, bit_depth=bit_depth)[0]
-              for s in range(3)]
+    frames = [
+        drum_frame((100, 120), grain_diameter_px=5.0, seed=s, bit_depth=bit_depth)[0]
+        for s in range(3)
+    ]
     path, n = write_frames(tmp_path / "frames", frames, fps=30.0, image_format=fmt)
     files = sorted(path.iterdir())
     assert n == 3 and [f.suffix for f in files] == [f".{fmt}"] * 3
@@ -191,3 +200,199 @@ def test_writer_bad_input(tmp_path):
     with pytest.raises(InputError):
         write_frames(other, [f], fps=30)
     assert (other / "notes.txt").exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# moving grains: the prescribed field and its truth
+
+from drumpiv.geometry import surface_basis  # noqa: E402
+from drumpiv.model import velocity_profile  # noqa: E402
+from drumpiv.synth import (  # noqa: E402
+    SynthParams,
+    iter_synth_frames,
+    render_background,
+    render_grains,
+    synth_truth,
+    write_synth_video,
+)
+
+SMALL = {"width_px": 360, "height_px": 270, "fps": 30.0, "duration_s": 0.5, "seed": 4}
+
+
+def _surface_xz(snap, p):
+    e_x, e_z = surface_basis(snap.theta_rad, p.rotation)
+    xs = snap.X_m * e_x[0] + snap.Y_m * e_x[1]
+    z = snap.X_m * e_z[0] + snap.Y_m * e_z[1] + p.R_m
+    return xs, z
+
+
+def test_truth_profile_is_the_model_on_sigma():
+    p = SynthParams(**SMALL, h_over_r=0.8, k=2.0, zs_over_h=0.5, lambda_over_h=0.35)
+    t = synth_truth(p)
+    z = np.asarray(t["profile_z_m"])
+    assert z[0] == 0.0 and z[-1] == pytest.approx(p.H_m)
+    assert np.allclose(np.diff(z)[:-1], 0.25 * p.d_m)
+    expected = velocity_profile(
+        z,
+        theta_rad=math.radians(t["theta_deg"]),
+        H_m=t["H_m"],
+        R_m=t["R_m"],
+        d_m=t["d_m"],
+        omega_rad_s=t["omega_rad_s"],
+        k=t["k"],
+        xi=t["xi"],
+        z_s_m=t["z_s_m"],
+        lambda_m=t["lambda_m"],
+    )
+    assert np.allclose(t["profile_vx_m_s"], expected, rtol=0, atol=1e-12)
+    assert t["profile_vx_m_s"][0] == pytest.approx(-p.omega_rad_s * p.R_m)
+    assert t["z0_over_H"] == pytest.approx(0.85) and t["lambda_over_H"] == pytest.approx(0.35)
+    assert t["H_m"] == pytest.approx(0.8 * 0.14)
+
+
+@pytest.mark.parametrize("rotation", ["ccw", "cw"])
+def test_grains_on_sigma_move_with_the_true_profile(rotation):
+    p = SynthParams(**SMALL, rotation=rotation, h_over_r=0.9)
+    it = iter_synth_frames(p, grains=True)
+    (_, s0), (_, s1) = next(it), next(it)
+    _, i0, i1 = np.intersect1d(s0.ids, s1.ids, return_indices=True)
+    xs0, z0 = _surface_xz(s0, p)
+    xs1, z1 = _surface_xz(s1, p)
+    xs0, z0, xs1, z1 = xs0[i0], z0[i0], xs1[i1], z1[i1]
+    on_sigma = s0.visible[i0] & (np.abs(xs0) < 3 * p.d_m)
+    assert on_sigma.sum() > 20
+    v = (xs1 - xs0)[on_sigma] / p.dt_s
+    zm = 0.5 * (z0 + z1)[on_sigma]
+    truth = np.interp(zm, synth_truth(p)["profile_z_m"], synth_truth(p)["profile_vx_m_s"])
+    v_max = np.max(np.abs(synth_truth(p)["profile_vx_m_s"]))
+    # interpolating the truth grid at d/4 is the only approximation here
+    assert np.max(np.abs(v - truth)) < 0.01 * v_max
+    exact = velocity_profile(zm, **p.model_kwargs())
+    assert np.max(np.abs(v - exact)) < 2e-3 * v_max
+    # and the flow is parallel to the surface on Sigma: z barely changes (only by Omega x_s dt)
+    reach = np.maximum(np.abs(xs0), np.abs(xs1))[on_sigma]
+    assert np.all(np.abs(z1 - z0)[on_sigma] <= p.omega_rad_s * reach * p.dt_s * 1.001)
+
+
+def test_bed_density_in_the_centre_stays_constant():
+    p = SynthParams(**{**SMALL, "duration_s": 4.0, "fps": 20.0}, d_m=0.008, h_over_r=0.9)
+    counts = []
+    for _, snap in iter_synth_frames(p, grains=True):
+        xs, z = _surface_xz(snap, p)
+        central = snap.visible & (np.abs(xs) < 0.35 * p.R_m) & (z > 0.1 * p.H_m)
+        central &= z < 0.9 * p.H_m
+        counts.append(central.sum())
+    counts = np.asarray(counts, float)
+    assert counts[0] > 100
+    late = counts[-20:].mean()
+    assert abs(late / counts[0] - 1) < 0.08  # no voids open, no grains pile up
+
+
+@pytest.mark.parametrize(("dx", "dy"), [(0.3, 0.0), (0.0, -0.3), (0.1, 0.2)])
+def test_subpixel_shift_is_rendered(dx, dy):
+    from skimage.registration import phase_cross_correlation
+
+    from drumpiv.synth import finish_frame
+
+    rng = np.random.default_rng(0)
+    n = 400
+    x = rng.uniform(10, 246, n)
+    y = rng.uniform(10, 246, n)
+    rad = np.full(n, 6.0)
+    b = rng.uniform(0.6, 0.95, n)
+    ang = rng.uniform(0, 6.28, n)
+    frames = []
+    for sx, sy in [(0.0, 0.0), (dx, dy)]:
+        img = np.full((256, 256), 0.07, np.float32)
+        render_grains(img, x + sx, y + sy, rad, b, angle_rad=ang, mark=0.25)
+        frames.append(
+            finish_frame(
+                img, np.random.default_rng(1 + len(frames)), blur_px=0.7, noise=0.01
+            ).astype(float)
+        )
+    shift, _, _ = phase_cross_correlation(frames[0], frames[1], upsample_factor=100)
+    # skimage returns the shift that registers the moving image onto the reference: (-dy, -dx)
+    assert shift[1] == pytest.approx(-dx, abs=0.05)
+    assert shift[0] == pytest.approx(-dy, abs=0.05)
+
+
+def test_theta_jitter_moves_the_surface_and_is_in_the_truth(tmp_path):
+    p = SynthParams(**{**SMALL, "duration_s": 1.0}, theta_jitter_deg=1.0, theta_jitter_time_s=0.2)
+    thetas = []
+    for _, snap in iter_synth_frames(p, grains=True):
+        thetas.append(snap.theta_rad)
+        # drawn grains lie below that frame's own line
+        _, e_z = surface_basis(snap.theta_rad, p.rotation)
+        h = snap.X_m * e_z[0] + snap.Y_m * e_z[1]
+        assert np.all(h[snap.visible] <= -snap.c_m + 1e-12)
+    th = np.degrees(thetas)
+    assert np.mean(th) == pytest.approx(p.theta_deg, abs=1e-9)
+    assert 0.2 < np.std(th) < 3.0
+    truth = write_synth_video(tmp_path / "j.mp4", p)
+    assert np.allclose(truth["theta_deg_per_frame"], th)
+    assert len(truth["H_m_per_frame"]) == p.frames
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "reason"),
+    [
+        ({"h_over_r": 2.2}, "outside the drum"),
+        ({"h_over_r": 0.0}, "outside the drum"),
+        ({"zs_over_h": 1.5, "lambda_over_h": 0.05}, "no flowing layer"),
+        ({"k": 500.0}, "no flowing layer"),
+        ({"d_m": 0.05}, "do not fit"),
+        ({"fps": 0.0}, "fps"),
+        ({"fps": float("nan")}, "finite"),
+        ({"width_px": 10}, "image size"),
+        ({"duration_s": 0.01}, "frames"),
+        ({"theta_deg": 90.0}, "theta"),
+        ({"rotation": "left"}, "rotation"),
+        ({"omega_rad_s": -1.0}, "magnitude"),
+        ({"drum_diameter_px": 400.0}, "does not fit"),
+        ({"fps": 1.0, "duration_s": 5.0, "k": 0.1}, "quarter"),
+        ({"bit_depth": 10}, "bit depth"),
+    ],
+)
+def test_bad_parameters_raise_input_error_with_the_reason(kwargs, reason):
+    with pytest.raises(InputError, match=reason):
+        SynthParams(**{**SMALL, **kwargs})
+
+
+def test_write_synth_video_and_truth(tmp_path):
+    import json
+
+    p = SynthParams(**SMALL)
+    truth = write_synth_video(tmp_path / "out" / "demo.mp4", p)
+    video = tmp_path / "out" / "demo.mp4"
+    saved = json.loads((tmp_path / "out" / "truth.json").read_text())
+    for key in (
+        "theta_deg H_m R_m omega_rad_s rotation px_per_m center_px radius_px fps n_frames d_m "
+        "profile_z_m profile_vx_m_s k xi z_s_m lambda_m z0_over_H lambda_over_H"
+    ).split():
+        assert key in saved, key
+    assert saved["n_frames"] == p.frames == truth["n_frames"]
+    cap = cv2.VideoCapture(str(video))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == p.frames
+    assert cap.get(cv2.CAP_PROP_FPS) == pytest.approx(p.fps)
+    assert int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)) == p.width_px
+    # the same parameters give the same frames
+    a = next(iter_synth_frames(p))
+    b = next(iter_synth_frames(p))
+    assert np.array_equal(a, b)
+
+
+def test_write_synth_image_folder_16bit(tmp_path):
+    p = SynthParams(**{**SMALL, "duration_s": 0.2}, bit_depth=16, image_format="tif", rim="dark")
+    write_synth_video(tmp_path / "frames", p)
+    files = sorted((tmp_path / "frames").iterdir())
+    assert len(files) == p.frames
+    img = cv2.imread(str(files[0]), cv2.IMREAD_UNCHANGED)
+    assert img.dtype == np.uint16 and img.shape == (p.height_px, p.width_px)
+    assert (tmp_path / "truth.json").exists()
+
+
+def test_background_levels_by_rim():
+    lit = render_background((64, 64), (31.5, 31.5), 25.0, rim="lit")
+    dark = render_background((64, 64), (31.5, 31.5), 25.0, rim="dark")
+    assert lit[31, 31 + 26] > 0.5 > lit[31, 31]  # a bright ring around a dark interior
+    assert dark[31, 31 + 26] < 0.05 < dark[31, 2]  # a black ring on a lighter housing
