@@ -2,10 +2,103 @@
 
 from __future__ import annotations
 
-from drumpiv.cli._app import app, not_built
+import math
+from pathlib import Path
+
+import typer
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from drumpiv.cli._app import app, console
+from drumpiv.errors import InputError, UsageError
+
+RPM = 2.0 * math.pi / 60.0
 
 
-@app.command(context_settings={"ignore_unknown_options": True, "allow_extra_args": True})
-def simulate() -> None:
-    """Run the 2D DEM rotating drum (disks to concave crosses)."""
-    not_built("simulate", "issue 5")
+def _floats(text: str, what: str) -> list[float]:
+    try:
+        vals = [float(v) for v in str(text).split(",") if v.strip() != ""]
+    except ValueError as exc:
+        raise InputError(f"{what} must be a number or a comma-separated list, got {text!r}") \
+            from exc
+    if not vals:
+        raise InputError(f"{what} is empty")
+    return vals
+
+
+def _progress_bar():
+    return Progress(
+        TextColumn("[bold]{task.fields[phase]}"),
+        BarColumn(),
+        TextColumn("t = {task.fields[t]:.2f} s  rev = {task.fields[rev]:.2f}"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=False,
+    )
+
+
+@app.command()
+def simulate(
+    eta: str = typer.Option(..., "--eta", help="Concavity eta in [0, 1) (comma list for a sweep)."),
+    omega_rpm: str = typer.Option(..., "--omega-rpm", help="Drum speed, rpm (>= 0; comma list)."),
+    out: Path = typer.Option(..., "--out", help="Output folder."),
+    drum_radius_grains: float = typer.Option(
+        40.0, "--drum-radius-grains", help="Drum radius in mean grain radii (the paper: 150)."),
+    revolutions: float = typer.Option(1.0, "--revolutions", help="Drum turns after filling."),
+    seed: int = typer.Option(0, "--seed", help="Random seed (grain sizes, places, orientations)."),
+    fill: float = typer.Option(0.5, "--fill", help="Filled fraction of the drum area."),
+    rotation: str = typer.Option("cw", "--rotation", help="cw or ccw, as the camera sees it."),
+    save_fps: float = typer.Option(60.0, "--save-fps", help="States saved per simulated second."),
+    grain_radius_m: float = typer.Option(2e-3, "--grain-radius-m", help="Mean radius r̄ (m)."),
+    restitution: float = typer.Option(0.3, "--restitution", help="Normal restitution e."),
+    steps_per_period: float = typer.Option(
+        50.0, "--steps-per-period", help="Time steps per stiffest contact period."),
+    dt_s: float = typer.Option(None, "--dt-s", help="Force the time step (s); checked."),
+    duration_s: float = typer.Option(
+        None, "--duration-s", help="Simulated seconds of rotation (instead of revolutions)."),
+    checkpoint_every_s: float = typer.Option(
+        60.0, "--checkpoint-every-s", help="Wall-clock seconds between checkpoints."),
+    resume: bool = typer.Option(False, "--resume", help="Continue from checkpoint.npz."),
+    shape_sweep: bool = typer.Option(
+        False, "--shape-sweep", help="Run every (eta, omega) pair; one sub-folder each."),
+    no_analysis: bool = typer.Option(False, "--no-analysis", help="Only the states."),
+) -> None:
+    """Run the 2D DEM rotating drum (disks to concave crosses): dem.nc, summary.json,
+    profiles.csv."""
+    from drumpiv.dem.solver import DemConfig, simulate_sweep, simulate_to_folder, validate_config
+
+    etas = _floats(eta, "--eta")
+    rpms = _floats(omega_rpm, "--omega-rpm")
+    if (len(etas) > 1 or len(rpms) > 1) and not shape_sweep:
+        raise UsageError("several values of --eta or --omega-rpm need --shape-sweep")
+    if save_fps <= 0:
+        raise InputError(f"--save-fps must be > 0, got {save_fps}")
+    cfgs = [
+        DemConfig(eta=e, omega_rad_s=w * RPM, rotation=rotation,
+                  drum_radius_grains=drum_radius_grains, r_mean_m=grain_radius_m, fill=fill,
+                  revolutions=revolutions, duration_s=duration_s, restitution=restitution,
+                  steps_per_period=steps_per_period, dt_s=dt_s, save_every_s=1.0 / save_fps,
+                  seed=seed)
+        for e in etas for w in rpms
+    ]
+    for c in cfgs:  # refuse impossible parameters before anything runs
+        validate_config(c)
+
+    with _progress_bar() as bar:
+        task = bar.add_task("dem", total=1.0, phase="filling", t=0.0, rev=0.0)
+
+        def progress(phase, info):
+            bar.update(task, completed=info.get("fraction", 0.0), phase=phase,
+                       t=info.get("time_s", 0.0), rev=info.get("revolutions", 0.0) or 0.0)
+
+        if shape_sweep:
+            table = simulate_sweep(cfgs, out, progress=progress,
+                                   checkpoint_every_s=checkpoint_every_s, resume=resume)
+            console.print(f"{len(table)} runs; summaries in {out / 'sweep.csv'}")
+            return
+        summary, _ = simulate_to_folder(cfgs[0], out, progress=progress,
+                                        checkpoint_every_s=checkpoint_every_s, resume=resume,
+                                        analyze=not no_analysis)
+    console.print(
+        f"{summary['n_grains']} grains, {summary['n_steps']} steps of {summary['dt_s']:.3g} s "
+        f"in {summary['wall_s']:.1f} s ({summary['particle_steps_per_s']:.3g} particle-steps/s); "
+        f"theta = {summary['theta_deg']:.2f} deg. Results in {out}")

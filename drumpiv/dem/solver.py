@@ -207,7 +207,8 @@ def validate_config(cfg: DemConfig) -> None:
     if not (0.0 <= cfg.eta < 1.0):
         raise InputError(f"eta must be in [0, 1) (eta = (r - r0)/r), got {cfg.eta}")
     if not math.isfinite(cfg.omega_rad_s) or cfg.omega_rad_s < 0:
-        raise InputError(f"the drum speed is a magnitude and must be >= 0, got {cfg.omega_rad_s}")
+        raise InputError(
+            f"the drum speed is a magnitude and must be >= 0, got {cfg.omega_rad_s:.4g} rad/s")
     if cfg.rotation not in ROTATIONS:
         raise InputError(f"rotation must be one of {ROTATIONS}, got {cfg.rotation!r}")
     if not (0.0 < cfg.fill <= 0.8):
@@ -884,3 +885,132 @@ def run_drum(
         rotation_wall_s=rot_wall,
         particle_steps_per_s=m["rotation_particle_steps"] / rot_wall if rot_wall > 0 else 0.0,
         states_path=str(nc_path), resumed=resumed)
+
+
+# ---------------------------------------------------------------------------------------
+# Run + analysis into a folder (what `drumpiv simulate` does)
+# ---------------------------------------------------------------------------------------
+
+PROFILE_COLUMNS = ["z_m", "phi", "vx_m_s", "sigma_zz_Pa", "sigma_xz_Pa"]
+
+
+def _fallback_theta(states_path, cfg: DemConfig) -> float:
+    from drumpiv.dem.states import read_states
+
+    with read_states(states_path) as ds:
+        t = ds["time_s"].values
+        period = 2 * math.pi / cfg.omega_rad_s if cfg.omega_rad_s > 0 else t[-1] / 2
+        sel = np.nonzero(t >= min(period, 0.5 * t[-1]))[0]
+        th = [quick_theta_deg(ds["x_m"][k].values, ds["y_m"][k].values, cfg.R_m,
+                              cfg.r_mean_m) for k in sel]
+    return float(np.nanmean(th)) if th else float("nan")
+
+
+def simulate_to_folder(
+    cfg: DemConfig,
+    out_dir,
+    *,
+    progress: Callable[[str, dict], None] | None = None,
+    checkpoint_every_s: float = 60.0,
+    resume: bool = False,
+    analyze: bool = True,
+    figures: bool = True,
+):
+    """:func:`run_drum`, then the Section III analysis; writes ``summary.json``, ``profiles.csv``.
+
+    Returns ``(summary dict, analysis or None)``. The analysis is
+    :func:`drumpiv.dem.analysis.analyze_states`; if it cannot analyse the states (e.g. a
+    drum too small for the slice) the summary says why under ``analysis_error`` and
+    ``theta_deg`` comes from :func:`quick_theta_deg`.
+    """
+    from pathlib import Path
+
+    import pandas as pd
+
+    from drumpiv.io import write_csv, write_json
+
+    out = Path(out_dir)
+    info = run_drum(cfg, out, progress=progress, checkpoint_every_s=checkpoint_every_s,
+                    resume=resume)
+    summary: dict = {
+        "n_grains": info.n_grains, "n_steps": info.n_steps, "n_fill_steps": info.n_fill_steps,
+        "n_rebuilds": info.n_rebuilds, "n_states": info.n_states, "dt_s": info.dt_s,
+        "kn_N_m": info.kn_N_m, "wall_s": info.wall_s, "fill_wall_s": info.fill_wall_s,
+        "rotation_wall_s": info.rotation_wall_s,
+        "particle_steps_per_s": info.particle_steps_per_s,
+        "theta_deg": float("nan"), "phi_s": float("nan"), "z_s_m": float("nan"),
+        "H_m": float("nan"), "R_m": cfg.R_m, "d_m": cfg.d_m, "omega_rad_s": cfg.omega_rad_s,
+        "omega_rpm": cfg.omega_rad_s * 60.0 / (2.0 * math.pi), "eta": cfg.eta,
+        "rotation": cfg.rotation, "revolutions": cfg.revolutions, "seed": cfg.seed,
+        "fill": cfg.fill, "resumed": info.resumed,
+    }
+    analysis = None
+    profiles = pd.DataFrame(columns=PROFILE_COLUMNS)
+    if analyze:
+        try:
+            from drumpiv.dem.analysis import analyze_states
+            from drumpiv.dem.states import read_states
+
+            with read_states(info.states_path) as ds:
+                analysis = analyze_states(ds)
+            run_keys = set(summary) - {"theta_deg", "phi_s", "z_s_m", "H_m"}
+            summary.update({k: v for k, v in analysis.summary.items() if k not in run_keys})
+            profiles = analysis.profiles
+        except (DrumpivError, ValueError, ImportError) as exc:
+            summary["analysis_error"] = str(exc)
+            summary["theta_deg"] = _fallback_theta(info.states_path, cfg)
+            summary["theta_method"] = "quick_theta_deg (top grain per column)"
+    summary["config"] = cfg.to_dict()
+    write_csv(out / "profiles.csv", profiles)
+    write_json(out / "summary.json", summary)
+    if analysis is not None and figures:
+        try:
+            from drumpiv.dem.figures import write_run_figures
+
+            (out / "figures").mkdir(exist_ok=True)
+            write_run_figures(analysis, out / "figures")
+        except Exception as exc:  # figures must never lose the results
+            summary["figures_error"] = str(exc)
+            write_json(out / "summary.json", summary)
+    return summary, analysis
+
+
+def sweep_folder_name(cfg: DemConfig) -> str:
+    rpm = cfg.omega_rad_s * 60.0 / (2.0 * math.pi)
+    return f"eta{cfg.eta:.2f}_rpm{rpm:g}"
+
+
+def simulate_sweep(cfgs, out_dir, *, progress=None, checkpoint_every_s: float = 60.0,
+                   resume: bool = False):
+    """Several runs (one sub-folder each), ``sweep.csv`` of their summaries, sweep figures.
+
+    Every configuration is validated before the first one runs.
+    """
+    from pathlib import Path
+
+    from drumpiv.io import write_csv
+
+    cfgs = list(cfgs)
+    for c in cfgs:
+        validate_config(c)
+    out = Path(out_dir)
+    rows, analyses = [], []
+    for c in cfgs:
+        summ, an = simulate_to_folder(c, out / sweep_folder_name(c), progress=progress,
+                                      checkpoint_every_s=checkpoint_every_s, resume=resume)
+        rows.append({k: v for k, v in summ.items() if np.isscalar(v) or v is None})
+        if an is not None:
+            analyses.append(an)
+    import pandas as pd
+
+    table = pd.DataFrame(rows).sort_values(["eta", "omega_rad_s"]).reset_index(drop=True)
+    write_csv(out / "sweep.csv", table)
+    if analyses:
+        try:
+            from drumpiv.dem.figures import write_sweep_figures
+
+            (out / "figures").mkdir(exist_ok=True)
+            write_sweep_figures(analyses, out / "figures")
+        except Exception:  # noqa: BLE001  figures must never lose the table
+            pass
+    return table
