@@ -70,6 +70,7 @@ __all__ = [
     "fit_phi_piecewise",
     "stress_model",
     "stress_model_check",
+    "fit_velocity_dem_mode",
     "gather_sweep",
 ]
 
@@ -375,9 +376,24 @@ def _radii(ds):
     return r, r0
 
 
-def _state(ds, i, names):
-    st = ds.isel(time=i)
-    return {k: np.asarray(st[k].values, dtype=float) for k in names if k in st}
+def _iter_states(ds, indices, names, max_values=4_000_000):
+    """Yield ``(i, {name: array})`` for the states ``indices``, read in blocks.
+
+    A file opened lazily is read a block of states at a time (one read per variable and
+    block, not per state: h5netcdf is slow per call), with at most ``max_values`` numbers in
+    memory, so the memory stays bounded whatever the run length.
+    """
+    names = [k for k in names if k in ds]
+    indices = np.asarray(indices, dtype=int)
+    per_state = max(1, ds.sizes.get("grain", 1) * len(names))
+    block = max(1, int(max_values // per_state))
+    for start in range(0, len(indices), block):
+        idx = indices[start:start + block]
+        lo, hi = int(idx.min()), int(idx.max()) + 1
+        data = {k: np.asarray(ds[k].isel(time=slice(lo, hi)).values, dtype=float)
+                for k in names}
+        for i in idx:
+            yield int(i), {k: v[i - lo] for k, v in data.items()}
 
 
 def _rotation_of(ds, rotation):
@@ -418,8 +434,7 @@ def surface_series(
     spacing = sample_spacing_r * _r_mean(ds)
     r, r0 = _radii(ds)
     rows = []
-    for i in range(ds.sizes["time"]):
-        st = _state(ds, i, ("x_m", "y_m", "angle_rad"))
+    for _, st in _iter_states(ds, np.arange(ds.sizes["time"]), ("x_m", "y_m", "angle_rad")):
         ang = st.get("angle_rad", np.zeros_like(st["y_m"]))
         line = fit_surface_line(st["x_m"], st["y_m"], R, radius_m=r, r0_m=r0, angle_rad=ang,
                                 sample_spacing_m=spacing, chord_fraction=chord_fraction,
@@ -582,15 +597,14 @@ def fit_phi_piecewise(z_m, phi, *, z_min_m=None, z_max_m=None, weights=None) -> 
     }
 
 
-def _accumulate(ds, mask, lines, *, R, half_width, dz, n_layers, areas, clip_margin_m,
-                n_circle):
+def _accumulate(ds, mask, lines, *, R, half_width, dz, n_layers, areas, radius,
+                clip_margin_m, n_circle):
     names = STATE_VARS + ("n_contacts",)
     acc = {k: np.zeros(n_layers) for k in
            ("V", "Vv", "Mxx", "Mzz", "Mxz", "v", "v2", "n", "n_cell", "nc", "n_nc")}
     per_state = []
-    for i in np.flatnonzero(mask):
+    for i, st in _iter_states(ds, np.flatnonzero(mask), names):
         line = lines[i]
-        st = _state(ds, i, names)
         X, Y = st["x_m"], st["y_m"]
         xs, z = surface_coordinates(X, Y, line.theta_rad, line.rotation, R)
         lay = np.floor(z / dz).astype(int)
@@ -616,8 +630,11 @@ def _accumulate(ds, mask, lines, *, R, half_width, dz, n_layers, areas, clip_mar
         pts = np.column_stack([X[finite], Y[finite]])
         sub = np.cumsum(finite) - 1
         normal = line.normal
+        # The clip line is the surface lifted by the margin, or the tangent above a grain
+        # that sticks out of it, so that no cell is cut inside its own grain.
+        offsets = np.maximum(-line.c_m + clip_margin_m, pts @ normal + radius[finite])
         cells = clipped_voronoi_areas(
-            pts, R, surface_normal=normal, surface_offset_m=-line.c_m + clip_margin_m,
+            pts, R, surface_normal=normal, surface_offset_m=offsets,
             indices=sub[idx], n_circle=n_circle,
         )[sub[idx]]
         has = np.isfinite(cells)
@@ -834,38 +851,81 @@ class DemAnalysis:
         return ds
 
 
-def _fit_velocity_dem_mode(profiles, *, z_s_m, phi_fit, theta_rad, H_m, R_m, d_m,
-                           omega_rad_s, k, g_m_s2):
-    """DEM-mode fit through :func:`drumpiv.fit.fit_dem_mode` when it exists.
+K_GRID = tuple(float(k) for k in np.geomspace(0.5, 40.0, 19))
 
-    Returns a dict of results (``vx_fit_*`` keys) and the model columns, or a note when the
-    fit is unavailable or fails.
+
+def fit_velocity_dem_mode(profiles: pd.DataFrame, *, z_s_m, theta_rad, H_m, R_m, d_m,
+                          omega_rad_s, k=None, g_m_s2=9.81, k_grid=K_GRID):
+    """The DEM-mode fit of Section III on a DEM profile, through drumpiv.fit.fit_dem_mode.
+
+    z_s is fixed (from phi(z)); xi and lambda are fitted together on v_x(z) (eq:shear_rate)
+    and on the fluidity, F(phi(z)) ~ f(z) (eq:Fphi against eq:orig_f).
+
+    Parameters
+    ----------
+    profiles : pandas.DataFrame
+        ``z_m, vx_m_s, phi`` and optionally ``vx_sem_m_s`` (used as weights); layers with
+        ``z <= H`` are fitted.
+    z_s_m, theta_rad, H_m, R_m, d_m, omega_rad_s, g_m_s2 : float
+        z_s from phi(z), the mean angle, geometry and drum speed.
+    k : float, optional
+        The model's k. None: each k of ``k_grid`` is tried and the one with the smallest
+        velocity RMSE kept (one run pins k only weakly; the paper fits k = 10 over all its
+        simulations at once).
+    k_grid : sequence of float
+        Values of k tried when ``k`` is None.
+
+    Returns
+    -------
+    summary : dict
+        ``vx_fit_status`` ("ok", or why not) and the fit's ``vx_fit_*`` values (k, xi,
+        lambda_m, z0_m, l_m, lambda_over_H, z0_over_H, rmse_m_s, rmse_fluidity, ...).
+    columns : dict of arrays
+        ``vx_model_m_s`` (eq:shear_rate integrated, NaN above H), ``f_model`` (eq:orig_f) and
+        ``F_phi`` (eq:Fphi with the measured phi) on every layer.
     """
     try:
-        from drumpiv import fit as _fit  # noqa: PLC0415  (optional until issue 2 lands)
+        from drumpiv.fit import fit_dem_mode  # noqa: PLC0415  (issue 2, may land later)
     except ImportError:
-        return {"vx_fit_status": "drumpiv.fit not available"}, {}
-    if not hasattr(_fit, "fit_dem_mode"):
         return {"vx_fit_status": "drumpiv.fit.fit_dem_mode not available"}, {}
     p = profiles
-    sel = (p["z_m"] <= H_m) & np.isfinite(p["vx_m_s"]) & np.isfinite(p["phi"])
-    try:
-        res = _fit.fit_dem_mode(
-            p["z_m"][sel].to_numpy(), p["vx_m_s"][sel].to_numpy(), p["phi"][sel].to_numpy(),
-            z_s_m=z_s_m, theta_rad=theta_rad, H_m=H_m, R_m=R_m, d_m=d_m,
-            omega_rad_s=omega_rad_s, k=k, g_m_s2=g_m_s2,
-        )
-    except Exception as exc:  # a failed fit must not lose the measured profiles
-        return {"vx_fit_status": f"failed: {exc}"}, {}
-    d = res.to_dict() if hasattr(res, "to_dict") else dict(vars(res))
-    out = {"vx_fit_status": "ok"}
+    z_all = p["z_m"].to_numpy()
+    sel = (z_all <= H_m) & np.isfinite(p["vx_m_s"].to_numpy()) & np.isfinite(p["phi"].to_numpy())
+    sem = p["vx_sem_m_s"].to_numpy() if "vx_sem_m_s" in p else None
+    if sem is not None:
+        sel &= np.isfinite(sem) & (sem > 0)
+    if not np.isfinite(z_s_m):
+        return {"vx_fit_status": "no z_s from phi(z)"}, {}
+    args = dict(z_s_m=z_s_m, theta_rad=theta_rad, H_m=H_m, R_m=R_m, d_m=d_m,
+                omega_rad_s=omega_rad_s, g_m_s2=g_m_s2,
+                sem_m_s=None if sem is None else sem[sel])
+    z, v, ph = z_all[sel], p["vx_m_s"].to_numpy()[sel], p["phi"].to_numpy()[sel]
+    best, err = None, None
+    for kk in ([float(k)] if k is not None else list(k_grid)):
+        try:
+            res = fit_dem_mode(z, v, ph, k=kk, **args)
+        except Exception as exc:  # a failed fit must not lose the measured profiles
+            err = exc
+            continue
+        if best is None or res.rmse_m_s < best.rmse_m_s:
+            best = res
+    if best is None:
+        return {"vx_fit_status": f"failed: {err}"}, {}
+    d = best.to_dict()
+    out = {"vx_fit_status": "ok", "vx_fit_k_source": "given" if k is not None else "k grid"}
     for key in ("k", "xi", "z_s_m", "lambda_m", "z0_m", "l_m", "lambda_over_H", "z0_over_H",
-                "rmse_m_s"):
+                "rmse_m_s", "rmse_fluidity", "r2", "xi_err", "lambda_err_m", "phi_0"):
         if key in d:
             out[f"vx_fit_{key}"] = d[key]
-    cols = {}
-    if hasattr(res, "predict"):
-        cols["vx_model_m_s"] = np.asarray(res.predict(p["z_m"].to_numpy()))
+    inside = (z_all >= 0) & (z_all <= H_m)
+    vmod = np.full(len(z_all), np.nan)
+    vmod[inside] = model.velocity_profile(
+        z_all[inside], theta_rad=theta_rad, H_m=H_m, R_m=R_m, d_m=d_m,
+        omega_rad_s=omega_rad_s, k=best.k, xi=best.xi, z_s_m=best.z_s_m,
+        lambda_m=best.lambda_m, g_m_s2=g_m_s2)
+    fl = best.fluidity_check(z_all, p["phi"].to_numpy())
+    cols = {"vx_model_m_s": vmod, "f_model": fl["f"].to_numpy(),
+            "F_phi": fl["F_phi"].to_numpy()}
     return out, cols
 
 
@@ -879,7 +939,7 @@ def analyze_states(
     k: float | None = None,
     sample_spacing_r: float = 0.5,
     chord_fraction: float = 0.6,
-    clip_margin_r: float = 0.0,
+    clip_margin_r: float = 1.0,
     wall_exclusion_d: float = 2.0,
     stress_z_range: tuple[float, float] = (0.05, 0.92),
     fit_velocity: bool = True,
@@ -906,8 +966,10 @@ def analyze_states(
     sample_spacing_r, chord_fraction : float
         Free-surface detection (:func:`fit_surface_line`).
     clip_margin_r : float
-        Voronoi cells are clipped to the surface line lifted by this many r (0: at the
-        envelope of the grain tops).
+        Voronoi cells are clipped to the surface line (the envelope of the grain tops) lifted
+        by this many r (or by the tangent above a grain's top where it sticks out more):
+        a surface grain keeps some room above its top, as in the bulk, and no cell is cut
+        inside its own grain.
     wall_exclusion_d : float
         The phi(z) fit ignores the layers within this many diameters of the wall, where phi
         "diverges" (paper, Fig. packing_fraction).
@@ -941,7 +1003,8 @@ def analyze_states(
     areas = grain_areas(ds)
     acc, per_state = _accumulate(
         ds, mask, lines, R=R, half_width=0.5 * slice_width_r * r_mean, dz=dz,
-        n_layers=n_layers, areas=areas, clip_margin_m=clip_margin_r * r_mean,
+        n_layers=n_layers, areas=areas, radius=_radii(ds)[0],
+        clip_margin_m=clip_margin_r * r_mean,
         n_circle=n_circle,
     )
     prof = _profiles_table(acc, per_state, dz, n_layers)
@@ -991,9 +1054,9 @@ def analyze_states(
         **errors,
     }
     if fit_velocity:
-        vfit, cols = _fit_velocity_dem_mode(
-            prof, z_s_m=phi_fit["z_s_m"], phi_fit=phi_fit, theta_rad=theta_rad, H_m=H, R_m=R,
-            d_m=d, omega_rad_s=omega, k=k, g_m_s2=g)
+        vfit, cols = fit_velocity_dem_mode(
+            prof, z_s_m=phi_fit["z_s_m"], theta_rad=theta_rad, H_m=H, R_m=R, d_m=d,
+            omega_rad_s=omega, k=k, g_m_s2=g)
         summary.update(vfit)
         for name, col in cols.items():
             prof[name] = col

@@ -163,9 +163,9 @@ def clipped_voronoi_areas(
         Drum radius.
     surface_normal : (2,) array_like, optional
         Unit normal of the free-surface line, pointing out of the bed (``e_z``).
-    surface_offset_m : float, optional
-        Cells are clipped to ``surface_normal . p <= surface_offset_m``. Both or neither of the
-        surface arguments must be given.
+    surface_offset_m : float or (N,) array, optional
+        Cells are clipped to ``surface_normal . p <= surface_offset_m`` (one offset for all,
+        or one per point). Both or neither of the surface arguments must be given.
     indices : array_like of int, optional
         Only these cells are computed (the others are NaN); all by default. The tessellation
         always uses every point, so a cell is the same whichever cells are asked for.
@@ -197,6 +197,8 @@ def clipped_voronoi_areas(
     guard = 4.0 * R_m * np.column_stack([np.cos(ang), np.sin(ang)])
     vor = Voronoi(np.vstack([pts, guard]))
     idx = np.arange(n) if indices is None else np.asarray(indices, dtype=int)
+    if surface_offset_m is not None:
+        offsets = np.broadcast_to(np.asarray(surface_offset_m, dtype=float), (n,))
     for i in idx:
         region = vor.regions[vor.point_region[i]]
         if len(region) == 0 or -1 in region:
@@ -207,7 +209,7 @@ def clipped_voronoi_areas(
         rel = cell - cell.mean(axis=0)
         cell = cell[np.argsort(np.arctan2(rel[:, 1], rel[:, 0]))]
         if surface_normal is not None:
-            cell = clip_polygon_halfplane(cell, surface_normal, surface_offset_m)
+            cell = clip_polygon_halfplane(cell, surface_normal, offsets[i])
         cell = clip_polygon_circle(cell, R_m, n_circle)
         a = polygon_area(cell)
         if a > 0.0:
