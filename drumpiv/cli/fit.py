@@ -2,10 +2,188 @@
 
 from __future__ import annotations
 
-from drumpiv.cli._app import app, not_built
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import typer
+from rich.table import Table
+
+from drumpiv import __version__
+from drumpiv.cli._app import app, console, err_console
+from drumpiv.errors import InputError, UsageError
+
+REQUIRED_COLUMNS = ("z_m", "vx_m_s")
 
 
-@app.command(context_settings={"ignore_unknown_options": True, "allow_extra_args": True})
-def fit() -> None:
+def read_profile_csv(path: Path) -> tuple[pd.DataFrame, list[str]]:
+    """Read PROFILE.csv (``z_m, vx_m_s`` [, ``vx_sem_m_s``, ``n``]); returns the table and notes.
+
+    Rows with ``n == 0`` (empty bins of ``drumpiv analyze``) are dropped; any other NaN is an
+    error. Missing standard errors make the fit unweighted.
+    """
+    if not path.exists():
+        raise InputError(f"{path}: no such file")
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, expected a CSV file")
+    try:
+        df = pd.read_csv(path)
+    except Exception as exc:  # pandas raises many kinds; the user needs the reason only
+        raise InputError(f"{path}: not a readable CSV ({type(exc).__name__}: {exc})") from None
+    missing = [c for c in REQUIRED_COLUMNS if c not in df.columns]
+    if missing:
+        found = ", ".join(map(str, df.columns))
+        raise InputError(f"{path}: missing column(s) {', '.join(missing)}; found {found}")
+    notes = []
+    cols = [c for c in ("z_m", "vx_m_s", "vx_sem_m_s", "n") if c in df.columns]
+    for c in cols:
+        df[c] = pd.to_numeric(df[c], errors="coerce")
+    if "n" in df.columns:
+        empty = df["n"].fillna(0) <= 0
+        if empty.any():
+            notes.append(f"dropped {int(empty.sum())} empty bin(s) (n = 0)")
+            df = df.loc[~empty]
+    if "vx_sem_m_s" in df.columns:
+        sem = df["vx_sem_m_s"].to_numpy(float)
+        if not np.all(np.isfinite(sem) & (sem > 0)):
+            notes.append("some standard errors are missing or zero: the fit is unweighted")
+            df = df.drop(columns="vx_sem_m_s")
+    return df.reset_index(drop=True), notes
+
+
+def _pm(value, err, scale=1.0):
+    """'value ± error' with the error to two significant figures and the value to match."""
+    if value is None or not np.isfinite(value):
+        return "-"
+    v = value * scale
+    if err is None or not np.isfinite(err) or err <= 0:
+        return f"{v:.4g}"
+    e = err * scale
+    decimals = max(0, 1 - int(math.floor(math.log10(e))))
+    return f"{v:.{decimals}f} ± {e:.{decimals}f}"
+
+
+def _fit_table(d: dict, title: str, k_note: str | None = None) -> Table:
+    t = Table(title=title, show_header=True, header_style="bold")
+    t.add_column("parameter")
+    t.add_column("value", justify="right")
+    t.add_column("unit")
+    rows = [
+        ("z_s", _pm(d["z_s_m"], d["z_s_err_m"], 1e3), "mm"),
+        ("lambda", _pm(d["lambda_m"], d["lambda_err_m"], 1e3), "mm"),
+        ("z0 = z_s + lambda", _pm(d["z0_m"], d["z0_err_m"], 1e3), "mm"),
+        ("l = lambda/(xi sqrt 8)", _pm(d["l_m"], None, 1e3), "mm"),
+        ("lambda/H", _pm(d["lambda_over_H"], d["lambda_over_H_err"]), ""),
+        ("z0/H", _pm(d["z0_over_H"], d["z0_over_H_err"]), ""),
+        ("k", _pm(d["k"], d.get("k_err")),
+         k_note or ("fixed" if d.get("k_err") is None else "fitted")),
+        ("xi", _pm(d["xi"], d.get("xi_err")), "fixed" if d.get("xi_err") is None else "fitted"),
+        ("RMSE", _pm(d["rmse_m_s"], None, 1e3), "mm/s"),
+        ("R²", f"{d['r2']:.5f}", ""),
+        ("reduced chi²", f"{d['reduced_chi2']:.3g}", "weighted" if d["weighted"] else "unweighted"),
+        ("points", str(d["n_points"]), ""),
+        ("at a bound", ", ".join(d["at_bound_params"]) or "no", ""),
+        ("quality", d["quality"], ""),
+    ]
+    if d.get("z_s_ci_m"):
+        rows.insert(2, ("z_s 95 % (bootstrap)", "{:.4g} – {:.4g}".format(
+            *(1e3 * np.asarray(d["z_s_ci_m"]))), "mm"))
+    for r in rows:
+        t.add_row(*r)
+    return t
+
+
+def _comparison_table(df: pd.DataFrame) -> Table:
+    t = Table(title="model comparison (lower AIC/BIC is better)", header_style="bold")
+    for c in ("model", "params", "RMSE mm/s", "AIC", "ΔAIC", "BIC", "ΔBIC"):
+        t.add_column(c, justify="left" if c == "model" else "right")
+    for _, r in df.iterrows():
+        t.add_row(r["model"], str(r["n_params"]), f"{1e3 * r['rmse_m_s']:.4g}", f"{r['aic']:.1f}",
+                  f"{r['delta_aic']:.1f}", f"{r['bic']:.1f}", f"{r['delta_bic']:.1f}")
+    return t
+
+
+@app.command()
+def fit(
+    profile: Path = typer.Argument(..., help="CSV with columns z_m, vx_m_s [, vx_sem_m_s, n]."),
+    theta_deg: float = typer.Option(..., "--theta-deg", help="Mean free-surface angle, degrees."),
+    height_m: float = typer.Option(..., "--height-m", help="Bed height H in the slice, m."),
+    drum_radius_m: float = typer.Option(..., "--drum-radius-m", help="Drum radius R, m."),
+    grain_diameter: float = typer.Option(..., "--grain-diameter", help="Grain diameter d, m."),
+    omega_rpm: float = typer.Option(..., "--omega-rpm", help="Drum speed, rpm (magnitude)."),
+    out: Path = typer.Option(..., "--out", help="fit.json to write."),
+    k: float = typer.Option(None, "--k", help="Model constant k (default 1, the paper's "
+                            "experiments); fit it once over a batch."),
+    fit_k: bool = typer.Option(False, "--fit-k", help="Fit k on this one profile (poorly "
+                               "pinned by a single profile; prefer a batch)."),
+    xi: float = typer.Option(2.0, "--xi", help="Model constant xi (the paper: 2)."),
+    compare: bool = typer.Option(False, "--compare", help="Also fit the classic alternative "
+                                 "profiles and rank them by AIC/BIC."),
+    z_min_m: float = typer.Option(None, "--z-min-m", help="Fit only z >= this, m."),
+    z_max_m: float = typer.Option(None, "--z-max-m", help="Fit only z <= this, m."),
+    unweighted: bool = typer.Option(False, "--unweighted", help="Ignore vx_sem_m_s."),
+) -> None:
     """Fit the fluidity model (z_s, lambda; optionally k) to a velocity profile."""
-    not_built("fit", "issue 2")
+    from drumpiv import fit as F
+    from drumpiv.io import file_sha256, write_json
+
+    if k is not None and fit_k:
+        raise UsageError("give either --k K or --fit-k, not both")
+    if not math.isfinite(omega_rpm):
+        raise UsageError("--omega-rpm must be a number")
+    df, notes = read_profile_csv(profile)
+    z = df["z_m"].to_numpy(float)
+    vx = df["vx_m_s"].to_numpy(float)
+    sem = None if unweighted or "vx_sem_m_s" not in df.columns else df["vx_sem_m_s"].to_numpy(float)
+    geo = dict(theta_rad=math.radians(theta_deg), H_m=height_m, R_m=drum_radius_m,
+               d_m=grain_diameter, omega_rad_s=omega_rpm * 2.0 * math.pi / 60.0)
+    k_info = None
+    if fit_k:
+        c = F.validate_profile(z, vx, **geo, sem_m_s=sem, z_min_m=z_min_m, z_max_m=z_max_m)
+        g = F.fit_global_k([F.ProfileData(c.z, c.v, c.sem, label=str(profile), **geo)], xi=xi)
+        result = g.fits[0]
+        k_info = {key: val for key, val in g.to_dict().items() if key != "profiles"}
+        result.notes.append("k fitted on a single profile")
+    else:
+        result = F.fit_profile(z, vx, **geo, k=1.0 if k is None else k, xi=xi, sem_m_s=sem,
+                               z_min_m=z_min_m, z_max_m=z_max_m)
+    comparison = None
+    if compare:
+        comparison = F.compare_models(z, vx, **geo, k=result.k, xi=xi, sem_m_s=sem,
+                                      z_min_m=z_min_m, z_max_m=z_max_m)
+    d = result.to_dict()
+    record = {
+        **d,
+        "rotation": None,  # not known from a profile; `drumpiv analyze` fills it
+        "regime": None,
+        "omega_rpm": omega_rpm,
+        "input": {"path": str(profile), "sha256": file_sha256(profile), "notes": notes},
+        "drumpiv_version": __version__,
+    }
+    if k_info is not None:
+        record["k_fit"] = k_info
+    if comparison is not None:
+        record["model_comparison"] = comparison.to_dict(orient="records")
+    write_json(out, record)
+
+    for n in notes:
+        err_console.print(f"[yellow]note:[/yellow] {n}", highlight=False)
+    k_note = None
+    if k_info is not None:
+        lo, hi = k_info["k_ci"]
+        k_note = (f"fitted, {k_info['confidence']:.0%} [{lo:.3g}, {hi:.3g}]"
+                  + (" open" if any(k_info["ci_open"]) else ""))
+    console.print(_fit_table(d, f"fluidity model fit of {profile.name}", k_note))
+    if k_info is not None:
+        err_console.print(
+            f"[yellow]warning:[/yellow] one profile pins k poorly: k = {result.k:.3g} with a "
+            f"{k_info['confidence']:.0%} interval [{lo:.3g}, {hi:.3g}] from the noise alone, and "
+            "k trades off against lambda, so any model error moves it further. k is a batch "
+            "constant: fit it once over many runs (`drumpiv batch`) and pass it with --k.",
+            highlight=False)
+    if comparison is not None:
+        console.print(_comparison_table(comparison))
+    for n in result.notes:
+        err_console.print(f"[yellow]note:[/yellow] {n}", highlight=False)
+    console.print(f"wrote {out}")
