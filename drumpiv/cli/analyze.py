@@ -2,10 +2,149 @@
 
 from __future__ import annotations
 
-from drumpiv.cli._app import app, not_built
+import math
+from pathlib import Path
+
+import typer
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+
+from drumpiv.cli._app import app, console
 
 
-@app.command(context_settings={"ignore_unknown_options": True, "allow_extra_args": True})
-def analyze() -> None:
-    """Analyse one or several videos (repeats of one condition): v_x(z) in Sigma and the fit."""
-    not_built("analyze", "issue 4")
+@app.command()
+def analyze(
+    videos: list[Path] = typer.Argument(
+        ..., help="Video file(s) or image folder(s): repeats of one condition."
+    ),
+    out: Path = typer.Option(..., "--out", help="Output folder."),
+    grain_diameter: float = typer.Option(..., "--grain-diameter", help="Grain diameter d, m."),
+    omega_rpm: float = typer.Option(..., "--omega-rpm", help="Drum speed, rpm (magnitude)."),
+    drum_diameter: float = typer.Option(
+        None, "--drum-diameter", help="Inner drum diameter, m (not needed with --calibration)."
+    ),
+    calibration: Path = typer.Option(
+        None, "--calibration", help="Calibration TOML from `drumpiv calibrate`."
+    ),
+    k: float = typer.Option(
+        1.0, "--k", help="Model constant k (the paper: 1 for its experiments)."
+    ),
+    xi: float = typer.Option(2.0, "--xi", help="Model constant xi (the paper: 2)."),
+    rotation: str = typer.Option(
+        "auto", "--rotation", help="auto | cw | ccw (as the camera sees it)."
+    ),
+    slice_width_d: float = typer.Option(
+        6.0, "--slice-width-d", help="Width of the slice Sigma, in grain diameters."
+    ),
+    bin_d: float = typer.Option(0.5, "--bin-d", help="Height of the z bins, in grain diameters."),
+    pair_gap: int = typer.Option(
+        1, "--pair-gap", help="Frames between the two images of a PIV pair."
+    ),
+    pair_stride: int = typer.Option(1, "--pair-stride", help="A pair starts every N frames."),
+    start_s: float = typer.Option(0.0, "--start-s", help="Start of the analysed range, s."),
+    duration_s: float = typer.Option(None, "--duration-s", help="Length of the analysed range, s."),
+    fps: float = typer.Option(
+        None, "--fps", help="Frame rate override (required for image folders without one)."
+    ),
+    allow_truncated: bool = typer.Option(
+        False, "--allow-truncated", help="Analyse a truncated video up to its last good frame."
+    ),
+    jobs: int = typer.Option(0, "--jobs", "-j", help="Worker processes (0 = all cores)."),
+    window_px: int = typer.Option(
+        None, "--window-px", help="Final PIV window height (px); default from the PIV settings."
+    ),
+    include_non_rolling: bool = typer.Option(
+        False, "--include-non-rolling", help="Analyse even if the flow is not rolling."
+    ),
+    no_figures: bool = typer.Option(False, "--no-figures", help="Skip the figures."),
+) -> None:
+    """Analyse one or several videos (repeats of one condition): v_x(z) in Sigma and the fit.
+
+    Writes profile.csv, surface.csv, fit.json, analysis.nc, run.json and figures/ in OUT.
+    """
+    from drumpiv.pipeline import AnalyzeSettings, write_outputs
+    from drumpiv.pipeline import analyze as run_analysis
+
+    piv = {}
+    if window_px is not None:
+        piv["window_px"] = window_px
+    settings = AnalyzeSettings(
+        grain_diameter_m=grain_diameter,
+        omega_rad_s=omega_rpm * 2 * math.pi / 60,
+        drum_diameter_m=drum_diameter,
+        calibration=str(calibration) if calibration else None,
+        k=k,
+        xi=xi,
+        rotation=rotation,
+        slice_width_d=slice_width_d,
+        bin_d=bin_d,
+        pair_gap=pair_gap,
+        pair_stride=pair_stride,
+        start_s=start_s,
+        duration_s=duration_s,
+        fps=fps,
+        allow_truncated=allow_truncated,
+        jobs=jobs,
+        include_non_rolling=include_non_rolling,
+        piv=piv,
+    )
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("pairs"),
+        TextColumn("{task.fields[rate]}"),
+        TimeElapsedColumn(),
+        TextColumn("left"),
+        TimeRemainingColumn(),
+        console=console,
+        transient=False,
+    ) as bar:
+        tasks = {}
+
+        def progress(video, done, total):
+            if video not in tasks:
+                tasks[video] = bar.add_task(Path(video).name, total=total, rate="")
+            t = tasks[video]
+            task = bar.tasks[t]
+            rate = f"{done / task.elapsed:.0f} pairs/s" if task.elapsed else ""
+            bar.update(t, completed=done, total=total, rate=rate)
+
+        result = run_analysis([str(v) for v in videos], settings, progress=progress)
+    written = write_outputs(result, out, figures=not no_figures)
+    _print_summary(result, out, written)
+
+
+def _print_summary(result, out, written) -> None:
+    f = result.fit.to_dict()
+    c = result.condition
+    t = Table(title=f"drumpiv analyze — {len(c.runs)} video(s)", show_header=True)
+    t.add_column("quantity")
+    t.add_column("value", justify="right")
+    t.add_row("theta", f"{c.theta_deg:.2f} ± {c.theta_std_deg:.2f} °")
+    t.add_row("H", f"{c.H_m:.4g} ± {c.H_std_m:.2g} m")
+    t.add_row("rotation / regime", f"{c.rotation} / {c.regime}")
+    t.add_row("z_s", _pm(f, "z_s_m", "m"))
+    t.add_row("lambda", _pm(f, "lambda_m", "m"))
+    t.add_row("z0/H, lambda/H", f"{f['z0_over_H']:.3f}, {f['lambda_over_H']:.3f}")
+    t.add_row("k, xi (fixed)", f"{f['k']:g}, {f['xi']:g}")
+    t.add_row("RMSE", f"{f['rmse_m_s']:.3g} m/s")
+    t.add_row(
+        "pairs, speed", f"{result.timings['pairs']} at {result.timings['pairs_per_s']:.0f} pairs/s"
+    )
+    console.print(t)
+    if f.get("at_bound"):
+        console.print(f"[yellow]warning:[/yellow] the fit hit a bound: {f['at_bound']}")
+    console.print(f"wrote {len(written)} files in {out}")
+
+
+def _pm(f, key, unit):
+    err = f.get(key.replace("_m", "_err_m")) or f.get(f"{key}_err")
+    return f"{f[key]:.4g} ± {err:.2g} {unit}" if err else f"{f[key]:.4g} {unit}"

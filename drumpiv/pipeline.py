@@ -1,0 +1,847 @@
+"""`analyze`: from one or several videos of one condition to the profile, the fit and the outputs.
+
+The pipeline is a chain of plain steps (trackpy-like), each a function of the previous result:
+
+1. :func:`locate_drum` -- the drum rim and scale (a calibration file, or detection on a mean
+   image).
+2. :func:`measure_video` -- one streaming pass over the frames: the free surface in every frame,
+   PIV in the slice Sigma for every frame pair (in that pair's surface frame), and a streaming
+   per-bin accumulator. The pass is cut into chunks of frame pairs; each worker opens the video
+   and seeks to its own chunk, and the chunk accumulators are merged in chunk order, so a parallel
+   run gives the serial result (the same chunks, merged in the same order).
+3. :func:`combine_runs` -- repeats of one condition combined (the paper's three repeats).
+4. :func:`fit_condition` -- the model fitted with xi and k fixed.
+5. :func:`write_outputs` -- the files of the design's contract, written only once everything
+   succeeded.
+
+Only this module, ``batch``, ``io`` and ``cli`` touch files.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from drumpiv import __version__
+from drumpiv.errors import InputError
+from drumpiv.geometry import DrumFrame
+
+__all__ = [
+    "AnalyzeSettings",
+    "VideoResult",
+    "ConditionResult",
+    "locate_drum",
+    "measure_video",
+    "combine_runs",
+    "fit_condition",
+    "analyze",
+    "write_outputs",
+]
+
+
+@dataclass(frozen=True)
+class AnalyzeSettings:
+    """Every setting of an `analyze` run (all recorded in ``run.json``).
+
+    Parameters
+    ----------
+    grain_diameter_m : float
+        Grain diameter d (circumscribed sphere), metres.
+    omega_rad_s : float
+        Drum speed magnitude Omega, rad/s (>= 0).
+    drum_diameter_m : float, optional
+        Inner drum diameter; needed when no calibration file is given.
+    calibration : str, optional
+        Calibration TOML (``drumpiv calibrate``); skips rim detection.
+    k, xi : float
+        The model's universal parameters, fixed in the per-run fit.
+    rotation : {"auto", "cw", "ccw"}
+        Rotation sense; ``auto`` reads it from the surface tilt.
+    slice_width_d : float
+        Width of the slice Sigma in grain diameters.
+    bin_d : float
+        Height of the z bins in grain diameters.
+    pair_gap : int
+        Frames between the two images of a PIV pair (1 = consecutive frames).
+    pair_stride : int
+        A PIV pair starts every ``pair_stride`` frames.
+    start_s, duration_s : float
+        Time range of the video to analyse.
+    fps : float, optional
+        Override of the frame rate (required for image folders without metadata).
+    allow_truncated : bool
+        Analyse a truncated video up to its last good frame (with a warning).
+    jobs : int
+        Worker processes; 0 = all cores.
+    fit_z_min_h, fit_z_max_h : float
+        Part of the profile the model is fitted on, as fractions of H.
+    include_non_rolling : bool
+        Analyse a run even when its regime is not rolling (otherwise it is refused).
+    piv : dict
+        Overrides of :class:`drumpiv.piv.PIVSettings` fields.
+    """
+
+    grain_diameter_m: float
+    omega_rad_s: float
+    drum_diameter_m: float | None = None
+    calibration: str | None = None
+    k: float = 1.0
+    xi: float = 2.0
+    rotation: str = "auto"
+    slice_width_d: float = 6.0
+    bin_d: float = 0.5
+    pair_gap: int = 1
+    pair_stride: int = 1
+    start_s: float = 0.0
+    duration_s: float | None = None
+    fps: float | None = None
+    allow_truncated: bool = False
+    jobs: int = 0
+    fit_z_min_h: float = 0.0
+    fit_z_max_h: float = 0.95
+    include_non_rolling: bool = False
+    piv: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        problems = []
+        if not (self.grain_diameter_m > 0 and math.isfinite(self.grain_diameter_m)):
+            problems.append(f"grain diameter must be > 0 m, got {self.grain_diameter_m}")
+        if not (self.omega_rad_s >= 0 and math.isfinite(self.omega_rad_s)):
+            problems.append(f"drum speed must be >= 0, got {self.omega_rad_s} rad/s")
+        if self.drum_diameter_m is not None and not self.drum_diameter_m > 0:
+            problems.append(f"drum diameter must be > 0 m, got {self.drum_diameter_m}")
+        if self.drum_diameter_m is None and self.calibration is None:
+            problems.append(
+                "give the drum's inner diameter (--drum-diameter) or a calibration file"
+            )
+        if self.rotation not in ("auto", "cw", "ccw"):
+            problems.append(f"rotation must be auto, cw or ccw, got {self.rotation!r}")
+        if self.pair_gap < 1 or self.pair_stride < 1:
+            problems.append("pair gap and pair stride must be >= 1 frame")
+        if not self.slice_width_d > 0 or not self.bin_d > 0:
+            problems.append("slice width and bin height must be > 0 grain diameters")
+        if not 0 <= self.fit_z_min_h < self.fit_z_max_h <= 1.0:
+            problems.append("the fitted range must satisfy 0 <= z_min/H < z_max/H <= 1")
+        if not (self.k > 0 and self.xi > 0):
+            problems.append("k and xi must be > 0")
+        if problems:
+            raise InputError("; ".join(problems))
+
+    def piv_settings(self):
+        from drumpiv.piv import PIVSettings
+
+        try:
+            return replace(PIVSettings(), **self.piv)
+        except TypeError as exc:
+            raise InputError(f"unknown PIV setting: {exc}") from None
+
+
+# --------------------------------------------------------------------------------------------
+# Step 1: the drum
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DrumLocation:
+    """Where the drum is in the image, and where that came from."""
+
+    drum: DrumFrame
+    source: str  # "calibration:<file>" or "detected"
+    rotation: str | None = None  # from the calibration, when it says
+
+
+def locate_drum(source, settings: AnalyzeSettings) -> DrumLocation:
+    """The drum rim and scale: from the calibration file when given, else detected.
+
+    Detection runs on the mean of a few frames spread over the analysed range, where the moving
+    grains blur out and the rim stays.
+    """
+    from drumpiv import calibration as calib
+    from drumpiv.geometry import detect_drum
+    from drumpiv.video import mean_image
+
+    if settings.calibration:
+        cal = calib.read_calibration(settings.calibration)
+        drum = cal.drum_frame()
+        h, w = source.shape
+        if cal.image_shape is not None and tuple(cal.image_shape) != (h, w):
+            raise InputError(
+                f"calibration {settings.calibration} was made on {cal.image_shape[1]}x"
+                f"{cal.image_shape[0]} px images but {source.path} is {w}x{h} px"
+            )
+        if settings.drum_diameter_m is not None:
+            d_cal = 2 * drum.radius_m
+            if abs(d_cal - settings.drum_diameter_m) > 0.01 * settings.drum_diameter_m:
+                raise InputError(
+                    f"--drum-diameter {settings.drum_diameter_m} m disagrees with the calibration: "
+                    f"{d_cal:.4g} m ({settings.calibration})"
+                )
+        return DrumLocation(drum, f"calibration:{settings.calibration}", cal.rotation)
+    img = mean_image(source)
+    drum = detect_drum(img, drum_diameter_m=settings.drum_diameter_m)
+    return DrumLocation(drum, "detected")
+
+
+# --------------------------------------------------------------------------------------------
+# Step 2: one streaming pass over a video
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _ChunkTask:
+    index: int
+    source: object  # a picklable FrameSource
+    drum: DrumFrame
+    rotation: str
+    first_pair: int  # frame index (of the source) of the first pair's first image
+    stop_pair: int  # pairs start in [first_pair, stop_pair)
+    report_stop: int  # surface rows reported for frames in [first_pair, report_stop)
+    pair_gap: int
+    pair_stride: int
+    dt_s: float
+    d_m: float
+    slice_width_m: float
+    z_edges_m: np.ndarray
+    piv_settings: object
+    keep_sample: bool
+
+
+@dataclass
+class _ChunkResult:
+    index: int
+    accumulator: object
+    surface_rows: list
+    n_pairs: int
+    n_pairs_skipped: int
+    n_vectors: int
+    n_rejected: int
+    rejected_fraction: list
+    sample_field: object = None
+    sample_frame: np.ndarray | None = None
+    sample_surface: object = None
+    seconds: float = 0.0
+
+
+def _pair_surface(sa, sb):
+    """The surface of a pair: the mean of its two frames' lines."""
+    theta = 0.5 * (sa.theta_rad + sb.theta_rad)
+    c = 0.5 * (sa.c_m + sb.c_m)
+    return theta, c
+
+
+def _run_chunk(task: _ChunkTask) -> _ChunkResult:
+    """Surface per frame and PIV per pair over one chunk of a video; runs in a worker process."""
+    import cv2
+
+    from drumpiv.piv import measure_slice
+    from drumpiv.profile import ProfileAccumulator
+    from drumpiv.surface import detect_surface
+
+    cv2.setNumThreads(1)
+    t0 = time.perf_counter()
+    acc = ProfileAccumulator(task.z_edges_m, 0.5 * task.slice_width_m)
+    frames: dict[int, np.ndarray] = {}
+    surfaces: dict[int, object] = {}
+    rows = []
+    n_pairs = n_skipped = n_vec = n_rej = 0
+    rej_frac = []
+    sample = sample_frame = sample_surface = None
+    last = min(task.stop_pair - 1 + task.pair_gap, len(task.source) - 1)
+    starts = set(range(task.first_pair, task.stop_pair, task.pair_stride))
+    needed = starts | {s + task.pair_gap for s in starts}
+    for idx, frame in task.source.iter_range(task.first_pair, last + 1):
+        surf = detect_surface(frame, task.drum)
+        if idx < task.report_stop:
+            rows.append(
+                (
+                    idx,
+                    task.source.time_s(idx),
+                    math.degrees(surf.theta_rad),
+                    surf.H_m,
+                    surf.c_m,
+                    bool(surf.ok),
+                    bool(surf.rises_to_the_right),
+                )
+            )
+        if idx in needed:
+            frames[idx] = frame
+            surfaces[idx] = surf
+        a = idx - task.pair_gap
+        if a in starts:
+            sa, sb = surfaces[a], surf
+            if not (sa.ok and sb.ok):
+                n_skipped += 1
+            else:
+                theta, c = _pair_surface(sa, sb)
+                fld = measure_slice(
+                    frames[a],
+                    frame,
+                    drum=task.drum,
+                    theta_rad=theta,
+                    rotation=task.rotation,
+                    c_m=c,
+                    d_m=task.d_m,
+                    dt_s=task.dt_s,
+                    slice_width_m=task.slice_width_m,
+                    settings=task.piv_settings,
+                )
+                acc.add(fld)
+                n_pairs += 1
+                n_vec += int(fld.n_total)
+                n_rej += int(fld.n_rejected)
+                rej_frac.append(fld.n_rejected / max(fld.n_total, 1))
+                if task.keep_sample and sample is None and n_pairs >= 1:
+                    sample, sample_frame = fld, frames[a].copy()
+                    sample_surface = (theta, c)
+        for old in [i for i in frames if i <= a]:
+            frames.pop(old, None)
+            surfaces.pop(old, None)
+    return _ChunkResult(
+        task.index,
+        acc,
+        rows,
+        n_pairs,
+        n_skipped,
+        n_vec,
+        n_rej,
+        rej_frac,
+        sample,
+        sample_frame,
+        sample_surface,
+        time.perf_counter() - t0,
+    )
+
+
+@dataclass
+class VideoResult:
+    """What one video gives: its profile, its surface series, its regime and its numbers."""
+
+    path: str
+    fps: float
+    shape: tuple[int, int]
+    drum: DrumLocation
+    rotation: str
+    rotation_source: str
+    profile: object  # drumpiv.profile.Profile
+    surface: pd.DataFrame
+    regime: object
+    n_pairs: int
+    n_pairs_skipped: int
+    rejected_fraction_mean: float
+    rejected_fraction_max: float
+    sample_field: object
+    sample_frame: np.ndarray | None
+    sample_surface: tuple | None
+    seconds: float
+    sha256: str = ""
+
+
+def _n_jobs(jobs: int) -> int:
+    return max(1, os.cpu_count() or 1) if jobs <= 0 else jobs
+
+
+def _rotation_sense(source, drum: DrumFrame, settings: AnalyzeSettings, cal_rotation):
+    """The rotation sense: forced, from the calibration, or read from the tilt on a few frames."""
+    from drumpiv.surface import detect_surface
+
+    if settings.rotation != "auto":
+        return settings.rotation, "forced"
+    if cal_rotation in ("cw", "ccw"):
+        return cal_rotation, "calibration"
+    n = len(source)
+    votes = []
+    for idx in np.unique(np.linspace(0, n - 1, min(n, 25)).astype(int)):
+        s = detect_surface(source.read(int(idx)), drum)
+        if s.ok:
+            votes.append(bool(s.rises_to_the_right))
+    if not votes:
+        raise InputError(f"{source.path}: no free surface found in any sampled frame")
+    right = sum(votes)
+    if 0.2 < right / len(votes) < 0.8:
+        raise InputError(
+            f"{source.path}: the surface tilt changes side between frames ({right} of {len(votes)} "
+            "rise to the right): not a steady rolling flow; force --rotation if you are sure"
+        )
+    return ("ccw" if right > len(votes) / 2 else "cw"), "tilt"
+
+
+def measure_video(
+    path: str | os.PathLike,
+    settings: AnalyzeSettings,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+    executor=None,
+) -> VideoResult:
+    """One streaming pass over a video: surface per frame, PIV per pair, per-bin accumulation.
+
+    Parameters
+    ----------
+    path : path-like
+        A video file or a folder of images.
+    settings : AnalyzeSettings
+    progress : callable, optional
+        Called as ``progress(pairs_done, pairs_total)`` after each chunk.
+    executor : concurrent.futures.Executor, optional
+        Where chunks run; by default a process pool of ``settings.jobs`` workers (serial for 1).
+
+    Returns
+    -------
+    VideoResult
+    """
+    from drumpiv.profile import ProfileAccumulator
+    from drumpiv.surface import classify_regime
+    from drumpiv.video import open_frames
+
+    t0 = time.perf_counter()
+    source = open_frames(
+        path,
+        fps=settings.fps,
+        start_s=settings.start_s,
+        duration_s=settings.duration_s,
+        allow_truncated=settings.allow_truncated,
+    )
+    n_frames = len(source)
+    if n_frames < settings.pair_gap + 1:
+        raise InputError(f"{path}: {n_frames} frame(s) is too few for a PIV pair")
+    loc = locate_drum(source, settings)
+    drum = loc.drum
+    rotation, rotation_source = _rotation_sense(source, drum, settings, loc.rotation)
+    d_m = settings.grain_diameter_m
+    if d_m * drum.px_per_m < 3:
+        raise InputError(
+            f"grains of {d_m} m are {d_m * drum.px_per_m:.1f} px in this video: too small for PIV "
+            "(check --grain-diameter and the drum diameter/calibration)"
+        )
+    R = drum.radius_m
+    bin_m = settings.bin_d * d_m
+    z_edges = np.arange(0.0, 2 * R + bin_m, bin_m)
+    n_pair_starts = len(range(0, n_frames - settings.pair_gap, settings.pair_stride))
+    jobs = _n_jobs(settings.jobs)
+    # Chunks: a few per worker so the bar moves and the load balances, but long enough that the
+    # seek (decode from the previous key frame) stays a small fraction of the work.
+    n_chunks = (
+        max(1, min(n_pair_starts // 20, jobs * 6)) if jobs > 1 else max(1, n_pair_starts // 200)
+    )
+    bounds = np.linspace(0, n_pair_starts, n_chunks + 1).round().astype(int)
+    piv_settings = settings.piv_settings()
+    tasks = []
+    for i in range(n_chunks):
+        first = int(bounds[i]) * settings.pair_stride
+        stop = int(bounds[i + 1]) * settings.pair_stride
+        report_stop = stop if i < n_chunks - 1 else n_frames
+        tasks.append(
+            _ChunkTask(
+                i,
+                source,
+                drum,
+                rotation,
+                first,
+                min(stop, n_frames - settings.pair_gap),
+                report_stop,
+                settings.pair_gap,
+                settings.pair_stride,
+                settings.pair_gap / source.fps,
+                d_m,
+                settings.slice_width_d * d_m,
+                z_edges,
+                piv_settings,
+                keep_sample=(i == n_chunks // 2),
+            )
+        )
+    results: list[_ChunkResult] = []
+    done = 0
+
+    def _collect(res):
+        nonlocal done
+        results.append(res)
+        done += res.n_pairs + res.n_pairs_skipped
+        if progress:
+            progress(done, n_pair_starts)
+
+    if executor is None and jobs == 1:
+        for t in tasks:
+            _collect(_run_chunk(t))
+    else:
+        own = executor is None
+        ex = executor or ProcessPoolExecutor(max_workers=jobs)
+        try:
+            futures = [ex.submit(_run_chunk, t) for t in tasks]
+            for fut in futures:
+                _collect(fut.result())
+        finally:
+            if own:
+                ex.shutdown(cancel_futures=True)
+    results.sort(key=lambda r: r.index)
+    acc = ProfileAccumulator(z_edges, 0.5 * settings.slice_width_d * d_m)
+    for r in results:
+        acc.merge(r.accumulator)
+    rows = [row for r in results for row in r.surface_rows]
+    surface = pd.DataFrame(
+        rows, columns=["frame", "time_s", "theta_deg", "H_m", "c_m", "ok", "rises_to_the_right"]
+    )
+    surface["frame"] = surface["frame"].astype(int)
+    n_pairs = sum(r.n_pairs for r in results)
+    n_skipped = sum(r.n_pairs_skipped for r in results)
+    rej = [f for r in results for f in r.rejected_fraction]
+    if n_pairs == 0:
+        raise InputError(
+            f"{path}: no frame pair had a free surface in both images; nothing measured"
+        )
+    good = surface[surface["ok"]]
+    regime = classify_regime(good["theta_deg"].to_numpy(), good["time_s"].to_numpy())
+    sample = next((r for r in results if r.sample_field is not None), None)
+    profile = acc.result()
+    return VideoResult(
+        path=str(path),
+        fps=float(source.fps),
+        shape=tuple(source.shape),
+        drum=loc,
+        rotation=rotation,
+        rotation_source=rotation_source,
+        profile=profile,
+        surface=surface,
+        regime=regime,
+        n_pairs=n_pairs,
+        n_pairs_skipped=n_skipped,
+        rejected_fraction_mean=float(np.mean(rej)) if rej else float("nan"),
+        rejected_fraction_max=float(np.max(rej)) if rej else float("nan"),
+        sample_field=sample.sample_field if sample else None,
+        sample_frame=sample.sample_frame if sample else None,
+        sample_surface=sample.sample_surface if sample else None,
+        seconds=time.perf_counter() - t0,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Step 3: repeats of one condition
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class ConditionResult:
+    """Repeats of one condition, combined; the input of the fit."""
+
+    runs: list[VideoResult]
+    profile: object  # combined Profile
+    theta_deg: float
+    theta_std_deg: float
+    H_m: float
+    H_std_m: float
+    R_m: float
+    rotation: str
+    regime: str
+
+
+def _regime_name(regime) -> str:
+    return getattr(regime, "regime", str(regime))
+
+
+def combine_runs(runs: Sequence[VideoResult], settings: AnalyzeSettings) -> ConditionResult:
+    """Combine repeats: the profile is their mean, its uncertainty the spread between repeats.
+
+    With one video the profile is that video's, with its own per-bin standard errors. Repeats must
+    share the frame rate, the rotation sense and the drum (radius within 1 %).
+    """
+    from drumpiv.profile import combine_repeats
+
+    if not runs:
+        raise InputError("no video to combine")
+    ref = runs[0]
+    for r in runs[1:]:
+        if abs(r.fps - ref.fps) > 1e-6 * ref.fps:
+            raise InputError(
+                f"repeats have different frame rates: {ref.path} {ref.fps:g} fps, "
+                f"{r.path} {r.fps:g} fps"
+            )
+        if r.rotation != ref.rotation:
+            raise InputError(
+                f"repeats rotate in different senses: {ref.path} {ref.rotation}, "
+                f"{r.path} {r.rotation}"
+            )
+        Ra, Rb = ref.drum.drum.radius_m, r.drum.drum.radius_m
+        if abs(Ra - Rb) > 0.01 * Ra:
+            raise InputError(
+                f"repeats see different drums: radius {Ra:.4g} m in {ref.path}, "
+                f"{Rb:.4g} m in {r.path}"
+            )
+    non_rolling = [
+        (r.path, _regime_name(r.regime)) for r in runs if _regime_name(r.regime) != "rolling"
+    ]
+    if non_rolling and not settings.include_non_rolling:
+        msg = ", ".join(f"{p}: {g}" for p, g in non_rolling)
+        raise InputError(
+            f"not in the rolling regime ({msg}); the model describes rolling flows only "
+            "(--include-non-rolling to analyse anyway)"
+        )
+    thetas = np.array([r.surface.loc[r.surface["ok"], "theta_deg"].mean() for r in runs])
+    Hs = np.array([r.surface.loc[r.surface["ok"], "H_m"].mean() for r in runs])
+    if len(runs) == 1:
+        s = runs[0].surface.loc[runs[0].surface["ok"]]
+        theta_std, H_std = float(s["theta_deg"].std(ddof=1)), float(s["H_m"].std(ddof=1))
+        profile = runs[0].profile
+    else:
+        theta_std, H_std = float(thetas.std(ddof=1)), float(Hs.std(ddof=1))
+        profile = combine_repeats([r.profile for r in runs])
+    regimes = {_regime_name(r.regime) for r in runs}
+    return ConditionResult(
+        runs=list(runs),
+        profile=profile,
+        theta_deg=float(thetas.mean()),
+        theta_std_deg=theta_std,
+        H_m=float(Hs.mean()),
+        H_std_m=H_std,
+        R_m=float(np.mean([r.drum.drum.radius_m for r in runs])),
+        rotation=ref.rotation,
+        regime=regimes.pop() if len(regimes) == 1 else "mixed",
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Step 4: the fit
+# --------------------------------------------------------------------------------------------
+
+
+def fit_condition(cond: ConditionResult, settings: AnalyzeSettings):
+    """Fit z_s and lambda (xi and k fixed) on the part of the profile the model covers."""
+    from drumpiv.fit import fit_profile
+    from drumpiv.profile import check_profile
+
+    prof = cond.profile
+    check_profile(prof)
+    z = np.asarray(prof.z_m)
+    keep = np.isfinite(prof.vx_m_s) & (prof.n > 0)
+    keep &= (z >= settings.fit_z_min_h * cond.H_m) & (z <= settings.fit_z_max_h * cond.H_m)
+    sem = np.asarray(prof.vx_sem_m_s)[keep]
+    sem = sem if np.all(np.isfinite(sem) & (sem > 0)) else None
+    repeats = None
+    if len(cond.runs) > 1:
+        repeats = [np.interp(z[keep], r.profile.z_m, r.profile.vx_m_s) for r in cond.runs]
+    return fit_profile(
+        z[keep],
+        np.asarray(prof.vx_m_s)[keep],
+        theta_rad=math.radians(cond.theta_deg),
+        H_m=cond.H_m,
+        R_m=cond.R_m,
+        d_m=settings.grain_diameter_m,
+        omega_rad_s=settings.omega_rad_s,
+        k=settings.k,
+        xi=settings.xi,
+        sem_m_s=sem,
+        repeats=repeats,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# The whole chain
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class AnalyzeResult:
+    settings: AnalyzeSettings
+    condition: ConditionResult
+    fit: object
+    timings: dict
+    inputs: list[dict]
+
+
+def analyze(
+    videos: Sequence[str | os.PathLike],
+    settings: AnalyzeSettings,
+    *,
+    progress: Callable[[str, int, int], None] | None = None,
+    checksums: bool = True,
+) -> AnalyzeResult:
+    """Run the chain on the repeats of one condition; nothing is written (see write_outputs)."""
+    from drumpiv.io import file_sha256
+
+    if not videos:
+        raise InputError("no video given")
+    for v in videos:
+        if not Path(v).exists():
+            raise InputError(f"{v}: no such file or folder")
+    t0 = time.perf_counter()
+    runs = []
+    jobs = _n_jobs(settings.jobs)
+    ex = ProcessPoolExecutor(max_workers=jobs) if jobs > 1 else None
+    try:
+        for v in videos:
+            cb = (lambda done, total, _v=str(v): progress(_v, done, total)) if progress else None
+            runs.append(measure_video(v, settings, progress=cb, executor=ex))
+    finally:
+        if ex is not None:
+            ex.shutdown(cancel_futures=True)
+    t_measure = time.perf_counter() - t0
+    cond = combine_runs(runs, settings)
+    t1 = time.perf_counter()
+    fit = fit_condition(cond, settings)
+    t_fit = time.perf_counter() - t1
+    inputs = []
+    for r in runs:
+        if checksums:
+            r.sha256 = file_sha256(r.path)
+        inputs.append(
+            {
+                "path": r.path,
+                "sha256": r.sha256,
+                "fps": r.fps,
+                "shape": list(r.shape),
+                "n_frames": int(len(r.surface)),
+                "n_pairs": r.n_pairs,
+                "seconds": r.seconds,
+            }
+        )
+    n_pairs = sum(r.n_pairs for r in runs)
+    timings = {
+        "measure_s": t_measure,
+        "fit_s": t_fit,
+        "pairs": n_pairs,
+        "pairs_per_s": n_pairs / t_measure if t_measure > 0 else float("nan"),
+        "jobs": jobs,
+    }
+    return AnalyzeResult(settings, cond, fit, timings, inputs)
+
+
+def _fit_json(res: AnalyzeResult) -> dict:
+    cond = res.condition
+    out = dict(res.fit.to_dict())
+    vz = np.asarray(getattr(cond.profile, "vz_m_s", np.array([np.nan])), dtype=float)
+    out.update(
+        {
+            "theta_deg": cond.theta_deg,
+            "theta_std_deg": cond.theta_std_deg,
+            "H_m": cond.H_m,
+            "H_std_m": cond.H_std_m,
+            "R_m": cond.R_m,
+            "d_m": res.settings.grain_diameter_m,
+            "omega_rad_s": res.settings.omega_rad_s,
+            "rotation": cond.rotation,
+            "regime": cond.regime,
+            "n_repeats": len(cond.runs),
+            "vz_mean_abs_m_s": float(np.nanmean(np.abs(vz))) if vz.size else float("nan"),
+            "rejected_fraction_mean": float(np.mean([r.rejected_fraction_mean for r in cond.runs])),
+        }
+    )
+    return out
+
+
+def _surface_table(cond: ConditionResult) -> pd.DataFrame:
+    parts = []
+    for i, r in enumerate(cond.runs):
+        s = r.surface[["frame", "time_s", "theta_deg", "H_m", "ok"]].copy()
+        if len(cond.runs) > 1:
+            s["repeat"] = i
+            s["video"] = Path(r.path).name
+        parts.append(s)
+    return pd.concat(parts, ignore_index=True)
+
+
+def to_xarray(res: AnalyzeResult):
+    """The whole result as one labelled dataset (``analysis.nc``), units in attributes."""
+    import json
+
+    import xarray as xr
+
+    from drumpiv.io import to_jsonable
+    from drumpiv.model import drum_velocity
+
+    cond = res.condition
+    prof = cond.profile
+    z = np.asarray(prof.z_m)
+    fitd = _fit_json(res)
+    ds = xr.Dataset(coords={"z": ("z", z, {"units": "m", "long_name": "height above the wall"})})
+    ds["vx"] = ("z", np.asarray(prof.vx_m_s), {"units": "m s-1", "long_name": "mean v_x in Sigma"})
+    ds["vx_std"] = ("z", np.asarray(prof.vx_std_m_s), {"units": "m s-1"})
+    ds["vx_sem"] = ("z", np.asarray(prof.vx_sem_m_s), {"units": "m s-1"})
+    ds["n"] = ("z", np.asarray(prof.n), {"units": "1", "long_name": "samples per bin"})
+    if hasattr(prof, "vz_m_s"):
+        ds["vz"] = ("z", np.asarray(prof.vz_m_s), {"units": "m s-1"})
+    ds["vx_model"] = ("z", res.fit.predict(z), {"units": "m s-1", "long_name": "fitted model"})
+    ds["vx_drum"] = (
+        "z",
+        drum_velocity(z, res.settings.omega_rad_s, cond.R_m),
+        {"units": "m s-1", "long_name": "solid-body rotation"},
+    )
+    for i, r in enumerate(cond.runs):
+        s = r.surface
+        ds[f"theta_deg_run{i}"] = (f"frame_run{i}", s["theta_deg"].to_numpy(), {"units": "degree"})
+        ds[f"H_run{i}"] = (f"frame_run{i}", s["H_m"].to_numpy(), {"units": "m"})
+        ds[f"ok_run{i}"] = (f"frame_run{i}", s["ok"].to_numpy().astype("int8"), {"units": "1"})
+        ds = ds.assign_coords(
+            {f"time_run{i}": (f"frame_run{i}", s["time_s"].to_numpy(), {"units": "s"})}
+        )
+    for key, val in to_jsonable(fitd).items():
+        if isinstance(val, int | float | str) and val is not None:
+            ds.attrs[key] = val
+    ds.attrs["settings_json"] = json.dumps(to_jsonable(asdict(res.settings)))
+    ds.attrs["videos"] = json.dumps([r.path for r in cond.runs])
+    ds.attrs["drumpiv_version"] = __version__
+    ds.attrs["conventions"] = (
+        "z from the drum wall along e_z; v_x > 0 downhill; solid body v_d(z) = -Omega (R - z)"
+    )
+    return ds
+
+
+def write_outputs(res: AnalyzeResult, out_dir: str | os.PathLike, *, figures: bool = True) -> dict:
+    """Write the contract's files in ``out_dir``; each file atomically. Returns name -> path."""
+    from drumpiv import plots
+    from drumpiv.io import atomic_path, to_jsonable, write_csv, write_json
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cond = res.condition
+    written = {}
+    table = cond.profile.to_frame()
+    written["profile.csv"] = write_csv(out / "profile.csv", table)
+    written["surface.csv"] = write_csv(out / "surface.csv", _surface_table(cond))
+    ds = to_xarray(res)
+    with atomic_path(out / "analysis.nc") as tmp:
+        ds.to_netcdf(tmp, engine="h5netcdf")
+    written["analysis.nc"] = out / "analysis.nc"
+    t0 = time.perf_counter()
+    if figures:
+        fig_dir = out / "figures"
+        written.update(plots.analysis_figures(res, fig_dir))
+    t_fig = time.perf_counter() - t0
+    from drumpiv.piv import PIVSettings  # noqa: F401  (settings are recorded resolved)
+
+    run = {
+        "drumpiv_version": __version__,
+        "created_unix_s": time.time(),
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "settings": asdict(res.settings),
+        "piv_settings": to_jsonable(res.settings.piv_settings()),
+        "inputs": res.inputs,
+        "drum": [
+            {
+                "path": r.path,
+                "source": r.drum.source,
+                "center_px": list(r.drum.drum.center_px),
+                "radius_px": r.drum.drum.radius_px,
+                "m_per_px": r.drum.drum.m_per_px,
+                "rotation": r.rotation,
+                "rotation_source": r.rotation_source,
+                "regime": to_jsonable(r.regime),
+                "n_pairs": r.n_pairs,
+                "n_pairs_skipped": r.n_pairs_skipped,
+                "rejected_fraction_mean": r.rejected_fraction_mean,
+                "rejected_fraction_max": r.rejected_fraction_max,
+            }
+            for r in cond.runs
+        ],
+        "timings": {**res.timings, "figures_s": t_fig},
+    }
+    # fit.json last but one, run.json last: their presence means the run completed.
+    written["fit.json"] = write_json(out / "fit.json", _fit_json(res))
+    written["run.json"] = write_json(out / "run.json", run)
+    return written

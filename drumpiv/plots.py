@@ -1,0 +1,209 @@
+"""Figures of an `analyze` run: the ones people would rather look at than read.
+
+* ``profile.png`` — v_x(z) in Sigma with its uncertainty, the fitted model and the drum's solid-body
+  line (the paper's Fig. exp_2).
+* ``theta.png`` — theta(t) with its histogram (the paper's Fig. exp_angle inset).
+* ``frame_overlay.png`` — one frame with the rim, the free surface, Sigma and a few vectors.
+* ``vector_field.png`` — the vector field of one pair in Sigma, in the surface frame.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from drumpiv.geometry import drum_coordinates, surface_basis  # noqa: E402
+
+__all__ = ["plot_profile", "plot_frame_overlay", "plot_vector_field", "analysis_figures"]
+
+
+def _save(fig, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.part.png")
+    fig.savefig(tmp, dpi=130, bbox_inches="tight")
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
+def plot_profile(
+    z_m,
+    vx_m_s,
+    vx_err_m_s,
+    *,
+    H_m,
+    omega_rad_s,
+    R_m,
+    model_z_m=None,
+    model_vx_m_s=None,
+    fit_label="model",
+    title="",
+    path,
+) -> Path:
+    """v_x(z) with error bars, the model and the solid-body line; z/H up, v_x across."""
+    z = np.asarray(z_m)
+    fig, ax = plt.subplots(figsize=(5.0, 5.2))
+    zz = np.linspace(0, H_m, 200)
+    ax.plot(
+        -omega_rad_s * (R_m - zz),
+        zz / H_m,
+        "--",
+        color="tab:blue",
+        lw=1.2,
+        label="drum (solid body)",
+    )
+    ax.errorbar(
+        vx_m_s,
+        z / H_m,
+        xerr=vx_err_m_s,
+        fmt="o",
+        ms=3.5,
+        color="k",
+        ecolor="0.6",
+        elinewidth=0.8,
+        capsize=0,
+        label="measured (PIV in $\\Sigma$)",
+    )
+    if model_z_m is not None:
+        ax.plot(
+            model_vx_m_s, np.asarray(model_z_m) / H_m, "-", color="tab:red", lw=1.8, label=fit_label
+        )
+    ax.axvline(0, color="0.85", lw=0.8, zorder=0)
+    ax.set_xlabel("$v_x$ (m/s), positive downhill")
+    ax.set_ylabel("$z/H$ (height above the wall)")
+    ax.set_ylim(0, 1.05)
+    ax.legend(loc="upper left", fontsize=8, frameon=False)
+    if title:
+        ax.set_title(title, fontsize=9)
+    return _save(fig, Path(path))
+
+
+def _to_image(drum, x_s, z, theta, rotation):
+    X, Y = drum_coordinates(x_s, z, theta, rotation, drum.radius_m)
+    return drum.to_image(X, Y)
+
+
+def plot_frame_overlay(
+    frame, drum, *, theta_rad, c_m, rotation, slice_width_m, field=None, n_arrows=60, path
+) -> Path:
+    """A frame with the rim, the free surface, the slice Sigma and a few PIV vectors drawn on it."""
+    R = drum.radius_m
+    H = R - c_m
+    fig, ax = plt.subplots(figsize=(6.4, 6.4 * frame.shape[0] / frame.shape[1]))
+    ax.imshow(frame, cmap="gray", interpolation="nearest")
+    t = np.linspace(0, 2 * np.pi, 400)
+    ax.plot(
+        drum.center_px[0] + drum.radius_px * np.cos(t),
+        drum.center_px[1] + drum.radius_px * np.sin(t),
+        color="tab:cyan",
+        lw=1,
+    )
+    half_chord = math.sqrt(max(R**2 - c_m**2, 0.0))
+    xs = np.array([-half_chord, half_chord])
+    x, y = _to_image(drum, xs, np.full(2, H), theta_rad, rotation)
+    ax.plot(x, y, color="tab:orange", lw=1.2, label="free surface")
+    w = 0.5 * slice_width_m
+    corners_s = np.array([[-w, 0], [w, 0], [w, H], [-w, H], [-w, 0]])
+    x, y = _to_image(drum, corners_s[:, 0], corners_s[:, 1], theta_rad, rotation)
+    ax.plot(x, y, color="tab:red", lw=1.2, label="$\\Sigma$")
+    if field is not None and len(field.x_s_m):
+        ok = np.flatnonzero(np.asarray(field.valid))
+        if ok.size:
+            sel = ok[np.linspace(0, ok.size - 1, min(n_arrows, ok.size)).astype(int)]
+            e_x, e_z = surface_basis(theta_rad, rotation)
+            x, y = _to_image(drum, field.x_s_m[sel], field.z_m[sel], theta_rad, rotation)
+            vX = field.vx_m_s[sel] * e_x[0] + field.vz_m_s[sel] * e_z[0]
+            vY = field.vx_m_s[sel] * e_x[1] + field.vz_m_s[sel] * e_z[1]
+            ax.quiver(x, y, vX, -vY, color="yellow", angles="xy", width=0.003)
+    ax.set_axis_off()
+    ax.legend(loc="lower right", fontsize=7, framealpha=0.6)
+    return _save(fig, Path(path))
+
+
+def plot_vector_field(field, *, H_m, d_m, path) -> Path:
+    """One pair's vectors in Sigma, in the surface frame (x_s downhill, z up), coloured by v_x."""
+    fig, ax = plt.subplots(figsize=(4.2, 5.2))
+    v = np.asarray(field.valid, dtype=bool)
+    if v.any():
+        q = ax.quiver(
+            field.x_s_m[v] / d_m,
+            field.z_m[v] / H_m,
+            field.vx_m_s[v],
+            field.vz_m_s[v],
+            field.vx_m_s[v],
+            cmap="coolwarm",
+            angles="uv",
+        )
+        fig.colorbar(q, ax=ax, label="$v_x$ (m/s)")
+    if (~v).any():
+        ax.plot(
+            field.x_s_m[~v] / d_m, field.z_m[~v] / H_m, "x", color="0.6", ms=3, label="rejected"
+        )
+        ax.legend(loc="lower right", fontsize=7)
+    ax.set_xlabel("$x_s / d$ (along the surface, downhill)")
+    ax.set_ylabel("$z/H$")
+    ax.set_ylim(0, 1.05)
+    return _save(fig, Path(path))
+
+
+def analysis_figures(res, fig_dir) -> dict:
+    """Every figure of an `analyze` result (see :mod:`drumpiv.pipeline`). Returns name -> path."""
+    from drumpiv.plots_surface import plot_theta
+
+    fig_dir = Path(fig_dir)
+    cond = res.condition
+    s = res.settings
+    prof = cond.profile
+    zz = np.linspace(0, cond.H_m, 300)
+    fitd = res.fit.to_dict()
+    label = (
+        f"model: $z_0/H$={fitd['z0_over_H']:.2f}, $\\lambda/H$={fitd['lambda_over_H']:.2f}"
+        f" (k={s.k:g}, $\\xi$={s.xi:g})"
+    )
+    out = {}
+    out["figures/profile.png"] = plot_profile(
+        prof.z_m,
+        prof.vx_m_s,
+        prof.vx_sem_m_s,
+        H_m=cond.H_m,
+        omega_rad_s=s.omega_rad_s,
+        R_m=cond.R_m,
+        model_z_m=zz,
+        model_vx_m_s=res.fit.predict(zz),
+        fit_label=label,
+        title=f"$\\theta$ = {cond.theta_deg:.1f}°, H = {cond.H_m:.3g} m, {len(cond.runs)} run(s)",
+        path=fig_dir / "profile.png",
+    )
+    out["figures/theta.png"] = plot_theta(_surface_for_plot(cond), fig_dir / "theta.png")
+    run = next((r for r in cond.runs if r.sample_field is not None), None)
+    if run is not None:
+        theta, c = run.sample_surface
+        out["figures/frame_overlay.png"] = plot_frame_overlay(
+            run.sample_frame,
+            run.drum.drum,
+            theta_rad=theta,
+            c_m=c,
+            rotation=run.rotation,
+            slice_width_m=s.slice_width_d * s.grain_diameter_m,
+            field=run.sample_field,
+            path=fig_dir / "frame_overlay.png",
+        )
+        out["figures/vector_field.png"] = plot_vector_field(
+            run.sample_field,
+            H_m=cond.H_m,
+            d_m=s.grain_diameter_m,
+            path=fig_dir / "vector_field.png",
+        )
+    return out
+
+
+def _surface_for_plot(cond):
+    import pandas as pd
+
+    return pd.concat([r.surface for r in cond.runs], ignore_index=True)
