@@ -1,0 +1,141 @@
+"""The project's accuracy record: the slow known-truth cases through `drumpiv analyze`.
+
+Runs every case of tests/_accuracy.py (SYNTH_SLOW, DEM_SLOW; the same cases as
+tests/test_regression_slow.py), scores each against its truth.json and writes
+``bench/accuracy.md`` (the table) and ``bench/accuracy.json`` (every number).
+
+Per case: theta error, v_x(z) RMS error as % of max|v| over 0.05 H <= z <= 0.92 H, z0/H and
+lambda/H errors. For DEM cases the reference z0/H and lambda/H are those of the model fitted
+to the DEM's own profile (k fitted, xi = 2); `analyze` is then run with that k, so the errors
+are what the video and PIV add.
+
+Usage::
+
+    .venv/bin/python bench/accuracy.py [--only NAME ...] [--jobs N] [--workdir DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import tempfile
+import time
+import traceback
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent / "tests"))
+
+from _accuracy import (  # noqa: E402
+    DEM_PROFILE_RMS_TOL,
+    DEM_SLOW,
+    SYNTH_SLOW,
+    dem_model_truth,
+    failures,
+    make_video,
+    run_analyze,
+    score,
+)
+
+
+def run_case(case, workdir: Path, jobs: int) -> dict:
+    t0 = time.perf_counter()
+    video, truth = make_video(case, workdir)
+    t_make = time.perf_counter() - t0
+    model_truth = None
+    k = None
+    if case.kind == "dem":
+        model_truth = dem_model_truth(truth)
+        k = model_truth["k"]
+    t1 = time.perf_counter()
+    fit, prof = run_analyze(video, truth, workdir / "out", k=k, jobs=jobs)
+    t_an = time.perf_counter() - t1
+    s = score(fit, prof, truth, model_truth)
+    tol = DEM_PROFILE_RMS_TOL if case.kind == "dem" else 0.05
+    s["fails"] = failures(s, profile_tol=tol, model=case.kind == "synth")
+    s.update(name=case.name, kind=case.kind, k=k if k is not None else truth.get("k"),
+             n_frames=truth["n_frames"], fps=truth["fps"],
+             size=f"{truth.get('image_shape', [truth.get('height_px'), truth.get('width_px')])}",
+             d_px=truth["d_m"] * truth["px_per_m"], make_s=t_make, analyze_s=t_an,
+             eta=truth.get("eta"), omega_rpm=truth["omega_rpm"], rotation=truth["rotation"],
+             H_over_R=truth["H_m"] / truth["R_m"])
+    return s
+
+
+def _fmt(v, spec):
+    try:
+        return format(v, spec)
+    except (TypeError, ValueError):
+        return "—"
+
+
+def table(rows: list[dict]) -> str:
+    head = ("| case | kind | η | Ω rpm | sense | H/R | frames | d px | θ err (°) | "
+            "v_x RMS (% max\\|v\\|) | z0/H err | λ/H err (%) | k | pass |")
+    lines = [head, "|" + "---|" * 14]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['name']} | {r.get('kind', '')} | | | | | | | | | | | | "
+                         f"**failed to run**: {r['error']} |")
+            continue
+        ok = "yes" if not r["fails"] else "no: " + "; ".join(r["fails"])
+        lam = 100 * r["lambda_over_H_relerr"] if "lambda_over_H_relerr" in r else None
+        lines.append(
+            f"| {r['name']} | {r['kind']} | {_fmt(r['eta'], '.2g')} | {r['omega_rpm']:.3g} | "
+            f"{r['rotation']} | {r['H_over_R']:.2f} | {r['n_frames']} | {r['d_px']:.1f} | "
+            f"{r['theta_err_deg']:+.3f} | {100 * r['profile_rms_frac']:.2f} | "
+            f"{_fmt(r.get('z0_over_H_err'), '+.4f')} | "
+            f"{_fmt(lam, '+.1f')} | {_fmt(r['k'], '.3g')} | {ok} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", nargs="*", help="case names to run (default all)")
+    ap.add_argument("--jobs", type=int, default=0, help="analyze worker processes (0: all cores)")
+    ap.add_argument("--workdir", type=Path, default=None, help="keep videos and outputs here")
+    ap.add_argument("--out", type=Path, default=HERE / "accuracy.md")
+    args = ap.parse_args(argv)
+    cases = [c for c in SYNTH_SLOW + DEM_SLOW if not args.only or c.name in args.only]
+    base = args.workdir or Path(tempfile.mkdtemp(prefix="drumpiv-accuracy-"))
+    rows = []
+    t0 = time.perf_counter()
+    for case in cases:
+        print(f"{case.name} ...", flush=True)
+        try:
+            r = run_case(case, base / case.name, args.jobs)
+        except Exception as exc:  # one failed case must not lose the others' numbers
+            traceback.print_exc()
+            r = {"name": case.name, "kind": case.kind, "error": f"{type(exc).__name__}: {exc}"}
+        rows.append(r)
+        print(json.dumps({k: v for k, v in r.items() if not isinstance(v, list)}, default=str),
+              flush=True)
+    from drumpiv import __version__
+
+    md = [
+        "# Accuracy on known truth",
+        "",
+        "Written by `bench/accuracy.py` (the cases of `tests/_accuracy.py`, also run by "
+        "`pytest -m slow tests/test_regression_slow.py`). Bars: θ within 0.3°, v_x RMS ≤ 5 % "
+        "of max|v| over 0.05 H ≤ z ≤ 0.92 H (8 % for DEM videos against the DEM's own "
+        "profile), z0/H within 0.03, λ/H within 20 % (synthetic videos, true k). For DEM "
+        "rows z0/H and λ/H are compared with the model fitted to the DEM's own profile (k "
+        "fitted there, then given to `analyze`); they are recorded, not held to the bars.",
+        "",
+        table(rows),
+        "",
+        f"drumpiv {__version__}, Python {platform.python_version()}, {platform.machine()}, "
+        f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, total "
+        f"{time.perf_counter() - t0:.0f} s (`--jobs {args.jobs}`).",
+        "",
+    ]
+    args.out.write_text("\n".join(md))
+    args.out.with_suffix(".json").write_text(json.dumps(rows, indent=2, default=str) + "\n")
+    print(f"wrote {args.out}")
+    return 0 if all("error" not in r and not r["fails"] for r in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
