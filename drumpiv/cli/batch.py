@@ -1,11 +1,116 @@
-"""`drumpiv batch`: a campaign manifest -> results table, global k, figures."""
+"""`drumpiv batch`: a campaign manifest -> results table, global k, figures, report."""
 
 from __future__ import annotations
 
-from drumpiv.cli._app import app, not_built
+from pathlib import Path
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from drumpiv.cli._app import app, console, err_console
 
 
-@app.command(context_settings={"ignore_unknown_options": True, "allow_extra_args": True})
-def batch() -> None:
-    """Analyse a whole campaign from a manifest CSV (video, eta, omega_rpm, repeat)."""
-    not_built("batch", "issue 7")
+def _hms(seconds: float) -> str:
+    s = int(round(seconds))
+    h, r = divmod(s, 3600)
+    m, s = divmod(r, 60)
+    return f"{h}h{m:02d}m{s:02d}s" if h else (f"{m}m{s:02d}s" if m else f"{s}s")
+
+
+@app.command()
+def batch(
+    manifest: Path = typer.Argument(..., help="Manifest CSV: video, eta, omega_rpm, repeat "
+                                    "[, calibration, drum_diameter_m, grain_diameter_m, notes]."),
+    out: Path = typer.Option(..., "--out", help="Output folder (the cache lives in OUT/cache)."),
+    config: Path = typer.Option(None, "--config", help="TOML of settings shared by every run "
+                                "(any analyze setting, a [piv] table)."),
+    jobs: int = typer.Option(1, "--jobs", "-j", help="Local worker processes, one video each "
+                             "(0 = one per core)."),
+    scheduler: str = typer.Option(None, "--scheduler", help="dask.distributed scheduler address "
+                                  "(tcp://host:8786) instead of local processes."),
+    k: float = typer.Option(None, "--k", help="Impose k instead of fitting it over the campaign."),
+    include_non_rolling: bool = typer.Option(False, "--include-non-rolling",
+                                             help="Keep runs that are not in the rolling regime."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Say what would run and how long it "
+                                 "should take; run nothing."),
+    no_figures: bool = typer.Option(False, "--no-figures", help="Skip the figures."),
+) -> None:
+    """Analyse a whole campaign: every video once (cached), repeats combined, k fitted once over all
+    conditions, then z_s and lambda per condition.
+
+    Writes results.csv, results.nc, global_fit.json, failed.csv, excluded.csv, runs.csv,
+    figures/ and report.md in OUT.
+    """
+    from drumpiv import batch as B
+    from drumpiv.executors import make_executor
+
+    if dry_run:
+        n_workers = 1
+        if scheduler:
+            with make_executor(scheduler=scheduler) as ex:
+                n_workers = ex.n_workers
+        else:
+            import os
+
+            n_workers = (os.cpu_count() or 1) if jobs == 0 else max(1, jobs)
+        plan, summary = B.plan_campaign(manifest, out, config=config, n_workers=n_workers)
+        t = Table(title=f"drumpiv batch --dry-run: {summary['n_videos']} video(s)")
+        for col in ("video", "eta", "omega_rpm", "repeat", "status", "frames", "pairs", "est."):
+            t.add_column(col, justify="left" if col in ("video", "status") else "right")
+        for r in plan.itertuples():
+            t.add_row(Path(r.video).name, f"{r.eta:g}", f"{r.omega_rpm:g}", str(r.repeat),
+                      r.status + (f" ({r.message})" if r.message else ""),
+                      "" if r.n_frames != r.n_frames else f"{int(r.n_frames)}",
+                      "" if r.n_pairs != r.n_pairs else f"{int(r.n_pairs)}",
+                      _hms(r.estimated_s) if r.status == "to run" else "")
+        console.print(t)
+        console.print(
+            f"{summary['n_to_run']} to run, {summary['n_cached']} cached, "
+            f"{summary['n_unreadable']} unreadable; {summary['n_pairs']} frame pairs on "
+            f"{summary['n_workers']} worker(s): about {_hms(summary['estimated_s'])} "
+            f"(speed {summary['px_pairs_per_s']:.3g} pixel-pairs/s per worker, "
+            f"{summary['speed_source']}). Nothing was run."
+        )
+        return
+
+    ex = make_executor(jobs=jobs, scheduler=scheduler)
+    try:
+        with Progress(TextColumn("[bold]videos"), BarColumn(), MofNCompleteColumn(),
+                      TextColumn("{task.fields[last]}"), TimeElapsedColumn(),
+                      console=console) as bar:
+            task = bar.add_task("videos", total=None, last="")
+
+            def progress(rec, done, total):
+                tag = {"measured": "[green]measured", "cached": "[cyan]cached",
+                       "failed": "[red]failed"}.get(rec.status, rec.status)
+                bar.update(task, completed=done, total=total,
+                           last=f"{tag}[/] {Path(rec.video).name}")
+
+            res, written = B.run_batch(manifest, out, config=config, executor=ex, k=k,
+                                       include_non_rolling=include_non_rolling,
+                                       progress=progress, figures=not no_figures)
+    finally:
+        ex.close()
+    _print_summary(res, out, written)
+
+
+def _print_summary(res, out, written) -> None:
+    t = Table(title=f"drumpiv batch — {len(res.results)} condition(s), k = {res.k:.3g} "
+                    f"({res.k_source})")
+    for col in ("eta", "omega rpm", "n", "theta °", "z0/H", "lambda/H", "RMSE m/s", "regime"):
+        t.add_column(col, justify="right")
+    for r in res.results.itertuples():
+        t.add_row(f"{r.eta:g}", f"{r.omega_rpm:g}", str(r.n_repeats),
+                  f"{r.theta_deg:.2f} ± {r.theta_std_deg:.2f}", f"{r.z0_over_H:.3f}",
+                  f"{r.lambda_over_H:.3f}", f"{r.rmse_m_s:.2g}", str(r.regime))
+    console.print(t)
+    tm = res.timings
+    console.print(f"{tm.get('n_measured', 0)} measured, {tm.get('n_cached', 0)} from the cache, "
+                  f"{len(res.failed)} failed, {len(res.excluded)} excluded (not rolling)")
+    for row in res.failed.itertuples():
+        err_console.print(f"[red]failed[/red] {row.video} ({row.stage}): {row.message}",
+                          highlight=False)
+    for row in res.excluded.itertuples():
+        err_console.print(f"[yellow]excluded[/yellow] {row.video}: {row.reason}", highlight=False)
+    console.print(f"wrote {len(written)} files in {out} (see {Path(out) / 'report.md'})")

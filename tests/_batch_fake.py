@@ -1,0 +1,165 @@
+"""Stand-ins for the batch tests: "videos" that are JSON files of model parameters.
+
+A fake video holds the truth of one run (theta, H, R, d, Omega, k, xi, z_s, lambda, noise, seed,
+regime, or ``fail``); :func:`fake_measure` turns it into a :class:`drumpiv.pipeline.VideoResult`
+whose profile is drumpiv.model.velocity_profile plus Gaussian noise, so the batch logic (cache,
+failures, executors, global k, aggregation) is tested without decoding any video.
+
+Until ``drumpiv.profile`` lands, :func:`install_profile_standin` puts a minimal module with the
+piv engineer's API (Profile, combine_repeats, check_profile) in ``sys.modules``; once the real
+module imports, it is used instead.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+import types
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from drumpiv.errors import InputError
+from drumpiv.geometry import DrumFrame
+from drumpiv.model import velocity_profile
+from drumpiv.pipeline import DrumLocation, VideoResult
+
+CALLS_DIR_ENV = "DRUMPIV_FAKE_CALLS"
+
+
+@dataclass
+class StandinProfile:
+    z_m: np.ndarray
+    vx_m_s: np.ndarray
+    vx_std_m_s: np.ndarray
+    vx_sem_m_s: np.ndarray
+    n: np.ndarray
+
+    def to_frame(self):
+        return pd.DataFrame({"z_m": self.z_m, "vx_m_s": self.vx_m_s,
+                             "vx_std_m_s": self.vx_std_m_s, "vx_sem_m_s": self.vx_sem_m_s,
+                             "n": self.n})
+
+
+def _combine_repeats(profiles):
+    v = np.array([p.vx_m_s for p in profiles])
+    std = v.std(axis=0, ddof=1)
+    return StandinProfile(profiles[0].z_m, v.mean(axis=0), std, std / math.sqrt(len(v)),
+                          np.sum([p.n for p in profiles], axis=0))
+
+
+def install_profile_standin():
+    """Use the real drumpiv.profile when it exists, else a minimal stand-in."""
+    try:
+        import drumpiv.profile  # noqa: F401
+
+        return False
+    except ImportError:
+        mod = types.ModuleType("drumpiv.profile")
+        mod.Profile = StandinProfile
+        mod.combine_repeats = _combine_repeats
+        mod.check_profile = lambda profile, **kw: None
+        sys.modules["drumpiv.profile"] = mod
+        return True
+
+
+@dataclass
+class FakeRegime:
+    regime: str = "rolling"
+    reason: str = ""
+
+
+def write_fake_video(path: Path, **truth) -> Path:
+    path.write_text(json.dumps(truth))
+    return path
+
+
+def _make_profile(t, sem_scale=1.0):
+    d = t["d_m"]
+    H = t["H_m"]
+    z = np.arange(0.25 * d, H, 0.5 * d)
+    v = velocity_profile(z, theta_rad=math.radians(t["theta_deg"]), H_m=H, R_m=t["R_m"], d_m=d,
+                         omega_rad_s=t["omega_rad_s"], k=t["k"], xi=t.get("xi", 2.0),
+                         z_s_m=t["z_s_over_H"] * H, lambda_m=t["lambda_over_H"] * H)
+    rng = np.random.default_rng(t.get("seed", 0))
+    noise = t.get("noise", 0.01) * np.max(np.abs(v))
+    vx = v + rng.normal(0.0, noise, z.size)
+    n = np.full(z.size, 200)
+    return StandinProfile(z, vx, np.full(z.size, noise * math.sqrt(200)), np.full(z.size, noise),
+                          n), v
+
+
+def fake_measure(path, settings, options=None):
+    """measure(path, settings) stand-in: reads the JSON truth, returns a VideoResult."""
+    import os
+
+    calls = os.environ.get(CALLS_DIR_ENV)
+    if calls:  # one file per call, so counting works across processes
+        Path(calls).mkdir(parents=True, exist_ok=True)
+        (Path(calls) / f"{Path(path).name}.{os.getpid()}.{time.monotonic_ns()}").touch()
+    try:
+        t = json.loads(Path(path).read_text())
+    except (ValueError, UnicodeDecodeError):
+        raise InputError(f"{path}: truncated video (fake: not readable JSON)") from None
+    if t.get("fail"):
+        raise InputError(f"{path}: {t['fail']}")
+    if t.get("interrupt"):
+        raise KeyboardInterrupt
+    prof, _ = _make_profile(t)
+    n = 30
+    th = t["theta_deg"] + np.random.default_rng(t.get("seed", 0) + 1).normal(0, 0.2, n)
+    surface = pd.DataFrame({"frame": np.arange(n), "time_s": np.arange(n) / 60.0,
+                            "theta_deg": th, "H_m": np.full(n, t["H_m"]),
+                            "c_m": np.full(n, t["R_m"] - t["H_m"]), "ok": True,
+                            "rises_to_the_right": True})
+    m_per_px = 2 * t["R_m"] / 200.0
+    drum = DrumLocation(DrumFrame((120.0, 120.0), t["R_m"] / m_per_px, m_per_px), "fake")
+    return VideoResult(
+        path=str(path), fps=60.0, shape=(240, 240), drum=drum, rotation="ccw",
+        rotation_source="fake", profile=prof, surface=surface,
+        regime=FakeRegime(t.get("regime", "rolling"), t.get("reason", "")), n_pairs=n - 1,
+        n_pairs_skipped=0, rejected_fraction_mean=0.0, rejected_fraction_max=0.0,
+        sample_field=None, sample_frame=None, sample_surface=None, seconds=0.01,
+    )
+
+
+# A campaign of 2 speeds x 2 shapes x 3 repeats with one common k (the paper's experiments).
+K_TRUE = 1.0
+SHAPES = {0.0: dict(theta_deg=26.0, z_s_over_H=0.55, lambda_over_H=0.32),
+          0.6: dict(theta_deg=31.0, z_s_over_H=0.62, lambda_over_H=0.26)}
+SPEEDS_RPM = (2.0, 5.0)
+R_M, D_M, H_M = 0.1, 0.004, 0.09
+
+
+def truth_of(eta, omega_rpm):
+    sh = SHAPES[eta]
+    # faster drum: slightly steeper, thinner solid layer (as in the paper); same k.
+    fast = omega_rpm > 3
+    return dict(theta_deg=sh["theta_deg"] + (2.0 if fast else 0.0), H_m=H_M, R_m=R_M, d_m=D_M,
+                omega_rad_s=omega_rpm * 2 * math.pi / 60, k=K_TRUE, xi=2.0,
+                z_s_over_H=sh["z_s_over_H"] - (0.03 if fast else 0.0),
+                lambda_over_H=sh["lambda_over_H"], noise=0.01)
+
+
+def write_campaign(folder: Path, *, extra_rows=(), manifest_name="manifest.csv"):
+    """Fake videos + manifest (relative paths) for the 2 x 2 x 3 campaign. Returns the manifest."""
+    vids = folder / "videos"
+    vids.mkdir(parents=True, exist_ok=True)
+    rows = []
+    seed = 0
+    for eta in SHAPES:
+        for w in SPEEDS_RPM:
+            for rep in (1, 2, 3):
+                seed += 1
+                name = f"eta{eta:g}_w{w:g}_r{rep}.json"
+                write_fake_video(vids / name, seed=seed, **truth_of(eta, w))
+                rows.append({"video": f"videos/{name}", "eta": eta, "omega_rpm": w,
+                             "repeat": rep})
+    rows.extend(extra_rows)
+    man = folder / manifest_name
+    pd.DataFrame(rows).to_csv(man, index=False)
+    return man
