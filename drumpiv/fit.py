@@ -951,14 +951,24 @@ def fit_packing_fraction(z_m, phi, *, z_min_m=None, z_max_m=None) -> PackingFit:
     o = np.argsort(z)
     z, ph = z[o], ph[o]
     cand = np.unique(np.concatenate([z, 0.5 * (z[1:] + z[:-1])]))
+    if cand.size > 80:  # a coarse search is enough: the refinement below moves the breaks freely
+        cand = np.unique(np.quantile(cand, np.linspace(0.0, 1.0, 80)))
     best = (np.inf, None)
+    ridge = 1e-12 * np.eye(3)  # keeps the 3x3 normal equations solvable when a piece is empty
     for i, zs in enumerate(cand[:-1]):
-        for zc in cand[i + 1:]:
-            B = _packing_basis(z, zs, zc)
-            coef, *_ = np.linalg.lstsq(B, ph, rcond=None)
-            sse = float(np.sum((B @ coef - ph) ** 2))
-            if sse < best[0] - 1e-15:
-                best = (sse, (zs, zc, *coef))
+        zc = cand[i + 1:]
+        # basis of every (zs, zc) pair at once: shape (n_zc, n_points, 3)
+        B = np.stack([
+            np.ones((zc.size, z.size)),
+            np.clip(z[None, :] - zs, 0.0, (zc - zs)[:, None]),
+            np.maximum(z[None, :] - zc[:, None], 0.0),
+        ], axis=-1)
+        BtB = np.einsum("mni,mnj->mij", B, B) + ridge
+        coef = np.linalg.solve(BtB, np.einsum("mni,n->mi", B, ph)[..., None])[..., 0]
+        sse = np.sum((np.einsum("mni,mi->mn", B, coef) - ph[None, :]) ** 2, axis=1)
+        j = int(np.argmin(sse))
+        if sse[j] < best[0] - 1e-15:
+            best = (float(sse[j]), (zs, zc[j], *coef[j]))
     zs0, zc0, phs0, s10, s20 = best[1]
     zlo, zhi = z[0], z[-1]
 
