@@ -136,6 +136,27 @@ def test_slice_truth_bins_like_the_pipeline_and_reads_the_wall_speed():
         assert np.all(np.abs(err) <= omega * 0.25 * d + 1e-12)
 
 
+def test_slice_truth_standard_error_is_that_of_the_mean_over_frames():
+    # grains at the bin centres on Sigma's axis; each frame gives each bin an independent
+    # velocity error of sigma: the mean of n frames has the standard error sigma / sqrt(n)
+    from drumpiv.geometry import drum_coordinates, surface_basis
+
+    R, d, theta, sigma, n_frames = 0.05, 0.002, math.radians(30.0), 0.01, 400
+    zc = (np.arange(40) + 0.5) * 0.5 * d
+    X, Y = drum_coordinates(np.zeros_like(zc), zc, theta, "cw", R)
+    e_x, _ = surface_basis(theta, "cw")
+    rng = np.random.default_rng(5)
+    tr = SliceTruth(R, d, n_frames=n_frames, n_blocks=10)
+    for _ in range(n_frames):
+        v = 0.1 + sigma * rng.standard_normal(zc.size)
+        tr.add(X, Y, v * e_x[0], v * e_x[1], theta, "cw", 0.0)
+    p = tr.profile()
+    assert np.allclose(p["profile_z_m"], zc)
+    ratio = p["profile_vx_sem_m_s"] / (sigma / math.sqrt(n_frames))
+    assert 0.85 < np.mean(ratio) < 1.15  # 40 bins of 10 blocks: the mean ratio is within 4 %
+    assert np.all((ratio > 0.3) & (ratio < 2.0))
+
+
 @pytest.mark.parametrize("rotation,eta,h_over_r", [("ccw", 0.0, 1.0), ("cw", 0.5, 0.8)])
 def test_render_truth_recovers_the_prescribed_field(tmp_path, rotation, eta, h_over_r):
     R, r_mean, omega, shear = 0.04, 1.0e-3, 0.5, 1.2

@@ -503,6 +503,9 @@ def _lighting_field(shape, drum: DrumFrame, strength: float) -> np.ndarray:
 class SliceTruth:
     """Streaming v_x(z) in Sigma from grain velocities, binned as ``analyze`` bins PIV.
 
+    Memory is fixed: per-bin sums, and per-bin sums of each of ``n_blocks`` contiguous blocks
+    of frames (for the standard error), whatever the number of frames.
+
     Parameters
     ----------
     R_m : float
@@ -511,63 +514,77 @@ class SliceTruth:
         Grain diameter d (2 r_mean), the unit of the slice width and of the bins.
     slice_width_d, bin_d : float
         Sigma's width and the bin height, in d.
+    n_frames : int, optional
+        Frames that will be added, to cut them into ``n_blocks`` blocks; default (None) one
+        block per frame, up to ``n_blocks`` frames (then the last block takes the rest).
+    n_blocks : int
+        Blocks of the batch-means standard error.
     """
 
-    def __init__(self, R_m: float, d_m: float, slice_width_d: float = 6.0, bin_d: float = 0.5):
+    def __init__(self, R_m: float, d_m: float, slice_width_d: float = 6.0, bin_d: float = 0.5,
+                 *, n_frames: int | None = None, n_blocks: int = 10):
         self.R_m = float(R_m)
         self.half_width_m = 0.5 * slice_width_d * d_m
         self.bin_m = bin_d * d_m
         # the pipeline's bins: edges 0, b, 2b, ... up to 2R
         self.z_edges_m = np.arange(0.0, 2 * self.R_m + self.bin_m, self.bin_m)
-        nb = len(self.z_edges_m) - 1
-        self.n = np.zeros(nb)
-        self.s = np.zeros(nb)
-        self.s2 = np.zeros(nb)
-        self.frame_means: list[np.ndarray] = []
+        nz = len(self.z_edges_m) - 1
+        self.n_frames = n_frames
+        self.n_blocks = int(n_blocks) if n_frames is None else max(1, min(n_blocks, n_frames))
+        self.n = np.zeros(nz)
+        self.s = np.zeros(nz)
+        self.s2 = np.zeros(nz)
+        self.block_n = np.zeros((self.n_blocks, nz))
+        self.block_s = np.zeros((self.n_blocks, nz))
+        self.frames_added = 0
         self.theta_rad: list[float] = []
         self.H_m: list[float] = []
         self.c_m: list[float] = []
+
+    def _block(self, k: int) -> int:
+        if self.n_frames is None:
+            return min(k, self.n_blocks - 1)
+        return min(k * self.n_blocks // max(self.n_frames, 1), self.n_blocks - 1)
 
     def add(self, X_m, Y_m, vX_m_s, vY_m_s, theta_rad: float, rotation: str, c_m: float) -> None:
         """Add one frame: grain centres and velocities (drum frame) and its surface line."""
         xs, z = surface_coordinates(X_m, Y_m, theta_rad, rotation, self.R_m)
         vx, _ = velocity_to_surface(vX_m_s, vY_m_s, theta_rad, rotation)
-        nb = len(self.n)
+        nz = len(self.n)
         b = np.floor(z / self.bin_m).astype(int)
         sel = np.isfinite(xs) & np.isfinite(vx) & (np.abs(xs) <= self.half_width_m)
-        sel &= (b >= 0) & (b < nb)
+        sel &= (b >= 0) & (b < nz)
         b, v = b[sel], vx[sel]
-        n = np.bincount(b, minlength=nb)
-        s = np.bincount(b, weights=v, minlength=nb)
+        n = np.bincount(b, minlength=nz)
+        s = np.bincount(b, weights=v, minlength=nz)
         self.n += n
         self.s += s
-        self.s2 += np.bincount(b, weights=v * v, minlength=nb)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            self.frame_means.append(np.where(n > 0, s / np.maximum(n, 1), np.nan))
+        self.s2 += np.bincount(b, weights=v * v, minlength=nz)
+        blk = self._block(self.frames_added)
+        self.block_n[blk] += n
+        self.block_s[blk] += s
+        self.frames_added += 1
         self.theta_rad.append(float(theta_rad))
         self.H_m.append(float(self.R_m - c_m))
         self.c_m.append(float(c_m))
 
-    def profile(self, n_blocks: int = 10) -> dict:
+    def profile(self) -> dict:
         """``profile_z_m, profile_vx_m_s, profile_vx_std_m_s, profile_vx_sem_m_s, profile_n``
         over the bins that saw grains.
 
-        The standard error is by batch means: the frames are cut into ``n_blocks`` contiguous
-        blocks (at least 2 frames each); the spread of the block means of a bin, over
-        sqrt(number of blocks), is its standard error.
+        The standard error is by batch means: the spread of the bin's means over the blocks
+        of frames, over sqrt(number of blocks where the bin saw grains). Consecutive frames
+        are strongly correlated, so the spread of single grains or frames would understate it.
         """
         z = 0.5 * (self.z_edges_m[:-1] + self.z_edges_m[1:])
         with np.errstate(invalid="ignore", divide="ignore"):
             mean = self.s / self.n
             var = np.maximum(self.s2 / self.n - mean**2, 0.0) * self.n / np.maximum(self.n - 1, 1)
-        fm = np.array(self.frame_means).reshape(-1, len(z))
-        nf = fm.shape[0]
-        nb = max(2, min(n_blocks, nf // 2)) if nf >= 4 else nf
-        blocks = np.array_split(np.arange(nf), nb)
+            used = self.block_n[: min(self.n_blocks, max(self.frames_added, 1))]
+            bm = np.where(used > 0, self.block_s[: len(used)] / used, np.nan)
+        nbk = np.sum(np.isfinite(bm), axis=0)
         with np.errstate(all="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # bins empty in some blocks
-            bm = np.array([np.nanmean(fm[ix], axis=0) for ix in blocks])
-            nbk = np.sum(np.isfinite(bm), axis=0)
+            warnings.simplefilter("ignore", RuntimeWarning)  # bins seen in one block only
             sem = np.where(nbk > 1, np.nanstd(bm, axis=0, ddof=1) / np.sqrt(nbk), np.nan)
         keep = self.n > 0
         return {
@@ -687,7 +704,8 @@ def render_video(ds: xr.Dataset, out_path: str | os.PathLike, settings: RenderSe
     run = _run_scalars(ds)
     drum = camera_for(run["R_m"], settings)
     plan = plan_frames(ds["time_s"].values, settings.fps, settings.start_s, settings.duration_s)
-    truth = SliceTruth(run["R_m"], run["d_m"], settings.slice_width_d, settings.bin_d)
+    truth = SliceTruth(run["R_m"], run["d_m"], settings.slice_width_d, settings.bin_d,
+                       n_frames=len(plan))
     out_path = Path(out_path)
     truth_path = out_path.parent / "truth.json"
     if truth_path.exists():
