@@ -264,6 +264,10 @@ def to_si(ds, opts: ImportOptions, *, drum_radius_m: float | None = None):
     if use_flags and "chc" in ds:
         chc = np.asarray(ds["chc"], dtype=float)
         valid &= ~(np.isfinite(chc) & (chc <= 0))
+    if not use_flags:
+        # pivpy's OpenPIV reader turns NaN (masked) vectors into u = v = 0; in a drum an exact
+        # zero vector is a masked window, not grains at rest, so it is dropped, not averaged.
+        valid &= ~((u == 0) & (v == 0))
     valid &= (np.hypot(X, Y) < R_m)[None]
     return X, Y, vX, vY, valid, R_m, {"position_unit": pu, "velocity_unit": vu,
                                         "m_per_unit": m_per_unit}

@@ -71,7 +71,10 @@ def plot_angle_vs_eta(results: pd.DataFrame, theta_samples: pd.DataFrame | None,
         s = theta_samples.loc[theta_samples["omega_rpm"] == w_max, "theta_deg"].to_numpy()
         s = s[np.isfinite(s)]
         if s.size:
-            axh.hist(s, bins=min(40, max(5, s.size // 10)), orientation="horizontal",
+            edges = np.histogram_bin_edges(s, bins="auto")
+            if edges.size > 61:
+                edges = np.linspace(s.min(), s.max(), 61)
+            axh.hist(s, bins=edges, orientation="horizontal",
                      color=colors.get(w_max, "0.5"), alpha=0.8)
             axh.set_title(f"$\\theta$ at {w_max:g} rpm", fontsize=8)
     axh.set_xlabel("frames")
