@@ -438,3 +438,50 @@ def test_figures_are_written(tmp_path):
     assert len(paths) == 11
     for p in paths:
         assert p.exists() and p.stat().st_size > 5000
+
+
+# --------------------------------------------------------------------------------------------
+# end to end on a real (tiny) DEM run
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    solver = pytest.importorskip("drumpiv.dem.solver")
+    out = tmp_path_factory.mktemp("dem_tiny")
+    cfg = solver.DemConfig(eta=0.0, drum_radius_grains=15, revolutions=1.3, seed=2,
+                           save_every_s=0.05, rotation="cw")
+    info = solver.run_drum(cfg, out)
+    ds = xr.open_dataset(info.states_path, engine="h5netcdf")
+    yield ds
+    ds.close()
+
+
+def test_end_to_end_on_a_tiny_dem_run(tiny_run):
+    ds = tiny_run
+    res = analyze_states(ds, k=10.0)
+    s, p = res.summary, res.profiles
+    # steady rolling of frictional disks: a moderate angle, the sense read from the tilt
+    assert 12.0 < s["theta_deg"] < 40.0
+    no_attr = ds.copy()
+    no_attr.attrs = {k: v for k, v in ds.attrs.items() if k != "rotation"}
+    assert surface_series(no_attr)["rotation"].iloc[0] == "cw"
+    assert s["n_states_averaged"] == int(np.sum(state_revolutions_of(ds) >= 1.0))
+    # a 2D polydisperse disk bed
+    assert 0.76 < s["phi_s"] < 0.88
+    # momentum balance: the normal stress is the weight of the grains above (eq:Pressure2)
+    assert s["sigma_zz_rms_rel"] < 0.15
+    H = s["H_m"]
+    mid = p[(p["z_m"] > 0.25 * H) & (p["z_m"] < 0.75 * H)]
+    assert (mid["sigma_zz_Pa"] > 0).all() and (mid["sigma_xz_Pa"] > 0).all()
+    # the bed is carried uphill by the drum below the flowing layer (a drum of 7 layers
+    # slips by ~20 % at the wall), the top flows downhill
+    low = p[p["z_m"] < 0.3 * H]
+    assert (low["vx_m_s"] < 0).all()
+    np.testing.assert_allclose(low["vx_m_s"], low["vx_drum_m_s"], rtol=0.35)
+    assert p[p["z_m"] < H]["vx_m_s"].iloc[-1] > 0
+    assert s["vx_fit_status"] == "ok"
+
+
+def state_revolutions_of(ds):
+    return np.abs(ds["drum_angle_rad"].values) / (2 * math.pi)

@@ -851,11 +851,8 @@ class DemAnalysis:
         return ds
 
 
-K_GRID = tuple(float(k) for k in np.geomspace(0.5, 40.0, 19))
-
-
 def fit_velocity_dem_mode(profiles: pd.DataFrame, *, z_s_m, theta_rad, H_m, R_m, d_m,
-                          omega_rad_s, k=None, g_m_s2=9.81, k_grid=K_GRID):
+                          omega_rad_s, k=None, g_m_s2=9.81, packing=None):
     """The DEM-mode fit of Section III on a DEM profile, through drumpiv.fit.fit_dem_mode.
 
     z_s is fixed (from phi(z)); xi and lambda are fitted together on v_x(z) (eq:shear_rate)
@@ -869,11 +866,10 @@ def fit_velocity_dem_mode(profiles: pd.DataFrame, *, z_s_m, theta_rad, H_m, R_m,
     z_s_m, theta_rad, H_m, R_m, d_m, omega_rad_s, g_m_s2 : float
         z_s from phi(z), the mean angle, geometry and drum speed.
     k : float, optional
-        The model's k. None: each k of ``k_grid`` is tried and the one with the smallest
-        velocity RMSE kept (one run pins k only weakly; the paper fits k = 10 over all its
-        simulations at once).
-    k_grid : sequence of float
-        Values of k tried when ``k`` is None.
+        The model's k. None fits it too (one run pins k only loosely; the paper fits k = 10
+        over all its simulations at once: pass that k here).
+    packing : drumpiv.fit.PackingFit, optional
+        The piecewise fit of phi(z) that gave z_s (phi_s and phi_0 are read from it).
 
     Returns
     -------
@@ -900,19 +896,13 @@ def fit_velocity_dem_mode(profiles: pd.DataFrame, *, z_s_m, theta_rad, H_m, R_m,
                 omega_rad_s=omega_rad_s, g_m_s2=g_m_s2,
                 sem_m_s=None if sem is None else sem[sel])
     z, v, ph = z_all[sel], p["vx_m_s"].to_numpy()[sel], p["phi"].to_numpy()[sel]
-    best, err = None, None
-    for kk in ([float(k)] if k is not None else list(k_grid)):
-        try:
-            res = fit_dem_mode(z, v, ph, k=kk, **args)
-        except Exception as exc:  # a failed fit must not lose the measured profiles
-            err = exc
-            continue
-        if best is None or res.rmse_m_s < best.rmse_m_s:
-            best = res
-    if best is None:
-        return {"vx_fit_status": f"failed: {err}"}, {}
+    try:
+        best = fit_dem_mode(z, v, ph, k=None if k is None else float(k), packing=packing,
+                            **args)
+    except Exception as exc:  # a failed fit must not lose the measured profiles
+        return {"vx_fit_status": f"failed: {exc}"}, {}
     d = best.to_dict()
-    out = {"vx_fit_status": "ok", "vx_fit_k_source": "given" if k is not None else "k grid"}
+    out = {"vx_fit_status": "ok", "vx_fit_k_source": "given" if k is not None else "fitted"}
     for key in ("k", "xi", "z_s_m", "lambda_m", "z0_m", "l_m", "lambda_over_H", "z0_over_H",
                 "rmse_m_s", "rmse_fluidity", "r2", "xi_err", "lambda_err_m", "phi_0"):
         if key in d:
@@ -1031,7 +1021,7 @@ def analyze_states(
         "phi_c": phi_fit["phi_c"],
         "z_s_m": phi_fit["z_s_m"],
         "z_c_m": phi_fit["z_c_m"],
-        "phi_fit_source": phi_fit.get("source", ""),
+        "phi_fit_source": phi_fit["source"],
         "H_m": H,
         "H_std_m": float(np.std(series["H_m"].to_numpy()[mask])),
         "R_m": R,
@@ -1056,7 +1046,7 @@ def analyze_states(
     if fit_velocity:
         vfit, cols = fit_velocity_dem_mode(
             prof, z_s_m=phi_fit["z_s_m"], theta_rad=theta_rad, H_m=H, R_m=R, d_m=d,
-            omega_rad_s=omega, k=k, g_m_s2=g)
+            omega_rad_s=omega, k=k, g_m_s2=g, packing=phi_fit.get("packing"))
         summary.update(vfit)
         for name, col in cols.items():
             prof[name] = col
@@ -1087,7 +1077,7 @@ def _phi_fit(prof, *, z_min_m, z_max_m):
             return {"z_s_m": z_s, "phi_s": float(pf.phi_s), "z_c_m": z_c,
                     "phi_c": float(pf.phi_c),
                     "phi_bar": float(prof["phi"][liquid].mean()) if liquid.any() else np.nan,
-                    "source": "drumpiv.fit.fit_packing_fraction"}
+                    "source": "drumpiv.fit.fit_packing_fraction", "packing": pf}
         except Exception:  # fall back to the local fit rather than lose the analysis
             pass
     out = fit_phi_piecewise(prof["z_m"], prof["phi"], z_min_m=z_min_m, z_max_m=z_max_m,
