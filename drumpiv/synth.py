@@ -736,8 +736,8 @@ def write_frames(
     if not (fps > 0 and math.isfinite(fps)):
         raise InputError(f"fps must be a positive number, got {fps}")
     suffix = path.suffix.lower()
-    path.parent.mkdir(parents=True, exist_ok=True)
     if suffix in VIDEO_SUFFIXES:
+        path.parent.mkdir(parents=True, exist_ok=True)
         return _write_video(
             path, frames, fps=fps, codec=codec or VIDEO_SUFFIXES[suffix], quality=quality
         )
@@ -748,6 +748,7 @@ def write_frames(
         )
     if image_format not in IMAGE_FORMATS:
         raise InputError(f"image format must be one of {IMAGE_FORMATS}, got {image_format!r}")
+    path.parent.mkdir(parents=True, exist_ok=True)
     return _write_folder(path, frames, image_format=image_format)
 
 

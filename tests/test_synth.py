@@ -396,3 +396,51 @@ def test_background_levels_by_rim():
     dark = render_background((64, 64), (31.5, 31.5), 25.0, rim="dark")
     assert lit[31, 31 + 26] > 0.5 > lit[31, 31]  # a bright ring around a dark interior
     assert dark[31, 31 + 26] < 0.05 < dark[31, 2]  # a black ring on a lighter housing
+
+
+# ---------------------------------------------------------------------------------------------
+# the command line
+
+
+def test_cli_writes_video_and_truth(tmp_path, capsys):
+    import json
+
+    from drumpiv.cli import main
+
+    out = tmp_path / "demo" / "synth.mp4"
+    args = ["synth", "--out", str(out), "--width", "320", "--height", "240", "--fps", "30",
+            "--duration-s", "0.4", "--rotation", "cw", "--fill", "0.85", "--omega-rpm", "6",
+            "--theta-deg", "28", "--seed", "2"]  # fmt: skip
+    assert main(args) == 0
+    assert out.exists()
+    truth = json.loads((out.parent / "truth.json").read_text())
+    assert truth["rotation"] == "cw" and truth["n_frames"] == 12
+    assert truth["omega_rad_s"] == pytest.approx(6 * 2 * math.pi / 60)
+    assert truth["H_m"] == pytest.approx(0.85 * 0.14)
+    assert truth["theta_deg"] == 28
+    printed = capsys.readouterr().out
+    assert str(out) in printed and "truth.json" in printed
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        ["--fill", "2.5"],
+        ["--zs-over-h", "1.8", "--lambda-over-h", "0.05"],
+        ["--grain-diameter", "0.2"],
+        ["--fps", "-3"],
+        ["--rotation", "sideways"],
+        ["--out-suffix", ".xyz"],
+    ],
+)
+def test_cli_bad_input_exit_1_and_nothing_written(tmp_path, capsys, bad):
+    from drumpiv.cli import main
+
+    out = tmp_path / "v.mp4"
+    if bad[0] == "--out-suffix":
+        out, bad = tmp_path / "v.xyz", []
+    args = ["synth", "--out", str(out), "--width", "320", "--height", "240",
+            "--duration-s", "0.2", *bad]  # fmt: skip
+    assert main(args) == 1
+    assert "error" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
