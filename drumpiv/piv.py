@@ -1,0 +1,918 @@
+"""PIV in the slice Sigma: masked window-deformation multipass on a surface-frame strip.
+
+The public entry point is :func:`measure_slice` (one call per frame pair); :func:`piv_pair` is the
+same multipass on a plain image pair in pixels.
+
+Method (details and the measurements behind each choice: ``docs/piv.md``):
+
+1. Only the region around Sigma is read: it is resampled (``cv2.warpAffine``, one rotation by θ)
+   into a *strip* in the surface frame: columns along ``+e_x`` (downhill), rows down from above the
+   free surface to below the wall, so window rows are lines of constant ``z``. Windows can then be
+   long along ``x_s`` and short across ``z`` (strong shear is across ``z``).
+2. The mask is exact in the strip: a pixel is in the bed when ``z <= H`` and it lies inside the
+   drum. Windows with less than ``mask_threshold`` of their pixels in the bed give no vector.
+3. OpenPIV's window-deformation scheme (``openpiv.windef``): first pass, then passes on images
+   deformed symmetrically by the interpolated predictor, each validated (signal-to-noise, bound on
+   the displacement, normalised local median; ``openpiv.validation``) with outliers replaced
+   (``openpiv.filters.replace_outliers``) before the next pass.
+4. Correlation: OpenPIV's FFT correlation (``openpiv-rust`` when installed) for windows wholly in
+   the bed; Padfield's masked normalised cross-correlation for windows cut by the surface or the
+   wall, normalised over the pixels valid in both windows, so empty drum does not drag them to
+   zero. Their position is the centroid of their valid pixels. Masked grid nodes are filled by
+   their nearest measured neighbour for the predictor only (OpenPIV fills them with 0, which
+   pulls the top of the profile down); they are never reported.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+from openpiv import filters, validation
+from scipy import ndimage
+
+from drumpiv import _correlation
+from drumpiv.errors import InputError
+from drumpiv.geometry import DrumFrame, surface_basis, surface_coordinates, velocity_to_surface
+
+__all__ = [
+    "PIVSettings",
+    "PIVField",
+    "SliceField",
+    "piv_pair",
+    "measure_slice",
+    "strip_transform",
+    "window_sizes_for_grain",
+    "normalized_median_test",
+]
+
+
+def _pair(v) -> tuple[int, int]:
+    if np.ndim(v) == 0:
+        return (int(v), int(v))
+    a, b = v
+    return (int(a), int(b))
+
+
+@dataclass(frozen=True)
+class PIVSettings:
+    """Every setting of the PIV, with defaults for granular images (grains of 15-40 px).
+
+    Sizes are ``(rows, columns)`` in pixels; in the surface-frame strip rows run across ``z`` and
+    columns along ``x_s``, so ``(16, 64)`` is a window 16 px tall in ``z`` and 64 px long along
+    the flow. A single int means a square window.
+
+    Attributes
+    ----------
+    window_sizes : tuple of (int, int)
+        Interrogation window per pass, first (coarse) to last.
+    overlaps : tuple of (int, int)
+        Overlap between neighbouring windows per pass (50 % by default).
+    subpixel_method : {"gaussian", "parabolic", "centroid"}
+        Three-point peak estimator.
+    normalized_correlation : bool
+        Divide each window by its std (over its valid pixels) before the FFT correlation, as
+        OpenPIV's ``normalized_correlation``. The mean over the valid pixels is always removed and
+        the masked pixels then set to zero. The masked NCC is normalised by construction.
+    correlation : {"auto", "masked", "fft"}
+        ``"auto"``: in the last pass, masked NCC for the windows the mask cuts, FFT correlation
+        for the others; FFT correlation in the predictor passes. ``"masked"``: masked NCC for every
+        window of every pass (slow; the reference). ``"fft"``: FFT correlation everywhere.
+    backend : {"auto", "rust", "scipy"}
+        OpenPIV correlation backend; ``"auto"`` uses openpiv-rust when installed.
+    deformation_method : {"symmetric", "second image"}
+        As ``openpiv.windef``.
+    interpolation : {"linear", "cubic"}
+        Image interpolation for the strip resampling and the window deformation.
+    sig2noise_threshold : float
+        Peak-to-second-peak ratio below which a vector is rejected.
+    sig2noise_width : int
+        Half size of the square around the first peak excluded from the second-peak search.
+    median_threshold : float
+        Normalised local median test threshold (Westerweel & Scarano 2005; 2 is their value).
+    median_epsilon_px : float
+        Noise level ε of the normalised median test, pixels.
+    median_size : int
+        Neighbourhood half size of the median test, in grid nodes.
+    max_displacement_px : float or None
+        Bound on ``|u|`` and ``|v|``; vectors beyond it are rejected. None: half the first window.
+    max_speed_m_s : float or None
+        The same bound given as a speed (measure_slice converts it with the scale and dt); the
+        smaller of the two bounds applies.
+    mask_threshold : float
+        Fraction of a window's pixels that must lie in the bed for it to give a vector.
+    min_overlap_ratio : float
+        Masked NCC: shifts overlapping fewer valid pixels than this fraction of the best are not
+        considered.
+    search_radius_px : int
+        Largest residual searched in the passes after the first (the predictor is already there).
+    replace_method, replace_max_iter, replace_kernel_size
+        ``openpiv.filters.replace_outliers`` options for the predictor of the next pass.
+    surface_frame : bool
+        Resample Sigma into the surface frame (True) or interrogate the image frame directly.
+    surface_margin_px : float
+        Pixels within this distance below the detected surface line count as empty (> 0 if the
+        detected line sits a little inside a rough surface).
+    wall_margin_px : float
+        Pixels within this distance of the drum rim count as empty (the rim itself).
+    strip_margin_px : int
+        Extra strip beyond Sigma on each side along ``x_s`` and beyond the wall and surface,
+        so the first pass and the deformation have texture to work with.
+    """
+
+    window_sizes: tuple | None = None
+    overlaps: tuple | None = None
+    subpixel_method: str = "gaussian"
+    normalized_correlation: bool = True
+    correlation: str = "auto"
+    backend: str = "scipy"
+    deformation_method: str = "symmetric"
+    interpolation: str = "linear"
+    sig2noise_threshold: float = 1.05
+    sig2noise_width: int = 2
+    median_threshold: float = 2.0
+    median_epsilon_px: float = 0.1
+    median_size: int = 1
+    max_displacement_px: float | None = None
+    max_speed_m_s: float | None = None
+    mask_threshold: float = 0.5
+    min_overlap_ratio: float = 0.5
+    search_radius_px: int = 4
+    replace_method: str = "localmean"
+    replace_max_iter: int = 4
+    replace_kernel_size: int = 1
+    surface_frame: bool = True
+    surface_margin_px: float = 0.0
+    wall_margin_px: float = 2.0
+    strip_margin_px: int = 16
+
+    def __post_init__(self):
+        if (self.window_sizes is None) != (self.overlaps is None):
+            raise ValueError("give both window_sizes and overlaps, or neither (from grain size)")
+        if self.window_sizes is None:
+            self._check_rest()
+            return
+        ws = tuple(_pair(w) for w in self.window_sizes)
+        ov = tuple(_pair(o) for o in self.overlaps)
+        object.__setattr__(self, "window_sizes", ws)
+        object.__setattr__(self, "overlaps", ov)
+        if len(ws) == 0 or len(ws) != len(ov):
+            raise ValueError("window_sizes and overlaps need one entry per pass, at least one")
+        for w, o in zip(ws, ov, strict=True):
+            if min(w) < 4 or o[0] >= w[0] or o[1] >= w[1] or min(o) < 0:
+                raise ValueError(f"bad window {w} / overlap {o}: need 0 <= overlap < window >= 4")
+        self._check_rest()
+
+    def _check_rest(self):
+        if self.correlation not in ("auto", "masked", "fft"):
+            raise ValueError("correlation must be 'auto', 'masked' or 'fft'")
+        if self.deformation_method not in ("symmetric", "second image"):
+            raise ValueError("deformation_method must be 'symmetric' or 'second image'")
+        if self.interpolation not in ("linear", "cubic"):
+            raise ValueError("interpolation must be 'linear' or 'cubic'")
+        if not 0.0 < self.mask_threshold <= 1.0:
+            raise ValueError("mask_threshold must be in (0, 1]")
+        _correlation.resolve_backend(self.backend)
+
+    def resolved(self, grain_px: float) -> PIVSettings:
+        """These settings with the window sizes filled in from the grain diameter (if unset)."""
+        if self.window_sizes is not None:
+            return self
+        ws, ov = window_sizes_for_grain(grain_px)
+        return dataclasses.replace(self, window_sizes=ws, overlaps=ov)
+
+    def to_dict(self) -> dict:
+        """Plain JSON-able dict of every setting (for run.json), with the backend resolved.
+
+        Window sizes are None when they follow the grain size: record ``resolved(d_px)``'s.
+        """
+        d = dataclasses.asdict(self)
+        if self.window_sizes is not None:
+            d["window_sizes"] = [list(w) for w in self.window_sizes]
+            d["overlaps"] = [list(o) for o in self.overlaps]
+        d["backend_resolved"] = _correlation.resolve_backend(self.backend)
+        return d
+
+
+@dataclass
+class PIVField:
+    """Vectors of one image pair on the last pass's grid (image frame, pixels, ``v`` down).
+
+    ``x_px, y_px`` are window centres (pixel-centre convention: pixel ``i`` is at ``i``), moved to
+    the centroid of the valid pixels for windows cut by the mask. ``u_px, v_px`` are displacements
+    from frame A to frame B. ``valid`` is False for rejected vectors (their values are kept, or
+    NaN if the peak fit failed) and for windows too masked to measure (``u = v = NaN``).
+    ``valid_fraction`` is the fraction of each window's pixels in the bed; ``in_bed`` says which
+    windows were measured at all.
+    """
+
+    x_px: np.ndarray
+    y_px: np.ndarray
+    u_px: np.ndarray
+    v_px: np.ndarray
+    valid: np.ndarray
+    s2n: np.ndarray
+    valid_fraction: np.ndarray
+    in_bed: np.ndarray
+    passes: list = field(default_factory=list)
+
+    @property
+    def n_total(self) -> int:
+        return int(self.in_bed.sum())
+
+    @property
+    def n_rejected(self) -> int:
+        return int((self.in_bed & ~self.valid).sum())
+
+
+@dataclass
+class SliceField:
+    """Vectors of one frame pair in the surface frame (SI, v_x > 0 downhill, z from the wall).
+
+    1-D arrays of equal length, one entry per interrogation window in Sigma whose window lies
+    mostly in the bed. ``valid`` is False for vectors rejected by the validation; ``n_rejected``
+    and ``n_total`` count them among the vectors returned.
+    """
+
+    x_s_m: np.ndarray
+    z_m: np.ndarray
+    vx_m_s: np.ndarray
+    vz_m_s: np.ndarray
+    valid: np.ndarray
+    s2n: np.ndarray
+    n_rejected: int
+    n_total: int
+
+    @property
+    def rejected_fraction(self) -> float:
+        return self.n_rejected / self.n_total if self.n_total else 1.0
+
+
+def window_sizes_for_grain(grain_px: float) -> tuple[tuple, tuple]:
+    """Default passes for grains of ``grain_px`` pixels: ``(window_sizes, overlaps)``.
+
+    Three passes, 50 % overlap: ``L x L``, ``L/2 x L``, ``h x L`` (rows x columns, i.e. across
+    ``z`` x along ``x_s`` in the strip), with ``L = max(64, 3.2 d)`` and ``h = max(16, 0.8 d)``
+    rounded up to multiples of 16 and 8 px. For 15-20 px grains: 64x64, 32x64, 16x64. A window
+    must hold a few grains along the flow, while its height across ``z`` sets how much of the
+    shear it averages (measured in docs/piv.md: 16 px tall windows on 32 px grains reject a
+    quarter of the vectors).
+    """
+    d = float(grain_px)
+    L = int(max(64, 16 * np.ceil(3.2 * d / 16)))
+    h = int(max(16, 8 * np.ceil(0.8 * d / 8 - 0.25)))
+    h2 = max(h, (L // 2) // 8 * 8)
+    ws = ((L, L), (h2, L), (h, L))
+    ov = tuple((a // 2, b // 2) for a, b in ws)
+    return ws, ov
+
+
+# --------------------------------------------------------------------------------------------
+# grids, windows, interpolation
+
+
+def _regular_centres(n_px: int, win: int, step: int) -> np.ndarray:
+    """Window tops (as starts) for windows wholly inside ``n_px`` pixels, OpenPIV's layout."""
+    n = (n_px - win) // step + 1
+    if n < 1:
+        return np.zeros(0, dtype=int)
+    return np.arange(n) * step
+
+
+def _integral(mask: np.ndarray) -> np.ndarray:
+    return cv2.integral(mask.astype(np.uint8), sdepth=cv2.CV_32S)
+
+
+def _window_sums(ii: np.ndarray, tops: np.ndarray, lefts: np.ndarray, h: int, w: int) -> np.ndarray:
+    t = tops[:, None]
+    lft = lefts[None, :]
+    return ii[t + h, lft + w] - ii[t, lft + w] - ii[t + h, lft] + ii[t, lft]
+
+
+def _windows(img: np.ndarray, tops: np.ndarray, lefts: np.ndarray, h: int, w: int) -> np.ndarray:
+    view = sliding_window_view(img, (h, w))
+    return view[tops[:, None], lefts[None, :]]
+
+
+def _interp_grid(yc, xc, f, yq, xq, *, cubic: bool = True) -> np.ndarray:
+    """Interpolate a field given on a regular grid (node centres ``yc`` x ``xc``) at the query
+    points ``(yq, xq)`` (arrays of one shape), constant beyond the outermost nodes.
+
+    Bicubic (``cv2.remap``), as windef's cubic splines but in a fraction of the time.
+    """
+    f32 = np.ascontiguousarray(f, dtype=np.float32)
+    dy = (yc[-1] - yc[0]) / (len(yc) - 1) if len(yc) > 1 else 1.0
+    dx = (xc[-1] - xc[0]) / (len(xc) - 1) if len(xc) > 1 else 1.0
+    my = np.clip((np.asarray(yq, dtype=np.float32) - yc[0]) / dy, 0, len(yc) - 1)
+    mx = np.clip((np.asarray(xq, dtype=np.float32) - xc[0]) / dx, 0, len(xc) - 1)
+    flag = cv2.INTER_CUBIC if cubic else cv2.INTER_LINEAR
+    out = cv2.remap(
+        f32, mx.astype(np.float32), my.astype(np.float32), flag, borderMode=cv2.BORDER_REPLICATE
+    )
+    return out.astype(np.float64).reshape(np.shape(yq))
+
+
+def _cubic_weights(nodes: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Matrix ``W`` (len(query) x len(nodes)) of Keys cubic-convolution interpolation on a
+    regular 1-D grid, constant beyond the end nodes: ``f(query) = W @ f(nodes)``."""
+    n = len(nodes)
+    W = np.zeros((len(query), n))
+    if n == 1:
+        W[:, 0] = 1.0
+        return W
+    step = (nodes[-1] - nodes[0]) / (n - 1)
+    t = np.clip((np.asarray(query, dtype=float) - nodes[0]) / step, 0.0, n - 1.0)
+    i0 = np.floor(t).astype(int)
+    f = t - i0
+    a = -0.5
+    rows = np.arange(len(query))
+    for k in (-1, 0, 1, 2):
+        x = np.abs(f - k)
+        wk = np.where(
+            x <= 1,
+            (a + 2) * x**3 - (a + 3) * x**2 + 1,
+            np.where(x < 2, a * x**3 - 5 * a * x**2 + 8 * a * x - 4 * a, 0.0),
+        )
+        np.add.at(W, (rows, np.clip(i0 + k, 0, n - 1)), wk)
+    return W
+
+
+def _to_nodes(f, ycen, xcen, yc, xc, ok):
+    """Values measured at window centroids -> values at the grid nodes.
+
+    A window cut by the mask measures the flow around the centroid of its valid pixels, not at
+    its node; the predictor grid needs node values, so those are extrapolated linearly from the
+    neighbour on the centroid's side (the bed side). Only for the predictor, never reported.
+    """
+    out = f.copy()
+    ny, nx = f.shape
+    for axis, cen, node in ((0, ycen, yc[:, None]), (1, xcen, xc[None, :])):
+        off = node - cen
+        for sgn in (1, -1):
+            # sgn = 1: the centroid lies towards higher index -> use the neighbour at +1
+            sel = (sgn * -off > 0.25) & ok
+            if not sel.any():
+                continue
+            nb = np.roll(out, -sgn, axis=axis)
+            nbc = np.roll(cen, -sgn, axis=axis)
+            nbok = np.roll(ok, -sgn, axis=axis)
+            edge = np.zeros_like(ok)
+            if axis == 0:
+                edge[(ny - 1) if sgn == 1 else 0, :] = True
+            else:
+                edge[:, (nx - 1) if sgn == 1 else 0] = True
+            use = sel & nbok & ~edge & (np.abs(nbc - cen) > 0.5)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                g = (nb - out) / (nbc - cen)
+            out = np.where(use, out + g * off, out)
+    return out
+
+
+def _fill_nearest(f: np.ndarray, known: np.ndarray) -> np.ndarray:
+    if known.all():
+        return f
+    if not known.any():
+        return np.zeros_like(f)
+    idx = ndimage.distance_transform_edt(~known, return_distances=False, return_indices=True)
+    return f[tuple(idx)]
+
+
+# --------------------------------------------------------------------------------------------
+# one pass
+
+
+def _zero_mean_windows(win, m, mean, std=None):
+    """Windows minus their valid mean, masked pixels then set to 0 (and divided by their valid
+    std if given). Zeroing *after* removing the mean is what keeps the empty drum from
+    correlating: a zero-filled raw window carries the surface edge, which does not move."""
+    w = np.asarray(win, dtype=np.float32) - mean[:, None, None].astype(np.float32)
+    if m is not None:
+        w *= m
+    if std is not None:
+        w /= np.maximum(std, 1e-6)[:, None, None].astype(np.float32)
+    return w
+
+
+def _valid_stats(img, m, tops, lefts, h, w):
+    """Mean and std of each window over its valid pixels, from integral images."""
+    mf = m.astype(np.float64)
+    x = img.astype(np.float64) * mf
+    n = np.maximum(_window_sums(cv2.integral(mf), tops, lefts, h, w), 1.0)
+    s1 = _window_sums(cv2.integral(x), tops, lefts, h, w)
+    s2 = _window_sums(cv2.integral(x * img), tops, lefts, h, w)
+    mean = s1 / n
+    std = np.sqrt(np.maximum(s2 / n - mean**2, 0.0))
+    return mean, std
+
+
+def _correlate_pass(a, b, ma, mb, ii_a, tops, lefts, h, w, predictor, settings, bound, last):
+    """Correlate every measurable window of one pass; returns u, v, s2n, frac, in_bed."""
+    nr, nc = len(tops), len(lefts)
+    frac = _window_sums(ii_a, tops, lefts, h, w) / float(h * w)
+    in_bed = frac >= settings.mask_threshold
+    u = np.full((nr, nc), np.nan)
+    v = np.full((nr, nc), np.nan)
+    s2n = np.zeros((nr, nc))
+    if not in_bed.any():
+        return u, v, s2n, frac, in_bed
+    if predictor is None:
+        ry = min(h // 2 - 1, int(np.ceil(bound)) + 1)
+        rx = min(w // 2 - 1, int(np.ceil(bound)) + 1)
+    else:
+        ry = min(h // 2 - 1, settings.search_radius_px)
+        rx = min(w // 2 - 1, settings.search_radius_px)
+    wa = _windows(a, tops, lefts, h, w)
+    wb = _windows(b, tops, lefts, h, w)
+    wma = _windows(ma, tops, lefts, h, w)
+    wmb = _windows(mb, tops, lefts, h, w)
+    cut = in_bed & (_window_sums(ii_a, tops, lefts, h, w) < h * w)
+    if settings.correlation == "masked":
+        ncc, full, fft = in_bed, np.zeros_like(in_bed), np.zeros_like(in_bed)
+    elif settings.correlation == "auto":
+        ncc, full, fft = cut, in_bed & ~cut, np.zeros_like(in_bed)
+    else:
+        ncc, full, fft = np.zeros_like(in_bed), np.zeros_like(in_bed), in_bed
+    peak = dict(
+        radius=(ry, rx), method=settings.subpixel_method, s2n_width=settings.sig2noise_width
+    )
+    if full.any():
+        ti, lj = np.nonzero(full)
+        corr = _correlation.full_ncc(
+            wa[full],
+            wb[full],
+            tops=tops[ti],
+            lefts=lefts[lj],
+            integrals_a=_correlation.integral_images(a),
+            integrals_b=_correlation.integral_images(b),
+            max_shift=(ry, rx),
+        )
+        dy, dx, sn = _correlation.peak_subpixel(corr, (ry + 1, rx + 1), **peak)
+        u[full], v[full], s2n[full] = dx, dy, sn
+    if fft.any():
+        stats_a = _valid_stats(a, ma, tops, lefts, h, w)
+        stats_b = _valid_stats(b, mb, tops, lefts, h, w)
+        cut_f = cut[fft]
+        za, zb = [], []
+        for win, wm, (mean, std) in ((wa, wma, stats_a), (wb, wmb, stats_b)):
+            sd = std[fft] if settings.normalized_correlation else None
+            z = _zero_mean_windows(win[fft], None, mean[fft], sd)
+            if cut_f.any():
+                z[cut_f] *= wm[fft][cut_f]
+            (za if win is wa else zb).append(z)
+        corr = _correlation.circular_correlation(
+            za[0], zb[0], normalized=False, backend=settings.backend
+        )
+        dy, dx, sn = _correlation.peak_subpixel(corr, (h // 2, w // 2), **peak)
+        u[fft], v[fft], s2n[fft] = dx, dy, sn
+    if ncc.any():
+        corr = _correlation.masked_ncc(
+            wa[ncc],
+            wb[ncc],
+            wma[ncc],
+            wmb[ncc],
+            max_shift=(ry, rx),
+            min_overlap_ratio=settings.min_overlap_ratio,
+        )
+        dy, dx, sn = _correlation.peak_subpixel(corr, (ry + 1, rx + 1), **peak)
+        u[ncc], v[ncc], s2n[ncc] = dx, dy, sn
+    if predictor is not None:
+        u = u + predictor[0]
+        v = v + predictor[1]
+    return u, v, s2n, frac, in_bed
+
+
+def _nanmedian_last(x: np.ndarray) -> np.ndarray:
+    """Median over the last axis ignoring NaN (NaN where all are NaN); sort-based, as
+    ``np.nanmedian`` is slow on many short rows."""
+    xs = np.sort(x, axis=-1)  # NaN sorts last
+    n = np.isfinite(xs).sum(axis=-1)
+    lo = np.take_along_axis(xs, np.maximum((n - 1) // 2, 0)[..., None], -1)[..., 0]
+    hi = np.take_along_axis(xs, np.maximum(n // 2, 0)[..., None], -1)[..., 0]
+    return np.where(n > 0, 0.5 * (lo + hi), np.nan)
+
+
+def normalized_median_test(u, v, *, epsilon: float, threshold: float, size: int = 1):
+    """Westerweel & Scarano's normalised median test; True marks an outlier.
+
+    ``r = |u0 - um| / (median_i |u_i - um| + ε)`` over the ``(2 size + 1)²`` neighbours (centre
+    excluded, NaN neighbours ignored), combined over both components as
+    ``sqrt(r_u² + r_v²) > threshold`` (J. Westerweel, F. Scarano, Exp. Fluids 39, 1096 (2005);
+    the formula of ``openpiv.validation.local_norm_median_val``). Vectorised with numpy: OpenPIV's
+    Python version loops per node (40 ms on a 45 x 5 grid) and its Rust one starts a thread pool
+    that competes with the pipeline's worker processes.
+    """
+    k = 2 * size + 1
+    centre = (k * k) // 2
+    r2 = np.zeros(np.shape(u))
+    for f in (u, v):
+        f = np.asarray(f, dtype=float)
+        pad = np.pad(f, size, constant_values=np.nan)
+        nb = sliding_window_view(pad, (k, k)).reshape(*f.shape, k * k)
+        nb = np.delete(nb, centre, axis=-1)
+        um = _nanmedian_last(nb)
+        rm = _nanmedian_last(np.abs(nb - um[..., None]))
+        with np.errstate(invalid="ignore"):
+            r2 += ((f - um) / (rm + epsilon)) ** 2
+    with np.errstate(invalid="ignore"):
+        out = np.sqrt(r2) > threshold
+    return out & np.isfinite(u) & np.isfinite(v)
+
+
+def _validate(u, v, s2n, in_bed, bound, settings, detrend_rows=False):
+    """Flags (True = outlier) among the measured vectors: s2n, bound, normalised median.
+
+    ``detrend_rows``: test the fluctuation about each row's median instead of the field itself.
+    In the surface-frame strip a row is a line of constant ``z``, so this removes the mean shear,
+    which would otherwise make the steep top layer fail the test (measured: half the vectors of
+    the top row rejected, the survivors biased).
+    """
+    bad = in_bed & ~(np.isfinite(u) & np.isfinite(v))
+    bad |= in_bed & validation.sig2noise_val(s2n, threshold=settings.sig2noise_threshold)
+    with np.errstate(invalid="ignore"):
+        bad |= in_bed & ((np.abs(u) > bound) | (np.abs(v) > bound))
+    uu = np.where(in_bed & ~bad, u, np.nan)
+    vv = np.where(in_bed & ~bad, v, np.nan)
+    if detrend_rows and np.isfinite(uu).any():
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            uu = uu - np.nan_to_num(_nanmedian_last(uu))[:, None]
+            vv = vv - np.nan_to_num(_nanmedian_last(vv))[:, None]
+    if np.isfinite(uu).sum() >= 3:
+        bad |= in_bed & normalized_median_test(
+            uu,
+            vv,
+            epsilon=settings.median_epsilon_px,
+            threshold=settings.median_threshold,
+            size=settings.median_size,
+        )
+    return bad
+
+
+def _predictor(u, v, bad, in_bed, settings):
+    """Outliers replaced (OpenPIV), masked nodes filled by their nearest measured neighbour."""
+    good = in_bed & ~bad
+    if not good.any():
+        return np.zeros_like(u), np.zeros_like(v)
+    uf, vf = filters.replace_outliers(
+        np.where(in_bed, u, np.nan),
+        np.where(in_bed, v, np.nan),
+        bad & in_bed,
+        method=settings.replace_method,
+        max_iter=settings.replace_max_iter,
+        kernel_size=settings.replace_kernel_size,
+    )
+    uf = np.asarray(uf, dtype=float)
+    vf = np.asarray(vf, dtype=float)
+    known = np.isfinite(uf) & np.isfinite(vf) & in_bed
+    return _fill_nearest(uf, known), _fill_nearest(vf, known)
+
+
+def _deform(a, b, ma, mb, yc, xc, up, vp, settings):
+    """Images (and masks) deformed by the predictor field, as openpiv.windef does."""
+    ny, nx = a.shape
+    # separable cubic interpolation of the node field to every pixel: two small matrix products
+    wy = _cubic_weights(yc, np.arange(ny))
+    wx = _cubic_weights(xc, np.arange(nx)).T
+    ut = (wy @ up @ wx).astype(np.float32)
+    vt = (wy @ vp @ wx).astype(np.float32)
+    gx, gy = np.meshgrid(np.arange(nx, dtype=np.float32), np.arange(ny, dtype=np.float32))
+    flag = cv2.INTER_CUBIC if settings.interpolation == "cubic" else cv2.INTER_LINEAR
+    if settings.deformation_method == "symmetric":
+        fa, fb = 0.5, 0.5
+    else:
+        fa, fb = 0.0, 1.0
+
+    def warp(img, s, interp):
+        if s == 0.0:
+            return img
+        return cv2.remap(img, gx + s * ut, gy + s * vt, interp, borderMode=cv2.BORDER_REPLICATE)
+
+    a2 = warp(a, -fa, flag)
+    b2 = warp(b, fb, flag)
+    ma2 = warp(ma, -fa, cv2.INTER_NEAREST)
+    mb2 = warp(mb, fb, cv2.INTER_NEAREST)
+    return a2, b2, ma2, mb2
+
+
+def _centroids(ii, iy, ix, tops, lefts, h, w):
+    cnt = np.maximum(_window_sums(ii, tops, lefts, h, w), 1)
+    return _window_sums(iy, tops, lefts, h, w) / cnt, _window_sums(ix, tops, lefts, h, w) / cnt
+
+
+def _multipass(a, b, mask, settings, layouts, bound, detrend_rows=False):
+    """Window-deformation multipass on float32 images with a bed mask (uint8 1 = bed).
+
+    ``layouts`` gives per pass ``(tops, lefts)`` of the windows (ints, windows inside the image,
+    regular steps). Every value is measured, validated and predicted at the centroid of its
+    window's valid pixels.
+    """
+    ii = _integral(mask)
+    m64 = mask.astype(np.float64)
+    iy = cv2.integral(m64 * np.arange(mask.shape[0])[:, None])
+    ix = cv2.integral(m64 * np.arange(mask.shape[1])[None, :])
+    up = vp = None
+    yc_prev = xc_prev = None
+    info = []
+    n_pass = len(settings.window_sizes)
+    for k, ((h, w), (tops, lefts)) in enumerate(zip(settings.window_sizes, layouts, strict=True)):
+        yc = tops + (h - 1) / 2.0
+        xc = lefts + (w - 1) / 2.0
+        ycen, xcen = _centroids(ii, iy, ix, tops, lefts, h, w)
+        if k == 0:
+            a_k, b_k, ma_k, mb_k = a, b, mask, mask
+            pred = None
+        else:
+            a_k, b_k, ma_k, mb_k = _deform(a, b, mask, mask, yc_prev, xc_prev, up, vp, settings)
+            pred = (
+                _interp_grid(yc_prev, xc_prev, up, ycen, xcen),
+                _interp_grid(yc_prev, xc_prev, vp, ycen, xcen),
+            )
+        u, v, s2n, frac, in_bed = _correlate_pass(
+            a_k, b_k, ma_k, mb_k, ii, tops, lefts, h, w, pred, settings, bound, k == n_pass - 1
+        )
+        bad = _validate(u, v, s2n, in_bed, bound, settings, detrend_rows)
+        info.append(
+            {
+                "window": (h, w),
+                "n_in_bed": int(in_bed.sum()),
+                "n_rejected": int((bad & in_bed).sum()),
+            }
+        )
+        if k < n_pass - 1:
+            good = in_bed & ~bad
+            u_n = _to_nodes(np.where(good, u, np.nan), ycen, xcen, yc, xc, good)
+            v_n = _to_nodes(np.where(good, v, np.nan), ycen, xcen, yc, xc, good)
+            up, vp = _predictor(u_n, v_n, bad, in_bed, settings)
+            yc_prev, xc_prev = yc, xc
+    valid = in_bed & ~bad
+    u = np.where(in_bed, u, np.nan)
+    v = np.where(in_bed, v, np.nan)
+    return PIVField(xcen, ycen, u, v, valid, s2n, frac, in_bed, info)
+
+
+def _as_float(img) -> np.ndarray:
+    arr = np.asarray(img)
+    if arr.ndim != 2:
+        raise InputError(f"PIV needs grey 2-D frames, got an array of shape {arr.shape}")
+    return np.ascontiguousarray(arr, dtype=np.float32)
+
+
+def piv_pair(
+    frame_a, frame_b, *, mask=None, settings: PIVSettings = PIVSettings(), grain_px: float = 20.0
+) -> PIVField:
+    """Masked window-deformation PIV of one image pair, in pixels.
+
+    Parameters
+    ----------
+    frame_a, frame_b : 2-D arrays
+        Grey frames of equal shape (any numeric dtype).
+    mask : 2-D bool array, optional
+        True where the image shows the bed (pixels that may be correlated). None: everything.
+    grain_px : float
+        Grain diameter in pixels, for the window sizes when ``settings`` leaves them unset.
+    settings : PIVSettings
+        Window sizes, overlaps and validation. Windows are laid out as OpenPIV's
+        ``get_rect_coordinates`` does (from the top-left corner, wholly inside the image).
+
+    Returns
+    -------
+    PIVField
+        Vectors of the last pass, image frame (``v`` down), pixels per frame pair.
+
+    Notes
+    -----
+    With ``mask=None`` this is the algorithm of ``openpiv.windef.simple_multipass`` (first pass,
+    validation, replacement, symmetric deformation passes), whose output it reproduces; see
+    ``tests/test_piv.py``. Rejected vectors of the last pass are flagged, not replaced.
+    """
+    settings = settings.resolved(grain_px)
+    a = _as_float(frame_a)
+    b = _as_float(frame_b)
+    if a.shape != b.shape:
+        raise InputError(f"frames differ in shape: {a.shape} and {b.shape}")
+    m = (
+        np.ones(a.shape, np.uint8)
+        if mask is None
+        else np.asarray(mask, dtype=bool).astype(np.uint8)
+    )
+    if m.shape != a.shape:
+        raise InputError("mask and frames differ in shape")
+    layouts = []
+    for (h, w), (oh, ow) in zip(settings.window_sizes, settings.overlaps, strict=True):
+        tops = _regular_centres(a.shape[0], h, h - oh)
+        lefts = _regular_centres(a.shape[1], w, w - ow)
+        if len(tops) == 0 or len(lefts) == 0:
+            raise InputError(f"image {a.shape} is smaller than the {h}x{w} window")
+        layouts.append((tops, lefts))
+    return _multipass(a, b, m, settings, layouts, _bound(settings, None))
+
+
+def _bound(settings: PIVSettings, px_per_speed: float | None) -> float:
+    h0, w0 = settings.window_sizes[0]
+    bound = min(h0, w0) / 2.0
+    if settings.max_displacement_px is not None:
+        bound = min(bound, float(settings.max_displacement_px))
+    if settings.max_speed_m_s is not None and px_per_speed is not None:
+        bound = min(bound, float(settings.max_speed_m_s) * px_per_speed)
+    return bound
+
+
+# --------------------------------------------------------------------------------------------
+# the slice Sigma
+
+
+def strip_transform(
+    drum: DrumFrame, theta_rad: float, rotation: str, z_top_px: float, x0_px: float
+):
+    """Affine map strip pixel ``(col, row)`` -> image pixel ``(x, y)``, as a 2x3 matrix.
+
+    Strip column ``j`` is at ``x_s = j - x0_px`` and row ``i`` at ``z = z_top_px - i`` (pixels),
+    so the strip shows the bed the right way up with ``+e_x`` (downhill) to the right.
+    """
+    e_x, e_z = surface_basis(theta_rad, rotation)
+    cx, cy = drum.center_px
+    r = drum.radius_px
+    # image x = cx + X, image y = cy - Y, with (X, Y) = x_s e_x + (z - R) e_z in pixels
+    h0 = z_top_px - r
+    return np.array(
+        [
+            [e_x[0], -e_z[0], cx - x0_px * e_x[0] + h0 * e_z[0]],
+            [-e_x[1], e_z[1], cy + x0_px * e_x[1] - h0 * e_z[1]],
+        ]
+    )
+
+
+def _strip_layouts(settings, n_rows, n_cols, x0, z_top, H_px, half_w_px):
+    """Window tops/lefts in the strip: columns symmetric about Sigma's axis (the last pass keeps
+    its centres within Sigma), rows stepping down from a window centred on the surface."""
+    layouts = []
+    n_pass = len(settings.window_sizes)
+    for k, ((h, w), (oh, ow)) in enumerate(
+        zip(settings.window_sizes, settings.overlaps, strict=True)
+    ):
+        sy, sx = h - oh, w - ow
+        limit = half_w_px if k == n_pass - 1 else (n_cols - w) / 2.0
+        n_x = max(1, int(np.floor(2 * limit / sx)) + 1)
+        left0 = int(np.round(x0 - (w - 1) / 2.0 - (n_x - 1) / 2.0 * sx))
+        lefts = left0 + sx * np.arange(n_x)
+        lefts = lefts[(lefts >= 0) & (lefts + w <= n_cols)]
+        # row of the window centred on the surface, then every step down to below the wall
+        top0 = int(np.round(z_top - H_px - (h - 1) / 2.0))
+        tops = top0 + sy * np.arange(-(top0 // sy), (n_rows - h - top0) // sy + 1)
+        tops = tops[(tops >= 0) & (tops + h <= n_rows)]
+        if len(tops) == 0 or len(lefts) == 0:
+            raise InputError(f"the slice region is smaller than the {h}x{w} window")
+        layouts.append((tops, lefts))
+    return layouts
+
+
+def measure_slice(
+    frame_a,
+    frame_b,
+    *,
+    drum: DrumFrame,
+    theta_rad: float,
+    rotation: str,
+    c_m: float,
+    d_m: float,
+    dt_s: float,
+    slice_width_m: float,
+    settings: PIVSettings = PIVSettings(),
+) -> SliceField:
+    """Velocity vectors in the slice Sigma for one frame pair, in the surface frame.
+
+    Parameters
+    ----------
+    frame_a, frame_b : 2-D arrays
+        Grey frames as decoded (uint8/uint16/float), frame B ``dt_s`` after frame A.
+    drum : DrumFrame
+        Drum centre, radius and scale.
+    theta_rad, rotation, c_m : float, str, float
+        The free surface of this pair: inclination magnitude, rotation sense (``"cw"``/``"ccw"``)
+        and signed distance from the drum centre to the surface line (``H = R - c``).
+    d_m : float
+        Grain diameter: sets the window sizes when ``settings`` leaves them unset
+        (:func:`window_sizes_for_grain`).
+    dt_s : float
+        Time between the two frames (``pair_gap / fps``).
+    slice_width_m : float
+        Width of Sigma along the surface.
+    settings : PIVSettings
+
+    Returns
+    -------
+    SliceField
+        One entry per window of the last pass centred in Sigma (``|x_s| <= w/2``) and mostly in
+        the bed; ``v_x > 0`` downhill, ``z`` from the wall (conventions of ``drumpiv.geometry``).
+    """
+    if dt_s <= 0 or slice_width_m <= 0 or d_m <= 0:
+        raise InputError("dt_s, d_m and slice_width_m must be positive")
+    a = np.asarray(frame_a)
+    b = np.asarray(frame_b)
+    if a.ndim != 2 or a.shape != b.shape:
+        raise InputError(f"PIV needs two grey frames of one shape, got {a.shape} and {b.shape}")
+    m_per_px = drum.m_per_px
+    settings = settings.resolved(d_m / m_per_px)
+    R_px = drum.radius_px
+    H_px = R_px - c_m / m_per_px
+    if not 0 < H_px <= 2 * R_px:
+        raise InputError(f"the surface line (c = {c_m:.4g} m) does not cut the drum")
+    half_w = 0.5 * slice_width_m / m_per_px
+    px_per_speed = dt_s / m_per_px
+    bound = _bound(settings, px_per_speed)
+    if settings.surface_frame:
+        fld, to_surface = _strip_piv(a, b, drum, theta_rad, rotation, H_px, half_w, settings, bound)
+        keep = fld.in_bed & (np.abs(to_surface[0]) <= half_w + 0.5)
+        x_s_px, z_px = to_surface[0][keep], to_surface[1][keep]
+        vx = fld.u_px[keep] * m_per_px / dt_s
+        vz = -fld.v_px[keep] * m_per_px / dt_s
+    else:
+        fld, offset = _image_piv(a, b, drum, theta_rad, rotation, H_px, half_w, settings, bound)
+        X, Y = drum.to_drum(fld.x_px + offset[0], fld.y_px + offset[1])
+        xs_m, z_m_all = surface_coordinates(X, Y, theta_rad, rotation, drum.radius_m)
+        vX, vY = drum.velocity_to_drum(fld.u_px, fld.v_px, dt_s)
+        vx_all, vz_all = velocity_to_surface(vX, vY, theta_rad, rotation)
+        keep = fld.in_bed & (np.abs(xs_m) <= 0.5 * slice_width_m)
+        x_s_px, z_px = xs_m[keep] / m_per_px, z_m_all[keep] / m_per_px
+        vx, vz = vx_all[keep], vz_all[keep]
+    valid = fld.valid[keep]
+    return SliceField(
+        x_s_m=x_s_px * m_per_px,
+        z_m=z_px * m_per_px,
+        vx_m_s=np.asarray(vx, dtype=float),
+        vz_m_s=np.asarray(vz, dtype=float),
+        valid=np.asarray(valid, dtype=bool),
+        s2n=np.asarray(fld.s2n[keep], dtype=float),
+        n_rejected=int((~valid).sum()),
+        n_total=int(valid.size),
+    )
+
+
+def _strip_geometry(settings, H_px, half_w):
+    w_max = max(w for _, w in settings.window_sizes)
+    h_max = max(h for h, _ in settings.window_sizes)
+    mg = settings.strip_margin_px
+    n_cols = int(np.ceil(2 * (half_w + w_max / 2.0 + mg))) + 1
+    x0 = (n_cols - 1) / 2.0
+    pad = h_max / 2.0 + mg
+    z_top = H_px + pad
+    n_rows = int(np.ceil(H_px + 2 * pad)) + 1
+    return n_rows, n_cols, x0, z_top
+
+
+def _strip_piv(a, b, drum, theta_rad, rotation, H_px, half_w, settings, bound):
+    n_rows, n_cols, x0, z_top = _strip_geometry(settings, H_px, half_w)
+    M = strip_transform(drum, theta_rad, rotation, z_top, x0)
+    flag = (
+        cv2.INTER_CUBIC if settings.interpolation == "cubic" else cv2.INTER_LINEAR
+    ) | cv2.WARP_INVERSE_MAP
+    src_a = a if a.dtype in (np.uint8, np.float32) else a.astype(np.float32)
+    src_b = b if b.dtype in (np.uint8, np.float32) else b.astype(np.float32)
+    sa = cv2.warpAffine(
+        src_a, M, (n_cols, n_rows), flags=flag, borderMode=cv2.BORDER_CONSTANT
+    ).astype(np.float32)
+    sb = cv2.warpAffine(
+        src_b, M, (n_cols, n_rows), flags=flag, borderMode=cv2.BORDER_CONSTANT
+    ).astype(np.float32)
+    xs = np.arange(n_cols) - x0
+    zs = z_top - np.arange(n_rows)
+    r_in = drum.radius_px - settings.wall_margin_px
+    in_drum = xs[None, :] ** 2 + (zs[:, None] - drum.radius_px) ** 2 <= r_in**2
+    below = zs[:, None] <= H_px - settings.surface_margin_px
+    mask = (in_drum & below).astype(np.uint8)
+    layouts = _strip_layouts(settings, n_rows, n_cols, x0, z_top, H_px, half_w)
+    fld = _multipass(sa, sb, mask, settings, layouts, bound, detrend_rows=True)
+    return fld, (fld.x_px - x0, z_top - fld.y_px)
+
+
+def _image_piv(a, b, drum, theta_rad, rotation, H_px, half_w, settings, bound):
+    """PIV on the image-frame bounding box of Sigma (the alternative to the strip)."""
+    from drumpiv.geometry import drum_coordinates
+
+    w_max = max(max(w) for w in settings.window_sizes)
+    mg = settings.strip_margin_px + w_max / 2.0
+    R = drum.radius_px
+    corners_xs = np.array([-half_w - mg, half_w + mg, -half_w - mg, half_w + mg])
+    corners_z = np.array([-mg, -mg, H_px + mg, H_px + mg])
+    X, Y = drum_coordinates(corners_xs, corners_z, theta_rad, rotation, R)
+    xi, yi = drum.center_px[0] + X, drum.center_px[1] - Y
+    x_lo = int(max(0, np.floor(xi.min())))
+    x_hi = int(min(a.shape[1], np.ceil(xi.max()) + 1))
+    y_lo = int(max(0, np.floor(yi.min())))
+    y_hi = int(min(a.shape[0], np.ceil(yi.max()) + 1))
+    ca = a[y_lo:y_hi, x_lo:x_hi].astype(np.float32)
+    cb = b[y_lo:y_hi, x_lo:x_hi].astype(np.float32)
+    yy, xx = np.mgrid[y_lo:y_hi, x_lo:x_hi]
+    Xp = xx - drum.center_px[0]
+    Yp = drum.center_px[1] - yy
+    xs_p, z_p = surface_coordinates(Xp, Yp, theta_rad, rotation, R)
+    mask = (Xp**2 + Yp**2 <= (R - settings.wall_margin_px) ** 2) & (
+        z_p <= H_px - settings.surface_margin_px
+    )
+    fld = piv_pair(ca, cb, mask=mask, settings=settings)  # settings already resolved
+    return fld, (x_lo, y_lo)
