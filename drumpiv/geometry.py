@@ -184,19 +184,20 @@ def _rim_edge_points(
     r_lo: float,
     r_hi: float,
     n_angles: int,
-    strongest_only: bool,
+    pick: str,
 ):
     """Peaks of the absolute radial derivative on rays from ``(cx, cy)``, ``r_lo < rho < r_hi``.
 
-    Returns ``(x, y, angle_index)`` of the sub-pixel peaks (a parabola through each), all the
-    strong local maxima of each ray, or only its strongest one.
+    Returns ``(x, y, angle_index)`` of the sub-pixel peaks (a parabola through each): with
+    ``pick="all"`` every strong local maximum of each ray, with ``"strongest"`` or
+    ``"outermost"`` one per ray (above the image's noise level).
     """
     d_rho = 0.25
     rho = np.arange(max(r_lo, 1.0), r_hi, d_rho, dtype=np.float32)
     polar, phi = _polar(img_s, cx, cy, rho, n_angles)
     g = np.nan_to_num(np.abs(np.gradient(polar, axis=1)), nan=0.0) / d_rho  # per pixel
     gmax = g.max(axis=1)
-    if strongest_only:
+    if pick != "all":
         # one edge per ray: keep faint but real ones (a dark ring over a dark empty drum)
         # (the median step between neighbouring pixels of the image measures its noise)
         thr = 2.0 * float(np.median(np.abs(img_s[::2, 2:] - img_s[::2, :-2])))
@@ -204,8 +205,15 @@ def _rim_edge_points(
         thr = 0.3 * np.percentile(gmax, 75)
     core = g[:, 1:-1]
     peak = (core > g[:, :-2]) & (core >= g[:, 2:]) & (core > thr)
-    if strongest_only:
-        peak &= core >= gmax[:, None]
+    if pick == "strongest":
+        # the strongest *peak* of the ray (a flank rising to an edge beyond the band is none)
+        best = np.where(peak, core, -np.inf).max(axis=1)
+        peak &= core >= best[:, None]
+    elif pick == "outermost":
+        last = peak.shape[1] - 1 - np.argmax(peak[:, ::-1], axis=1)
+        keep = np.zeros_like(peak)
+        keep[np.arange(peak.shape[0]), last] = True
+        peak &= keep
     ia, ir = np.nonzero(peak)
     ir = ir + 1
     g0, g1, g2 = g[ia, ir - 1], g[ia, ir], g[ia, ir + 1]
@@ -254,15 +262,15 @@ def _visible_rays(cx, cy, r, shape, n_angles):
     return int(((xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)).sum())
 
 
-def _refine_circle(img_s, cx, cy, r_lo, r_hi, n_angles, rng, n_iter=2):
-    """Circle through the strongest edge of each ray in ``r_lo..r_hi``, iterated from the new
-    centre; ``(cx, cy, r, rms, support, n_points)`` or None."""
+def _refine_circle(img_s, cx, cy, r_lo, r_hi, n_angles, rng, pick="strongest", n_iter=2):
+    """Circle through one edge per ray in ``r_lo..r_hi`` (see :func:`_rim_edge_points`),
+    iterated from the new centre; ``(cx, cy, r, rms, support, n_points)`` or None."""
     inl = None
     rms = np.inf
     ia = np.zeros(0, int)
     r = 0.5 * (r_lo + r_hi)
     for _ in range(n_iter):
-        x, y, ia = _rim_edge_points(img_s, cx, cy, r_lo, r_hi, n_angles, strongest_only=True)
+        x, y, ia = _rim_edge_points(img_s, cx, cy, r_lo, r_hi, n_angles, pick)
         inl = _ransac_circle(x, y, max(0.5, 0.003 * r), rng)
         if inl is None:
             return None
@@ -309,7 +317,12 @@ def _inner_rim_band(img_s, cx, cy, r_ref, n_angles):
     hi = i
     while hi < len(s) - 1 and s[hi] > s_out + 0.1 * (s_in - s_out):
         hi += 1
-    return float(rho[lo]) - 1.0, float(rho[hi]) + 1.0, drop
+    # The spread is already low a little before the rim edge's own blur ends: reach past it,
+    # but stay short of the best-supported circle when it lies further out (the ring's edge).
+    rho_hi = float(rho[hi]) + max(2.0, 0.015 * r_ref)
+    if r_ref > rho[hi] + 1.5:
+        rho_hi = min(rho_hi, r_ref - 1.5)
+    return float(rho[lo]) - 1.0, rho_hi, drop
 
 
 @dataclass(frozen=True)
@@ -379,12 +392,12 @@ def find_rim(
     cands = _hough_candidates(img01, r_min, r_max)
     if not cands:
         raise InputError("no drum rim found: no circle of plausible size in the image")
-    img_s = cv2.GaussianBlur(img01, (0, 0), 1.0)
+    img_s = cv2.GaussianBlur(img01, (0, 0), 0.5)
     rng = np.random.default_rng(seed)
 
     best = None
     for cx0, cy0, r0 in cands[:3]:
-        x, y, ia = _rim_edge_points(img_s, cx0, cy0, 0.8 * r0, 1.2 * r0, n_angles, False)
+        x, y, ia = _rim_edge_points(img_s, cx0, cy0, 0.8 * r0, 1.2 * r0, n_angles, "all")
         inl = _ransac_circle(x, y, max(1.0, 0.006 * r0), rng)
         if inl is None:
             continue
@@ -409,7 +422,9 @@ def find_rim(
     drop = 0.0
     if band is not None and band[2] > 0.5:
         drop = band[2]
-        inner = _refine_circle(img_s, cx, cy, band[0], band[1], n_angles, rng)
+        # the outermost edge of each ray before the ring: where a grain stops short of the
+        # wall, the faint step from the empty drum to the ring is still the rim
+        inner = _refine_circle(img_s, cx, cy, band[0], band[1], n_angles, rng, "outermost")
         if inner is not None and inner[4] >= min_support:
             result = inner
     cx, cy, r, rms, support, n_pts = result

@@ -1,11 +1,105 @@
-"""`drumpiv calibrate`: drum rim, scale and fps of a camera set-up -> TOML."""
+"""`drumpiv calibrate`: drum rim, scale and fps of a camera set-up -> TOML (+ overlay PNG)."""
 
 from __future__ import annotations
 
-from drumpiv.cli._app import app, not_built
+from datetime import UTC, datetime
+from pathlib import Path
+
+import typer
+
+from drumpiv import __version__
+from drumpiv.cli._app import app, console
+from drumpiv.errors import UsageError
 
 
-@app.command(context_settings={"ignore_unknown_options": True, "allow_extra_args": True})
-def calibrate() -> None:
-    """Find the drum rim and scale on a video and write a calibration TOML."""
-    not_built("calibrate", "issue 3")
+@app.command()
+def calibrate(
+    video: Path = typer.Argument(..., help="Video file or folder of images of the set-up."),
+    drum_diameter: float = typer.Option(
+        ..., "--drum-diameter", help="Inner drum diameter in m (0.28 for the paper's drum)."
+    ),
+    out: Path = typer.Option(
+        ..., "--out", help="Calibration file to write, e.g. calibration/NAME.toml."
+    ),
+    fps: float = typer.Option(
+        None, "--fps", help="Frame rate (overrides the video's; required for images)."
+    ),
+    rotation: str = typer.Option(
+        "auto", "--rotation", help="auto (from the surface tilt), cw or ccw."
+    ),
+    grain_diameter: float = typer.Option(
+        None, "--grain-diameter", help="Grain diameter in m (draws Sigma's width on the overlay)."
+    ),
+    slice_width_d: float = typer.Option(
+        6.0, "--slice-width-d", help="Width of Sigma in grain diameters."
+    ),
+    start_s: float = typer.Option(0.0, "--start-s", help="Start of the frames used, s."),
+    duration_s: float = typer.Option(None, "--duration-s", help="Duration of the frames used, s."),
+    n_frames: int = typer.Option(100, "--n-frames", help="Frames averaged to find the rim."),
+    allow_truncated: bool = typer.Option(
+        False, "--allow-truncated", help="Use a truncated video up to its last good frame."
+    ),
+) -> None:
+    """Find the drum rim and scale on a video and write a calibration TOML and an overlay PNG."""
+    from drumpiv.calibration import calibrate_video, write_calibration
+    from drumpiv.plots_surface import plot_calibration_overlay
+
+    if rotation not in ("auto", "cw", "ccw"):
+        raise UsageError(f"--rotation must be auto, cw or ccw, got {rotation!r}")
+    if out.suffix.lower() != ".toml":
+        raise UsageError(f"--out must name a .toml file, got {out}")
+    if n_frames < 1:
+        raise UsageError("--n-frames must be at least 1")
+    run = calibrate_video(
+        video,
+        drum_diameter_m=drum_diameter,
+        fps=fps,
+        rotation=rotation,
+        start_s=start_s,
+        duration_s=duration_s,
+        n_frames=n_frames,
+        grain_diameter_m=grain_diameter,
+        allow_truncated=allow_truncated,
+    )
+    cal = run.calibration
+    png = out.with_suffix(".png")
+    when = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+    header = (
+        f"Calibration of a drum set-up, written by drumpiv {__version__} calibrate on {when}.\n"
+        f"Rim: {run.rim.support:.0%} of the circumference carries edges, RMS "
+        f"{run.rim.rms_px:.2f} px. Check {png.name} by eye."
+    )
+    slice_w = slice_width_d * grain_diameter if grain_diameter else None
+    # the overlay first: the TOML, which analyze reads, appears only when everything succeeded
+    try:
+        plot_calibration_overlay(
+            run.sample_frame,
+            cal.drum,
+            run.sample_line,
+            png,
+            slice_width_m=slice_w,
+            title=f"{Path(video).name}: centre ({cal.center_px[0]:.1f}, "
+            f"{cal.center_px[1]:.1f}) px, R = {cal.radius_px:.1f} px, "
+            f"{cal.m_per_px * 1e3:.4f} mm/px",
+        )
+        write_calibration(out, cal, header=header)
+    except BaseException:
+        png.unlink(missing_ok=True)
+        raise
+    n_ok = int(run.surface["ok"].sum())
+    console.print(f"[bold]{out}[/bold] written (overlay: {png})", soft_wrap=True)
+    console.print(
+        f"  centre ({cal.center_px[0]:.2f}, {cal.center_px[1]:.2f}) px, radius "
+        f"{cal.radius_px:.2f} px, {cal.m_per_px:.6g} m/px, {cal.fps:g} fps, "
+        f"{cal.image_size[0]}x{cal.image_size[1]} px"
+    )
+    if cal.theta_deg is not None:
+        console.print(
+            f"  surface found in {n_ok}/{len(run.surface)} frames: theta {cal.theta_deg:.2f} deg, "
+            f"rotation {cal.rotation}" + (" (forced)" if rotation != "auto" else " (from the tilt)")
+        )
+    else:
+        console.print(
+            "  [yellow]no free surface found in the sampled frames: rotation left "
+            f"'{cal.rotation}'[/yellow]"
+        )

@@ -1,0 +1,729 @@
+"""The free surface in every frame, the rotation sense, and the flow regime.
+
+* :func:`detect_surface` -- one frame -> :class:`SurfaceLine` (angle, offset ``c``, ``H = R - c``).
+* :func:`surface_series` -- a frame source -> a table ``frame, time_s, theta_deg, H_m, ok, ...``.
+* :func:`rotation_sense` -- ``"cw"`` / ``"ccw"`` from the tilt of the surface (majority).
+* :func:`classify_regime` -- rolling, slumping, cataracting or unsteady, from ``theta(t)``.
+
+Frames and signs are those of :mod:`drumpiv.geometry` (``docs/conventions.md``): ``c`` is the
+signed distance from the drum centre to the surface line, ``c > 0`` below half full, and
+``H = R - c`` is the bed height on the slice Sigma.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from drumpiv.errors import InputError
+from drumpiv.geometry import DrumFrame, rotation_from_rise
+
+__all__ = [
+    "SurfaceLine",
+    "detect_surface",
+    "surface_series",
+    "rotation_sense",
+    "chord_px",
+    "RegimeVerdict",
+    "classify_regime",
+    "REGIMES",
+]
+
+REGIMES = ("rolling", "slumping", "cataracting", "unsteady")
+
+
+@dataclass(frozen=True)
+class SurfaceLine:
+    """The free-surface line of one frame.
+
+    Attributes
+    ----------
+    theta_rad : float
+        Inclination magnitude, radians (NaN if no line was found).
+    rises_to_the_right : bool
+        True if the surface rises to the right as the camera sees it (``"ccw"`` rotation).
+    c_m : float
+        Signed distance from the drum centre to the line, m (``> 0`` below half full).
+    H_m : float
+        Bed height on Sigma, ``R - c``, m.
+    ok : bool
+        The line is trustworthy (enough interface points, small residual, inside the drum).
+    n_inliers : int
+        Interface columns that carried the final fit.
+    residual_px : float
+        RMS distance of those points to the line, full-resolution pixels.
+    curvature_1_m : float
+        Curvature of the interface over the fitted part of the chord, 1/m; ``> 0`` when it
+        bulges upward (convex), ``< 0`` when it sags (concave).
+    bed_agreement : float
+        Fraction of the drum interior where "bright bed" and "below the line" agree (1 for a
+        clean bed below a straight surface, about 0.5 for a frame without one).
+    """
+
+    theta_rad: float
+    rises_to_the_right: bool
+    c_m: float
+    H_m: float
+    ok: bool
+    n_inliers: int
+    residual_px: float
+    curvature_1_m: float = float("nan")
+    bed_agreement: float = float("nan")
+
+    @property
+    def theta_deg(self) -> float:
+        return math.degrees(self.theta_rad)
+
+    @property
+    def rotation(self) -> str:
+        """Rotation sense this tilt implies (:func:`drumpiv.geometry.rotation_from_rise`)."""
+        return rotation_from_rise(self.rises_to_the_right)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["theta_deg"] = self.theta_deg
+        return d
+
+
+_NO_LINE = dict(
+    theta_rad=float("nan"),
+    rises_to_the_right=False,
+    c_m=float("nan"),
+    H_m=float("nan"),
+    ok=False,
+    n_inliers=0,
+    residual_px=float("nan"),
+)
+
+
+# -- per-source preparation (cached: the same drum and frame size for a whole video) ----------
+@dataclass(frozen=True)
+class _Plan:
+    x0: int
+    y0: int
+    x1: int
+    y1: int
+    n_halvings: int  # the crop is halved this many times (INTER_AREA x2 is fast)
+    interior: np.ndarray  # bool (h_w, w_w): inside the rim, away from it
+    interior_idx: np.ndarray  # flat indices of ``interior``
+    interior_x: np.ndarray  # source-pixel x of the interior working pixels
+    interior_y: np.ndarray
+    top_w: np.ndarray  # per working column: first interior row
+    bottom_w: np.ndarray  # per working column: last interior row
+    cols: np.ndarray  # working columns with interior pixels
+    blur_w: float
+
+
+@lru_cache(maxsize=16)
+def _plan(
+    drum: DrumFrame, shape: tuple[int, int], work_px: int, grain_px: float, rim_margin: float
+) -> _Plan:
+    h, w = shape
+    cx, cy = drum.center_px
+    R = drum.radius_px
+    # halve until the drum is about work_px across, but keep grains >= ~4 working px
+    k = max(0, math.ceil(math.log2(max(2.0 * R / (1.5 * work_px), 1.0))))
+    k = max(0, min(k, int(math.floor(math.log2(max(grain_px / 4.0, 1.0))))))
+    f = 2**k
+    x0, x1 = max(int(math.floor(cx - R)), 0), min(int(math.ceil(cx + R)) + 1, w)
+    y0, y1 = max(int(math.floor(cy - R)), 0), min(int(math.ceil(cy + R)) + 1, h)
+    x1 -= (x1 - x0) % f
+    y1 -= (y1 - y0) % f
+    if x1 - x0 < 8 * f or y1 - y0 < 8 * f:
+        raise InputError("the drum lies outside the frame: check the calibration")
+    ww, hw = (x1 - x0) // f, (y1 - y0) // f
+    s = 1.0 / f
+    blur_w = max(0.7, 0.35 * grain_px * s)
+    # keep the (blurred) rim out of the bed: rim blur, our own blur, and a safety margin
+    margin_w = rim_margin * R * s + 2.0 * blur_w + 1.0
+    jj = (np.arange(ww) + 0.5) * f - 0.5 + x0
+    ii = (np.arange(hw) + 0.5) * f - 0.5 + y0
+    rr = np.hypot(jj[None, :] - cx, ii[:, None] - cy) * s
+    interior = rr < R * s - margin_w
+    has = interior.any(axis=0)
+    top = np.where(has, np.argmax(interior, axis=0), hw)
+    bottom = np.where(has, hw - 1 - np.argmax(interior[::-1], axis=0), -1)
+    iy, ix = np.nonzero(interior)
+    return _Plan(
+        x0,
+        y0,
+        x1,
+        y1,
+        k,
+        interior,
+        np.flatnonzero(interior),
+        jj[ix],
+        ii[iy],
+        top,
+        bottom,
+        np.nonzero(has)[0],
+        blur_w,
+    )
+
+
+def _otsu(values: np.ndarray, n_bins: int = 128) -> float:
+    """Otsu's threshold of a 1-D float array (between-class variance maximum)."""
+    lo, hi = float(values.min()), float(values.max())
+    if not hi > lo:
+        return lo
+    hist = np.bincount(
+        np.minimum(((values - lo) * (n_bins / (hi - lo))).astype(np.int32), n_bins - 1),
+        minlength=n_bins,
+    ).astype(float)
+    centers = lo + (np.arange(n_bins) + 0.5) * (hi - lo) / n_bins
+    w0 = np.cumsum(hist)
+    w1 = w0[-1] - w0
+    m0 = np.cumsum(hist * centers)
+    mu0 = m0 / np.maximum(w0, 1e-12)
+    mu1 = (m0[-1] - m0) / np.maximum(w1, 1e-12)
+    between = w0 * w1 * (mu0 - mu1) ** 2
+    k = int(np.argmax(between[:-1]))
+    return float(lo + (k + 1) * (hi - lo) / n_bins)
+
+
+def _ls_line(x: np.ndarray, y: np.ndarray, w: np.ndarray):
+    """Weighted least-squares ``y = a + b x`` (closed form); None if degenerate."""
+    sw = w.sum()
+    if sw <= 0:
+        return None
+    xm, ym = (w * x).sum() / sw, (w * y).sum() / sw
+    dx = x - xm
+    sxx = (w * dx * dx).sum()
+    if sxx <= 0:
+        return None
+    b = (w * dx * (y - ym)).sum() / sxx
+    return ym - b * xm, b
+
+
+def _robust_line(x: np.ndarray, y: np.ndarray, n_iter: int = 3, c_tukey: float = 4.685):
+    """``y = a + b x`` by least squares with Tukey-biweight reweighting (robust, fast).
+
+    Returns ``(a, b, weights)`` or None; the scale is the MAD of the residuals, floored at
+    0.3 px so that an almost perfect line does not reject its own points.
+    """
+    w = np.ones_like(x)
+    fit = _ls_line(x, y, w)
+    if fit is None:
+        return None
+    for _ in range(n_iter):
+        a, b = fit
+        r = y - (a + b * x)
+        med = np.median(r)
+        scale = max(1.4826 * np.median(np.abs(r - med)), 0.3)
+        u = (r - med) / (c_tukey * scale)
+        w = np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
+        fit = _ls_line(x, y, w)
+        if fit is None:
+            return None
+    return fit[0], fit[1], w
+
+
+def _upper_line(x: np.ndarray, y: np.ndarray, w: np.ndarray, keep: float, a, b, n_iter: int = 3):
+    """Refit ``y = a + b x`` on the upper part of the interface (image ``y`` down).
+
+    The grains of the top layer touch the surface line; holes between them lie below it.
+    The residuals are thus one-sided, and the ``keep`` fraction of the inlier points closest
+    to the top carries the line with less scatter than all of them (a trimmed, quantile-like
+    regression).
+    """
+    use = w > 0
+    if use.sum() < 6:
+        return a, b
+    for _ in range(n_iter):
+        r = y - (a + b * x)
+        cut = np.quantile(r[use], keep)
+        fit = _ls_line(x, y, (use & (r <= cut)).astype(float))
+        if fit is None:
+            break
+        a, b = fit
+    return a, b
+
+
+def detect_surface(
+    frame: np.ndarray,
+    drum: DrumFrame,
+    *,
+    grain_diameter_m: float | None = None,
+    chord_fraction: float = 0.8,
+    upper_fraction: float = 0.4,
+    work_px: int = 120,
+    rim_margin: float = 0.02,
+    min_columns: int = 12,
+    max_residual_d: float = 1.5,
+    min_agreement: float = 0.85,
+) -> SurfaceLine:
+    """The free-surface line of one frame.
+
+    Parameters
+    ----------
+    frame : (h, w) array
+        Grey frame, any dtype (uint8, uint16, float).
+    drum : DrumFrame
+        Drum centre, radius and scale (from :func:`drumpiv.geometry.detect_drum` or a
+        calibration file).
+    grain_diameter_m : float, optional
+        Grain size; sets the smoothing that merges the grains into one bed. Default 5 % of the
+        drum radius.
+    chord_fraction : float
+        Central fraction of the chord used for the line: the ends, where the surface curls
+        against the wall, are left out.
+    upper_fraction : float
+        After the robust fit, the line is refitted on this fraction of the inlier points
+        nearest the top (the top grains touch the surface, the holes between them lie below
+        it); 1 keeps the plain robust fit.
+    work_px : int
+        The drum is analysed on a copy halved until it is about this many pixels across
+        (speed), keeping grains at least ~4 pixels wide; the interface is found with
+        sub-pixel precision on it.
+    rim_margin : float
+        Band inside the rim (fraction of ``R``) left out, so the rim never counts as bed.
+    min_columns : int
+        Least number of interface columns for an ``ok`` line.
+    max_residual_d : float
+        Largest RMS residual of an ``ok`` line, in grain diameters.
+    min_agreement : float
+        Least :attr:`SurfaceLine.bed_agreement` of an ``ok`` line.
+
+    Returns
+    -------
+    SurfaceLine
+
+    Notes
+    -----
+    1. Crop the drum, downscale (``cv2.INTER_AREA``), smooth at the grain scale.
+    2. Bed = brighter than Otsu's threshold of the drum interior; only the largest connected
+       bed region is kept, so that grains bouncing above the surface do not count.
+    3. Interface = top-most bed pixel of each column, refined to where the smoothed intensity
+       crosses the threshold (linear interpolation). Columns whose top is the wall are dropped.
+    4. Line ``y = a + b x`` by least squares with Tukey-biweight reweighting, refitted on the
+       central ``chord_fraction`` of the chord. ``theta = atan|b|`` (square pixels);
+       ``c`` from the distance of the drum centre to the line; ``H = R - c``.
+    """
+    img = np.asarray(frame)
+    if img.ndim != 2:
+        raise InputError(f"a frame must be a 2-D grey image, got shape {img.shape}")
+    R = drum.radius_px
+    grain_px = 0.05 * R if grain_diameter_m is None else grain_diameter_m / drum.m_per_px
+    plan = _plan(drum, img.shape, int(work_px), float(grain_px), float(rim_margin))
+    crop = img[plan.y0 : plan.y1, plan.x0 : plan.x1]
+    if crop.dtype not in (np.uint8, np.uint16, np.float32):
+        crop = crop.astype(np.float32)
+    small = crop
+    for _ in range(plan.n_halvings):
+        hh, ww = small.shape
+        small = cv2.resize(small, (ww // 2, hh // 2), interpolation=cv2.INTER_AREA)
+    small = cv2.GaussianBlur(small.astype(np.float32), (0, 0), plan.blur_w)
+    inside = small.ravel()[plan.interior_idx]
+    lo, hi = float(inside.min()), float(inside.max())
+    if not hi - lo > 1e-6 * max(abs(hi), 1.0):
+        return SurfaceLine(**_NO_LINE)
+    thr = _otsu(inside)
+    bed = ((small > thr) & plan.interior).astype(np.uint8)
+    n_lab, labels = cv2.connectedComponents(bed, connectivity=8)
+    if n_lab < 2:
+        return SurfaceLine(**_NO_LINE)
+    # only the largest connected bed region: grains flying above the surface are not the bed
+    area = np.bincount(labels.ravel(), minlength=n_lab)
+    bed = labels == 1 + int(np.argmax(area[1:]))
+
+    cols = plan.cols
+    colbed = bed[:, cols]
+    has = colbed.any(axis=0)
+    top = np.argmax(colbed, axis=0)
+    # a column whose bed starts at the wall is not on the surface
+    free = has & (top > plan.top_w[cols] + 1) & (top < plan.bottom_w[cols])
+    cols, top = cols[free], top[free]
+    if len(cols) < min_columns:
+        return SurfaceLine(**_NO_LINE)
+    above = small[top - 1, cols]
+    at = small[top, cols]
+    frac = np.clip((at - thr) / np.maximum(at - above, 1e-9), 0.0, 1.0)
+    y_w = top - frac  # where the intensity crosses the threshold, between top-1 and top
+    # working -> source pixel coordinates (a working pixel covers f x f source pixels)
+    f = 2**plan.n_halvings
+    xs = (cols + 0.5) * f - 0.5 + plan.x0
+    ys = (y_w + 0.5) * f - 0.5 + plan.y0
+
+    cx, cy = drum.center_px
+    fit = _robust_line(xs, ys)
+    if fit is None:
+        return SurfaceLine(**_NO_LINE)
+    a, b, w = fit
+    central = np.ones(len(xs), bool)
+    for _ in range(2):
+        # chord of the current line; keep its central part
+        norm = math.hypot(1.0, b)
+        c_px = (a + b * cx - cy) / norm  # > 0: the line passes below the centre
+        if not abs(c_px) < R:
+            return SurfaceLine(**_NO_LINE)
+        half = math.sqrt(R * R - c_px * c_px)
+        foot_x = cx - c_px * b / norm  # foot of the perpendicular from the centre, x
+        central = np.abs((xs - foot_x) * norm) <= chord_fraction * half
+        if central.sum() < min_columns:
+            return SurfaceLine(**_NO_LINE)
+        fit = _robust_line(xs[central], ys[central])
+        if fit is None:
+            return SurfaceLine(**_NO_LINE)
+        a, b, w = fit
+    xs_c, ys_c = xs[central], ys[central]
+    if upper_fraction < 1.0:
+        a, b = _upper_line(xs_c, ys_c, w, upper_fraction, a, b)
+    inl = w > 0
+    norm = math.hypot(1.0, b)
+    res = (ys_c - (a + b * xs_c)) / norm
+    resid = float(np.sqrt(np.mean((res[inl] - res[inl].mean()) ** 2))) if inl.any() else math.nan
+    c_px = (a + b * cx - cy) / norm
+    theta = math.atan(abs(b))
+    curvature = float("nan")
+    if inl.sum() >= 6:
+        # quadratic in the line's own frame: u along it, v across (image y down)
+        u = (xs_c[inl] - cx) / norm + (ys_c[inl] - cy) * (b / norm)
+        k = np.polyfit(u, res[inl], 2)[0]
+        curvature = float(2.0 * k / drum.m_per_px)  # v down: k > 0 is a bulge upward
+    # does the line explain the picture? bright bed below it, empty drum above it
+    below = plan.interior_y > a + b * plan.interior_x
+    agreement = float(np.mean(below == (inside > thr)))
+    ok = bool(
+        agreement >= min_agreement
+        and inl.sum() >= min_columns
+        and resid <= max(max_residual_d * grain_px, 1.0)
+        and theta < math.radians(80.0)
+    )
+    return SurfaceLine(
+        theta_rad=float(theta),
+        rises_to_the_right=bool(b < 0),
+        c_m=float(c_px * drum.m_per_px),
+        H_m=float((R - c_px) * drum.m_per_px),
+        ok=ok,
+        n_inliers=int(inl.sum()),
+        residual_px=resid,
+        curvature_1_m=curvature,
+        bed_agreement=agreement,
+    )
+
+
+def chord_px(line: SurfaceLine, drum: DrumFrame) -> tuple[tuple[float, float], tuple[float, float]]:
+    """End points ``((x0, y0), (x1, y1))`` in image pixels of the surface chord (for overlays)."""
+    from drumpiv.geometry import drum_coordinates
+
+    R = drum.radius_m
+    c = line.c_m
+    half = math.sqrt(max(R * R - c * c, 0.0))
+    rot = line.rotation
+    pts = [drum_coordinates(s * half, R - c, line.theta_rad, rot, R) for s in (-1.0, 1.0)]
+    (xa, ya), (xb, yb) = (drum.to_image(X, Y) for X, Y in pts)
+    return (float(xa), float(ya)), (float(xb), float(yb))
+
+
+def surface_series(source, drum: DrumFrame, *, frames=None, **detect_kw) -> pd.DataFrame:
+    """The surface line of every frame of a source, as a table.
+
+    Parameters
+    ----------
+    source : drumpiv.video.FrameSource or iterable of ``(index, frame)``
+        Frames to analyse; a ``FrameSource`` also gives the times (``time_s``).
+    drum : DrumFrame
+    frames : range, optional
+        Absolute frame indices to analyse (default: the source's selection), e.g. one
+        worker's chunk from ``source.chunks(n)``.
+    **detect_kw
+        Passed to :func:`detect_surface`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``frame, time_s, theta_deg, H_m, ok, c_m, rises_to_the_right, n_inliers,
+        residual_px, curvature_1_m``; one row per frame; units in ``df.attrs["units"]``.
+    """
+    if frames is not None:
+        it = source.iter_range(frames.start, frames.stop, frames.step)
+    else:
+        it = iter(source)
+    fps = getattr(source, "fps", None)
+    rows = []
+    for index, frame in it:
+        line = detect_surface(frame, drum, **detect_kw)
+        rows.append(
+            (
+                int(index),
+                index / fps if fps else float("nan"),
+                line.theta_deg,
+                line.H_m,
+                line.ok,
+                line.c_m,
+                line.rises_to_the_right,
+                line.n_inliers,
+                line.residual_px,
+                line.curvature_1_m,
+            )
+        )
+    df = pd.DataFrame(
+        rows,
+        columns=[
+            "frame",
+            "time_s",
+            "theta_deg",
+            "H_m",
+            "ok",
+            "c_m",
+            "rises_to_the_right",
+            "n_inliers",
+            "residual_px",
+            "curvature_1_m",
+        ],
+    )
+    df = df.astype({"frame": "int64", "ok": "bool", "rises_to_the_right": "bool"})
+    df.attrs["units"] = {
+        "time_s": "s",
+        "theta_deg": "deg",
+        "H_m": "m",
+        "c_m": "m",
+        "residual_px": "px",
+        "curvature_1_m": "1/m",
+    }
+    return df
+
+
+def rotation_sense(series: pd.DataFrame, override: str | None = None) -> str:
+    """Rotation sense ``"cw"`` or ``"ccw"`` from the surface tilt, by majority of ok frames.
+
+    Parameters
+    ----------
+    series : DataFrame
+        Output of :func:`surface_series` (columns ``ok``, ``rises_to_the_right``).
+    override : {"cw", "ccw", "auto", None}
+        A forced sense (``--rotation``) is returned as is; ``"auto"``/None reads the tilt.
+
+    Raises
+    ------
+    InputError
+        No ok frame, or as many frames rising to the left as to the right.
+    """
+    if override not in (None, "auto"):
+        if override not in ("cw", "ccw"):
+            raise InputError(f"rotation must be cw, ccw or auto, got {override!r}")
+        return override
+    ok = series[series["ok"]]
+    if ok.empty:
+        raise InputError("cannot tell the rotation sense: no frame with a free surface found")
+    n_right = int(ok["rises_to_the_right"].sum())
+    n_left = len(ok) - n_right
+    if n_right == n_left:
+        raise InputError(
+            f"cannot tell the rotation sense: {n_right} frames rise to the right and as many to "
+            "the left; give it with --rotation cw|ccw"
+        )
+    return rotation_from_rise(n_right > n_left)
+
+
+# -- regime -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RegimeVerdict:
+    """The flow regime of a run and the numbers behind it.
+
+    Attributes
+    ----------
+    regime : str
+        ``"rolling"`` (steady surface), ``"slumping"`` (periodic avalanches: saw-tooth
+        ``theta(t)``), ``"cataracting"`` (strongly curved surface, grains thrown) or
+        ``"unsteady"`` (none of these: large irregular fluctuations, or too few frames).
+    reason : str
+        One sentence: which numbers decided.
+    theta_mean_deg, theta_std_deg : float
+        Mean and standard deviation of ``theta`` over ok frames.
+    theta_p2p_deg : float
+        Robust peak-to-peak amplitude (5th to 95th percentile).
+    noise_deg : float
+        Frame-to-frame measurement noise, ``1.4826 MAD(diff theta) / sqrt 2``.
+    autocorr_peak : float
+        Height of the first autocorrelation maximum after its first zero crossing (0 if none):
+        close to 1 for a periodic signal, near 0 for noise.
+    period_s : float
+        Lag of that maximum (NaN if none).
+    sawtooth_skew : float
+        Skewness of ``diff theta``: strongly negative for slow rises and sudden drops.
+    ok_fraction : float
+        Fraction of frames with a surface.
+    curvature_R : float
+        Median ``|curvature| R`` of the surface (0 for a straight line), NaN if not given.
+    froude : float
+        ``Omega^2 R / g`` if ``omega_rad_s`` and ``R_m`` were given, NaN otherwise.
+    n_frames : int
+    """
+
+    regime: str
+    reason: str
+    theta_mean_deg: float
+    theta_std_deg: float
+    theta_p2p_deg: float
+    noise_deg: float
+    autocorr_peak: float
+    period_s: float
+    sawtooth_skew: float
+    ok_fraction: float
+    curvature_R: float
+    froude: float
+    n_frames: int
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _autocorr_peak(x: np.ndarray) -> tuple[float, int]:
+    """First autocorrelation maximum after the first zero crossing: ``(height, lag)``."""
+    n = len(x)
+    x = x - x.mean()
+    var = float((x * x).sum())
+    if n < 8 or var <= 0:
+        return 0.0, 0
+    f = np.fft.rfft(x, 2 * n)
+    ac = np.fft.irfft(f * np.conj(f))[: n // 2] / var
+    neg = np.nonzero(ac < 0)[0]
+    if len(neg) == 0:
+        return 0.0, 0
+    start = int(neg[0])
+    if start >= len(ac) - 2:
+        return 0.0, 0
+    lag = start + int(np.argmax(ac[start:]))
+    return float(max(ac[lag], 0.0)), lag
+
+
+def classify_regime(
+    theta_deg,
+    time_s,
+    *,
+    ok=None,
+    curvature_1_m=None,
+    R_m: float | None = None,
+    omega_rad_s: float | None = None,
+    min_ok_fraction: float = 0.5,
+    periodic_min: float = 0.3,
+    skew_min: float = 1.0,
+    amplitude_min_deg: float = 1.0,
+    unsteady_std_deg: float = 3.0,
+    cataract_curvature_R: float = 0.5,
+    cataract_froude: float = 0.1,
+    g: float = 9.81,
+) -> RegimeVerdict:
+    """Classify a run's flow regime from its surface-angle series.
+
+    Parameters
+    ----------
+    theta_deg, time_s : array-like
+        Surface angle per frame (NaN where none was found) and frame times.
+    ok : array-like of bool, optional
+        Frames to use (default: finite ``theta``).
+    curvature_1_m : array-like, optional
+        Surface curvature per frame (``SurfaceLine.curvature_1_m``); needs ``R_m``.
+    R_m, omega_rad_s : float, optional
+        Drum radius and speed, for the curvature in units of ``1/R`` and the Froude number.
+    min_ok_fraction : float
+        Fewer frames with a surface than this -> ``"unsteady"``.
+    periodic_min, skew_min, amplitude_min_deg : float
+        Slumping needs an autocorrelation peak above ``periodic_min``, a saw-tooth asymmetry
+        ``|skew(diff theta)| > skew_min`` and a peak-to-peak amplitude above both
+        ``amplitude_min_deg`` and four times the measurement noise.
+    unsteady_std_deg : float
+        Larger fluctuations that are not slumping -> ``"unsteady"``.
+    cataract_curvature_R, cataract_froude : float
+        Cataracting when the median ``|curvature| R`` or ``Omega^2 R / g`` exceeds these
+        (cataracting sets in at Froude numbers of order 0.1; Mellmann 2001).
+
+    Returns
+    -------
+    RegimeVerdict
+
+    Notes
+    -----
+    In the rolling regime the paper's analysis holds: the surface angle is steady and its
+    histogram narrow. Slumping drums avalanche periodically: ``theta`` climbs slowly as the
+    drum carries the bed up, then drops at once, so ``theta(t)`` is a saw-tooth -- periodic
+    (an autocorrelation peak) and asymmetric (its increments are skewed). Cataracting drums
+    throw grains: the surface is S-shaped, far from a line.
+    """
+    th = np.asarray(theta_deg, dtype=float)
+    t = np.asarray(time_s, dtype=float)
+    use = np.isfinite(th) if ok is None else (np.asarray(ok, dtype=bool) & np.isfinite(th))
+    n = len(th)
+    ok_fraction = float(use.mean()) if n else 0.0
+    nan = float("nan")
+    froude = (
+        float(omega_rad_s**2 * R_m / g) if (omega_rad_s is not None and R_m is not None) else nan
+    )
+    curv_R = nan
+    if curvature_1_m is not None and R_m is not None:
+        cv = np.asarray(curvature_1_m, dtype=float)[use]
+        cv = cv[np.isfinite(cv)]
+        if len(cv):
+            curv_R = float(np.median(np.abs(cv)) * R_m)
+    x = th[use]
+    tt = t[use]
+    if len(x) < 8 or ok_fraction < min_ok_fraction:
+        return RegimeVerdict(
+            "unsteady",
+            f"a free surface was found in only {ok_fraction:.0%} of {n} frames",
+            float(np.mean(x)) if len(x) else nan,
+            float(np.std(x)) if len(x) else nan,
+            nan,
+            nan,
+            0.0,
+            nan,
+            nan,
+            ok_fraction,
+            curv_R,
+            froude,
+            n,
+        )
+    # Gaps (frames without a surface) are bridged by interpolation on the frame times, so
+    # that the autocorrelation sees a regularly sampled signal.
+    order = np.argsort(tt)
+    tt, x = tt[order], x[order]
+    dt = float(np.median(np.diff(tt))) if len(tt) > 1 else 1.0
+    if not dt > 0:
+        dt = 1.0
+    grid = np.arange(tt[0], tt[-1] + 0.5 * dt, dt)
+    xg = np.interp(grid, tt, x)
+    d = np.diff(xg)
+    mean, std = float(np.mean(x)), float(np.std(x))
+    p2p = float(np.percentile(x, 95) - np.percentile(x, 5))
+    noise = float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2)) if len(d) else 0.0
+    ds = d.std()
+    skew = float(np.mean((d - d.mean()) ** 3) / ds**3) if ds > 0 else 0.0
+    peak, lag = _autocorr_peak(xg - np.polyval(np.polyfit(grid, xg, 1), grid))
+    period = lag * dt if lag else nan
+    nums = (mean, std, p2p, noise, peak, period, skew, ok_fraction, curv_R, froude, n)
+
+    if (np.isfinite(froude) and froude > cataract_froude) or (
+        np.isfinite(curv_R) and curv_R > cataract_curvature_R
+    ):
+        why = (
+            f"Froude number {froude:.3g} > {cataract_froude}"
+            if np.isfinite(froude) and froude > cataract_froude
+            else f"surface curvature |k| R = {curv_R:.2f} > {cataract_curvature_R}"
+        )
+        return RegimeVerdict("cataracting", why, *nums)
+    big = p2p > max(amplitude_min_deg, 4.0 * noise)
+    if peak > periodic_min and abs(skew) > skew_min and big:
+        return RegimeVerdict(
+            "slumping",
+            f"saw-tooth theta(t): autocorrelation peak {peak:.2f} at {period:.3g} s, "
+            f"increment skewness {skew:.2f}, amplitude {p2p:.2f} deg",
+            *nums,
+        )
+    if std > unsteady_std_deg:
+        return RegimeVerdict(
+            "unsteady",
+            f"theta fluctuates by {std:.2f} deg (std) without a periodic saw-tooth",
+            *nums,
+        )
+    return RegimeVerdict(
+        "rolling",
+        f"steady theta: std {std:.2f} deg, no periodic saw-tooth (autocorrelation peak "
+        f"{peak:.2f}, increment skewness {skew:.2f})",
+        *nums,
+    )

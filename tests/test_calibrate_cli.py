@@ -1,0 +1,179 @@
+"""`drumpiv calibrate` end to end, and the calibration file's checks."""
+
+import tomllib
+
+import numpy as np
+import pytest
+from _frames import truncated_mp4, write_images
+
+from drumpiv.calibration import (
+    Calibration,
+    read_calibration,
+    validate_calibration,
+    write_calibration,
+)
+from drumpiv.cli import main
+from drumpiv.errors import InputError
+from drumpiv.synth import drum_frame, write_frames
+
+SHAPE = (240, 320)
+
+
+def _frames(n=20, rotation="ccw", **kw):
+    for k in range(n):
+        yield drum_frame(
+            SHAPE,
+            theta_deg=30.0 + 0.2 * k,
+            rotation=rotation,
+            h_over_r=0.85,
+            grain_diameter_px=8.0,
+            seed=k,
+            **kw,
+        )[0]
+
+
+@pytest.fixture(scope="module")
+def video(tmp_path_factory):
+    path, n = write_frames(tmp_path_factory.mktemp("cal") / "run.mp4", _frames(), fps=30.0)
+    assert n == 20
+    return path
+
+
+def test_calibrate_writes_toml_and_overlay(video, tmp_path, capsys):
+    out = tmp_path / "calibration" / "lab.toml"
+    assert main(["calibrate", str(video), "--drum-diameter", "0.28", "--out", str(out)]) == 0
+    assert out.exists() and out.with_suffix(".png").stat().st_size > 5000
+    cal = read_calibration(out)
+    truth = drum_frame(SHAPE, h_over_r=0.85, grain_diameter_px=8.0, seed=0)[1]
+    R = truth.radius_px
+    assert np.hypot(*np.subtract(cal.center_px, truth.center_px)) < 0.005 * R
+    assert cal.radius_px == pytest.approx(R, rel=0.005)
+    assert 2 * cal.radius_px * cal.m_per_px == pytest.approx(0.28)
+    assert (cal.fps, cal.image_size, cal.rotation, cal.source) == (
+        30.0,
+        (320, 240),
+        "ccw",
+        "run.mp4",
+    )
+    assert cal.theta_deg == pytest.approx(31.9, abs=0.5)
+    assert "rotation ccw" in capsys.readouterr().out
+    # the file a person reads is plain TOML with comments
+    text = out.read_text()
+    assert text.startswith("# Calibration") and "m_per_px" in text
+
+
+def test_calibrate_rotation_forced_and_image_folder(tmp_path):
+    folder = write_images(tmp_path / "imgs", list(_frames(6, rotation="cw", bit_depth=16)))
+    out = tmp_path / "f.toml"
+    assert main(["calibrate", str(folder), "--drum-diameter", "0.28", "--out", str(out)]) == 1
+    assert not out.exists()  # no fps for an image folder: error, nothing written
+    args = ["calibrate", str(folder), "--drum-diameter", "0.28", "--out", str(out), "--fps", "60"]
+    assert main(args) == 0
+    assert read_calibration(out).rotation == "cw"
+    assert main(args + ["--rotation", "ccw"]) == 0
+    assert read_calibration(out).rotation == "ccw"
+
+
+def test_bad_inputs_exit_1_and_write_nothing(tmp_path, video):
+    out = tmp_path / "x.toml"
+    text = tmp_path / "notes.mp4"
+    text.write_text("not a video\n" * 100)
+    mixed = write_images(tmp_path / "mixed", list(_frames(3)))
+    write_images(mixed, [np.zeros((100, 120), np.uint8)], name="frame9")
+    nodrum = write_images(tmp_path / "nodrum", [np.full(SHAPE, 40, np.uint8)] * 3)
+    cut = truncated_mp4(tmp_path / "cut.mp4", list(_frames(20)), keep=0.5)
+    for bad in [tmp_path / "missing.mp4", text, mixed, nodrum, cut]:
+        args = ["calibrate", str(bad), "--drum-diameter", "0.28", "--out", str(out), "--fps", "30"]
+        assert main(args) == 1, bad
+        assert not out.exists() and not out.with_suffix(".png").exists()
+    # a truncated video is usable when asked
+    args = [
+        "calibrate",
+        str(cut),
+        "--drum-diameter",
+        "0.28",
+        "--out",
+        str(out),
+        "--allow-truncated",
+    ]
+    with pytest.warns(UserWarning, match="stopped at frame"):
+        assert main(args) == 0
+    assert out.exists()
+
+
+def test_usage_errors_exit_2(video, tmp_path):
+    base = ["calibrate", str(video), "--drum-diameter", "0.28"]
+    assert main(base + ["--out", str(tmp_path / "a.toml"), "--rotation", "up"]) == 2
+    assert main(base + ["--out", str(tmp_path / "a.json")]) == 2
+    assert main(["calibrate", str(video), "--out", str(tmp_path / "a.toml")]) == 2  # no diameter
+
+
+GOOD = {
+    "format": "drumpiv-calibration-1",
+    "drum_diameter_m": 0.28,
+    "center_px": [640.0, 360.0],
+    "radius_px": 330.0,
+    "m_per_px": 0.28 / 660.0,
+    "fps": 60.0,
+    "image_width_px": 1280,
+    "image_height_px": 720,
+    "rotation": "ccw",
+}
+
+
+@pytest.mark.parametrize(
+    "change,key",
+    [
+        ({"radius_px": None}, "radius_px"),
+        ({"fps": None}, "fps"),
+        ({"center_px": None}, "center_px"),
+        ({"radius_px": -330.0}, "radius_px"),
+        ({"fps": 0}, "fps"),
+        ({"m_per_px": 0.001}, "m_per_px"),  # 2 R m/px != diameter
+        ({"drum_diameter_m": 0.3}, "drum_diameter_m"),
+        ({"center_px": [2000.0, 10.0]}, "center_px"),
+        ({"center_px": [1.0]}, "center_px"),
+        ({"image_width_px": 12.5}, "image_width_px"),
+        ({"rotation": "left"}, "rotation"),
+        ({"radius_pix": 3.0}, "radius_pix"),  # a typo
+        ({"format": "other"}, "format"),
+    ],
+)
+def test_inconsistent_or_missing_keys_are_named(change, key, tmp_path):
+    data = {**GOOD, **change}
+    data = {k: v for k, v in data.items() if v is not None}
+    with pytest.raises(InputError, match=f"'{key}'"):
+        validate_calibration(data)
+
+
+def test_round_trip_and_file_errors(tmp_path):
+    cal = validate_calibration(GOOD)
+    assert cal.drum.radius_m == pytest.approx(0.14)
+    assert cal.image_shape == (720, 1280)
+    path = write_calibration(tmp_path / "c.toml", cal, header="test\nsecond line")
+    back = read_calibration(path)
+    assert back == cal
+    assert tomllib.loads(path.read_text())["radius_px"] == 330.0
+    cal.check_frame_shape((720, 1280))
+    with pytest.raises(InputError, match="1280x720"):
+        cal.check_frame_shape((480, 640))
+    with pytest.raises(InputError, match="no such calibration"):
+        read_calibration(tmp_path / "none.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("radius_px = = 3\n")
+    with pytest.raises(InputError, match="not a valid TOML"):
+        read_calibration(bad)
+    assert isinstance(back, Calibration)
+
+
+def test_shipped_calibrations_are_valid():
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parent.parent / "calibration"
+    files = sorted(folder.glob("*.toml"))
+    assert files, "calibration/ ships at least the paper's drum"
+    for f in files:
+        cal = read_calibration(f)
+        assert cal.drum_diameter_m > 0
+    paper = read_calibration(folder / "paper_28cm_drum.toml")
+    assert paper.drum_diameter_m == 0.28 and paper.fps == 60.0

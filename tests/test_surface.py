@@ -1,0 +1,219 @@
+"""Free surface per frame, rotation sense, regime: known truth recovered on synthetic frames."""
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+from _frames import drum_frame as lattice_frame
+from _frames import write_images
+
+from drumpiv.errors import InputError
+from drumpiv.geometry import DrumFrame, rotation_from_rise, surface_coordinates
+from drumpiv.plots_surface import plot_theta
+from drumpiv.surface import (
+    chord_px,
+    classify_regime,
+    detect_surface,
+    rotation_sense,
+    surface_series,
+)
+from drumpiv.synth import drum_frame
+from drumpiv.video import open_frames
+
+R_M = 0.14  # the paper's drum radius: only sets the scale
+
+
+def _drum(truth):
+    return DrumFrame(truth.center_px, truth.radius_px, R_M / truth.radius_px)
+
+
+@pytest.mark.parametrize("rotation", ["ccw", "cw"])
+@pytest.mark.parametrize("h_over_r", [0.7, 1.3])
+@pytest.mark.parametrize("theta_deg", [15.0, 25.0, 35.0, 45.0])
+def test_theta_within_0p3_deg_and_H(theta_deg, h_over_r, rotation):
+    """Ten frames (ten packings, as in a short video) of a random bed of shaded grains with
+    d/R = 0.076 (the paper's drum has 0.086): the mean angle is within 0.3 deg; one frame alone
+    scatters by ~0.4 deg RMS, the roughness of the grains' top layer."""
+    errs, dH = [], []
+    for seed in range(10):
+        frame, truth = drum_frame(
+            (240, 320),
+            theta_deg=theta_deg,
+            rotation=rotation,
+            h_over_r=h_over_r,
+            grain_diameter_px=8.0,
+            seed=1000 + seed + int(10 * theta_deg),
+        )
+        d = _drum(truth)
+        line = detect_surface(frame, d, grain_diameter_m=8.0 * d.m_per_px)
+        assert line.ok
+        assert line.rotation == rotation
+        errs.append(line.theta_deg - theta_deg)
+        dH.append(line.H_m / d.m_per_px - truth.H_px)
+    assert abs(np.mean(errs)) < 0.3, errs
+    assert np.sqrt(np.mean(np.square(errs))) < 0.8, errs
+    # the interface is the grain tops seen through blur: within a grain radius of the line
+    assert abs(np.mean(dH)) < 4.0, dH
+
+
+@pytest.mark.parametrize("bit_depth", [8, 16])
+def test_single_frame_within_0p3_deg_with_finer_grains(bit_depth):
+    """One frame alone is within 0.3 deg when grains are finer (d/R = 0.038, 480x640)."""
+    for theta, rot, h in [(18.0, "ccw", 0.8), (41.0, "cw", 1.2), (30.0, "cw", 0.7)]:
+        frame, truth = drum_frame(
+            (480, 640),
+            theta_deg=theta,
+            rotation=rot,
+            h_over_r=h,
+            grain_diameter_px=8.0,
+            seed=1,
+            bit_depth=bit_depth,
+        )
+        assert frame.dtype == (np.uint16 if bit_depth == 16 else np.uint8)
+        d = _drum(truth)
+        line = detect_surface(frame, d, grain_diameter_m=8.0 * d.m_per_px)
+        assert line.ok and line.rotation == rot
+        assert line.theta_deg == pytest.approx(theta, abs=0.3)
+
+
+def test_lone_grains_above_the_surface_are_ignored():
+    center, radius = (161.3, 118.7), 101.4
+    d = DrumFrame(center, radius, R_M / radius)
+    for rises in (True, False):
+        frame = lattice_frame(
+            center=center,
+            radius=radius,
+            theta_deg=33.0,
+            rises_to_the_right=rises,
+            c_px=15.0,
+            grain_px=6.0,
+            lone_grains=12,
+            seed=5,
+        )
+        line = detect_surface(frame, d, grain_diameter_m=6.0 * d.m_per_px)
+        assert line.ok and line.rises_to_the_right == rises
+        assert line.theta_deg == pytest.approx(33.0, abs=0.3)
+        assert line.c_m / d.m_per_px == pytest.approx(15.0, abs=1.0)
+        assert line.H_m == pytest.approx(d.radius_m - line.c_m)
+
+
+def test_signs_c_and_H_follow_the_conventions():
+    for h_over_r in (0.6, 1.4):
+        frame, truth = drum_frame(
+            (240, 320),
+            theta_deg=30.0,
+            rotation="ccw",
+            h_over_r=h_over_r,
+            grain_diameter_px=6.0,
+            seed=1,
+        )
+        d = _drum(truth)
+        line = detect_surface(frame, d, grain_diameter_m=6.0 * d.m_per_px)
+        assert np.sign(line.c_m) == np.sign(1.0 - h_over_r)  # c > 0 below half full
+        # the chord's end points lie on the rim and on the surface z = H of geometry's frame
+        for x, y in chord_px(line, d):
+            X, Y = d.to_drum(x, y)
+            assert math.hypot(X, Y) == pytest.approx(d.radius_m, rel=1e-6)
+            _, z = surface_coordinates(X, Y, line.theta_rad, line.rotation, d.radius_m)
+            assert z == pytest.approx(line.H_m, abs=1e-9)
+
+
+def test_empty_or_blank_frame_is_not_ok():
+    frame, truth = drum_frame((240, 320), seed=0)
+    d = _drum(truth)
+    assert not detect_surface(np.zeros_like(frame), d).ok
+    noise = np.random.default_rng(0).integers(0, 255, frame.shape, dtype=np.uint8)
+    assert not detect_surface(noise, d).ok
+
+
+def test_series_from_an_image_folder_and_rotation(tmp_path):
+    frames, truths = zip(
+        *[
+            drum_frame(
+                (240, 320),
+                theta_deg=30.0 + k,
+                rotation="cw",
+                h_over_r=0.9,
+                grain_diameter_px=6.0,
+                seed=k,
+            )
+            for k in range(6)
+        ],
+        strict=True,
+    )
+    src = open_frames(write_images(tmp_path / "imgs", frames), fps=20.0)
+    d = _drum(truths[0])
+    df = surface_series(src, d, grain_diameter_m=6.0 * d.m_per_px)
+    assert list(df.columns[:5]) == ["frame", "time_s", "theta_deg", "H_m", "ok"]
+    assert df["frame"].tolist() == list(range(6))
+    np.testing.assert_allclose(df["time_s"], np.arange(6) / 20.0)
+    np.testing.assert_allclose(df["theta_deg"], [30.0 + k for k in range(6)], atol=0.8)
+    assert df["ok"].all() and df.attrs["units"]["theta_deg"] == "deg"
+    assert rotation_sense(df) == "cw"
+    assert rotation_sense(df, "ccw") == "ccw"  # forced
+    part = surface_series(src, d, frames=range(2, 5))
+    assert part["frame"].tolist() == [2, 3, 4]
+    out = plot_theta(df, tmp_path / "theta.png")
+    assert out.stat().st_size > 1000
+
+
+def test_rotation_sense_needs_a_surface():
+    df = pd.DataFrame({"ok": [False, False], "rises_to_the_right": [True, False]})
+    with pytest.raises(InputError, match="no frame"):
+        rotation_sense(df)
+    df = pd.DataFrame({"ok": [True, True], "rises_to_the_right": [True, False]})
+    with pytest.raises(InputError, match="--rotation"):
+        rotation_sense(df)
+    assert rotation_from_rise(True) == "ccw"
+
+
+# -- regime ---------------------------------------------------------------------------------
+FPS = 60.0
+
+
+def _t(n=1200):
+    return np.arange(n) / FPS
+
+
+def test_sawtooth_is_slumping():
+    t = _t()
+    rng = np.random.default_rng(0)
+    period = 0.8  # s: slow rise by 4 deg, sudden drop
+    theta = 32.0 + 4.0 * ((t / period) % 1.0) + rng.normal(0, 0.2, t.size)
+    v = classify_regime(theta, t)
+    assert v.regime == "slumping", v
+    assert v.period_s == pytest.approx(period, rel=0.1)
+    assert v.sawtooth_skew < -1.0
+    assert v.theta_mean_deg == pytest.approx(34.0, abs=0.2)
+
+
+def test_steady_is_rolling():
+    t = _t()
+    rng = np.random.default_rng(1)
+    theta = 30.0 + rng.normal(0, 0.6, t.size)
+    # with slow smooth wander too (a real surface breathes)
+    theta += 0.4 * np.sin(2 * np.pi * t / 7.0)
+    v = classify_regime(theta, t)
+    assert v.regime == "rolling", v
+    assert v.theta_std_deg == pytest.approx(0.6, abs=0.2)
+
+
+def test_a_periodic_but_symmetric_wave_is_not_slumping():
+    t = _t()
+    theta = 30.0 + 2.0 * np.sin(2 * np.pi * t / 0.8)
+    assert classify_regime(theta, t).regime != "slumping"
+
+
+def test_unsteady_and_cataracting():
+    t = _t()
+    rng = np.random.default_rng(2)
+    wild = 35.0 + np.cumsum(rng.normal(0, 0.6, t.size))  # random walk: large, aperiodic
+    assert classify_regime(wild, t).regime == "unsteady"
+    mostly_missing = np.where(rng.random(t.size) < 0.7, np.nan, 30.0)
+    assert classify_regime(mostly_missing, t).regime == "unsteady"
+    steady = 30.0 + rng.normal(0, 0.3, t.size)
+    v = classify_regime(steady, t, R_m=0.14, omega_rad_s=10.0)  # Froude 1.4
+    assert v.regime == "cataracting" and v.froude > 1
+    curved = classify_regime(steady, t, curvature_1_m=np.full(t.size, 8.0), R_m=0.14)
+    assert curved.regime == "cataracting" and curved.curvature_R == pytest.approx(1.12)
