@@ -354,7 +354,7 @@ def _local_fit(prob, x0, lo, hi):
     x0 = np.clip(x0, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
     return optimize.least_squares(
         prob.fun, x0, jac=prob.jac, bounds=(lo, hi), method="trf", x_scale=hi - lo,
-        xtol=1e-10, ftol=1e-12, gtol=1e-12, max_nfev=200,
+        xtol=1e-9, ftol=1e-11, gtol=1e-11, max_nfev=200,
     )
 
 
@@ -362,9 +362,11 @@ def _multistart(prob, starts, lo, hi):
     results = [_local_fit(prob, s, lo, hi) for s in starts]
     best = min(results, key=lambda r: r.cost)
     span = hi - lo
+    # "as good": delta chi2 below one reduced chi2 (scale-free, so also for unweighted fits)
+    dof = max(best.fun.size - best.x.size, 1)
+    tol = max(best.cost / dof, 1e-12 * best.cost, 1e-300)
     multiple = any(
-        (r.cost - best.cost) <= 1e-3 * max(best.cost, 1e-300) + 0.5
-        and np.any(np.abs(r.x - best.x) > 0.05 * span)
+        (r.cost - best.cost) <= tol and np.any(np.abs(r.x - best.x) > 0.05 * span)
         for r in results
     )
     return best, multiple
@@ -758,13 +760,20 @@ class _KProfile:
         self.grid = (ZS, LAM, _relative_integrals(self.c.z, pd_.H_m, ZS, LAM, xi))
         self.v_d = model.drum_velocity(self.c.z, pd_.omega_rad_s, pd_.R_m)
         self.xi, self.g = xi, g_m_s2
+        self.sweep: dict[float, np.ndarray] = {}  # solutions at the k-grid points
 
-    def cost(self, k):
+    def cost(self, k, record=False):
         c_k = model._prefactor(self.geo["theta_rad"], self.geo["H_m"], self.geo["d_m"], k, self.g)
-        # starts from the grid only, so that chi2(k) is a deterministic function of k
-        starts = _best_grid(self.grid[2], self.grid[0], self.grid[1], self.c, self.v_d, c_k, 3)
+        starts = _best_grid(self.grid[2], self.grid[0], self.grid[1], self.c, self.v_d, c_k, 2)
+        if self.sweep:
+            # warm start from the nearest grid solution; only the sweep (in a fixed order)
+            # records, so chi2(k) stays a deterministic function of k for the root finders
+            near = min(self.sweep, key=lambda kk: abs(math.log(kk / k)))
+            starts.append(self.sweep[near])
         prob = _ProfileProblem(self.c, **self.geo, k=k, xi=self.xi, g_m_s2=self.g)
         best = min((_local_fit(prob, s, self.lo, self.hi) for s in starts), key=lambda r: r.cost)
+        if record:
+            self.sweep[float(k)] = best.x
         return 2.0 * best.cost
 
 
@@ -813,7 +822,7 @@ def fit_global_k(
     def total(k):
         return float(sum(kp.cost(k) for kp in kps))
 
-    curve = np.array([total(k) for k in grid])
+    curve = np.array([float(sum(kp.cost(k, record=True) for kp in kps)) for k in grid])
     i = int(np.argmin(curve))
     lo_i, hi_i = max(i - 1, 0), min(i + 1, grid.size - 1)
     if lo_i < hi_i and 0 < i < grid.size - 1:

@@ -338,3 +338,12 @@ def test_dem_mode_can_fit_k_too():
     assert d.xi == pytest.approx(2.0, rel=0.15)
     np.testing.assert_allclose(d.predict(z), v, atol=0.02 * np.ptp(v))
     json.dumps(to_jsonable(d.to_dict()))
+
+
+def test_unweighted_fit_of_a_clean_profile_is_not_called_ambiguous():
+    geo = _geo()
+    for seed in range(5):
+        z, v, _ = _profile(geo, zs_H=0.5, lam_H=0.2, noise=0.01, seed=seed)
+        fit = F.fit_profile(z, v, **geo)
+        assert not fit.multiple_minima and fit.quality == "ok"
+        assert not fit.weighted and np.isfinite(fit.z_s_err_m) and fit.z_s_err_m > 0
