@@ -347,3 +347,31 @@ def test_unweighted_fit_of_a_clean_profile_is_not_called_ambiguous():
         fit = F.fit_profile(z, v, **geo)
         assert not fit.multiple_minima and fit.quality == "ok"
         assert not fit.weighted and np.isfinite(fit.z_s_err_m) and fit.z_s_err_m > 0
+
+
+@pytest.mark.slow
+@given(
+    theta_deg=st.floats(18, 45),
+    H=st.floats(0.03, 0.5),
+    omega=st.floats(0.05, 1.5),
+    d_over_H=st.floats(0.005, 0.06),
+    zs_H=st.floats(0.2, 0.75),
+    lam_H=st.floats(0.06, 0.3),
+    seed=st.integers(0, 10_000),
+)
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+def test_slow_wide_recovery_sweep(theta_deg, H, omega, d_over_H, zs_H, lam_H, seed):
+    geo = _geo(theta_deg, H, 1.2 * H, d_over_H * H, omega)
+    z, v, sem = _profile(geo, zs_H=zs_H, lam_H=lam_H, noise=0.0003, seed=seed, n=80)
+    fit = F.fit_profile(z, v, **geo, sem_m_s=sem)
+    assert abs(fit.z_s_m - zs_H * H) < 5 * fit.z_s_err_m
+    assert abs(fit.lambda_m - lam_H * H) < 5 * fit.lambda_err_m
+    assert fit.lambda_m == pytest.approx(lam_H * H, rel=0.02)
+    assert fit.z_s_m == pytest.approx(zs_H * H, rel=0.02)
+
+
+@pytest.mark.slow
+def test_slow_global_k_default_grid_noisy_batch():
+    g = F.fit_global_k(_batch(10.0, 0.02, seed=11))
+    assert g.k == pytest.approx(10.0, rel=0.1)
+    assert g.k_ci[0] < 10.0 < g.k_ci[1]
