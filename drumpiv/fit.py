@@ -1221,13 +1221,13 @@ _ALT_MODELS = [
         lambda H, d: [np.array([a * H, b * H]) for a in (0.5, 0.7, 0.85) for b in (0.02, 0.1)],
     ),
     _AltModel(
-        "Bagnold heap", "Bagnold 1954; v_r ~ h^1.5 - (H - z)^1.5 in the top layer h",
+        "Bagnold heap", "Bagnold 1954; Silbert et al. 2001: v_r ~ h^1.5 - (H - z)^1.5 in a layer h",
         ["h_m"], ["a_1_sqrt_m_s"], _bagnold_basis,
         lambda H, d: np.array([d / 10]), lambda H, d: np.array([H]),
         lambda H, d: [np.array([f * H]) for f in (0.1, 0.25, 0.5, 0.8)],
     ),
     _AltModel(
-        "quadratic (MRI)", "Nakagawa et al. 1993; Yamane et al. 1998 (MRI of drums)",
+        "quadratic (MRI)", "quadratic fits of MRI profiles in drums (e.g. Nakagawa et al. 1993)",
         ["z_b_m"], ["b_1_s", "c_1_m_s"], _quadratic_basis,
         lambda H, d: np.array([0.0]), lambda H, d: np.array([H]),
         lambda H, d: [np.array([f * H]) for f in (0.2, 0.5, 0.7, 0.85)],

@@ -310,6 +310,11 @@ def test_compare_models_ranks_the_true_model_best():
     # every alternative is clearly worse here
     alt = df[~df["model"].str.startswith("fluidity")]
     assert alt["delta_aic"].min() > 10
+    # without standard errors the Gaussian likelihood with unknown variance ranks them the same way
+    df_u = F.compare_models(z, v, **geo)
+    assert df_u.loc[0, "model"].startswith("fluidity")
+    assert df_u[~df_u["model"].str.startswith("fluidity")]["delta_aic"].min() > 10
+    assert df_u["chi2"].isna().all()
 
 
 @pytest.mark.parametrize("which", ["Bagnold heap", "quadratic (MRI)", "linear + exponential creep"])
