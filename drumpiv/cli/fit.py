@@ -142,8 +142,11 @@ def fit(
     if fit_k:
         c = F.validate_profile(z, vx, **geo, sem_m_s=sem, z_min_m=z_min_m, z_max_m=z_max_m)
         g = F.fit_global_k([F.ProfileData(c.z, c.v, c.sem, label=str(profile), **geo)], xi=xi)
-        result = g.fits[0]
         k_info = {key: val for key, val in g.to_dict().items() if key != "profiles"}
+        # the joint fit of (z_s, lambda, k) at the same minimum, so that the errors of z_s and
+        # lambda include their correlation with k
+        result = F.fit_profile_free(c.z, c.v, **geo, sem_m_s=c.sem, k0=g.k, xi0=xi)
+        result.notes = [n for n in result.notes if "degenerate" not in n]
         result.notes.append("k fitted on a single profile")
     else:
         result = F.fit_profile(z, vx, **geo, k=1.0 if k is None else k, xi=xi, sem_m_s=sem,
