@@ -200,7 +200,13 @@ def _ls_line(x: np.ndarray, y: np.ndarray, w: np.ndarray):
     return ym - b * xm, b
 
 
-def _robust_line(x: np.ndarray, y: np.ndarray, n_iter: int = 3, c_tukey: float = 4.685):
+def _median(a: np.ndarray) -> float:
+    """Median (upper middle element for an even count): np.median's overhead is not needed."""
+    k = len(a) // 2
+    return float(np.partition(a, k)[k])
+
+
+def _robust_line(x: np.ndarray, y: np.ndarray, n_iter: int = 2, c_tukey: float = 4.685):
     """``y = a + b x`` by least squares with Tukey-biweight reweighting (robust, fast).
 
     Returns ``(a, b, weights)`` or None; the scale is the MAD of the residuals, floored at
@@ -213,8 +219,8 @@ def _robust_line(x: np.ndarray, y: np.ndarray, n_iter: int = 3, c_tukey: float =
     for _ in range(n_iter):
         a, b = fit
         r = y - (a + b * x)
-        med = np.median(r)
-        scale = max(1.4826 * np.median(np.abs(r - med)), 0.3)
+        med = _median(r)
+        scale = max(1.4826 * _median(np.abs(r - med)), 0.3)
         u = (r - med) / (c_tukey * scale)
         w = np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
         fit = _ls_line(x, y, w)
@@ -223,7 +229,7 @@ def _robust_line(x: np.ndarray, y: np.ndarray, n_iter: int = 3, c_tukey: float =
     return fit[0], fit[1], w
 
 
-def _upper_line(x: np.ndarray, y: np.ndarray, w: np.ndarray, keep: float, a, b, n_iter: int = 3):
+def _upper_line(x: np.ndarray, y: np.ndarray, w: np.ndarray, keep: float, a, b, n_iter: int = 2):
     """Refit ``y = a + b x`` on the upper part of the interface (image ``y`` down).
 
     The grains of the top layer touch the surface line; holes between them lie below it.
@@ -236,7 +242,9 @@ def _upper_line(x: np.ndarray, y: np.ndarray, w: np.ndarray, keep: float, a, b, 
         return a, b
     for _ in range(n_iter):
         r = y - (a + b * x)
-        cut = np.quantile(r[use], keep)
+        ru = r[use]
+        k = min(int(keep * len(ru)), len(ru) - 1)
+        cut = np.partition(ru, k)[k]
         fit = _ls_line(x, y, (use & (r <= cut)).astype(float))
         if fit is None:
             break
@@ -354,22 +362,20 @@ def detect_surface(
     if fit is None:
         return SurfaceLine(**_NO_LINE)
     a, b, w = fit
-    central = np.ones(len(xs), bool)
-    for _ in range(2):
-        # chord of the current line; keep its central part
-        norm = math.hypot(1.0, b)
-        c_px = (a + b * cx - cy) / norm  # > 0: the line passes below the centre
-        if not abs(c_px) < R:
-            return SurfaceLine(**_NO_LINE)
-        half = math.sqrt(R * R - c_px * c_px)
-        foot_x = cx - c_px * b / norm  # foot of the perpendicular from the centre, x
-        central = np.abs((xs - foot_x) * norm) <= chord_fraction * half
-        if central.sum() < min_columns:
-            return SurfaceLine(**_NO_LINE)
-        fit = _robust_line(xs[central], ys[central])
-        if fit is None:
-            return SurfaceLine(**_NO_LINE)
-        a, b, w = fit
+    # chord of the first line; keep its central part
+    norm = math.hypot(1.0, b)
+    c_px = (a + b * cx - cy) / norm  # > 0: the line passes below the centre
+    if not abs(c_px) < R:
+        return SurfaceLine(**_NO_LINE)
+    half = math.sqrt(R * R - c_px * c_px)
+    foot_x = cx - c_px * b / norm  # foot of the perpendicular from the centre, x
+    central = np.abs((xs - foot_x) * norm) <= chord_fraction * half
+    if central.sum() < min_columns:
+        return SurfaceLine(**_NO_LINE)
+    fit = _robust_line(xs[central], ys[central])
+    if fit is None:
+        return SurfaceLine(**_NO_LINE)
+    a, b, w = fit
     xs_c, ys_c = xs[central], ys[central]
     if upper_fraction < 1.0:
         a, b = _upper_line(xs_c, ys_c, w, upper_fraction, a, b)
