@@ -599,6 +599,7 @@ def fit_phi_piecewise(z_m, phi, *, z_min_m=None, z_max_m=None, weights=None) -> 
 
 def _accumulate(ds, mask, lines, *, R, half_width, dz, n_layers, areas, radius,
                 clip_margin_m, n_circle):
+    band_margin = 8.0 * float(np.max(radius))
     names = STATE_VARS + ("n_contacts",)
     acc = {k: np.zeros(n_layers) for k in
            ("V", "Vv", "Mxx", "Mzz", "Mxz", "v", "v2", "n", "n_cell", "nc", "n_nc")}
@@ -626,7 +627,9 @@ def _accumulate(ds, mask, lines, *, R, half_width, dz, n_layers, areas, radius,
         if "n_contacts" in st:
             acc["nc"] += np.bincount(lay_i, weights=st["n_contacts"][idx], minlength=n_layers)
             acc["n_nc"] += n_s
-        finite = np.isfinite(X) & np.isfinite(Y)
+        # A grain's cell depends on its neighbours only: tessellate a band a few grains wider
+        # than Sigma, not the whole drum (Qhull dominates the cost).
+        finite = np.isfinite(X) & np.isfinite(Y) & (np.abs(xs) <= half_width + band_margin)
         pts = np.column_stack([X[finite], Y[finite]])
         sub = np.cumsum(finite) - 1
         normal = line.normal

@@ -197,21 +197,52 @@ def clipped_voronoi_areas(
     guard = 4.0 * R_m * np.column_stack([np.cos(ang), np.sin(ang)])
     vor = Voronoi(np.vstack([pts, guard]))
     idx = np.arange(n) if indices is None else np.asarray(indices, dtype=int)
+    if len(idx) == 0:
+        return areas
+    offsets = None
     if surface_offset_m is not None:
         offsets = np.broadcast_to(np.asarray(surface_offset_m, dtype=float), (n,))
-    for i in idx:
-        region = vor.regions[vor.point_region[i]]
-        if len(region) == 0 or -1 in region:
-            continue
-        cell = vor.vertices[region]
-        # Qhull lists a 2D region's vertices in order, but sorting by angle about the
-        # mean costs little and is exact for a convex cell.
-        rel = cell - cell.mean(axis=0)
-        cell = cell[np.argsort(np.arctan2(rel[:, 1], rel[:, 0]))]
-        if surface_normal is not None:
-            cell = clip_polygon_halfplane(cell, surface_normal, offsets[i])
+    # All the cells at once: flat vertex lists, sorted by angle about each cell's mean (Qhull
+    # lists a 2D region in order, but sorting is cheap and exact for a convex cell); only the
+    # cells that cross the wall or the surface go through the polygon clippers.
+    all_regions, point_region = vor.regions, vor.point_region  # properties: read once
+    regions = [all_regions[point_region[i]] for i in idx]
+    lengths = np.array([len(r) for r in regions])
+    flat = np.fromiter((v for r in regions for v in r), dtype=int, count=int(lengths.sum()))
+    cell_of = np.repeat(np.arange(len(idx)), lengths)
+    bad = np.zeros(len(idx), dtype=bool)
+    bad[lengths == 0] = True
+    bad[cell_of[flat < 0]] = True
+    V = vor.vertices[np.where(flat < 0, 0, flat)]
+    cnt = np.maximum(lengths, 1)
+    cx = np.bincount(cell_of, weights=V[:, 0], minlength=len(idx)) / cnt
+    cy = np.bincount(cell_of, weights=V[:, 1], minlength=len(idx)) / cnt
+    ang = np.arctan2(V[:, 1] - cy[cell_of], V[:, 0] - cx[cell_of])
+    order = np.lexsort((ang, cell_of))
+    V = V[order]
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    nxt = np.arange(len(V)) + 1
+    last = starts + lengths - 1
+    nxt[last[lengths > 0]] = starts[lengths > 0]
+    cross = V[:, 0] * V[nxt, 1] - V[nxt, 0] * V[:, 1]
+    plain = 0.5 * np.abs(np.bincount(cell_of, weights=cross, minlength=len(idx)))
+    apothem = equal_area_polygon_radius(R_m, n_circle) * np.cos(np.pi / n_circle)
+    r_max = np.zeros(len(idx))
+    np.maximum.at(r_max, cell_of, np.hypot(V[:, 0], V[:, 1]))
+    needs = r_max > apothem
+    if offsets is not None:
+        h = V @ np.asarray(surface_normal, dtype=float) - offsets[idx][cell_of]
+        h_max = np.full(len(idx), -np.inf)
+        np.maximum.at(h_max, cell_of, h)
+        needs |= h_max > 0
+    ok = ~bad & ~needs & (plain > 0)
+    areas[idx[ok]] = plain[ok]
+    for j in np.flatnonzero(~bad & needs):
+        cell = V[starts[j]:starts[j] + lengths[j]]
+        if offsets is not None:
+            cell = clip_polygon_halfplane(cell, surface_normal, offsets[idx[j]])
         cell = clip_polygon_circle(cell, R_m, n_circle)
         a = polygon_area(cell)
         if a > 0.0:
-            areas[i] = a
+            areas[idx[j]] = a
     return areas
