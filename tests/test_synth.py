@@ -391,6 +391,20 @@ def test_write_synth_image_folder_16bit(tmp_path):
     assert (tmp_path / "truth.json").exists()
 
 
+def test_compression_options_change_frames_not_the_picture(tmp_path):
+    p = SynthParams(**{**SMALL, "duration_s": 0.2})
+    pj = SynthParams(**{**SMALL, "duration_s": 0.2}, jpeg_quality=30)
+    a, b = next(iter_synth_frames(p)), next(iter_synth_frames(pj))
+    assert not np.array_equal(a, b)
+    assert np.corrcoef(a.ravel(), b.ravel())[0, 1] > 0.97  # artefacts, same scene
+    truth = write_synth_video(
+        tmp_path / "m.avi", SynthParams(**{**SMALL, "duration_s": 0.2}, quality=50)
+    )
+    cap = cv2.VideoCapture(truth["video"])
+    assert cap.get(cv2.CAP_PROP_FOURCC) == cv2.VideoWriter_fourcc(*"MJPG")
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == truth["n_frames"]
+
+
 def test_background_levels_by_rim():
     lit = render_background((64, 64), (31.5, 31.5), 25.0, rim="lit")
     dark = render_background((64, 64), (31.5, 31.5), 25.0, rim="dark")

@@ -126,6 +126,7 @@ def synth(
         f"wrote {truth['video']} ({truth['n_frames']} frames, {width}x{height} px, "
         f"{fps:g} fps) and {truth['truth_path']}",
         highlight=False,
+        soft_wrap=True,
     )
     console.print(
         f"  drum R = {truth['R_m']:.4g} m = {truth['radius_px']:.1f} px "
@@ -133,6 +134,7 @@ def synth(
         f"{truth['center_px'][1]:.1f}) px; grains d = {truth['d_m'] * 1e3:.3g} mm = "
         f"{truth['d_px']:.1f} px",
         highlight=False,
+        soft_wrap=True,
     )
     console.print(
         f"  theta = {truth['theta_deg']:g} deg, {truth['rotation']}, H = {truth['H_m']:.4g} m "
@@ -140,4 +142,5 @@ def synth(
         f"xi = {xi:g}, z0/H = {truth['z0_over_H']:.3g}, lambda/H = {truth['lambda_over_H']:.3g}; "
         f"fastest grains {truth['max_speed_px_per_frame']:.2f} px/frame",
         highlight=False,
+        soft_wrap=True,
     )
