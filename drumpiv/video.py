@@ -280,6 +280,16 @@ class FrameSource:
             self._pos = i + 1
             yield i, _to_grey(img)
 
+    def iter_positions(self, start: int, stop: int) -> Iterator[tuple[int, np.ndarray]]:
+        """Yield ``(index, frame)`` for the selection's positions ``start..stop-1``.
+
+        Position ``k`` is the ``k``-th selected frame, absolute index
+        ``frame_indices[k]`` (the same when the whole file is read with stride 1).
+        """
+        sub = self.frame_indices[int(start) : int(stop)]
+        if len(sub):
+            yield from self.iter_range(sub.start, sub.stop, sub.step)
+
     def __iter__(self) -> Iterator[tuple[int, np.ndarray]]:
         sel = self.frame_indices
         return self.iter_range(sel.start, sel.stop, sel.step)

@@ -217,3 +217,41 @@ def test_unsteady_and_cataracting():
     assert v.regime == "cataracting" and v.froude > 1
     curved = classify_regime(steady, t, curvature_1_m=np.full(t.size, 8.0), R_m=0.14)
     assert curved.regime == "cataracting" and curved.curvature_R == pytest.approx(1.12)
+
+
+def test_series_from_a_compressed_mp4_with_time_range(tmp_path):
+    """mp4 compression (mp4v) and a time range: absolute frame indices, theta still recovered."""
+    from drumpiv.synth import write_frames
+
+    truths = []
+
+    def frames():
+        for k in range(20):
+            f, t = drum_frame(
+                (240, 320),
+                theta_deg=28.0,
+                rotation="ccw",
+                h_over_r=1.15,
+                grain_diameter_px=8.0,
+                seed=100 + k,
+            )
+            truths.append(t)
+            yield f
+
+    path, _ = write_frames(tmp_path / "run.mp4", frames(), fps=25.0)
+    src = open_frames(path, start_s=0.2, duration_s=0.6)  # frames 5..19
+    d = _drum(truths[0])
+    df = surface_series(src, d, grain_diameter_m=8.0 * d.m_per_px)
+    assert df["frame"].tolist() == list(range(5, 20))
+    np.testing.assert_allclose(df["time_s"], np.arange(5, 20) / 25.0)
+    assert df["ok"].all()
+    assert df["theta_deg"].mean() == pytest.approx(28.0, abs=0.3)
+    assert rotation_sense(df) == "ccw"
+    v = classify_regime(
+        df["theta_deg"],
+        df["time_s"],
+        ok=df["ok"],
+        curvature_1_m=df["curvature_1_m"],
+        R_m=d.radius_m,
+    )
+    assert v.curvature_R < 0.5  # a straight surface is not mistaken for a cataracting one

@@ -61,6 +61,7 @@ def test_time_range_stride_and_chunks(mp4):
     src = open_frames(mp4, start_s=0.2, duration_s=0.4, stride=2)  # frames 5..14, every 2nd
     assert list(src.frame_indices) == [5, 7, 9, 11, 13]
     assert [_bar_index(f) for _, f in src] == [5, 7, 9, 11, 13]
+    assert [i for i, _ in src.iter_positions(1, 3)] == [7, 9]
     chunks = src.chunks(2)
     assert sum(len(c) for c in chunks) == 5
     assert [i for c in chunks for i, _ in src.iter_range(c.start, c.stop, c.step)] == [
