@@ -286,6 +286,35 @@ def test_bed_density_in_the_centre_stays_constant():
     assert counts[0] > 100
     late = counts[-20:].mean()
     assert abs(late / counts[0] - 1) < 0.08  # no voids open, no grains pile up
+    # and the image of the bed stays a dense one, sheared as it is
+    from drumpiv.synth import _coverage_fraction
+
+    s = p.px_per_m
+    v = snap.visible
+    _, e_z = surface_basis(p.theta_rad, p.rotation)
+    cover = _coverage_fraction(snap.X_m[v] * s, snap.Y_m[v] * s, np.full(v.sum(), p.d_px / 2),
+                               R=p.radius_px, c=p.c_m * s, e_z=e_z, step=1.0)  # fmt: skip
+    assert 0.6 <= cover <= 0.8
+
+
+@pytest.mark.parametrize("rotation", ["ccw", "cw"])
+def test_grains_spin_with_the_flow(rotation):
+    from drumpiv.synth import GrainFlow
+
+    p = SynthParams(**SMALL, rotation=rotation)
+    flow = GrainFlow(p)
+    ids0, a0 = flow.ids.copy(), flow.angle.copy()
+    xs, z = _surface_xz(flow.snapshot(), p)
+    flow.step()
+    _, i0, i1 = np.intersect1d(ids0, flow.ids, return_indices=True)
+    spin = (flow.angle[i1] - a0[i0]) / p.dt_s
+    xs, z = xs[i0], z[i0]
+    sense = 1.0 if rotation == "ccw" else -1.0  # counter-clockwise positive, as the camera sees
+    deep = z < 0.3 * p.H_m
+    assert np.mean(spin[deep]) == pytest.approx(sense * p.omega_rad_s, rel=0.02)
+    # the flowing layer rolls: faster on top, so it spins the way the drum turns, much faster
+    top = (z > 0.85 * p.H_m) & (z < p.H_m) & (np.abs(xs) < 3 * p.d_m)
+    assert sense * np.mean(spin[top]) > 3 * p.omega_rad_s
 
 
 @pytest.mark.parametrize(("dx", "dy"), [(0.3, 0.0), (0.0, -0.3), (0.1, 0.2)])
