@@ -216,14 +216,16 @@ SYNTH_SLOW = [
               extra={"omega_rad_s": 2 * RPM, "zs_over_h": 0.7, "lambda_over_h": 0.35}),
 ]
 
-# DEM runs of 4 s from the filled drum, filmed over the last 2 s (120 frames at 60 fps).
+# DEM runs from the filled drum, filmed over their second half at 60 fps (the save rate). The
+# eta = 0.9 crosses cost ~30 times the disks per particle-step (4 arms, a 3x smaller time
+# step), so their drum is smaller and their run shorter.
 DEM_SLOW = [
     DemCase("dem-eta0-10rpm", eta=0.0, omega_rpm=10.0, simulate_s=4.0, film_start_s=2.0,
             width_px=720, height_px=720),
     DemCase("dem-eta0.5-10rpm", eta=0.5, omega_rpm=10.0, simulate_s=4.0, film_start_s=2.0,
             width_px=720, height_px=720),
-    DemCase("dem-eta0.9-10rpm", eta=0.9, omega_rpm=10.0, simulate_s=4.0, film_start_s=2.0,
-            width_px=720, height_px=720),
-    DemCase("dem-eta0.5-5rpm-ccw", eta=0.5, omega_rpm=5.0, rotation="ccw", simulate_s=5.0,
+    DemCase("dem-eta0.9-10rpm", eta=0.9, omega_rpm=10.0, drum_radius_grains=24,
+            simulate_s=3.0, film_start_s=1.5, width_px=720, height_px=720),
+    DemCase("dem-eta0-5rpm-ccw", eta=0.0, omega_rpm=5.0, rotation="ccw", simulate_s=5.0,
             film_start_s=3.0, width_px=720, height_px=720),
 ]

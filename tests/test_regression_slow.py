@@ -4,9 +4,9 @@
 * Prescribed-field videos (960x720, 3-4 s, several Omega and model parameters): the design's
   bars -- theta within 0.3 deg, v_x RMS <= 5 % of max|v| over 0.05 H <= z <= 0.92 H, z0/H
   within 0.03, lambda/H within 20 % with the true k.
-* DEM runs filmed by ``drumpiv render`` (720x720, 2 s at 60 fps after 2-3 s of rotation): theta
-  within 0.3 deg of the grains' surface and the profile within 8 % of max|v| of the DEM's own
-  v_x(z) in Sigma (the issue's bar).
+* DEM runs filmed by ``drumpiv render`` (720x720, 1.5-2 s at 60 fps after 1.5-3 s of
+  rotation): theta within 0.3 deg of the grains' surface and the profile within 8 % of max|v|
+  of the DEM's own v_x(z) in Sigma (the issue's bar).
 
 bench/accuracy.py runs the same cases (tests/_accuracy.py) and writes bench/accuracy.md.
 """
