@@ -11,7 +11,8 @@ are what the video and PIV add.
 
 Usage::
 
-    .venv/bin/python bench/accuracy.py [--only NAME ...] [--jobs N] [--workdir DIR]
+    .venv/bin/python bench/accuracy.py [--only NAME ...] [--jobs N] [--workdir DIR [--reuse]]
+    .venv/bin/python bench/accuracy.py --make-only --workdir DIR   # videos only
 """
 
 from __future__ import annotations
@@ -40,9 +41,9 @@ from _accuracy import (  # noqa: E402
 )
 
 
-def run_case(case, workdir: Path, jobs: int) -> dict:
+def run_case(case, workdir: Path, jobs: int, reuse: bool = False) -> dict:
     t0 = time.perf_counter()
-    video, truth = make_video(case, workdir)
+    video, truth = make_video(case, workdir, reuse=reuse)
     t_make = time.perf_counter() - t0
     model_truth = None
     k = None
@@ -97,6 +98,10 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=0, help="analyze worker processes (0: all cores)")
     ap.add_argument("--workdir", type=Path, default=None, help="keep videos and outputs here")
     ap.add_argument("--out", type=Path, default=HERE / "accuracy.md")
+    ap.add_argument("--reuse", action="store_true",
+                    help="keep videos and DEM runs already complete in --workdir")
+    ap.add_argument("--make-only", action="store_true",
+                    help="only make the videos (and DEM runs); no analysis, no table")
     args = ap.parse_args(argv)
     cases = [c for c in SYNTH_SLOW + DEM_SLOW if not args.only or c.name in args.only]
     base = args.workdir or Path(tempfile.mkdtemp(prefix="drumpiv-accuracy-"))
@@ -104,14 +109,20 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     for case in cases:
         print(f"{case.name} ...", flush=True)
+        if args.make_only:
+            make_video(case, base / case.name, reuse=args.reuse)
+            continue
         try:
-            r = run_case(case, base / case.name, args.jobs)
+            r = run_case(case, base / case.name, args.jobs, reuse=args.reuse)
         except Exception as exc:  # one failed case must not lose the others' numbers
             traceback.print_exc()
             r = {"name": case.name, "kind": case.kind, "error": f"{type(exc).__name__}: {exc}"}
         rows.append(r)
         print(json.dumps({k: v for k, v in r.items() if not isinstance(v, list)}, default=str),
               flush=True)
+    if args.make_only:
+        print(f"videos in {base}")
+        return 0
     from drumpiv import __version__
 
     md = [

@@ -82,10 +82,15 @@ class DemCase:
                          duration_s=self.simulate_s, seed=self.seed)
 
 
-def make_video(case, workdir: Path) -> tuple[Path, dict]:
-    """Make the case's video and truth.json in ``workdir``; returns ``(video, truth)``."""
+def make_video(case, workdir: Path, *, reuse: bool = False) -> tuple[Path, dict]:
+    """Make the case's video and truth.json in ``workdir``; returns ``(video, truth)``.
+
+    With ``reuse``, a video (or a DEM run) already complete in ``workdir`` is kept.
+    """
     workdir = Path(workdir)
     video = workdir / "video" / f"{case.name}.mp4"
+    if reuse and video.exists() and (video.parent / "truth.json").exists():
+        return video, json.loads((video.parent / "truth.json").read_text())
     if case.kind == "synth":
         from drumpiv.synth import write_synth_video
 
@@ -95,7 +100,11 @@ def make_video(case, workdir: Path) -> tuple[Path, dict]:
         from drumpiv.dem.solver import run_drum
 
         run_dir = workdir / "dem"
-        run_drum(case.config(), run_dir)
+        done = run_dir / "run_complete.json"
+        if not (reuse and done.exists()):
+            info = run_drum(case.config(), run_dir)
+            done.write_text(json.dumps({"n_grains": info.n_grains, "wall_s": info.wall_s,
+                                        "particle_steps_per_s": info.particle_steps_per_s}))
         ds = open_run(run_dir)
         try:
             render_video(ds, video, RenderSettings(width=case.width_px, height=case.height_px,
