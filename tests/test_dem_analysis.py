@@ -395,7 +395,7 @@ def test_model_check_is_zero_for_a_model_made_stress():
     assert s["n_states_averaged"] == 2
 
 
-def test_result_columns_xarray_and_sweep():
+def test_result_columns_xarray_and_sweep(tmp_path):
     ds = make_states(theta_deg=25, n_states=3, revolutions=(0.5, 1, 2), vx_of_z=_vx_profile)
     res = analyze_states(ds, fit_velocity=False)
     assert isinstance(res, DemAnalysis)
@@ -407,6 +407,10 @@ def test_result_columns_xarray_and_sweep():
     assert x["sigma_zz_Pa"].attrs["units"] == "N/m"
     assert x["phi"].sizes["z"] == len(res.profiles)
     assert x.attrs["theta_deg"] == pytest.approx(res.summary["theta_deg"])
+    x.to_netcdf(tmp_path / "analysis.nc", engine="h5netcdf")
+    back = xr.open_dataset(tmp_path / "analysis.nc", engine="h5netcdf")
+    np.testing.assert_allclose(back["phi"].values, res.profiles["phi"].to_numpy())
+    back.close()
     sweep = gather_sweep([res, {**res.summary, "eta": 0.5}])
     assert isinstance(sweep, pd.DataFrame) and len(sweep) == 2
     assert sweep["eta"].tolist() == [0.0, 0.5]
