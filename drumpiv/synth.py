@@ -29,12 +29,36 @@ Conventions (those of :mod:`drumpiv.geometry`)
   grain tops touch the line ``z = H``, so the bright bed ends on the line (centres at
   ``z <= H - d/2``).
 
+The prescribed flow (see :class:`GrainFlow`)
+-------------------------------------------
+``u(P) = Omega-rotation(P) + v_r(z(P)) e_x`` with ``v_r = v_model - v_d``,
+``v_d(z) = -Omega (R - z)``: along ``e_x`` it is exactly ``v_model(z)`` (eq:shear_rate
+integrated) on Sigma, and it is divergence-free. Grains fill a reservoir disk a little larger
+than the drum (also above the surface line, invisible); only grains whose disk lies in the bed
+are drawn, so material entering the bed comes from a packing of the same density and no hole
+opens; new grains are seeded only in the reservoir's invisible edge ring. The grains do not
+interact: the shear turns the packing of the flowing layer into a random one with some
+overlaps and gaps (the bed's image stays ~0.65-0.75 grain), unlike a real bed.
+
+Public API
+----------
+Static: ``drum_frame(shape, *, center_px, radius_px, theta_deg, rotation, h_over_r, c_px,
+grain_diameter_px, seed, noise, blur_px, bit_depth, rim, rim_width_px,
+measure_area_fraction) -> (frame, FrameTruth)``; building blocks ``pack_bed``,
+``render_background``, ``render_grains``, ``finish_frame``; ``write_frames(path, frames, *,
+fps, codec, quality, image_format) -> (path, n)``.
+Moving: ``SynthParams(...)``, ``GrainFlow(params)``, ``iter_synth_frames(params, *,
+grains=False)``, ``synth_truth(params)``, ``write_synth_video(path, params, *, truth_path,
+progress) -> dict``.
+
 Examples
 --------
 >>> frame, truth = drum_frame((480, 640), theta_deg=30.0, rotation="ccw", h_over_r=0.9,
 ...                           grain_diameter_px=16.0, seed=1)
 >>> frame.dtype, frame.shape, round(truth.theta_deg, 1)
 (dtype('uint8'), (480, 640), 30.0)
+>>> params = SynthParams(width_px=480, height_px=360, fps=60, duration_s=1.0, rotation="cw")
+>>> truth = write_synth_video("run/video.mp4", params)  # doctest: +SKIP
 """
 
 from __future__ import annotations
