@@ -768,7 +768,8 @@ def stress_model_check(profiles: pd.DataFrame, *, theta_rad, H_m, rho0_kg_m2, d_
     Returns
     -------
     model : pandas.DataFrame
-        ``sigma_zz_model_Pa, sigma_xz_model_Pa, sigma_xz_plus_model_Pa`` per layer.
+        ``sigma_zz_model_Pa, sigma_xz_model_Pa, sigma_xz_plus_model_Pa`` per layer (NaN above
+        H, where the model has no bed).
     errors : dict
         ``sigma_zz_rms_rel, sigma_xz_rms_rel, sigma_xz_plus_rms_rel``: RMS of (measured - model)
         over the band, divided by the largest |measured| value in it.
@@ -779,10 +780,11 @@ def stress_model_check(profiles: pd.DataFrame, *, theta_rad, H_m, rho0_kg_m2, d_
                        sigma_xx=p["sigma_xx_Pa"], sigma_zz=p["sigma_zz_Pa"])
     z = p["z_m"].to_numpy()
     sel = (z >= z_range[0] * H_m) & (z <= z_range[1] * H_m)
+    above = z > H_m  # the model has no bed there
     table = pd.DataFrame({
-        "sigma_zz_model_Pa": mod["sigma_zz"],
-        "sigma_xz_model_Pa": mod["sigma_xz"],
-        "sigma_xz_plus_model_Pa": mod["sigma_xz_plus"],
+        "sigma_zz_model_Pa": np.where(above, np.nan, mod["sigma_zz"]),
+        "sigma_xz_model_Pa": np.where(above, np.nan, mod["sigma_xz"]),
+        "sigma_xz_plus_model_Pa": np.where(above, np.nan, mod["sigma_xz_plus"]),
     })
     errors = {
         "sigma_zz_rms_rel": _rms_rel(p["sigma_zz_Pa"], mod["sigma_zz"], sel),
