@@ -35,6 +35,8 @@ __all__ = [
 ]
 
 REGIMES = ("rolling", "slumping", "cataracting", "unsteady")
+_BLUR_D = 0.2  # smoothing (Gaussian sigma) that merges grains into a bed, in diameters
+_MIN_GRAIN_W = 4.0  # halve the frame no further than grains this many pixels wide
 
 
 @dataclass(frozen=True)
@@ -117,6 +119,7 @@ class _Plan:
     bottom_w: np.ndarray  # per working column: last interior row
     cols: np.ndarray  # working columns with interior pixels
     blur_w: float
+    min_area_w: float  # bright regions smaller than this (working px) are not bed
 
 
 @lru_cache(maxsize=16)
@@ -128,7 +131,7 @@ def _plan(
     R = drum.radius_px
     # halve until the drum is about work_px across, but keep grains >= ~4 working px
     k = max(0, math.ceil(math.log2(max(2.0 * R / (1.5 * work_px), 1.0))))
-    k = max(0, min(k, int(math.floor(math.log2(max(grain_px / 4.0, 1.0))))))
+    k = max(0, min(k, int(math.floor(math.log2(max(grain_px / _MIN_GRAIN_W, 1.0))))))
     f = 2**k
     x0, x1 = max(int(math.floor(cx - R)), 0), min(int(math.ceil(cx + R)) + 1, w)
     y0, y1 = max(int(math.floor(cy - R)), 0), min(int(math.ceil(cy + R)) + 1, h)
@@ -138,7 +141,7 @@ def _plan(
         raise InputError("the drum lies outside the frame: check the calibration")
     ww, hw = (x1 - x0) // f, (y1 - y0) // f
     s = 1.0 / f
-    blur_w = max(0.7, 0.35 * grain_px * s)
+    blur_w = max(0.7, _BLUR_D * grain_px * s)
     # keep the (blurred) rim out of the bed: rim blur, our own blur, and a safety margin
     margin_w = rim_margin * R * s + 2.0 * blur_w + 1.0
     jj = (np.arange(ww) + 0.5) * f - 0.5 + x0
@@ -163,6 +166,7 @@ def _plan(
         bottom,
         np.nonzero(has)[0],
         blur_w,
+        3.0 * math.pi / 4.0 * (grain_px * s) ** 2,
     )
 
 
@@ -335,9 +339,12 @@ def detect_surface(
     n_lab, labels = cv2.connectedComponents(bed, connectivity=8)
     if n_lab < 2:
         return SurfaceLine(**_NO_LINE)
-    # only the largest connected bed region: grains flying above the surface are not the bed
+    # Grains flying above the surface are not the bed: drop bright regions of less than a few
+    # grains (the bed itself may come in several large pieces where it is loose).
     area = np.bincount(labels.ravel(), minlength=n_lab)
-    bed = labels == 1 + int(np.argmax(area[1:]))
+    area[0] = 0
+    keep = area >= min(plan.min_area_w, area.max())
+    bed = keep[labels]
 
     cols = plan.cols
     colbed = bed[:, cols]
