@@ -77,6 +77,7 @@ def make_states(
     stress_of_z=None,
     seed=0,
     omega=1.0,
+    vz_amplitude=0.0,
 ):
     """States of one packing of disks (optionally re-jittered per state) below a line."""
     rng = np.random.default_rng(seed)
@@ -97,9 +98,10 @@ def make_states(
         Y = Y0 + jitter * r * rng.uniform(-1, 1, n)
         data["x_m"][t], data["y_m"][t] = X, Y
         _, zz = surface_coordinates(X, Y, theta, rotation, R)
-        if vx_of_z is not None:
-            v = vx_of_z(zz)
-            data["vx_m_s"][t], data["vy_m_s"][t] = v * e_x[0], v * e_x[1]
+        v = vx_of_z(zz) if vx_of_z is not None else np.zeros(n)
+        w = vz_amplitude * rng.choice([-1.0, 1.0], n)  # fluctuation along e_z
+        data["vx_m_s"][t] = v * e_x[0] + w * e_z[0]
+        data["vy_m_s"][t] = v * e_x[1] + w * e_z[1]
         if stress_of_z is not None:
             # tension-positive surface-frame tensor -> drum frame, times the cell area
             sxx, szz, sxz = stress_of_z(zz)
@@ -489,3 +491,16 @@ def test_end_to_end_on_a_tiny_dem_run(tiny_run):
 
 def state_revolutions_of(ds):
     return np.abs(ds["drum_angle_rad"].values) / (2 * math.pi)
+
+
+def test_kinetic_stress_of_known_fluctuations():
+    # v_z = +-a at random: sum m v'^2 / V = rho_0 phi a^2 in the bulk (a hexagonal packing),
+    # and no kinetic shear (v'_x = 0)
+    a = 0.05
+    ds = make_states(theta_deg=25, n_states=4, revolutions=(1, 1.2, 1.4, 1.6), vz_amplitude=a,
+                     vx_of_z=_vx_profile)
+    res = analyze_states(ds, fit_velocity=False)
+    b = bulk(res.profiles, res.summary["H_m"], 3 * R_GRAIN)
+    rho0 = ds.attrs["density_kg_m2"]
+    np.testing.assert_allclose(b["sigma_kin_zz_Pa"], rho0 * HEX_PHI * a * a, rtol=0.03)
+    assert np.max(np.abs(b["sigma_kin_xz_Pa"])) < 0.1 * rho0 * a * a

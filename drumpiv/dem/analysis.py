@@ -88,6 +88,9 @@ PROFILE_UNITS = {
     "n": "1",
     "n_states": "1",
     "coordination": "1",
+    "sigma_kin_zz_Pa": "N/m",
+    "sigma_kin_xx_Pa": "N/m",
+    "sigma_kin_xz_Pa": "N/m",
     "vx_drum_m_s": "m/s",
     "sigma_zz_model_Pa": "N/m",
     "sigma_xz_model_Pa": "N/m",
@@ -597,12 +600,13 @@ def fit_phi_piecewise(z_m, phi, *, z_min_m=None, z_max_m=None, weights=None) -> 
     }
 
 
-def _accumulate(ds, mask, lines, *, R, half_width, dz, n_layers, areas, radius,
+def _accumulate(ds, mask, lines, *, R, half_width, dz, n_layers, areas, radius, mass,
                 clip_margin_m, n_circle):
     band_margin = 8.0 * float(np.max(radius))
     names = STATE_VARS + ("n_contacts",)
     acc = {k: np.zeros(n_layers) for k in
-           ("V", "Vv", "Mxx", "Mzz", "Mxz", "v", "v2", "n", "n_cell", "nc", "n_nc")}
+           ("V", "Vv", "Mxx", "Mzz", "Mxz", "v", "v2", "n", "n_cell", "nc", "n_nc",
+            "m", "mvx", "mvz", "mvxx", "mvzz", "mvxz")}
     per_state = []
     for i, st in _iter_states(ds, np.flatnonzero(mask), names):
         line = lines[i]
@@ -615,8 +619,8 @@ def _accumulate(ds, mask, lines, *, R, half_width, dz, n_layers, areas, radius,
             per_state.append(np.full(n_layers, np.nan))
             continue
         lay_i = lay[idx]
-        vx, _ = velocity_to_surface(st["vx_m_s"][idx], st["vy_m_s"][idx], line.theta_rad,
-                                    line.rotation)
+        vx, vz = velocity_to_surface(st["vx_m_s"][idx], st["vy_m_s"][idx], line.theta_rad,
+                                     line.rotation)
         n_s = np.bincount(lay_i, minlength=n_layers)
         v_s = np.bincount(lay_i, weights=vx, minlength=n_layers)
         acc["v"] += v_s
@@ -659,6 +663,12 @@ def _accumulate(ds, mask, lines, *, R, half_width, dz, n_layers, areas, radius,
         acc["Mzz"] += np.bincount(lh, weights=Ms[1, 1][has], minlength=n_layers)
         acc["Mxz"] += np.bincount(lh, weights=0.5 * (Ms[0, 1] + Ms[1, 0])[has],
                                   minlength=n_layers)
+        # momentum sums for the kinetic stress (velocity fluctuations about the layer mean)
+        m = mass[idx][has]
+        ux, uz = vx[has], vz[has]
+        for key, w in (("m", m), ("mvx", m * ux), ("mvz", m * uz), ("mvxx", m * ux * ux),
+                       ("mvzz", m * uz * uz), ("mvxz", m * ux * uz)):
+            acc[key] += np.bincount(lh, weights=w, minlength=n_layers)
     return acc, np.array(per_state).reshape(-1, n_layers)
 
 
@@ -690,6 +700,12 @@ def _profiles_table(acc, per_state, dz, n_layers):
                 "coordination": np.where(acc["n_nc"] > 0, acc["nc"] / acc["n_nc"], np.nan),
             }
         )
+        # kinetic stress sum m v'v' / V (v' about the pooled layer mean): compressive positive
+        # for the normal part, and the traction convention (-m v'_x v'_z / V) for the shear
+        msum = np.where(acc["m"] > 0, acc["m"], np.nan)
+        table["sigma_kin_zz_Pa"] = (acc["mvzz"] - acc["mvz"] ** 2 / msum) / Vv
+        table["sigma_kin_xx_Pa"] = (acc["mvxx"] - acc["mvx"] ** 2 / msum) / Vv
+        table["sigma_kin_xz_Pa"] = -(acc["mvxz"] - acc["mvx"] * acc["mvz"] / msum) / Vv
     return table[table["n"] > 0].reset_index(drop=True)
 
 
@@ -807,13 +823,17 @@ class DemAnalysis:
     ----------
     profiles : pandas.DataFrame
         One row per layer of Sigma: ``z_m, phi, vx_m_s, sigma_zz_Pa, sigma_xz_Pa`` first, then
-        ``sigma_xx_Pa, vx_std_m_s, vx_sem_m_s, n, n_states, coordination, vx_drum_m_s`` and the
+        ``sigma_xx_Pa, vx_std_m_s, vx_sem_m_s, n, n_states, coordination``, the kinetic
+        stresses ``sigma_kin_zz_Pa, sigma_kin_xx_Pa, sigma_kin_xz_Pa`` (left out of the
+        stress, as the paper; here to check that they are small), ``vx_drum_m_s`` and the
         model columns. Stresses in N/m (2D; see the module notes).
     theta_series : pandas.DataFrame
         ``time_s, revolutions, theta_deg, H_m, c_m, averaged`` per saved state.
     summary : dict
         Scalars: ``theta_deg, theta_std_deg, phi_s, phi_bar, phi_c, z_s_m, z_c_m, H_m, R_m, d_m,
-        omega_rad_s, eta, rotation, n_states_averaged``, the stress-model errors, the velocity
+        omega_rad_s, eta, rotation, n_states_averaged``, ``theta_drift_deg_per_rev`` and
+        ``theta_steady`` (the drift over the averaged revolutions is below the spread of
+        theta, or 0.5 deg), ``kinetic_over_contact_zz``, the stress-model errors, the velocity
         fit, the settings.
     units : dict
         Units of the profile columns.
@@ -998,7 +1018,7 @@ def analyze_states(
     areas = grain_areas(ds)
     acc, per_state = _accumulate(
         ds, mask, lines, R=R, half_width=0.5 * slice_width_r * r_mean, dz=dz,
-        n_layers=n_layers, areas=areas, radius=_radii(ds)[0],
+        n_layers=n_layers, areas=areas, radius=_radii(ds)[0], mass=_masses(ds, areas),
         clip_margin_m=clip_margin_r * r_mean,
         n_circle=n_circle,
     )
@@ -1046,6 +1066,9 @@ def analyze_states(
         "slice_width_r": slice_width_r,
         "layer_r": layer_r,
         "stress_units": "N/m",
+        "theta_steady": bool(np.isfinite(drift) and abs(drift) * float(np.ptp(rev))
+                             <= max(float(np.std(th)), 0.5)),
+        "kinetic_over_contact_zz": _kinetic_ratio(prof, H, stress_z_range),
         **errors,
     }
     if fit_velocity:
@@ -1057,6 +1080,23 @@ def analyze_states(
             prof[name] = col
     series = series.drop(columns=["slope", "intercept_m", "rotation"]).assign(averaged=mask)
     return DemAnalysis(profiles=prof, theta_series=series, summary=summary)
+
+
+def _kinetic_ratio(prof, H, z_range):
+    """Largest kinetic sigma_zz over the largest contact sigma_zz in the band of the check."""
+    z = prof["z_m"].to_numpy()
+    band = (z >= z_range[0] * H) & (z <= z_range[1] * H)
+    kin = np.abs(prof["sigma_kin_zz_Pa"].to_numpy()[band])
+    con = np.abs(prof["sigma_zz_Pa"].to_numpy()[band])
+    if not (np.isfinite(kin).any() and np.isfinite(con).any()) or np.nanmax(con) == 0:
+        return np.nan
+    return float(np.nanmax(kin) / np.nanmax(con))
+
+
+def _masses(ds, areas):
+    if "mass_kg" in ds:
+        return np.asarray(ds["mass_kg"].values, dtype=float)
+    return areas * float(ds.attrs.get("density_kg_m2", np.nan))
 
 
 def _grain_density(ds, areas):
