@@ -115,6 +115,7 @@ class _Plan:
     interior_idx: np.ndarray  # flat indices of ``interior``
     interior_x: np.ndarray  # source-pixel x of the interior working pixels
     interior_y: np.ndarray
+    bottom_idx: np.ndarray  # flat indices of the interior's lowest cap (always bed)
     top_w: np.ndarray  # per working column: first interior row
     bottom_w: np.ndarray  # per working column: last interior row
     cols: np.ndarray  # working columns with interior pixels
@@ -152,6 +153,7 @@ def _plan(
     top = np.where(has, np.argmax(interior, axis=0), hw)
     bottom = np.where(has, hw - 1 - np.argmax(interior[::-1], axis=0), -1)
     iy, ix = np.nonzero(interior)
+    low = interior & (ii[:, None] > cy + 0.8 * R)
     return _Plan(
         x0,
         y0,
@@ -162,6 +164,7 @@ def _plan(
         np.flatnonzero(interior),
         jj[ix],
         ii[iy],
+        np.flatnonzero(low),
         top,
         bottom,
         np.nonzero(has)[0],
@@ -268,6 +271,7 @@ def detect_surface(
     min_columns: int = 12,
     max_residual_d: float = 1.5,
     min_agreement: float = 0.85,
+    bed: str = "auto",
 ) -> SurfaceLine:
     """The free-surface line of one frame.
 
@@ -300,6 +304,10 @@ def detect_surface(
         Largest RMS residual of an ``ok`` line, in grain diameters.
     min_agreement : float
         Least :attr:`SurfaceLine.bed_agreement` of an ``ok`` line.
+    bed : {"auto", "bright", "dark"}
+        Whether the grains look brighter than the empty drum (lit grains on a dark back, the
+        usual set-up) or darker (back-lit drum). ``"auto"``: the bed is whatever fills the
+        bottom of the drum.
 
     Returns
     -------
@@ -335,8 +343,15 @@ def detect_surface(
     if not hi - lo > 1e-6 * max(abs(hi), 1.0):
         return SurfaceLine(**_NO_LINE)
     thr = _otsu(inside)
-    bed = ((small > thr) & plan.interior).astype(np.uint8)
-    n_lab, labels = cv2.connectedComponents(bed, connectivity=8)
+    if bed not in ("auto", "bright", "dark"):
+        raise ValueError(f"bed must be auto, bright or dark, got {bed!r}")
+    dark = bed == "dark" or (
+        bed == "auto" and len(plan.bottom_idx) and small.ravel()[plan.bottom_idx].mean() < thr
+    )
+    if dark:  # a dark bed on a bright drum: flip the intensities, the rest is the same
+        small, inside, thr = -small, -inside, -thr
+    bed_mask = ((small > thr) & plan.interior).astype(np.uint8)
+    n_lab, labels = cv2.connectedComponents(bed_mask, connectivity=8)
     if n_lab < 2:
         return SurfaceLine(**_NO_LINE)
     # Grains flying above the surface are not the bed: drop bright regions of less than a few
@@ -344,10 +359,10 @@ def detect_surface(
     area = np.bincount(labels.ravel(), minlength=n_lab)
     area[0] = 0
     keep = area >= min(plan.min_area_w, area.max())
-    bed = keep[labels]
+    bed_mask = keep[labels]
 
     cols = plan.cols
-    colbed = bed[:, cols]
+    colbed = bed_mask[:, cols]
     has = colbed.any(axis=0)
     top = np.argmax(colbed, axis=0)
     # a column whose bed starts at the wall is not on the surface

@@ -255,3 +255,17 @@ def test_series_from_a_compressed_mp4_with_time_range(tmp_path):
         R_m=d.radius_m,
     )
     assert v.curvature_R < 0.5  # a straight surface is not mistaken for a cataracting one
+
+
+def test_dark_grains_on_a_bright_drum():
+    """A back-lit drum (dark bed, bright empty part) is read the same, by default."""
+    frame, truth = drum_frame(
+        (480, 640), theta_deg=27.0, rotation="cw", h_over_r=0.9, grain_diameter_px=8.0, seed=2
+    )
+    d = _drum(truth)
+    kw = {"grain_diameter_m": 8.0 * d.m_per_px}
+    lit, backlit = detect_surface(frame, d, **kw), detect_surface(255 - frame, d, **kw)
+    assert backlit.ok and backlit.rotation == "cw"
+    assert backlit.theta_deg == pytest.approx(lit.theta_deg, abs=0.05)
+    assert backlit.theta_deg == pytest.approx(27.0, abs=0.3)
+    assert not detect_surface(255 - frame, d, bed="bright", **kw).ok

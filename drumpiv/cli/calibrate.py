@@ -91,7 +91,8 @@ def calibrate(
     console.print(
         f"  centre ({cal.center_px[0]:.2f}, {cal.center_px[1]:.2f}) px, radius "
         f"{cal.radius_px:.2f} px, {cal.m_per_px:.6g} m/px, {cal.fps:g} fps, "
-        f"{cal.image_size[0]}x{cal.image_size[1]} px"
+        f"{cal.image_size[0]}x{cal.image_size[1]} px",
+        soft_wrap=True,
     )
     if cal.theta_deg is not None:
         console.print(
