@@ -83,6 +83,7 @@ __all__ = [
     "GrainSnapshot",
     "iter_synth_frames",
     "synth_truth",
+    "grain_top_height",
     "write_synth_video",
     "RPM",
     "FrameTruth",
@@ -1419,6 +1420,26 @@ def iter_synth_frames(params: SynthParams, *, grains: bool = False):
         yield (frame, flow.snapshot()) if grains else frame
 
 
+def grain_top_height(
+    snap: GrainSnapshot, params: SynthParams, *, window_d: float = 2.0, half_width_d: float = 6.0
+) -> float:
+    """Mean height of the bed's upper envelope near Sigma (m): in windows of ``window_d`` d
+    along ``e_x`` within ``half_width_d`` d of Sigma's axis, the top of the highest drawn grain.
+
+    The surface line touches the highest grains; the envelope of a random bed lies a fraction
+    of a grain below it on average, which is where an image-based detection puts the bed's edge.
+    """
+    p = params
+    e_x, e_z = surface_basis(snap.theta_rad, p.rotation)
+    v = snap.visible
+    xs = snap.X_m[v] * e_x[0] + snap.Y_m[v] * e_x[1]
+    top = snap.X_m[v] * e_z[0] + snap.Y_m[v] * e_z[1] + p.R_m + 0.5 * p.d_m
+    edges = np.arange(-half_width_d, half_width_d + 1e-9, window_d) * p.d_m
+    idx = np.digitize(xs, edges) - 1
+    best = [top[idx == i].max() for i in range(len(edges) - 1) if np.any(idx == i)]
+    return float(np.mean(best)) if best else float("nan")
+
+
 def synth_truth(params: SynthParams, theta_rad_per_frame=None) -> dict:
     """The truth of a synthetic video (what ``truth.json`` holds), from its parameters.
 
@@ -1509,11 +1530,13 @@ def write_synth_video(
     truth_path = Path(truth_path) if truth_path is not None else path.parent / "truth.json"
     p = params
     gen = iter_synth_frames(p, grains=True)
-    thetas = []
+    thetas, tops = [], []
 
     def frames():
         for i, (frame, snap) in enumerate(gen):
             thetas.append(snap.theta_rad)
+            if i == 0:
+                tops.append(grain_top_height(snap, p))
             yield frame
             if progress is not None:
                 progress(i + 1, p.frames)
@@ -1522,6 +1545,8 @@ def write_synth_video(
         path, frames(), fps=p.fps, codec=p.codec, quality=p.quality, image_format=p.image_format
     )
     truth = synth_truth(p, theta_rad_per_frame=thetas)
+    # a diagnostic, not the truth: where an image's bed edge is expected on Sigma
+    truth["H_grain_tops_m"] = tops[0] if tops else None
     truth["video"] = str(out)
     truth["n_frames"] = n
     write_json(truth_path, truth)

@@ -400,6 +400,8 @@ def test_write_synth_video_and_truth(tmp_path):
     ).split():
         assert key in saved, key
     assert saved["n_frames"] == p.frames == truth["n_frames"]
+    # the bed's drawn edge near Sigma: below the line, within a grain of it
+    assert p.H_m - p.d_m < saved["H_grain_tops_m"] <= p.H_m + 1e-12
     cap = cv2.VideoCapture(str(video))
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == p.frames
     assert cap.get(cv2.CAP_PROP_FPS) == pytest.approx(p.fps)
