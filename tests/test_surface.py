@@ -269,3 +269,29 @@ def test_dark_grains_on_a_bright_drum():
     assert backlit.theta_deg == pytest.approx(lit.theta_deg, abs=0.05)
     assert backlit.theta_deg == pytest.approx(27.0, abs=0.3)
     assert not detect_surface(255 - frame, d, bed="bright", **kw).ok
+
+
+def test_regime_through_the_detector(tmp_path):
+    """Frames whose surface angle follows a saw-tooth (slumping) or stays put (rolling),
+    measured by detect_surface frame by frame, then classified."""
+    fps, n = 30.0, 36
+    t = np.arange(n) / fps
+    series = {
+        "slumping": 31.0 + 5.0 * ((t / 0.4) % 1.0),  # slow rise, sudden avalanche, 0.4 s
+        "rolling": np.full(n, 33.0),
+    }
+    for expected, theta in series.items():
+        rows = []
+        for k, th in enumerate(theta):
+            frame, truth = drum_frame(
+                (240, 320),
+                theta_deg=float(th),
+                rotation="ccw",
+                h_over_r=0.9,
+                grain_diameter_px=6.0,
+                seed=k,
+            )
+            d = _drum(truth)
+            rows.append(detect_surface(frame, d, grain_diameter_m=6.0 * d.m_per_px).theta_deg)
+        v = classify_regime(np.array(rows), t)
+        assert v.regime == expected, v
