@@ -255,6 +255,14 @@ def test_surface_series_reads_revolutions_and_rotation():
     assert np.all(np.abs(s["theta_deg"] - 30) < 0.5)
 
 
+def test_forcing_the_wrong_sense_gives_a_negative_angle():
+    ds = make_states(theta_deg=30, rotation="ccw", n_states=2, revolutions=(1, 2))
+    s = surface_series(ds, rotation="cw")
+    assert np.all(np.abs(s["theta_deg"] + 30) < 0.5)
+    ds.attrs["rotation"] = "none"
+    assert (surface_series(ds)["rotation"] == "ccw").all()
+
+
 def test_averaging_from_one_revolution_and_fallbacks():
     m, rule = averaging_mask([0, 0.5, 1.0, 1.5], [0, 1, 2, 3])
     assert m.tolist() == [False, False, True, True]

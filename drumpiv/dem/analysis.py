@@ -401,6 +401,8 @@ def _iter_states(ds, indices, names, max_values=4_000_000):
 
 def _rotation_of(ds, rotation):
     rot = rotation if rotation is not None else ds.attrs.get("rotation")
+    if rotation is None and rot in ("", "none", "auto"):  # an attribute saying "unknown"
+        rot = None
     if rot is not None and rot not in ROTATIONS:
         raise InputError(f"rotation must be one of {ROTATIONS}, got {rot!r}")
     return rot
