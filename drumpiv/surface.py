@@ -36,6 +36,7 @@ __all__ = [
 
 REGIMES = ("rolling", "slumping", "cataracting", "unsteady")
 _BLUR_D = 0.2  # smoothing (Gaussian sigma) that merges grains into a bed, in diameters
+_ENVELOPE_Q = 0.05  # the surface line leaves this fraction of the interface above it
 _MIN_GRAIN_W = 4.0  # halve the frame no further than grains this many pixels wide
 
 
@@ -272,6 +273,7 @@ def detect_surface(
     max_residual_d: float = 1.5,
     min_agreement: float = 0.85,
     bed: str = "auto",
+    envelope_quantile: float | None = _ENVELOPE_Q,
 ) -> SurfaceLine:
     """The free-surface line of one frame.
 
@@ -304,6 +306,11 @@ def detect_surface(
         Largest RMS residual of an ``ok`` line, in grain diameters.
     min_agreement : float
         Least :attr:`SurfaceLine.bed_agreement` of an ``ok`` line.
+    envelope_quantile : float or None
+        The line's slope comes from the fit; its offset is then raised to the envelope of the
+        interface, leaving this fraction of the inlier points above it (the free surface is
+        where the top grains end, not the mean of the rough interface). None: keep the
+        fitted offset (about 0.15 grain diameters lower).
     bed : {"auto", "bright", "dark"}
         Whether the grains look brighter than the empty drum (lit grains on a dark back, the
         usual set-up) or darker (back-lit drum). ``"auto"``: the bed is whatever fills the
@@ -321,8 +328,10 @@ def detect_surface(
     3. Interface = top-most bed pixel of each column, refined to where the smoothed intensity
        crosses the threshold (linear interpolation). Columns whose top is the wall are dropped.
     4. Line ``y = a + b x`` by least squares with Tukey-biweight reweighting, refitted on the
-       central ``chord_fraction`` of the chord. ``theta = atan|b|`` (square pixels);
-       ``c`` from the distance of the drum centre to the line; ``H = R - c``.
+       central ``chord_fraction`` of the chord, then on its upper part
+       (``upper_fraction``); the offset is raised to the interface's envelope
+       (``envelope_quantile``). ``theta = atan|b|`` (square pixels); ``c`` from the distance
+       of the drum centre to the line; ``H = R - c``.
     """
     img = np.asarray(frame)
     if img.ndim != 2:
@@ -405,6 +414,14 @@ def detect_surface(
     norm = math.hypot(1.0, b)
     res = (ys_c - (a + b * xs_c)) / norm
     resid = float(np.sqrt(np.mean((res[inl] - res[inl].mean()) ** 2))) if inl.any() else math.nan
+    a_line = a
+    if envelope_quantile is not None and inl.sum() >= min_columns:
+        # the surface is where the top grains end: raise the line to the envelope of the
+        # interface (all but the top ``envelope_quantile`` of the inlier points below it)
+        ri = res[inl]
+        k = int(envelope_quantile * (len(ri) - 1))
+        a = a + float(np.partition(ri, k)[k]) * norm
+        res = (ys_c - (a + b * xs_c)) / norm
     c_px = (a + b * cx - cy) / norm
     theta = math.atan(abs(b))
     curvature = float("nan")
@@ -414,7 +431,7 @@ def detect_surface(
         k = np.polyfit(u, res[inl], 2)[0]
         curvature = float(2.0 * k / drum.m_per_px)  # v down: k > 0 is a bulge upward
     # does the line explain the picture? bright bed below it, empty drum above it
-    below = plan.interior_y > a + b * plan.interior_x
+    below = plan.interior_y > a_line + b * plan.interior_x
     agreement = float(np.mean(below == (inside > thr)))
     ok = bool(
         agreement >= min_agreement

@@ -53,8 +53,8 @@ def test_theta_within_0p3_deg_and_H(theta_deg, h_over_r, rotation):
         dH.append(line.H_m / d.m_per_px - truth.H_px)
     assert abs(np.mean(errs)) < 0.3, errs
     assert np.sqrt(np.mean(np.square(errs))) < 0.8, errs
-    # the interface is the grain tops seen through blur: within a grain radius of the line
-    assert abs(np.mean(dH)) < 4.0, dH
+    # H: the line rests on the top grains, as the truth's line does (within 0.15 d)
+    assert abs(np.mean(dH)) < 0.15 * 8.0, dH
 
 
 @pytest.mark.parametrize("bit_depth", [8, 16])
