@@ -86,15 +86,17 @@ def main() -> None:
     print(f"making {a.frames} synthetic {SHAPE[1]}x{SHAPE[0]} frames ...", flush=True)
     frames, truths = make_frames(a.frames)
     drum = _drum(truths[0])  # all frames share the drum (same shape, default centre/radius)
-    errs = []
+    errs, h_errs = [], []
     for f, t in zip(frames, truths, strict=True):
         s = detect_surface(f, drum, grain_diameter_m=D_PX * drum.m_per_px)
         errs.append(s.theta_deg - t.theta_deg if s.ok else np.nan)
-    errs = np.asarray(errs)
+        h_errs.append((s.H_m / drum.m_per_px - t.H_px) / D_PX if s.ok else np.nan)
+    errs, h_errs = np.asarray(errs), np.asarray(h_errs)
     print(
         f"accuracy: {np.isfinite(errs).sum()}/{len(errs)} ok, theta error per frame RMS "
         f"{np.sqrt(np.nanmean(errs**2)):.3f} deg, max {np.nanmax(np.abs(errs)):.3f} deg, "
-        f"mean {np.nanmean(errs):+.3f} deg"
+        f"mean {np.nanmean(errs):+.3f} deg; H error mean {np.nanmean(h_errs):+.3f} d, "
+        f"std {np.nanstd(h_errs):.3f} d"
     )
     load = os.getloadavg()[0]
     n, dt, cpu = _loop(frames, drum, a.seconds)
