@@ -256,18 +256,22 @@ def window_sizes_for_grain(grain_px: float) -> tuple[tuple, tuple]:
 
     Three passes, 50 % overlap: ``L x L``, ``L/2 x L``, ``h x L`` (rows x columns, i.e. across
     ``z`` x along ``x_s`` in the strip), with ``L = max(64, 3.2 d)`` and ``h = max(16, 0.8 d)``
-    rounded up to multiples of 16 and 8 px. For 15-20 px grains: 64x64, 32x64, 16x64. A window
-    must hold a few grains along the flow, while its height across ``z`` sets how much of the
-    shear it averages (measured in docs/piv.md: 16 px tall windows on 32 px grains reject a
-    quarter of the vectors).
+    rounded up to multiples of 16 and 8 px; the last pass's rows are at most ``0.45 d`` apart
+    (more overlap for small grains), so bins of ``0.5 d`` all get vectors. For 15-20 px
+    grains: 64x64, 32x64, 16x64. A window must hold a few grains along the flow, while its
+    height across ``z`` sets how much of the shear it averages (measured in docs/piv.md: 16 px
+    tall windows on 32 px grains reject a quarter of the vectors).
     """
     d = float(grain_px)
     L = int(max(64, 16 * np.ceil(3.2 * d / 16)))
     h = int(max(16, 8 * np.ceil(0.8 * d / 8 - 0.25)))
     h2 = max(h, (L // 2) // 8 * 8)
     ws = ((L, L), (h2, L), (h, L))
-    ov = tuple((a // 2, b // 2) for a, b in ws)
-    return ws, ov
+    ov = [(a // 2, b // 2) for a, b in ws]
+    # the last pass's rows at most 0.45 d apart, so that every 0.5 d bin gets its vectors
+    step = min(h // 2, max(4, int(0.45 * d)))
+    ov[-1] = (h - step, L // 2)
+    return ws, tuple(ov)
 
 
 # --------------------------------------------------------------------------------------------
@@ -521,13 +525,29 @@ def normalized_median_test(u, v, *, epsilon: float, threshold: float, size: int 
     return out & np.isfinite(u) & np.isfinite(v)
 
 
+def _detrend_rows(f: np.ndarray) -> np.ndarray:
+    """``f`` minus, per row, the Theil-Sen line through its finite values (median of the
+    pairwise slopes, then median intercept): robust to an outlier among a handful of columns."""
+    ny, nx = f.shape
+    x = np.arange(nx, dtype=float)
+    if nx < 2:
+        return f - np.nan_to_num(_nanmedian_last(f))[:, None]
+    i, j = np.triu_indices(nx, 1)
+    slopes = (f[:, j] - f[:, i]) / (x[j] - x[i])
+    b = np.nan_to_num(_nanmedian_last(slopes))
+    a = np.nan_to_num(_nanmedian_last(f - b[:, None] * x[None, :]))
+    return f - a[:, None] - b[:, None] * x[None, :]
+
+
 def _validate(u, v, s2n, in_bed, bound, settings, detrend_rows=False):
     """Flags (True = outlier) among the measured vectors: s2n, bound, normalised median.
 
-    ``detrend_rows``: test the fluctuation about each row's median instead of the field itself.
-    In the surface-frame strip a row is a line of constant ``z``, so this removes the mean shear,
-    which would otherwise make the steep top layer fail the test (measured: half the vectors of
-    the top row rejected, the survivors biased).
+    ``detrend_rows``: test the fluctuation about a robust straight line fitted to each row
+    instead of the field itself. In the surface-frame strip a row is a line of constant ``z``:
+    the shear across rows would make the steep top layer fail the test (measured: half the
+    vectors of the top row rejected, the survivors biased), and the drum's rotation makes
+    ``v_z`` grow linearly along a row (``Ω x_s``), which fails the edge columns (measured: 60 %
+    of the vectors rejected on a synthetic drum at 60 fps).
     """
     bad = in_bed & ~(np.isfinite(u) & np.isfinite(v))
     bad |= in_bed & validation.sig2noise_val(s2n, threshold=settings.sig2noise_threshold)
@@ -536,12 +556,8 @@ def _validate(u, v, s2n, in_bed, bound, settings, detrend_rows=False):
     uu = np.where(in_bed & ~bad, u, np.nan)
     vv = np.where(in_bed & ~bad, v, np.nan)
     if detrend_rows and np.isfinite(uu).any():
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            uu = uu - np.nan_to_num(_nanmedian_last(uu))[:, None]
-            vv = vv - np.nan_to_num(_nanmedian_last(vv))[:, None]
+        uu = _detrend_rows(uu)
+        vv = _detrend_rows(vv)
     if np.isfinite(uu).sum() >= 3:
         bad |= in_bed & normalized_median_test(
             uu,
