@@ -512,3 +512,41 @@ def test_kinetic_stress_of_known_fluctuations():
     rho0 = ds.attrs["density_kg_m2"]
     np.testing.assert_allclose(b["sigma_kin_zz_Pa"], rho0 * HEX_PHI * a * a, rtol=0.05)
     assert np.max(np.abs(b["sigma_kin_xz_Pa"])) < 0.1 * rho0 * a * a
+
+
+def test_z_s_found_from_a_packing_that_dilates_above_it():
+    # rows of touching-height 2r; in-row spacing 2r (phi = pi/4) below z_s, then growing so
+    # that phi falls linearly to phi_c at z_c, as Fig. fig_3; the rows lie parallel to the
+    # surface, so each row's mean Voronoi cell is its spacing times 2r
+    r, R, theta = R_GRAIN, R_DRUM, math.radians(24)
+    H, zs, zc, phc = R, 0.45 * R, 0.85 * R, 0.55
+    xs_all, z_all = [], []
+    for zk in np.arange(r, H - r + 1e-12, 2 * r):
+        frac = np.clip((zk - zs) / (zc - zs), 0.0, 1.0)
+        phi_k = SQUARE_PHI + (phc - SQUARE_PHI) * frac
+        spacing = math.pi * r * r / (phi_k * 2 * r)
+        x = np.arange(-R, R, spacing) + 0.37 * spacing
+        xs_all.append(x)
+        z_all.append(np.full_like(x, zk))
+    xs, z = np.concatenate(xs_all), np.concatenate(z_all)
+    X, Y = drum_coordinates(xs, z, theta, "ccw", R)
+    keep = np.hypot(X, Y) <= R - r
+    ds = make_states(n_states=1, revolutions=(1.0,))
+    n = int(keep.sum())
+    data = {k: (("time", "grain"), np.zeros((2, n))) for k in
+            ("x_m", "y_m", "angle_rad", "vx_m_s", "vy_m_s", "M_xx", "M_xy", "M_yx", "M_yy")}
+    data["x_m"][1][:] = X[keep]
+    data["y_m"][1][:] = Y[keep]
+    st = xr.Dataset(data, coords={"time_s": ("time", [2 * math.pi, 2.5 * math.pi]),
+                                  "drum_angle_rad": ("time", [2 * math.pi, 2.5 * math.pi])})
+    st["x_m"][0], st["y_m"][0] = X[keep], Y[keep]
+    for k in ("radius_m", "r0_m"):
+        st[k] = ("grain", np.full(n, r))
+    st["mass_kg"] = ("grain", np.full(n, ds.attrs["density_kg_m2"] * math.pi * r * r))
+    st.attrs.update(ds.attrs, rotation="ccw")
+    res = analyze_states(st, fit_velocity=False)
+    s = res.summary
+    assert abs(s["theta_deg"] - 24) < 0.3
+    assert abs(s["z_s_m"] - zs) < 3 * r  # two layers of 1.5 r
+    assert abs(s["phi_s"] - SQUARE_PHI) < 0.02
+    assert SQUARE_PHI > s["phi_bar"] > phc

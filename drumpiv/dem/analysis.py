@@ -989,7 +989,8 @@ def analyze_states(
         inside its own grain.
     wall_exclusion_d : float
         The phi(z) fit ignores the layers within this many diameters of the wall, where phi
-        "diverges" (paper, Fig. packing_fraction).
+        "diverges" (paper, Fig. packing_fraction), counted from the highest point of the wall
+        across Sigma, ``R - sqrt(R^2 - w^2/4)`` (and at most 0.3 H).
     stress_z_range : (float, float)
         Band of z/H for the stress-model errors.
     fit_velocity : bool
@@ -1030,7 +1031,13 @@ def analyze_states(
     H = float(series["H_m"].to_numpy()[mask].mean())
     prof["vx_drum_m_s"] = model.drum_velocity(prof["z_m"].to_numpy(), omega, R)
 
-    phi_fit = _phi_fit(prof, z_min_m=wall_exclusion_d * d, z_max_m=H)
+    # The wall rises across Sigma to R - sqrt(R^2 - w^2/4) at its edges (5.4 r in a drum of
+    # 40 r): the wall-affected layers reach that much higher.
+    half_w = min(0.5 * slice_width_r * r_mean, R)
+    wall_rise = R - math.sqrt(R * R - half_w * half_w)
+    # (never more than 0.3 H: in a drum narrower than Sigma the whole wall is in it)
+    z_min = min(wall_rise + wall_exclusion_d * d, 0.3 * H)
+    phi_fit = _phi_fit(prof, z_min_m=z_min, z_max_m=H)
     rho0 = _grain_density(ds, areas)
     model_cols, errors = stress_model_check(prof, theta_rad=theta_rad, H_m=H,
                                             rho0_kg_m2=rho0, d_m=d, g_m_s2=g,
