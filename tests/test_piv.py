@@ -312,3 +312,52 @@ def test_bad_input_is_an_input_error():
         piv.measure_slice(a, a, **{**kw, "c_m": 2 * R_PX * M_PER_PX})
     with pytest.raises(InputError):
         piv.measure_slice(a, a, **{**kw, "dt_s": 0.0})
+
+
+# ------------------------------------------------------------------ synth.py's moving grains
+
+
+@pytest.mark.parametrize(("rotation", "h_over_r", "fps"), [("ccw", 1.0, 60.0), ("cw", 0.8, 30.0)])
+def test_synth_video_profile_within_the_design_tolerance(rotation, h_over_r, fps):
+    from drumpiv.profile import ProfileAccumulator, bin_edges
+    from drumpiv.synth import SynthParams, iter_synth_frames, synth_truth
+
+    p = SynthParams(
+        width_px=640,
+        height_px=480,
+        fps=fps,
+        n_frames=6,
+        d_m=0.010,
+        rotation=rotation,
+        h_over_r=h_over_r,
+        seed=3,
+    )
+    truth = synth_truth(p)
+    drum = DrumFrame(tuple(truth["center_px"]), truth["radius_px"], truth["m_per_px"])
+    acc = ProfileAccumulator(bin_edges(p.H_m, p.d_m, 0.5), 3 * p.d_m)
+    frames = iter_synth_frames(p)
+    a = next(frames)
+    for b in frames:
+        acc.add(
+            piv.measure_slice(
+                a,
+                b,
+                drum=drum,
+                theta_rad=p.theta_rad,
+                rotation=rotation,
+                c_m=p.c_m,
+                d_m=p.d_m,
+                dt_s=1.0 / fps,
+                slice_width_m=6 * p.d_m,
+            )
+        )
+        a = b
+    prof = acc.result()
+    v_true = np.interp(prof.z_m, truth["profile_z_m"], truth["profile_vx_m_s"])
+    vmax = np.max(np.abs(truth["profile_vx_m_s"]))
+    sel = (prof.z_m >= 0.05 * p.H_m) & (prof.z_m <= 0.92 * p.H_m)
+    err = (prof.vx_m_s - v_true)[sel] / vmax
+    assert np.all(np.isfinite(err))
+    assert np.sqrt(np.mean(err**2)) < 0.05
+    assert prof.valid_fraction > 0.8
+    assert np.nanmax(np.abs(prof.vz_m_s[sel])) / vmax < 0.03  # v_z averages to ~0 in Sigma
