@@ -49,7 +49,7 @@ def _to_grey(img: np.ndarray) -> np.ndarray:
     if img.ndim == 2:
         return img
     if img.shape[2] == 1:
-        return img[:, :, 0]
+        return img[:, :, 0].copy()
     if img.shape[2] == 4:
         return cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY)
     return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
@@ -128,6 +128,7 @@ class FrameSource:
         self.header_frames = header_frames
         self._cap = None
         self._pos = -1  # index of the frame the open decoder returns next
+        self._buf = None  # the decoder's colour buffer, reused frame after frame
 
     # -- metadata ---------------------------------------------------------------------------
     @property
@@ -164,6 +165,7 @@ class FrameSource:
         state = self.__dict__.copy()
         state["_cap"] = None
         state["_pos"] = -1
+        state["_buf"] = None
         return state
 
     def __setstate__(self, state):
@@ -175,6 +177,7 @@ class FrameSource:
             self._cap.release()
         self._cap = None
         self._pos = -1
+        self._buf = None
 
     def __enter__(self):
         return self
@@ -227,12 +230,13 @@ class FrameSource:
         cap = self._capture()
         if index != self._pos:
             cap.set(cv2.CAP_PROP_POS_FRAMES, index)
-        ok, img = cap.read()
+        ok, img = cap.read(self._buf)
         if not ok or img is None:
             self._pos = -1
             return None
         self._pos = index + 1
-        return _to_grey(img)
+        self._buf = img
+        return _to_grey(img).copy() if img.ndim == 2 else _to_grey(img)
 
     def read(self, index: int) -> np.ndarray:
         """Random access: the grey frame at absolute ``index`` (native dtype, a new array)."""
@@ -272,13 +276,15 @@ class FrameSource:
                 else:
                     cap.set(cv2.CAP_PROP_POS_FRAMES, i)
                     self._pos = i
-            ok, img = cap.read()
+            ok, img = cap.read(self._buf)
             if not ok or img is None:
                 self._pos = -1
                 self._stop(i, "the decoder ran out of data")
                 return
             self._pos = i + 1
-            yield i, _to_grey(img)
+            self._buf = img
+            # the grey frame is a new array (cvtColor allocates; a grey decode is copied)
+            yield i, (_to_grey(img).copy() if img.ndim == 2 else _to_grey(img))
 
     def iter_positions(self, start: int, stop: int) -> Iterator[tuple[int, np.ndarray]]:
         """Yield ``(index, frame)`` for the selection's positions ``start..stop-1``.
