@@ -500,7 +500,7 @@ def open_frames(
 
 
 def mean_image(
-    source: FrameSource, n_frames: int = 100, *, max_span_s: float | None = 30.0
+    source: FrameSource, n_frames: int = 100, *, max_span_s: float | None = 10.0
 ) -> np.ndarray:
     """Time average of ``n_frames`` frames spread evenly over the selection (float32).
 
@@ -514,7 +514,10 @@ def mean_image(
         How many frames to average (fewer if the selection is shorter).
     max_span_s : float or None
         Spread the frames over at most this many seconds from the start of the selection, so
-        that a long video is not decoded end to end just to calibrate. None: the whole selection.
+        that a long video is not decoded end to end just to calibrate (the frames in between
+        are decoded but not converted: ~2 s of CPU for 10 s of 720p). None: the whole
+        selection. 10 s is most of a revolution at the paper's speeds (2-5 rpm): enough for
+        the grains to blur out.
     """
     sel = source.frame_indices
     if max_span_s is not None:
