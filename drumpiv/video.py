@@ -516,8 +516,8 @@ def mean_image(
         Spread the frames over at most this many seconds from the start of the selection, so
         that a long video is not decoded end to end just to calibrate (the frames in between
         are decoded but not converted: ~2 s of CPU for 10 s of 720p). None: the whole
-        selection. 10 s is most of a revolution at the paper's speeds (2-5 rpm): enough for
-        the grains to blur out.
+        selection. 10 s is a third to most of a revolution at the paper's speeds (2-5 rpm):
+        enough for the grains to blur out.
     """
     sel = source.frame_indices
     if max_span_s is not None:
