@@ -163,6 +163,20 @@ def test_halfplane_clip_of_unit_square():
     assert polygon_area(clip_polygon_halfplane(sq, (0, 1), 5.0)) == pytest.approx(1.0)
 
 
+def test_halfplane_clips_partition_convex_polygons():
+    from scipy.spatial import ConvexHull
+
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        pts = rng.normal(size=(12, 2))
+        poly = pts[ConvexHull(pts).vertices]
+        nrm = rng.normal(size=2)
+        off = rng.normal() * 0.5
+        a = polygon_area(clip_polygon_halfplane(poly, nrm, off))
+        b = polygon_area(clip_polygon_halfplane(poly, -nrm, -off))
+        assert a + b == pytest.approx(polygon_area(poly), rel=1e-12)
+
+
 def test_circle_clip_area_of_a_square_straddling_the_wall():
     # square [0.5, 1.5] x [-0.5, 0.5] cut by the unit circle: exact area by integration
     sq = np.array([[0.5, -0.5], [1.5, -0.5], [1.5, 0.5], [0.5, 0.5]])
