@@ -149,7 +149,7 @@ def clipped_voronoi_areas(
     R_m: float,
     *,
     surface_normal=None,
-    surface_offset_m: float | None = None,
+    surface_offset_m: float | np.ndarray | None = None,
     indices=None,
     n_circle: int = 720,
 ) -> np.ndarray:
