@@ -81,6 +81,9 @@ class PIVSettings:
         ``"auto"``: in the last pass, masked NCC for the windows the mask cuts, FFT correlation
         for the others; FFT correlation in the predictor passes. ``"masked"``: masked NCC for every
         window of every pass (slow; the reference). ``"fft"``: FFT correlation everywhere.
+    first_pass_correlation : {"same", "fft"}
+        ``"fft"``: the first pass (the predictor only) uses OpenPIV's FFT correlation on
+        zero-mean, mask-zeroed windows, which is cheaper and biased; the later passes correct it.
     backend : {"auto", "rust", "scipy"}
         OpenPIV correlation backend; ``"auto"`` uses openpiv-rust when installed.
     deformation_method : {"symmetric", "second image"}
@@ -128,6 +131,7 @@ class PIVSettings:
     subpixel_method: str = "gaussian"
     normalized_correlation: bool = True
     correlation: str = "auto"
+    first_pass_correlation: str = "fft"
     backend: str = "scipy"
     deformation_method: str = "symmetric"
     interpolation: str = "linear"
@@ -169,6 +173,8 @@ class PIVSettings:
     def _check_rest(self):
         if self.correlation not in ("auto", "masked", "fft"):
             raise ValueError("correlation must be 'auto', 'masked' or 'fft'")
+        if self.first_pass_correlation not in ("same", "fft"):
+            raise ValueError("first_pass_correlation must be 'same' or 'fft'")
         if self.deformation_method not in ("symmetric", "second image"):
             raise ValueError("deformation_method must be 'symmetric' or 'second image'")
         if self.interpolation not in ("linear", "cubic"):
@@ -270,7 +276,9 @@ def window_sizes_for_grain(grain_px: float) -> tuple[tuple, tuple]:
     ov = [(a // 2, b // 2) for a, b in ws]
     # the last pass's rows at most 0.45 d apart, so that every 0.5 d bin gets its vectors
     step = min(h // 2, max(4, int(0.45 * d)))
-    ov[-1] = (h - step, L // 2)
+    # along x_s the last pass does not overlap: overlapping columns add correlated samples of
+    # the same v_x(z) at the cost of twice the windows (docs/piv.md)
+    ov[-1] = (h - step, 0)
     return ws, tuple(ov)
 
 
@@ -352,26 +360,32 @@ def _to_nodes(f, ycen, xcen, yc, xc, ok):
     neighbour on the centroid's side (the bed side). Only for the predictor, never reported.
     """
     out = f.copy()
-    ny, nx = f.shape
     for axis, cen, node in ((0, ycen, yc[:, None]), (1, xcen, xc[None, :])):
-        off = node - cen
+        off = np.broadcast_to(node, cen.shape) - cen
         for sgn in (1, -1):
             # sgn = 1: the centroid lies towards higher index -> use the neighbour at +1
-            sel = (sgn * -off > 0.25) & ok
+            sel = (-sgn * off > 0.25) & ok
             if not sel.any():
                 continue
-            nb = np.roll(out, -sgn, axis=axis)
-            nbc = np.roll(cen, -sgn, axis=axis)
-            nbok = np.roll(ok, -sgn, axis=axis)
-            edge = np.zeros_like(ok)
-            if axis == 0:
-                edge[(ny - 1) if sgn == 1 else 0, :] = True
-            else:
-                edge[:, (nx - 1) if sgn == 1 else 0] = True
-            use = sel & nbok & ~edge & (np.abs(nbc - cen) > 0.5)
+            nb, nbc, nbok = (_neighbour(x, sgn, axis) for x in (out, cen, ok))
+            use = sel & nbok & (np.abs(nbc - cen) > 0.5)
             with np.errstate(invalid="ignore", divide="ignore"):
                 g = (nb - out) / (nbc - cen)
             out = np.where(use, out + g * off, out)
+    return out
+
+
+def _neighbour(x: np.ndarray, sgn: int, axis: int) -> np.ndarray:
+    """``x`` shifted so that element ``i`` holds ``x[i + sgn]`` along ``axis`` (False/NaN/0 past
+    the edge)."""
+    out = np.zeros_like(x) if x.dtype == bool else np.full(x.shape, np.nan, dtype=float)
+    src = [slice(None)] * 2
+    dst = [slice(None)] * 2
+    if sgn > 0:
+        src[axis], dst[axis] = slice(1, None), slice(None, -1)
+    else:
+        src[axis], dst[axis] = slice(None, -1), slice(1, None)
+    out[tuple(dst)] = x[tuple(src)]
     return out
 
 
@@ -433,7 +447,9 @@ def _correlate_pass(a, b, ma, mb, ii_a, tops, lefts, h, w, predictor, settings, 
     wma = _windows(ma, tops, lefts, h, w)
     wmb = _windows(mb, tops, lefts, h, w)
     cut = in_bed & (_window_sums(ii_a, tops, lefts, h, w) < h * w)
-    if settings.correlation == "masked":
+    if predictor is None and settings.first_pass_correlation == "fft":
+        ncc, full, fft = np.zeros_like(in_bed), np.zeros_like(in_bed), in_bed
+    elif settings.correlation == "masked":
         ncc, full, fft = in_bed, np.zeros_like(in_bed), np.zeros_like(in_bed)
     elif settings.correlation == "auto":
         ncc, full, fft = cut, in_bed & ~cut, np.zeros_like(in_bed)
@@ -571,20 +587,25 @@ def _validate(u, v, s2n, in_bed, bound, settings, detrend_rows=False):
 
 def _predictor(u, v, bad, in_bed, settings):
     """Outliers replaced (OpenPIV), masked nodes filled by their nearest measured neighbour."""
-    good = in_bed & ~bad
+    good = in_bed & ~bad & np.isfinite(u) & np.isfinite(v)
     if not good.any():
         return np.zeros_like(u), np.zeros_like(v)
-    uf, vf = filters.replace_outliers(
-        np.where(in_bed, u, np.nan),
-        np.where(in_bed, v, np.nan),
-        bad & in_bed,
-        method=settings.replace_method,
-        max_iter=settings.replace_max_iter,
-        kernel_size=settings.replace_kernel_size,
-    )
-    uf = np.asarray(uf, dtype=float)
-    vf = np.asarray(vf, dtype=float)
-    known = np.isfinite(uf) & np.isfinite(vf) & in_bed
+    # masked nodes first (nearest good node), so the outlier replacement works on a full grid
+    uf = np.where(in_bed, u, _fill_nearest(u, good))
+    vf = np.where(in_bed, v, _fill_nearest(v, good))
+    out = bad & in_bed
+    if out.any():
+        uf, vf = filters.replace_outliers(
+            uf,
+            vf,
+            out,
+            method=settings.replace_method,
+            max_iter=settings.replace_max_iter,
+            kernel_size=settings.replace_kernel_size,
+        )
+        uf = np.asarray(uf, dtype=float)
+        vf = np.asarray(vf, dtype=float)
+    known = np.isfinite(uf) & np.isfinite(vf)
     return _fill_nearest(uf, known), _fill_nearest(vf, known)
 
 
@@ -870,10 +891,17 @@ def measure_slice(
 
 
 def _strip_geometry(settings, H_px, half_w):
-    w_max = max(w for _, w in settings.window_sizes)
+    """Strip size: wide enough for the last pass's windows (centred within Sigma) and every
+    first-pass window, plus a margin; tall enough for windows centred on the wall and the
+    surface."""
     h_max = max(h for h, _ in settings.window_sizes)
+    (_, w_last), (_, ow_last) = settings.window_sizes[-1], settings.overlaps[-1]
+    sx = w_last - ow_last
+    n_x = max(1, int(np.floor(2 * half_w / sx)) + 1)
+    extent = (n_x - 1) / 2.0 * sx + w_last / 2.0
+    extent = max(extent, max(w for _, w in settings.window_sizes) / 2.0)
     mg = settings.strip_margin_px
-    n_cols = int(np.ceil(2 * (half_w + w_max / 2.0 + mg))) + 1
+    n_cols = int(np.ceil(2 * (extent + mg))) + 1
     x0 = (n_cols - 1) / 2.0
     pad = h_max / 2.0 + mg
     z_top = H_px + pad

@@ -299,7 +299,7 @@ def test_unrelated_frames_are_rejected_and_counted():
     )
     b = rng.integers(0, 255, a.shape).astype(np.uint8)
     f = piv.measure_slice(a, b, **_slice_kwargs(0.5, "cw", H_px))
-    assert f.n_total > 50
+    assert f.n_total > 30
     assert f.rejected_fraction > 0.5
 
 
