@@ -156,6 +156,7 @@ class DrumLocation:
 
     drum: DrumFrame
     source: str  # "calibration:<file>" or "detected"
+    nominal_radius_m: float  # half the drum diameter the user or the calibration gave
     rotation: str | None = None  # from the calibration, when it says
 
 
@@ -171,13 +172,8 @@ def locate_drum(source, settings: AnalyzeSettings) -> DrumLocation:
 
     if settings.calibration:
         cal = calib.read_calibration(settings.calibration)
-        drum = cal.drum_frame()
-        h, w = source.shape
-        if cal.image_shape is not None and tuple(cal.image_shape) != (h, w):
-            raise InputError(
-                f"calibration {settings.calibration} was made on {cal.image_shape[1]}x"
-                f"{cal.image_shape[0]} px images but {source.path} is {w}x{h} px"
-            )
+        drum = cal.drum
+        cal.check_frame_shape(source.shape, what=str(source.path))
         if settings.drum_diameter_m is not None:
             d_cal = 2 * drum.radius_m
             if abs(d_cal - settings.drum_diameter_m) > 0.01 * settings.drum_diameter_m:
@@ -185,10 +181,13 @@ def locate_drum(source, settings: AnalyzeSettings) -> DrumLocation:
                     f"--drum-diameter {settings.drum_diameter_m} m disagrees with the calibration: "
                     f"{d_cal:.4g} m ({settings.calibration})"
                 )
-        return DrumLocation(drum, f"calibration:{settings.calibration}", cal.rotation)
+        rot = cal.rotation if cal.rotation in ("cw", "ccw") else None
+        return DrumLocation(
+            drum, f"calibration:{settings.calibration}", 0.5 * cal.drum_diameter_m, rot
+        )
     img = mean_image(source)
     drum = detect_drum(img, drum_diameter_m=settings.drum_diameter_m)
-    return DrumLocation(drum, "detected")
+    return DrumLocation(drum, "detected", 0.5 * settings.drum_diameter_m)
 
 
 # --------------------------------------------------------------------------------------------
@@ -259,7 +258,7 @@ def _run_chunk(task: _ChunkTask) -> _ChunkResult:
     starts = set(range(task.first_pair, task.stop_pair, task.pair_stride))
     needed = starts | {s + task.pair_gap for s in starts}
     for idx, frame in task.source.iter_range(task.first_pair, last + 1):
-        surf = detect_surface(frame, task.drum)
+        surf = detect_surface(frame, task.drum, grain_diameter_m=task.d_m)
         if idx < task.report_stop:
             rows.append(
                 (
@@ -268,6 +267,7 @@ def _run_chunk(task: _ChunkTask) -> _ChunkResult:
                     math.degrees(surf.theta_rad),
                     surf.H_m,
                     surf.c_m,
+                    surf.curvature_1_m,
                     bool(surf.ok),
                     bool(surf.rises_to_the_right),
                 )
@@ -349,18 +349,25 @@ def _n_jobs(jobs: int) -> int:
     return max(1, os.cpu_count() or 1) if jobs <= 0 else jobs
 
 
-def _rotation_sense(source, drum: DrumFrame, settings: AnalyzeSettings, cal_rotation):
-    """The rotation sense: forced, from the calibration, or read from the tilt on a few frames."""
+def _sample_surfaces(source, drum: DrumFrame, settings: AnalyzeSettings, n_samples: int = 25):
+    """The free surface on a few frames spread over the video (before the main pass)."""
     from drumpiv.surface import detect_surface
 
+    n = len(source)
+    return [
+        detect_surface(source.read(int(i)), drum, grain_diameter_m=settings.grain_diameter_m)
+        for i in np.unique(np.linspace(0, n - 1, min(n, n_samples)).astype(int))
+    ]
+
+
+def _rotation_sense(source, samples, settings: AnalyzeSettings, cal_rotation):
+    """The rotation sense: forced, from the calibration, or read from the tilt of sampled frames."""
     if settings.rotation != "auto":
         return settings.rotation, "forced"
     if cal_rotation in ("cw", "ccw"):
         return cal_rotation, "calibration"
-    n = len(source)
     votes = []
-    for idx in np.unique(np.linspace(0, n - 1, min(n, 25)).astype(int)):
-        s = detect_surface(source.read(int(idx)), drum)
+    for s in samples:
         if s.ok:
             votes.append(bool(s.rises_to_the_right))
     if not votes:
@@ -414,16 +421,24 @@ def measure_video(
         raise InputError(f"{path}: {n_frames} frame(s) is too few for a PIV pair")
     loc = locate_drum(source, settings)
     drum = loc.drum
-    rotation, rotation_source = _rotation_sense(source, drum, settings, loc.rotation)
+    samples = _sample_surfaces(source, drum, settings)
+    if not any(s.ok for s in samples):
+        raise InputError(
+            f"{path}: no free surface found in any of {len(samples)} frames sampled across the "
+            "video (is the drum detected right? is there a bed of grains?)"
+        )
+    rotation, rotation_source = _rotation_sense(source, samples, settings, loc.rotation)
     d_m = settings.grain_diameter_m
     if d_m * drum.px_per_m < 3:
         raise InputError(
             f"grains of {d_m} m are {d_m * drum.px_per_m:.1f} px in this video: too small for PIV "
             "(check --grain-diameter and the drum diameter/calibration)"
         )
-    R = drum.radius_m
     bin_m = settings.bin_d * d_m
-    z_edges = np.arange(0.0, 2 * R + bin_m, bin_m)
+    # Bins from the wall across the whole drum diameter: z is measured from the wall, so the
+    # edges do not move with H, and repeats of one drum share them bin for bin. Empty bins above
+    # the surface are trimmed once the repeats are combined.
+    z_edges = np.arange(0.0, 2 * loc.nominal_radius_m + bin_m, bin_m)
     n_pair_starts = len(range(0, n_frames - settings.pair_gap, settings.pair_stride))
     jobs = _n_jobs(settings.jobs)
     # Chunks: a few per worker so the bar moves and the load balances, but long enough that the
@@ -467,6 +482,8 @@ def measure_video(
         if progress:
             progress(done, n_pair_starts)
 
+    if progress:
+        progress(0, n_pair_starts)
     if executor is None and jobs == 1:
         for t in tasks:
             _collect(_run_chunk(t))
@@ -486,7 +503,17 @@ def measure_video(
         acc.merge(r.accumulator)
     rows = [row for r in results for row in r.surface_rows]
     surface = pd.DataFrame(
-        rows, columns=["frame", "time_s", "theta_deg", "H_m", "c_m", "ok", "rises_to_the_right"]
+        rows,
+        columns=[
+            "frame",
+            "time_s",
+            "theta_deg",
+            "H_m",
+            "c_m",
+            "curvature_1_m",
+            "ok",
+            "rises_to_the_right",
+        ],
     )
     surface["frame"] = surface["frame"].astype(int)
     n_pairs = sum(r.n_pairs for r in results)
@@ -496,8 +523,14 @@ def measure_video(
         raise InputError(
             f"{path}: no frame pair had a free surface in both images; nothing measured"
         )
-    good = surface[surface["ok"]]
-    regime = classify_regime(good["theta_deg"].to_numpy(), good["time_s"].to_numpy())
+    regime = classify_regime(
+        surface["theta_deg"].to_numpy(),
+        surface["time_s"].to_numpy(),
+        ok=surface["ok"].to_numpy(),
+        curvature_1_m=surface["curvature_1_m"].to_numpy(),
+        R_m=drum.radius_m,
+        omega_rad_s=settings.omega_rad_s,
+    )
     sample = next((r for r in results if r.sample_field is not None), None)
     profile = acc.result()
     return VideoResult(
@@ -539,6 +572,24 @@ class ConditionResult:
     R_m: float
     rotation: str
     regime: str
+
+
+def trim_empty_bins(profile):
+    """The profile without the empty bins below the first and above the last filled bin."""
+    import dataclasses
+
+    filled = np.flatnonzero(np.asarray(profile.n) > 0)
+    if filled.size == 0:
+        return profile
+    lo, hi = int(filled[0]), int(filled[-1]) + 1
+    n_bins = len(profile.z_m)
+    cut = {}
+    for f in dataclasses.fields(profile):
+        v = getattr(profile, f.name)
+        if isinstance(v, np.ndarray) and v.shape[:1] == (n_bins,):
+            cut[f.name] = v[lo:hi]
+    cut["z_edges_m"] = np.asarray(profile.z_edges_m)[lo : hi + 1]
+    return dataclasses.replace(profile, **cut)
 
 
 def _regime_name(regime) -> str:
@@ -591,6 +642,7 @@ def combine_runs(runs: Sequence[VideoResult], settings: AnalyzeSettings) -> Cond
     else:
         theta_std, H_std = float(thetas.std(ddof=1)), float(Hs.std(ddof=1))
         profile = combine_repeats([r.profile for r in runs])
+    profile = trim_empty_bins(profile)
     regimes = {_regime_name(r.regime) for r in runs}
     return ConditionResult(
         runs=list(runs),
@@ -624,7 +676,10 @@ def fit_condition(cond: ConditionResult, settings: AnalyzeSettings):
     sem = sem if np.all(np.isfinite(sem) & (sem > 0)) else None
     repeats = None
     if len(cond.runs) > 1:
-        repeats = [np.interp(z[keep], r.profile.z_m, r.profile.vx_m_s) for r in cond.runs]
+        repeats = []
+        for r in cond.runs:
+            ok = np.isfinite(r.profile.vx_m_s)
+            repeats.append(np.interp(z[keep], r.profile.z_m[ok], r.profile.vx_m_s[ok]))
     return fit_profile(
         z[keep],
         np.asarray(prof.vx_m_s)[keep],
@@ -765,7 +820,10 @@ def to_xarray(res: AnalyzeResult):
     ds["n"] = ("z", np.asarray(prof.n), {"units": "1", "long_name": "samples per bin"})
     if hasattr(prof, "vz_m_s"):
         ds["vz"] = ("z", np.asarray(prof.vz_m_s), {"units": "m s-1"})
-    ds["vx_model"] = ("z", res.fit.predict(z), {"units": "m s-1", "long_name": "fitted model"})
+    below = z <= cond.H_m  # the model is defined up to the surface
+    vx_model = np.full(z.shape, np.nan)
+    vx_model[below] = res.fit.predict(z[below])
+    ds["vx_model"] = ("z", vx_model, {"units": "m s-1", "long_name": "fitted model"})
     ds["vx_drum"] = (
         "z",
         drum_velocity(z, res.settings.omega_rad_s, cond.R_m),
@@ -780,8 +838,12 @@ def to_xarray(res: AnalyzeResult):
             {f"time_run{i}": (f"frame_run{i}", s["time_s"].to_numpy(), {"units": "s"})}
         )
     for key, val in to_jsonable(fitd).items():
-        if isinstance(val, int | float | str) and val is not None:
+        if isinstance(val, bool):  # netCDF has no boolean attributes
+            ds.attrs[key] = int(val)
+        elif isinstance(val, int | float | str):
             ds.attrs[key] = val
+        elif val is not None:
+            ds.attrs[f"{key}_json"] = json.dumps(val)
     ds.attrs["settings_json"] = json.dumps(to_jsonable(asdict(res.settings)))
     ds.attrs["videos"] = json.dumps([r.path for r in cond.runs])
     ds.attrs["drumpiv_version"] = __version__
@@ -812,15 +874,13 @@ def write_outputs(res: AnalyzeResult, out_dir: str | os.PathLike, *, figures: bo
         fig_dir = out / "figures"
         written.update(plots.analysis_figures(res, fig_dir))
     t_fig = time.perf_counter() - t0
-    from drumpiv.piv import PIVSettings  # noqa: F401  (settings are recorded resolved)
-
     run = {
         "drumpiv_version": __version__,
         "created_unix_s": time.time(),
         "python": platform.python_version(),
         "machine": platform.machine(),
         "settings": asdict(res.settings),
-        "piv_settings": to_jsonable(res.settings.piv_settings()),
+        "piv_settings": res.settings.piv_settings().to_dict(),
         "inputs": res.inputs,
         "drum": [
             {

@@ -57,9 +57,6 @@ def analyze(
         False, "--allow-truncated", help="Analyse a truncated video up to its last good frame."
     ),
     jobs: int = typer.Option(0, "--jobs", "-j", help="Worker processes (0 = all cores)."),
-    window_px: int = typer.Option(
-        None, "--window-px", help="Final PIV window height (px); default from the PIV settings."
-    ),
     include_non_rolling: bool = typer.Option(
         False, "--include-non-rolling", help="Analyse even if the flow is not rolling."
     ),
@@ -73,8 +70,6 @@ def analyze(
     from drumpiv.pipeline import analyze as run_analysis
 
     piv = {}
-    if window_px is not None:
-        piv["window_px"] = window_px
     settings = AnalyzeSettings(
         grain_diameter_m=grain_diameter,
         omega_rad_s=omega_rpm * 2 * math.pi / 60,
