@@ -98,6 +98,9 @@ def _noise_estimate(v):
     return 1.4826 * np.median(np.abs(d2 - np.median(d2))) / math.sqrt(6.0)
 
 
+FLOW_MIN_FRACTION_OF_OMEGA_R = 0.1
+
+
 def validate_profile(
     z_m, vx_m_s, *, theta_rad, H_m, R_m, d_m, omega_rad_s, sem_m_s=None, z_min_m=None,
     z_max_m=None, min_points=MIN_POINTS, require_flow=True,
@@ -185,7 +188,10 @@ def validate_profile(
     if require_flow:
         vr = vv - model.drum_velocity(zz, omega_rad_s, R_m)
         noise = float(np.median(ss)) if ss is not None else _noise_estimate(vv)
-        threshold = max(5.0 * noise, 1e-9 + 1e-4 * omega_rad_s * R_m)
+        # Standard errors of a PIV profile miss its systematic error (a few % of the drum speed
+        # near the wall and the surface), so a flowing layer must also stand out of the drum's
+        # own speed scale: relative velocity above 10 % of Omega R somewhere.
+        threshold = max(5.0 * noise, 1e-9 + FLOW_MIN_FRACTION_OF_OMEGA_R * omega_rad_s * R_m)
         n_above = int(np.sum(vr > max(3.0 * noise, threshold / 5)))
         if vr.max() <= threshold or n_above < 2:
             hint = (
@@ -194,7 +200,8 @@ def validate_profile(
             )
             raise InputError(
                 "no flowing layer: the profile is solid-body rotation -Omega (R - z) within the "
-                f"noise (largest relative velocity {vr.max():.3g} m/s, noise {noise:.3g} m/s); "
+                f"noise (largest relative velocity {vr.max():.3g} m/s, noise {noise:.3g} m/s, "
+                f"Omega R = {omega_rad_s * R_m:.3g} m/s); "
                 "check Omega, R and H." + hint
             )
     return _Clean(z=zz, v=vv, sem=ss, sigma=ss if ss is not None else np.ones_like(vv), keep=idx)
