@@ -167,7 +167,10 @@ def score(fit: dict, prof: pd.DataFrame, truth: dict, model_truth: dict | None =
     v_true = np.interp(z[band], z_t[ok_t], v_t[ok_t])
     in_band_t = ok_t & (z_t >= BAND[0] * H) & (z_t <= BAND[1] * H)
     vmax = float(np.max(np.abs(v_t[in_band_t])))
-    n_band_t = int(in_band_t.sum())
+    # the bins analyze should fill in the band (centres (i + 1/2) b, b = 0.5 d by default)
+    b = float(truth.get("bin_m", 0.5 * truth["d_m"]))
+    centres = (np.arange(int(2 * truth["R_m"] / b) + 1) + 0.5) * b
+    n_band_t = int(np.sum((centres >= BAND[0] * H) & (centres <= BAND[1] * H)))
     out = {
         "theta_true_deg": truth["theta_deg"],
         "theta_deg": fit["theta_deg"],
