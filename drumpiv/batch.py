@@ -65,6 +65,8 @@ __all__ = [
     "measure_run",
     "measure_campaign",
     "aggregate",
+    "fit_points",
+    "fit_one_condition",
     "results_table",
     "to_xarray",
     "write_batch_outputs",
@@ -719,16 +721,102 @@ def _regime_of(res) -> tuple[str, str]:
     return str(name), str(reason)
 
 
-def _fit_points(cond, settings: AnalyzeSettings):
-    """The points of a combined profile the model is fitted on (as pipeline.fit_condition)."""
+def fit_points(cond, settings: AnalyzeSettings, *, weighted: bool = False):
+    """The points of a condition's combined profile that the model is fitted on.
+
+    As :func:`drumpiv.pipeline.fit_condition` (finite bins with data, ``fit_z_min_h`` <= z/H <=
+    ``fit_z_max_h``), and with repeats only the bins where *every* repeat has a value: a bin
+    filled by one repeat alone has no spread to weigh it with, and the bootstrap over repeats
+    needs all of them.
+
+    Returns
+    -------
+    z_m, vx_m_s : ndarray
+    sem_m_s : ndarray or None
+        With ``weighted``, the standard errors when every point has a finite, positive one;
+        else None (an unweighted fit).
+    repeats : list of ndarray or None
+        Each repeat's v_x on ``z_m`` (None for a single video).
+    """
     prof = cond.profile
     z = np.asarray(prof.z_m, dtype=float)
     vx = np.asarray(prof.vx_m_s, dtype=float)
     keep = np.isfinite(vx) & (np.asarray(prof.n) > 0)
     keep &= (z >= settings.fit_z_min_h * cond.H_m) & (z <= settings.fit_z_max_h * cond.H_m)
+    reps = None
+    if len(cond.runs) > 1:
+        reps = []
+        for r in cond.runs:
+            rz = np.asarray(r.profile.z_m, dtype=float)
+            rv = np.asarray(r.profile.vx_m_s, dtype=float)
+            same = rz.size == z.size and np.allclose(rz, z)
+            v = rv if same else np.interp(z, rz, rv, left=np.nan, right=np.nan)
+            reps.append(v)
+            keep &= np.isfinite(v)
+        reps = [v[keep] for v in reps]
     sem = np.asarray(prof.vx_sem_m_s, dtype=float)[keep]
-    sem = sem if np.all(np.isfinite(sem) & (sem > 0)) else None
-    return z[keep], vx[keep], sem
+    sem = sem if weighted and np.all(np.isfinite(sem) & (sem > 0)) else None
+    return z[keep], vx[keep], sem, reps
+
+
+def fit_one_condition(cond, settings: AnalyzeSettings, *, weighted: bool = False):
+    """z_s and lambda of one condition, k and xi fixed (``settings.k``, ``settings.xi``).
+
+    :func:`drumpiv.pipeline.fit_condition` on the points of :func:`fit_points`.
+    """
+    from drumpiv.fit import fit_profile
+    from drumpiv.profile import check_profile
+
+    check_profile(cond.profile)
+    z, vx, sem, reps = fit_points(cond, settings, weighted=weighted)
+    return fit_profile(
+        z, vx, theta_rad=math.radians(cond.theta_deg), H_m=cond.H_m, R_m=cond.R_m,
+        d_m=settings.grain_diameter_m, omega_rad_s=settings.omega_rad_s, k=settings.k,
+        xi=settings.xi, sem_m_s=sem, repeats=reps,
+    )
+
+
+def _on_common_bins(results: list) -> list:
+    """Repeats' profiles padded with empty bins to the longest z grid, when theirs are prefixes.
+
+    ``measure_video`` bins z from the wall up to the highest surface it saw, so repeats of one
+    condition share their bin edges up to the last one or two (their H differs by a little).
+    Empty bins (NaN, n = 0) on top make the grids equal without moving any data, so
+    :func:`drumpiv.profile.combine_repeats` can average bin by bin. Grids that differ otherwise
+    are left alone (combining them then fails with its own message).
+    """
+    from dataclasses import fields as dc_fields
+    from dataclasses import is_dataclass
+
+    edges = [getattr(r.profile, "z_edges_m", None) for r in results]
+    if len(results) < 2 or any(e is None for e in edges) or not is_dataclass(results[0].profile):
+        return list(results)
+    longest = np.asarray(max(edges, key=len), dtype=float)
+    for e in edges:
+        e = np.asarray(e, dtype=float)
+        if not np.allclose(e, longest[: e.size], rtol=1e-6, atol=1e-12):
+            return list(results)
+    out = []
+    for r, e in zip(results, edges, strict=True):
+        m = longest.size - len(e)
+        if m == 0:
+            out.append(r)
+            continue
+        p = r.profile
+        nb = len(e) - 1
+        centres = 0.5 * (longest[1:] + longest[:-1])
+        kw = {}
+        for f in dc_fields(p):
+            v = getattr(p, f.name)
+            if f.name == "z_edges_m":
+                kw[f.name] = longest.copy()
+            elif f.name == "z_m":
+                kw[f.name] = np.concatenate([np.asarray(v, dtype=float), centres[nb:]])
+            elif isinstance(v, np.ndarray) and v.ndim == 1 and v.size == nb:
+                fill = 0 if (f.name in ("n", "n_blocks") or v.dtype.kind in "iu") else np.nan
+                kw[f.name] = np.concatenate([v, np.full(m, fill, dtype=v.dtype)])
+        out.append(replace(r, profile=replace(p, **kw)))
+    return out
 
 
 def _cond_label(eta: float, omega_rpm: float) -> str:
@@ -742,6 +830,7 @@ def aggregate(
     k: float | None = None,
     include_non_rolling: bool = False,
     k_grid=None,
+    weighted: bool = False,
 ) -> BatchResult:
     """Combine repeats per condition, fit k once over all conditions, then z_s and lambda each.
 
@@ -756,6 +845,9 @@ def aggregate(
         Keep runs that are not in the rolling regime (otherwise excluded, with the reason).
     k_grid : array_like, optional
         The k values of the residual curve (:func:`drumpiv.fit.fit_global_k`'s default otherwise).
+    weighted : bool
+        Weight the residuals by each bin's standard error (the spread between repeats).
+        Default: unweighted, as the paper's "sum of all residuals".
 
     Returns
     -------
@@ -765,10 +857,15 @@ def aggregate(
     -----
     The paper's procedure (Section IV, "Velocity profile"): xi fixed (2), k found once by
     minimising the sum of the residuals of all fits, then z_s and lambda fitted per experiment
-    with that k.
+    with that k. The residuals are unweighted by default: with three repeats the spread per bin
+    is itself uncertain, and it is smallest deep in the bed (solid body, the same in every
+    repeat), so weighted fits let those bins and any PIV bias common to all repeats decide k
+    and lambda (on the synthetic campaign of the tests, weighting moved k from 1.24 to 1.46 and
+    lambda/H down by 15 %). The parameters' uncertainties come from the Jacobian (scaled by the
+    residuals) and the bootstrap over repeats either way.
     """
     from drumpiv.fit import ProfileData, fit_global_k
-    from drumpiv.pipeline import combine_runs, fit_condition
+    from drumpiv.pipeline import combine_runs
 
     t0 = time.perf_counter()
     xi = float(campaign.config.get("xi", 2.0))
@@ -810,7 +907,7 @@ def aggregate(
             if len(d_set) > 1:
                 raise InputError(f"repeats of {_cond_label(*key)} give different grain diameters "
                                  f"{sorted(d_set)}")
-            cond = combine_runs([by_index[i].result for i in idx],
+            cond = combine_runs(_on_common_bins([by_index[i].result for i in idx]),
                                 replace(st0, include_non_rolling=True))
         except DrumpivError as exc:
             failed.extend({"video": v, "stage": "combine", "message": str(exc)} for v in videos)
@@ -822,7 +919,7 @@ def aggregate(
     if conditions and k_fixed is None:
         profiles = []
         for key, cond in conditions.items():
-            z, vx, sem = _fit_points(cond, cond_settings[key])
+            z, vx, sem, _ = fit_points(cond, cond_settings[key], weighted=weighted)
             profiles.append(ProfileData(
                 z_m=z, vx_m_s=vx, sem_m_s=sem, theta_rad=math.radians(cond.theta_deg),
                 H_m=cond.H_m, R_m=cond.R_m, d_m=cond_settings[key].grain_diameter_m,
@@ -842,7 +939,8 @@ def aggregate(
     fits = {}
     for key, cond in list(conditions.items()):
         try:
-            fits[key] = fit_condition(cond, replace(cond_settings[key], k=k_val, xi=xi))
+            fits[key] = fit_one_condition(cond, replace(cond_settings[key], k=k_val, xi=xi),
+                                          weighted=weighted)
         except DrumpivError as exc:
             failed.extend({"video": r.path, "stage": "fit", "message": str(exc)}
                           for r in cond.runs)
@@ -863,7 +961,8 @@ def aggregate(
                               columns=["video", "eta", "omega_rpm", "repeat", "regime", "reason"]),
         conditions=conditions, fits=fits, global_fit=gfit, k=k_val, k_source=k_source, xi=xi,
         theta_samples=pd.concat(theta, ignore_index=True) if theta else None,
-        timings={"aggregate_s": time.perf_counter() - t0}, config=dict(campaign.config),
+        timings={"aggregate_s": time.perf_counter() - t0, "weighted": weighted},
+        config=dict(campaign.config),
     )
 
 
@@ -1016,6 +1115,7 @@ def run_batch(
     progress: Callable[[RunRecord, int, int], None] | None = None,
     figures: bool = True,
     k_grid=None,
+    weighted: bool = False,
 ) -> tuple[BatchResult, dict]:
     """The whole batch: check, measure (cached), aggregate, write.
 
@@ -1039,6 +1139,10 @@ def run_batch(
         ``progress(record, done, total)`` after each video.
     figures : bool
         Draw the figures.
+    k_grid : array_like, optional
+        k values of the global fit's residual curve.
+    weighted : bool
+        Weighted fits (see :func:`aggregate`).
 
     Returns
     -------
@@ -1058,7 +1162,7 @@ def run_batch(
                                progress=progress)
     t_measure = time.perf_counter() - t0
     res = aggregate(campaign, records, k=k, include_non_rolling=include_non_rolling,
-                    k_grid=k_grid)
+                    k_grid=k_grid, weighted=weighted)
     res.timings.update({
         "measure_s": t_measure,
         "n_measured": sum(r.status == "measured" for r in records),

@@ -413,9 +413,12 @@ def measure_vectors(path: str | os.PathLike, settings, options: dict | ImportOpt
     rej = [f.rejected_fraction for f in fields]
     m_per_unit = info["m_per_unit"]
     drum = DrumFrame((opts.center[0], opts.center[1]), R_m / m_per_unit, m_per_unit)
+    loc_kw = {"drum": drum, "source": f"import:{info}"}
+    if "nominal_radius_m" in DrumLocation.__dataclass_fields__:
+        loc_kw["nominal_radius_m"] = R_m
     return VideoResult(
         path=str(path), fps=1.0 / opts.dt_s if opts.dt_s else 1.0,
-        shape=(X.shape[0], X.shape[1]), drum=DrumLocation(drum, f"import:{info}"),
+        shape=(X.shape[0], X.shape[1]), drum=DrumLocation(**loc_kw),
         rotation=rotation, rotation_source="forced" if settings.rotation != "auto" else "import",
         profile=acc.result(), surface=surface, regime=ImportedRegime(),
         n_pairs=len(fields), n_pairs_skipped=0,

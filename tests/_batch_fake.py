@@ -47,9 +47,46 @@ class StandinProfile:
 
 def _combine_repeats(profiles):
     v = np.array([p.vx_m_s for p in profiles])
-    std = v.std(axis=0, ddof=1)
+    with np.errstate(invalid="ignore"):
+        std = np.nanstd(v, axis=0, ddof=1)
     return StandinProfile(profiles[0].z_m, v.mean(axis=0), std, std / math.sqrt(len(v)),
                           np.sum([p.n for p in profiles], axis=0))
+
+
+class StandinAccumulator:
+    """Per-bin sums of v_x over the valid vectors of Sigma (mean, std, sem, count)."""
+
+    def __init__(self, z_edges_m, slice_half_width_m):
+        self.edges = np.asarray(z_edges_m, dtype=float)
+        self.half = float(slice_half_width_m)
+        nb = self.edges.size - 1
+        self.n = np.zeros(nb)
+        self.s = np.zeros(nb)
+        self.s2 = np.zeros(nb)
+
+    def add(self, field):
+        ok = np.asarray(field.valid, bool) & (np.abs(field.x_s_m) <= self.half)
+        ok &= np.isfinite(field.vx_m_s)
+        idx = np.searchsorted(self.edges, np.asarray(field.z_m)[ok], side="right") - 1
+        v = np.asarray(field.vx_m_s)[ok]
+        inside = (idx >= 0) & (idx < self.n.size)
+        np.add.at(self.n, idx[inside], 1)
+        np.add.at(self.s, idx[inside], v[inside])
+        np.add.at(self.s2, idx[inside], v[inside] ** 2)
+
+    def merge(self, other):
+        self.n += other.n
+        self.s += other.s
+        self.s2 += other.s2
+
+    def result(self):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = self.s / self.n
+            var = np.maximum(self.s2 / self.n - mean**2, 0) * self.n / (self.n - 1)
+            std = np.sqrt(var)
+            sem = std / np.sqrt(self.n)
+        z = 0.5 * (self.edges[1:] + self.edges[:-1])
+        return StandinProfile(z, mean, std, sem, self.n.astype(int))
 
 
 def install_profile_standin():
@@ -63,6 +100,7 @@ def install_profile_standin():
         mod.Profile = StandinProfile
         mod.combine_repeats = _combine_repeats
         mod.check_profile = lambda profile, **kw: None
+        mod.ProfileAccumulator = StandinAccumulator
         sys.modules["drumpiv.profile"] = mod
         return True
 
@@ -89,8 +127,21 @@ def _make_profile(t, sem_scale=1.0):
     noise = t.get("noise", 0.01) * np.max(np.abs(v))
     vx = v + rng.normal(0.0, noise, z.size)
     n = np.full(z.size, 200)
-    return StandinProfile(z, vx, np.full(z.size, noise * math.sqrt(200)), np.full(z.size, noise),
-                          n), v
+    std = np.full(z.size, noise * math.sqrt(200))
+    sem = np.full(z.size, noise)
+    try:
+        from drumpiv.profile import Profile
+
+        edges = np.concatenate([z - 0.25 * d, [z[-1] + 0.25 * d]])
+        zeros = np.zeros(z.size)
+        prof = Profile(z_m=z, vx_m_s=vx, vx_std_m_s=std, vx_sem_m_s=sem, n=n, vz_m_s=zeros,
+                       vz_std_m_s=zeros + noise, vz_sem_m_s=zeros + noise / 10,
+                       n_blocks=np.full(z.size, 10.0), z_edges_m=edges,
+                       n_vectors_offered=int(n.sum()), n_vectors_valid=int(n.sum()),
+                       n_pairs=29)
+    except (ImportError, TypeError):  # before drumpiv.profile landed
+        prof = StandinProfile(z, vx, std, sem, n)
+    return prof, v
 
 
 def fake_measure(path, settings, options=None):
@@ -117,7 +168,10 @@ def fake_measure(path, settings, options=None):
                             "c_m": np.full(n, t["R_m"] - t["H_m"]), "ok": True,
                             "rises_to_the_right": True})
     m_per_px = 2 * t["R_m"] / 200.0
-    drum = DrumLocation(DrumFrame((120.0, 120.0), t["R_m"] / m_per_px, m_per_px), "fake")
+    loc = {"drum": DrumFrame((120.0, 120.0), t["R_m"] / m_per_px, m_per_px), "source": "fake"}
+    if "nominal_radius_m" in DrumLocation.__dataclass_fields__:
+        loc["nominal_radius_m"] = t["R_m"]
+    drum = DrumLocation(**loc)
     return VideoResult(
         path=str(path), fps=60.0, shape=(240, 240), drum=drum, rotation="ccw",
         rotation_source="fake", profile=prof, surface=surface,

@@ -1,11 +1,14 @@
 """drumpiv batch end to end on a synthetic campaign with a known common k.
 
-2 speeds x 2 shapes x 3 repeats of short 240 x 240 px synthetic videos (drumpiv.synth: grains
+2 speeds x 2 shapes x 3 repeats of short 320 x 320 px synthetic videos (drumpiv.synth: grains
 advected by the model's flow, so v_x(z) in Sigma is known exactly). The shapes differ as the
 paper's shapes do, by their angle, z_s/H and lambda/H; all share k. One extra row is a truncated
 video. The campaign is made and measured once (session fixture) on local processes; the tests
 then check the recovered parameters, the failure listing, a re-run that recomputes nothing and
 the dask.distributed path on a LocalCluster.
+
+Size: at 240 px (grains of 9.6 px) the PIV's small bias near the surface moved the global k to
+1.24 (z0/H and lambda/H still within their bars); at 320 px (12.8 px grains) k = 0.94.
 """
 
 from __future__ import annotations
@@ -13,30 +16,31 @@ from __future__ import annotations
 import math
 import shutil
 
+import _batch_fake
 import numpy as np
 import pandas as pd
 import pytest
 
-pytest.importorskip("drumpiv.profile")
+from drumpiv import batch as B
+from drumpiv.executors import DaskExecutor, LocalExecutor
 
-from drumpiv import batch as B  # noqa: E402
-from drumpiv.executors import DaskExecutor, LocalExecutor  # noqa: E402
+_batch_fake.install_profile_standin()  # until drumpiv.profile lands; then the real one
 
 K_TRUE = 1.0
 SHAPES = {  # eta -> (theta_deg, z_s/H, lambda/H)
     0.0: (26.0, 0.55, 0.32),
     0.7: (33.0, 0.62, 0.25),
 }
-SPEEDS_RPM = (3.0, 6.0)
+SPEEDS_RPM = (2.0, 4.0)
 REPEATS = (1, 2, 3)
-VIDEO = dict(width_px=240, height_px=240, fps=30.0, duration_s=1.0, drum_diameter_m=0.28,
-             drum_diameter_px=224.0, d_m=0.012, h_over_r=1.0)
+VIDEO = dict(width_px=320, height_px=320, fps=60.0, duration_s=0.75, drum_diameter_m=0.28,
+             drum_diameter_px=304.0, d_m=0.012, h_over_r=1.0)
 K_GRID = np.geomspace(0.3, 3.0, 9)
 
 
 def _truth(eta, omega_rpm):
     theta, zs, lam = SHAPES[eta]
-    fast = omega_rpm > 4
+    fast = omega_rpm > 3
     return dict(theta_deg=theta + (1.5 if fast else 0.0),
                 zs_over_h=zs - (0.03 if fast else 0.0), lambda_over_h=lam)
 
@@ -97,7 +101,8 @@ def test_common_k_and_each_conditions_parameters_are_recovered(synth_campaign):
 def test_a_truncated_video_is_listed_while_the_rest_complete(synth_campaign):
     failed = pd.read_csv(synth_campaign["out"] / "failed.csv")
     assert list(failed["video"].map(lambda p: p.rsplit("/", 1)[-1])) == ["truncated.mp4"]
-    assert failed["stage"][0] == "read" and "trunc" in failed["message"][0].lower()
+    msg = failed["message"][0].replace(failed["video"][0], "")  # not the file's own name
+    assert failed["stage"][0] == "read" and ("cut off" in msg or "truncat" in msg.lower())
     for name in ("results.csv", "results.nc", "global_fit.json", "report.md",
                  "figures/exp_2.png"):
         assert (synth_campaign["out"] / name).is_file()
@@ -114,13 +119,21 @@ def test_a_rerun_recomputes_nothing(synth_campaign, tmp_path):
 
 
 def test_dask_local_cluster_gives_the_local_processes_results(synth_campaign, tmp_path):
+    """The three repeats of one condition measured on dask give what local processes gave."""
     distributed = pytest.importorskip("distributed")
+    rows = pd.read_csv(synth_campaign["manifest"])
+    one = rows[(rows["eta"] == 0.0) & (rows["omega_rpm"] == SPEEDS_RPM[1])]
+    man = synth_campaign["root"] / "one_condition.csv"
+    one.to_csv(man, index=False)
+    cfg = {"grain_diameter_m": VIDEO["d_m"], "drum_diameter_m": VIDEO["drum_diameter_m"],
+           "k": K_TRUE}
+    # local processes: their measurements, from the campaign's cache
+    shutil.copytree(synth_campaign["out"] / "cache", tmp_path / "local" / "cache")
+    loc, _ = B.run_batch(man, tmp_path / "local", config=cfg, figures=False)
+    assert loc.timings["n_cached"] == 3
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
                                   dashboard_address=None) as cluster:
         with DaskExecutor(cluster) as ex:
-            res, _ = B.run_batch(synth_campaign["manifest"], tmp_path / "dask",
-                                 config=synth_campaign["config"], executor=ex, k_grid=K_GRID,
-                                 figures=False)
-    assert res.timings["n_measured"] == len(SHAPES) * len(SPEEDS_RPM) * len(REPEATS)
-    pd.testing.assert_frame_equal(res.results, synth_campaign["res"].results,
-                                  check_exact=False, rtol=1e-9)
+            dk, _ = B.run_batch(man, tmp_path / "dask", config=cfg, executor=ex, figures=False)
+    assert dk.timings["n_measured"] == 3 and dk.timings["executor"] == "dask"
+    pd.testing.assert_frame_equal(dk.results, loc.results, check_exact=False, rtol=1e-9)

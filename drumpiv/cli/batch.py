@@ -32,6 +32,9 @@ def batch(
     k: float = typer.Option(None, "--k", help="Impose k instead of fitting it over the campaign."),
     include_non_rolling: bool = typer.Option(False, "--include-non-rolling",
                                              help="Keep runs that are not in the rolling regime."),
+    weighted: bool = typer.Option(False, "--weighted", help="Weight the fits by each bin's "
+                                  "standard error (default: unweighted, the paper's sum of "
+                                  "residuals)."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Say what would run and how long it "
                                  "should take; run nothing."),
     no_figures: bool = typer.Option(False, "--no-figures", help="Skip the figures."),
@@ -89,7 +92,8 @@ def batch(
 
             res, written = B.run_batch(manifest, out, config=config, executor=ex, k=k,
                                        include_non_rolling=include_non_rolling,
-                                       progress=progress, figures=not no_figures)
+                                       progress=progress, figures=not no_figures,
+                                       weighted=weighted)
     finally:
         ex.close()
     _print_summary(res, out, written)
