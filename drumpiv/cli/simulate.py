@@ -92,7 +92,8 @@ def simulate(
 
         if shape_sweep:
             table = simulate_sweep(cfgs, out, progress=progress,
-                                   checkpoint_every_s=checkpoint_every_s, resume=resume)
+                                   checkpoint_every_s=checkpoint_every_s, resume=resume,
+                                   analyze=not no_analysis)
             console.print(f"{len(table)} runs; summaries in {out / 'sweep.csv'}")
             return
         summary, _ = simulate_to_folder(cfgs[0], out, progress=progress,

@@ -87,8 +87,8 @@ class DemConfig:
     skin_over_r: float = 0.4
     save_every_s: float = 1.0 / 60.0
     seed: int = 0
-    settle_ke_ratio: float = 1e-5
-    max_settle_s: float = 4.0
+    settle_ke_ratio: float = 1e-4
+    max_settle_s: float = 1.5
 
     @property
     def R_m(self) -> float:
@@ -581,6 +581,7 @@ def fill_drum(cfg: DemConfig, progress: Callable[[str, float], None] | None = No
            "omega_wall": 0.0}
     skin = cfg.skin_over_r * cfg.r_mean_m
     placed = 0
+    no_room = 0
     sysm = None
     fall_s = math.sqrt(4.0 * R / max(cfg.g_m_s2, 1e-9))
     n_fall = max(1, int(fall_s / dt))
@@ -593,8 +594,12 @@ def fill_drum(cfg: DemConfig, progress: Callable[[str, float], None] | None = No
         if k == 0:
             if sysm is None:
                 raise InputError("no room to place grains in the drum")
+            no_room += 1
+            if no_room > 2:  # the drum is full to the top: the deposit is what fits
+                break
             sysm.advance(n_fall)  # let the bed compact and make room
             continue
+        no_room = 0
         sl = slice(placed, placed + k)
         vx0 = rng.normal(0.0, 0.01, k) * math.sqrt(cfg.g_m_s2 * cfg.d_m)
         if sysm is None:
@@ -981,7 +986,7 @@ def sweep_folder_name(cfg: DemConfig) -> str:
 
 
 def simulate_sweep(cfgs, out_dir, *, progress=None, checkpoint_every_s: float = 60.0,
-                   resume: bool = False):
+                   resume: bool = False, analyze: bool = True):
     """Several runs (one sub-folder each), ``sweep.csv`` of their summaries, sweep figures.
 
     Every configuration is validated before the first one runs.
@@ -997,7 +1002,8 @@ def simulate_sweep(cfgs, out_dir, *, progress=None, checkpoint_every_s: float = 
     rows, analyses = [], []
     for c in cfgs:
         summ, an = simulate_to_folder(c, out / sweep_folder_name(c), progress=progress,
-                                      checkpoint_every_s=checkpoint_every_s, resume=resume)
+                                      checkpoint_every_s=checkpoint_every_s, resume=resume,
+                                      analyze=analyze)
         rows.append({k: v for k, v in summ.items() if np.isscalar(v) or v is None})
         if an is not None:
             analyses.append(an)
