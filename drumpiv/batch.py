@@ -709,6 +709,7 @@ class BatchResult:
     k: float = float("nan")
     k_source: str = ""
     xi: float = 2.0
+    weighted: bool = False
     theta_samples: pd.DataFrame | None = None  # eta, omega_rpm, repeat, theta_deg per frame
     timings: dict = field(default_factory=dict)
     config: dict = field(default_factory=dict)
@@ -960,6 +961,7 @@ def aggregate(
         excluded=pd.DataFrame(excluded,
                               columns=["video", "eta", "omega_rpm", "repeat", "regime", "reason"]),
         conditions=conditions, fits=fits, global_fit=gfit, k=k_val, k_source=k_source, xi=xi,
+        weighted=weighted,
         theta_samples=pd.concat(theta, ignore_index=True) if theta else None,
         timings={"aggregate_s": time.perf_counter() - t0, "weighted": weighted},
         config=dict(campaign.config),
@@ -1068,8 +1070,10 @@ def global_fit_dict(res: BatchResult) -> dict:
     if res.global_fit is not None:
         d = dict(res.global_fit.to_dict())
         d["k_source"] = res.k_source
+        d["weighted"] = res.weighted
         return d
     return {"k": res.k, "k_source": res.k_source, "k_ci": None, "xi": res.xi, "curve": None,
+            "weighted": res.weighted,
             "profiles": [dict(label=_cond_label(*key), **f.to_dict())
                          for key, f in sorted(res.fits.items())]}
 

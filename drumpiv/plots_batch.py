@@ -152,8 +152,12 @@ def plot_global_k(k_grid, chi2, *, k_best, k_ci=None, threshold=None, path) -> P
         ax.axhline(threshold, color="0.5", ls=":", lw=1.0, label="threshold")
     ax.set_xscale("log")
     ax.set_yscale("log")
+    from matplotlib.ticker import FormatStrFormatter, NullFormatter
+
+    ax.xaxis.set_major_formatter(FormatStrFormatter("%g"))
+    ax.xaxis.set_minor_formatter(NullFormatter())
     ax.set_xlabel("k")
-    ax.set_ylabel("summed residual $\\chi^2$ over all conditions")
+    ax.set_ylabel("summed residual $\\chi^2$ over all conditions\n(squared, weighted if asked)")
     ax.legend(fontsize=8, frameon=False)
     return _save(fig, path)
 

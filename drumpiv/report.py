@@ -66,6 +66,9 @@ def batch_report(res, figures: dict | None = None) -> str:
             f"the summed residuals, the paper's procedure); {int(100 * g.confidence)} % interval "
             f"{ci} ({g.method}).",
             f"- xi = {_fmt(res.xi)} (fixed).",
+            "- residuals " + ("weighted by each bin's standard error (--weighted)."
+                              if getattr(res, "weighted", False) else
+                              "unweighted (the paper's sum of residuals)."),
         ]
         if not getattr(g, "well_constrained", True):
             out.append("- **k is poorly constrained by these data** (the residual curve is flat): "

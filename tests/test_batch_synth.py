@@ -22,6 +22,7 @@ import pandas as pd
 import pytest
 
 from drumpiv import batch as B
+from drumpiv.cli import main
 from drumpiv.executors import DaskExecutor, LocalExecutor
 
 _batch_fake.install_profile_standin()  # until drumpiv.profile lands; then the real one
@@ -137,3 +138,18 @@ def test_dask_local_cluster_gives_the_local_processes_results(synth_campaign, tm
             dk, _ = B.run_batch(man, tmp_path / "dask", config=cfg, executor=ex, figures=False)
     assert dk.timings["n_measured"] == 3 and dk.timings["executor"] == "dask"
     pd.testing.assert_frame_equal(dk.results, loc.results, check_exact=False, rtol=1e-9)
+
+
+def test_the_command_line_on_the_measured_campaign(synth_campaign, tmp_path, capsys):
+    out = tmp_path / "cli"
+    shutil.copytree(synth_campaign["out"] / "cache", out / "cache")
+    base = ["batch", str(synth_campaign["manifest"]), "--out", str(out),
+            "--config", str(synth_campaign["config"])]
+    assert main(base + ["--dry-run"]) == 0
+    text = capsys.readouterr().out
+    assert "0 to run, 12 cached, 1 unreadable" in text and "Nothing was run" in text
+    assert main(base + ["--k", "1.0", "--no-figures"]) == 0
+    cap = capsys.readouterr()
+    assert "12 from the cache, 1 failed" in cap.out and "truncated.mp4" in cap.err
+    tab = pd.read_csv(out / "results.csv")
+    assert len(tab) == 4 and (tab["k"] == 1.0).all()

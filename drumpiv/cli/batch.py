@@ -25,8 +25,8 @@ def batch(
     out: Path = typer.Option(..., "--out", help="Output folder (the cache lives in OUT/cache)."),
     config: Path = typer.Option(None, "--config", help="TOML of settings shared by every run "
                                 "(any analyze setting, a [piv] table)."),
-    jobs: int = typer.Option(1, "--jobs", "-j", help="Local worker processes, one video each "
-                             "(0 = one per core)."),
+    jobs: int = typer.Option(0, "--jobs", "-j", help="Local worker processes, one video each "
+                             "(0 = one per core; 1 = in this process)."),
     scheduler: str = typer.Option(None, "--scheduler", help="dask.distributed scheduler address "
                                   "(tcp://host:8786) instead of local processes."),
     k: float = typer.Option(None, "--k", help="Impose k instead of fitting it over the campaign."),
