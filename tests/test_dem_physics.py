@@ -158,7 +158,7 @@ def test_grain_mass_is_the_same_for_every_eta():
 def test_a_settled_bed_is_in_static_balance():
     cfg = DemConfig(eta=0.5, drum_radius_grains=10, seed=1, revolutions=1)
     s = fill_drum(cfg)
-    s.advance(200, record=True)
+    s.advance(int(1.0 / s.dt), record=True)  # one more second at rest
     weight = float(np.sum(s.mass)) * cfg.g_m_s2
     fx, fy, _ = s.wall_force
     assert fy == pytest.approx(-weight, rel=0.02)  # the wall carries the bed

@@ -325,6 +325,12 @@ def compute_forces(
     ntips = 1 if n_arms == 1 else 4
     S = hist.shape[1]
     cand = np.zeros((8, 8))
+    ct = np.empty(n if n_arms == 2 else 0)
+    st = np.empty(n if n_arms == 2 else 0)
+    if n_arms == 2:
+        for i in range(n):
+            ct[i] = math.cos(th[i])
+            st[i] = math.sin(th[i])
     half = 2 * n_arms * n_arms
     # tip directions of every grain are needed many times: cache per pair evaluation
     for p in range(npairs):
@@ -357,11 +363,12 @@ def compute_forces(
         touched = 0
         rc = r0[i] + r0[j]
         for si in range(2):
-            uix = math.cos(th[i] + si * 0.5 * math.pi)
-            uiy = math.sin(th[i] + si * 0.5 * math.pi)
+            # arm 1 along (cos, sin), arm 2 along (-sin, cos)
+            uix = ct[i] if si == 0 else -st[i]
+            uiy = st[i] if si == 0 else ct[i]
             for sj in range(2):
-                ujx = math.cos(th[j] + sj * 0.5 * math.pi)
-                ujy = math.sin(th[j] + sj * 0.5 * math.pi)
+                ujx = ct[j] if sj == 0 else -st[j]
+                ujy = st[j] if sj == 0 else ct[j]
                 nc = _arm_pair_contacts(x[i], y[i], uix, uiy, a[i], r0[i], si,
                                         x[j], y[j], ujx, ujy, a[j], r0[j], sj, half, cand)
                 if nc == 0:
@@ -396,9 +403,12 @@ def compute_forces(
                 px = x[i]
                 py = y[i]
             else:
-                ang = th[i] + k * 0.5 * math.pi
-                px = x[i] + a[i] * math.cos(ang)
-                py = y[i] + a[i] * math.sin(ang)
+                # tip k along angle + k pi/2: (c, s), (-s, c), (-c, -s), (s, -c)
+                sg = 1.0 if k < 2 else -1.0
+                ux = ct[i] if k % 2 == 0 else -st[i]
+                uy = st[i] if k % 2 == 0 else ct[i]
+                px = x[i] + sg * a[i] * ux
+                py = y[i] + sg * a[i] * uy
             rho = math.sqrt(px * px + py * py)
             delta = rho + r0[i] - R
             if delta <= 0.0 or rho == 0.0:

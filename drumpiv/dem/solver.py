@@ -43,7 +43,11 @@ __all__ = [
     "bed_depth",
     "stiffness_for_overlap",
     "stable_time_step",
+    "resolved_parameters",
     "fill_drum",
+    "run_drum",
+    "simulate_to_folder",
+    "simulate_sweep",
     "signed_omega",
     "quick_theta_deg",
 ]
