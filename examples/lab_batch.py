@@ -66,20 +66,20 @@ def manifest_from_names(folder: Path, manifest: Path) -> pd.DataFrame:
 
 
 def make_demo_videos(folder: Path) -> None:
-    """A tiny campaign: 2 shapes x 2 speeds x 3 repeats of 1 s synthetic videos (common k = 1)."""
+    """A tiny campaign: 2 shapes x 2 speeds x 3 repeats of 0.75 s synthetic videos (k = 1)."""
     from drumpiv.synth import SynthParams, write_synth_video
 
     shapes = {0.0: (26.0, 0.55, 0.32), 0.7: (33.0, 0.62, 0.25)}
     seed = 0
     for eta, (theta, zs, lam) in shapes.items():
-        for w in (3.0, 6.0):
+        for w in (2.0, 4.0):
             for rep in (1, 2, 3):
                 seed += 1
                 name = f"eta{eta:g}_omega{w:g}rpm_rep{rep}.mp4"
                 if (folder / name).exists():
                     continue
-                p = SynthParams(width_px=240, height_px=240, fps=30.0, duration_s=1.0,
-                                drum_diameter_m=0.28, drum_diameter_px=224.0, d_m=0.012,
+                p = SynthParams(width_px=320, height_px=320, fps=60.0, duration_s=0.75,
+                                drum_diameter_m=0.28, drum_diameter_px=304.0, d_m=0.012,
                                 theta_deg=theta, zs_over_h=zs, lambda_over_h=lam, k=1.0,
                                 omega_rad_s=w * 2 * math.pi / 60, seed=seed)
                 write_synth_video(folder / name, p, truth_path=folder / f"{name}.truth.json")
