@@ -157,12 +157,12 @@ def integral_images(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _gather_rects(ii, tops, lefts, y0, y1, x0, x1):
     """Sums over the rectangles ``[top + y0, top + y1) x [left + x0, left + x1)`` of an
     integral image, for every window ``k`` and every (y-range, x-range) pair:
-    ``(n, len(y0), len(x0))``."""
-    T = tops[:, None, None]
-    L = lefts[:, None, None]
-    Y0, Y1 = T + y0[None, :, None], T + y1[None, :, None]
-    X0, X1 = L + x0[None, None, :], L + x1[None, None, :]
-    return ii[Y1, X1] - ii[Y0, X1] - ii[Y1, X0] + ii[Y0, X0]
+    ``(n, len(y0), len(x0))``. One gather of all the corners, then four slices."""
+    ny, nx = len(y0), len(x0)
+    ys = tops[:, None, None] + np.concatenate([y0, y1])[None, :, None]
+    xs = lefts[:, None, None] + np.concatenate([x0, x1])[None, None, :]
+    g = ii[ys, xs]
+    return g[:, ny:, nx:] - g[:, :ny, nx:] - g[:, ny:, :nx] + g[:, :ny, :nx]
 
 
 def full_ncc(

@@ -524,19 +524,18 @@ def normalized_median_test(u, v, *, epsilon: float, threshold: float, size: int 
     Python version loops per node (40 ms on a 45 x 5 grid) and its Rust one starts a thread pool
     that competes with the pipeline's worker processes.
     """
-    k = 2 * size + 1
-    centre = (k * k) // 2
-    r2 = np.zeros(np.shape(u))
-    for f in (u, v):
-        f = np.asarray(f, dtype=float)
-        pad = np.pad(f, size, constant_values=np.nan)
-        nb = sliding_window_view(pad, (k, k)).reshape(*f.shape, k * k)
-        nb = np.delete(nb, centre, axis=-1)
-        um = _nanmedian_last(nb)
-        rm = _nanmedian_last(np.abs(nb - um[..., None]))
-        with np.errstate(invalid="ignore"):
-            r2 += ((f - um) / (rm + epsilon)) ** 2
+    f = np.stack([np.asarray(u, dtype=float), np.asarray(v, dtype=float)])
+    ny, nx = f.shape[1:]
+    pad = np.full((2, ny + 2 * size, nx + 2 * size), np.nan)
+    pad[:, size : size + ny, size : size + nx] = f
+    offsets = [(i, j) for i in range(-size, size + 1) for j in range(-size, size + 1) if i or j]
+    nb = np.stack(
+        [pad[:, size + i : size + i + ny, size + j : size + j + nx] for i, j in offsets], axis=-1
+    )
+    um = _nanmedian_last(nb)
+    rm = _nanmedian_last(np.abs(nb - um[..., None]))
     with np.errstate(invalid="ignore"):
+        r2 = (((f - um) / (rm + epsilon)) ** 2).sum(axis=0)
         out = np.sqrt(r2) > threshold
     return out & np.isfinite(u) & np.isfinite(v)
 
@@ -928,7 +927,19 @@ def _strip_piv(a, b, drum, theta_rad, rotation, H_px, half_w, settings, bound):
     r_in = drum.radius_px - settings.wall_margin_px
     in_drum = xs[None, :] ** 2 + (zs[:, None] - drum.radius_px) ** 2 <= r_in**2
     below = zs[:, None] <= H_px - settings.surface_margin_px
-    mask = (in_drum & below).astype(np.uint8)
+    mask = in_drum & below
+    # a drum cut by the frame's edge: strip pixels that map outside the image are not bed
+    cols = np.array([0, n_cols - 1, 0, n_cols - 1], dtype=float)
+    rows = np.array([0, 0, n_rows - 1, n_rows - 1], dtype=float)
+    cx = M[0, 0] * cols + M[0, 1] * rows + M[0, 2]
+    cy = M[1, 0] * cols + M[1, 1] * rows + M[1, 2]
+    ny_img, nx_img = a.shape
+    if cx.min() < 0 or cy.min() < 0 or cx.max() > nx_img - 1 or cy.max() > ny_img - 1:
+        jj, ii = np.meshgrid(np.arange(n_cols, dtype=float), np.arange(n_rows, dtype=float))
+        xi = M[0, 0] * jj + M[0, 1] * ii + M[0, 2]
+        yi = M[1, 0] * jj + M[1, 1] * ii + M[1, 2]
+        mask &= (xi >= 0) & (yi >= 0) & (xi <= nx_img - 1) & (yi <= ny_img - 1)
+    mask = mask.astype(np.uint8)
     layouts = _strip_layouts(settings, n_rows, n_cols, x0, z_top, H_px, half_w)
     fld = _multipass(sa, sb, mask, settings, layouts, bound, detrend_rows=True)
     return fld, (fld.x_px - x0, z_top - fld.y_px)

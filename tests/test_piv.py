@@ -361,3 +361,20 @@ def test_synth_video_profile_within_the_design_tolerance(rotation, h_over_r, fps
     assert np.sqrt(np.mean(err**2)) < 0.05
     assert prof.valid_fraction > 0.8
     assert np.nanmax(np.abs(prof.vz_m_s[sel])) / vmax < 0.03  # v_z averages to ~0 in Sigma
+
+
+def test_a_drum_cut_by_the_frame_edge_only_uses_pixels_in_the_image():
+    H_px = 0.9 * R_PX
+    profile = lambda z: shear_profile_px(z, H_px)  # noqa: E731
+    ((a, b),) = _pairs("ccw", H_px, 1, profile, theta_deg=10.0)[0]
+    # crop the frame just under the drum's lowest point: the strip's foot leaves the image
+    a, b = a[:420], b[:420]
+    f = piv.measure_slice(a, b, **_slice_kwargs(np.deg2rad(10.0), "ccw", H_px))
+    z = f.z_m / M_PER_PX
+    # every vector's position (the centroid of its bed pixels) lies in the cropped image
+    X, Y = drum_coordinates(f.x_s_m, f.z_m, np.deg2rad(10.0), "ccw", R_PX * M_PER_PX)
+    _, y_img = DRUM.to_image(X, Y)
+    assert y_img.max() <= 419.5
+    assert z.min() > 5  # the lowest ~15 px of Sigma are outside the frame
+    err = (f.vx_m_s / M_PER_PX - profile(z))[f.valid]
+    assert np.sqrt(np.mean(err**2)) < 0.3
