@@ -1,13 +1,13 @@
 """Speed of drumpiv.piv.measure_slice against OpenPIV's full-frame windef, same 720p pairs.
 
-Run: ``.venv/bin/python bench/bench_piv.py [--pairs 10] [--video PATH]``
+Run: ``.venv/bin/python bench/bench_piv.py [--pairs 8] [--source synth|shear]``
 
-Pairs: a 720p drum (R = 340 px, grains of 20 px, fill 0.9 R, θ = 30°) whose bed is sheared by a
-known profile (``drumpiv._shear_pair``), or, with ``--video``, consecutive frames of a video
-made by ``drumpiv synth`` (its truth.json gives the geometry). Prints CPU time and wall time
-per pair for both, pairs/s and the ratio, the machine load (the CPU is shared), and the
-profile error of measure_slice against the truth. One process, one thread (the budget is per
-core).
+Pairs: ``synth`` (default): consecutive frames of a 1280x720 60 fps video of
+``drumpiv.synth`` (moving lit grains, default parameters: half full, 27 px grains, 4 rpm);
+``shear``: a 720p drum (R = 340 px, 20 px grains, fill 0.9 R, θ = 30°) whose bed is sheared by
+a known profile (``drumpiv._shear_pair``). Prints CPU time and wall time per pair for both,
+pairs/s and the ratio, the machine load (the CPU is shared), and the error of measure_slice's
+vectors against the truth. One process, one thread (the budget is per core).
 """
 
 from __future__ import annotations
@@ -58,8 +58,35 @@ def _pairs_synthetic(n):
         dt_s=1.0,
         slice_width_m=6 * d * 1e-4,
     )
-    truth = lambda z_m: prof(z_m / 1e-4) * 1e-4  # noqa: E731
-    return pairs, kw, truth
+    truth_px = lambda z_m: prof(z_m / 1e-4)  # noqa: E731
+    info = "shear texture 1280x720, d = 20 px, R = 340 px, H = 306 px, max |v| = 8 px/pair"
+    return pairs, kw, truth_px, 1e-4, info
+
+
+def _pairs_synth(n):
+    from drumpiv.synth import SynthParams, iter_synth_frames, synth_truth
+
+    p = SynthParams(n_frames=n + 1, seed=2)
+    frames = list(iter_synth_frames(p))
+    truth = synth_truth(p)
+    drum = DrumFrame(tuple(truth["center_px"]), truth["radius_px"], truth["m_per_px"])
+    kw = dict(
+        drum=drum,
+        theta_rad=p.theta_rad,
+        rotation=p.rotation,
+        c_m=p.c_m,
+        d_m=p.d_m,
+        dt_s=1.0 / p.fps,
+        slice_width_m=6 * p.d_m,
+    )
+    zt, vt = np.asarray(truth["profile_z_m"]), np.asarray(truth["profile_vx_m_s"])
+    to_px = truth["px_per_m"] / p.fps
+    truth_px = lambda z_m: np.interp(z_m, zt, vt) * to_px  # noqa: E731
+    info = (
+        f"synth 1280x720 {p.fps:g} fps, d = {truth['d_px']:.0f} px, R = {truth['radius_px']:.0f}"
+        f" px, H/R = {p.h_over_r}, max |v| = {truth['max_speed_px_per_frame']:.1f} px/frame"
+    )
+    return list(zip(frames[:-1], frames[1:], strict=True)), kw, truth_px, to_px, info
 
 
 def _time(fn, pairs, repeat=1):
@@ -73,12 +100,38 @@ def _time(fn, pairs, repeat=1):
     return (time.process_time() - cpu) / n, (time.perf_counter() - wall) / n, out
 
 
+def _windef_pair(a, b, s):
+    """OpenPIV's windef on a whole frame pair: ``windef.process_image_pair`` without its file
+    I/O (``simple_multipass`` ignores ``max_filter_iteration`` and fails on lab frames)."""
+    from openpiv import filters, validation
+
+    a = a.astype(float)
+    b = b.astype(float)
+    x, y, u, v, s2n = windef.first_pass(a, b, s)
+    u = np.ma.masked_array(u, mask=np.ma.nomask)
+    v = np.ma.masked_array(v, mask=np.ma.nomask)
+    flags = validation.typical_validation(u, v, s2n, s)
+    u, v = filters.replace_outliers(
+        u,
+        v,
+        flags,
+        method=s.filter_method,
+        max_iter=s.max_filter_iteration,
+        kernel_size=s.filter_kernel_size,
+    )
+    for i in range(1, s.num_iterations):
+        x, y, u, v, _, flags = windef.multipass_img_deform(a, b, i, x, y, u, v, s)
+    return x, y, u, v, flags
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--pairs", type=int, default=8)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--source", choices=("synth", "shear"), default="synth")
     args = ap.parse_args()
-    pairs, kw, truth = _pairs_synthetic(args.pairs)
+    make = _pairs_synth if args.source == "synth" else _pairs_synthetic
+    pairs, kw, truth_px, to_px, info = make(args.pairs)
     settings = piv.PIVSettings()
     load0 = os.getloadavg()
     piv.measure_slice(*pairs[0], **kw, settings=settings)  # warm-up
@@ -88,15 +141,19 @@ def main():
     errs = []
     for a, b in pairs:
         f = piv.measure_slice(a, b, **kw, settings=settings)
-        errs.append((f.vx_m_s - truth(f.z_m))[f.valid] / 1e-4)
+        v_px = f.vx_m_s * (to_px if args.source == "synth" else 1.0 / to_px)
+        errs.append((v_px - truth_px(f.z_m))[f.valid])
     ref = OpenPIVSettings()
     ref.windowsizes, ref.overlap, ref.num_iterations = (64, 32, 16), (32, 16, 8), 3
+    # on a whole lab frame the empty drum and the background give NaN peaks; windef's default
+    # 4 replacement sweeps leave NaN holes that its spline spreads everywhere
+    ref.max_filter_iteration = 100
     import contextlib
     import io
 
     with contextlib.redirect_stdout(io.StringIO()):  # windef prints per call
         cpu_o, wall_o, _ = _time(
-            lambda a, b: windef.simple_multipass(a.astype(float), b.astype(float), ref),
+            lambda a, b: _windef_pair(a, b, ref),
             pairs[: max(2, args.pairs // 4)],
         )
     load1 = os.getloadavg()
@@ -104,7 +161,7 @@ def main():
         f"machine load (1 min) before/after: {load0[0]:.2f} / {load1[0]:.2f}"
         f" on {os.cpu_count()} cores"
     )
-    print(f"pairs: {len(pairs)} of 720x1280, Sigma 6 d = 120 px, H = 306 px, grains 20 px")
+    print(f"pairs: {len(pairs)}: {info}; Sigma = 6 d")
     print(
         f"drumpiv.measure_slice : {cpu_d * 1e3:7.1f} ms CPU/pair ({1 / cpu_d:6.1f} pairs/s/core), "
         f"wall {wall_d * 1e3:7.1f} ms"
@@ -118,7 +175,7 @@ def main():
     e = np.concatenate(errs)
     print(
         f"measure_slice v_x error vs truth: rms {np.sqrt(np.mean(e**2)):.3f} px/pair, "
-        f"mean {np.mean(e):+.3f} px/pair (max |v| = 8 px/pair)"
+        f"mean {np.mean(e):+.3f} px/pair"
     )
     print("settings:", settings.to_dict())
 
