@@ -51,7 +51,8 @@ def run_case(case, workdir: Path, jobs: int, reuse: bool = False) -> dict:
         model_truth = dem_model_truth(truth)
         k = model_truth["k"]
     t1 = time.perf_counter()
-    fit, prof = run_analyze(video, truth, workdir / "out", k=k, jobs=jobs)
+    fit, prof = run_analyze(video, truth, workdir / "out", k=k, jobs=jobs,
+                            include_non_rolling=case.kind == "dem")
     t_an = time.perf_counter() - t1
     s = score(fit, prof, truth, model_truth)
     tol = DEM_PROFILE_RMS_TOL if case.kind == "dem" else 0.05
@@ -73,12 +74,12 @@ def _fmt(v, spec):
 
 
 def table(rows: list[dict]) -> str:
-    head = ("| case | kind | η | Ω rpm | sense | H/R | frames | d px | θ err (°) | "
-            "v_x RMS (% max\\|v\\|) | z0/H err | λ/H err (%) | k | pass |")
-    lines = [head, "|" + "---|" * 14]
+    head = ("| case | kind | η | Ω rpm | sense | H/R | frames | d px | regime (θ std °) | "
+            "θ err (°) | v_x RMS (% max\\|v\\|) | z0/H err | λ/H err (%) | k | pass |")
+    lines = [head, "|" + "---|" * 15]
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['name']} | {r.get('kind', '')} | | | | | | | | | | | | "
+            lines.append(f"| {r['name']} | {r.get('kind', '')} | | | | | | | | | | | | | "
                          f"**failed to run**: {r['error']} |")
             continue
         ok = "yes" if not r["fails"] else "no: " + "; ".join(r["fails"])
@@ -86,6 +87,7 @@ def table(rows: list[dict]) -> str:
         lines.append(
             f"| {r['name']} | {r['kind']} | {_fmt(r['eta'], '.2g')} | {r['omega_rpm']:.3g} | "
             f"{r['rotation']} | {r['H_over_R']:.2f} | {r['n_frames']} | {r['d_px']:.1f} | "
+            f"{r.get('regime')} ({_fmt(r.get('truth_theta_std_deg'), '.2f')}) | "
             f"{r['theta_err_deg']:+.3f} | {100 * r['profile_rms_frac']:.2f} | "
             f"{_fmt(r.get('z0_over_H_err'), '+.4f')} | "
             f"{_fmt(lam, '+.1f')} | {_fmt(r['k'], '.3g')} | {ok} |")

@@ -137,8 +137,17 @@ def dem_model_truth(truth: dict) -> dict:
 
 
 def run_analyze(video: Path, truth: dict, out: Path, *, k: float | None = None,
-                jobs: int = 1) -> tuple[dict, pd.DataFrame]:
-    """``drumpiv analyze`` on the video with the truth's drum, grains, speed and k."""
+                jobs: int = 1, include_non_rolling: bool = False) -> tuple[dict, pd.DataFrame]:
+    """``drumpiv analyze`` on the video with the truth's drum, grains, speed and k.
+
+    ``include_non_rolling`` passes ``--include-non-rolling``: for DEM films, whose small drums
+    flow less steadily than a lab drum, the comparison with the truth of the same frames holds
+    whatever analyze's regime verdict (fit.json records the verdict).
+    """
+    import contextlib
+    import io
+    import sys
+
     from drumpiv.cli import main
 
     k = truth.get("k", 1.0) if k is None else k
@@ -146,9 +155,15 @@ def run_analyze(video: Path, truth: dict, out: Path, *, k: float | None = None,
             "--drum-diameter", repr(2 * truth["R_m"]), "--grain-diameter", repr(truth["d_m"]),
             "--omega-rpm", repr(truth["omega_rpm"]), "--k", repr(float(k)),
             "--jobs", str(jobs), "--no-figures"]
-    code = main(args)
+    if include_non_rolling:
+        args.append("--include-non-rolling")
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        code = main(args)
+    sys.stderr.write(err.getvalue())
     if code != 0:
-        raise AssertionError(f"drumpiv analyze exited with {code}: {' '.join(args)}")
+        msg = " ".join(err.getvalue().split())
+        raise AssertionError(f"drumpiv analyze exited with {code} ({msg}): {' '.join(args)}")
     fit = json.loads((out / "fit.json").read_text())
     prof = pd.read_csv(out / "profile.csv")
     return fit, prof
@@ -178,6 +193,8 @@ def score(fit: dict, prof: pd.DataFrame, truth: dict, model_truth: dict | None =
         "H_err_over_H": (fit["H_m"] - H) / H,
         "profile_rms_frac": float(np.sqrt(np.mean((v[band] - v_true) ** 2)) / vmax)
         if band.any() else float("nan"),
+        "regime": fit.get("regime"),
+        "truth_theta_std_deg": truth.get("theta_std_deg"),
         "profile_bins": int(band.sum()),
         "profile_bins_truth": n_band_t,
         "vmax_m_s": vmax,
@@ -228,16 +245,18 @@ SYNTH_SLOW = [
               extra={"omega_rad_s": 2 * RPM, "zs_over_h": 0.7, "lambda_over_h": 0.35}),
 ]
 
-# DEM runs from the filled drum, filmed over their second half at 60 fps (the save rate). The
-# eta = 0.9 crosses cost ~30 times the disks per particle-step (4 arms, a 3x smaller time
-# step), so their drum is smaller and their run shorter.
+# DEM runs from the filled drum, filmed over their second half at 60 fps (the save rate). Small
+# drums (a few hundred grains) avalanche: at 10 rpm a 30 r drum's theta swings by 3-5 deg
+# (std) from one frame to the next, which analyze rightly calls unsteady; R = 40 r at 15 rpm
+# flows continuously (std 1-2 deg). The eta = 0.9 crosses cost ~30 times the disks per
+# particle-step (4 arms, a 3x smaller time step), so their drum is smaller and their run shorter.
 DEM_SLOW = [
-    DemCase("dem-eta0-10rpm", eta=0.0, omega_rpm=10.0, simulate_s=4.0, film_start_s=2.0,
-            width_px=720, height_px=720),
-    DemCase("dem-eta0.5-10rpm", eta=0.5, omega_rpm=10.0, simulate_s=4.0, film_start_s=2.0,
-            width_px=720, height_px=720),
-    DemCase("dem-eta0.9-10rpm", eta=0.9, omega_rpm=10.0, drum_radius_grains=24,
+    DemCase("dem-eta0-15rpm", eta=0.0, omega_rpm=15.0, drum_radius_grains=40, simulate_s=4.0,
+            film_start_s=2.0, width_px=720, height_px=720),
+    DemCase("dem-eta0.5-15rpm", eta=0.5, omega_rpm=15.0, drum_radius_grains=40,
+            simulate_s=4.0, film_start_s=2.0, width_px=720, height_px=720),
+    DemCase("dem-eta0.9-15rpm", eta=0.9, omega_rpm=15.0, drum_radius_grains=30,
             simulate_s=3.0, film_start_s=1.5, width_px=720, height_px=720),
-    DemCase("dem-eta0-5rpm-ccw", eta=0.0, omega_rpm=5.0, rotation="ccw", simulate_s=5.0,
-            film_start_s=3.0, width_px=720, height_px=720),
+    DemCase("dem-eta0-8rpm-ccw", eta=0.0, omega_rpm=8.0, rotation="ccw", drum_radius_grains=40,
+            simulate_s=5.0, film_start_s=3.0, width_px=720, height_px=720),
 ]

@@ -7,7 +7,7 @@ prescribed-field videos z0/H within 0.03 and lambda/H within 20 % after the fit 
 
 The synthetic cases are a half fraction of the 2x2x2 design (rotation sense x fill x frame
 rate): every pair of levels of any two factors appears once, in four videos instead of eight.
-The DEM case films a short run of the built-in solver (made by the test, ~10 s of CPU).
+The DEM case films a short run of the built-in solver (made by the test, ~20 s of CPU).
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import math
 
 import pytest
 from _accuracy import (
+    DEM_PROFILE_RMS_TOL,
     DemCase,
     SynthCase,
     failures,
@@ -33,11 +34,12 @@ SYNTH_CI = [
     SynthCase("cw-below-60fps", rotation="cw", h_over_r=0.75, fps=60.0),
 ]
 
-# A 1 s film of a disk run (R = 30 r, ~360 grains) from t = 1 s, once the surface has tilted.
-DEM_CI = DemCase("dem-disks-ci", eta=0.0, omega_rpm=10.0, rotation="cw", drum_radius_grains=30,
-                 simulate_s=2.0, film_start_s=1.0)
-# CI bar of the DEM case: see test_dem_rendered_video_matches_the_dem_profile.
-DEM_CI_PROFILE_RMS_TOL = 0.10
+# A 1 s film of a disk run (R = 40 r, ~650 grains, 15 rpm: a continuous flow) from t = 1.5 s,
+# once the surface has tilted.
+DEM_CI = DemCase("dem-disks-ci", eta=0.0, omega_rpm=15.0, rotation="cw", drum_radius_grains=40,
+                 simulate_s=2.5, film_start_s=1.5, width_px=480, height_px=480)
+# CI bar of the DEM case: the issue's 8 % (see test_dem_rendered_video_matches_the_dem_profile).
+DEM_CI_PROFILE_RMS_TOL = DEM_PROFILE_RMS_TOL
 
 
 @pytest.mark.parametrize("case", SYNTH_CI, ids=lambda c: c.name)
@@ -54,15 +56,15 @@ def test_synth_video_meets_the_design_bars(tmp_path, case):
 def test_dem_rendered_video_matches_the_dem_profile(tmp_path):
     """The profile measured on a filmed DEM run against the DEM's own v_x(z) in Sigma.
 
-    The slow suite holds 2 s films to the issue's 8 % of max|v|; this 1 s film of a small
-    drum just after the start-up transient gets 10 %: the truth's own standard error over so
-    few frames is a few per cent of max|v| near the wall and the surface (the truth's
-    ``profile_vx_sem_m_s``), and the PIV profile is a mean over the same frames but over
-    windows, not grain centres.
+    The CI film is short (1 s, 60 frames of a 650-grain drum), but the truth is computed over
+    the same frames as the measurement, so the flow's own fluctuations (the truth's standard
+    error is a few % of max|v| near the surface) are common to both and largely cancel: the
+    issue's 8 % holds here too (measured: 2.1 %, theta -0.14 deg, 14 Dec 2026). theta is held
+    to the design's 0.3 deg against the grains' upper boundary in the same frames.
     """
     video, truth = make_video(DEM_CI, tmp_path)
     assert truth["frame_source"] == "saved states" and truth["n_frames"] >= 55
-    fit, prof = run_analyze(video, truth, tmp_path / "out")
+    fit, prof = run_analyze(video, truth, tmp_path / "out", include_non_rolling=True)
     assert fit["rotation"] == DEM_CI.rotation
     s = score(fit, prof, truth)
     bad = failures(s, profile_tol=DEM_CI_PROFILE_RMS_TOL, model=False)

@@ -40,7 +40,7 @@ def test_long_synth_video_meets_the_design_bars(tmp_path, case):
 def test_dem_video_profile_within_8_percent_of_the_dem_profile(tmp_path, case):
     video, truth = make_video(case, tmp_path)
     assert truth["eta"] == pytest.approx(case.eta)
-    fit, prof = run_analyze(video, truth, tmp_path / "out", jobs=0)
+    fit, prof = run_analyze(video, truth, tmp_path / "out", jobs=0, include_non_rolling=True)
     s = score(fit, prof, truth)
     bad = failures(s, profile_tol=DEM_PROFILE_RMS_TOL, model=False)
     assert not bad, f"{case.name}: " + "; ".join(bad) + f"  (scores {s})"
