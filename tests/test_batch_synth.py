@@ -120,7 +120,11 @@ def test_a_rerun_recomputes_nothing(synth_campaign, tmp_path):
 
 
 def test_dask_local_cluster_gives_the_local_processes_results(synth_campaign, tmp_path):
-    """The three repeats of one condition measured on dask give what local processes gave."""
+    """The three repeats of one condition measured on dask give what local processes gave.
+
+    Through the command line's ``--scheduler ADDRESS`` (an in-process LocalCluster, to stay
+    light), against the campaign's local-process measurements.
+    """
     distributed = pytest.importorskip("distributed")
     rows = pd.read_csv(synth_campaign["manifest"])
     one = rows[(rows["eta"] == 0.0) & (rows["omega_rpm"] == SPEEDS_RPM[1])]
@@ -132,12 +136,23 @@ def test_dask_local_cluster_gives_the_local_processes_results(synth_campaign, tm
     shutil.copytree(synth_campaign["out"] / "cache", tmp_path / "local" / "cache")
     loc, _ = B.run_batch(man, tmp_path / "local", config=cfg, figures=False)
     assert loc.timings["n_cached"] == 3
+    toml = tmp_path / "k1.toml"
+    toml.write_text("\n".join(f"{k} = {v}" for k, v in cfg.items()) + "\n")
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
                                   dashboard_address=None) as cluster:
+        code = main(["batch", str(man), "--out", str(tmp_path / "dask"), "--config", str(toml),
+                     "--scheduler", cluster.scheduler_address, "--no-figures"])
+    assert code == 0
+    runs = pd.read_csv(tmp_path / "dask" / "runs.csv")
+    assert (runs["status"] == "measured").all() and len(runs) == 3
+    dk = pd.read_csv(tmp_path / "dask" / "results.csv")
+    ref = pd.read_csv(tmp_path / "local" / "results.csv")
+    pd.testing.assert_frame_equal(dk, ref, check_exact=False, rtol=1e-9)
+    # and the library's executor on a cluster object
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster:
         with DaskExecutor(cluster) as ex:
-            dk, _ = B.run_batch(man, tmp_path / "dask", config=cfg, executor=ex, figures=False)
-    assert dk.timings["n_measured"] == 3 and dk.timings["executor"] == "dask"
-    pd.testing.assert_frame_equal(dk.results, loc.results, check_exact=False, rtol=1e-9)
+            assert ex.n_workers == 1 and ex.submit(sum, [1, 2]).result() == 3
 
 
 def test_the_command_line_on_the_measured_campaign(synth_campaign, tmp_path, capsys):

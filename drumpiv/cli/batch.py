@@ -24,7 +24,7 @@ def batch(
                                     "[, calibration, drum_diameter_m, grain_diameter_m, notes]."),
     out: Path = typer.Option(..., "--out", help="Output folder (the cache lives in OUT/cache)."),
     config: Path = typer.Option(None, "--config", help="TOML of settings shared by every run "
-                                "(any analyze setting, a [piv] table)."),
+                                "(any analyze setting; \\[piv] and \\[piv_import] tables)."),
     jobs: int = typer.Option(0, "--jobs", "-j", help="Local worker processes, one video each "
                              "(0 = one per core; 1 = in this process)."),
     scheduler: str = typer.Option(None, "--scheduler", help="dask.distributed scheduler address "
@@ -42,8 +42,8 @@ def batch(
     """Analyse a whole campaign: every video once (cached), repeats combined, k fitted once over all
     conditions, then z_s and lambda per condition.
 
-    Writes results.csv, results.nc, global_fit.json, failed.csv, excluded.csv, runs.csv,
-    figures/ and report.md in OUT.
+    Writes results.csv, results.nc, global_fit.json, failed.csv, excluded.csv,
+    runs.csv, figures/ and report.md in OUT.
     """
     from drumpiv import batch as B
     from drumpiv.executors import make_executor
