@@ -541,23 +541,21 @@ def normalized_median_test(u, v, *, epsilon: float, threshold: float, size: int 
 
 
 def _detrend_rows(f: np.ndarray) -> np.ndarray:
-    """``f`` minus, per row, the Theil-Sen line through its finite values (median of the
-    pairwise slopes, then median intercept): robust to an outlier among a handful of columns."""
-    ny, nx = f.shape
-    x = np.arange(nx, dtype=float)
-    if nx < 2:
-        return f - np.nan_to_num(_nanmedian_last(f))[:, None]
-    i, j = np.triu_indices(nx, 1)
-    slopes = (f[:, j] - f[:, i]) / (x[j] - x[i])
-    b = np.nan_to_num(_nanmedian_last(slopes))
-    a = np.nan_to_num(_nanmedian_last(f - b[:, None] * x[None, :]))
-    return f - a[:, None] - b[:, None] * x[None, :]
+    """``f`` minus an additive row term and column term (one sweep of Tukey's median polish).
+
+    In the strip a row is a line of constant ``z`` and the flow is ``v_x(z)`` plus the drum's
+    rotation, whose ``v_z = Ω x_s`` is a column term: the polish removes both and leaves the
+    fluctuations (and the outliers) for the median test. Medians, so one outlier does not move
+    the fit.
+    """
+    r = f - np.nan_to_num(_nanmedian_last(f))[:, None]
+    return r - np.nan_to_num(_nanmedian_last(r.T))[None, :]
 
 
 def _validate(u, v, s2n, in_bed, bound, settings, detrend_rows=False):
     """Flags (True = outlier) among the measured vectors: s2n, bound, normalised median.
 
-    ``detrend_rows``: test the fluctuation about a robust straight line fitted to each row
+    ``detrend_rows``: test the fluctuation about additive row and column terms (median polish)
     instead of the field itself. In the surface-frame strip a row is a line of constant ``z``:
     the shear across rows would make the steep top layer fail the test (measured: half the
     vectors of the top row rejected, the survivors biased), and the drum's rotation makes

@@ -378,3 +378,20 @@ def test_a_drum_cut_by_the_frame_edge_only_uses_pixels_in_the_image():
     assert z.min() > 5  # the lowest ~15 px of Sigma are outside the frame
     err = (f.vx_m_s / M_PER_PX - profile(z))[f.valid]
     assert np.sqrt(np.mean(err**2)) < 0.3
+
+
+def test_median_test_catches_an_outlier_in_a_sheared_rotating_strip_field():
+    rng = np.random.default_rng(7)
+    z = np.arange(40.0)[:, None]
+    x = np.array([-32.0, 32.0])[None, :]
+    u = 6 * np.exp((z - 40) / 5.0) + 0 * x + rng.normal(0, 0.02, (40, 2))  # steep rows
+    v = 0.007 * x + 0 * z + rng.normal(0, 0.02, (40, 2))  # rotation: v_z grows along a row
+    u[20, 1] += 1.5
+    s = piv.PIVSettings()
+    in_bed = np.ones(u.shape, bool)
+    flags = piv._validate(u, v, np.full(u.shape, 5.0), in_bed, 30.0, s, detrend_rows=True)
+    assert flags[20, 1]
+    assert flags.sum() <= 3  # the outlier (and at most its row partner and a neighbour)
+    # without the detrending the steep top and the rotation fail many good vectors
+    plain = piv._validate(u, v, np.full(u.shape, 5.0), in_bed, 30.0, s, detrend_rows=False)
+    assert plain.sum() > flags.sum()
