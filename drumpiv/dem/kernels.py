@@ -366,9 +366,18 @@ def compute_forces(
             # arm 1 along (cos, sin), arm 2 along (-sin, cos)
             uix = ct[i] if si == 0 else -st[i]
             uiy = st[i] if si == 0 else ct[i]
+            # no arm of j can reach this arm if j's centre is farther than a_j + rc from it
+            t, _ = _point_segment(x[j], y[j], x[i], y[i], uix, uiy, a[i])
+            reach = a[j] + rc
+            if (x[j] - x[i] - t * uix) ** 2 + (y[j] - y[i] - t * uiy) ** 2 >= reach * reach:
+                continue
             for sj in range(2):
                 ujx = ct[j] if sj == 0 else -st[j]
                 ujy = st[j] if sj == 0 else ct[j]
+                t, _ = _point_segment(x[i], y[i], x[j], y[j], ujx, ujy, a[j])
+                reach = a[i] + rc
+                if (x[i] - x[j] - t * ujx) ** 2 + (y[i] - y[j] - t * ujy) ** 2 >= reach * reach:
+                    continue
                 nc = _arm_pair_contacts(x[i], y[i], uix, uiy, a[i], r0[i], si,
                                         x[j], y[j], ujx, ujy, a[j], r0[j], sj, half, cand)
                 if nc == 0:

@@ -1,0 +1,162 @@
+"""The DEM solver as a program: bad input, determinism, resume, blow-ups, the state file."""
+
+import math
+
+import numpy as np
+import pytest
+
+from drumpiv.dem import solver as dem
+from drumpiv.dem.solver import DemBlowUp, DemConfig, quick_theta_deg, run_drum, validate_config
+from drumpiv.dem.states import read_checkpoint, read_states
+from drumpiv.errors import InputError
+
+TINY = dict(drum_radius_grains=8, duration_s=0.1, omega_rad_s=1.0, seed=4)
+
+
+@pytest.mark.parametrize(
+    "changes, words",
+    [
+        ({"eta": 1.0}, "eta"),
+        ({"eta": -0.1}, "eta"),
+        ({"omega_rad_s": -1.0}, ">= 0"),
+        ({"fill": 0.95}, "fill"),
+        ({"fill": 0.0}, "fill"),
+        ({"drum_radius_grains": 3}, "too small"),
+        ({"dt_s": 1e-2}, "unstable"),
+        ({"steps_per_period": 3}, "unstable"),
+        ({"rotation": "up"}, "rotation"),
+    ],
+)
+def test_impossible_parameters_are_refused_with_the_reason(changes, words, tmp_path):
+    cfg = DemConfig(**{**TINY, **changes})
+    with pytest.raises(InputError, match=words):
+        validate_config(cfg)
+    with pytest.raises(InputError):
+        run_drum(cfg, tmp_path / "run")
+    assert not (tmp_path / "run").exists()  # refused before anything ran
+
+
+def test_time_step_from_stiffness_and_smallest_effective_mass():
+    disk = DemConfig(eta=0.0)
+    cross = DemConfig(eta=0.9)
+    kn = 1000.0
+    dt_d, per_d = dem.stable_time_step(disk, kn)
+    dt_c, per_c = dem.stable_time_step(cross, kn)
+    m = disk.density_disk_kg_m2 * math.pi * (0.8 * disk.r_mean_m) ** 2
+    assert per_d == pytest.approx(2 * math.pi * math.sqrt(0.5 * m / kn), rel=1e-9)
+    assert dt_d == pytest.approx(per_d / 50)
+    # thin arms: a tip hit sideways has an effective mass well below m
+    assert dt_c < 0.6 * dt_d
+    # the stiffness keeps the static overlap at the target fraction of d
+    cfg = DemConfig(eta=0.0, drum_radius_grains=40)
+    kn = dem.stiffness_for_overlap(cfg)
+    n = dem.number_density_estimate(0.0, cfg.r_mean_m)
+    p_bottom = n * cfg.density_disk_kg_m2 * math.pi * cfg.r_mean_m**2 * 9.81 * cfg.R_m
+    assert p_bottom * cfg.d_m / kn == pytest.approx(0.01 * cfg.d_m, rel=1e-9)
+
+
+def test_bed_depth_of_half_a_drum_is_the_radius():
+    assert dem.bed_depth(0.5, 2.0) == pytest.approx(2.0, rel=1e-9)
+    assert dem.bed_depth(0.25, 1.0) < 1.0
+
+
+def _arrays(path):
+    with read_states(path) as ds:
+        return {k: ds[k].values.copy() for k in ("x_m", "y_m", "angle_rad", "vx_m_s", "M_xy",
+                                                "time_s")}
+
+
+def test_same_seed_same_run_and_the_state_file_format(tmp_path):
+    cfg = DemConfig(eta=0.5, **TINY)
+    a = run_drum(cfg, tmp_path / "a")
+    b = run_drum(cfg, tmp_path / "b")
+    A, B = _arrays(a.states_path), _arrays(b.states_path)
+    for k in A:
+        np.testing.assert_array_equal(A[k], B[k])
+    assert a.n_steps == b.n_steps > a.n_fill_steps > 0
+    with read_states(a.states_path) as ds:
+        assert ds.sizes["time"] == 6 and ds.sizes["grain"] == a.n_grains
+        for v in ("x_m", "y_m", "angle_rad", "vx_m_s", "vy_m_s", "omega_rad_s", "M_xx",
+                  "M_xy", "M_yx", "M_yy", "n_contacts", "radius_m", "r0_m", "mass_kg",
+                  "inertia_kg_m2", "drum_angle_rad"):
+            assert v in ds.variables and "units" in ds[v].attrs
+        for k in ("eta", "omega_rad_s", "rotation", "R_m", "g_m_s2", "mu_gg", "mu_gw",
+                  "restitution", "kn_N_m", "dt_s", "density_kg_m2", "seed", "fill",
+                  "r_mean_m"):
+            assert k in ds.attrs
+        np.testing.assert_allclose(ds["time_s"].values, np.arange(1, 7) / 60.0)
+        # cw as the camera sees it (Y up): the drum angle decreases
+        assert ds["drum_angle_rad"].values[-1] == pytest.approx(-1.0 * 6 / 60.0)
+        assert np.all(np.hypot(ds["x_m"], ds["y_m"]) < ds.attrs["R_m"])
+    c = run_drum(DemConfig(eta=0.5, **{**TINY, "seed": 5}), tmp_path / "c")
+    assert not np.array_equal(_arrays(c.states_path)["x_m"][-1][:10], A["x_m"][-1][:10])
+
+
+def test_resume_continues_bit_for_bit(tmp_path):
+    cfg = DemConfig(eta=0.0, **{**TINY, "duration_s": 0.2})
+    full = run_drum(cfg, tmp_path / "full")
+
+    calls = {"n": 0}
+
+    def stop_after_five(phase, info):
+        if phase == "rotating":
+            calls["n"] += 1
+            if calls["n"] == 5:
+                raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_drum(cfg, tmp_path / "cut", progress=stop_after_five, checkpoint_every_s=0.0)
+    _, meta = read_checkpoint(tmp_path / "cut" / "checkpoint.npz")
+    assert 0 < meta["n_saved"] < 12
+    resumed = run_drum(cfg, tmp_path / "cut", resume=True)
+    assert resumed.resumed
+    F, C = _arrays(full.states_path), _arrays(resumed.states_path)
+    for k in F:
+        np.testing.assert_array_equal(F[k], C[k])
+    assert resumed.n_steps == full.n_steps
+    with pytest.raises(InputError, match="different configuration"):
+        run_drum(DemConfig(eta=0.0, **{**TINY, "duration_s": 0.3}), tmp_path / "cut",
+                 resume=True)
+
+
+def test_a_blow_up_stops_with_a_message_and_keeps_the_last_good_checkpoint(tmp_path,
+                                                                           monkeypatch):
+    cfg = DemConfig(eta=0.0, **TINY)
+    real = dem.DemSystem.check_sane
+    calls = {"n": 0}
+
+    def sane_then_nan(self):
+        if self.omega_wall != 0:  # the drum turns: break the state after 3 good ones
+            calls["n"] += 1
+            if calls["n"] > 3:
+                self.x[0] = np.nan
+        return real(self)
+
+    monkeypatch.setattr(dem.DemSystem, "check_sane", sane_then_nan)
+    with pytest.raises(DemBlowUp, match="blew up.*NaN.*checkpoint"):
+        run_drum(cfg, tmp_path / "run", checkpoint_every_s=0.0)
+    arrays, meta = read_checkpoint(tmp_path / "run" / "checkpoint.npz")
+    assert np.all(np.isfinite(arrays["x"])) and meta["n_saved"] == 3
+    with read_states(tmp_path / "run" / "dem.nc") as ds:
+        assert ds.sizes["time"] == 3 and np.all(np.isfinite(ds["x_m"].values))
+
+
+@pytest.mark.slow
+def test_theta_grows_from_disks_to_thin_crosses(tmp_path):
+    """A 20 r̄ drum at 10 rpm (~160 disks, ~360 crosses): several minutes on a shared core.
+
+    Measured: 23.6 ± 5.3° (disks) against 32.8 ± 5.6° (η = 0.9) over the first revolution.
+    A 12 r̄ drum is too small to tell them apart reliably (±10° avalanches), hence slow.
+    """
+    thetas = {}
+    for eta in (0.0, 0.9):
+        cfg = DemConfig(eta=eta, drum_radius_grains=20, omega_rad_s=10 * 2 * math.pi / 60,
+                        revolutions=0.8, seed=1, save_every_s=0.05)
+        info = run_drum(cfg, tmp_path / f"eta{eta}")
+        with read_states(info.states_path) as ds:
+            late = ds["time_s"].values > 0.3 * 6.0  # from 0.3 revolution on
+            th = [quick_theta_deg(ds["x_m"][k].values, ds["y_m"][k].values, cfg.R_m,
+                                  cfg.r_mean_m) for k in np.nonzero(late)[0]]
+        thetas[eta] = float(np.nanmean(th))
+    assert 12 < thetas[0.0] < 35
+    assert thetas[0.9] > thetas[0.0] + 4
