@@ -6,7 +6,8 @@ steady rotating drum of ~1 000 grains at 10 rpm, for disks and for eta = 0.9 cro
 optionally a whole revolution (the speed goal: under two minutes for ~1 000 disks).
 
 Run: ``.venv/bin/python bench/bench_dem.py [--full-revolution] [--seconds 0.5]``.
-The CPU may be shared: the load average is printed with the numbers.
+The CPU may be shared: the load average is printed with the numbers, and the rate is given
+per wall-clock second and per CPU second of this process (less sensitive to the load).
 """
 
 from __future__ import annotations
@@ -33,10 +34,13 @@ def measure(eta: float, drum_radius_grains: float, seconds: float, rpm: float = 
     n = int(seconds / dt)
     sysm.advance(n)  # the flow starts
     t1 = time.perf_counter()
+    c1 = time.process_time()
     sysm.advance(n)
     wall = time.perf_counter() - t1
+    cpu = time.process_time() - c1
     return {"eta": eta, "n_grains": sysm.n, "dt_s": dt, "steps": n, "wall_s": wall,
-            "fill_wall_s": t_fill, "particle_steps_per_s": sysm.n * n / wall,
+            "cpu_s": cpu, "fill_wall_s": t_fill, "particle_steps_per_s": sysm.n * n / wall,
+            "particle_steps_per_cpu_s": sysm.n * n / cpu,
             "s_per_revolution": wall / (n * dt) * 60.0 / rpm}
 
 
@@ -53,7 +57,9 @@ def main() -> None:
         r = measure(eta, rg, args.seconds)
         print(f"eta={eta:.1f}: {r['n_grains']} grains, dt={r['dt_s']:.3g} s, "
               f"{r['particle_steps_per_s']:.3g} particle-steps/s "
-              f"({r['particle_steps_per_s'] / LAMMPS_CHUTE_ATOM_STEPS_PER_S:.2f} x LAMMPS), "
+              f"({r['particle_steps_per_s'] / LAMMPS_CHUTE_ATOM_STEPS_PER_S:.2f} x LAMMPS); "
+              f"per CPU second {r['particle_steps_per_cpu_s']:.3g} "
+              f"({r['particle_steps_per_cpu_s'] / LAMMPS_CHUTE_ATOM_STEPS_PER_S:.2f} x); "
               f"one revolution at 10 rpm would take {r['s_per_revolution']:.0f} s "
               f"(+ filling {r['fill_wall_s']:.0f} s)")
     if args.full_revolution:

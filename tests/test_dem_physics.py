@@ -167,3 +167,17 @@ def test_a_settled_bed_is_in_static_balance():
     # torque balance: sum of (M_xy - M_yx) is minus the sum of contact torques, ~0 at rest
     assert abs(np.sum(M[:, 1] - M[:, 2])) < 0.02 * abs(np.sum(M[:, 3]))
     assert np.all(s.n_contacts[np.abs(s.vx) < 1e-3] >= 1)
+
+
+def test_moment_tensor_of_a_grain_resting_on_the_wall():
+    """M_ij = Σ F_i r_j: the wall pushes up (+m g) at r = (0, -r): M_yy = -m g r."""
+    R, kn = 0.05, 1e3
+    m = _mass(0.0)
+    dt = 2 * math.pi * math.sqrt(m / kn) / 60
+    s = DemSystem.create([0.0], [-R + R_GRAIN], 0.0, R_GRAIN, eta=0.0, R_m=R, kn=kn, dt=dt,
+                         density_kg_m2=RHO, g=9.81)
+    s.advance(int(0.2 / dt), record=True)
+    M = s.moment_tensor[0]
+    assert s.n_contacts[0] == 1
+    assert M[3] == pytest.approx(-m * 9.81 * R_GRAIN, rel=0.01)
+    assert abs(M[0]) < 1e-6 * abs(M[3]) and abs(M[1]) < 1e-6 * abs(M[3])
