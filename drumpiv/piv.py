@@ -71,6 +71,10 @@ class PIVSettings:
         Interrogation window per pass, first (coarse) to last.
     overlaps : tuple of (int, int)
         Overlap between neighbouring windows per pass (50 % by default).
+    passes : {2, 3}
+        Number of passes when the window sizes follow the grain size (``window_sizes=None``):
+        2 (``L/2 x L`` then ``h x L``) by default; 3 adds a first ``L x L`` pass, which did not
+        improve any profile measured (docs/piv.md) and costs half as much again.
     subpixel_method : {"gaussian", "parabolic", "centroid"}
         Three-point peak estimator.
     normalized_correlation : bool
@@ -101,7 +105,8 @@ class PIVSettings:
     median_size : int
         Neighbourhood half size of the median test, in grid nodes.
     max_displacement_px : float or None
-        Bound on ``|u|`` and ``|v|``; vectors beyond it are rejected. None: half the first window.
+        Bound on ``|u|`` and ``|v|``; vectors beyond it are rejected. None: half the first
+        window's longer side.
     max_speed_m_s : float or None
         The same bound given as a speed (measure_slice converts it with the scale and dt); the
         smaller of the two bounds applies.
@@ -128,6 +133,7 @@ class PIVSettings:
 
     window_sizes: tuple | None = None
     overlaps: tuple | None = None
+    passes: int = 2
     subpixel_method: str = "gaussian"
     normalized_correlation: bool = True
     correlation: str = "auto"
@@ -173,6 +179,8 @@ class PIVSettings:
     def _check_rest(self):
         if self.correlation not in ("auto", "masked", "fft"):
             raise ValueError("correlation must be 'auto', 'masked' or 'fft'")
+        if self.passes not in (2, 3):
+            raise ValueError("passes must be 2 or 3")
         if self.first_pass_correlation not in ("same", "fft"):
             raise ValueError("first_pass_correlation must be 'same' or 'fft'")
         if self.deformation_method not in ("symmetric", "second image"):
@@ -187,7 +195,7 @@ class PIVSettings:
         """These settings with the window sizes filled in from the grain diameter (if unset)."""
         if self.window_sizes is not None:
             return self
-        ws, ov = window_sizes_for_grain(grain_px)
+        ws, ov = window_sizes_for_grain(grain_px, self.passes)
         return dataclasses.replace(self, window_sizes=ws, overlaps=ov)
 
     def to_dict(self) -> dict:
@@ -257,16 +265,17 @@ class SliceField:
         return self.n_rejected / self.n_total if self.n_total else 1.0
 
 
-def window_sizes_for_grain(grain_px: float) -> tuple[tuple, tuple]:
+def window_sizes_for_grain(grain_px: float, passes: int = 3) -> tuple[tuple, tuple]:
     """Default passes for grains of ``grain_px`` pixels: ``(window_sizes, overlaps)``.
 
-    Three passes, 50 % overlap: ``L x L``, ``L/2 x L``, ``h x L`` (rows x columns, i.e. across
-    ``z`` x along ``x_s`` in the strip), with ``L = max(64, 3.2 d)`` and ``h = max(16, 0.8 d)``
-    rounded up to multiples of 16 and 8 px; the last pass's rows are at most ``0.45 d`` apart
-    (more overlap for small grains), so bins of ``0.5 d`` all get vectors. For 15-20 px
-    grains: 64x64, 32x64, 16x64. A window must hold a few grains along the flow, while its
-    height across ``z`` sets how much of the shear it averages (measured in docs/piv.md: 16 px
-    tall windows on 32 px grains reject a quarter of the vectors).
+    Windows are ``rows x columns``, i.e. across ``z`` x along ``x_s`` in the strip. With
+    ``L = max(64, 3.2 d)`` and ``h = max(16, 0.8 d)`` (rounded up to multiples of 16 and 8 px):
+    ``passes=2`` gives ``L/2 x L`` then ``h x L``; ``passes=3`` starts with ``L x L``. Overlap
+    50 %, except the last pass: rows at most ``0.45 d`` apart (so every ``0.5 d`` bin gets
+    vectors) and no overlap along ``x_s``. For 15-20 px grains: 32x64 then 16x64. A window must
+    hold a few grains along the flow, while its height across ``z`` sets how much of the shear
+    it averages (docs/piv.md: 16 px tall windows on 32 px grains reject a quarter of the
+    vectors).
     """
     d = float(grain_px)
     L = int(max(64, 16 * np.ceil(3.2 * d / 16)))
@@ -279,6 +288,10 @@ def window_sizes_for_grain(grain_px: float) -> tuple[tuple, tuple]:
     # along x_s the last pass does not overlap: overlapping columns add correlated samples of
     # the same v_x(z) at the cost of twice the windows (docs/piv.md)
     ov[-1] = (h - step, 0)
+    if passes == 2:
+        return ws[1:], tuple(ov[1:])
+    if passes != 3:
+        raise ValueError("passes must be 2 or 3")
     return ws, tuple(ov)
 
 
@@ -748,7 +761,9 @@ def piv_pair(
 
 def _bound(settings: PIVSettings, px_per_speed: float | None) -> float:
     h0, w0 = settings.window_sizes[0]
-    bound = min(h0, w0) / 2.0
+    # along the flow the first window is the long side; across it the window's height limits
+    # the search anyway
+    bound = max(h0, w0) / 2.0
     if settings.max_displacement_px is not None:
         bound = min(bound, float(settings.max_displacement_px))
     if settings.max_speed_m_s is not None and px_per_speed is not None:
