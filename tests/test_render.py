@@ -278,3 +278,25 @@ def test_render_refuses_a_drum_that_does_not_fit_the_image(tmp_path):
     assert not (tmp_path / "v.mp4").exists()
     with pytest.raises(InputError):
         RenderSettings(fps=-1)
+
+
+def test_truth_profile_is_the_dem_analysis_profile_of_the_rendered_states(tmp_path):
+    # the same states through the DEM analysis (its own Sigma and layers set to 6 d and d/2)
+    # give the same v_x(z) as the renderer's truth: one definition of the DEM's profile
+    import warnings
+
+    from drumpiv.dem.analysis import analyze_states
+
+    run, ds = write_run(tmp_path / "run", eta=0.5, n_states=12, rotation="cw", h_over_r=0.9)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the analysis' fits complain on this fake bed
+        dem = analyze_states(ds, slice_width_r=12.0, layer_r=1.0, t_start_s=0.0,
+                             fit_velocity=False)
+    states = open_run(run)
+    truth = render_video(states, tmp_path / "v.mp4", RenderSettings(width=200, height=160))
+    states.close()
+    assert truth["theta_deg"] == pytest.approx(dem.summary["theta_deg"], abs=1e-9)
+    p = dem.profiles
+    v_dem = np.interp(truth["profile_z_m"], p["z_m"], p["vx_m_s"])
+    assert np.allclose(truth["profile_vx_m_s"], v_dem, rtol=0, atol=1e-12)
+    assert len(truth["profile_z_m"]) == len(p)
