@@ -136,6 +136,15 @@ def read_vector_fields(path: str | os.PathLike):
         raise InputError(f"{path}: cannot read these vector files: {exc}") from None
     except (ValueError, OSError, KeyError, IndexError) as exc:
         raise InputError(f"{path}: pivpy cannot read it as PIV vectors ({exc})") from None
+    for ax in ("x", "y"):
+        c = np.asarray(ds[ax], dtype=float)
+        if ds.sizes[ax] > 1 and np.unique(c[np.isfinite(c)]).size < 2:
+            # pivpy 0.4 reads the coordinates of its own PIVlab example as one repeated value
+            raise InputError(
+                f"{path}: pivpy read the vectors' {ax} coordinates as one value "
+                f"({c[0]:g} for all {c.size}): the positions are lost, nothing can be placed "
+                "in the drum (export the vectors as text, x y u v per line, and import that)"
+            )
     pu, vu = header_units(files[0])
     ds.attrs["position_unit"], ds.attrs["velocity_unit"] = pu, vu
     ds.attrs["files"] = [str(f) for f in files]

@@ -24,7 +24,6 @@ DATA = resources.files("pivpy") / "data"
 @pytest.mark.parametrize("rel, n_t", [
     ("openpiv_txt/exp1_001_b.txt", 1),
     ("openpiv_vec/exp1_001_b.vec", 1),
-    ("pivlab/test_pivlab.mat", 2),
     ("Insight/Run000001.T000.D000.P000.H001.L.vec", 1),
     ("PIV_Challenge/B00001.txt", 1),
 ])
@@ -183,3 +182,33 @@ def test_a_folder_of_vector_files_gives_a_profile_and_a_batch_row(tmp_path):
     z0_true = (TRUTH["z_s_m"] + TRUTH["lambda_m"]) / TRUTH["H_m"]
     assert abs(row["z0_over_H"] - z0_true) < 0.03
     assert abs(row["lambda_over_H"] / (TRUTH["lambda_m"] / TRUTH["H_m"]) - 1) < 0.2
+
+
+def test_pivpy_loses_the_pivlab_example_positions_and_we_say_so():
+    with pytest.raises(InputError, match="coordinates as one value"):
+        P.read_vector_fields(DATA / "pivlab/test_pivlab.mat")
+
+
+def test_an_insight_file_goes_through_sigma_and_the_profile():
+    """pivpy's Insight example (mm, m/s, y up) as one imported run, a drum laid over it."""
+    pytest.importorskip("drumpiv.profile")
+    from drumpiv.pipeline import AnalyzeSettings
+
+    path = DATA / "Insight/Run000001.T000.D000.P000.H001.L.vec"
+    ds = P.read_vector_fields(path)
+    x, y = ds["x"].values, ds["y"].values
+    center = (float(x.mean()), float(y.max()))  # the field is the drum's lower half
+    radius = float(x.max() - x.min()) / 2
+    opts = {"center": list(center), "radius": radius, "y_axis": "up", "theta_deg": 20.0}
+    st = AnalyzeSettings(grain_diameter_m=0.5e-3, omega_rad_s=0.3, drum_diameter_m=2e-3 * radius,
+                         rotation="ccw", bin_d=1.0, slice_width_d=10.0)
+    res = P.measure_vectors(path, st, opts)
+    assert res.n_pairs == 1 and res.rotation == "ccw"
+    assert (res.surface["theta_deg"] == 20.0).all()
+    prof = res.profile
+    assert np.isfinite(prof.vx_m_s).any() and prof.n.sum() > 0
+    # every binned vector is a valid vector of Sigma
+    X, Y, vX, vY, valid, R_m, _ = P.to_si(ds, P.ImportOptions.from_dict(opts))
+    x_s, z = P.surface_coordinates(X, Y, np.radians(20.0), "ccw", R_m)
+    in_sigma = valid[0] & (np.abs(x_s) <= 5 * 0.5e-3) & (z >= 0) & (z <= res.surface["H_m"][0])
+    assert prof.n.sum() == in_sigma.sum()
