@@ -240,7 +240,7 @@ def _fit_circle_geometric(x: np.ndarray, y: np.ndarray, c0, r0, n_iter: int = 10
     return cx, cy, r, float(np.sqrt(np.mean((np.hypot(x - cx, y - cy) - r) ** 2)))
 
 
-def _ransac_circle(x, y, tol, rng):
+def _ransac_circle(x, y, tol, rng, max_trials=300):
     """Inlier mask of the best-supported circle through the points (None if hopeless)."""
     from skimage.measure import CircleModel, ransac
 
@@ -248,7 +248,7 @@ def _ransac_circle(x, y, tol, rng):
     if len(pts) < 10:
         return None
     model, inliers = ransac(
-        pts, CircleModel, min_samples=3, residual_threshold=tol, max_trials=300, rng=rng
+        pts, CircleModel, min_samples=3, residual_threshold=tol, max_trials=max_trials, rng=rng
     )
     if model is None or inliers is None or inliers.sum() < 10:
         return None
@@ -262,21 +262,48 @@ def _visible_rays(cx, cy, r, shape, n_angles):
     return int(((xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)).sum())
 
 
-def _refine_circle(img_s, cx, cy, r_lo, r_hi, n_angles, rng, pick="strongest", n_iter=2):
+def _refine_circle(img_s, cx, cy, r_lo, r_hi, n_angles, rng, pick="strongest", n_iter=2, rays=None):
     """Circle through one edge per ray in ``r_lo..r_hi`` (see :func:`_rim_edge_points`),
-    iterated from the new centre; ``(cx, cy, r, rms, support, n_points)`` or None."""
-    inl = None
+    iterated from the new centre; ``(cx, cy, r, rms, support, n_points)`` or None.
+
+    ``rays`` (bool per ray) restricts the fit to some rays; the support is counted on all.
+    """
     rms = np.inf
-    ia = np.zeros(0, int)
     r = 0.5 * (r_lo + r_hi)
+    tol = max(0.5, 0.003 * r)
     for _ in range(n_iter):
         x, y, ia = _rim_edge_points(img_s, cx, cy, r_lo, r_hi, n_angles, pick)
-        inl = _ransac_circle(x, y, max(0.5, 0.003 * r), rng)
+        use = np.ones(len(x), bool) if rays is None else rays[ia]
+        inl = _ransac_circle(x[use], y[use], tol, rng)
         if inl is None:
             return None
-        cx, cy, r, rms = _fit_circle_geometric(x[inl], y[inl], (cx, cy), r)
-    support = len(np.unique(ia[inl])) / max(1, _visible_rays(cx, cy, r, img_s.shape, n_angles))
-    return float(cx), float(cy), float(r), float(rms), float(support), int(inl.sum())
+        xf, yf = x[use][inl], y[use][inl]
+        cx, cy, r, rms = _fit_circle_geometric(xf, yf, (cx, cy), r)
+    near = np.abs(np.hypot(x - cx, y - cy) - r) < tol
+    support = len(np.unique(ia[near])) / max(1, _visible_rays(cx, cy, r, img_s.shape, n_angles))
+    return float(cx), float(cy), float(r), float(rms), float(support), int(len(xf))
+
+
+def _empty_rays(img_s, cx, cy, r_in, n_angles, min_fraction=0.25):
+    """Rays that cross the empty drum just inside the rim (None if too few of them).
+
+    There the rim's inner edge is a clean step from the empty drum to the ring; where the bed
+    touches the rim, the grains' own shading blurs that step inward.
+    """
+    rho = np.linspace(0.85 * r_in, 0.97 * r_in, 8, dtype=np.float32)
+    polar, _ = _polar(img_s, cx, cy, rho, n_angles)
+    valid = np.isfinite(polar).all(axis=1)
+    if valid.sum() < 10:
+        return None
+    level = np.where(valid, np.nan_to_num(polar).mean(axis=1), np.nan)
+    lo, hi = np.nanpercentile(level, (5, 95))
+    if not hi - lo > 0.05:  # no bed/empty contrast: nothing to choose
+        return None
+    empty = valid & (level < 0.5 * (lo + hi))
+    bed = valid & ~empty
+    if empty.sum() < min_fraction * valid.sum() or bed.sum() < 0.05 * valid.sum():
+        return None
+    return empty
 
 
 def _inner_rim_band(img_s, cx, cy, r_ref, n_angles):
@@ -374,16 +401,27 @@ def find_rim(
     Notes
     -----
     1. ``cv2.HoughCircles`` (gradient method) on a downscaled copy proposes circles.
-    2. Rays from each proposed centre sample the full-resolution image (smoothed by 1 px);
-       every peak of the radial derivative within ±20 % of the radius is an edge point, and
-       RANSAC (``skimage.measure.CircleModel``) keeps the best-supported circle. A rim ring has
-       two edges and this one may be its outer edge; its centre is what it is good for.
+    2. Rays from the proposed centre sample the full-resolution image (smoothed by 0.5 px);
+       every peak of the radial derivative within ±20 % of the radius is an edge point.
+       RANSAC (``skimage.measure.CircleModel``) peels circles off these points one by one (a
+       rim ring has two concentric edges, the bed adds its own); the one with edges on most
+       rays is refined in a narrow band. It may be the ring's outer edge; its centre is
+       what it is good for.
     3. The inner rim is where the intensity spread *across rays* drops, going outward: inside,
        bright bed and dark empty drum alternate around the centre; the ring looks the same all
-       round. This holds for a lit and for a dark rim, and for a dark rim over a dark empty drum
-       (then only the arc where the bed touches the rim carries edges, which suffices).
-    4. The strongest edge of each ray near that radius, RANSAC, then a geometric least-squares
-       circle (iterated from the refined centre) give the result.
+       round. On each ray, the outermost edge in that fall is a rim point. This holds for a lit
+       and for a dark rim, and for a dark rim over a dark empty drum (then only a faint step
+       and the arc where the bed touches the rim carry edges, which suffices). The inner
+       circle replaces the best-supported one only if it is carried by at least 45 % as many
+       rays (grain layers along the wall are not).
+    4. Over the empty arc the step to the ring is clean, while the shading of grains touching
+       the rim pulls their edges inward: when that arc spans at least 150 degrees the circle
+       is fitted on it alone, otherwise on every ray with the radius taken from the empty arc.
+       Geometric least squares on the RANSAC inliers, iterated once from the refined centre.
+
+    Measured on synthetic drums (mean of 5 frames, 240x320 to 480x640, lit and dark rims,
+    fill H/R 0.5-1.5): centre and radius within 0.35 % for a lit rim; a dark rim's radius
+    comes out about 0.5 px small (within 0.5 % for R > ~100 px).
     """
     img01 = _normalise(mean_image)
     h, w = img01.shape
@@ -397,22 +435,32 @@ def find_rim(
 
     best = None
     for cx0, cy0, r0 in cands[:3]:
+        if best is not None and best[3] >= 0.8:
+            break  # a well-supported circle already: the other proposals are not needed
+        # every edge near the proposed circle; peel off circles one by one (a ring has two
+        # concentric edges, the bed adds its own) and keep the best-supported one
         x, y, ia = _rim_edge_points(img_s, cx0, cy0, 0.8 * r0, 1.2 * r0, n_angles, "all")
-        inl = _ransac_circle(x, y, max(1.0, 0.006 * r0), rng)
-        if inl is None:
-            continue
-        cx, cy, r, _ = _fit_circle_geometric(x[inl], y[inl], (cx0, cy0), r0)
-        if not r_min <= r <= 1.05 * r_max:
-            continue
-        support = len(np.unique(ia[inl])) / max(1, _visible_rays(cx, cy, r, (h, w), n_angles))
-        if best is None or support > best[3]:
-            best = (cx, cy, r, support)
+        keep = np.ones(len(x), bool)
+        for _ in range(4):
+            sub = np.nonzero(keep)[0]
+            inl = _ransac_circle(x[sub], y[sub], max(0.75, 0.004 * r0), rng, max_trials=1000)
+            if inl is None:
+                break
+            idx = sub[inl]
+            keep[idx] = False
+            cx, cy, r, _ = _fit_circle_geometric(x[idx], y[idx], (cx0, cy0), r0)
+            if not (r_min <= r <= 1.05 * r_max and np.hypot(cx - cx0, cy - cy0) < 0.1 * r0):
+                continue
+            support = len(np.unique(ia[idx])) / max(1, _visible_rays(cx, cy, r, (h, w), n_angles))
+            if best is None or support > best[3]:
+                best = (cx, cy, r, support)
     if best is None or best[3] < min_support:
         raise InputError(
             f"no drum rim found: no circle has edges on at least {min_support:.0%} of its "
             "circumference"
         )
-    half = max(2.0, 0.03 * best[2])
+    # narrow band: the other edge of the ring (>= 3 px away) stays out
+    half = max(1.0, 0.005 * best[2])
     ref = _refine_circle(img_s, best[0], best[1], best[2] - half, best[2] + half, n_angles, rng)
     if ref is None:
         raise InputError("no drum rim found: the edge points do not fit a circle")
@@ -424,8 +472,31 @@ def find_rim(
         drop = band[2]
         # the outermost edge of each ray before the ring: where a grain stops short of the
         # wall, the faint step from the empty drum to the ring is still the rim
-        inner = _refine_circle(img_s, cx, cy, band[0], band[1], n_angles, rng, "outermost")
-        if inner is not None and inner[4] >= min_support:
+        rays = _empty_rays(img_s, cx, cy, band[0], n_angles)
+        # Over the empty drum the step to the ring is clean; where the bed touches the rim,
+        # the grains' own shading pulls the edges inward. Fit on the empty arc when it is
+        # wide enough to hold the centre, else on every ray and take only the radius there.
+        wide = rays is not None and rays.mean() >= 150.0 / 360.0
+        inner = _refine_circle(
+            img_s,
+            cx,
+            cy,
+            band[0],
+            band[1],
+            n_angles,
+            rng,
+            "outermost",
+            rays=rays if wide else None,
+        )
+        if inner is not None and rays is not None and not wide:
+            icx, icy, ir = inner[:3]
+            x, y, ia = _rim_edge_points(img_s, icx, icy, band[0], band[1], n_angles, "outermost")
+            d = np.hypot(x - icx, y - icy)
+            near = rays[ia] & (np.abs(d - ir) < max(1.5, 0.01 * ir))
+            if near.sum() >= 20:
+                inner = (icx, icy, float(np.median(d[near]))) + tuple(inner[3:])
+        # a real inner rim is carried by a good part of the circumference (grain layers are not)
+        if inner is not None and inner[4] >= max(min_support, 0.45 * ref[4]):
             result = inner
     cx, cy, r, rms, support, n_pts = result
     if support < min_support:
