@@ -191,7 +191,7 @@ class DaskExecutor(Executor):
             self.client = address_or_client
         elif isinstance(address_or_client, str):
             try:
-                self.client = distributed.Client(address_or_client, timeout="10s")
+                self.client = distributed.Client(address_or_client, timeout="5s")
             except (OSError, TimeoutError) as exc:
                 raise InputError(
                     f"cannot reach the dask scheduler at {address_or_client}: {exc}"

@@ -324,3 +324,13 @@ def test_dry_run_plans_and_estimates_from_the_speed_record(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "2 to run" in out and "Nothing was run" in out
     assert not (tmp_path / "out" / "results.csv").exists()
+
+
+def test_an_unreachable_scheduler_is_a_clear_input_error(tmp_path, capsys):
+    pytest.importorskip("distributed")
+    man = F.write_campaign(tmp_path)
+    code = main(["batch", str(man), "--out", str(tmp_path / "o"), "--config",
+                 str(_config_file(tmp_path)), "--scheduler", "tcp://127.0.0.1:9"])
+    assert code == 1
+    assert "cannot reach the dask scheduler at tcp://127.0.0.1:9" in capsys.readouterr().err
+    assert not (tmp_path / "o" / "results.csv").exists()
