@@ -198,11 +198,14 @@ class PIVSettings:
         ws, ov = window_sizes_for_grain(grain_px, self.passes)
         return dataclasses.replace(self, window_sizes=ws, overlaps=ov)
 
-    def to_dict(self) -> dict:
+    def to_dict(self, grain_px: float | None = None) -> dict:
         """Plain JSON-able dict of every setting (for run.json), with the backend resolved.
 
-        Window sizes are None when they follow the grain size: record ``resolved(d_px)``'s.
+        Window sizes left to follow the grain size are None, unless ``grain_px`` is given: then
+        the sizes actually used for such grains are recorded.
         """
+        if grain_px is not None:
+            return self.resolved(grain_px).to_dict()
         d = dataclasses.asdict(self)
         if self.window_sizes is not None:
             d["window_sizes"] = [list(w) for w in self.window_sizes]

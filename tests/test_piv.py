@@ -81,6 +81,10 @@ def test_settings_validate_and_serialise():
     d = s.to_dict()
     json.dumps(d)
     assert d["backend_resolved"] in ("scipy", "rust")
+    auto = piv.PIVSettings()
+    assert auto.to_dict()["window_sizes"] is None
+    assert auto.to_dict(grain_px=20.0)["window_sizes"] == [[32, 64], [16, 64]]
+    json.dumps(auto.to_dict(grain_px=27.0))
     with pytest.raises(ValueError):
         piv.PIVSettings(window_sizes=(64, 32), overlaps=(32,))
     with pytest.raises(ValueError):
