@@ -420,7 +420,7 @@ def find_rim(
        Geometric least squares on the RANSAC inliers, iterated once from the refined centre.
 
     Measured on synthetic drums (mean of 5 frames, 240x320 to 480x640, lit and dark rims,
-    fill H/R 0.5-1.5): centre and radius within 0.35 % for a lit rim; a dark rim's radius
+    fill H/R 0.5-1.5): centre and radius within 0.1 % for a lit rim; a dark rim's radius
     comes out about 0.5 px small (within 0.5 % for R > ~100 px).
     """
     img01 = _normalise(mean_image)

@@ -71,3 +71,29 @@ def test_no_drum_is_an_input_error(image):
 def test_bad_diameter():
     with pytest.raises(InputError, match="diameter"):
         detect_drum(_mean(n=1), drum_diameter_m=-1.0)
+
+
+@pytest.mark.parametrize("rim", ["lit", "dark"])
+@pytest.mark.parametrize("h_over_r", [0.7, 1.3])
+def test_rim_on_synth_frames(rim, h_over_r):
+    """drumpiv.synth's shaded random beds (the other generator), off-centre drum."""
+    from drumpiv.synth import drum_frame as synth_frame
+
+    center, radius = (171.4, 112.9), 101.7
+    frames = [
+        synth_frame(
+            (240, 320),
+            center_px=center,
+            radius_px=radius,
+            theta_deg=30.0 + k,
+            rotation="cw",
+            h_over_r=h_over_r,
+            grain_diameter_px=7.0,
+            seed=k,
+            rim=rim,
+        )[0]
+        for k in range(5)
+    ]
+    fit = find_rim(np.mean(frames, axis=0))
+    assert np.hypot(fit.center_px[0] - center[0], fit.center_px[1] - center[1]) < 0.005 * radius
+    assert fit.radius_px == pytest.approx(radius, rel=0.005)
