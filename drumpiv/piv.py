@@ -430,22 +430,23 @@ def _zero_mean_windows(win, m, mean, std=None):
     return w
 
 
-def _valid_stats(img, m, tops, lefts, h, w):
+def _valid_stats(img, m, tops, lefts, h, w, n_valid=None):
     """Mean and std of each window over its valid pixels, from integral images."""
-    mf = m.astype(np.float64)
-    x = img.astype(np.float64) * mf
-    n = np.maximum(_window_sums(cv2.integral(mf), tops, lefts, h, w), 1.0)
-    s1 = _window_sums(cv2.integral(x), tops, lefts, h, w)
-    s2 = _window_sums(cv2.integral(x * img), tops, lefts, h, w)
-    mean = s1 / n
-    std = np.sqrt(np.maximum(s2 / n - mean**2, 0.0))
+    x = img.astype(np.float64) * m
+    if n_valid is None:
+        n_valid = _window_sums(cv2.integral(m.astype(np.uint8)), tops, lefts, h, w)
+    n = np.maximum(n_valid, 1.0)
+    i1, i2 = cv2.integral2(x)  # Σ x and Σ x² = Σ img² over the valid pixels (m is 0/1)
+    mean = _window_sums(i1, tops, lefts, h, w) / n
+    std = np.sqrt(np.maximum(_window_sums(i2, tops, lefts, h, w) / n - mean**2, 0.0))
     return mean, std
 
 
 def _correlate_pass(a, b, ma, mb, ii_a, tops, lefts, h, w, predictor, settings, bound, last):
     """Correlate every measurable window of one pass; returns u, v, s2n, frac, in_bed."""
     nr, nc = len(tops), len(lefts)
-    frac = _window_sums(ii_a, tops, lefts, h, w) / float(h * w)
+    n_valid = _window_sums(ii_a, tops, lefts, h, w)
+    frac = n_valid / float(h * w)
     in_bed = frac >= settings.mask_threshold
     u = np.full((nr, nc), np.nan)
     v = np.full((nr, nc), np.nan)
@@ -462,7 +463,7 @@ def _correlate_pass(a, b, ma, mb, ii_a, tops, lefts, h, w, predictor, settings, 
     wb = _windows(b, tops, lefts, h, w)
     wma = _windows(ma, tops, lefts, h, w)
     wmb = _windows(mb, tops, lefts, h, w)
-    cut = in_bed & (_window_sums(ii_a, tops, lefts, h, w) < h * w)
+    cut = in_bed & (n_valid < h * w)
     if predictor is None and settings.first_pass_correlation == "fft":
         ncc, full, fft = np.zeros_like(in_bed), np.zeros_like(in_bed), in_bed
     elif settings.correlation == "masked":
@@ -488,8 +489,8 @@ def _correlate_pass(a, b, ma, mb, ii_a, tops, lefts, h, w, predictor, settings, 
         dy, dx, sn = _correlation.peak_subpixel(corr, (ry + 1, rx + 1), **peak)
         u[full], v[full], s2n[full] = dx, dy, sn
     if fft.any():
-        stats_a = _valid_stats(a, ma, tops, lefts, h, w)
-        stats_b = _valid_stats(b, mb, tops, lefts, h, w)
+        stats_a = _valid_stats(a, ma, tops, lefts, h, w, n_valid if ma is mb else None)
+        stats_b = _valid_stats(b, mb, tops, lefts, h, w, n_valid if ma is mb else None)
         cut_f = cut[fft]
         za, zb = [], []
         for win, wm, (mean, std) in ((wa, wma, stats_a), (wb, wmb, stats_b)):
