@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml | $(BIN)/python
 demo: $(STAMP)
 	$(BIN)/drumpiv analyze sample_data/demo.mp4 --out demo_out \
 		--calibration sample_data/demo_calibration.toml \
-		--grain-diameter 0.006 --omega-rpm 4
+		--grain-diameter 0.012 --omega-rpm 4
 	@echo "Results in demo_out/ (profile.csv, fit.json, figures/)"
 
 test: $(STAMP)

@@ -345,6 +345,20 @@ class VideoResult:
     sha256: str = ""
 
 
+def process_pool(max_workers: int) -> ProcessPoolExecutor:
+    """A process pool whose workers start fresh (spawn), not forked.
+
+    Forking a process that has already decoded video with OpenCV deadlocks the child at its
+    first OpenCV call (the parent's thread-pool locks are copied held); spawned workers import
+    drumpiv anew, which costs a second or two once per pool.
+    """
+    import multiprocessing
+
+    return ProcessPoolExecutor(
+        max_workers=max_workers, mp_context=multiprocessing.get_context("spawn")
+    )
+
+
 def _n_jobs(jobs: int) -> int:
     return max(1, os.cpu_count() or 1) if jobs <= 0 else jobs
 
@@ -489,7 +503,7 @@ def measure_video(
             _collect(_run_chunk(t))
     else:
         own = executor is None
-        ex = executor or ProcessPoolExecutor(max_workers=jobs)
+        ex = executor or process_pool(jobs)
         try:
             futures = [ex.submit(_run_chunk, t) for t in tasks]
             for fut in futures:
@@ -727,7 +741,7 @@ def analyze(
     t0 = time.perf_counter()
     runs = []
     jobs = _n_jobs(settings.jobs)
-    ex = ProcessPoolExecutor(max_workers=jobs) if jobs > 1 else None
+    ex = process_pool(jobs) if jobs > 1 else None
     try:
         for v in videos:
             cb = (lambda done, total, _v=str(v): progress(_v, done, total)) if progress else None

@@ -90,7 +90,7 @@ def _to_image(drum, x_s, z, theta, rotation):
 
 
 def plot_frame_overlay(
-    frame, drum, *, theta_rad, c_m, rotation, slice_width_m, field=None, n_arrows=60, path
+    frame, drum, *, theta_rad, c_m, rotation, slice_width_m, field=None, n_arrows=400, path
 ) -> Path:
     """A frame with the rim, the free surface, the slice Sigma and a few PIV vectors drawn on it."""
     R = drum.radius_m
@@ -120,7 +120,20 @@ def plot_frame_overlay(
             x, y = _to_image(drum, field.x_s_m[sel], field.z_m[sel], theta_rad, rotation)
             vX = field.vx_m_s[sel] * e_x[0] + field.vz_m_s[sel] * e_z[0]
             vY = field.vx_m_s[sel] * e_x[1] + field.vz_m_s[sel] * e_z[1]
-            ax.quiver(x, y, vX, -vY, color="yellow", angles="xy", width=0.003)
+            # the fastest vector as long as half of Sigma's width, in image pixels
+            speed = float(np.nanmax(np.hypot(vX, vY)))
+            scale = speed / (0.5 * slice_width_m / drum.m_per_px) if speed > 0 else 1.0
+            ax.quiver(
+                x,
+                y,
+                vX,
+                -vY,
+                color="yellow",
+                angles="xy",
+                scale_units="xy",
+                scale=scale,
+                width=0.003,
+            )
     ax.set_axis_off()
     ax.legend(loc="lower right", fontsize=7, framealpha=0.6)
     return _save(fig, Path(path))
