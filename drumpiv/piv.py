@@ -11,16 +11,18 @@ Method (details and the measurements behind each choice: ``docs/piv.md``):
    long along ``x_s`` and short across ``z`` (strong shear is across ``z``).
 2. The mask is exact in the strip: a pixel is in the bed when ``z <= H`` and it lies inside the
    drum. Windows with less than ``mask_threshold`` of their pixels in the bed give no vector.
-3. OpenPIV's window-deformation scheme (``openpiv.windef``): first pass, then passes on images
-   deformed symmetrically by the interpolated predictor, each validated (signal-to-noise, bound on
-   the displacement, normalised local median; ``openpiv.validation``) with outliers replaced
-   (``openpiv.filters.replace_outliers``) before the next pass.
-4. Correlation: OpenPIV's FFT correlation (``openpiv-rust`` when installed) for windows wholly in
-   the bed; Padfield's masked normalised cross-correlation for windows cut by the surface or the
-   wall, normalised over the pixels valid in both windows, so empty drum does not drag them to
-   zero. Their position is the centroid of their valid pixels. Masked grid nodes are filled by
-   their nearest measured neighbour for the predictor only (OpenPIV fills them with 0, which
-   pulls the top of the profile down); they are never reported.
+3. OpenPIV's window-deformation scheme (``openpiv.windef``): a first pass, then passes on
+   images deformed symmetrically by the interpolated predictor, each validated (signal-to-noise,
+   a bound on the displacement, the normalised local median on the fluctuation about row and
+   column medians) with outliers replaced (``openpiv.filters.replace_outliers``) before the next.
+4. Correlation: the first pass (a predictor) uses OpenPIV's FFT correlation on zero-mean,
+   mask-zeroed windows; the later passes the normalised cross-correlation over the pixels that
+   overlap at each shift (no wrap-around: circular FFT correlation is biased on granular
+   images), and for windows cut by the surface or the wall Padfield's masked NCC, normalised over
+   the pixels valid in both windows, so empty drum does not drag them to zero. A cut window's
+   position is the centroid of its valid pixels. Masked grid nodes are filled from their nearest
+   measured neighbour for the predictor only (OpenPIV fills them with 0, which pulls the top of
+   the profile down); they are never reported.
 """
 
 from __future__ import annotations
