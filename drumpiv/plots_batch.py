@@ -68,15 +68,20 @@ def plot_angle_vs_eta(results: pd.DataFrame, theta_samples: pd.DataFrame | None,
     ax.legend(fontsize=8, frameon=False)
     if theta_samples is not None and len(theta_samples):
         w_max = theta_samples["omega_rpm"].max()
-        s = theta_samples.loc[theta_samples["omega_rpm"] == w_max, "theta_deg"].to_numpy()
+        fast = theta_samples[theta_samples["omega_rpm"] == w_max]
+        s = fast["theta_deg"].to_numpy()
         s = s[np.isfinite(s)]
         if s.size:
-            edges = np.histogram_bin_edges(s, bins="auto")
-            if edges.size > 61:
-                edges = np.linspace(s.min(), s.max(), 61)
-            axh.hist(s, bins=edges, orientation="horizontal",
-                     color=colors.get(w_max, "0.5"), alpha=0.8)
-            axh.set_title(f"$\\theta$ at {w_max:g} rpm", fontsize=8)
+            # bins of 0.1 deg (the design's angle accuracy is 0.3 deg), at most 150 of them
+            n_bins = int(np.clip(np.ceil((s.max() - s.min()) / 0.1), 5, 150))
+            edges = np.linspace(s.min(), s.max() + 1e-9, n_bins + 1)
+            etas = sorted(fast["eta"].unique())
+            cmap = plt.get_cmap("plasma")
+            for i, eta in enumerate(etas):
+                v = fast.loc[fast["eta"] == eta, "theta_deg"].to_numpy()
+                axh.hist(v[np.isfinite(v)], bins=edges, orientation="horizontal", alpha=0.8,
+                         color=cmap(0.85 * i / max(len(etas) - 1, 1)), label=f"$\\eta$={eta:g}")
+            axh.set_title(f"$\\theta$ per frame, {w_max:g} rpm", fontsize=8)
     axh.set_xlabel("frames")
     axh.tick_params(labelleft=False)
     return _save(fig, path)
