@@ -1,0 +1,5 @@
+"""``python -m drumpiv`` runs the command line (as the ``drumpiv`` entry point does)."""
+
+from drumpiv.cli import _entry
+
+_entry()
