@@ -894,7 +894,9 @@ def write_outputs(res: AnalyzeResult, out_dir: str | os.PathLike, *, figures: bo
         "python": platform.python_version(),
         "machine": platform.machine(),
         "settings": asdict(res.settings),
-        "piv_settings": res.settings.piv_settings().to_dict(),
+        "piv_settings": res.settings.piv_settings().to_dict(
+            grain_px=res.settings.grain_diameter_m / cond.runs[0].drum.drum.m_per_px
+        ),
         "inputs": res.inputs,
         "drum": [
             {
