@@ -344,9 +344,22 @@ def _inner_rim_band(img_s, cx, cy, r_ref, n_angles):
     hi = i
     while hi < len(s) - 1 and s[hi] > s_out + 0.1 * (s_in - s_out):
         hi += 1
-    # The spread is already low a little before the rim edge's own blur ends: reach past it,
-    # but stay short of the best-supported circle when it lies further out (the ring's edge).
+    # The spread may fall a little before the rim itself (grains keep off the wall; a dark
+    # moat looks the same all round): reach to the first strong edge beyond the fall (the
+    # ring's inner edge), but stay short of the best-supported circle when it lies further
+    # out (the ring's outer edge).
+    g_mean = np.nanmean(np.abs(np.gradient(np.where(valid, polar, np.nan), axis=1)), axis=0)
+    g_mean = np.nan_to_num(g_mean)
     rho_hi = float(rho[hi]) + max(2.0, 0.015 * r_ref)
+    tail = g_mean[hi:]
+    if len(tail) > 2 and tail.max() > 0:
+        peaks = np.nonzero(
+            (tail[1:-1] >= tail[:-2]) & (tail[1:-1] >= tail[2:]) & (tail[1:-1] > 0.3 * tail.max())
+        )[0]
+        if len(peaks):
+            first = float(rho[hi + 1 + peaks[0]])
+            if first < r_ref - 2.0:  # not the best-supported circle itself
+                rho_hi = max(rho_hi, first + 1.5)
     if r_ref > rho[hi] + 1.5:
         rho_hi = min(rho_hi, r_ref - 1.5)
     return float(rho[lo]) - 1.0, rho_hi, drop

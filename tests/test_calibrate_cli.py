@@ -177,3 +177,25 @@ def test_shipped_calibrations_are_valid():
         assert cal.drum_diameter_m > 0
     paper = read_calibration(folder / "paper_28cm_drum.toml")
     assert paper.drum_diameter_m == 0.28 and paper.fps == 60.0
+
+
+def test_calibrate_a_moving_synth_video(tmp_path):
+    """Grains moving in the drum (drumpiv synth): they keep off the wall, leaving a dark moat
+    inside the lit rim; the inner rim is still the one found, at its true radius."""
+    from drumpiv.synth import SynthParams, write_synth_video
+
+    truth = write_synth_video(
+        tmp_path / "s.mp4",
+        # 1.5 s of flow: the time average shows the moat (fewer frames do not)
+        SynthParams(width_px=640, height_px=480, n_frames=90, theta_deg=31.0, h_over_r=0.9),
+    )
+    out = tmp_path / "s.toml"
+    assert (
+        main(["calibrate", str(tmp_path / "s.mp4"), "--drum-diameter", "0.28", "--out", str(out)])
+        == 0
+    )
+    cal = read_calibration(out)
+    assert cal.radius_px == pytest.approx(truth["radius_px"], rel=0.005)
+    assert np.hypot(*np.subtract(cal.center_px, truth["center_px"])) < 0.005 * truth["radius_px"]
+    assert cal.rotation == truth["rotation"]
+    assert cal.theta_deg == pytest.approx(31.0, abs=0.5)
