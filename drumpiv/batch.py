@@ -343,6 +343,29 @@ class StageError(DrumpivError):
         self.stage = stage
 
 
+# The modules whose code decides what a video measures: their source is part of the cache key,
+# so a change in the measuring code (not in the plots or the fit) redoes the measurements.
+_MEASURING_MODULES = ("pipeline", "video", "geometry", "surface", "piv", "_correlation",
+                      "_shear_pair", "profile", "calibration", "piv_import")
+_FINGERPRINT: list[str] = []
+
+
+def code_fingerprint() -> str:
+    """SHA-256 (16 hex digits) of the source of the measuring modules of this drumpiv."""
+    import hashlib
+
+    if not _FINGERPRINT:
+        h = hashlib.sha256(__version__.encode())
+        pkg = Path(__file__).resolve().parent
+        for name in _MEASURING_MODULES:
+            f = pkg / f"{name}.py"
+            if f.is_file():
+                h.update(name.encode())
+                h.update(f.read_bytes())
+        _FINGERPRINT.append(h.hexdigest()[:16])
+    return _FINGERPRINT[0]
+
+
 def _measure_id(measure: Callable) -> str:
     name = getattr(measure, "__qualname__", repr(measure))
     return f"{getattr(measure, '__module__', '?')}.{name}"
@@ -404,7 +427,11 @@ class RunCache:
 
     def key(self, video_sha256: str, settings: AnalyzeSettings, measure: Callable,
             options: dict | None = None) -> str:
-        """The cache key of one run: video checksum + measurement settings + code identity."""
+        """The cache key of one run: video checksum + measurement settings + code identity.
+
+        The code identity is the measuring function's name, the drumpiv version and
+        :func:`code_fingerprint` (the source of the measuring modules).
+        """
         import hashlib
 
         calib_sha = ""
@@ -416,7 +443,7 @@ class RunCache:
             {"video": video_sha256, "settings": measurement_settings(settings),
              "calibration_sha256": calib_sha, "measure": _measure_id(measure),
              "options": options or {},
-             "drumpiv": __version__, "format": _CACHE_FORMAT},
+             "drumpiv": __version__, "code": code_fingerprint(), "format": _CACHE_FORMAT},
             sort_keys=True,
         )
         return hashlib.sha256(blob.encode()).hexdigest()[:32]
@@ -528,7 +555,7 @@ def measure_run(path: str, settings: AnalyzeSettings, options: dict | None = Non
     except DrumpivError as exc:
         raise StageError("read", str(exc)) from None
     try:
-        return measure_video(path, replace(settings, jobs=1), executor=None)
+        return measure_video(path, replace(settings, jobs=max(1, settings.jobs)), executor=None)
     except DrumpivError as exc:
         raise StageError("measure", str(exc)) from None
 
@@ -652,6 +679,13 @@ def measure_campaign(
             done += 1
             if progress:
                 progress(rec, done, total)
+    # Fewer videos than local workers (one condition's repeats on a big machine): the spare
+    # cores measure chunks of each video. The result does not depend on it (pipeline merges
+    # the chunks in order) and ``jobs`` is not part of the cache key.
+    if getattr(executor, "name", "") == "local" and 0 < len(todo) < executor.n_workers:
+        per_video = executor.n_workers // len(todo)
+        for t in todo:
+            t.settings = replace(t.settings, jobs=per_video)
     for out in executor.map_unordered(_run_task, todo):
         task = todo[out.index]
         i = task.index
@@ -677,7 +711,8 @@ def measure_campaign(
                 "video": task.video, "sha256": sha, "eta": base["eta"],
                 "omega_rpm": base["omega_rpm"], "repeat": str(base["repeat"]),
                 "settings": asdict(task.settings), "measure": _measure_id(measure),
-                "drumpiv_version": __version__, "seconds": r.seconds, "n_pairs": n_pairs,
+                "drumpiv_version": __version__, "code_fingerprint": code_fingerprint(),
+                "seconds": r.seconds, "n_pairs": n_pairs,
                 "created_unix_s": time.time(),
             }
             cache.store(key, res, entry)

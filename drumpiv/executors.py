@@ -137,13 +137,24 @@ class LocalExecutor(Executor):
     ----------
     jobs : int
         Number of worker processes; 0 means one per core.
+
+    Notes
+    -----
+    Workers are spawned (a fresh interpreter each, a second or two once per pool): scripts that
+    use it need the ``if __name__ == "__main__":`` guard, and the tasks must be importable
+    module-level functions.
     """
 
     name = "local"
 
     def __init__(self, jobs: int = 0):
+        import multiprocessing
+
         self._n = max(1, os.cpu_count() or 1) if jobs <= 0 else int(jobs)
-        self._pool = ProcessPoolExecutor(max_workers=self._n)
+        # Spawned, not forked: a fork of a process that has decoded video with OpenCV can
+        # deadlock at the child's first OpenCV call (see drumpiv.pipeline.process_pool).
+        self._pool = ProcessPoolExecutor(max_workers=self._n,
+                                         mp_context=multiprocessing.get_context("spawn"))
 
     @property
     def n_workers(self) -> int:

@@ -151,7 +151,8 @@ def fake_measure(path, settings, options=None):
     calls = os.environ.get(CALLS_DIR_ENV)
     if calls:  # one file per call, so counting works across processes
         Path(calls).mkdir(parents=True, exist_ok=True)
-        (Path(calls) / f"{Path(path).name}.{os.getpid()}.{time.monotonic_ns()}").touch()
+        name = f"{Path(path).name}.jobs{settings.jobs}.{os.getpid()}.{time.monotonic_ns()}"
+        (Path(calls) / name).touch()
     try:
         t = json.loads(Path(path).read_text())
     except (ValueError, UnicodeDecodeError):

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 
 import _batch_fake as F
 import numpy as np
@@ -334,3 +335,19 @@ def test_an_unreachable_scheduler_is_a_clear_input_error(tmp_path, capsys):
     assert code == 1
     assert "cannot reach the dask scheduler at tcp://127.0.0.1:9" in capsys.readouterr().err
     assert not (tmp_path / "o" / "results.csv").exists()
+
+
+def test_spare_local_workers_go_to_the_chunks_of_each_video(tmp_path, monkeypatch):
+    calls = tmp_path / "calls"
+    monkeypatch.setenv(F.CALLS_DIR_ENV, str(calls))
+    man = F.write_campaign(tmp_path)
+    one = pd.read_csv(man).iloc[:1]
+    one.to_csv(tmp_path / "one.csv", index=False)
+    with LocalExecutor(2) as ex:
+        B.run_batch(tmp_path / "one.csv", tmp_path / "o1", config=FIXED_K,
+                    measure=F.fake_measure, executor=ex, figures=False)
+        assert [re.search(r"\.(jobs\d+)\.", p.name)[1] for p in calls.iterdir()] == ["jobs2"]
+        B.run_batch(man, tmp_path / "o2", config=FIXED_K, measure=F.fake_measure,
+                    executor=ex, figures=False)
+    jobs = [re.search(r"\.(jobs\d+)\.", p.name)[1] for p in calls.iterdir()]
+    assert len(jobs) == 13 and jobs.count("jobs1") == 12
