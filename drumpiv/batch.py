@@ -75,7 +75,8 @@ __all__ = [
 ]
 
 REQUIRED_COLUMNS = ("video", "eta", "omega_rpm", "repeat")
-OPTIONAL_COLUMNS = ("calibration", "drum_diameter_m", "grain_diameter_m", "notes", "theta_deg")
+OPTIONAL_COLUMNS = ("calibration", "drum_diameter_m", "grain_diameter_m", "notes", "theta_deg",
+                    "images")
 RESULT_COLUMNS = (
     "eta", "omega_rpm", "n_repeats", "theta_deg", "theta_std_deg", "H_m", "k", "xi", "z_s_m",
     "lambda_m", "z0_m", "lambda_over_H", "z0_over_H", "rmse_m_s", "regime",
@@ -111,8 +112,8 @@ def read_manifest(path: str | os.PathLike, *, check_files: bool = True) -> pd.Da
     ----------
     path : path-like
         CSV with the columns ``video, eta, omega_rpm, repeat`` and optionally ``calibration,
-        drum_diameter_m, grain_diameter_m, notes`` (and ``theta_deg`` for imported PIV vector
-        files). Other columns are kept untouched.
+        drum_diameter_m, grain_diameter_m, notes`` (and ``theta_deg``, ``images`` for imported
+        PIV vector files). Other columns are kept untouched.
     check_files : bool
         Check that every video (and calibration file) exists.
 
@@ -189,8 +190,9 @@ def read_manifest(path: str | os.PathLike, *, check_files: bool = True) -> pd.Da
         return str(p if p.is_absolute() else (base / p))
 
     table["video"] = [_resolve(v) for v in table["video"]]
-    if "calibration" in table.columns:
-        table["calibration"] = [_resolve(v) for v in table["calibration"]]
+    for col in ("calibration", "images"):
+        if col in table.columns:
+            table[col] = [_resolve(v) for v in table[col]]
     if check_files:
         for line, v in zip(table["line"], table["video"], strict=True):
             if v is not None and not Path(v).exists():
@@ -317,6 +319,8 @@ def load_campaign(
             opt = dict(cfg.get("piv_import", {}))
             if not _blank(row.get("theta_deg")):
                 opt["theta_deg"] = float(row["theta_deg"])
+            if not _blank(row.get("images")):
+                opt["images"] = row["images"]
             try:
                 piv_import.ImportOptions.from_dict(opt)
             except (InputError, TypeError) as exc:

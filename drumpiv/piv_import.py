@@ -20,9 +20,12 @@ keyword arguments of :func:`import_options`):
   pivpy's attributes. pivpy's own unit attributes are not reliable for every reader (its Insight
   reader labels mm/s velocities "mm", positions "pix"), hence the header is preferred;
 * ``m_per_px`` and ``dt_s`` (time between the two images of a pair) when the files are in pixels;
-* the surface angle ``theta_deg`` (manifest column or config). Without it the surface line is
-  fitted to the top edge of the valid vectors in each field; the surface height H always comes
-  from that edge (the highest valid vector near Sigma plus half a grid step).
+* the surface angle: ``theta_deg`` (manifest column or config), or ``images`` (manifest column
+  or config: the recording's image folder or video, in the pixel frame of the vectors), where
+  the free surface is detected on up to 25 frames with :func:`drumpiv.surface.detect_surface`,
+  as ``analyze`` does. Without either, the surface line is fitted to the top edge of the valid
+  vectors in each field. The surface height H always comes from that edge (the highest valid
+  vector near Sigma plus half a grid step).
 
 The imported run is assumed rolling (a vector file carries no time series of the surface);
 the regime's ``reason`` says so.
@@ -52,6 +55,7 @@ __all__ = [
     "header_units",
     "to_si",
     "slice_fields",
+    "theta_from_images",
     "measure_vectors",
 ]
 
@@ -163,6 +167,7 @@ class ImportOptions:
     m_per_px: float | None = None
     dt_s: float | None = None
     theta_deg: float | None = None
+    images: str | None = None
     use_flags: str | bool = "auto"
 
     @classmethod
@@ -374,6 +379,50 @@ def slice_fields(X, Y, vX, vY, valid, *, R_m, theta_rad, rotation, slice_width_m
     return fields, surface, rotation
 
 
+def theta_from_images(images, drum: DrumFrame, *, grain_diameter_m: float | None = None,
+                      fps: float | None = None, n_frames: int = 25) -> tuple[float, str, int]:
+    """Mean free-surface angle and rotation sense detected on frames of the recording.
+
+    Parameters
+    ----------
+    images : path-like
+        An image folder or a video, in the same pixel frame as ``drum``.
+    drum : DrumFrame
+        The drum in those images (pixels, y down).
+    grain_diameter_m : float, optional
+        Passed to the surface detection.
+    fps : float, optional
+        Frame rate, for an image folder without one (any value: only the angles are used).
+    n_frames : int
+        Frames sampled evenly over the recording.
+
+    Returns
+    -------
+    theta_deg : float
+    rotation : {"cw", "ccw"}
+    n_ok : int
+        Frames where a surface was found.
+    """
+    from drumpiv.geometry import rotation_from_rise
+    from drumpiv.surface import detect_surface
+    from drumpiv.video import open_frames
+
+    src = open_frames(images, fps=fps or 1.0)
+    try:
+        n = len(src)
+        idx = np.unique(np.linspace(0, n - 1, min(n, n_frames)).astype(int))
+        lines = [detect_surface(src.read(int(src.frame_indices[i])), drum,
+                                grain_diameter_m=grain_diameter_m) for i in idx]
+    finally:
+        src.close()
+    ok = [ln for ln in lines if ln.ok]
+    if not ok:
+        raise InputError(f"{images}: no free surface found on {len(lines)} frame(s)")
+    rises = sum(bool(ln.rises_to_the_right) for ln in ok)
+    rotation = rotation_from_rise(rises > len(ok) / 2)
+    return float(np.degrees(np.mean([ln.theta_rad for ln in ok]))), rotation, len(ok)
+
+
 @dataclass
 class ImportedRegime:
     """Regime of an imported run: assumed rolling (no surface time series in vector files)."""
@@ -410,8 +459,21 @@ def measure_vectors(path: str | os.PathLike, settings, options: dict | ImportOpt
     X, Y, vX, vY, valid, R_m, info = to_si(ds, opts, drum_radius_m=R_drum)
     theta = math.radians(opts.theta_deg) if opts.theta_deg is not None else None
     d_m = settings.grain_diameter_m
+    m_per_unit = info["m_per_unit"]
+    drum = DrumFrame((opts.center[0], opts.center[1]), R_m / m_per_unit, m_per_unit)
+    rotation = settings.rotation
+    theta_source = "given" if theta is not None else "vector edge"
+    if theta is None and opts.images:
+        if info["position_unit"] != "px" or opts.y_axis != "down":
+            raise InputError("images give the surface angle only when the vectors are in image "
+                             "pixels (position_unit px, y_axis down)")
+        th_deg, rot_img, n_ok = theta_from_images(opts.images, drum, grain_diameter_m=d_m,
+                                                  fps=settings.fps)
+        theta = math.radians(th_deg)
+        rotation = rot_img if rotation == "auto" else rotation
+        theta_source = f"images ({n_ok} frames)"
     fields, surface, rotation = slice_fields(
-        X, Y, vX, vY, valid, R_m=R_m, theta_rad=theta, rotation=settings.rotation,
+        X, Y, vX, vY, valid, R_m=R_m, theta_rad=theta, rotation=rotation,
         slice_width_m=settings.slice_width_d * d_m,
     )
     bin_m = settings.bin_d * d_m
@@ -420,9 +482,7 @@ def measure_vectors(path: str | os.PathLike, settings, options: dict | ImportOpt
     for f in fields:
         acc.add(f)
     rej = [f.rejected_fraction for f in fields]
-    m_per_unit = info["m_per_unit"]
-    drum = DrumFrame((opts.center[0], opts.center[1]), R_m / m_per_unit, m_per_unit)
-    loc_kw = {"drum": drum, "source": f"import:{info}"}
+    loc_kw = {"drum": drum, "source": f"import:{info}; theta from {theta_source}"}
     if "nominal_radius_m" in DrumLocation.__dataclass_fields__:
         loc_kw["nominal_radius_m"] = R_m
     return VideoResult(

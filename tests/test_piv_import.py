@@ -212,3 +212,36 @@ def test_an_insight_file_goes_through_sigma_and_the_profile():
     x_s, z = P.surface_coordinates(X, Y, np.radians(20.0), "ccw", R_m)
     in_sigma = valid[0] & (np.abs(x_s) <= 5 * 0.5e-3) & (z >= 0) & (z <= res.surface["H_m"][0])
     assert prof.n.sum() == in_sigma.sum()
+
+
+def test_the_surface_angle_taken_from_the_images(tmp_path):
+    """Vectors in image pixels plus the recording's frames: theta detected as analyze does."""
+    pytest.importorskip("drumpiv.profile")
+    import cv2
+
+    from drumpiv.pipeline import AnalyzeSettings
+    from drumpiv.synth import drum_frame
+
+    R_px = TRUTH["R_m"] / PX["m_per_px"]
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i in range(3):
+        img, truth = drum_frame((600, 800), center_px=(PX["cx"], PX["cy"]), radius_px=R_px,
+                                theta_deg=TRUTH["theta_deg"], rotation="ccw",
+                                h_over_r=TRUTH["H_m"] / TRUTH["R_m"],
+                                grain_diameter_px=TRUTH["d_m"] / PX["m_per_px"], seed=i)
+        cv2.imwrite(str(frames / f"img{i:03d}.png"), img)
+    vec = tmp_path / "vectors"
+    vec.mkdir()
+    xx, yy, u, v, geo = _model_field("ccw")
+    _write_openpiv(vec / "B00001.txt", xx, yy, u, v)
+    st = AnalyzeSettings(grain_diameter_m=TRUTH["d_m"], omega_rad_s=TRUTH["omega_rad_s"],
+                         drum_diameter_m=2 * TRUTH["R_m"])
+    opts = dict(center=[PX["cx"], PX["cy"]], radius=R_px, position_unit="px",
+                velocity_unit="px/frame", m_per_px=PX["m_per_px"], dt_s=PX["dt_s"],
+                images=str(frames))
+    res = P.measure_vectors(vec, st, opts)
+    assert res.rotation == "ccw" and "images (3 frames)" in res.drum.source
+    assert abs(res.surface["theta_deg"][0] - TRUTH["theta_deg"]) < 0.3
+    with pytest.raises(InputError, match="image pixels"):
+        P.measure_vectors(vec, st, {**opts, "y_axis": "up"})
