@@ -165,3 +165,17 @@ def test_mean_image_blurs_moving_content(tmp_path):
     m = mean_image(open_frames(folder, fps=30), n_frames=6)
     assert m.dtype == np.float32 and m.shape == (240, 320)
     np.testing.assert_allclose(m, np.mean(frames, axis=0), atol=1e-3)
+
+
+def test_truncated_avi_is_caught_too(tmp_path):
+    full = write_video(tmp_path / "full.avi", _frames(20), fps=25.0, fourcc="MJPG")
+    cut = tmp_path / "cut.avi"
+    cut.write_bytes(full.read_bytes()[: int(full.stat().st_size * 0.6)])
+    with pytest.raises(InputError, match=r"cut\.avi.*stopped at frame \d+"):
+        open_frames(cut)
+    with pytest.warns(UserWarning):
+        src = open_frames(cut, allow_truncated=True)
+    assert 5 <= src.n_frames < 20
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert [_bar_index(f) for _, f in src] == list(range(src.n_frames))
