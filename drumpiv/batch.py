@@ -957,14 +957,28 @@ def aggregate(
 
     gfit = None
     if conditions and k_fixed is None:
+        from drumpiv.fit import validate_profile
+        from drumpiv.profile import check_profile
+
         profiles = []
-        for key, cond in conditions.items():
+        for key, cond in list(conditions.items()):
             z, vx, sem, _ = fit_points(cond, cond_settings[key], weighted=weighted)
-            profiles.append(ProfileData(
+            pdata = ProfileData(
                 z_m=z, vx_m_s=vx, sem_m_s=sem, theta_rad=math.radians(cond.theta_deg),
                 H_m=cond.H_m, R_m=cond.R_m, d_m=cond_settings[key].grain_diameter_m,
                 omega_rad_s=cond_settings[key].omega_rad_s, label=_cond_label(*key),
-            ))
+            )
+            try:  # a condition the model cannot be fitted to must not sink the global k
+                check_profile(cond.profile)
+                validate_profile(z, vx, sem_m_s=sem, theta_rad=pdata.theta_rad, H_m=pdata.H_m,
+                                 R_m=pdata.R_m, d_m=pdata.d_m, omega_rad_s=pdata.omega_rad_s)
+            except DrumpivError as exc:
+                failed.extend({"video": r.path, "stage": "fit", "message": str(exc)}
+                              for r in cond.runs)
+                del conditions[key]
+                continue
+            profiles.append(pdata)
+    if conditions and k_fixed is None:
         try:
             gfit = fit_global_k(profiles, xi=xi, k_grid=k_grid)
         except DrumpivError as exc:

@@ -351,3 +351,21 @@ def test_spare_local_workers_go_to_the_chunks_of_each_video(tmp_path, monkeypatc
                     executor=ex, figures=False)
     jobs = [re.search(r"\.(jobs\d+)\.", p.name)[1] for p in calls.iterdir()]
     assert len(jobs) == 13 and jobs.count("jobs1") == 12
+
+
+def test_a_condition_without_flowing_layer_does_not_sink_the_global_k(tmp_path):
+    vids = tmp_path / "videos"
+    vids.mkdir()
+    solid = {**F.truth_of(0.0, 2.0), "z_s_over_H": 1.0, "lambda_over_H": 0.01}
+    extra = []
+    for rep in (1, 2):
+        F.write_fake_video(vids / f"solid{rep}.json", seed=50 + rep, **solid)
+        extra.append({"video": f"videos/solid{rep}.json", "eta": 0.3, "omega_rpm": 2.0,
+                      "repeat": rep})
+    man = F.write_campaign(tmp_path, extra_rows=extra)
+    res, _ = B.run_batch(man, tmp_path / "out", config=CONFIG, measure=F.fake_measure,
+                         figures=False, k_grid=K_GRID)
+    assert res.k_source == "global fit" and abs(res.k - F.K_TRUE) < 0.15
+    assert len(res.results) == 4 and 0.3 not in set(res.results["eta"])
+    bad = res.failed[res.failed["video"].str.contains("solid")]
+    assert len(bad) == 2 and (bad["stage"] == "fit").all()
