@@ -255,8 +255,8 @@ DEM_SLOW = [
             film_start_s=2.0, width_px=720, height_px=720),
     DemCase("dem-eta0.5-15rpm", eta=0.5, omega_rpm=15.0, drum_radius_grains=40,
             simulate_s=4.0, film_start_s=2.0, width_px=720, height_px=720),
-    DemCase("dem-eta0.9-15rpm", eta=0.9, omega_rpm=15.0, drum_radius_grains=30,
-            simulate_s=3.0, film_start_s=1.5, width_px=720, height_px=720),
+    DemCase("dem-eta0.9-15rpm", eta=0.9, omega_rpm=15.0, drum_radius_grains=40,
+            simulate_s=4.0, film_start_s=2.0, width_px=720, height_px=720),
     DemCase("dem-eta0-8rpm-ccw", eta=0.0, omega_rpm=8.0, rotation="ccw", drum_radius_grains=40,
             simulate_s=5.0, film_start_s=3.0, width_px=720, height_px=720),
 ]
