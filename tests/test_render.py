@@ -53,6 +53,16 @@ def test_disk_is_drawn_at_its_subpixel_centre_with_its_area():
     assert by - cy == pytest.approx(-0.15, abs=0.02)
 
 
+def test_a_grain_without_a_finite_position_is_not_drawn():
+    img = np.zeros((32, 32), np.float32)
+    draw_grains(img, [np.nan, 10.0], [5.0, np.inf], [0.0, 0.0], [0.0, 0.0], [4.0, 4.0],
+                [0.8, 0.8])
+    assert not img.any()
+    draw_grains(img, [np.nan, 10.0], [5.0, 12.0], [0.0, 0.0], [0.0, 0.0], [4.0, 4.0],
+                [0.8, 0.8])
+    assert img[12, 10] > 0.2
+
+
 @pytest.mark.parametrize("eta", [0.5, 0.9])
 def test_cross_is_drawn_with_its_shape_area_and_orientation(eta):
     r = 14.0

@@ -472,11 +472,13 @@ def draw_grains(img: np.ndarray, x_px, y_px, angle_rad, half_length_px, r0_px, b
     n = len(np.atleast_1d(x_px))
 
     def arr(a):
-        return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), (n,)))
+        return np.broadcast_to(np.asarray(a, dtype=np.float64), (n,))
 
-    _draw_crosses(img, arr(x_px), arr(y_px), arr(angle_rad), arr(half_length_px), arr(r0_px),
-                  arr(brightness), arr(mark), _LIGHT[0], _LIGHT[1], _LIGHT[2],
-                  _HALF[0], _HALF[1], _HALF[2])
+    cols = [arr(a) for a in (x_px, y_px, angle_rad, half_length_px, r0_px, brightness, mark)]
+    # a grain without a finite position or size (a lost grain) is not drawn
+    ok = np.logical_and.reduce([np.isfinite(c) for c in cols]) & (cols[4] > 0)
+    cols = [np.ascontiguousarray(c[ok]) for c in cols]
+    _draw_crosses(img, *cols, _LIGHT[0], _LIGHT[1], _LIGHT[2], _HALF[0], _HALF[1], _HALF[2])
     return img
 
 
