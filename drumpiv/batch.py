@@ -88,9 +88,11 @@ RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 _NOT_MEASUREMENT = frozenset(
     {"k", "xi", "jobs", "fit_z_min_h", "fit_z_max_h", "include_non_rolling"}
 )
-# A guess of the measuring speed before the cache has any record: pixel-pairs per second per
-# worker, i.e. about 27 frame pairs/s of 720p (the design's bar is 60 pairs/s on 2 cores).
-DEFAULT_PX_PAIRS_PER_S = 2.5e7
+# The dry run's time model: per video a fixed cost (opening, drum, rotation sampling) plus the
+# pairs x pixels at a speed per worker. Before the cache has any record, the speed measured on
+# this project's 2-core machine with others at work: 14-18 pairs/s of 720p per worker.
+DEFAULT_PX_PAIRS_PER_S = 1.5e7
+VIDEO_OVERHEAD_S = 1.0
 _CACHE_FORMAT = 1
 
 
@@ -512,7 +514,9 @@ class RunCache:
         h, w = (int(shape[0]), int(shape[1])) if shape is not None else (0, 0)
         if h * w == 0:
             return
-        rec["px_pairs_per_s"] = (rec.get("px_pairs_per_s", []) + [n_pairs * h * w / seconds])[-50:]
+        work_s = max(seconds - VIDEO_OVERHEAD_S, 0.25 * seconds)
+        rec["px_pairs_per_s"] = (rec.get("px_pairs_per_s", []) + [n_pairs * h * w / work_s])[-50:]
+        rec["runs"] = (rec.get("runs", []) + [[int(n_pairs), h, w, float(seconds)]])[-50:]
         write_json(self.root / "speed.json", rec)
 
     def speed(self) -> tuple[float, str]:
@@ -1273,9 +1277,11 @@ def plan_campaign(
 
     Notes
     -----
-    The estimate is pairs x pixels / (speed x workers), the speed the median pixel-pairs per
-    second of earlier runs recorded in this cache (or :data:`DEFAULT_PX_PAIRS_PER_S`): a rough
-    figure, since PIV cost grows with the slice, not the whole frame.
+    Per video :data:`VIDEO_OVERHEAD_S` plus pairs x pixels / speed, the speed the median
+    pixel-pairs per second of earlier runs recorded in this cache (or
+    :data:`DEFAULT_PX_PAIRS_PER_S`); videos spread over the workers. A rough figure: the PIV
+    cost grows with the slice, not the whole frame, and each new worker process compiles its
+    numba kernels once (a few seconds).
     """
     from drumpiv import piv_import
     from drumpiv.video import open_frames
@@ -1312,7 +1318,7 @@ def plan_campaign(
             pairs = len(range(0, max(n - st.pair_gap, 0), st.pair_stride))
             r["n_pairs"] = pairs
             if r["status"] == "to run":
-                r["estimated_s"] = pairs * w * h / speed
+                r["estimated_s"] = VIDEO_OVERHEAD_S + pairs * w * h / speed
         except DrumpivError as exc:
             r["status"], r["message"] = "unreadable", str(exc)
         rows.append(r)

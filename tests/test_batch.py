@@ -315,11 +315,12 @@ def test_dry_run_plans_and_estimates_from_the_speed_record(tmp_path, capsys):
     plan, s = B.plan_campaign(tmp_path / "m.csv", tmp_path / "out", config=CONFIG)
     assert list(plan["status"]) == ["to run", "to run"] and list(plan["n_pairs"]) == [11, 11]
     assert s["speed_source"].startswith("default")
-    assert s["estimated_s"] == pytest.approx(22 * 48 * 48 / B.DEFAULT_PX_PAIRS_PER_S)
+    one = B.VIDEO_OVERHEAD_S + 11 * 48 * 48 / B.DEFAULT_PX_PAIRS_PER_S
+    assert s["estimated_s"] == pytest.approx(2 * one)  # two videos, one worker
     cache = B.RunCache(tmp_path / "out" / "cache")
-    cache.record_speed(100, (48, 48), 2.0)  # 1 pair of 48x48 per 20 ms
+    cache.record_speed(100, (48, 48), 2.0 + B.VIDEO_OVERHEAD_S)  # 1 pair of 48x48 per 20 ms
     plan, s = B.plan_campaign(tmp_path / "m.csv", tmp_path / "out", config=CONFIG, n_workers=2)
-    assert s["estimated_s"] == pytest.approx(11 * 0.02)  # two videos on two workers
+    assert s["estimated_s"] == pytest.approx(B.VIDEO_OVERHEAD_S + 11 * 0.02)  # one each
     assert main(["batch", str(tmp_path / "m.csv"), "--out", str(tmp_path / "out"),
                  "--dry-run", "--config", str(_config_file(tmp_path))]) == 0
     out = capsys.readouterr().out
