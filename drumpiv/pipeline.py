@@ -201,9 +201,11 @@ class _ChunkTask:
     source: object  # a picklable FrameSource
     drum: DrumFrame
     rotation: str
-    first_pair: int  # frame index (of the source) of the first pair's first image
+    # Frame indices are the file's own frame numbers (a --start-s selection does not start at 0)
+    first_pair: int  # index of the first pair's first image
     stop_pair: int  # pairs start in [first_pair, stop_pair)
     report_stop: int  # surface rows reported for frames in [first_pair, report_stop)
+    last_frame: int  # last frame of the selection
     pair_gap: int
     pair_stride: int
     dt_s: float
@@ -254,7 +256,7 @@ def _run_chunk(task: _ChunkTask) -> _ChunkResult:
     n_pairs = n_skipped = n_vec = n_rej = 0
     rej_frac = []
     sample = sample_frame = sample_surface = None
-    last = min(task.stop_pair - 1 + task.pair_gap, len(task.source) - 1)
+    last = min(task.stop_pair - 1 + task.pair_gap, task.last_frame)
     starts = set(range(task.first_pair, task.stop_pair, task.pair_stride))
     needed = starts | {s + task.pair_gap for s in starts}
     for idx, frame in task.source.iter_range(task.first_pair, last + 1):
@@ -369,8 +371,12 @@ def _sample_surfaces(source, drum: DrumFrame, settings: AnalyzeSettings, n_sampl
 
     n = len(source)
     return [
-        detect_surface(source.read(int(i)), drum, grain_diameter_m=settings.grain_diameter_m)
-        for i in np.unique(np.linspace(0, n - 1, min(n, n_samples)).astype(int))
+        detect_surface(
+            source.read(source.frame_indices[int(k)]),
+            drum,
+            grain_diameter_m=settings.grain_diameter_m,
+        )
+        for k in np.unique(np.linspace(0, n - 1, min(n, n_samples)).astype(int))
     ]
 
 
@@ -463,10 +469,12 @@ def measure_video(
     bounds = np.linspace(0, n_pair_starts, n_chunks + 1).round().astype(int)
     piv_settings = settings.piv_settings()
     tasks = []
+    offset = source.frame_indices.start  # positions in the selection -> file frame numbers
     for i in range(n_chunks):
         first = int(bounds[i]) * settings.pair_stride
         stop = int(bounds[i + 1]) * settings.pair_stride
         report_stop = stop if i < n_chunks - 1 else n_frames
+        first, stop, report_stop = offset + first, offset + stop, offset + report_stop
         tasks.append(
             _ChunkTask(
                 i,
@@ -474,8 +482,9 @@ def measure_video(
                 drum,
                 rotation,
                 first,
-                min(stop, n_frames - settings.pair_gap),
+                min(stop, offset + n_frames - settings.pair_gap),
                 report_stop,
+                offset + n_frames - 1,
                 settings.pair_gap,
                 settings.pair_stride,
                 settings.pair_gap / source.fps,

@@ -150,3 +150,25 @@ def test_solid_body_rotation_has_no_flowing_layer(tmp_path):
     code = main(_args([path], out, "--jobs", "1", "--rotation", "ccw", "--include-non-rolling"))
     assert code == 1
     _assert_no_result(out)
+
+
+def test_time_range_reads_the_right_frames(video, tmp_path):
+    """With --start-s the frames analysed are the file's frames from that time on."""
+    from drumpiv.calibration import Calibration, write_calibration
+
+    path, truth = video
+    cal = tmp_path / "cal.toml"  # the same drum for both runs, so theta can be compared exactly
+    write_calibration(cal, Calibration(
+        center_px=tuple(truth["center_px"]), radius_px=truth["radius_px"],
+        m_per_px=1 / truth["px_per_m"], drum_diameter_m=2 * truth["R_m"], fps=truth["fps"],
+        image_size=(400, 400)))
+    base = dict(grain_diameter_m=D_M, omega_rad_s=4 * RPM, calibration=str(cal), jobs=1)
+    full = analyze([path], AnalyzeSettings(**base), checksums=False).condition.runs[0].surface
+    part = analyze([path], AnalyzeSettings(start_s=0.5, **base), checksums=False)
+    surf = part.condition.runs[0].surface
+    first = int(round(0.5 * truth["fps"]))
+    assert surf["frame"].iloc[0] == first and surf["time_s"].iloc[0] == pytest.approx(0.5)
+    assert len(surf) == truth["n_frames"] - first
+    assert part.timings["pairs"] == len(surf) - 1
+    same = full.set_index("frame").loc[surf["frame"], "theta_deg"].to_numpy()
+    np.testing.assert_allclose(surf["theta_deg"].to_numpy(), same, rtol=0, atol=1e-9)
