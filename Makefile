@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml | $(BIN)/python
 
 demo: $(STAMP)
 	$(BIN)/drumpiv analyze sample_data/demo.mp4 --out demo_out \
-		--calibration sample_data/demo_calibration.toml \
+		--calibration calibration/sample_demo.toml \
 		--grain-diameter 0.012 --omega-rpm 4
 	@echo "Results in demo_out/ (profile.csv, fit.json, figures/)"
 
