@@ -505,17 +505,18 @@ def advance(
     """
     n = x.shape[0]
     half_skin = 0.5 * skin
+    # will any grain be farther than skin/2 from where the list was built after the coming
+    # drift? Bound: max |x - xref| + max |v_half| dt, computed here for the first step, then
+    # in the last kick of each step (one pass over the grains less per step)
+    dx2max = 0.0
+    v2max = 0.0
+    for i in range(n):
+        hx = vx[i] + 0.5 * dt * fx[i] * inv_m[i]
+        hy = vy[i] + 0.5 * dt * fy[i] * inv_m[i]
+        dx2max = max(dx2max, (x[i] - xref[i]) ** 2 + (y[i] - yref[i]) ** 2)
+        v2max = max(v2max, hx * hx + hy * hy)
     for step in range(n_steps):
-        # will any grain be farther than skin/2 from where the list was built after this step?
-        dmax2 = 0.0
-        for i in range(n):
-            hx = vx[i] + 0.5 * dt * fx[i] * inv_m[i]
-            hy = vy[i] + 0.5 * dt * fy[i] * inv_m[i]
-            d = math.sqrt((x[i] - xref[i]) ** 2 + (y[i] - yref[i]) ** 2)
-            d += math.sqrt(hx * hx + hy * hy) * dt
-            if d > dmax2:
-                dmax2 = d
-        if dmax2 > half_skin:
+        if math.sqrt(dx2max) + math.sqrt(v2max) * dt > half_skin:
             np_new = build_pairs(x, y, rad, skin, box_min, cell_size, tmp_i, tmp_j, head, nxt, jbuf)
             if np_new < 0:
                 return STATUS_PAIRS_FULL
@@ -542,9 +543,17 @@ def advance(
                        pair_i, pair_j, npairs_arr[0], hist, whist,
                        kn, kt, zeta, gt_ratio, mu_gg, mu_gw, g, R, omega_wall, dt,
                        fx, fy, tq, rec, M, ncont, acc)
+        dx2max = 0.0
+        v2max = 0.0
         for i in range(n):
-            vx[i] += 0.5 * dt * fx[i] * inv_m[i]
-            vy[i] += 0.5 * dt * fy[i] * inv_m[i]
+            kx = 0.5 * dt * fx[i] * inv_m[i]
+            ky = 0.5 * dt * fy[i] * inv_m[i]
+            vx[i] += kx
+            vy[i] += ky
             w[i] += 0.5 * dt * tq[i] * inv_I[i]
+            hx = vx[i] + kx
+            hy = vy[i] + ky
+            dx2max = max(dx2max, (x[i] - xref[i]) ** 2 + (y[i] - yref[i]) ** 2)
+            v2max = max(v2max, hx * hx + hy * hy)
         counters[0] += 1
     return STATUS_OK
