@@ -245,7 +245,7 @@ def _run_chunk(task: _ChunkTask) -> _ChunkResult:
 
     from drumpiv.piv import measure_slice
     from drumpiv.profile import ProfileAccumulator
-    from drumpiv.surface import detect_surface
+    from drumpiv.surface import detect_surface, series_row
 
     cv2.setNumThreads(1)
     t0 = time.perf_counter()
@@ -262,18 +262,7 @@ def _run_chunk(task: _ChunkTask) -> _ChunkResult:
     for idx, frame in task.source.iter_range(task.first_pair, last + 1):
         surf = detect_surface(frame, task.drum, grain_diameter_m=task.d_m)
         if idx < task.report_stop:
-            rows.append(
-                (
-                    idx,
-                    task.source.time_s(idx),
-                    math.degrees(surf.theta_rad),
-                    surf.H_m,
-                    surf.c_m,
-                    surf.curvature_1_m,
-                    bool(surf.ok),
-                    bool(surf.rises_to_the_right),
-                )
-            )
+            rows.append(series_row(idx, task.source.time_s(idx), surf))
         if idx in needed:
             frames[idx] = frame
             surfaces[idx] = surf
@@ -425,7 +414,7 @@ def measure_video(
     VideoResult
     """
     from drumpiv.profile import ProfileAccumulator
-    from drumpiv.surface import classify_regime
+    from drumpiv.surface import classify_regime, series_frame
     from drumpiv.video import open_frames
 
     t0 = time.perf_counter()
@@ -525,20 +514,7 @@ def measure_video(
     for r in results:
         acc.merge(r.accumulator)
     rows = [row for r in results for row in r.surface_rows]
-    surface = pd.DataFrame(
-        rows,
-        columns=[
-            "frame",
-            "time_s",
-            "theta_deg",
-            "H_m",
-            "c_m",
-            "curvature_1_m",
-            "ok",
-            "rises_to_the_right",
-        ],
-    )
-    surface["frame"] = surface["frame"].astype(int)
+    surface = series_frame(rows)
     n_pairs = sum(r.n_pairs for r in results)
     n_skipped = sum(r.n_pairs_skipped for r in results)
     rej = [f for r in results for f in r.rejected_fraction]

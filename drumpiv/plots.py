@@ -20,13 +20,21 @@ import numpy as np  # noqa: E402
 
 from drumpiv.geometry import drum_coordinates, surface_basis  # noqa: E402
 
-__all__ = ["plot_profile", "plot_frame_overlay", "plot_vector_field", "analysis_figures"]
+__all__ = [
+    "save_figure",
+    "plot_profile",
+    "plot_frame_overlay",
+    "plot_vector_field",
+    "analysis_figures",
+]
 
 
-def _save(fig, path: Path) -> Path:
+def save_figure(fig, path, *, dpi: int = 130) -> Path:
+    """Save a figure as PNG atomically (never a half-written result) and close it."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.part.png")
-    fig.savefig(tmp, dpi=130, bbox_inches="tight")
+    fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
     plt.close(fig)
     tmp.replace(path)
     return path
@@ -81,7 +89,7 @@ def plot_profile(
     ax.legend(loc="upper left", fontsize=8, frameon=False)
     if title:
         ax.set_title(title, fontsize=9)
-    return _save(fig, Path(path))
+    return save_figure(fig, path)
 
 
 def _to_image(drum, x_s, z, theta, rotation):
@@ -136,7 +144,7 @@ def plot_frame_overlay(
             )
     ax.set_axis_off()
     ax.legend(loc="lower right", fontsize=7, framealpha=0.6)
-    return _save(fig, Path(path))
+    return save_figure(fig, path)
 
 
 def plot_vector_field(field, *, H_m, d_m, path) -> Path:
@@ -162,7 +170,7 @@ def plot_vector_field(field, *, H_m, d_m, path) -> Path:
     ax.set_xlabel("$x_s / d$ (along the surface, downhill)")
     ax.set_ylabel("$z/H$")
     ax.set_ylim(0, 1.05)
-    return _save(fig, Path(path))
+    return save_figure(fig, path)
 
 
 def analysis_figures(res, fig_dir) -> dict:

@@ -21,6 +21,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from drumpiv.plots import save_figure  # noqa: E402
+
 __all__ = [
     "plot_angle_vs_eta",
     "plot_profiles_per_omega",
@@ -28,16 +30,6 @@ __all__ = [
     "plot_global_k",
     "batch_figures",
 ]
-
-
-def _save(fig, path: Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.part.png")
-    fig.savefig(tmp, dpi=130, bbox_inches="tight")
-    plt.close(fig)
-    tmp.replace(path)
-    return path
 
 
 def _omega_colors(omegas):
@@ -57,12 +49,21 @@ def plot_angle_vs_eta(results: pd.DataFrame, theta_samples: pd.DataFrame | None,
         ``eta, omega_rpm, theta_deg`` per frame (the histogram); None for no histogram.
     path : path-like
     """
-    fig, (ax, axh) = plt.subplots(1, 2, figsize=(6.8, 4.2), sharey=True,
-                                  gridspec_kw={"width_ratios": [4, 1], "wspace": 0.05})
+    fig, (ax, axh) = plt.subplots(
+        1, 2, figsize=(6.8, 4.2), sharey=True, gridspec_kw={"width_ratios": [4, 1], "wspace": 0.05}
+    )
     colors = _omega_colors(results["omega_rpm"].unique())
     for w, grp in results.sort_values("eta").groupby("omega_rpm"):
-        ax.errorbar(grp["eta"], grp["theta_deg"], yerr=grp["theta_std_deg"].fillna(0), fmt="o-",
-                    color=colors[w], ms=5, capsize=3, label=f"$\\Omega$ = {w:g} rpm")
+        ax.errorbar(
+            grp["eta"],
+            grp["theta_deg"],
+            yerr=grp["theta_std_deg"].fillna(0),
+            fmt="o-",
+            color=colors[w],
+            ms=5,
+            capsize=3,
+            label=f"$\\Omega$ = {w:g} rpm",
+        )
     ax.set_xlabel("$\\eta$ (concavity)")
     ax.set_ylabel("$\\langle\\theta\\rangle$ (deg)")
     ax.legend(fontsize=8, frameon=False)
@@ -79,12 +80,18 @@ def plot_angle_vs_eta(results: pd.DataFrame, theta_samples: pd.DataFrame | None,
             cmap = plt.get_cmap("plasma")
             for i, eta in enumerate(etas):
                 v = fast.loc[fast["eta"] == eta, "theta_deg"].to_numpy()
-                axh.hist(v[np.isfinite(v)], bins=edges, orientation="horizontal", alpha=0.8,
-                         color=cmap(0.85 * i / max(len(etas) - 1, 1)), label=f"$\\eta$={eta:g}")
+                axh.hist(
+                    v[np.isfinite(v)],
+                    bins=edges,
+                    orientation="horizontal",
+                    alpha=0.8,
+                    color=cmap(0.85 * i / max(len(etas) - 1, 1)),
+                    label=f"$\\eta$={eta:g}",
+                )
             axh.set_title(f"$\\theta$ per frame, {w_max:g} rpm", fontsize=8)
     axh.set_xlabel("frames")
     axh.tick_params(labelleft=False)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_profiles_per_omega(profiles: list[dict], *, path) -> Path:
@@ -101,19 +108,34 @@ def plot_profiles_per_omega(profiles: list[dict], *, path) -> Path:
     etas = sorted({p["eta"] for p in profiles})
     cmap = plt.get_cmap("plasma")
     ecol = {e: cmap(0.85 * i / max(len(etas) - 1, 1)) for i, e in enumerate(etas)}
-    fig, axes = plt.subplots(1, len(omegas), figsize=(4.2 * len(omegas), 4.6), squeeze=False,
-                             sharey=True)
+    fig, axes = plt.subplots(
+        1, len(omegas), figsize=(4.2 * len(omegas), 4.6), squeeze=False, sharey=True
+    )
     for ax, w in zip(axes[0], omegas, strict=True):
         drum_done = False
         for p in sorted((p for p in profiles if p["omega_rpm"] == w), key=lambda p: p["eta"]):
             H = p["H_m"]
             c = ecol[p["eta"]]
-            ax.errorbar(p["vx_m_s"], np.asarray(p["z_m"]) / H, xerr=p["vx_err_m_s"], fmt="o",
-                        ms=3, color=c, elinewidth=0.6, label=f"$\\eta$ = {p['eta']:g}")
+            ax.errorbar(
+                p["vx_m_s"],
+                np.asarray(p["z_m"]) / H,
+                xerr=p["vx_err_m_s"],
+                fmt="o",
+                ms=3,
+                color=c,
+                elinewidth=0.6,
+                label=f"$\\eta$ = {p['eta']:g}",
+            )
             ax.plot(p["model_vx_m_s"], np.asarray(p["model_z_m"]) / H, "-", color=c, lw=1.4)
             if not drum_done:
-                ax.plot(p["drum_vx_m_s"], np.asarray(p["model_z_m"]) / H, "--", color="tab:blue",
-                        lw=1.0, label="drum")
+                ax.plot(
+                    p["drum_vx_m_s"],
+                    np.asarray(p["model_z_m"]) / H,
+                    "--",
+                    color="tab:blue",
+                    lw=1.0,
+                    label="drum",
+                )
                 drum_done = True
         ax.axvline(0, color="0.85", lw=0.8, zorder=0)
         ax.set_title(f"$\\Omega$ = {w:g} rpm", fontsize=9)
@@ -121,7 +143,7 @@ def plot_profiles_per_omega(profiles: list[dict], *, path) -> Path:
         ax.set_ylim(0, 1.05)
         ax.legend(fontsize=7, frameon=False, loc="upper left")
     axes[0][0].set_ylabel("$z/H$")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_lengths_vs_eta(results: pd.DataFrame, *, path) -> Path:
@@ -130,10 +152,18 @@ def plot_lengths_vs_eta(results: pd.DataFrame, *, path) -> Path:
     colors = _omega_colors(results["omega_rpm"].unique())
     for w, grp in results.sort_values("eta").groupby("omega_rpm"):
         kw = dict(fmt="o-", color=colors[w], ms=5, capsize=3, label=f"$\\Omega$ = {w:g} rpm")
-        a.errorbar(grp["eta"], grp["lambda_over_H"],
-                   yerr=grp.get("lambda_over_H_err", pd.Series(0, index=grp.index)).fillna(0), **kw)
-        b.errorbar(grp["eta"], grp["z0_over_H"],
-                   yerr=grp.get("z0_over_H_err", pd.Series(0, index=grp.index)).fillna(0), **kw)
+        a.errorbar(
+            grp["eta"],
+            grp["lambda_over_H"],
+            yerr=grp.get("lambda_over_H_err", pd.Series(0, index=grp.index)).fillna(0),
+            **kw,
+        )
+        b.errorbar(
+            grp["eta"],
+            grp["z0_over_H"],
+            yerr=grp.get("z0_over_H_err", pd.Series(0, index=grp.index)).fillna(0),
+            **kw,
+        )
     a.set_ylabel("$\\lambda/H$")
     b.set_ylabel("$z_0/H$")
     for ax, lab in ((a, "(a)"), (b, "(b)")):
@@ -141,7 +171,7 @@ def plot_lengths_vs_eta(results: pd.DataFrame, *, path) -> Path:
         ax.set_title(lab, fontsize=9, loc="left")
     a.legend(fontsize=8, frameon=False)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_global_k(k_grid, chi2, *, k_best, k_ci=None, threshold=None, path) -> Path:
@@ -164,7 +194,7 @@ def plot_global_k(k_grid, chi2, *, k_best, k_ci=None, threshold=None, path) -> P
     ax.set_xlabel("k")
     ax.set_ylabel("summed residual $\\chi^2$ over all conditions\n(squared, weighted if asked)")
     ax.legend(fontsize=8, frameon=False)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def batch_figures(res, fig_dir) -> dict:
@@ -174,8 +204,9 @@ def batch_figures(res, fig_dir) -> dict:
     fig_dir = Path(fig_dir)
     out = {}
     tab = res.results
-    out["figures/exp_angle.png"] = plot_angle_vs_eta(tab, res.theta_samples,
-                                                     path=fig_dir / "exp_angle.png")
+    out["figures/exp_angle.png"] = plot_angle_vs_eta(
+        tab, res.theta_samples, path=fig_dir / "exp_angle.png"
+    )
     profiles = []
     for key, f in sorted(res.fits.items()):
         cond = res.conditions[key]
@@ -184,18 +215,29 @@ def batch_figures(res, fig_dir) -> dict:
         keep = np.isfinite(np.asarray(p.vx_m_s, dtype=float)) & (np.asarray(p.n) > 0)
         keep &= z <= cond.H_m
         zz = np.linspace(0.0, cond.H_m, 200)
-        profiles.append({
-            "eta": key[0], "omega_rpm": key[1], "H_m": cond.H_m, "z_m": z[keep],
-            "vx_m_s": np.asarray(p.vx_m_s)[keep], "vx_err_m_s": np.asarray(p.vx_sem_m_s)[keep],
-            "model_z_m": zz, "model_vx_m_s": f.predict(zz),
-            "drum_vx_m_s": drum_velocity(zz, f.omega_rad_s, cond.R_m),
-        })
+        profiles.append(
+            {
+                "eta": key[0],
+                "omega_rpm": key[1],
+                "H_m": cond.H_m,
+                "z_m": z[keep],
+                "vx_m_s": np.asarray(p.vx_m_s)[keep],
+                "vx_err_m_s": np.asarray(p.vx_sem_m_s)[keep],
+                "model_z_m": zz,
+                "model_vx_m_s": f.predict(zz),
+                "drum_vx_m_s": drum_velocity(zz, f.omega_rad_s, cond.R_m),
+            }
+        )
     out["figures/exp_2.png"] = plot_profiles_per_omega(profiles, path=fig_dir / "exp_2.png")
     out["figures/exp_3.png"] = plot_lengths_vs_eta(tab, path=fig_dir / "exp_3.png")
     g = res.global_fit
     if g is not None:
         out["figures/global_k.png"] = plot_global_k(
-            g.k_grid, g.chi2_curve, k_best=g.k, k_ci=g.k_ci,
-            threshold=getattr(g, "chi2_threshold", None), path=fig_dir / "global_k.png",
+            g.k_grid,
+            g.chi2_curve,
+            k_best=g.k,
+            k_ci=g.k_ci,
+            threshold=getattr(g, "chi2_threshold", None),
+            path=fig_dir / "global_k.png",
         )
     return out

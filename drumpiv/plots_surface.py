@@ -19,19 +19,10 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from drumpiv.geometry import DrumFrame, drum_coordinates  # noqa: E402
+from drumpiv.plots import save_figure  # noqa: E402
 from drumpiv.surface import SurfaceLine  # noqa: E402
 
 __all__ = ["plot_theta", "plot_calibration_overlay"]
-
-
-def _save(fig, path: Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.part.png")
-    fig.savefig(tmp, dpi=130, bbox_inches="tight")
-    plt.close(fig)
-    tmp.replace(path)
-    return path
 
 
 def plot_theta(series: pd.DataFrame, path, *, title: str = "", regime=None) -> Path:
@@ -86,7 +77,7 @@ def plot_theta(series: pd.DataFrame, path, *, title: str = "", regime=None) -> P
     axh.tick_params(labelleft=False)
     if title:
         ax.set_title(title, fontsize=9)
-    return _save(fig, Path(path))
+    return save_figure(fig, path)
 
 
 def plot_calibration_overlay(
@@ -153,4 +144,4 @@ def plot_calibration_overlay(
     ax.legend(loc="lower right", fontsize=7, framealpha=0.6)
     if title:
         ax.set_title(title, fontsize=8)
-    return _save(fig, Path(path))
+    return save_figure(fig, path)

@@ -490,47 +490,58 @@ def surface_series(source, drum: DrumFrame, *, frames=None, **detect_kw) -> pd.D
     else:
         it = iter(source)
     fps = getattr(source, "fps", None)
-    rows = []
-    for index, frame in it:
-        line = detect_surface(frame, drum, **detect_kw)
-        rows.append(
-            (
-                int(index),
-                index / fps if fps else float("nan"),
-                line.theta_deg,
-                line.H_m,
-                line.ok,
-                line.c_m,
-                line.rises_to_the_right,
-                line.n_inliers,
-                line.residual_px,
-                line.curvature_1_m,
-            )
+    rows = [
+        series_row(
+            index, index / fps if fps else float("nan"), detect_surface(frame, drum, **detect_kw)
         )
-    df = pd.DataFrame(
-        rows,
-        columns=[
-            "frame",
-            "time_s",
-            "theta_deg",
-            "H_m",
-            "ok",
-            "c_m",
-            "rises_to_the_right",
-            "n_inliers",
-            "residual_px",
-            "curvature_1_m",
-        ],
+        for index, frame in it
+    ]
+    return series_frame(rows)
+
+
+SERIES_COLUMNS = (
+    "frame",
+    "time_s",
+    "theta_deg",
+    "H_m",
+    "ok",
+    "c_m",
+    "rises_to_the_right",
+    "n_inliers",
+    "residual_px",
+    "curvature_1_m",
+)
+SERIES_UNITS = {
+    "time_s": "s",
+    "theta_deg": "deg",
+    "H_m": "m",
+    "c_m": "m",
+    "residual_px": "px",
+    "curvature_1_m": "1/m",
+}
+
+
+def series_row(index: int, time_s: float, line: SurfaceLine) -> tuple:
+    """One row of a surface series (columns :data:`SERIES_COLUMNS`) from a frame's line."""
+    return (
+        int(index),
+        float(time_s),
+        line.theta_deg,
+        line.H_m,
+        bool(line.ok),
+        line.c_m,
+        bool(line.rises_to_the_right),
+        line.n_inliers,
+        line.residual_px,
+        line.curvature_1_m,
     )
+
+
+def series_frame(rows) -> pd.DataFrame:
+    """The surface-series table from rows made by :func:`series_row`, with units in attrs."""
+    df = pd.DataFrame(list(rows), columns=list(SERIES_COLUMNS))
     df = df.astype({"frame": "int64", "ok": "bool", "rises_to_the_right": "bool"})
-    df.attrs["units"] = {
-        "time_s": "s",
-        "theta_deg": "deg",
-        "H_m": "m",
-        "c_m": "m",
-        "residual_px": "px",
-        "curvature_1_m": "1/m",
-    }
+    df.attrs["units"] = dict(SERIES_UNITS)
     return df
 
 
