@@ -55,6 +55,9 @@ def run_case(case, workdir: Path, jobs: int, reuse: bool = False) -> dict:
                             include_non_rolling=case.kind == "dem")
     t_an = time.perf_counter() - t1
     s = score(fit, prof, truth, model_truth)
+    done = workdir / "dem" / "run_complete.json"
+    if done.exists():  # the DEM run's own cost (make_s is ~0 when it was reused)
+        s.update({f"dem_{k}": v for k, v in json.loads(done.read_text()).items()})
     tol = DEM_PROFILE_RMS_TOL if case.kind == "dem" else 0.05
     s["fails"] = failures(s, profile_tol=tol, model=case.kind == "synth")
     s.update(name=case.name, kind=case.kind, k=k if k is not None else truth.get("k"),
@@ -141,7 +144,11 @@ def main(argv=None) -> int:
         "",
         f"drumpiv {__version__}, Python {platform.python_version()}, {platform.machine()}, "
         f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, total "
-        f"{time.perf_counter() - t0:.0f} s (`--jobs {args.jobs}`).",
+        f"{time.perf_counter() - t0:.0f} s (`--jobs {args.jobs}`"
+        + (", videos and DEM runs reused from `--workdir`" if args.reuse else "") + ").",
+        "",
+        "Per-case timings (video or DEM run, analysis) and every score are in "
+        "`bench/accuracy.json`.",
         "",
     ]
     args.out.write_text("\n".join(md))
