@@ -362,6 +362,19 @@ def compute_forces(
             continue
         touched = 0
         rc = r0[i] + r0[j]
+        # arms of j out of reach of every arm of i: |c_i - arm_j| >= a_i + rc
+        reach_i = a[i] + rc
+        okj = 0
+        for sj in range(2):
+            ujx = ct[j] if sj == 0 else -st[j]
+            ujy = st[j] if sj == 0 else ct[j]
+            t, _ = _point_segment(x[i], y[i], x[j], y[j], ujx, ujy, a[j])
+            if (x[i] - x[j] - t * ujx) ** 2 + (y[i] - y[j] - t * ujy) ** 2 < reach_i * reach_i:
+                okj |= 1 << sj
+        if okj == 0:
+            for s in range(S):
+                hist[p, s] = 0.0
+            continue
         for si in range(2):
             # arm 1 along (cos, sin), arm 2 along (-sin, cos)
             uix = ct[i] if si == 0 else -st[i]
@@ -372,12 +385,10 @@ def compute_forces(
             if (x[j] - x[i] - t * uix) ** 2 + (y[j] - y[i] - t * uiy) ** 2 >= reach * reach:
                 continue
             for sj in range(2):
+                if not (okj >> sj) & 1:
+                    continue
                 ujx = ct[j] if sj == 0 else -st[j]
                 ujy = st[j] if sj == 0 else ct[j]
-                t, _ = _point_segment(x[i], y[i], x[j], y[j], ujx, ujy, a[j])
-                reach = a[i] + rc
-                if (x[i] - x[j] - t * ujx) ** 2 + (y[i] - y[j] - t * ujy) ** 2 >= reach * reach:
-                    continue
                 nc = _arm_pair_contacts(x[i], y[i], uix, uiy, a[i], r0[i], si,
                                         x[j], y[j], ujx, ujy, a[j], r0[j], sj, half, cand)
                 if nc == 0:
