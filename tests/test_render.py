@@ -295,17 +295,20 @@ def test_truth_profile_is_the_dem_analysis_profile_of_the_rendered_states(tmp_pa
     # give the same v_x(z) as the renderer's truth: one definition of the DEM's profile
     import warnings
 
-    from drumpiv.dem.analysis import analyze_states
+    from drumpiv.dem.analysis import analyze_states, surface_series
 
     run, ds = write_run(tmp_path / "run", eta=0.5, n_states=12, rotation="cw", h_over_r=0.9)
+    settings = RenderSettings(width=200, height=160)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the analysis' fits complain on this fake bed
         dem = analyze_states(ds, slice_width_r=12.0, layer_r=1.0, t_start_s=0.0,
-                             fit_velocity=False)
+                             fit_velocity=False, chord_fraction=settings.surface_chord_fraction)
     states = open_run(run)
-    truth = render_video(states, tmp_path / "v.mp4", RenderSettings(width=200, height=160))
+    truth = render_video(states, tmp_path / "v.mp4", settings)
     states.close()
     assert truth["theta_deg"] == pytest.approx(dem.summary["theta_deg"], abs=1e-9)
+    own = surface_series(ds)["theta_deg"].mean()  # over the analysis' default chord
+    assert truth["theta_dem_analysis_deg"] == pytest.approx(own, abs=1e-9)
     p = dem.profiles
     v_dem = np.interp(truth["profile_z_m"], p["z_m"], p["vx_m_s"])
     assert np.allclose(truth["profile_vx_m_s"], v_dem, rtol=0, atol=1e-12)

@@ -24,7 +24,8 @@ interpolated linearly between the two saved states around ``t_k``
 Truth
 -----
 Per rendered frame, the free surface is the DEM analysis' line through the grains' upper
-envelope (:func:`drumpiv.dem.analysis.fit_surface_line`, exact tops of crosses); that frame's
+envelope (:func:`drumpiv.dem.analysis.fit_surface_line`, exact tops of crosses), fitted over
+the central part of the chord that ``analyze``'s surface detection fits (80 %); that frame's
 surface frame (:func:`drumpiv.geometry.surface_coordinates`) places every grain centre at
 ``(x_s, z)``; grains with ``|x_s| <= w/2`` (``w`` = ``slice_width_d`` d, d = 2 r_mean) add their
 ``v_x`` (:func:`drumpiv.geometry.velocity_to_surface`) to the bin ``floor(z / (bin_d d))``, the
@@ -107,6 +108,11 @@ class RenderSettings:
         Width of Sigma for the truth profile, in grain diameters d = 2 r_mean (as ``analyze``).
     bin_d : float
         Height of the truth profile's z bins, in d (as ``analyze``).
+    surface_chord_fraction : float
+        Central fraction of the surface chord the truth's line is fitted on; default 0.8, the
+        fraction :func:`drumpiv.surface.detect_surface` (what ``analyze`` measures) fits. A
+        curved surface has a slightly different angle over another part of its chord: the
+        truth also gives theta over the DEM analysis' default part (``theta_dem_analysis_deg``).
     codec : str, optional
         FourCC of the video; default 'mp4v' for .mp4 (see :func:`drumpiv.synth.write_frames`).
     """
@@ -125,6 +131,7 @@ class RenderSettings:
     duration_s: float | None = None
     slice_width_d: float = 6.0
     bin_d: float = 0.5
+    surface_chord_fraction: float = 0.8
     codec: str | None = None
 
     def __post_init__(self):
@@ -141,6 +148,8 @@ class RenderSettings:
             problems.append(f"rim must be lit or dark, got {self.rim!r}")
         if self.duration_s is not None and not self.duration_s > 0:
             problems.append(f"duration must be > 0 s, got {self.duration_s}")
+        if not 0.1 <= self.surface_chord_fraction <= 1.0:
+            problems.append("the surface chord fraction must be in [0.1, 1]")
         if not (self.slice_width_d > 0 and self.bin_d > 0):
             problems.append("slice width and bin height must be > 0 grain diameters")
         if problems:
@@ -540,6 +549,7 @@ class SliceTruth:
         self.block_s = np.zeros((self.n_blocks, nz))
         self.frames_added = 0
         self.theta_rad: list[float] = []
+        self.theta_alt_rad: list[float] = []  # over another part of the chord (diagnostic)
         self.H_m: list[float] = []
         self.c_m: list[float] = []
 
@@ -613,15 +623,17 @@ def _run_scalars(ds: xr.Dataset) -> dict:
             "eta": float(ds.attrs.get("eta", np.nan))}
 
 
-def _surface_line(st: dict, run: dict):
-    """The state's free surface as the DEM analysis finds it (upper boundary of the grains)."""
+def _surface_line(st: dict, run: dict, chord_fraction: float | None = None):
+    """The state's free surface as the DEM analysis finds it (upper boundary of the grains),
+    over the central ``chord_fraction`` of the chord (None: the analysis' default)."""
     from drumpiv.dem.analysis import fit_surface_line
 
     ok = np.isfinite(st["x_m"]) & np.isfinite(st["y_m"])
+    kw = {} if chord_fraction is None else {"chord_fraction": chord_fraction}
     return fit_surface_line(
         st["x_m"][ok], st["y_m"][ok], run["R_m"], radius_m=run["radius_m"][ok],
         r0_m=run["r0_m"][ok], angle_rad=st["angle_rad"][ok],
-        sample_spacing_m=0.5 * run["r_mean_m"], rotation=run["rotation"],
+        sample_spacing_m=0.5 * run["r_mean_m"], rotation=run["rotation"], **kw,
     )
 
 
@@ -665,9 +677,10 @@ def iter_rendered_frames(ds: xr.Dataset, settings: RenderSettings,
         img *= light
         frame = finish_frame(img, rng, blur_px=settings.blur_px, noise=settings.noise)
         if truth is not None:
-            line = _surface_line(st, run)
+            line = _surface_line(st, run, settings.surface_chord_fraction)
             truth.add(st["x_m"], st["y_m"], st["vx_m_s"], st["vy_m_s"], line.theta_rad,
                       run["rotation"], line.c_m)
+            truth.theta_alt_rad.append(_surface_line(st, run).theta_rad)
         yield frame
 
 
@@ -722,6 +735,7 @@ def render_video(ds: xr.Dataset, out_path: str | os.PathLike, settings: RenderSe
         "source": source,
         "theta_deg": float(np.mean(th)),
         "theta_std_deg": float(np.std(th, ddof=1)) if len(th) > 1 else 0.0,
+        "theta_dem_analysis_deg": float(np.degrees(np.mean(truth.theta_alt_rad))),
         "H_m": float(np.mean(H)),
         "H_std_m": float(np.std(H, ddof=1)) if len(H) > 1 else 0.0,
         "c_m": float(np.mean(truth.c_m)),
@@ -744,7 +758,11 @@ def render_video(ds: xr.Dataset, out_path: str | os.PathLike, settings: RenderSe
         "t_start_s": float(plan.time_s[0]),
         "t_end_s": float(plan.time_s[-1]),
         "surface_method": "line through the grains' upper boundary "
-                          "(drumpiv.dem.analysis.fit_surface_line), per rendered frame",
+                          "(drumpiv.dem.analysis.fit_surface_line) over the central "
+                          f"{settings.surface_chord_fraction:g} of the chord, per rendered "
+                          "frame; theta_dem_analysis_deg: the same over the DEM analysis' "
+                          "default part of the chord",
+        "surface_chord_fraction": settings.surface_chord_fraction,
         "slice_width_d": settings.slice_width_d,
         "bin_d": settings.bin_d,
         "slice_width_m": 2.0 * truth.half_width_m,
