@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -692,17 +692,6 @@ def quick_theta_deg(x_m, y_m, R_m: float, r_mean_m: float, chord_fraction: float
         return float("nan")
     slope = np.polyfit(xs, ys, 1)[0]
     return float(np.degrees(np.arctan(abs(slope))))
-
-
-def config_with(cfg: DemConfig, **changes) -> DemConfig:
-    """A copy of ``cfg`` with some fields changed (validated)."""
-    new = replace(cfg, **changes)
-    validate_config(new)
-    return new
-
-
-def wall_clock() -> float:
-    return time.perf_counter()
 
 
 # ---------------------------------------------------------------------------------------
