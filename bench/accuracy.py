@@ -145,7 +145,7 @@ def main(argv=None) -> int:
         f"drumpiv {__version__}, Python {platform.python_version()}, {platform.machine()}, "
         f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, total "
         f"{time.perf_counter() - t0:.0f} s (`--jobs {args.jobs}`"
-        + (", videos and DEM runs reused from `--workdir`" if args.reuse else "") + ").",
+        + (", complete videos and DEM runs in `--workdir` reused" if args.reuse else "") + ").",
         "",
         "Per-case timings (video or DEM run, analysis) and every score are in "
         "`bench/accuracy.json`.",
