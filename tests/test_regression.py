@@ -59,8 +59,8 @@ def test_dem_rendered_video_matches_the_dem_profile(tmp_path):
     The CI film is short (1 s, 60 frames of a 650-grain drum), but the truth is computed over
     the same frames as the measurement, so the flow's own fluctuations (the truth's standard
     error is a few % of max|v| near the surface) are common to both and largely cancel: the
-    issue's 8 % holds here too (measured: 2.1 %, theta -0.14 deg, 14 Dec 2026). theta is held
-    to the design's 0.3 deg against the grains' upper boundary in the same frames.
+    issue's 8 % holds here too (measured: 2.1-2.3 %, |theta err| < 0.15 deg, 14 Dec 2026). theta
+    is held to the design's 0.3 deg against the grains' upper boundary in the same frames.
     """
     video, truth = make_video(DEM_CI, tmp_path)
     assert truth["frame_source"] == "saved states" and truth["n_frames"] >= 55
@@ -92,3 +92,21 @@ def test_synth_refuses_a_surface_outside_the_drum(h_over_r):
 
     with pytest.raises(InputError, match="outside the drum"):
         SynthParams(width_px=320, height_px=240, h_over_r=h_over_r)
+
+
+@pytest.mark.parametrize(
+    "args,reason",
+    [
+        (["--zs-over-h", "1.6", "--lambda-over-h", "0.05"], "no flowing layer"),
+        (["--fill", "2.3"], "outside the drum"),
+    ],
+)
+def test_synth_command_refuses_them_with_the_reason_and_writes_nothing(tmp_path, capsys, args,
+                                                                        reason):
+    from drumpiv.cli import main
+
+    out = tmp_path / "v" / "video.mp4"
+    code = main(["synth", "--out", str(out), "--width", "320", "--height", "240", *args])
+    assert code == 1
+    assert reason in " ".join(capsys.readouterr().err.split())
+    assert not out.exists() and not (out.parent / "truth.json").exists()
