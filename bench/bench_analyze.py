@@ -73,6 +73,7 @@ def _run_analyze(video: Path, out: Path, jobs: int) -> dict:
         "pairs": run["timings"]["pairs"],
         "pairs_per_s": run["timings"]["pairs_per_s"],
         "measure_s": run["timings"]["measure_s"],
+        "pass_pairs_per_s": run["timings"]["pass_pairs_per_s"],
         # ru_maxrss of children is the max over every waited-for descendant; it only grows, so
         # a later, longer run reports its own peak only if it is higher (that is the question).
         "peak_rss_mb": max(peak_kb, before) / 1024,
@@ -118,7 +119,8 @@ def main() -> None:
         print(
             f"analyze {sec:g} s ({truth['n_frames']} frames 1280x720 @60 fps, jobs={args.jobs}): "
             f"{r['pairs']} pairs in {r['measure_s']:.1f} s = {r['pairs_per_s']:.1f} pairs/s "
-            f"(real time = 60); command wall {r['wall_s']:.1f} s; "
+            f"(real time = 60), streaming pass alone {r['pass_pairs_per_s']:.1f} pairs/s; "
+            f"command wall {r['wall_s']:.1f} s; "
             f"peak RSS {r['peak_rss_mb']:.0f} MB"
         )
     cpu_windef = _windef(video, args.windef_pairs)
@@ -127,8 +129,8 @@ def main() -> None:
         f" = {1 / cpu_windef:.2f} pairs/s/core, {args.jobs / cpu_windef:.2f} pairs/s on "
         f"{args.jobs} cores (ideal scaling)"
     )
-    best = rows[-1][2]["pairs_per_s"]
-    print(f"ratio analyze / windef (same cores): {best / (args.jobs / cpu_windef):.0f}x")
+    best = rows[-1][2]["pass_pairs_per_s"]
+    print(f"ratio analyze pass / windef (same cores): {best / (args.jobs / cpu_windef):.0f}x")
     if len(rows) > 1:
         a, b = rows[0][2]["peak_rss_mb"], rows[-1][2]["peak_rss_mb"]
         print(f"peak memory {rows[0][1]} -> {rows[-1][1]} frames: {a:.0f} -> {b:.0f} MB")

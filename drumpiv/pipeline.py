@@ -333,6 +333,7 @@ class VideoResult:
     sample_frame: np.ndarray | None
     sample_surface: tuple | None
     seconds: float
+    pass_s: float = float("nan")
     sha256: str = ""
 
 
@@ -354,18 +355,21 @@ def _n_jobs(jobs: int) -> int:
     return max(1, os.cpu_count() or 1) if jobs <= 0 else jobs
 
 
-def _sample_surfaces(source, drum: DrumFrame, settings: AnalyzeSettings, n_samples: int = 25):
-    """The free surface on a few frames spread over the video (before the main pass)."""
+def _sample_surfaces(
+    source, drum: DrumFrame, settings: AnalyzeSettings, n_samples: int = 25, step: int = 4
+):
+    """The free surface on a few frames near the start of the selection (before the main pass).
+
+    Every ``step``-th frame is decoded in one forward sweep: seeking a compressed video costs a
+    decode from the previous key frame (~50 ms at 720p), a skipped frame about 1 ms.
+    """
     from drumpiv.surface import detect_surface
 
-    n = len(source)
+    sel = source.frame_indices
+    stop = min(sel.stop, sel.start + n_samples * step)
     return [
-        detect_surface(
-            source.read(source.frame_indices[int(k)]),
-            drum,
-            grain_diameter_m=settings.grain_diameter_m,
-        )
-        for k in np.unique(np.linspace(0, n - 1, min(n, n_samples)).astype(int))
+        detect_surface(frame, drum, grain_diameter_m=settings.grain_diameter_m)
+        for _, frame in source.iter_range(sel.start, stop, step)
     ]
 
 
@@ -496,6 +500,7 @@ def measure_video(
 
     if progress:
         progress(0, n_pair_starts)
+    t_pass = time.perf_counter()
     if executor is None and jobs == 1:
         for t in tasks:
             _collect(_run_chunk(t))
@@ -509,6 +514,7 @@ def measure_video(
         finally:
             if own:
                 ex.shutdown(cancel_futures=True)
+    pass_s = time.perf_counter() - t_pass  # the streaming pass alone (set-up excluded)
     results.sort(key=lambda r: r.index)
     acc = ProfileAccumulator(z_edges, 0.5 * settings.slice_width_d * d_m)
     for r in results:
@@ -550,6 +556,7 @@ def measure_video(
         sample_frame=sample.sample_frame if sample else None,
         sample_surface=sample.sample_surface if sample else None,
         seconds=time.perf_counter() - t0,
+        pass_s=pass_s,
     )
 
 
@@ -735,6 +742,7 @@ def analyze(
         if ex is not None:
             ex.shutdown(cancel_futures=True)
     t_measure = time.perf_counter() - t0
+    pass_s = sum(r.pass_s for r in runs)
     cond = combine_runs(runs, settings)
     t1 = time.perf_counter()
     fit = fit_condition(cond, settings)
@@ -760,6 +768,10 @@ def analyze(
         "fit_s": t_fit,
         "pairs": n_pairs,
         "pairs_per_s": n_pairs / t_measure if t_measure > 0 else float("nan"),
+        # the streaming pass alone: what a long video runs at, once the workers have started
+        # and the drum has been found
+        "pass_s": pass_s,
+        "pass_pairs_per_s": n_pairs / pass_s if pass_s > 0 else float("nan"),
         "jobs": jobs,
     }
     return AnalyzeResult(settings, cond, fit, timings, inputs)

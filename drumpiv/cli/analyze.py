@@ -131,8 +131,11 @@ def _print_summary(result, out, written) -> None:
     t.add_row("z0/H, lambda/H", f"{f['z0_over_H']:.3f}, {f['lambda_over_H']:.3f}")
     t.add_row("k, xi (fixed)", f"{f['k']:g}, {f['xi']:g}")
     t.add_row("RMSE", f"{f['rmse_m_s']:.3g} m/s")
+    tm = result.timings
     t.add_row(
-        "pairs, speed", f"{result.timings['pairs']} at {result.timings['pairs_per_s']:.0f} pairs/s"
+        "pairs, speed",
+        f"{tm['pairs']} in {tm['measure_s']:.1f} s "
+        f"({tm['pass_pairs_per_s']:.0f} pairs/s in the pass)",
     )
     console.print(t)
     if f.get("at_bound"):
