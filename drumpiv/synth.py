@@ -110,6 +110,9 @@ _LEVELS = {
 # Light from the upper left, slightly in front: grains get a lit side and a highlight.
 GRAIN_MARK = 0.25  # depth of the dark spot each grain carries (shows its rotation)
 _LIGHT = np.array([-0.35, 0.45, 0.82]) / np.linalg.norm([-0.35, 0.45, 0.82])
+#: The half vector between the light and the camera (+z), for the highlight of :func:`shade`.
+HALF_VECTOR = (_LIGHT + np.array([0.0, 0.0, 1.0])) / np.linalg.norm(_LIGHT + [0.0, 0.0, 1.0])
+LIGHT = _LIGHT
 
 
 @dataclass(frozen=True)
@@ -426,6 +429,26 @@ def _default_rim_width(radius_px: float) -> float:
     return max(3.0, 0.035 * radius_px)
 
 
+@numba.njit(cache=True, inline="always")
+def shade(nx, ny, nz, reflectance, lx, ly, lz, hx, hy, hz):  # pragma: no cover - numba
+    """Brightness of a lit surface with unit normal ``n``: ambient + Lambert + a soft highlight.
+
+    ``l`` is the direction to the light, ``h`` the half vector between light and camera; the
+    same look for synth's spheres and the DEM renderer's disks and crosses.
+    """
+    lam = nx * lx + ny * ly + nz * lz
+    if lam < 0.0:
+        lam = 0.0
+    sp = nx * hx + ny * hy + nz * hz
+    if sp < 0.0:
+        sp = 0.0
+    sp = sp * sp
+    sp = sp * sp
+    sp = sp * sp
+    sp = sp * sp  # ^16: a soft highlight
+    return reflectance * (0.22 + 0.78 * lam) + 0.25 * sp
+
+
 @numba.njit(cache=True)
 def _render_grains(img, gx, gy, gr, gb, gmx, gmy, gmd, lx, ly, lz, hx, hy, hz):  # pragma: no cover
     h, w = img.shape
@@ -453,17 +476,7 @@ def _render_grains(img, gx, gy, gr, gb, gmx, gmy, gmd, lx, ly, lz, hx, hy, hz): 
                 nx = dx * inv_r
                 ny = -dy * inv_r
                 nz = math.sqrt(1.0 - rho2)
-                lam = nx * lx + ny * ly + nz * lz
-                if lam < 0.0:
-                    lam = 0.0
-                sp = nx * hx + ny * hy + nz * hz
-                if sp < 0.0:
-                    sp = 0.0
-                sp = sp * sp
-                sp = sp * sp
-                sp = sp * sp
-                sp = sp * sp  # ^16: a soft highlight
-                val = gb[k] * (0.22 + 0.78 * lam) + 0.25 * sp
+                val = shade(nx, ny, nz, gb[k], lx, ly, lz, hx, hy, hz)
                 if gmd[k] > 0.0:
                     # a darker mark on the grain that turns with it (grains roll in a lab drum)
                     mx = dx - gmx[k]
@@ -510,9 +523,7 @@ def render_grains(
         mdx = 0.5 * np.asarray(radius_px) * np.cos(angle_rad)
         mdy = -0.5 * np.asarray(radius_px) * np.sin(angle_rad)
         depth = np.full(n, float(mark))
-    view = np.array([0.0, 0.0, 1.0])
-    half = _LIGHT + view
-    half /= np.linalg.norm(half)
+    half = HALF_VECTOR
     _render_grains(
         img,
         np.ascontiguousarray(x_px, dtype=np.float64),

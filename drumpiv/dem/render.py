@@ -49,6 +49,7 @@ import xarray as xr
 
 from drumpiv.errors import InputError
 from drumpiv.geometry import ROTATIONS, DrumFrame, surface_coordinates, velocity_to_surface
+from drumpiv.synth import HALF_VECTOR, LIGHT, shade
 
 __all__ = [
     "RenderSettings",
@@ -73,8 +74,8 @@ REQUIRED_ATTRS = ("R_m", "omega_rad_s", "rotation")
 
 # Light from the upper left and slightly in front (the same light as drumpiv.synth), in the
 # drum frame (Y up) with z towards the camera.
-_LIGHT = np.array([-0.35, 0.45, 0.82]) / np.linalg.norm([-0.35, 0.45, 0.82])
-_HALF = (_LIGHT + np.array([0.0, 0.0, 1.0])) / np.linalg.norm(_LIGHT + np.array([0.0, 0.0, 1.0]))
+_LIGHT = LIGHT
+_HALF = HALF_VECTOR
 _MARK_DEPTH = 0.25  # the darker spot each grain carries, so that a disk's rotation shows
 
 
@@ -175,8 +176,9 @@ def check_states(ds: xr.Dataset, source: str = "the states") -> None:
     if ds.sizes.get("time", 0) < 1 or ds.sizes.get("grain", 0) < 1:
         raise InputError(f"{source} holds no saved state or no grain")
     if ds.attrs["rotation"] not in ROTATIONS:
-        raise InputError(f"{source}: rotation must be one of {ROTATIONS}, "
-                         f"got {ds.attrs['rotation']!r}")
+        raise InputError(
+            f"{source}: rotation must be one of {ROTATIONS}, got {ds.attrs['rotation']!r}"
+        )
     t = np.asarray(ds["time_s"].values, dtype=float)
     if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
         raise InputError(f"{source}: time_s must increase strictly")
@@ -237,8 +239,13 @@ class FramePlan:
         return len(self.time_s)
 
 
-def plan_frames(time_s, fps: float | None = None, start_s: float | None = None,
-                duration_s: float | None = None, rtol: float = 1e-6) -> FramePlan:
+def plan_frames(
+    time_s,
+    fps: float | None = None,
+    start_s: float | None = None,
+    duration_s: float | None = None,
+    rtol: float = 1e-6,
+) -> FramePlan:
     """Frame times of a video and the saved states each frame is drawn from.
 
     Parameters
@@ -267,14 +274,16 @@ def plan_frames(time_s, fps: float | None = None, start_s: float | None = None,
     t0 = t[0] if start_s is None else float(start_s)
     t_end = t[-1] if duration_s is None else min(t[-1], t0 + float(duration_s))
     if not (t[0] - rtol * step <= t0 <= t[-1]):
-        raise InputError(f"start {t0:g} s is outside the run's saved states "
-                         f"({t[0]:g} .. {t[-1]:g} s)")
+        raise InputError(
+            f"start {t0:g} s is outside the run's saved states ({t[0]:g} .. {t[-1]:g} s)"
+        )
     n = int(math.floor((t_end - t0) * fps * (1 + 1e-12) + rtol)) + 1
     if duration_s is not None:
         n = min(n, int(round(float(duration_s) * fps)))
     if n < 2:
-        raise InputError(f"the time range {t0:g} .. {t_end:g} s gives fewer than two frames at "
-                         f"{fps:g} fps")
+        raise InputError(
+            f"the time range {t0:g} .. {t_end:g} s gives fewer than two frames at {fps:g} fps"
+        )
     tk = t0 + np.arange(n) / fps
     tk = np.minimum(tk, t[-1])
     i1 = np.clip(np.searchsorted(t, tk, side="left"), 0, len(t) - 1)
@@ -307,8 +316,9 @@ def _read_states(ds: xr.Dataset, start: int, stop: int) -> dict:
     return {start + j: {k: a[j] for k, a in arrays.items()} for j in range(stop - start)}
 
 
-def state_at(ds: xr.Dataset, i0: int, i1: int, w: float, cache: dict | None = None,
-             block: int = 16) -> dict:
+def state_at(
+    ds: xr.Dataset, i0: int, i1: int, w: float, cache: dict | None = None, block: int = 16
+) -> dict:
     """The grains at a frame: state ``i0`` (``w = 0``), ``i1`` (``w = 1``) or linearly between.
 
     Orientations are interpolated along the shorter turn (the difference wrapped to
@@ -333,6 +343,7 @@ def state_at(ds: xr.Dataset, i0: int, i1: int, w: float, cache: dict | None = No
     dict
         ``x_m, y_m, angle_rad, vx_m_s, vy_m_s`` arrays over the grains.
     """
+
     def get(i):
         if cache is None:
             return _read_states(ds, i, i + 1)[i]
@@ -375,8 +386,9 @@ def camera_for(R_m: float, settings: RenderSettings) -> DrumFrame:
             f"the drum (radius {radius_px:.1f} px at {px_per_m:.4g} px/m, centre {cx:.1f},{cy:.1f}"
             f" px) and its rim do not fit in a {w}x{h} image: lower --px-per-m or enlarge it"
         )
-    return DrumFrame(center_px=(float(cx), float(cy)), radius_px=float(radius_px),
-                     m_per_px=1.0 / float(px_per_m))
+    return DrumFrame(
+        center_px=(float(cx), float(cy)), radius_px=float(radius_px), m_per_px=1.0 / float(px_per_m)
+    )
 
 
 @numba.njit(cache=True)
@@ -429,25 +441,24 @@ def _draw_crosses(img, gx, gy, ga, gl, gr0, gb, gm, lx, ly, lz, hx, hy, hz):  # 
                 nz = math.sqrt(1.0 - rho2)
                 nX = c * nu - s * nv
                 nY = s * nu + c * nv
-                lam = nX * lx + nY * ly + nz * lz
-                if lam < 0.0:
-                    lam = 0.0
-                sp = nX * hx + nY * hy + nz * hz
-                if sp < 0.0:
-                    sp = 0.0
-                sp = sp * sp
-                sp = sp * sp
-                sp = sp * sp
-                sp = sp * sp  # ^16: a soft highlight
-                val = gb[k] * (0.22 + 0.78 * lam) + 0.25 * sp
+                val = shade(nX, nY, nz, gb[k], lx, ly, lz, hx, hy, hz)
                 if gm[k] > 0.0:
                     mdu = u - mu
                     val *= 1.0 - gm[k] * math.exp(-(mdu * mdu + v * v) * 9.0 * inv * inv)
                 img[i, j] = img[i, j] * (1.0 - a) + a * val
 
 
-def draw_grains(img: np.ndarray, x_px, y_px, angle_rad, half_length_px, r0_px, brightness,
-                *, mark: float = _MARK_DEPTH) -> np.ndarray:
+def draw_grains(
+    img: np.ndarray,
+    x_px,
+    y_px,
+    angle_rad,
+    half_length_px,
+    r0_px,
+    brightness,
+    *,
+    mark: float = _MARK_DEPTH,
+) -> np.ndarray:
     """Draw shaded grains (disks or crosses) onto a float32 image, in place, in array order.
 
     A grain is the union of two perpendicular capsules through its centre: core segments of
@@ -532,8 +543,16 @@ class SliceTruth:
         Blocks of the batch-means standard error.
     """
 
-    def __init__(self, R_m: float, d_m: float, slice_width_d: float = 6.0, bin_d: float = 0.5,
-                 *, n_frames: int | None = None, n_blocks: int = 10):
+    def __init__(
+        self,
+        R_m: float,
+        d_m: float,
+        slice_width_d: float = 6.0,
+        bin_d: float = 0.5,
+        *,
+        n_frames: int | None = None,
+        n_blocks: int = 10,
+    ):
         self.R_m = float(R_m)
         self.half_width_m = 0.5 * slice_width_d * d_m
         self.bin_m = bin_d * d_m
@@ -618,9 +637,16 @@ def _run_scalars(ds: xr.Dataset) -> dict:
     r = np.asarray(ds["radius_m"].values, dtype=float)
     r0 = np.asarray(ds["r0_m"].values, dtype=float)
     r_mean = float(ds.attrs.get("r_mean_m", np.mean(r)))
-    return {"R_m": R, "radius_m": r, "r0_m": r0, "r_mean_m": r_mean, "d_m": 2.0 * r_mean,
-            "omega_rad_s": float(ds.attrs["omega_rad_s"]), "rotation": str(ds.attrs["rotation"]),
-            "eta": float(ds.attrs.get("eta", np.nan))}
+    return {
+        "R_m": R,
+        "radius_m": r,
+        "r0_m": r0,
+        "r_mean_m": r_mean,
+        "d_m": 2.0 * r_mean,
+        "omega_rad_s": float(ds.attrs["omega_rad_s"]),
+        "rotation": str(ds.attrs["rotation"]),
+        "eta": float(ds.attrs.get("eta", np.nan)),
+    }
 
 
 def _surface_line(st: dict, run: dict, chord_fraction: float | None = None):
@@ -631,14 +657,21 @@ def _surface_line(st: dict, run: dict, chord_fraction: float | None = None):
     ok = np.isfinite(st["x_m"]) & np.isfinite(st["y_m"])
     kw = {} if chord_fraction is None else {"chord_fraction": chord_fraction}
     return fit_surface_line(
-        st["x_m"][ok], st["y_m"][ok], run["R_m"], radius_m=run["radius_m"][ok],
-        r0_m=run["r0_m"][ok], angle_rad=st["angle_rad"][ok],
-        sample_spacing_m=0.5 * run["r_mean_m"], rotation=run["rotation"], **kw,
+        st["x_m"][ok],
+        st["y_m"][ok],
+        run["R_m"],
+        radius_m=run["radius_m"][ok],
+        r0_m=run["r0_m"][ok],
+        angle_rad=st["angle_rad"][ok],
+        sample_spacing_m=0.5 * run["r_mean_m"],
+        rotation=run["rotation"],
+        **kw,
     )
 
 
-def iter_rendered_frames(ds: xr.Dataset, settings: RenderSettings,
-                         truth: SliceTruth | None = None) -> Iterator[np.ndarray]:
+def iter_rendered_frames(
+    ds: xr.Dataset, settings: RenderSettings, truth: SliceTruth | None = None
+) -> Iterator[np.ndarray]:
     """Yield the video's frames (uint8, ``(height, width)``) one at a time, drawn as a camera
     would see the states; each frame's grains are added to ``truth`` as it is drawn.
 
@@ -661,7 +694,8 @@ def iter_rendered_frames(ds: xr.Dataset, settings: RenderSettings,
     if 2 * float(np.min(r0_px)) < 1.0 or 2 * run["r_mean_m"] * s < 2.0:
         raise InputError(
             f"grains of {2 * run['r_mean_m'] * 1e3:.3g} mm are {2 * run['r_mean_m'] * s:.2f} px at "
-            f"{s:.4g} px/m: too small to draw (raise --px-per-m or the image size)")
+            f"{s:.4g} px/m: too small to draw (raise --px-per-m or the image size)"
+        )
     plan = plan_frames(ds["time_s"].values, settings.fps, settings.start_s, settings.duration_s)
     shape = (int(settings.height), int(settings.width))
     background = render_background(shape, drum.center_px, drum.radius_px, rim=settings.rim)
@@ -678,14 +712,22 @@ def iter_rendered_frames(ds: xr.Dataset, settings: RenderSettings,
         frame = finish_frame(img, rng, blur_px=settings.blur_px, noise=settings.noise)
         if truth is not None:
             line = _surface_line(st, run, settings.surface_chord_fraction)
-            truth.add(st["x_m"], st["y_m"], st["vx_m_s"], st["vy_m_s"], line.theta_rad,
-                      run["rotation"], line.c_m)
+            truth.add(
+                st["x_m"],
+                st["y_m"],
+                st["vx_m_s"],
+                st["vy_m_s"],
+                line.theta_rad,
+                run["rotation"],
+                line.c_m,
+            )
             truth.theta_alt_rad.append(_surface_line(st, run).theta_rad)
         yield frame
 
 
-def render_video(ds: xr.Dataset, out_path: str | os.PathLike, settings: RenderSettings,
-                 *, source: str = "") -> dict:
+def render_video(
+    ds: xr.Dataset, out_path: str | os.PathLike, settings: RenderSettings, *, source: str = ""
+) -> dict:
     """Film a DEM run: write the video at ``out_path`` and ``truth.json`` beside it.
 
     Parameters
@@ -719,14 +761,16 @@ def render_video(ds: xr.Dataset, out_path: str | os.PathLike, settings: RenderSe
     run = _run_scalars(ds)
     drum = camera_for(run["R_m"], settings)
     plan = plan_frames(ds["time_s"].values, settings.fps, settings.start_s, settings.duration_s)
-    truth = SliceTruth(run["R_m"], run["d_m"], settings.slice_width_d, settings.bin_d,
-                       n_frames=len(plan))
+    truth = SliceTruth(
+        run["R_m"], run["d_m"], settings.slice_width_d, settings.bin_d, n_frames=len(plan)
+    )
     out_path = Path(out_path)
     truth_path = out_path.parent / "truth.json"
     if truth_path.exists():
         truth_path.unlink()  # a stale truth must not sit beside a new video
-    path, n = write_frames(out_path, iter_rendered_frames(ds, settings, truth), fps=plan.fps,
-                           codec=settings.codec)
+    path, n = write_frames(
+        out_path, iter_rendered_frames(ds, settings, truth), fps=plan.fps, codec=settings.codec
+    )
     th = np.degrees(np.array(truth.theta_rad))
     H = np.array(truth.H_m)
     result = {
@@ -758,17 +802,17 @@ def render_video(ds: xr.Dataset, out_path: str | os.PathLike, settings: RenderSe
         "t_start_s": float(plan.time_s[0]),
         "t_end_s": float(plan.time_s[-1]),
         "surface_method": "line through the grains' upper boundary "
-                          "(drumpiv.dem.analysis.fit_surface_line) over the central "
-                          f"{settings.surface_chord_fraction:g} of the chord, per rendered "
-                          "frame; theta_dem_analysis_deg: the same over the DEM analysis' "
-                          "default part of the chord",
+        "(drumpiv.dem.analysis.fit_surface_line) over the central "
+        f"{settings.surface_chord_fraction:g} of the chord, per rendered "
+        "frame; theta_dem_analysis_deg: the same over the DEM analysis' "
+        "default part of the chord",
         "surface_chord_fraction": settings.surface_chord_fraction,
         "slice_width_d": settings.slice_width_d,
         "bin_d": settings.bin_d,
         "slice_width_m": 2.0 * truth.half_width_m,
         "bin_m": truth.bin_m,
         "profile_method": "mean v_x of the grain centres in Sigma per z bin over the rendered "
-                          "frames; sem by batch means over blocks of frames",
+        "frames; sem by batch means over blocks of frames",
         **truth.profile(),
         "frames_time_s": plan.time_s,
         "frames_theta_deg": th,
