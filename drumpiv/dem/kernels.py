@@ -138,33 +138,6 @@ def build_pairs(
 
 
 @njit(cache=True, inline="always")
-def _spring_dashpot_coulomb(delta, vn, vt, inv_meff, spring, kn, kt, zeta, gt_ratio, mu, dt):
-    """The contact law, one place for grain-grain and grain-wall contacts.
-
-    Linear spring-dashpot normal force (damping from the restitution through ``zeta`` and the
-    contact's effective mass) and a tangential spring-dashpot capped by Coulomb friction; the
-    spring ``spring`` (the contact's history) is rescaled when the contact slides, so that it
-    holds exactly the Coulomb force once the slip stops (as LAMMPS' granular history does).
-    Returns ``(fn, ft, new_spring)``.
-    """  # pragma: no cover - compiled
-    gn = 2.0 * zeta * math.sqrt(kn / inv_meff)
-    fn = kn * delta - gn * vn
-    gt = gt_ratio * gn
-    s = spring + vt * dt
-    ft = -kt * s - gt * vt
-    fmax = mu * max(fn, 0.0)
-    aft = abs(ft)
-    if aft > fmax:
-        if aft > 0.0:
-            ratio = fmax / aft
-            s = ratio * (s + gt * vt / kt) - gt * vt / kt
-            ft = ft * ratio
-        else:
-            s = 0.0
-    return fn, ft, s
-
-
-@njit(cache=True, inline="always")
 def _apply_contact(
     i, j, cxp, cyp, nx, ny, delta, hist, p, slot, kn, kt, zeta, gt_ratio, mu, dt,
     x, y, vx, vy, w, inv_m, inv_I, fx, fy, tq, rec, M, ncont, acc,
@@ -187,9 +160,21 @@ def _apply_contact(
     cni = rix * ny - riy * nx
     cnj = rjx * ny - rjy * nx
     inv_meff = inv_m[i] + inv_I[i] * cni * cni + inv_m[j] + inv_I[j] * cnj * cnj
-    fn, ft, hist[p, slot] = _spring_dashpot_coulomb(
-        delta, vn, vt, inv_meff, hist[p, slot], kn, kt, zeta, gt_ratio, mu, dt
-    )
+    gn = 2.0 * zeta * math.sqrt(kn / inv_meff)
+    fn = kn * delta - gn * vn
+    gt = gt_ratio * gn
+    s = hist[p, slot] + vt * dt
+    ft = -kt * s - gt * vt
+    fmax = mu * max(fn, 0.0)
+    aft = abs(ft)
+    if aft > fmax:
+        if aft > 0.0:
+            ratio = fmax / aft
+            s = ratio * (s + gt * vt / kt) - gt * vt / kt
+            ft = ft * ratio
+        else:
+            s = 0.0
+    hist[p, slot] = s
     Fx = fn * nx + ft * tx
     Fy = fn * ny + ft * ty
     fx[i] += Fx
@@ -209,8 +194,7 @@ def _apply_contact(
         M[j, 3] -= Fy * rjy
         ncont[i] += 1
         ncont[j] += 1
-        spring = hist[p, slot]
-        acc[0] += 0.5 * kn * delta * delta + 0.5 * kt * spring * spring
+        acc[0] += 0.5 * kn * delta * delta + 0.5 * kt * s * s
 
 
 @njit(cache=True, inline="always")
@@ -464,9 +448,21 @@ def compute_forces(
             vt = vrx * tx + vry * ty
             cni = rix * ny - riy * nx
             inv_meff = inv_m[i] + inv_I[i] * cni * cni
-            fn, ft, whist[i, k] = _spring_dashpot_coulomb(
-                delta, vn, vt, inv_meff, whist[i, k], kn, kt, zeta, gt_ratio, mu_gw, dt
-            )
+            gn = 2.0 * zeta * math.sqrt(kn / inv_meff)
+            fn = kn * delta - gn * vn
+            gt = gt_ratio * gn
+            s = whist[i, k] + vt * dt
+            ft = -kt * s - gt * vt
+            fmax = mu_gw * max(fn, 0.0)
+            aft = abs(ft)
+            if aft > fmax:
+                if aft > 0.0:
+                    ratio = fmax / aft
+                    s = ratio * (s + gt * vt / kt) - gt * vt / kt
+                    ft = ft * ratio
+                else:
+                    s = 0.0
+            whist[i, k] = s
             Fx = fn * nx + ft * tx
             Fy = fn * ny + ft * ty
             fx[i] += Fx
@@ -478,8 +474,7 @@ def compute_forces(
                 M[i, 2] += Fy * rix
                 M[i, 3] += Fy * riy
                 ncont[i] += 1
-                spring = whist[i, k]
-                acc[0] += 0.5 * kn * delta * delta + 0.5 * kt * spring * spring
+                acc[0] += 0.5 * kn * delta * delta + 0.5 * kt * s * s
                 acc[1] -= Fx
                 acc[2] -= Fy
                 acc[3] -= cxp * Fy - cyp * Fx
