@@ -29,7 +29,10 @@ test-slow: $(STAMP)
 	$(BIN)/python -m pytest -m slow -q
 
 bench: $(STAMP)
-	$(BIN)/python bench/run_all.py
+	$(BIN)/python bench/bench_analyze.py --seconds 2 10
+	$(BIN)/python bench/bench_piv.py --pairs 6
+	$(BIN)/python bench/bench_surface.py --seconds 3
+	$(BIN)/python bench/bench_dem.py --full-revolution
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
