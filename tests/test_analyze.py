@@ -172,3 +172,12 @@ def test_time_range_reads_the_right_frames(video, tmp_path):
     assert part.timings["pairs"] == len(surf) - 1
     same = full.set_index("frame").loc[surf["frame"], "theta_deg"].to_numpy()
     np.testing.assert_allclose(surf["theta_deg"].to_numpy(), same, rtol=0, atol=1e-9)
+
+
+def test_contradictory_options_are_usage_errors(video, tmp_path):
+    path, _ = video
+    out = tmp_path / "out"
+    assert main(_args([path], out, "--rotation", "up")) == 2
+    assert main(["analyze", str(path), "--out", str(out), "--grain-diameter", "0.012",
+                 "--omega-rpm", "4"]) == 2  # neither a drum diameter nor a calibration
+    _assert_no_result(out)

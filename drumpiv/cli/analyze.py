@@ -17,6 +17,7 @@ from rich.progress import (
 from rich.table import Table
 
 from drumpiv.cli._app import app, console
+from drumpiv.errors import InputError, UsageError
 
 
 @app.command()
@@ -70,26 +71,29 @@ def analyze(
     from drumpiv.pipeline import analyze as run_analysis
 
     piv = {}
-    settings = AnalyzeSettings(
-        grain_diameter_m=grain_diameter,
-        omega_rad_s=omega_rpm * 2 * math.pi / 60,
-        drum_diameter_m=drum_diameter,
-        calibration=str(calibration) if calibration else None,
-        k=k,
-        xi=xi,
-        rotation=rotation,
-        slice_width_d=slice_width_d,
-        bin_d=bin_d,
-        pair_gap=pair_gap,
-        pair_stride=pair_stride,
-        start_s=start_s,
-        duration_s=duration_s,
-        fps=fps,
-        allow_truncated=allow_truncated,
-        jobs=jobs,
-        include_non_rolling=include_non_rolling,
-        piv=piv,
-    )
+    try:
+        settings = AnalyzeSettings(
+            grain_diameter_m=grain_diameter,
+            omega_rad_s=omega_rpm * 2 * math.pi / 60,
+            drum_diameter_m=drum_diameter,
+            calibration=str(calibration) if calibration else None,
+            k=k,
+            xi=xi,
+            rotation=rotation,
+            slice_width_d=slice_width_d,
+            bin_d=bin_d,
+            pair_gap=pair_gap,
+            pair_stride=pair_stride,
+            start_s=start_s,
+            duration_s=duration_s,
+            fps=fps,
+            allow_truncated=allow_truncated,
+            jobs=jobs,
+            include_non_rolling=include_non_rolling,
+            piv=piv,
+        )
+    except InputError as exc:  # options that contradict each other or make no sense: usage
+        raise UsageError(str(exc)) from None
     with Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),

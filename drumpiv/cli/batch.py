@@ -20,23 +20,43 @@ def _hms(seconds: float) -> str:
 
 @app.command()
 def batch(
-    manifest: Path = typer.Argument(..., help="Manifest CSV: video, eta, omega_rpm, repeat "
-                                    "[, calibration, drum_diameter_m, grain_diameter_m, notes]."),
+    manifest: Path = typer.Argument(
+        ...,
+        help="Manifest CSV: video, eta, omega_rpm, repeat "
+        "[, calibration, drum_diameter_m, grain_diameter_m, notes].",
+    ),
     out: Path = typer.Option(..., "--out", help="Output folder (the cache lives in OUT/cache)."),
-    config: Path = typer.Option(None, "--config", help="TOML of settings shared by every run "
-                                "(any analyze setting; \\[piv] and \\[piv_import] tables)."),
-    jobs: int = typer.Option(0, "--jobs", "-j", help="Local worker processes, one video each "
-                             "(0 = one per core; 1 = in this process)."),
-    scheduler: str = typer.Option(None, "--scheduler", help="dask.distributed scheduler address "
-                                  "(tcp://host:8786) instead of local processes."),
+    config: Path = typer.Option(
+        None,
+        "--config",
+        help="TOML of settings shared by every run "
+        "(any analyze setting; \\[piv] and \\[piv_import] tables).",
+    ),
+    jobs: int = typer.Option(
+        0,
+        "--jobs",
+        "-j",
+        help="Local worker processes, one video each (0 = one per core; 1 = in this process).",
+    ),
+    scheduler: str = typer.Option(
+        None,
+        "--scheduler",
+        help="dask.distributed scheduler address (tcp://host:8786) instead of local processes.",
+    ),
     k: float = typer.Option(None, "--k", help="Impose k instead of fitting it over the campaign."),
-    include_non_rolling: bool = typer.Option(False, "--include-non-rolling",
-                                             help="Keep runs that are not in the rolling regime."),
-    weighted: bool = typer.Option(False, "--weighted", help="Weight the fits by each bin's "
-                                  "standard error (default: unweighted, the paper's sum of "
-                                  "residuals)."),
-    dry_run: bool = typer.Option(False, "--dry-run", help="Say what would run and how long it "
-                                 "should take; run nothing."),
+    include_non_rolling: bool = typer.Option(
+        False, "--include-non-rolling", help="Keep runs that are not in the rolling regime."
+    ),
+    weighted: bool = typer.Option(
+        False,
+        "--weighted",
+        help="Weight the fits by each bin's "
+        "standard error (default: unweighted, the paper's sum of "
+        "residuals).",
+    ),
+    dry_run: bool = typer.Option(
+        False, "--dry-run", help="Say what would run and how long it should take; run nothing."
+    ),
     no_figures: bool = typer.Option(False, "--no-figures", help="Skip the figures."),
 ) -> None:
     """Analyse a whole campaign: every video once (cached), repeats combined, k fitted once over all
@@ -62,11 +82,16 @@ def batch(
         for col in ("video", "eta", "omega_rpm", "repeat", "status", "frames", "pairs", "est."):
             t.add_column(col, justify="left" if col in ("video", "status") else "right")
         for r in plan.itertuples():
-            t.add_row(Path(r.video).name, f"{r.eta:g}", f"{r.omega_rpm:g}", str(r.repeat),
-                      r.status + (f" ({r.message})" if r.message else ""),
-                      "" if r.n_frames != r.n_frames else f"{int(r.n_frames)}",
-                      "" if r.n_pairs != r.n_pairs else f"{int(r.n_pairs)}",
-                      _hms(r.estimated_s) if r.status == "to run" else "")
+            t.add_row(
+                Path(r.video).name,
+                f"{r.eta:g}",
+                f"{r.omega_rpm:g}",
+                str(r.repeat),
+                r.status + (f" ({r.message})" if r.message else ""),
+                "" if r.n_frames != r.n_frames else f"{int(r.n_frames)}",
+                "" if r.n_pairs != r.n_pairs else f"{int(r.n_pairs)}",
+                _hms(r.estimated_s) if r.status == "to run" else "",
+            )
         console.print(t)
         console.print(
             f"{summary['n_to_run']} to run, {summary['n_cached']} cached, "
@@ -77,44 +102,72 @@ def batch(
         )
         return
 
+    B.load_campaign(manifest, config)  # refuse a bad manifest or config before any worker starts
     ex = make_executor(jobs=jobs, scheduler=scheduler)
     try:
-        with Progress(TextColumn("[bold]videos"), BarColumn(), MofNCompleteColumn(),
-                      TextColumn("{task.fields[last]}"), TimeElapsedColumn(),
-                      console=console) as bar:
+        with Progress(
+            TextColumn("[bold]videos"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[last]}"),
+            TimeElapsedColumn(),
+            console=console,
+        ) as bar:
             task = bar.add_task("videos", total=None, last="")
 
             def progress(rec, done, total):
-                tag = {"measured": "[green]measured", "cached": "[cyan]cached",
-                       "failed": "[red]failed"}.get(rec.status, rec.status)
-                bar.update(task, completed=done, total=total,
-                           last=f"{tag}[/] {Path(rec.video).name}")
+                tag = {
+                    "measured": "[green]measured",
+                    "cached": "[cyan]cached",
+                    "failed": "[red]failed",
+                }.get(rec.status, rec.status)
+                bar.update(
+                    task, completed=done, total=total, last=f"{tag}[/] {Path(rec.video).name}"
+                )
 
-            res, written = B.run_batch(manifest, out, config=config, executor=ex, k=k,
-                                       include_non_rolling=include_non_rolling,
-                                       progress=progress, figures=not no_figures,
-                                       weighted=weighted)
+            res, written = B.run_batch(
+                manifest,
+                out,
+                config=config,
+                executor=ex,
+                k=k,
+                include_non_rolling=include_non_rolling,
+                progress=progress,
+                figures=not no_figures,
+                weighted=weighted,
+            )
     finally:
         ex.close()
     _print_summary(res, out, written)
 
 
 def _print_summary(res, out, written) -> None:
-    t = Table(title=f"drumpiv batch — {len(res.results)} condition(s), k = {res.k:.3g} "
-                    f"({res.k_source})")
+    t = Table(
+        title=f"drumpiv batch — {len(res.results)} condition(s), k = {res.k:.3g} ({res.k_source})"
+    )
     for col in ("eta", "omega rpm", "n", "theta °", "z0/H", "lambda/H", "RMSE m/s", "regime"):
         t.add_column(col, justify="right")
     for r in res.results.itertuples():
-        t.add_row(f"{r.eta:g}", f"{r.omega_rpm:g}", str(r.n_repeats),
-                  f"{r.theta_deg:.2f} ± {r.theta_std_deg:.2f}", f"{r.z0_over_H:.3f}",
-                  f"{r.lambda_over_H:.3f}", f"{r.rmse_m_s:.2g}", str(r.regime))
+        t.add_row(
+            f"{r.eta:g}",
+            f"{r.omega_rpm:g}",
+            str(r.n_repeats),
+            f"{r.theta_deg:.2f} ± {r.theta_std_deg:.2f}",
+            f"{r.z0_over_H:.3f}",
+            f"{r.lambda_over_H:.3f}",
+            f"{r.rmse_m_s:.2g}",
+            str(r.regime),
+        )
     console.print(t)
     tm = res.timings
-    console.print(f"{tm.get('n_measured', 0)} measured, {tm.get('n_cached', 0)} from the cache, "
-                  f"{len(res.failed)} failed, {len(res.excluded)} excluded (not rolling)")
+    console.print(
+        f"{tm.get('n_measured', 0)} measured, {tm.get('n_cached', 0)} from the cache, "
+        f"{len(res.failed)} failed, {len(res.excluded)} excluded (not rolling)"
+    )
     for row in res.failed.itertuples():
-        err_console.print(f"[red]failed[/red] {row.video} ({row.stage}): {row.message}",
-                          highlight=False)
+        err_console.print(
+            f"[red]failed[/red] {row.video} ({row.stage}): {row.message}", highlight=False
+        )
     for row in res.excluded.itertuples():
         err_console.print(f"[yellow]excluded[/yellow] {row.video}: {row.reason}", highlight=False)
     console.print(f"wrote {len(written)} files in {out} (see {Path(out) / 'report.md'})")
