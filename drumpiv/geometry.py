@@ -26,6 +26,7 @@ from drumpiv.errors import InputError
 __all__ = [
     "DrumFrame",
     "ROTATIONS",
+    "SURFACE_CHORD_FRACTION",
     "surface_basis",
     "surface_coordinates",
     "drum_coordinates",
@@ -37,6 +38,12 @@ __all__ = [
 ]
 
 ROTATIONS = ("cw", "ccw")
+
+#: The part of the surface chord (centred on Sigma) on which the free-surface line is fitted,
+#: for video frames (drumpiv.surface), DEM states (drumpiv.dem.analysis) and the DEM renderer's
+#: truth alike: theta depends on it by up to 0.7 deg on the curved surfaces of concave grains,
+#: so there is one definition. The ends near the wall curl and are left out.
+SURFACE_CHORD_FRACTION = 0.8
 
 
 @dataclass(frozen=True)

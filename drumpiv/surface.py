@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from drumpiv.errors import InputError
-from drumpiv.geometry import DrumFrame, rotation_from_rise
+from drumpiv.geometry import SURFACE_CHORD_FRACTION, DrumFrame, rotation_from_rise
 
 __all__ = [
     "SurfaceLine",
@@ -265,7 +265,7 @@ def detect_surface(
     drum: DrumFrame,
     *,
     grain_diameter_m: float | None = None,
-    chord_fraction: float = 0.8,
+    chord_fraction: float = SURFACE_CHORD_FRACTION,
     upper_fraction: float = 0.4,
     work_px: int = 120,
     rim_margin: float = 0.02,

@@ -302,13 +302,13 @@ def test_truth_profile_is_the_dem_analysis_profile_of_the_rendered_states(tmp_pa
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the analysis' fits complain on this fake bed
         dem = analyze_states(ds, slice_width_r=12.0, layer_r=1.0, t_start_s=0.0,
-                             fit_velocity=False, chord_fraction=settings.surface_chord_fraction)
+                             fit_velocity=False)  # the analysis' default chord
     states = open_run(run)
     truth = render_video(states, tmp_path / "v.mp4", settings)
     states.close()
     assert truth["theta_deg"] == pytest.approx(dem.summary["theta_deg"], abs=1e-9)
-    own = surface_series(ds)["theta_deg"].mean()  # over the analysis' default chord
-    assert truth["theta_dem_analysis_deg"] == pytest.approx(own, abs=1e-9)
+    own = surface_series(ds)["theta_deg"].mean()
+    assert truth["theta_deg"] == pytest.approx(own, abs=1e-9)  # one chord for all
     p = dem.profiles
     v_dem = np.interp(truth["profile_z_m"], p["z_m"], p["vx_m_s"])
     assert np.allclose(truth["profile_vx_m_s"], v_dem, rtol=0, atol=1e-12)

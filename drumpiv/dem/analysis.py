@@ -54,7 +54,13 @@ import xarray as xr
 from drumpiv import model
 from drumpiv.dem.voronoi import clipped_voronoi_areas
 from drumpiv.errors import InputError
-from drumpiv.geometry import ROTATIONS, surface_basis, surface_coordinates, velocity_to_surface
+from drumpiv.geometry import (
+    ROTATIONS,
+    SURFACE_CHORD_FRACTION,
+    surface_basis,
+    surface_coordinates,
+    velocity_to_surface,
+)
 
 __all__ = [
     "DemAnalysis",
@@ -291,7 +297,7 @@ def fit_surface_line(
     r0_m=None,
     angle_rad=0.0,
     sample_spacing_m: float,
-    chord_fraction: float = 0.6,
+    chord_fraction: float = SURFACE_CHORD_FRACTION,
     rotation: str | None = None,
 ) -> SurfaceLine:
     """Fit the free-surface line of one state to the upper boundary of the grains.
@@ -413,7 +419,7 @@ def surface_series(
     *,
     rotation: str | None = None,
     sample_spacing_r: float = 0.5,
-    chord_fraction: float = 0.6,
+    chord_fraction: float = SURFACE_CHORD_FRACTION,
 ) -> pd.DataFrame:
     """theta(t), c(t) and H(t) of every saved state (Fig. Macro_mean_num_theta(a)).
 
@@ -955,7 +961,7 @@ def analyze_states(
     rotation: str | None = None,
     k: float | None = None,
     sample_spacing_r: float = 0.5,
-    chord_fraction: float = 0.6,
+    chord_fraction: float = SURFACE_CHORD_FRACTION,
     clip_margin_r: float = 1.0,
     wall_exclusion_d: float = 2.0,
     stress_z_range: tuple[float, float] = (0.05, 0.92),

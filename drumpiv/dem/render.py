@@ -48,7 +48,13 @@ import numpy as np
 import xarray as xr
 
 from drumpiv.errors import InputError
-from drumpiv.geometry import ROTATIONS, DrumFrame, surface_coordinates, velocity_to_surface
+from drumpiv.geometry import (
+    ROTATIONS,
+    SURFACE_CHORD_FRACTION,
+    DrumFrame,
+    surface_coordinates,
+    velocity_to_surface,
+)
 from drumpiv.synth import HALF_VECTOR, LIGHT, shade
 
 __all__ = [
@@ -110,10 +116,9 @@ class RenderSettings:
     bin_d : float
         Height of the truth profile's z bins, in d (as ``analyze``).
     surface_chord_fraction : float
-        Central fraction of the surface chord the truth's line is fitted on; default 0.8, the
-        fraction :func:`drumpiv.surface.detect_surface` (what ``analyze`` measures) fits. A
-        curved surface has a slightly different angle over another part of its chord: the
-        truth also gives theta over the DEM analysis' default part (``theta_dem_analysis_deg``).
+        Central fraction of the surface chord the truth's line is fitted on; default
+        :data:`drumpiv.geometry.SURFACE_CHORD_FRACTION`, the one definition that ``analyze``
+        (:func:`drumpiv.surface.detect_surface`) and the DEM analysis use too.
     codec : str, optional
         FourCC of the video; default 'mp4v' for .mp4 (see :func:`drumpiv.synth.write_frames`).
     """
@@ -132,7 +137,7 @@ class RenderSettings:
     duration_s: float | None = None
     slice_width_d: float = 6.0
     bin_d: float = 0.5
-    surface_chord_fraction: float = 0.8
+    surface_chord_fraction: float = SURFACE_CHORD_FRACTION
     codec: str | None = None
 
     def __post_init__(self):
@@ -568,7 +573,6 @@ class SliceTruth:
         self.block_s = np.zeros((self.n_blocks, nz))
         self.frames_added = 0
         self.theta_rad: list[float] = []
-        self.theta_alt_rad: list[float] = []  # over another part of the chord (diagnostic)
         self.H_m: list[float] = []
         self.c_m: list[float] = []
 
@@ -721,7 +725,6 @@ def iter_rendered_frames(
                 run["rotation"],
                 line.c_m,
             )
-            truth.theta_alt_rad.append(_surface_line(st, run).theta_rad)
         yield frame
 
 
@@ -779,7 +782,6 @@ def render_video(
         "source": source,
         "theta_deg": float(np.mean(th)),
         "theta_std_deg": float(np.std(th, ddof=1)) if len(th) > 1 else 0.0,
-        "theta_dem_analysis_deg": float(np.degrees(np.mean(truth.theta_alt_rad))),
         "H_m": float(np.mean(H)),
         "H_std_m": float(np.std(H, ddof=1)) if len(H) > 1 else 0.0,
         "c_m": float(np.mean(truth.c_m)),
@@ -803,9 +805,7 @@ def render_video(
         "t_end_s": float(plan.time_s[-1]),
         "surface_method": "line through the grains' upper boundary "
         "(drumpiv.dem.analysis.fit_surface_line) over the central "
-        f"{settings.surface_chord_fraction:g} of the chord, per rendered "
-        "frame; theta_dem_analysis_deg: the same over the DEM analysis' "
-        "default part of the chord",
+        f"{settings.surface_chord_fraction:g} of the chord, per rendered frame",
         "surface_chord_fraction": settings.surface_chord_fraction,
         "slice_width_d": settings.slice_width_d,
         "bin_d": settings.bin_d,
