@@ -29,9 +29,6 @@ import tempfile
 import time
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
-
 
 def _make_video(folder: Path, seconds: float) -> tuple[Path, dict]:
     from drumpiv.synth import SynthParams, write_synth_video
@@ -82,9 +79,9 @@ def _run_analyze(video: Path, out: Path, jobs: int) -> dict:
 
 def _windef(video: Path, n_pairs: int) -> float:
     """CPU seconds per pair of OpenPIV's windef on full frames of the video (one core)."""
-    from bench_piv import _windef_pair
     from openpiv.settings import PIVSettings as OpenPIVSettings
 
+    from drumpiv.piv import windef_reference
     from drumpiv.video import open_frames
 
     src = open_frames(video)
@@ -95,7 +92,7 @@ def _windef(video: Path, n_pairs: int) -> float:
     cpu = time.process_time()
     with contextlib.redirect_stdout(io.StringIO()):
         for a, b in zip(frames[:-1], frames[1:], strict=True):
-            _windef_pair(a, b, ref)
+            windef_reference(a, b, ref)
     return (time.process_time() - cpu) / n_pairs
 
 

@@ -21,7 +21,6 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
-from openpiv import windef  # noqa: E402
 from openpiv.settings import PIVSettings as OpenPIVSettings  # noqa: E402
 
 from drumpiv import piv  # noqa: E402
@@ -101,27 +100,8 @@ def _time(fn, pairs, repeat=1):
 
 
 def _windef_pair(a, b, s):
-    """OpenPIV's windef on a whole frame pair: ``windef.process_image_pair`` without its file
-    I/O (``simple_multipass`` ignores ``max_filter_iteration`` and fails on lab frames)."""
-    from openpiv import filters, validation
-
-    a = a.astype(float)
-    b = b.astype(float)
-    x, y, u, v, s2n = windef.first_pass(a, b, s)
-    u = np.ma.masked_array(u, mask=np.ma.nomask)
-    v = np.ma.masked_array(v, mask=np.ma.nomask)
-    flags = validation.typical_validation(u, v, s2n, s)
-    u, v = filters.replace_outliers(
-        u,
-        v,
-        flags,
-        method=s.filter_method,
-        max_iter=s.max_filter_iteration,
-        kernel_size=s.filter_kernel_size,
-    )
-    for i in range(1, s.num_iterations):
-        x, y, u, v, _, flags = windef.multipass_img_deform(a, b, i, x, y, u, v, s)
-    return x, y, u, v, flags
+    """OpenPIV's windef on a whole frame pair (drumpiv.piv.windef_reference)."""
+    return piv.windef_reference(a, b, s)
 
 
 def main():

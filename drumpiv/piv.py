@@ -49,6 +49,7 @@ __all__ = [
     "strip_transform",
     "window_sizes_for_grain",
     "normalized_median_test",
+    "windef_reference",
 ]
 
 
@@ -824,6 +825,55 @@ def _strip_layouts(settings, n_rows, n_cols, x0, z_top, H_px, half_w_px):
             raise InputError(f"the slice region is smaller than the {h}x{w} window")
         layouts.append((tops, lefts))
     return layouts
+
+
+def windef_reference(frame_a, frame_b, openpiv_settings, *, mask=None):
+    """OpenPIV's own window-deformation PIV on whole frames: the baseline drumpiv is held to.
+
+    ``windef.process_image_pair`` without its file I/O (``windef.simple_multipass`` ignores
+    ``max_filter_iteration`` and fails on lab frames): first pass, typical validation, outlier
+    replacement, then the deformation passes. With a ``mask`` (True = empty drum), the images are
+    zero-filled there and the mask is given to OpenPIV as its static mask, which is "the easy
+    version" the design warns about: windows that straddle the surface are pulled towards zero.
+
+    Parameters
+    ----------
+    frame_a, frame_b : 2-D arrays
+    openpiv_settings : openpiv.settings.PIVSettings
+    mask : 2-D bool array, optional
+
+    Returns
+    -------
+    x, y, u, v : arrays on OpenPIV's grid (pixels, ``v`` down); masked nodes are NaN
+    grid_mask, flags : bool arrays (masked nodes; vectors OpenPIV flagged in its last pass)
+    """
+    from openpiv import filters, validation, windef
+    from scipy import ndimage
+
+    s = openpiv_settings
+    a = np.asarray(frame_a, dtype=float)
+    b = np.asarray(frame_b, dtype=float)
+    if mask is not None:
+        s.static_mask = np.asarray(mask, dtype=bool)
+        a = np.where(s.static_mask, 0.0, a)
+        b = np.where(s.static_mask, 0.0, b)
+    x, y, u, v, s2n = windef.first_pass(a, b, s)
+    if mask is None:
+        grid_mask = np.zeros(u.shape, dtype=bool)
+    else:
+        grid_mask = ndimage.map_coordinates(s.static_mask, [y, x]).astype(bool)
+    u = np.ma.masked_array(u, mask=grid_mask)
+    v = np.ma.masked_array(v, mask=grid_mask)
+    flags = validation.typical_validation(u, v, s2n, s)
+    u, v = filters.replace_outliers(
+        u, v, flags, method=s.filter_method, max_iter=s.max_filter_iteration,
+        kernel_size=s.filter_kernel_size,
+    )
+    for i in range(1, s.num_iterations):
+        x, y, u, v, gm, flags = windef.multipass_img_deform(a, b, i, x, y, u, v, s)
+        if mask is not None:
+            grid_mask = np.asarray(gm, dtype=bool)
+    return x, y, np.ma.filled(u, np.nan), np.ma.filled(v, np.nan), grid_mask, np.asarray(flags)
 
 
 def measure_slice(

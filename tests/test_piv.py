@@ -200,9 +200,6 @@ def _slice_kwargs(theta, rotation, H_px):
 def _naive_windef(a, b, theta, rotation, H_px):
     """The trap: zero-fill the empty drum and run openpiv.windef as is (its own static mask,
     as ``windef.process_image_pair`` does, minus the file I/O), then keep Sigma."""
-    from openpiv import filters, validation
-    from scipy import ndimage
-
     from drumpiv.geometry import velocity_to_surface
 
     yy, xx = np.mgrid[0 : a.shape[0], 0 : a.shape[1]]
@@ -211,26 +208,7 @@ def _naive_windef(a, b, theta, rotation, H_px):
     bed = (X**2 + Y**2 <= (R_PX * M_PER_PX) ** 2) & (z <= H_px)
     s = OpenPIVSettings()
     s.windowsizes, s.overlap, s.num_iterations = (64, 32, 16), (32, 16, 8), 3
-    s.static_mask = ~bed
-    fa = np.where(bed, a, 0).astype(float)
-    fb = np.where(bed, b, 0).astype(float)
-    x, y, u, v, s2n = windef.first_pass(fa, fb, s)
-    grid_mask = ndimage.map_coordinates(~bed, [y, x]).astype(bool)
-    u = np.ma.masked_array(u, mask=grid_mask)
-    v = np.ma.masked_array(v, mask=grid_mask)
-    flags = validation.typical_validation(u, v, s2n, s)
-    u, v = filters.replace_outliers(
-        u,
-        v,
-        flags,
-        method=s.filter_method,
-        max_iter=s.max_filter_iteration,
-        kernel_size=s.filter_kernel_size,
-    )
-    for i in range(1, s.num_iterations):
-        x, y, u, v, grid_mask, flags = windef.multipass_img_deform(fa, fb, i, x, y, u, v, s)
-    u = np.ma.filled(u, np.nan)
-    v = np.ma.filled(v, np.nan)
+    x, y, u, v, grid_mask, flags = piv.windef_reference(a, b, s, mask=~bed)
     Xv, Yv = DRUM.to_drum(x, y)
     xs_v, z_v = surface_coordinates(Xv / M_PER_PX, Yv / M_PER_PX, theta, rotation, R_PX)
     vx, _ = velocity_to_surface(u, -v, theta, rotation)  # image v is down
