@@ -454,11 +454,13 @@ def measure_video(
     z_edges = np.arange(0.0, 2 * loc.nominal_radius_m + bin_m, bin_m)
     n_pair_starts = len(range(0, n_frames - settings.pair_gap, settings.pair_stride))
     jobs = _n_jobs(settings.jobs)
-    # Chunks: a few per worker so the bar moves and the load balances, but long enough that the
-    # seek (decode from the previous key frame) stays a small fraction of the work.
-    n_chunks = (
-        max(1, min(n_pair_starts // 20, jobs * 6)) if jobs > 1 else max(1, n_pair_starts // 200)
-    )
+    # Chunks of at most ~300 pairs (a few seconds of work: the progress bar moves, the load
+    # balances) and at least 20 (a chunk's seek, a decode from the previous key frame, stays a
+    # small part of its work); a few per worker on short videos.
+    if jobs > 1:
+        n_chunks = max(1, min(n_pair_starts // 20, max(jobs * 6, n_pair_starts // 300)))
+    else:
+        n_chunks = max(1, n_pair_starts // 300)
     bounds = np.linspace(0, n_pair_starts, n_chunks + 1).round().astype(int)
     piv_settings = settings.piv_settings()
     tasks = []
