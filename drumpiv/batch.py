@@ -48,6 +48,7 @@ from drumpiv import __version__
 from drumpiv.errors import DrumpivError, InputError
 from drumpiv.executors import Executor, SerialExecutor
 from drumpiv.pipeline import AnalyzeSettings
+from drumpiv.units import rpm_to_rad_s
 
 __all__ = [
     "REQUIRED_COLUMNS",
@@ -81,7 +82,6 @@ RESULT_COLUMNS = (
     "eta", "omega_rpm", "n_repeats", "theta_deg", "theta_std_deg", "H_m", "k", "xi", "z_s_m",
     "lambda_m", "z0_m", "lambda_over_H", "z0_over_H", "rmse_m_s", "regime",
 )
-RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
 # Settings that change what a video measures. The others (the fit's k, xi and z range, the worker
 # count, the regime filter) act after the measurement, so changing them re-uses the cache.
@@ -273,7 +273,7 @@ def run_settings(row: dict, config: dict) -> AnalyzeSettings:
         v = row.get(col)
         if not _blank(v):
             kw[col] = v
-    kw["omega_rad_s"] = float(row["omega_rpm"]) * RPM_TO_RAD_S
+    kw["omega_rad_s"] = rpm_to_rad_s(float(row["omega_rpm"]))
     kw["jobs"] = 1
     if "grain_diameter_m" not in kw:
         raise InputError("no grain diameter: give grain_diameter_m in the config or the manifest")

@@ -76,6 +76,7 @@ import numpy as np
 
 from drumpiv.errors import InputError
 from drumpiv.geometry import ROTATIONS, surface_basis
+from drumpiv.units import RAD_S_PER_RPM
 
 __all__ = [
     "SynthParams",
@@ -857,7 +858,7 @@ def _write_folder(path: Path, frames, *, image_format):
 # --------------------------------------------------------------------------------------------
 # moving grains: a prescribed, divergence-free flow with an exact profile on Sigma
 
-RPM = 2.0 * math.pi / 60.0  # rad/s per rpm
+RPM = RAD_S_PER_RPM  # rad/s per rpm (drumpiv.units)
 DENSITY_SLACK = 0.0
 INIT_DARTS = 60
 RESEED_DARTS = 30.0  # darts per grain area of the edge ring, per frame

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import typer
@@ -18,6 +17,7 @@ from rich.table import Table
 
 from drumpiv.cli._app import app, console
 from drumpiv.errors import InputError, UsageError
+from drumpiv.units import rpm_to_rad_s
 
 
 @app.command()
@@ -74,7 +74,7 @@ def analyze(
     try:
         settings = AnalyzeSettings(
             grain_diameter_m=grain_diameter,
-            omega_rad_s=omega_rpm * 2 * math.pi / 60,
+            omega_rad_s=rpm_to_rad_s(omega_rpm),
             drum_diameter_m=drum_diameter,
             calibration=str(calibration) if calibration else None,
             k=k,

@@ -13,6 +13,7 @@ from rich.table import Table
 from drumpiv import __version__
 from drumpiv.cli._app import app, console, err_console
 from drumpiv.errors import InputError, UsageError
+from drumpiv.units import rpm_to_rad_s
 
 REQUIRED_COLUMNS = ("z_m", "vx_m_s")
 
@@ -137,7 +138,7 @@ def fit(
     vx = df["vx_m_s"].to_numpy(float)
     sem = None if unweighted or "vx_sem_m_s" not in df.columns else df["vx_sem_m_s"].to_numpy(float)
     geo = dict(theta_rad=math.radians(theta_deg), H_m=height_m, R_m=drum_radius_m,
-               d_m=grain_diameter, omega_rad_s=omega_rpm * 2.0 * math.pi / 60.0)
+               d_m=grain_diameter, omega_rad_s=rpm_to_rad_s(omega_rpm))
     k_info = None
     if fit_k:
         c = F.validate_profile(z, vx, **geo, sem_m_s=sem, z_min_m=z_min_m, z_max_m=z_max_m)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import typer
@@ -10,8 +9,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from drumpiv.cli._app import app, console
 from drumpiv.errors import InputError, UsageError
-
-RPM = 2.0 * math.pi / 60.0
+from drumpiv.units import rpm_to_rad_s
 
 
 def _floats(text: str, what: str) -> list[float]:
@@ -73,7 +71,7 @@ def simulate(
     if save_fps <= 0:
         raise InputError(f"--save-fps must be > 0, got {save_fps}")
     cfgs = [
-        DemConfig(eta=e, omega_rad_s=w * RPM, rotation=rotation,
+        DemConfig(eta=e, omega_rad_s=rpm_to_rad_s(w), rotation=rotation,
                   drum_radius_grains=drum_radius_grains, r_mean_m=grain_radius_m, fill=fill,
                   revolutions=revolutions, duration_s=duration_s, restitution=restitution,
                   steps_per_period=steps_per_period, dt_s=dt_s, save_every_s=1.0 / save_fps,

@@ -61,6 +61,7 @@ from drumpiv.geometry import (
     surface_coordinates,
     velocity_to_surface,
 )
+from drumpiv.units import rad_s_to_rpm
 
 __all__ = [
     "DemAnalysis",
@@ -1167,6 +1168,6 @@ def gather_sweep(analyses) -> pd.DataFrame:
         return pd.DataFrame(columns=["eta", "omega_rpm", "theta_deg", "phi_s"])
     df = pd.DataFrame(rows)
     if "omega_rad_s" in df:
-        df.insert(1 if "eta" in df else 0, "omega_rpm", df["omega_rad_s"] * 60.0 / (2 * np.pi))
+        df.insert(1 if "eta" in df else 0, "omega_rpm", rad_s_to_rpm(df["omega_rad_s"]))
     keys = [k for k in ("eta", "omega_rad_s") if k in df]
     return df.sort_values(keys).reset_index(drop=True) if keys else df

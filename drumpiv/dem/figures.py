@@ -32,6 +32,7 @@ from matplotlib.figure import Figure
 
 from drumpiv.dem.analysis import DemAnalysis, gather_sweep
 from drumpiv.io import atomic_path
+from drumpiv.units import rad_s_to_rpm
 
 __all__ = [
     "plot_packing_fraction",
@@ -53,7 +54,7 @@ def _as_list(analyses) -> list[DemAnalysis]:
 
 def _label(a: DemAnalysis) -> str:
     s = a.summary
-    rpm = s.get("omega_rad_s", np.nan) * 60.0 / (2.0 * np.pi)
+    rpm = rad_s_to_rpm(s.get("omega_rad_s", np.nan))
     return f"η={s.get('eta', np.nan):.2g}, Ω={rpm:.3g} rpm"
 
 

@@ -56,6 +56,7 @@ from drumpiv.geometry import (
     velocity_to_surface,
 )
 from drumpiv.synth import HALF_VECTOR, LIGHT, shade
+from drumpiv.units import rad_s_to_rpm
 
 __all__ = [
     "RenderSettings",
@@ -787,7 +788,7 @@ def render_video(
         "c_m": float(np.mean(truth.c_m)),
         "R_m": run["R_m"],
         "omega_rad_s": run["omega_rad_s"],
-        "omega_rpm": run["omega_rad_s"] * 60.0 / (2.0 * math.pi),
+        "omega_rpm": rad_s_to_rpm(run["omega_rad_s"]),
         "rotation": run["rotation"],
         "eta": run["eta"],
         "d_m": run["d_m"],

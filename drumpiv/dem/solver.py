@@ -32,6 +32,7 @@ from drumpiv.dem import kernels
 from drumpiv.dem.shapes import cross_shape, polydisperse_radii
 from drumpiv.errors import DrumpivError, InputError
 from drumpiv.geometry import ROTATIONS
+from drumpiv.units import rad_s_to_rpm, rpm_to_rad_s
 
 __all__ = [
     "DemConfig",
@@ -69,7 +70,7 @@ class DemConfig:
     """
 
     eta: float = 0.0
-    omega_rad_s: float = 10.0 * 2.0 * math.pi / 60.0
+    omega_rad_s: float = rpm_to_rad_s(10.0)
     rotation: str = "cw"
     drum_radius_grains: float = 40.0
     r_mean_m: float = 2.0e-3
@@ -938,7 +939,7 @@ def simulate_to_folder(
         "particle_steps_per_s": info.particle_steps_per_s,
         "theta_deg": float("nan"), "phi_s": float("nan"), "z_s_m": float("nan"),
         "H_m": float("nan"), "R_m": cfg.R_m, "d_m": cfg.d_m, "omega_rad_s": cfg.omega_rad_s,
-        "omega_rpm": cfg.omega_rad_s * 60.0 / (2.0 * math.pi), "eta": cfg.eta,
+        "omega_rpm": rad_s_to_rpm(cfg.omega_rad_s), "eta": cfg.eta,
         "rotation": cfg.rotation, "revolutions": cfg.revolutions, "seed": cfg.seed,
         "fill": cfg.fill, "resumed": info.resumed,
     }
@@ -974,7 +975,7 @@ def simulate_to_folder(
 
 
 def sweep_folder_name(cfg: DemConfig) -> str:
-    rpm = cfg.omega_rad_s * 60.0 / (2.0 * math.pi)
+    rpm = rad_s_to_rpm(cfg.omega_rad_s)
     return f"eta{cfg.eta:.2f}_rpm{rpm:g}"
 
 
