@@ -820,49 +820,6 @@ def fit_one_condition(cond, settings: AnalyzeSettings, *, weighted: bool = False
     )
 
 
-def _on_common_bins(results: list) -> list:
-    """Repeats' profiles padded with empty bins to the longest z grid, when theirs are prefixes.
-
-    ``measure_video`` bins z from the wall up to the highest surface it saw, so repeats of one
-    condition share their bin edges up to the last one or two (their H differs by a little).
-    Empty bins (NaN, n = 0) on top make the grids equal without moving any data, so
-    :func:`drumpiv.profile.combine_repeats` can average bin by bin. Grids that differ otherwise
-    are left alone (combining them then fails with its own message).
-    """
-    from dataclasses import fields as dc_fields
-    from dataclasses import is_dataclass
-
-    edges = [getattr(r.profile, "z_edges_m", None) for r in results]
-    if len(results) < 2 or any(e is None for e in edges) or not is_dataclass(results[0].profile):
-        return list(results)
-    longest = np.asarray(max(edges, key=len), dtype=float)
-    for e in edges:
-        e = np.asarray(e, dtype=float)
-        if not np.allclose(e, longest[: e.size], rtol=1e-6, atol=1e-12):
-            return list(results)
-    out = []
-    for r, e in zip(results, edges, strict=True):
-        m = longest.size - len(e)
-        if m == 0:
-            out.append(r)
-            continue
-        p = r.profile
-        nb = len(e) - 1
-        centres = 0.5 * (longest[1:] + longest[:-1])
-        kw = {}
-        for f in dc_fields(p):
-            v = getattr(p, f.name)
-            if f.name == "z_edges_m":
-                kw[f.name] = longest.copy()
-            elif f.name == "z_m":
-                kw[f.name] = np.concatenate([np.asarray(v, dtype=float), centres[nb:]])
-            elif isinstance(v, np.ndarray) and v.ndim == 1 and v.size == nb:
-                fill = 0 if (f.name in ("n", "n_blocks") or v.dtype.kind in "iu") else np.nan
-                kw[f.name] = np.concatenate([v, np.full(m, fill, dtype=v.dtype)])
-        out.append(replace(r, profile=replace(p, **kw)))
-    return out
-
-
 def _cond_label(eta: float, omega_rpm: float) -> str:
     return f"eta={eta:g} omega={omega_rpm:g}rpm"
 
@@ -951,7 +908,7 @@ def aggregate(
             if len(d_set) > 1:
                 raise InputError(f"repeats of {_cond_label(*key)} give different grain diameters "
                                  f"{sorted(d_set)}")
-            cond = combine_runs(_on_common_bins([by_index[i].result for i in idx]),
+            cond = combine_runs([by_index[i].result for i in idx],
                                 replace(st0, include_non_rolling=True))
         except DrumpivError as exc:
             failed.extend({"video": v, "stage": "combine", "message": str(exc)} for v in videos)

@@ -582,24 +582,6 @@ class ConditionResult:
     regime: str
 
 
-def trim_empty_bins(profile):
-    """The profile without the empty bins below the first and above the last filled bin."""
-    import dataclasses
-
-    filled = np.flatnonzero(np.asarray(profile.n) > 0)
-    if filled.size == 0:
-        return profile
-    lo, hi = int(filled[0]), int(filled[-1]) + 1
-    n_bins = len(profile.z_m)
-    cut = {}
-    for f in dataclasses.fields(profile):
-        v = getattr(profile, f.name)
-        if isinstance(v, np.ndarray) and v.shape[:1] == (n_bins,):
-            cut[f.name] = v[lo:hi]
-    cut["z_edges_m"] = np.asarray(profile.z_edges_m)[lo : hi + 1]
-    return dataclasses.replace(profile, **cut)
-
-
 def _regime_name(regime) -> str:
     return getattr(regime, "regime", str(regime))
 
@@ -610,7 +592,7 @@ def combine_runs(runs: Sequence[VideoResult], settings: AnalyzeSettings) -> Cond
     With one video the profile is that video's, with its own per-bin standard errors. Repeats must
     share the frame rate, the rotation sense and the drum (radius within 1 %).
     """
-    from drumpiv.profile import combine_repeats
+    from drumpiv.profile import combine_repeats, trim_empty_bins
 
     if not runs:
         raise InputError("no video to combine")

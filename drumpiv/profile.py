@@ -20,6 +20,7 @@ of the flow in frames when it matters.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,6 +32,8 @@ __all__ = [
     "ProfileAccumulator",
     "bin_edges",
     "combine_repeats",
+    "pad_bins",
+    "trim_empty_bins",
     "mean_with_spread",
     "check_profile",
 ]
@@ -360,20 +363,24 @@ def combine_repeats(profiles) -> Profile:
     is the spread between repeats: ``vx_std_m_s`` = their standard deviation (ddof = 1) and
     ``vx_sem_m_s`` = std / √(number of repeats with data in the bin). ``n`` sums the vectors.
     With a single repeat its own profile is returned unchanged. Repeats must share their z bins
-    (same H and bins): otherwise :class:`InputError` (re-bin them first if you mean to mix).
+    up to empty ones on top (see :func:`pad_bins`): otherwise :class:`InputError`.
     """
     profiles = list(profiles)
     if not profiles:
         raise InputError("no profile to combine")
     if len(profiles) == 1:
         return profiles[0]
-    e0 = profiles[0].z_edges_m
-    for p in profiles[1:]:
-        if p.z_edges_m.shape != e0.shape or not np.allclose(p.z_edges_m, e0, rtol=1e-6, atol=1e-12):
+    # bins start at the wall with one step, so grids of drums a little apart in size differ only
+    # by empty bins on top: pad them to the longest
+    e0 = np.asarray(max((p.z_edges_m for p in profiles), key=len), dtype=float)
+    for p in profiles:
+        e = np.asarray(p.z_edges_m, dtype=float)
+        if not np.allclose(e, e0[: e.size], rtol=1e-6, atol=1e-12):
             raise InputError(
-                "repeats have different z bins (different H or bin size); "
+                "repeats have different z bins (different bin size or origin); "
                 "they cannot be averaged bin by bin"
             )
+    profiles = [pad_bins(p, e0) for p in profiles]
     vx = np.vstack([p.vx_m_s for p in profiles])
     vz = np.vstack([p.vz_m_s for p in profiles])
     k = np.isfinite(vx).sum(axis=0)
@@ -401,6 +408,45 @@ def combine_repeats(profiles) -> Profile:
         n_pairs=sum(p.n_pairs for p in profiles),
         attrs={"n_repeats": len(profiles), "uncertainty": "spread between repeats"},
     )
+
+
+def _per_bin_fields(profile: Profile):
+    n_bins = len(profile.z_m)
+    for f in dataclasses.fields(profile):
+        v = getattr(profile, f.name)
+        if f.name != "z_edges_m" and isinstance(v, np.ndarray) and v.shape[:1] == (n_bins,):
+            yield f.name, v
+
+
+def pad_bins(profile: Profile, z_edges_m) -> Profile:
+    """The profile on ``z_edges_m``, a longer grid whose first edges are the profile's own.
+
+    The added bins on top are empty (NaN means, ``n = 0``), so no data moves.
+    """
+    edges = np.asarray(z_edges_m, dtype=float)
+    nb, m = len(profile.z_m), len(edges) - 1 - len(profile.z_m)
+    if m <= 0:
+        return profile
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    kw = {"z_edges_m": edges.copy()}
+    for name, v in _per_bin_fields(profile):
+        if name == "z_m":
+            kw[name] = np.concatenate([np.asarray(v, dtype=float), centres[nb:]])
+        else:
+            fill = 0 if (name in ("n", "n_blocks") or v.dtype.kind in "iu") else np.nan
+            kw[name] = np.concatenate([v, np.full(m, fill, dtype=v.dtype)])
+    return dataclasses.replace(profile, **kw)
+
+
+def trim_empty_bins(profile: Profile) -> Profile:
+    """The profile without the empty bins below its first and above its last filled bin."""
+    filled = np.flatnonzero(np.asarray(profile.n) > 0)
+    if filled.size == 0:
+        return profile
+    lo, hi = int(filled[0]), int(filled[-1]) + 1
+    kw = {name: v[lo:hi] for name, v in _per_bin_fields(profile)}
+    kw["z_edges_m"] = np.asarray(profile.z_edges_m)[lo : hi + 1]
+    return dataclasses.replace(profile, **kw)
 
 
 # ----------------------------------------------------------------------------- checks

@@ -149,3 +149,24 @@ def test_check_profile_rejects_a_profile_with_almost_no_valid_vector():
         check_profile(bad)
     with pytest.raises(InputError):
         check_profile(ProfileAccumulator(edges, 0.006).result())
+
+
+def test_grids_that_differ_by_empty_bins_on_top_combine_and_trim():
+    from drumpiv.profile import trim_empty_bins
+
+    long_edges = np.arange(0.0, 1.3 * H, 0.5 * D)
+    short_edges = long_edges[:-3]  # a drum a little smaller: the same bins, fewer on top
+    a = _serial(_fields(20, seed=1), long_edges, 0.01).result()
+    b = _serial(_fields(20, seed=2), short_edges, 0.01).result()
+    comb = combine_repeats([a, b])
+    np.testing.assert_array_equal(comb.z_edges_m, long_edges)
+    nb = len(b.z_m)
+    both = (a.n[:nb] > 0) & (b.n > 0)
+    np.testing.assert_allclose(comb.vx_m_s[:nb][both], 0.5 * (a.vx_m_s[:nb] + b.vx_m_s)[both])
+    top = a.n[nb:] > 0  # only a has data there: the padding added nothing
+    np.testing.assert_allclose(comb.vx_m_s[nb:][top], a.vx_m_s[nb:][top])
+    t = trim_empty_bins(comb)
+    filled = np.flatnonzero(comb.n > 0)
+    np.testing.assert_array_equal(t.z_m, comb.z_m[filled[0] : filled[-1] + 1])
+    np.testing.assert_array_equal(t.z_edges_m, comb.z_edges_m[filled[0] : filled[-1] + 2])
+    assert t.n[0] > 0 and t.n[-1] > 0
