@@ -19,10 +19,13 @@ Only this module, ``batch``, ``io`` and ``cli`` touch files.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import logging
 import math
 import os
 import platform
+import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -215,12 +218,13 @@ class DrumLocation:
     warnings: tuple = ()  # {"code", "message"} dicts: level_unknown, rim_ellipse
 
 
-def locate_drum(source, settings: AnalyzeSettings) -> DrumLocation:
+def locate_drum(source, settings: AnalyzeSettings, *, executor=None) -> DrumLocation:
     """The drum rim and scale: from the calibration file, given by hand, or detected.
 
     Detection runs on the mean of a few frames spread over the analysed range, where the moving
     grains blur out and the rim stays. ``settings.roll_deg`` overrides the calibration's roll;
-    an unknown roll (and a rim ellipse beyond 1 %) is reported in ``warnings``.
+    an unknown roll (and a rim ellipse beyond 1 %) is reported in ``warnings``. With an
+    ``executor`` the frames of the mean image are decoded on its workers.
     """
     from dataclasses import replace
 
@@ -249,7 +253,7 @@ def locate_drum(source, settings: AnalyzeSettings) -> DrumLocation:
         drum = DrumFrame(rim.center_px, rim.radius_px, mpp)
         rot, where, nominal = None, "given", 0.5 * settings.drum_diameter_m
     else:
-        img = mean_image(source)
+        img = mean_image(source, executor=executor)
         if settings.mask:  # glare edges under the mask must not pass for the rim
             from drumpiv.mask import fill_excluded, read_mask
 
@@ -322,6 +326,7 @@ class _ChunkResult:
     n_pairs_fast: int = 0  # pairs set aside: their bed moves ~(gap+1)/gap x what Omega predicts
     fast_accumulator: object = None  # those pairs' vectors, merged back if they are the rule
     motion_ratios: list = field(default_factory=list)  # measured / solid-body motion per pair
+    stage_s: dict = field(default_factory=dict)  # seconds per stage in this chunk (run.json)
 
 
 def _pair_surface(sa, sb):
@@ -469,13 +474,35 @@ def _surface_means(runs) -> dict:
 def _read_excluded(mask_path, shape):
     if not mask_path:
         return None
+    p = Path(mask_path)
+    return _read_mask_cached(str(p.resolve()), p.stat().st_mtime_ns, tuple(shape)[:2])
+
+
+@functools.lru_cache(maxsize=4)
+def _read_mask_cached(path: str, mtime_ns: int, shape: tuple):
+    """A worker reads the --mask PNG once per pass, not once per chunk (keyed on its mtime, so
+    an edited file is read again)."""
     from drumpiv.mask import read_mask
 
-    return read_mask(mask_path, tuple(shape)[:2])
+    m = read_mask(path, shape)
+    m.flags.writeable = False
+    return m
 
 
-def _run_chunk(task: _ChunkTask) -> _ChunkResult:
-    """Surface per frame and PIV per pair over one chunk of a video; runs in a worker process."""
+def _chunk_frames(task: _ChunkTask) -> tuple[int, int]:
+    """The frames a chunk reads, ``(first, last)`` inclusive: its pairs' frames, and the frame
+    before its first one (to tell whether that one repeats it)."""
+    lo = max(task.first_pair - 1, task.source.frame_indices.start)
+    return lo, min(task.stop_pair - 1 + task.pair_gap, task.last_frame)
+
+
+def _run_chunk(task: _ChunkTask, ring) -> _ChunkResult:
+    """Surface per frame and PIV per pair over one chunk of a video; runs in a worker process.
+
+    ``ring`` gives the decoded frames by absolute index (``ring.frame(i)``): the pass's
+    :class:`drumpiv.frame_ring.FrameRing`, or its :class:`~drumpiv.frame_ring.RingRef` in a
+    worker process.
+    """
     import cv2
 
     from drumpiv.piv import measure_slice
@@ -503,14 +530,23 @@ def _run_chunk(task: _ChunkTask) -> _ChunkResult:
     n_pairs = n_skipped = n_vec = n_rej = 0
     rej_frac = []
     sample = sample_frame = sample_surface = None
-    last = min(task.stop_pair - 1 + task.pair_gap, task.last_frame)
+    lo, last = _chunk_frames(task)
     starts = set(range(task.first_pair, task.stop_pair, task.pair_stride))
     needed = starts | {s + task.pair_gap for s in starts}
-    for idx, frame in task.source.iter_range(task.first_pair, last + 1):
+    stage = dict.fromkeys(("repeat_check_s", "surface_s", "piv_s", "accumulate_s"), 0.0)
+    if lo < task.first_pair:
+        prev = ring.frame(lo)
+    for idx in range(task.first_pair, last + 1):
+        frame = ring.frame(idx)
+        t1 = time.perf_counter()
         if _repeats_previous(prev, frame):
             repeats.add(idx)
         prev = frame
+        t2 = time.perf_counter()
         surf = detect_surface(frame, task.drum, grain_diameter_m=task.d_m, mask=excluded)
+        t3 = time.perf_counter()
+        stage["repeat_check_s"] += t2 - t1
+        stage["surface_s"] += t3 - t2
         if idx < task.report_stop:
             rows.append(series_row(idx, task.source.time_s(idx), surf))
         if idx in needed:
@@ -525,6 +561,7 @@ def _run_chunk(task: _ChunkTask) -> _ChunkResult:
                 n_skipped += 1
             else:
                 theta, c = _pair_surface(sa, sb)
+                t4 = time.perf_counter()
                 fld = measure_slice(
                     frames[a],
                     frame,
@@ -539,10 +576,13 @@ def _run_chunk(task: _ChunkTask) -> _ChunkResult:
                     H_sigma_m=_pair_H_sigma(sa, sb),
                     excluded=excluded,
                 )
+                t5 = time.perf_counter()
                 ratios.append(_solid_body_ratio(fld, task, c))
                 fast = _too_fast(ratios[-1], task.pair_gap)
                 n_fast += fast
                 (acc_fast if fast else acc).add(fld)
+                stage["piv_s"] += t5 - t4
+                stage["accumulate_s"] += time.perf_counter() - t5
                 n_pairs += 1
                 n_vec += int(fld.n_total)
                 n_rej += int(fld.n_rejected)
@@ -574,6 +614,7 @@ def _run_chunk(task: _ChunkTask) -> _ChunkResult:
         n_pairs_fast=n_fast,
         fast_accumulator=acc_fast if n_fast else None,
         motion_ratios=ratios,
+        stage_s=stage,
     )
 
 
@@ -599,6 +640,8 @@ class VideoResult:
     sample_surface: tuple | None
     seconds: float
     pass_s: float = float("nan")
+    # seconds per stage of this video (open, drum, sampling, decode, surface, PIV, ...)
+    timings: dict = field(default_factory=dict)
     sha256: str = ""
     # What the video could not show well, each {"code": short_name, "message": why}; listed in
     # run.json and the summary (a number the camera could not support is never silent).
@@ -608,18 +651,142 @@ class VideoResult:
     frames_info: dict = field(default_factory=dict)
 
 
+#: Modules a worker needs, imported once by the fork server that the workers fork from.
+WORKER_MODULES = ["drumpiv.pipeline", "drumpiv.piv", "drumpiv.surface", "drumpiv.profile",
+                  "drumpiv.figures.analysis"]
+
+
 def process_pool(max_workers: int) -> ProcessPoolExecutor:
-    """A process pool whose workers start fresh (spawn), not forked.
+    """A process pool whose workers fork from a clean fork server, started at once.
 
     Forking a process that has already decoded video with OpenCV deadlocks the child at its
-    first OpenCV call (the parent's thread-pool locks are copied held); spawned workers import
-    drumpiv anew, which costs a second or two once per pool.
+    first OpenCV call (the parent's thread-pool locks are copied held), so the workers are not
+    forked from this process. They fork from multiprocessing's fork server, a fresh interpreter
+    that has imported :data:`WORKER_MODULES` once and never decoded anything: the import is
+    paid once per session, not once per worker, and forking a worker then takes milliseconds.
+    Every worker is started here (:func:`_warm`), so that it starts while this process finds
+    the drum, not when the first chunk waits for it.
     """
     import multiprocessing
 
-    return ProcessPoolExecutor(
-        max_workers=max_workers, mp_context=multiprocessing.get_context("spawn")
-    )
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(WORKER_MODULES)
+    ex = ProcessPoolExecutor(max_workers=max_workers, mp_context=ctx)
+    # One spawn per submit without an idle worker: start them all. A start waits for the fork
+    # server to finish its imports, so it is done on a thread while this process goes on.
+    threading.Thread(target=lambda: [ex.submit(_warm) for _ in range(max_workers)],
+                     name="drumpiv-pool-start", daemon=True).start()
+    return ex
+
+
+@contextlib.contextmanager
+def worker_pool(jobs: int):
+    """:func:`process_pool` of ``jobs`` workers (0: one per core) for a ``with`` block, or None
+    for one job; shut down at the end of the block."""
+    n = _n_jobs(jobs)
+    ex = process_pool(n) if n > 1 else None
+    try:
+        yield ex
+    finally:
+        if ex is not None:
+            ex.shutdown(cancel_futures=True)
+
+
+def _warm() -> int:
+    """A no-op task: its only purpose is to make the pool start a worker."""
+    return os.getpid()
+
+
+#: Stages timed inside the chunks (summed over the chunks: CPU-bound seconds of the workers).
+_STAGES = ("repeat_check_s", "surface_s", "piv_s", "accumulate_s")
+
+#: Frame pairs per chunk of the pass, at most (fixed: serial and parallel runs measure the same
+#: chunks); fewer for large frames, so that the frames in flight stay within RING_MB.
+CHUNK_PAIRS = 24
+#: Memory the frames of the chunks in flight may take (the ring), MB, for two workers.
+RING_MB = 100.0
+
+
+def chunk_pairs(source, pair_stride: int = 1) -> int:
+    """Pairs per chunk for this video: :data:`CHUNK_PAIRS`, fewer where the frames are large.
+
+    Two workers keep four chunks in flight and the decoder fills a fifth; those five chunks'
+    frames must fit in :data:`RING_MB`. It depends on the frame size only, never on the number
+    of workers (the serial and parallel results must be the same chunks).
+    """
+    per_chunk = RING_MB * 2**20 / (6 * ring_bytes(source) * max(int(pair_stride), 1))
+    return int(max(4, min(CHUNK_PAIRS, per_chunk)))
+
+
+def _run_pass(tasks, source, start, stop, jobs, executor, parallel, collect) -> dict:
+    """Run the chunks over frames decoded once into a :class:`~drumpiv.frame_ring.FrameRing`.
+
+    Chunks go to the workers in order, at most ``2 * jobs`` at a time, and their results are
+    collected in the same order; a chunk's frames stay in the ring until its result is back.
+    Serially (``parallel`` False) the chunks run here, while the decoder thread reads ahead.
+    Returns the pass's timings (decode, waits).
+    """
+    from collections import deque
+    from dataclasses import replace
+
+    from drumpiv.frame_ring import FrameRing
+
+    spans = [_chunk_frames(t) for t in tasks]
+    max_inflight = 2 * jobs if parallel else 1
+    longest = max(hi - lo + 1 for lo, hi in spans)
+    n_slots = (max_inflight + 1) * longest + 2
+    own = parallel and executor is None
+    ex = (executor or process_pool(jobs)) if parallel else None
+    wait_s = 0.0
+    pending: deque = deque()
+
+    def _finish():
+        nonlocal wait_s
+        i, item = pending.popleft()
+        t0 = time.perf_counter()
+        res = item.result() if parallel else item
+        wait_s += time.perf_counter() - t0
+        collect(res)
+        later = [spans[j][0] for j, _ in pending] + ([spans[i + 1][0]] if i + 1 < len(tasks)
+                                                      else [stop])
+        ring.release(min(later))
+
+    ring = FrameRing(source, start, stop, n_slots, shared=parallel)
+    try:
+        for i, t in enumerate(tasks):
+            lo, hi = spans[i]
+            t0 = time.perf_counter()
+            complete = ring.wait_for(hi)
+            wait_s += time.perf_counter() - t0
+            if not complete:  # a truncated file (allowed): this chunk runs on what decoded
+                hi = ring.n_decoded - 1
+                if hi < t.first_pair + t.pair_gap:
+                    break
+                t = replace(t, last_frame=hi, stop_pair=min(t.stop_pair, hi - t.pair_gap + 1),
+                            report_stop=min(t.report_stop, hi + 1))
+                spans[i] = (lo, hi)
+            if parallel:
+                pending.append((i, ex.submit(_run_chunk, t, ring.ref())))
+            else:
+                pending.append((i, _run_chunk(t, ring)))
+            while len(pending) > (max_inflight - 1 if parallel else 0):
+                _finish()
+            if not complete:
+                break
+        while pending:
+            _finish()
+    finally:
+        decode_s, decode_wait_s = ring.decode_s, ring.wait_s
+        ring.close()
+        if own:
+            ex.shutdown(cancel_futures=True)
+    return {"decode_s": decode_s, "decoder_waited_s": decode_wait_s, "collect_wait_s": wait_s,
+            "n_slots": n_slots, "ring_mb": n_slots * ring_bytes(source) / 2**20}
+
+
+def ring_bytes(source) -> int:
+    """Bytes of one frame slot."""
+    return int(np.prod(source.shape)) * np.dtype(source.dtype).itemsize
 
 
 def _n_jobs(jobs: int) -> int:
@@ -742,9 +909,12 @@ def measure_video(
     if n_frames < settings.pair_gap + 1:
         raise InputError(f"{path}: {n_frames} frame(s) is too few for a PIV pair")
     _read_excluded(settings.mask, source.shape)  # a mask of the wrong size: said at once
-    loc = locate_drum(source, settings)
+    t_open = time.perf_counter()
+    loc = locate_drum(source, settings, executor=executor)
+    t_drum = time.perf_counter()
     drum = loc.drum
     samples, glare = _sample_surfaces(source, drum, settings)
+    t_sample = time.perf_counter()
     if not any(s.ok for s in samples):
         raise InputError(
             f"{path}: no free surface found in any of {len(samples)} frames sampled across the "
@@ -764,13 +934,11 @@ def measure_video(
     z_edges = np.arange(0.0, 2 * loc.nominal_radius_m + bin_m, bin_m)
     n_pair_starts = len(range(0, n_frames - settings.pair_gap, settings.pair_stride))
     jobs = _n_jobs(settings.jobs)
-    # Chunks of at most ~300 pairs (a few seconds of work: the progress bar moves, the load
-    # balances) and at least 20 (a chunk's seek, a decode from the previous key frame, stays a
-    # small part of its work); a few per worker on short videos.
-    if jobs > 1:
-        n_chunks = max(1, min(n_pair_starts // 20, max(jobs * 6, n_pair_starts // 300)))
-    else:
-        n_chunks = max(1, n_pair_starts // 300)
+    # Chunks of a fixed number of pairs, whatever the number of workers: a serial run and a
+    # parallel one measure the same chunks and merge them in the same order, so they agree to
+    # the last bit. Small chunks keep both workers busy to the end of a short clip and keep the
+    # frames in flight (the ring below) few.
+    n_chunks = max(1, math.ceil(n_pair_starts / chunk_pairs(source, settings.pair_stride)))
     bounds = np.linspace(0, n_pair_starts, n_chunks + 1).round().astype(int)
     piv_settings = settings.piv_settings()
     ff_task = None
@@ -825,19 +993,9 @@ def measure_video(
     if progress:
         progress(0, n_pair_starts)
     t_pass = time.perf_counter()
-    if executor is None and jobs == 1:
-        for t in tasks:
-            _collect(_run_chunk(t))
-    else:
-        own = executor is None
-        ex = executor or process_pool(jobs)
-        try:
-            futures = [ex.submit(_run_chunk, t) for t in tasks]
-            for fut in futures:
-                _collect(fut.result())
-        finally:
-            if own:
-                ex.shutdown(cancel_futures=True)
+    parallel = executor is not None or jobs > 1
+    ring_info = _run_pass(tasks, source, offset, offset + n_frames, jobs, executor, parallel,
+                          _collect)
     pass_s = time.perf_counter() - t_pass  # the streaming pass alone (set-up excluded)
     results.sort(key=lambda r: r.index)
     acc = ProfileAccumulator(z_edges, 0.5 * settings.slice_width_d * d_m)
@@ -887,6 +1045,17 @@ def measure_video(
         sample_surface=sample.sample_surface if sample else None,
         seconds=time.perf_counter() - t0,
         pass_s=pass_s,
+        timings={
+            "open_s": t_open - t0,
+            "drum_s": t_drum - t_open,
+            "sampling_s": t_sample - t_drum,
+            "pass_s": pass_s,
+            **ring_info,
+            **{k: sum(r.stage_s.get(k, 0.0) for r in results) for k in _STAGES},
+            "chunk_s": sum(r.seconds for r in results),
+            "n_chunks": len(results),
+            "workers": jobs if parallel else 1,
+        },
         full_field=full,
         warnings=[dict(w) for w in loc.warnings] + frame_warnings + surface_warnings(surface, d_m)
         + glare_warning(glare, drum)[0],
@@ -1135,8 +1304,14 @@ def analyze(
     *,
     progress: Callable[[str, int, int], None] | None = None,
     checksums: bool = True,
+    executor=None,
 ) -> AnalyzeResult:
-    """Run the chain on the repeats of one condition; nothing is written (see write_outputs)."""
+    """Run the chain on the repeats of one condition; nothing is written (see write_outputs).
+
+    ``executor``: a worker pool (:func:`process_pool`) to use and leave open, e.g. for the
+    figures of :func:`write_outputs` and the next condition; by default one is made for the
+    run (``settings.jobs`` > 1) and shut down at its end.
+    """
     from drumpiv.io import file_sha256
 
     if not videos:
@@ -1144,16 +1319,22 @@ def analyze(
     for v in videos:
         if not Path(v).exists():
             raise InputError(f"{v}: no such file or folder")
+    from drumpiv.timing import process_age_s
+
+    startup_s = process_age_s()  # the interpreter, the imports and the settings, so far
     t0 = time.perf_counter()
     runs = []
     jobs = _n_jobs(settings.jobs)
-    ex = process_pool(jobs) if jobs > 1 else None
+    if jobs > 1:
+        _preload_output_modules()
+    own = executor is None and jobs > 1
+    ex = process_pool(jobs) if own else executor
     try:
         for v in videos:
             cb = (lambda done, total, _v=str(v): progress(_v, done, total)) if progress else None
             runs.append(measure_video(v, settings, progress=cb, executor=ex))
     finally:
-        if ex is not None:
+        if own:
             ex.shutdown(cancel_futures=True)
     t_measure = time.perf_counter() - t0
     pass_s = sum(r.pass_s for r in runs)
@@ -1188,8 +1369,49 @@ def analyze(
         "pass_s": pass_s,
         "pass_pairs_per_s": n_pairs / pass_s if pass_s > 0 else float("nan"),
         "jobs": jobs,
+        "startup_s": startup_s,
+        "stages": _stage_timings(runs),
     }
     return AnalyzeResult(settings, cond, fit, timings, inputs)
+
+
+#: What writing analysis.nc imports: over a second, most of it xarray asking whether dask is
+#: installed (it imports dask.array to know).
+OUTPUT_MODULES = ("xarray", "h5netcdf", "dask.array")
+
+
+def _preload_output_modules() -> None:
+    """Import :data:`OUTPUT_MODULES` on a thread while the workers measure.
+
+    With workers, this process mostly waits for their results during the pass; the imports
+    the outputs need then cost no wall time instead of a second at the end.
+    """
+    import importlib
+
+    def _load():
+        for name in OUTPUT_MODULES:
+            try:
+                importlib.import_module(name)
+            except ImportError:
+                pass
+
+    threading.Thread(target=_load, name="drumpiv-preload", daemon=True).start()
+
+
+def _stage_timings(runs) -> dict:
+    """Seconds per stage over the videos (:data:`drumpiv.timing.STAGE_DOC` says what each is).
+
+    ``transfer_s`` is what the pass lost to moving work and results between processes and to
+    idle workers: the workers' wall time available (``jobs`` x the pass) minus what their chunks
+    took.
+    """
+    keys = ("open_s", "drum_s", "sampling_s", "pass_s", "decode_s", "repeat_check_s",
+            "surface_s", "strip_s", "correlation_s", "validation_s", "accumulate_s")
+    out = {k: float(sum(r.timings.get(k, 0.0) for r in runs)) for k in keys}
+    out["transfer_s"] = float(sum(max(0.0, r.timings.get("workers", 1) * r.timings["pass_s"]
+                                      - r.timings.get("chunk_s", 0.0)) for r in runs
+                                  if "pass_s" in r.timings))
+    return out
 
 
 def run_warnings(res: AnalyzeResult) -> list[dict]:
@@ -1366,7 +1588,9 @@ def _netcdf_encoding(ds) -> dict:
     return enc
 
 
-def write_outputs(res: AnalyzeResult, out_dir: str | os.PathLike, *, figures: bool = True) -> dict:
+def write_outputs(
+    res: AnalyzeResult, out_dir: str | os.PathLike, *, figures: bool = True, executor=None
+) -> dict:
     """Write the contract's files in ``out_dir``; each file atomically. Returns name -> path.
 
     The folder is locked for the duration (:func:`drumpiv.io.output_lock`): a second run into the
@@ -1379,7 +1603,7 @@ def write_outputs(res: AnalyzeResult, out_dir: str | os.PathLike, *, figures: bo
     from drumpiv.io import output_lock
 
     with output_lock(out_dir):
-        return _write_outputs(res, Path(out_dir), figures=figures)
+        return _write_outputs(res, Path(out_dir), figures=figures, executor=executor)
 
 
 def _previous_outputs(out: Path) -> list[str]:
@@ -1392,8 +1616,8 @@ def _previous_outputs(out: Path) -> list[str]:
     return [n for n in listed if isinstance(n, str) and ".." not in Path(n).parts]
 
 
-def _write_outputs(res: AnalyzeResult, out: Path, *, figures: bool) -> dict:
-    from drumpiv.figures import analysis as plots
+def _write_outputs(res: AnalyzeResult, out: Path, *, figures: bool, executor=None) -> dict:
+    from drumpiv.figures import plan as plots
     from drumpiv.io import atomic_path, to_jsonable, write_csv, write_json
 
     out.mkdir(parents=True, exist_ok=True)
@@ -1402,6 +1626,10 @@ def _write_outputs(res: AnalyzeResult, out: Path, *, figures: bool) -> dict:
         (out / marker).unlink(missing_ok=True)
     cond = res.condition
     written = {}
+    t_start = time.perf_counter()
+    # the figures are drawn by the idle workers while this process writes the tables
+    drawing = (plots.submit_figures(res, out / "figures", executor)
+               if figures and executor is not None else None)
     table = cond.profile.to_frame()
     written["profile.csv"] = write_csv(out / "profile.csv", table)
     written["surface.csv"] = write_csv(out / "surface.csv", _surface_table(cond))
@@ -1410,10 +1638,14 @@ def _write_outputs(res: AnalyzeResult, out: Path, *, figures: bool) -> dict:
         ds.to_netcdf(tmp, engine="h5netcdf", encoding=_netcdf_encoding(ds))
     written["analysis.nc"] = out / "analysis.nc"
     t0 = time.perf_counter()
-    if figures:
-        fig_dir = out / "figures"
-        written.update(plots.analysis_figures(res, fig_dir))
-    t_fig = time.perf_counter() - t0
+    t_tables = t0 - t_start
+    if drawing is not None:
+        written.update({name: fut.result() for name, fut in drawing.items()})
+    elif figures:
+        from drumpiv.figures.analysis import analysis_figures
+
+        written.update(analysis_figures(res, out / "figures"))
+    t_fig = time.perf_counter() - t0  # beyond the tables' time when the workers drew them
     from drumpiv.full_field import summary as full_field_summary
     from drumpiv.full_field import write_full_field_outputs
 
@@ -1456,7 +1688,7 @@ def _write_outputs(res: AnalyzeResult, out: Path, *, figures: bool) -> dict:
             }
             for r in cond.runs
         ],
-        "timings": {**res.timings, "figures_s": t_fig},
+        "timings": {**res.timings, "outputs_s": t_tables, "figures_s": t_fig},
         "full_field": full_field_summary([r.full_field for r in cond.runs]),
         "warnings": run_warnings(res),
         "outputs": names,

@@ -1026,7 +1026,11 @@ def open_frames(
 
 
 def mean_image(
-    source: FrameSource, n_frames: int = 100, *, max_span_s: float | None = 10.0
+    source: FrameSource,
+    n_frames: int = 100,
+    *,
+    max_span_s: float | None = 10.0,
+    executor=None,
 ) -> np.ndarray:
     """Time average of ``n_frames`` frames spread evenly over the selection (float32).
 
@@ -1044,6 +1048,10 @@ def mean_image(
         are decoded but not converted: ~2 s of CPU for 10 s of 720p). None: the whole
         selection. 10 s is a third to most of a revolution at the paper's speeds (2-5 rpm):
         enough for the grains to blur out.
+    executor : concurrent.futures.Executor, optional
+        Decode the span in :data:`MEAN_PARTS` parts on these workers (each seeks to its part):
+        the decoding is what costs, and it is sequential within a part. The parts are the same
+        with or without an executor, and summed in the same order, so the image is too.
     """
     sel = source.frame_indices
     if max_span_s is not None:
@@ -1052,11 +1060,33 @@ def mean_image(
     n = max(1, min(int(n_frames), len(sel)))
     step = max(1, len(sel) // n)
     picked = sel[::step][:n]
+    bounds = np.linspace(0, len(picked), min(MEAN_PARTS, len(picked)) + 1).round().astype(int)
+    parts = [picked[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+    if executor is None:
+        sums = [_frame_sum(source, p) for p in parts]
+    else:
+        sums = [f.result() for f in [executor.submit(_frame_sum, source, p) for p in parts]]
     acc = np.zeros(source.shape, dtype=np.float64)
     count = 0
-    for _, frame in source.iter_range(picked.start, picked.stop, picked.step):
-        acc += frame
-        count += 1
+    for part_sum, part_count in sums:
+        acc += part_sum
+        count += part_count
     if count == 0:
         raise InputError(f"{source.path}: no frame could be read to build the mean image")
     return (acc / count).astype(np.float32)
+
+
+#: Parts the span of :func:`mean_image` is decoded in (fixed: the same image however many
+#: workers decode them).
+MEAN_PARTS = 4
+
+
+def _frame_sum(source: FrameSource, frames: range) -> tuple[np.ndarray, int]:
+    """Sum (float64) and number of the frames ``frames`` (absolute indices, one stride)."""
+    acc = np.zeros(source.shape, dtype=np.float64)
+    count = 0
+    for _, frame in source.iter_range(frames.start, frames.stop, frames.step):
+        acc += frame
+        count += 1
+    source.close()  # a worker keeps no decoder open between tasks
+    return acc, count

@@ -42,7 +42,7 @@ def _env(**extra):
 def _one_error_line(err: str) -> str:
     """The message a user sees: starts with 'error:', no traceback, no internal error."""
     assert "Traceback" not in err and "internal error" not in err, err
-    text = err.strip()
+    text = " ".join(err.split())  # the console wraps long paths: compare the words
     assert text.startswith("error:"), err
     return text
 

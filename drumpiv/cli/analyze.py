@@ -107,7 +107,7 @@ def analyze(
     """
     from drumpiv.cli.calibrate import parse_floats
     from drumpiv.io import output_lock
-    from drumpiv.pipeline import AnalyzeSettings, write_outputs
+    from drumpiv.pipeline import AnalyzeSettings, worker_pool, write_outputs
     from drumpiv.pipeline import analyze as run_analysis
     from drumpiv.piv_config import (
         calibration_piv_table,
@@ -203,8 +203,10 @@ def analyze(
             rate = f"{done / task.elapsed:.0f} pairs/s" if task.elapsed else ""
             bar.update(t, completed=done, total=total, rate=rate)
 
-        result = run_analysis([str(v) for v in videos], settings, progress=progress)
-    written = write_outputs(result, out, figures=not no_figures)
+        with worker_pool(settings.jobs) as pool:  # started now: it warms up while we work
+            result = run_analysis([str(v) for v in videos], settings, progress=progress,
+                                  executor=pool)
+            written = write_outputs(result, out, figures=not no_figures, executor=pool)
     _print_summary(result, out, written)
 
 

@@ -192,70 +192,16 @@ def plot_vector_field(field, *, H_m, d_m, path) -> Path:
     return save_figure(fig, path)
 
 
-def analysis_figures(res, fig_dir) -> dict:
-    """Every figure of an `analyze` result (see :mod:`drumpiv.pipeline`). Returns name -> path."""
-    from drumpiv.figures.surface import plot_theta
+def analysis_figures(res, fig_dir, *, executor=None) -> dict:
+    """Every figure of an `analyze` result (see :mod:`drumpiv.pipeline`). Returns name -> path.
 
-    fig_dir = Path(fig_dir)
-    cond = res.condition
-    s = res.settings
-    prof = cond.profile
-    zz = np.linspace(0, cond.H_fit_m, 300)
-    fitd = res.fit.to_dict()
-    label = (
-        f"model: $z_0/H$={fitd['z0_over_H']:.2f}, $\\lambda/H$={fitd['lambda_over_H']:.2f}"
-        f" (k={s.k:g}, $\\xi$={s.xi:g})"
-    )
-    out = {}
-    out["figures/profile.png"] = plot_profile(
-        prof.z_m,
-        prof.vx_m_s,
-        prof.vx_sem_m_s,
-        H_m=cond.H_fit_m,
-        omega_rad_s=s.omega_rad_s,
-        R_m=cond.R_m,
-        model_z_m=zz,
-        model_vx_m_s=res.fit.predict(zz),
-        fit_label=label,
-        title=(
-            f"$\\theta$ = {cond.theta_deg:.1f}°, $H_\\Sigma$ = {cond.H_fit_m:.3g} m, "
-            f"{len(cond.runs)} run(s)"
-        ),
-        path=fig_dir / "profile.png",
-    )
-    out["figures/theta.png"] = plot_theta(_surface_for_plot(cond), fig_dir / "theta.png")
-    run = next((r for r in cond.runs if r.sample_field is not None), None)
-    if run is not None:
-        theta, c = run.sample_surface
-        out["figures/frame_overlay.png"] = plot_frame_overlay(
-            run.sample_frame,
-            run.drum.drum,
-            theta_rad=theta,
-            c_m=c,
-            rotation=run.rotation,
-            slice_width_m=s.slice_width_d * s.grain_diameter_m,
-            field=run.sample_field,
-            path=fig_dir / "frame_overlay.png",
-            excluded=_excluded(s),
-        )
-        out["figures/vector_field.png"] = plot_vector_field(
-            run.sample_field,
-            H_m=cond.H_fit_m,
-            d_m=s.grain_diameter_m,
-            path=fig_dir / "vector_field.png",
-        )
-    return out
+    With an ``executor`` (the run's worker pool, idle by then) the figures are drawn in
+    parallel (:func:`drumpiv.figures.plan.submit_figures`); each is the same file either way.
+    """
+    from drumpiv.figures import plan
 
+    if executor is None:
+        jobs = plan.figure_jobs(res, fig_dir)
+        return {name: plan.draw(fn, kw) for name, (fn, kw) in jobs.items()}
+    return {name: f.result() for name, f in plan.submit_figures(res, fig_dir, executor).items()}
 
-def _excluded(settings):
-    if not getattr(settings, "mask", None):
-        return None
-    from drumpiv.mask import read_mask
-
-    return read_mask(settings.mask)
-
-
-def _surface_for_plot(cond):
-    import pandas as pd
-
-    return pd.concat([r.surface for r in cond.runs], ignore_index=True)
