@@ -10,8 +10,10 @@ Two levels, one renderer:
   validated at construction), :class:`GrainFlow` (grains advected by solid-body rotation plus
   a shear parallel to the surface whose profile on Sigma is exactly
   :func:`drumpiv.model.velocity_profile`), :func:`iter_synth_frames` (a generator of frames,
-  optionally with each frame's :class:`GrainSnapshot`), :func:`synth_truth` (the truth dict)
-  and :func:`write_synth_video` (video or image folder + ``truth.json`` beside it).
+  optionally with each frame's :class:`GrainSnapshot`), :func:`synth_truth` (the truth dict:
+  the model's continuum profile and, from the grains of the frames drawn,
+  :class:`GrainTruth`'s centre and texture truths) and :func:`write_synth_video` (video or
+  image folder + ``truth.json`` beside it).
 
 Writers stream frame by frame: :func:`write_frames` writes an iterable of frames to a video
 (``.mp4`` with 'mp4v', ``.avi`` with 'MJPG', ...) or to a folder of images (png/tif, 8 or 16 bit).
@@ -49,7 +51,8 @@ measure_area_fraction) -> (frame, FrameTruth)``; building blocks ``pack_bed``,
 fps, codec, quality, image_format) -> (path, n)``.
 Moving: ``SynthParams(...)``, ``GrainFlow(params)``, ``iter_synth_frames(params, *,
 grains=False)``, ``synth_truth(params)``, ``write_synth_video(path, params, *, truth_path,
-progress) -> dict``.
+progress) -> dict``; the grain truth (what the grains do in Sigma: their centres and the
+texture of their image) ``GrainTruth(params)``, ``grain_truth(params) -> dict``.
 
 Examples
 --------
@@ -84,6 +87,8 @@ __all__ = [
     "GrainSnapshot",
     "iter_synth_frames",
     "synth_truth",
+    "GrainTruth",
+    "grain_truth",
     "grain_top_height",
     "write_synth_video",
     "calibration_path_for",
@@ -1178,7 +1183,10 @@ class GrainSnapshot:
     """Grain state at one frame (drum frame, metres; image pixels for drawing).
 
     ``ids`` are stable over the video; ``visible`` marks the grains drawn (their disk lies in
-    the bed). ``theta_rad`` and ``c_m`` give that frame's surface line.
+    the bed). ``theta_rad`` and ``c_m`` give that frame's surface line. ``radius_m`` and
+    ``angle_rad`` (the orientation of each grain's mark, counter-clockwise) are what the
+    grain truth (:class:`GrainTruth`) needs of the drawing; ``None`` when not given. Grains
+    are drawn in array order (later ones cover earlier ones).
     """
 
     frame: int
@@ -1189,6 +1197,8 @@ class GrainSnapshot:
     visible: np.ndarray
     theta_rad: float
     c_m: float
+    radius_m: np.ndarray | None = None
+    angle_rad: np.ndarray | None = None
 
 
 class GrainFlow:
@@ -1318,6 +1328,8 @@ class GrainFlow:
             visible=self.visible(),
             theta_rad=th,
             c_m=c,
+            radius_m=self.radius_m.copy(),
+            angle_rad=self.angle.copy(),
         )
 
     def step(self) -> None:
@@ -1455,11 +1467,241 @@ def grain_top_height(
     return float(np.mean(best)) if best else float("nan")
 
 
-def synth_truth(params: SynthParams, theta_rad_per_frame=None) -> dict:
+# --------------------------------------------------------------------------------------------
+# the grain truth: what the grains of the video do in Sigma (centres and texture)
+
+#: Bin widths of the grain truth, in d: the profile's bins (``analyze``'s default ``bin_d``)
+#: and a fine grid.
+TRUTH_BIN_D = 0.5
+TRUTH_FINE_BIN_D = 0.1
+#: Sampling of the texture truth: rows per fine bin, columns per grain diameter.
+_TEXTURE_ROWS_PER_FINE_BIN = 4
+_TEXTURE_COLS_PER_D = 20
+#: A bin's centre truth is defined where it holds at least this fraction of the median count
+#: of the bins (the top 0.5 d bin holds only the few centres of grains smaller than d).
+TRUTH_MIN_COUNT_FRACTION = 0.1
+
+
+def _truth_edges(H_m: float, d_m: float, bin_d: float) -> np.ndarray:
+    """Bin edges from the wall to H, about ``bin_d`` d wide, stretched to end at H.
+
+    The rule of :func:`drumpiv.profile.bin_edges` (restated here, so that the truth does not
+    depend on the analysis code): ``round(H / (bin_d d))`` equal bins.
+    """
+    n = max(1, int(round(H_m / (bin_d * d_m))))
+    return np.linspace(0.0, float(H_m), n + 1)
+
+
+@numba.njit(cache=True)
+def _paint_labels(xs, zs, r, x0, dx, nx, z0, dz, nz):  # pragma: no cover - numba
+    """Index of the top-most disk over each sample point of a grid (``-1``: no grain).
+
+    Sample ``(i, j)`` sits at ``(x0 + (j + 1/2) dx, z0 + (i + 1/2) dz)``; disks are painted
+    in array order, so a later disk covers an earlier one, as :func:`render_grains` draws.
+    """
+    lab = np.full((nz, nx), -1, np.int64)
+    for k in range(xs.shape[0]):
+        j0 = max(int(math.floor((xs[k] - r[k] - x0) / dx - 0.5)), 0)
+        j1 = min(int(math.ceil((xs[k] + r[k] - x0) / dx - 0.5)), nx - 1)
+        i0 = max(int(math.floor((zs[k] - r[k] - z0) / dz - 0.5)), 0)
+        i1 = min(int(math.ceil((zs[k] + r[k] - z0) / dz - 0.5)), nz - 1)
+        r2 = r[k] * r[k]
+        for i in range(i0, i1 + 1):
+            ddz = z0 + (i + 0.5) * dz - zs[k]
+            for j in range(j0, j1 + 1):
+                ddx = x0 + (j + 0.5) * dx - xs[k]
+                if ddx * ddx + ddz * ddz <= r2:
+                    lab[i, j] = k
+    return lab
+
+
+class GrainTruth:
+    """The velocity of the grains of a synthetic video in Sigma, frame pair by frame pair.
+
+    Two truths, both from the generator's own grain positions (no image, no PIV), in the
+    analysis conventions (:func:`drumpiv.geometry.surface_coordinates`: ``z`` from the wall
+    along ``e_z``, ``x_s`` along the surface, ``v_x > 0`` downhill, ``v_z`` along ``e_z``):
+
+    * **centres**: per ``z`` bin, the mean ``v_x`` (and ``v_z``) of the drawn grains whose
+      centres lie in the bin and in Sigma (``|x_s| <= slice_width_d d / 2``), over all the
+      consecutive frame pairs of the video. A grain of a pair (drawn in both frames) sits at
+      the midpoint of its two centres and moves at their displacement over the frame
+      interval: the generator moves each grain rigidly along the field at its centre (RK4),
+      so this is the grain's velocity, as a symmetric PIV pair sees it.
+    * **texture**: what an ideal correlation of the image at height ``z`` follows, the
+      velocity of the grain material on the line ``z`` in Sigma. The pair's grains, at their
+      midpoints, are painted on a grid in Sigma (``_TEXTURE_COLS_PER_D`` columns per d,
+      ``_TEXTURE_ROWS_PER_FINE_BIN`` rows per fine bin) in drawing order, so that a grain
+      hidden by a later one does not count; each sample point covered by a grain carries that
+      grain's velocity. A bin's texture truth is the mean over the covered sample points of
+      its rows, i.e. the average of the grains' velocities weighted by the area of each grain
+      visible in the bin (its chord on each line ``z``), over all pairs. The grains' images
+      do not rotate: the shading is lit from a fixed light and moves with the centre; only
+      the small dark mark (:data:`GRAIN_MARK`) turns with the grain's spin. The texture
+      truth is therefore that of the translation. ``*_rolling_*`` adds the rigid rotation
+      of each grain at its spin (``v + omega e_perp x (P - C)``): what the texture would
+      follow if all of it turned with the grain; it bounds the mark's effect.
+
+    Parameters
+    ----------
+    params : SynthParams
+    slice_width_d : float
+        Width of Sigma in d (``analyze``'s ``--slice-width-d``, default 6).
+
+    Notes
+    -----
+    The bins are those of ``analyze`` on the true ``H`` (:func:`_truth_edges`), 0.5 d, and a
+    fine grid of 0.1 d. Bins where the count of grain centres is below
+    :data:`TRUTH_MIN_COUNT_FRACTION` of the median bin count are NaN in the centre truth
+    (the counts are given): centres lie at ``z <= H - r``, so the top 0.5 d bin holds only
+    the few grains smaller than d, within a few hundredths of d of its bottom edge.
+    """
+
+    def __init__(self, params: SynthParams, *, slice_width_d: float = 6.0):
+        p = params
+        self.p = p
+        self.slice_width_d = float(slice_width_d)
+        self.half_width_m = 0.5 * self.slice_width_d * p.d_m
+        self.edges = _truth_edges(p.H_m, p.d_m, TRUTH_BIN_D)
+        self.fine_edges = _truth_edges(p.H_m, p.d_m, TRUTH_FINE_BIN_D)
+        n_rows = _TEXTURE_ROWS_PER_FINE_BIN * (len(self.fine_edges) - 1)
+        self.dz = p.H_m / n_rows
+        self.row_z = (np.arange(n_rows) + 0.5) * self.dz
+        self.nx = max(1, int(round(self.slice_width_d * _TEXTURE_COLS_PER_D)))
+        self.dx = 2.0 * self.half_width_m / self.nx
+        self.col_x = -self.half_width_m + (np.arange(self.nx) + 0.5) * self.dx
+        # per texture row: covered samples and the sums of their velocities
+        self._row = np.zeros((5, n_rows))  # n, vx, vz, vx rolling, vz rolling
+        # per bin of each grid: count, sums of vx, vz and z of the centres
+        self._cen = {"": np.zeros((4, len(self.edges) - 1)),
+                     "_fine": np.zeros((4, len(self.fine_edges) - 1))}  # fmt: skip
+        self.n_pairs = 0
+
+    def add_pair(self, s0: GrainSnapshot, s1: GrainSnapshot) -> None:
+        """Add the frame pair ``(s0, s1)`` (consecutive snapshots with radii and angles)."""
+        p = self.p
+        _, i0, i1 = np.intersect1d(s0.ids, s1.ids, assume_unique=True, return_indices=True)
+        order = np.argsort(i0)  # drawing order: the order of the generator's arrays
+        i0, i1 = i0[order], i1[order]
+        vis = s0.visible[i0] & s1.visible[i1]
+        i0, i1 = i0[vis], i1[vis]
+        dt = s1.time_s - s0.time_s
+        X = 0.5 * (s0.X_m[i0] + s1.X_m[i1])
+        Y = 0.5 * (s0.Y_m[i0] + s1.Y_m[i1])
+        vX = (s1.X_m[i1] - s0.X_m[i0]) / dt
+        vY = (s1.Y_m[i1] - s0.Y_m[i0]) / dt
+        spin = (s1.angle_rad[i1] - s0.angle_rad[i0]) / dt
+        r = s0.radius_m[i0]
+        e_x, e_z = surface_basis(0.5 * (s0.theta_rad + s1.theta_rad), p.rotation)
+        det = e_x[0] * e_z[1] - e_x[1] * e_z[0]
+        xs = X * e_x[0] + Y * e_x[1]
+        z = X * e_z[0] + Y * e_z[1] + p.R_m
+        vx = vX * e_x[0] + vY * e_x[1]
+        vz = vX * e_z[0] + vY * e_z[1]
+        # centres
+        in_sigma = np.abs(xs) <= self.half_width_m
+        for key, edges in (("", self.edges), ("_fine", self.fine_edges)):
+            nb = len(edges) - 1
+            b = np.searchsorted(edges, z, side="right") - 1
+            ok = in_sigma & (b >= 0) & (b < nb)
+            acc = self._cen[key]
+            acc[0] += np.bincount(b[ok], minlength=nb)
+            acc[1] += np.bincount(b[ok], vx[ok], minlength=nb)
+            acc[2] += np.bincount(b[ok], vz[ok], minlength=nb)
+            acc[3] += np.bincount(b[ok], z[ok], minlength=nb)
+        # texture: the grains that reach Sigma's grid, painted in drawing order
+        near = (np.abs(xs) <= self.half_width_m + r) & (z >= -r) & (z <= p.H_m + r)
+        k = np.nonzero(near)[0]
+        lab = _paint_labels(
+            np.ascontiguousarray(xs[k]), np.ascontiguousarray(z[k]), np.ascontiguousarray(r[k]),
+            -self.half_width_m, self.dx, self.nx, 0.0, self.dz, len(self.row_z),
+        )  # fmt: skip
+        cov = lab >= 0
+        g = k[np.where(cov, lab, 0)]  # grain index of each sample (masked where uncovered)
+        w = cov.astype(float)
+        dzg = self.row_z[:, None] - z[g]
+        dxg = self.col_x[None, :] - xs[g]
+        self._row[0] += w.sum(axis=1)
+        self._row[1] += (w * vx[g]).sum(axis=1)
+        self._row[2] += (w * vz[g]).sum(axis=1)
+        # rigid rotation at the spin omega (counter-clockwise): omega e_perp x (P - C) has
+        # -det omega (z - z_c) along e_x and det omega (x_s - x_c) along e_z
+        self._row[3] += (w * (vx[g] - det * spin[g] * dzg)).sum(axis=1)
+        self._row[4] += (w * (vz[g] + det * spin[g] * dxg)).sum(axis=1)
+        self.n_pairs += 1
+
+    def to_dict(self) -> dict:
+        """The truth.json entries (``truth_centres_*``, ``truth_texture_*``, definitions)."""
+        out = {
+            "truth_grains_definition": (
+                "truth_centres_*: mean v_x, v_z of the drawn grains whose centres lie in the z "
+                "bin and in Sigma (|x_s| <= truth_slice_width_m / 2), over all consecutive "
+                "frame pairs, a grain at the midpoint of its centres moving at their "
+                "displacement / dt; NaN where the bin holds fewer than "
+                f"{TRUTH_MIN_COUNT_FRACTION:g} of the median count. truth_texture_*: mean "
+                "velocity of the grain covering each point of the bin's area in Sigma (the "
+                "top-most drawn grain), i.e. the grains' velocities weighted by their visible "
+                "area in the bin; *_rolling_* adds each grain's rigid rotation at its spin "
+                "(the synth shading does not turn, only the grain's mark does). Bins: "
+                "truth_z_edges_m (0.5 d, analyze's rule on the true H) and "
+                "truth_fine_z_edges_m (0.1 d); z from the wall, v_x > 0 downhill."
+            ),
+            "truth_slice_width_m": 2.0 * self.half_width_m,
+            "truth_n_pairs": self.n_pairs,
+            "truth_z_edges_m": self.edges,
+            "truth_fine_z_edges_m": self.fine_edges,
+        }
+        for key, edges in (("", self.edges), ("_fine", self.fine_edges)):
+            n, sx, sz, szz = self._cen[key]
+            ok = n >= TRUTH_MIN_COUNT_FRACTION * np.median(n[n > 0]) if np.any(n > 0) else n > 0
+            with np.errstate(invalid="ignore", divide="ignore"):
+                out[f"truth_centres{key}_z_m"] = 0.5 * (edges[:-1] + edges[1:])
+                out[f"truth_centres{key}_vx_m_s"] = np.where(ok, sx / n, np.nan)
+                out[f"truth_centres{key}_vz_m_s"] = np.where(ok, sz / n, np.nan)
+                out[f"truth_centres{key}_z_mean_m"] = np.where(n > 0, szz / n, np.nan)
+                out[f"truth_centres{key}_n"] = n.astype(int)
+            nb = len(edges) - 1
+            b = np.clip(np.searchsorted(edges, self.row_z, side="right") - 1, 0, nb - 1)
+            sums = np.stack([np.bincount(b, row, minlength=nb) for row in self._row])
+            rows = np.bincount(b, minlength=nb)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                mean = sums[1:] / sums[0]
+                out[f"truth_texture{key}_z_m"] = 0.5 * (edges[:-1] + edges[1:])
+                out[f"truth_texture{key}_vx_m_s"] = mean[0]
+                out[f"truth_texture{key}_vz_m_s"] = mean[1]
+                out[f"truth_texture{key}_rolling_vx_m_s"] = mean[2]
+                out[f"truth_texture{key}_rolling_vz_m_s"] = mean[3]
+                n_samples = rows * self.nx * max(self.n_pairs, 1)
+                out[f"truth_texture{key}_coverage"] = sums[0] / n_samples
+        return out
+
+
+def grain_truth(params: SynthParams, *, slice_width_d: float = 6.0) -> dict:
+    """The grain truth of a synthetic video (:class:`GrainTruth`) without drawing it.
+
+    The generator's grains are moved exactly as :func:`iter_synth_frames` moves them (the
+    same random stream; the drawing takes no random numbers), so this is the truth of the
+    video those parameters make.
+    """
+    p = params
+    flow = GrainFlow(p, np.random.default_rng(p.seed))
+    acc = GrainTruth(p, slice_width_d=slice_width_d)
+    prev = flow.snapshot()
+    for _ in range(1, p.frames):
+        flow.step()
+        snap = flow.snapshot()
+        acc.add_pair(prev, snap)
+        prev = snap
+    return acc.to_dict()
+
+
+def synth_truth(params: SynthParams, theta_rad_per_frame=None, grains: dict | None = None) -> dict:
     """The truth of a synthetic video (what ``truth.json`` holds), from its parameters.
 
     ``profile_vx_m_s`` is :func:`drumpiv.model.velocity_profile` on ``profile_z_m`` (steps of
-    d/4 from 0 to H): the exact v_x(z) along Sigma.
+    d/4 from 0 to H): the exact v_x(z) along Sigma, the continuum field the grains move in.
+    ``grains`` (:meth:`GrainTruth.to_dict`, or :func:`grain_truth`) adds what the grains of
+    the video do: ``truth_centres_*`` and ``truth_texture_*`` (see :class:`GrainTruth`).
     """
     from drumpiv.model import derived_quantities, drum_velocity, velocity_profile
 
@@ -1511,6 +1753,8 @@ def synth_truth(params: SynthParams, theta_rad_per_frame=None) -> dict:
         truth["theta_deg_per_frame"] = np.degrees(th)
         truth["H_m_per_frame"] = p.R_m - p.c_m * np.cos(th - p.theta_rad)
         truth["theta_deg_std"] = float(np.degrees(th).std())
+    if grains is not None:
+        truth.update(grains)
     return truth
 
 
@@ -1694,12 +1938,17 @@ def write_synth_video(
             stale.unlink()
     gen = iter_synth_frames(p, grains=True)
     thetas, tops = [], []
+    grains = GrainTruth(p)
+    prev = []
 
     def frames():
         for i, (frame, snap) in enumerate(gen):
             thetas.append(snap.theta_rad)
             if i == 0:
                 tops.append(grain_top_height(snap, p))
+            else:
+                grains.add_pair(prev[0], snap)
+            prev[:] = [snap]
             yield frame
             if progress is not None:
                 progress(i + 1, p.frames)
@@ -1707,7 +1956,7 @@ def write_synth_video(
     out, n = write_frames(
         path, frames(), fps=p.fps, codec=p.codec, quality=p.quality, image_format=p.image_format
     )
-    truth = synth_truth(p, theta_rad_per_frame=thetas)
+    truth = synth_truth(p, theta_rad_per_frame=thetas, grains=grains.to_dict())
     # a diagnostic, not the truth: where an image's bed edge is expected on Sigma
     truth["H_grain_tops_m"] = tops[0] if tops else None
     truth["video"] = str(out)

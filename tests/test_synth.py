@@ -345,6 +345,126 @@ def test_subpixel_shift_is_rendered(dx, dy):
     assert shift[0] == pytest.approx(-dy, abs=0.05)
 
 
+# ---------------------------------------------------------------------------------------------
+# the grain truth (truth_centres_*, truth_texture_*): what the video's grains do in Sigma
+
+
+def _bin_mean(edges, z, v, w=None):
+    """Weighted mean of v per bin of z (NaN where empty), by the test's own binning."""
+    w = np.ones_like(v) if w is None else w
+    n, _ = np.histogram(z, edges, weights=w)
+    s, _ = np.histogram(z, edges, weights=w * v)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return s / n, n
+
+
+def test_grain_truth_is_the_drawn_grains_of_the_video(tmp_path):
+    """Recomputed from the frames' snapshots (the test's own binning): the centre truth is the
+    mean velocity of the drawn grains in Sigma per bin, the same in truth.json."""
+    import json
+
+    from drumpiv.synth import GrainTruth, grain_truth
+
+    p = SynthParams(**SMALL, rotation="cw", h_over_r=0.9, theta_jitter_deg=0.5)
+    snaps = [s for _, s in iter_synth_frames(p, grains=True)]
+    g = grain_truth(p)
+    edges = np.asarray(g["truth_z_edges_m"])
+    n_bins = int(round(p.H_m / (0.5 * p.d_m)))
+    assert np.allclose(edges, np.linspace(0, p.H_m, n_bins + 1))  # analyze's bins on true H
+    assert g["truth_n_pairs"] == p.frames - 1
+    zs, vxs = [], []
+    for a, b in zip(snaps[:-1], snaps[1:], strict=True):
+        _, i0, i1 = np.intersect1d(a.ids, b.ids, return_indices=True)
+        e_x, e_z = surface_basis(0.5 * (a.theta_rad + b.theta_rad), p.rotation)
+        P0 = np.column_stack([a.X_m[i0], a.Y_m[i0]])
+        P1 = np.column_stack([b.X_m[i1], b.Y_m[i1]])
+        mid, vel = 0.5 * (P0 + P1), (P1 - P0) * p.fps
+        keep = a.visible[i0] & b.visible[i1] & (np.abs(mid @ e_x) <= 3 * p.d_m)
+        zs.append(mid[keep] @ e_z + p.R_m)
+        vxs.append(vel[keep] @ e_x)
+    mean, n = _bin_mean(edges, np.concatenate(zs), np.concatenate(vxs))
+    assert np.array_equal(n, g["truth_centres_n"])
+    defined = np.isfinite(g["truth_centres_vx_m_s"])
+    assert defined.sum() >= n_bins - 2
+    assert np.allclose(np.asarray(g["truth_centres_vx_m_s"])[defined], mean[defined],
+                       rtol=0, atol=1e-12)  # fmt: skip
+    # truth.json holds the same (written from the snapshots of the frames it draws)
+    write_synth_video(tmp_path / "v.mp4", p)
+    saved = json.loads((tmp_path / "truth.json").read_text())
+    for key in (
+        "truth_centres_vx_m_s",
+        "truth_texture_vx_m_s",
+        "truth_centres_fine_vx_m_s",
+        "truth_texture_fine_vx_m_s",
+        "truth_texture_rolling_vx_m_s",
+    ):
+        a = np.asarray(saved[key], dtype=float)
+        b = np.asarray(g[key], dtype=float)
+        assert np.allclose(a, b, rtol=0, atol=1e-12, equal_nan=True), key
+    assert "top-most drawn grain" in saved["truth_grains_definition"]
+    assert GrainTruth(p).half_width_m == pytest.approx(3 * p.d_m)
+
+
+@pytest.fixture(scope="module")
+def half_full_truth():
+    from drumpiv.synth import grain_truth
+
+    p = SynthParams(**{**SMALL, "duration_s": 2.0}, rotation="ccw")
+    return p, grain_truth(p)
+
+
+def test_grain_truth_is_solid_body_in_the_deep_bed(half_full_truth):
+    p, g = half_full_truth
+    v_max = float(np.max(np.abs(synth_truth(p)["profile_vx_m_s"])))
+    for fine in ("", "_fine"):
+        z = np.asarray(g[f"truth_centres{fine}_z_m"])
+        # the model is rigid there: v_x - v_d < 5e-4 max|v| below 0.3 H
+        deep = (z > 0.1 * p.H_m) & (z < 0.3 * p.H_m)
+        zc = np.asarray(g[f"truth_centres{fine}_z_mean_m"])[deep]
+        v_c = np.asarray(g[f"truth_centres{fine}_vx_m_s"])[deep]
+        # each grain turns with the drum: its velocity is -Omega (R - z) at its own centre
+        assert np.allclose(v_c, -p.omega_rad_s * (p.R_m - zc), rtol=0, atol=1e-3 * v_max)
+        # the texture of a rigidly turning bed (shading carried, marks spinning at Omega):
+        # -Omega (R - z) at every point
+        v_roll = np.asarray(g[f"truth_texture{fine}_rolling_vx_m_s"])[deep]
+        assert np.allclose(v_roll, -p.omega_rad_s * (p.R_m - z[deep]), rtol=0,
+                           atol=1e-3 * v_max)  # fmt: skip
+        v_t = np.asarray(g[f"truth_texture{fine}_vx_m_s"])[deep]
+        assert np.allclose(v_t, -p.omega_rad_s * (p.R_m - z[deep]), rtol=0, atol=3e-3 * v_max)
+
+
+def test_texture_truth_reads_low_at_the_surface(half_full_truth):
+    """Where the profile is about linear texture and centre truths agree; at the top, the
+    line z sees only the upper parts of grains centred lower, which move slower: the texture
+    reads low against the field, as docs/piv.md measures for PIV."""
+    p, g = half_full_truth
+    v_max = float(np.max(np.abs(synth_truth(p)["profile_vx_m_s"])))
+    z = np.asarray(g["truth_centres_z_m"])
+    v_c = np.asarray(g["truth_centres_vx_m_s"])
+    v_t = np.asarray(g["truth_texture_vx_m_s"])
+    linear = (z > 0.1 * p.H_m) & (z < 0.5 * p.H_m)
+    assert np.max(np.abs(v_t - v_c)[linear]) < 0.005 * v_max
+    # the grains' centres follow the field (the model at their mean height)
+    zc = np.asarray(g["truth_centres_z_mean_m"])
+    ok = np.isfinite(v_c)
+    model_c = velocity_profile(zc[ok], **p.model_kwargs())
+    assert np.max(np.abs(v_c[ok] - model_c)) < 0.01 * v_max
+    # the top bin: only the few grains smaller than d have their centre in it
+    assert np.isnan(v_c[-1]) and g["truth_centres_n"][-1] < 0.1 * np.median(g["truth_centres_n"])
+    assert g["truth_texture_coverage"][-1] < 0.3 < g["truth_texture_coverage"][len(z) // 2]
+    edges = np.asarray(g["truth_z_edges_m"])
+    top_model = float(
+        np.mean(velocity_profile(np.linspace(edges[-2], edges[-1], 201), **p.model_kwargs()))
+    )
+    assert v_t[-1] < top_model - 0.05 * v_max
+    # it holds the upper halves of grains centred 1/2 d lower (the bin below): between those
+    # grains' speed and the field's
+    assert v_c[-2] < v_t[-1]
+    # rolling (the whole image turning with each grain) would lift it, not past the field
+    v_r = np.asarray(g["truth_texture_rolling_vx_m_s"])
+    assert v_t[-1] < v_r[-1] < top_model
+
+
 def test_theta_jitter_moves_the_surface_and_is_in_the_truth(tmp_path):
     p = SynthParams(**{**SMALL, "duration_s": 1.0}, theta_jitter_deg=1.0, theta_jitter_time_s=0.2)
     thetas = []
