@@ -5,7 +5,10 @@ tests/test_regression_slow.py), scores each against its truth.json and writes
 ``bench/accuracy.md`` (the table) and ``bench/accuracy.json`` (every number).
 
 Per case: theta error, v_x(z) RMS error as % of max|v| over 0.05 H <= z <= 0.92 H, z0/H and
-lambda/H errors. For DEM cases the reference z0/H and lambda/H are those of the model fitted
+lambda/H errors; recorded but held to no bar, the top bins (centre in 0.92-1.0 H): the
+signed error of the worst of them against the model, the grain-centre truth and the texture
+truth of truth.json (``top_bin_errors``; "—" where the case has no such truth). For DEM
+cases the reference z0/H and lambda/H are those of the model fitted
 to the DEM's own profile (k fitted, xi = 2); `analyze` is then run with that k, so the errors
 are what the video and PIV add.
 
@@ -19,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import platform
 import sys
 import tempfile
@@ -76,24 +80,36 @@ def _fmt(v, spec):
         return "—"
 
 
+def _pct(frac) -> str:
+    """A fraction as a signed percentage; "—" where there is none (no such truth)."""
+    try:
+        v = 100.0 * float(frac)
+    except (TypeError, ValueError):
+        return "—"
+    return f"{v:+.1f}" if math.isfinite(v) else "—"
+
+
 def table(rows: list[dict]) -> str:
     head = ("| case | kind | η | Ω rpm | sense | H/R | frames | d px | regime (θ std °) | "
-            "θ err (°) | v_x RMS (% max\\|v\\|) | z0/H err | λ/H err (%) | k | pass |")
-    lines = [head, "|" + "---|" * 15]
+            "θ err (°) | v_x RMS (% max\\|v\\|) | z0/H err | λ/H err (%) | k | "
+            "top bins vs model / centres / texture (% max\\|v\\|) | pass |")
+    lines = [head, "|" + "---|" * 16]
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['name']} | {r.get('kind', '')} | | | | | | | | | | | | | "
+            lines.append(f"| {r['name']} | {r.get('kind', '')} | | | | | | | | | | | | | | "
                          f"**failed to run**: {r['error']} |")
             continue
         ok = "yes" if not r["fails"] else "no: " + "; ".join(r["fails"])
         lam = 100 * r["lambda_over_H_relerr"] if "lambda_over_H_relerr" in r else None
+        top = " / ".join(_pct(r.get(f"top_bin_worst_err_{t}")) for t in ("model", "centres",
+                                                                           "texture"))
         lines.append(
             f"| {r['name']} | {r['kind']} | {_fmt(r['eta'], '.2g')} | {r['omega_rpm']:.3g} | "
             f"{r['rotation']} | {r['H_over_R']:.2f} | {r['n_frames']} | {r['d_px']:.1f} | "
             f"{r.get('regime')} ({_fmt(r.get('truth_theta_std_deg'), '.2f')}) | "
             f"{r['theta_err_deg']:+.3f} | {100 * r['profile_rms_frac']:.2f} | "
             f"{_fmt(r.get('z0_over_H_err'), '+.4f')} | "
-            f"{_fmt(lam, '+.1f')} | {_fmt(r['k'], '.3g')} | {ok} |")
+            f"{_fmt(lam, '+.1f')} | {_fmt(r['k'], '.3g')} | {top} | {ok} |")
     return "\n".join(lines)
 
 
@@ -138,7 +154,14 @@ def main(argv=None) -> int:
         "of max|v| over 0.05 H ≤ z ≤ 0.92 H (8 % for DEM videos against the DEM's own "
         "profile), z0/H within 0.03, λ/H within 20 % (synthetic videos, true k). For DEM "
         "rows z0/H and λ/H are compared with the model fitted to the DEM's own profile (k "
-        "fitted there, then given to `analyze`); they are recorded, not held to the bars.",
+        "fitted there, then given to `analyze`); they are recorded, not held to the bars. "
+        "Top bins (recorded, no bar): of the bins with centre in 0.92–1.0 H, the signed "
+        "error of the worst against the model (synthetic videos), the grain-centre truth "
+        "(`truth_centres_*`; for DEM videos the DEM's own grain-centre profile) and the "
+        "texture truth (`truth_texture_*`, synthetic videos), each averaged over the "
+        "measured bin's span, in % of max|v| over the whole bed (`top_bin_errors` in "
+        "`tests/_accuracy.py`; per-bin values in `bench/accuracy.json`); a truth not "
+        "defined there is \"—\".",
         "",
         table(rows),
         "",

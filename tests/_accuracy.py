@@ -10,7 +10,9 @@ what is checked), and scores the result against ``truth.json`` with the design's
   0.05 H <= z <= 0.92 H, divided by the largest |true v_x| in that band;
 * ``z0_over_H_err``: measured minus true z0/H; ``lambda_over_H_relerr``: relative error of
   lambda/H (for DEM cases the "true" values are those of the model fitted, with the same k, to
-  the DEM's own profile).
+  the DEM's own profile);
+* recorded, held to no bar: ``top_bins_*`` (:func:`top_bin_errors`), the error of the bins
+  with centre in 0.92-1.0 H against the model, the grain-centre truth and the texture truth.
 """
 
 from __future__ import annotations
@@ -31,6 +33,11 @@ LAMBDA_OVER_H_RELTOL = 0.20
 # The issue's bar for the profile of a DEM-rendered video against the DEM's own profile.
 DEM_PROFILE_RMS_TOL = 0.08
 BAND = (0.05, 0.92)
+# The top bins of issue #15, scored but held to no bar.
+TOP_BAND = (0.92, 1.0)
+# A measured bin's centre truth is defined where the truth's grain centres in it number at
+# least this fraction of the typical count over its width (drumpiv.synth's rule).
+TOP_MIN_COUNT_FRACTION = 0.1
 
 
 @dataclass(frozen=True)
@@ -169,6 +176,136 @@ def run_analyze(video: Path, truth: dict, out: Path, *, k: float | None = None,
     return fit, prof
 
 
+def truth_vmax(truth: dict) -> float:
+    """max|v_x| of the truth's profile over the band 0.05-0.92 H: the scale of every % error."""
+    H = truth["H_m"]
+    z_t = np.asarray(truth["profile_z_m"], dtype=float)
+    v_t = np.asarray(truth["profile_vx_m_s"], dtype=float)
+    in_band_t = np.isfinite(v_t) & (z_t >= BAND[0] * H) & (z_t <= BAND[1] * H)
+    return float(np.max(np.abs(v_t[in_band_t])))
+
+
+def _overlap_mean(lo, hi, centres, width, values, weights, min_weight=0.0):
+    """Mean of a binned truth over [lo, hi]: its bins (``centres`` +- ``width``/2) weighted by
+    their overlap with the interval times ``weights``; NaN below ``min_weight``."""
+    centres = np.asarray(centres, dtype=float)
+    values = np.asarray(values, dtype=float)
+    weights = np.asarray(weights, dtype=float)
+    overlap = np.clip(np.minimum(hi, centres + 0.5 * width)
+                      - np.maximum(lo, centres - 0.5 * width), 0.0, None) / width
+    w = overlap * np.where(np.isfinite(values), weights, 0.0)
+    if not w.sum() > min_weight or not w.sum() > 0:
+        return float("nan")
+    return float(np.sum(w * np.where(w > 0, values, 0.0)) / w.sum())
+
+
+def _truth_bins(truth: dict, kind: str):
+    """``(centres, width, values, weights, min weight per unit width)`` of a binned truth, or
+    None: the synth fine grids (grain centres weighted by count, texture by visible area), or
+    the DEM's own grain-centre profile (its ``bin_m`` bins, weighted by count)."""
+    if kind == "centres" and "truth_centres_fine_vx_m_s" in truth:
+        z = np.asarray(truth["truth_centres_fine_z_m"], dtype=float)
+        n = np.asarray(truth["truth_centres_fine_n"], dtype=float)
+        v = np.asarray(truth["truth_centres_fine_vx_m_s"], dtype=float)
+    elif kind == "centres" and truth.get("profile_method", "").startswith("mean v_x of the grain"):
+        z = np.asarray(truth["profile_z_m"], dtype=float)
+        n = np.asarray(truth["profile_n"], dtype=float)
+        v = np.asarray(truth["profile_vx_m_s"], dtype=float)
+        width = float(truth["bin_m"])
+        return z, width, v, n, TOP_MIN_COUNT_FRACTION * np.median(n[n > 0]) / width
+    elif kind == "texture" and "truth_texture_fine_vx_m_s" in truth:
+        z = np.asarray(truth["truth_texture_fine_z_m"], dtype=float)
+        n = np.asarray(truth["truth_texture_fine_coverage"], dtype=float)
+        v = np.asarray(truth["truth_texture_fine_vx_m_s"], dtype=float)
+        return z, float(np.median(np.diff(z))), v, n, 0.0
+    elif kind == "texture_rolling" and "truth_texture_fine_rolling_vx_m_s" in truth:
+        z = np.asarray(truth["truth_texture_fine_z_m"], dtype=float)
+        n = np.asarray(truth["truth_texture_fine_coverage"], dtype=float)
+        v = np.asarray(truth["truth_texture_fine_rolling_vx_m_s"], dtype=float)
+        return z, float(np.median(np.diff(z))), v, n, 0.0
+    else:
+        return None
+    width = float(np.median(np.diff(z)))
+    return z, width, v, n, TOP_MIN_COUNT_FRACTION * np.median(n[n > 0]) / width
+
+
+def _model_vx(truth: dict, z_m):
+    """The synthetic video's prescribed v_x(z) (the model with the truth's parameters)."""
+    from drumpiv.model import velocity_profile
+
+    return velocity_profile(np.asarray(z_m, dtype=float), theta_rad=math.radians(
+        truth["theta_deg"]), H_m=truth["H_m"], R_m=truth["R_m"], d_m=truth["d_m"],
+        omega_rad_s=truth["omega_rad_s"], k=truth["k"], xi=truth["xi"],
+        z_s_m=truth["z_s_m"], lambda_m=truth["lambda_m"])  # fmt: skip
+
+
+def top_bin_errors(z_m, vx_m_s, truth: dict, *, vmax_m_s: float | None = None,
+                   band=TOP_BAND) -> dict:
+    """Errors of a profile's top bins against the model, grain-centre and texture truths.
+
+    Parameters
+    ----------
+    z_m, vx_m_s : arrays
+        A measured profile: bin centres (equal bins, as ``profile.csv``) and mean v_x. Any
+        mode's profile (pairs, ensemble) is scored the same way.
+    truth : dict
+        The case's truth.json.
+    vmax_m_s : float, optional
+        Scale of the errors; default the largest |v_x| of the truth's profile over the whole
+        bed (the issue's "max|v|": the surface or the wall speed), larger than the band's
+        :func:`truth_vmax` that scales ``profile_rms_frac``.
+    band : (float, float)
+        The bins scored: centre within ``band`` times the true H.
+
+    Returns
+    -------
+    dict
+        ``top_bins_z_m`` (the bins' centres), ``top_bins_vmax_m_s``, and for each truth
+        ``T`` in ``model``, ``centres``, ``texture``, ``texture_rolling``:
+        ``top_bins_err_T`` (measured minus
+        true per bin, fraction of ``vmax_m_s``; NaN where that truth is not defined) and
+        ``top_bin_worst_err_T`` (the signed error of largest magnitude; NaN when none).
+        Each truth is averaged over the measured bin's own span ``z +- b/2`` (b the bin
+        spacing), clipped to [0, H]: the model (synthetic videos: the prescribed field) as
+        its continuous mean, the centre truth weighting its fine bins by their grain count
+        (the DEM's own grain-centre profile for DEM videos), the texture truth by the grains'
+        visible area.
+        The centre truth is not defined where the grain centres in the span number less
+        than ``TOP_MIN_COUNT_FRACTION`` of the typical count for its width; there is no
+        model (DEM) or texture truth (DEM) where truth.json has none.
+    """
+    H = float(truth["H_m"])
+    z = np.asarray(z_m, dtype=float)
+    v = np.asarray(vx_m_s, dtype=float)
+    v_t = np.asarray(truth["profile_vx_m_s"], dtype=float)
+    ok_t = np.isfinite(v_t)
+    vmax = float(np.max(np.abs(v_t[ok_t]))) if vmax_m_s is None else float(vmax_m_s)
+    b = float(np.median(np.diff(z))) if z.size > 1 else float(truth["d_m"]) / 2
+    top = np.isfinite(v) & (z >= band[0] * H) & (z <= band[1] * H)
+    out: dict = {"top_bins_z_m": z[top].tolist(), "top_bins_vmax_m_s": vmax}
+    synth = "truth_centres_fine_vx_m_s" in truth  # profile_vx is the prescribed model there
+    for kind in ("model", "centres", "texture", "texture_rolling"):
+        errs = []
+        bins = None if kind == "model" else _truth_bins(truth, kind)
+        for zc, vm in zip(z[top], v[top], strict=True):
+            lo, hi = max(zc - 0.5 * b, 0.0), min(zc + 0.5 * b, H)
+            if kind == "model":
+                ref = (float(np.mean(_model_vx(truth, np.linspace(lo, hi, 201))))
+                       if synth and hi > lo else float("nan"))
+            elif bins is None or not hi > lo:
+                ref = float("nan")
+            else:
+                zb, width, vb, wb, w_per_m = bins
+                ref = _overlap_mean(lo, hi, zb, width, vb, wb, min_weight=w_per_m * (hi - lo))
+            errs.append((vm - ref) / vmax)
+        errs = np.asarray(errs, dtype=float)
+        out[f"top_bins_err_{kind}"] = errs.tolist()
+        fin = errs[np.isfinite(errs)]
+        out[f"top_bin_worst_err_{kind}"] = (float(fin[np.argmax(np.abs(fin))]) if fin.size
+                                            else float("nan"))
+    return out
+
+
 def score(fit: dict, prof: pd.DataFrame, truth: dict, model_truth: dict | None = None) -> dict:
     """The design's error measures of one analysed video against its truth."""
     H = truth["H_m"]
@@ -180,8 +317,7 @@ def score(fit: dict, prof: pd.DataFrame, truth: dict, model_truth: dict | None =
     band = (z >= BAND[0] * H) & (z <= BAND[1] * H) & np.isfinite(v)
     band &= (z >= z_t[ok_t].min()) & (z <= z_t[ok_t].max())
     v_true = np.interp(z[band], z_t[ok_t], v_t[ok_t])
-    in_band_t = ok_t & (z_t >= BAND[0] * H) & (z_t <= BAND[1] * H)
-    vmax = float(np.max(np.abs(v_t[in_band_t])))
+    vmax = truth_vmax(truth)
     # the bins analyze should fill in the band (centres (i + 1/2) b, b = 0.5 d by default)
     b = float(truth.get("bin_m", 0.5 * truth["d_m"]))
     centres = (np.arange(int(2 * truth["R_m"] / b) + 1) + 0.5) * b
@@ -206,6 +342,7 @@ def score(fit: dict, prof: pd.DataFrame, truth: dict, model_truth: dict | None =
         out["lambda_over_H_true"] = ref["lambda_over_H"]
         out["lambda_over_H_relerr"] = (fit["lambda_over_H"] - ref["lambda_over_H"]) / ref[
             "lambda_over_H"]
+    out.update(top_bin_errors(z, v, truth))
     return out
 
 

@@ -658,3 +658,36 @@ def test_cli_writes_the_exact_calibration_and_prints_the_analyze_command(tmp_pat
     assert p["k"] == truth["k"] == 2.5 and p["xi"] == truth["xi"]  # the fit compares with truth
     # an image folder has no frame rate of its own: the command gives it
     assert p["fps"] == (None if suffix else 30.0)
+
+
+def test_top_bin_scores_of_a_profile_against_each_truth(half_full_truth):
+    """tests/_accuracy.py's top-bin score: a profile equal to one truth scores ~0 against it,
+    the others are what lies between the truths; a DEM truth has centres only."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from _accuracy import top_bin_errors
+
+    p, g = half_full_truth
+    truth = {**synth_truth(p), **g}
+    z = np.asarray(g["truth_texture_z_m"])
+    s = top_bin_errors(z, np.asarray(g["truth_texture_vx_m_s"]), truth)
+    assert s["top_bins_vmax_m_s"] == pytest.approx(np.max(np.abs(truth["profile_vx_m_s"])))
+    assert np.allclose(np.asarray(s["top_bins_z_m"]) / p.H_m, z[z >= 0.92 * p.H_m] / p.H_m)
+    assert np.max(np.abs(s["top_bins_err_texture"])) < 0.005
+    assert s["top_bin_worst_err_model"] < -0.05  # the texture reads low against the field
+    assert np.isnan(s["top_bins_err_centres"][-1])  # no grain centres in the top bin
+    edges = np.asarray(g["truth_z_edges_m"])
+    model = [np.mean(velocity_profile(np.linspace(a, b, 201), **p.model_kwargs()))
+             for a, b in zip(edges[:-1], edges[1:], strict=True)]  # fmt: skip
+    s = top_bin_errors(z, np.asarray(model), truth)
+    assert np.max(np.abs(s["top_bins_err_model"])) < 1e-3
+    assert s["top_bin_worst_err_texture"] > 0.05
+    # a DEM truth: its own grain-centre profile is the centre truth; no model, no texture
+    dem = {"H_m": p.H_m, "d_m": p.d_m, "bin_m": 0.5 * p.d_m, "profile_method":
+           "mean v_x of the grain centres in Sigma per z bin", "profile_z_m": z,
+           "profile_vx_m_s": np.asarray(model), "profile_n": np.full(z.size, 50)}  # fmt: skip
+    s = top_bin_errors(z, np.asarray(model) + 0.01, dem)
+    assert np.allclose(s["top_bins_err_centres"], 0.01 / np.max(np.abs(model)))
+    assert np.isnan(s["top_bin_worst_err_model"]) and np.isnan(s["top_bin_worst_err_texture"])
