@@ -283,7 +283,8 @@ def top_bin_errors(z_m, vx_m_s, truth: dict, *, vmax_m_s: float | None = None,
     b = float(np.median(np.diff(z))) if z.size > 1 else float(truth["d_m"]) / 2
     top = np.isfinite(v) & (z >= band[0] * H) & (z <= band[1] * H)
     out: dict = {"top_bins_z_m": z[top].tolist(), "top_bins_vmax_m_s": vmax}
-    synth = "truth_centres_fine_vx_m_s" in truth  # profile_vx is the prescribed model there
+    # a prescribed-field video carries its model's parameters (a DEM truth has none)
+    synth = all(k in truth for k in ("z_s_m", "lambda_m", "k", "xi", "theta_deg"))
     for kind in ("model", "centres", "texture", "texture_rolling"):
         errs = []
         bins = None if kind == "model" else _truth_bins(truth, kind)
