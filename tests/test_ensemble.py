@@ -1,0 +1,219 @@
+"""Ensemble correlation (drumpiv.ensemble): truth drawn here, apart from the code under test."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from drumpiv import ensemble as E
+from drumpiv import piv
+from drumpiv._shear_pair import grain_texture, shear_profile_px, sheared_drum_pair
+from drumpiv.errors import InputError
+from drumpiv.geometry import DrumFrame, surface_coordinates
+
+R, D, M = 200.0, 20.0, 1e-4
+DRUM = DrumFrame((240.0, 240.0), R, M)
+THETA, ROT, H = np.deg2rad(30.0), "cw", 0.9 * R
+
+
+def _pair(ux, uz, seed, noise=3.0, H_px=H):
+    """Frames whose bed texture moves rigidly by ``(ux, uz)`` px along ``(e_x, e_z)``."""
+    rng = np.random.default_rng(seed)
+    margin = 40
+    n = int(2 * R + 2 * margin)
+    tex = grain_texture((n, n), D, rng)
+    yy, xx = np.mgrid[0:480, 0:480].astype(np.float64)
+    X, Y = xx - DRUM.center_px[0], DRUM.center_px[1] - yy
+    xs, z = surface_coordinates(X, Y, THETA, ROT, R)
+    inside = (X**2 + Y**2 <= R**2) & (z <= H_px)
+    out = []
+    for k in (0.0, 1.0):
+        mx = (xs - k * ux + R + margin).astype(np.float32)
+        my = (z - k * uz + margin).astype(np.float32)
+        img = cv2.remap(tex, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+        img = np.where(inside, img, 12.0) + rng.normal(0, noise, img.shape)
+        out.append(np.clip(img, 0, 255).astype(np.uint8))
+    return out
+
+
+def _multipass(geom, pairs, band, searches=None, step=1, H_px=H):
+    pred = None
+    for s in searches or (E.FIRST_PASS_SEARCH, (4, 4), (4, 4)):
+        acc = E.EnsembleAccumulator(geom, predictor=pred, search_px=s)
+        for a, b in pairs:
+            acc.add_frames(a, b, THETA, ROT, H_px * M)
+        f = E.ensemble_result(acc, band_px=band, dt_s=1.0, step_px=step)
+        pred = f.predictor()
+    return f, acc
+
+
+@pytest.fixture(scope="module")
+def geom():
+    return E.ensemble_strip_geometry(DRUM, D * M, 6 * D * M, H * M)
+
+
+@pytest.fixture(scope="module")
+def uniform_pairs():
+    return [_pair(2.3, 0.4, seed=s) for s in range(10)]
+
+
+def test_uniform_shift_recovered_better_than_single_pairs(geom, uniform_pairs):
+    f, _ = _multipass(geom, uniform_pairs, band=20, step=20)
+    ok = f.valid & (f.z_px > 0.15 * H) & (f.z_px < 0.85 * H)
+    assert ok.sum() >= 4
+    assert np.all(np.abs(f.u_px[ok] - 2.3) <= 0.02), f.u_px[ok]
+    assert np.all(np.abs(f.v_px[ok] + 0.4) <= 0.02), f.v_px[ok]  # v along rows = -z
+    assert np.allclose(f.vz_m_s[ok], 0.4 * M, atol=0.02 * M)
+    # the same bands from single pairs scatter more
+    single = []
+    for a, b in uniform_pairs[:4]:
+        g, _ = _multipass(geom, [(a, b)], band=20, step=20)
+        single.append(g.u_px[ok])
+    single_err = np.abs(np.array(single) - 2.3)
+    assert np.nanmax(single_err) > np.abs(f.u_px[ok] - 2.3).max()
+
+
+def test_shear_top_bands_within_5_percent(geom):
+    """0.1 d bands on the shear field (u = 6 px at the surface, steepest there)."""
+    prof = lambda z: shear_profile_px(z, H)  # noqa: E731
+    pairs = [
+        sheared_drum_pair(drum=DRUM, theta_rad=THETA, rotation=ROT, H_px=H, d_px=D,
+                          profile=prof, seed=s)
+        for s in range(5)
+    ]
+    f, _ = _multipass(geom, pairs, band=2, searches=(E.FIRST_PASS_SEARCH, (4, 4), (4, 4), (4, 4)))
+    ok = f.valid
+    err = (f.u_px[ok] - prof(f.z_px[ok])) / 6.0
+    z = f.z_px[ok]
+    mid = (z > 0.05 * H) & (z < 0.92 * H)
+    top = z >= 0.92 * H
+    assert top.sum() >= 10
+    assert np.sqrt(np.mean(err[mid] ** 2)) < 0.01
+    assert np.abs(err[top]).max() < 0.05, err[top]
+
+
+@pytest.mark.parametrize("sigma", [0.3, 0.6, 1.0])
+def test_fluctuations_from_the_peak_widths(geom, sigma):
+    """Rigid per-pair displacements (2.3, 0.4) + N(0, sigma) per axis: the RMS within 15 %
+    of the drawn displacements' std."""
+    rng = np.random.default_rng(7)
+    du = 2.3 + rng.normal(0, sigma, 40)
+    dz = 0.4 + rng.normal(0, sigma, 40)
+    pairs = [_pair(x, y, seed=100 + i) for i, (x, y) in enumerate(zip(du, dz, strict=True))]
+    f, _ = _multipass(geom, pairs, band=40, step=20)
+    ok = f.valid & (f.z_px > 0.15 * H) & (f.z_px < 0.85 * H)
+    assert ok.sum() >= 4
+    ur, vr = np.median(f.u_rms_px[ok]), np.median(f.v_rms_px[ok])
+    assert abs(ur / du.std() - 1) < 0.15, (ur, du.std())
+    assert abs(vr / dz.std() - 1) < 0.15, (vr, dz.std())
+
+
+def test_band_cut_by_the_surface_has_no_bias(geom, uniform_pairs):
+    f, acc = _multipass(geom, uniform_pairs, band=10, step=1)
+    # bands whose rows straddle the top of the mask (about half their rows in the bed)
+    top_row = np.flatnonzero(acc.n_valid > 0)[0]
+    cut = f.valid & (np.abs(f.row_centre - top_row) < 3)
+    assert cut.sum() >= 2
+    assert np.all(np.abs(f.u_px[cut] - 2.3) <= 0.05), f.u_px[cut]
+    assert np.all(np.abs(f.v_px[cut] + 0.4) <= 0.05), f.v_px[cut]
+
+
+def test_merge_in_chunks_equals_one_accumulator(geom, uniform_pairs):
+    strips = [
+        E.extract_ensemble_strips(a, b, geom, THETA, ROT, H * M) for a, b in uniform_pairs[:5]
+    ]
+    one = E.EnsembleAccumulator(geom, search_px=(4, 6))
+    for s in strips:
+        one.add(*s)
+    c1 = E.EnsembleAccumulator(geom, search_px=(4, 6))
+    c2 = E.EnsembleAccumulator(geom, search_px=(4, 6))
+    c3 = E.EnsembleAccumulator(geom, search_px=(4, 6))
+    for s in strips[:2]:
+        c1.add(*s)
+    c2.add(*strips[2])
+    for s in strips[3:]:
+        c3.add(*s)
+    merged = c1.copy().merge(c2).merge(c3)
+    for nm in ("X", "Y", "K", "Da", "Db", "KA", "DA", "DF", "n_valid"):
+        a, b = getattr(one, nm), getattr(merged, nm)
+        assert np.allclose(a, b, rtol=1e-12, atol=1e-9 * np.abs(a).max()), nm
+    assert merged.n_pairs == 5
+    fa = E.ensemble_result(one, 20, 1.0, step_px=20, fluctuations=False)
+    fb = E.ensemble_result(merged, 20, 1.0, step_px=20, fluctuations=False)
+    assert np.allclose(fa.u_px, fb.u_px, atol=1e-9, equal_nan=True)
+    with pytest.raises(InputError):
+        one.merge(E.EnsembleAccumulator(geom, search_px=(4, 4)))
+
+
+def test_memory_does_not_grow_with_pairs(geom, uniform_pairs):
+    acc = E.EnsembleAccumulator(geom)
+    acc.add_frames(*uniform_pairs[0], THETA, ROT, H * M)
+    n1 = acc.nbytes()
+    for a, b in uniform_pairs[1:]:
+        acc.add_frames(a, b, THETA, ROT, H * M)
+    assert acc.nbytes() == n1 and acc.n_pairs == len(uniform_pairs)
+
+
+def test_general_mask_path_equals_the_interval_path(geom, uniform_pairs, monkeypatch):
+    a, b = uniform_pairs[0]
+    sa, sb, ma, mb = E.extract_ensemble_strips(a, b, geom, THETA, ROT, H * M)
+    acc = E.EnsembleAccumulator(geom)
+    pa = E._highpass(sa, ma, 21) * acc._sigma_cols
+    pb = E._highpass(sb, mb, 21)
+    ms = ma & acc._sigma_cols
+    rows = np.arange(15, geom.n_rows - 15)
+    fast = acc._norm_terms(pa, ms, pb, mb, rows)
+    orig = E._row_intervals
+    monkeypatch.setattr(E, "_row_intervals", lambda m: orig(m)[:2] + (False,))
+    slow = acc._norm_terms(pa, ms, pb, mb, rows)
+    for x, y in zip(fast, slow, strict=True):
+        assert np.allclose(x, y, rtol=1e-6, atol=1e-6 * np.abs(x).max())
+
+
+def test_user_mask_excludes_pixels_and_keeps_the_shift(geom, uniform_pairs):
+    ex = np.zeros(uniform_pairs[0][0].shape, np.uint8)
+    cv2.circle(ex, (240, 330), 30, 1, -1)
+    ex = ex.astype(bool)
+    pred = None
+    for s in (E.FIRST_PASS_SEARCH, (4, 4)):
+        acc = E.EnsembleAccumulator(geom, predictor=pred, search_px=s)
+        for a, b in uniform_pairs[:5]:
+            acc.add_frames(a, b, THETA, ROT, H * M, excluded=ex)
+        f = E.ensemble_result(acc, 20, 1.0, step_px=20, fluctuations=False)
+        pred = f.predictor()
+    ok = f.valid & (f.z_px > 0.1 * H) & (f.z_px < 0.85 * H)
+    assert np.all(np.abs(f.u_px[ok] - 2.3) <= 0.03), f.u_px[ok]
+
+
+def test_bad_input_raises(geom, uniform_pairs):
+    a, b = uniform_pairs[0]
+    with pytest.raises(InputError):
+        E.extract_ensemble_strips(a, b[:100], geom, THETA, ROT, H * M)
+    with pytest.raises(InputError):
+        E.extract_ensemble_strips(a, b, geom, THETA, ROT, 2 * H * M)  # above H_max
+    acc = E.EnsembleAccumulator(geom)
+    sa, sb, ma, mb = E.extract_ensemble_strips(a, b, geom, THETA, ROT, H * M)
+    with pytest.raises(InputError):
+        acc.add(sa[:-1], sb, ma, mb)
+    with pytest.raises(InputError):
+        acc.add(sa, sb, np.zeros_like(ma), mb)
+    with pytest.raises(InputError):
+        E.ensemble_result(acc, 2, 1.0)  # no pair
+    with pytest.raises(InputError):
+        E.EnsembleAccumulator(geom, search_px=(4, 200))
+    with pytest.raises(InputError):
+        E.EnsembleAccumulator(geom, predictor=E.RowPredictor(np.zeros(3), np.zeros(3)))
+
+
+def test_to_profile_bins(geom, uniform_pairs):
+    from drumpiv.profile import bin_edges
+
+    f, _ = _multipass(geom, uniform_pairs[:4], band=2, step=1)
+    e = bin_edges(H * M, D * M)
+    p = E.to_profile(f, e)
+    sel = (p.z_m > 0.1 * H * M) & (p.z_m < 0.9 * H * M)
+    assert np.allclose(p.vx_m_s[sel], 2.3 * M, atol=0.03 * M)
+    assert p.n_pairs == 4 and len(p.z_m) == len(e) - 1
+    rows = f.per_z()
+    assert np.all(np.diff(rows["z_m"]) >= 0)
