@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from drumpiv import ensemble as E
-from drumpiv import piv
 from drumpiv._shear_pair import grain_texture, shear_profile_px, sheared_drum_pair
 from drumpiv.errors import InputError
 from drumpiv.geometry import DrumFrame, surface_coordinates
