@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import scipy.fft as sfft
+from numba import njit
 
 from drumpiv import piv
 from drumpiv.errors import InputError
@@ -241,17 +242,6 @@ def _check_predictor(pred, geometry) -> RowPredictor:
 
 
 # -- extraction ------------------------------------------------------------------------------
-def _bed_mask(geometry, xs, zs, H_px, img_x, img_y, shape):
-    g = geometry
-    R = g.drum.radius_px
-    r_in = R - g.wall_margin_px
-    ok = xs**2 + (zs - R) ** 2 <= r_in**2
-    ok &= zs <= H_px - g.surface_margin_px
-    ny, nx = shape
-    ok &= (img_x >= 0) & (img_y >= 0) & (img_x <= nx - 1) & (img_y <= ny - 1)
-    return ok
-
-
 def extract_ensemble_strips(
     frame_a,
     frame_b,
@@ -329,37 +319,229 @@ def extract_ensemble_strips(
     a = cv2.warpAffine(
         src_a, M_src, size, flags=flag | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT
     ).astype(np.float32, copy=False)
-    jj = np.arange(g.n_cols, dtype=np.float32)[None, :]
-    ii = np.arange(g.n_rows, dtype=np.float32)[:, None]
-    cb = jj + pred.u_px.astype(np.float32)[:, None]
-    rb = ii + pred.v_px.astype(np.float32)[:, None]
-    mx = (M_src[0, 0] * cb + M_src[0, 1] * rb + M_src[0, 2]).astype(np.float32)
-    my = (M_src[1, 0] * cb + M_src[1, 1] * rb + M_src[1, 2]).astype(np.float32)
+    mask_a = np.empty((g.n_rows, g.n_cols), np.bool_)
+    mask_b = np.empty((g.n_rows, g.n_cols), np.bool_)
+    mx = np.empty((g.n_rows, g.n_cols), np.float32)
+    my = np.empty((g.n_rows, g.n_cols), np.float32)
+    R = float(g.drum.radius_px)
+    # masks exact in the strip (image coordinates through M, not M_src)
+    _strip_maps(
+        np.ascontiguousarray(M, dtype=np.float64), np.ascontiguousarray(M_src, dtype=np.float64),
+        pred.u_px, pred.v_px, g.x0_px, g.z_top_px, R, R - g.wall_margin_px,
+        float(H[0]) - g.surface_margin_px, float(H[1]) - g.surface_margin_px,
+        fa.shape[1], fa.shape[0], mask_a, mask_b, mx, my,
+    )
     b = cv2.remap(src_b, mx, my, flag, borderMode=cv2.BORDER_CONSTANT).astype(
         np.float32, copy=False
     )
-    # masks, exact in the strip (image coordinates through M, not M_src)
-    xs_a = g.x_s_px[None, :]
-    zs_a = g.z_px[:, None]
-    ia_x = M[0, 0] * jj + M[0, 1] * ii + M[0, 2]
-    ia_y = M[1, 0] * jj + M[1, 1] * ii + M[1, 2]
-    mask_a = _bed_mask(g, xs_a, zs_a, H[0], ia_x, ia_y, fa.shape)
-    xs_b = cb - g.x0_px
-    zs_b = g.z_top_px - rb
-    ib_x = M[0, 0] * cb + M[0, 1] * rb + M[0, 2]
-    ib_y = M[1, 0] * cb + M[1, 1] * rb + M[1, 2]
-    mask_b = _bed_mask(g, xs_b, zs_b, H[1], ib_x, ib_y, fa.shape)
     if excluded is not None:
         from drumpiv.mask import warp_mask
 
         ex = np.ascontiguousarray(excluded, dtype=np.float32)
         mask_a &= ~warp_mask(excluded, M, size)
+        cb = np.arange(g.n_cols, dtype=np.float32)[None, :] + pred.u_px.astype(np.float32)[:, None]
+        rb = np.arange(g.n_rows, dtype=np.float32)[:, None] + pred.v_px.astype(np.float32)[:, None]
+        ib_x = M[0, 0] * cb + M[0, 1] * rb + M[0, 2]
+        ib_y = M[1, 0] * cb + M[1, 1] * rb + M[1, 2]
         ex_b = cv2.remap(
             ex, ib_x.astype(np.float32), ib_y.astype(np.float32), cv2.INTER_LINEAR,
             borderMode=cv2.BORDER_CONSTANT, borderValue=0,
         )
         mask_b &= ~(ex_b > 1e-3)
     return a, b, mask_a, mask_b
+
+
+# -- numba kernels (one thread, no shared state: ``nogil`` lets chunks run in threads) -------
+@njit(cache=True, nogil=True)
+def _strip_maps(M, Ms, u, v, x0, z_top, R, r_in, lim_a, lim_b, nx, ny, mask_a, mask_b, mx, my):
+    """Bed masks of A and B and B's remap maps, one pass over the strip.
+
+    A's pixel ``(i, j)`` is at ``x_s = j - x0``, ``z = z_top - i`` and image ``M (j, i, 1)``;
+    B's is read at ``(cb, rb) = (j + u_i, i + v_i)`` (float32, as ``cv2.remap`` gets it), at
+    image ``M (cb, rb, 1)`` and presampled source ``Ms (cb, rb, 1)`` (``mx, my``). A pixel is in
+    the bed when inside the rim margin (``r_in``), at ``z <= lim`` and inside the image."""
+    n_rows, n_cols = mask_a.shape
+    r2 = r_in * r_in
+    xmax = nx - 1.0
+    ymax = ny - 1.0
+    for i in range(n_rows):
+        zs = z_top - i
+        ui = np.float32(u[i])
+        vi = np.float32(v[i])
+        rbf = np.float32(np.float32(i) + vi)
+        rb = np.float64(rbf)
+        zb = z_top - rb
+        for j in range(n_cols):
+            xs = j - x0
+            ix = M[0, 0] * j + M[0, 1] * i + M[0, 2]
+            iy = M[1, 0] * j + M[1, 1] * i + M[1, 2]
+            mask_a[i, j] = (
+                xs * xs + (zs - R) * (zs - R) <= r2 and zs <= lim_a
+                and ix >= 0.0 and iy >= 0.0 and ix <= xmax and iy <= ymax
+            )
+            cb = np.float64(np.float32(np.float32(j) + ui))
+            mx[i, j] = np.float32(Ms[0, 0] * cb + Ms[0, 1] * rb + Ms[0, 2])
+            my[i, j] = np.float32(Ms[1, 0] * cb + Ms[1, 1] * rb + Ms[1, 2])
+            xb = cb - x0
+            jx = M[0, 0] * cb + M[0, 1] * rb + M[0, 2]
+            jy = M[1, 0] * cb + M[1, 1] * rb + M[1, 2]
+            mask_b[i, j] = (
+                xb * xb + (zb - R) * (zb - R) <= r2 and zb <= lim_b
+                and jx >= 0.0 and jy >= 0.0 and jx <= xmax and jy <= ymax
+            )
+
+
+@njit(cache=True, nogil=True)
+def _highpass_rows(img, mask, k, p, c1, c2, lo, hi):
+    """:func:`_highpass` and the per-row quantities the accumulator needs, in one kernel.
+
+    ``p = (img - local valid mean) * mask`` (box of ``k`` px, float64);
+    ``c1, c2``: row prefix sums of ``p`` and ``p^2`` (float64, ``c[r, x]`` = sum over columns
+    ``< x``); ``lo, hi``: first valid column and one past the last per row (0, 0 if none).
+    Returns whether every row's valid pixels are one run."""
+    n_rows, n_cols = img.shape
+    hl = k // 2  # the box of cv2.blur: [x - k // 2, x + k - 1 - k // 2]
+    hr = k - 1 - hl
+    filt = k > 1
+    vs = np.zeros(n_cols)  # running column sums of img * mask over rows [i - hl, i + hr]
+    vc = np.zeros(n_cols)
+    for i in range(min(hr, n_rows)):
+        for j in range(n_cols):
+            if mask[i, j]:
+                vs[j] += img[i, j]
+                vc[j] += 1.0
+    one_run = True
+    for i in range(n_rows):
+        ia = i + hr
+        if ia < n_rows:
+            for j in range(n_cols):
+                if mask[ia, j]:
+                    vs[j] += img[ia, j]
+                    vc[j] += 1.0
+        ib = i - hl - 1
+        if ib >= 0:
+            for j in range(n_cols):
+                if mask[ib, j]:
+                    vs[j] -= img[ib, j]
+                    vc[j] -= 1.0
+        # horizontal running sums over columns [j - hl, j + hr]
+        hs = 0.0
+        hc = 0.0
+        for j in range(min(hr, n_cols)):
+            hs += vs[j]
+            hc += vc[j]
+        s1 = 0.0
+        s2 = 0.0
+        c1[i, 0] = 0.0
+        c2[i, 0] = 0.0
+        first = -1
+        last = -1
+        runs = 0
+        prev = False
+        for j in range(n_cols):
+            ja = j + hr
+            if ja < n_cols:
+                hs += vs[ja]
+                hc += vc[ja]
+            jb = j - hl - 1
+            if jb >= 0:
+                hs -= vs[jb]
+                hc -= vc[jb]
+            m = mask[i, j]
+            val = 0.0
+            if m:
+                val = img[i, j] - hs / hc if filt and hc > 0.5 else np.float64(img[i, j])
+                if first < 0:
+                    first = j
+                last = j
+                if not prev:
+                    runs += 1
+            prev = m
+            p[i, j] = val
+            s1 += val
+            s2 += val * val
+            c1[i, j + 1] = s1
+            c2[i, j + 1] = s2
+        if first >= 0:
+            lo[i] = first
+            hi[i] = last + 1
+        else:
+            lo[i] = 0
+            hi[i] = 0
+        if runs > 1:
+            one_run = False
+    return one_run
+
+
+@njit(cache=True, nogil=True)
+def _prefix_sums(p, r0, r1, c1, c2):
+    """Row prefix sums of ``p`` and ``p^2`` (float64) for rows ``[r0, r1)``: ``c[r, x]`` is the
+    sum over columns ``< x``."""
+    n = p.shape[1]
+    for r in range(max(r0, 0), min(r1, p.shape[0])):
+        s1 = 0.0
+        s2 = 0.0
+        c1[r, 0] = 0.0
+        c2[r, 0] = 0.0
+        for x in range(n):
+            val = np.float64(p[r, x])
+            s1 += val
+            s2 += val * val
+            c1[r, x + 1] = s1
+            c2[r, x + 1] = s2
+
+
+@njit(cache=True, nogil=True, fastmath={"reassoc", "nsz"})
+def _dot(x, y, lo, up, off):
+    """``sum_{k in [lo, up)} x[k] y[k + off]`` (float64)."""
+    xs = x[lo:up]
+    ys = y[lo + off : up + off]  # slices: no negative-index test in the loop, which vectorises
+    s = 0.0
+    for k in range(xs.shape[0]):
+        s += xs[k] * ys[k]
+    return s
+
+
+@njit(cache=True, nogil=True)
+def _accumulate(pa, la, ha, ca1, ca2, pb, lb, hb, cb1, cb2, r0, r1, sy, sx, padfield,
+                C, K, Da, Db):
+    """Add one pair's correlation and Padfield terms of rows ``[r0, r1)`` of ``pa`` with rows
+    ``r + dy`` of ``pb`` at every ``(dy, dx)`` of the search (``C[r, sy + dy, sx + dx]``...).
+
+    ``[la, ha)``, ``[lb, hb)``: per row, the first valid column and one past the last (the
+    factors are zero outside their masks, so the correlation over the overlap of the two
+    spans is the full one). ``padfield``: the spans are the masks (one run per row) and the
+    overlap's sums come from the prefix sums ``ca1, ca2, cb1, cb2``; else only ``C``."""
+    n_rows = pb.shape[0]
+    for r in range(r0, r1):
+        a_lo = la[r]
+        a_hi = ha[r]
+        if a_hi <= a_lo:
+            continue
+        for jy in range(2 * sy + 1):
+            rb = r + jy - sy
+            if rb < 0 or rb >= n_rows:
+                continue
+            b_lo = lb[rb]
+            b_hi = hb[rb]
+            if b_hi <= b_lo:
+                continue
+            for jx in range(2 * sx + 1):
+                dx = jx - sx
+                lo = max(a_lo, b_lo - dx)
+                up = min(a_hi, b_hi - dx)
+                if up <= lo:
+                    continue
+                C[r, jy, jx] += _dot(pa[r], pb[rb], lo, up, dx)
+                if padfield:
+                    inv = 1.0 / (up - lo)
+                    sa = ca1[r, up] - ca1[r, lo]
+                    saa = ca2[r, up] - ca2[r, lo]
+                    sb = cb1[rb, up + dx] - cb1[rb, lo + dx]
+                    sbb = cb2[rb, up + dx] - cb2[rb, lo + dx]
+                    K[r, jy, jx] += sa * sb * inv
+                    Da[r, jy, jx] += max(saa - sa * sa * inv, 0.0)
+                    Db[r, jy, jx] += max(sbb - sb * sb * inv, 0.0)
 
 
 # -- accumulation ----------------------------------------------------------------------------
@@ -391,16 +573,18 @@ class EnsembleAccumulator:
     For strip row ``r`` of frame A, row ``r + dy`` of the displaced frame B and column shift
     ``dx`` (``|dy| <= search_px[0]``, ``|dx| <= search_px[1]``), over every pair ``p``:
 
-    * ``X[r, dy, k] = sum_p conj(FA_p[r, k]) FB_p[r + dy, k]``: the cross-spectrum of the
-      high-passed, mask-zeroed rows (rfft along ``x``); its inverse transform, done once in
-      :func:`ensemble_result`, is ``sum_p sum_x a'(r, x) b'(r + dy, x + dx)``;
-    * ``Y``: the same with B replaced by A (the autocorrelation, for the fluctuations);
+    * ``X[r, dy, dx] = sum_p sum_x a'_p(r, x) b'_p(r + dy, x + dx)``: the correlation of the
+      high-passed, mask-zeroed rows (A's over Sigma), summed directly at the searched lags
+      (numba, float64; the FFT of the first version cost more for 9-33 lags and was only
+      float32-exact);
+    * ``Y``: the same with B replaced by A's whole row (the autocorrelation, for the
+      fluctuations);
     * Padfield's masked-NCC terms per pair over the pixels valid in both rows at that shift:
       ``K = S_a S_b / N``, ``D_a = S_aa - S_a^2 / N``, ``D_b = S_bb - S_b^2 / N`` (``S`` sums
       over the overlap, ``N`` its size), summed over pairs, so that a band's map
       ``(sum C - sum K) / sqrt(sum D_a sum D_b)`` is a masked NCC after summation.
 
-    Memory is ``O(n_rows * n_dy * (n_cols + n_dx))``, whatever the number of pairs. ``merge`` adds
+    Memory is ``O(n_rows * n_dy * n_dx)``, whatever the number of pairs. ``merge`` adds
     float64 sums: exact up to rounding, and associative.
 
     Parameters
@@ -417,7 +601,8 @@ class EnsembleAccumulator:
         correlation; default the odd integer nearest ``d``. It removes the lighting and the
         grain-scale mean that would otherwise widen the peak.
     auto : bool
-        Accumulate the autocorrelation of A (needed for the fluctuations; ~30 % of ``add``).
+        Accumulate the autocorrelation of A (needed for the fluctuations; ~1/3 of ``add``:
+        give False on the predictor passes).
     """
 
     def __init__(
@@ -449,20 +634,23 @@ class EnsembleAccumulator:
             highpass_px = int(2 * round((g.d_px - 1) / 2) + 1)
         self.highpass_px = int(highpass_px)
         self.auto = bool(auto)
-        self.nfft = sfft.next_fast_len(g.n_cols + 1, real=True)
-        nk = self.nfft // 2 + 1
+        self.nfft = sfft.next_fast_len(g.n_cols + 1, real=True)  # general-mask path only
         ndy, ndx = 2 * sy + 1, 2 * sx + 1
         n = g.n_rows
-        self.X = np.zeros((n, ndy, nk), np.complex128)
+        self.X = np.zeros((n, ndy, ndx))
         self.K = np.zeros((n, ndy, ndx))
         self.Da = np.zeros((n, ndy, ndx))
         self.Db = np.zeros((n, ndy, ndx))
         if self.auto:
-            self.Y = np.zeros((n, ndy, nk), np.complex128)
+            self.Y = np.zeros((n, ndy, ndx))
             self.KA = np.zeros((n, ndy, ndx))
             self.DA = np.zeros((n, ndy, ndx))
             self.DF = np.zeros((n, ndy, ndx))
         self._sigma_cols = (np.abs(g.x_s_px) <= g.half_width_px)[None, :]
+        # row prefix sums of the first and second factor (and their squares), per pair
+        self._scratch = np.zeros((4, n, g.n_cols + 1))
+        sig = np.flatnonzero(self._sigma_cols[0])
+        self._sigma_span = (int(sig[0]), int(sig[-1]) + 1)
         self.n_valid = np.zeros(n)  # valid A pixels per row, summed over pairs
         self.n_pairs_row = np.zeros(n, dtype=np.int64)
         self.n_pairs = 0
@@ -483,7 +671,7 @@ class EnsembleAccumulator:
             arrs += [self.Y, self.KA, self.DA, self.DF]
         return int(sum(a.nbytes for a in arrs))
 
-    def _norm_terms(self, pa, ma, pb, mb, rows):
+    def _norm_terms(self, pa, ma, pb, mb, rows, general=False):
         """Padfield's terms ``(K, D_a, D_b)`` for every row of ``rows``, dy, dx (float64)."""
         sy, sx = self.search_px
         n_rows, n_cols = pa.shape
@@ -491,7 +679,7 @@ class EnsembleAccumulator:
         la, ha, ia = _row_intervals(ma)
         lb, hb, ib = _row_intervals(mb)
         shape = (len(rows), len(dys), len(dxs))
-        if ia and ib:
+        if ia and ib and not general:
             ca1 = np.zeros((n_rows, n_cols + 1))
             ca2 = np.zeros((n_rows, n_cols + 1))
             cb1 = np.zeros((n_rows, n_cols + 1))
@@ -532,6 +720,13 @@ class EnsembleAccumulator:
         Db = np.maximum(Sbb - Sb * Sb * inv, 0.0)
         return K, Da, Db
 
+    def _general_terms(self, pa, ma, pb, mb, r0, r1, K, Da, Db):
+        """Padfield terms of masks that are not one run per row (a user's mask), added."""
+        k, da, db = self._norm_terms(pa, ma, pb, mb, np.arange(r0, r1), general=True)
+        K[r0:r1] += k
+        Da[r0:r1] += da
+        Db[r0:r1] += db
+
     def _rowcorr(self, F, G, rows):
         """``sum_x f(r, x) g(r + dy, x + dx)`` for rows, dy, dx from row spectra."""
         n_rows = F.shape[0]
@@ -542,16 +737,6 @@ class EnsembleAccumulator:
             c = sfft.irfft(np.conj(F[rows[ok]]) * G[rb[ok]], self.nfft, axis=1)
             out[ok, j, :] = c[:, self.dx % self.nfft]
         return out
-
-    def _spectra_into(self, acc, FA, FB, r0, r1):
-        n_rows = FB.shape[0]
-        cfa = np.conj(FA[r0:r1])
-        for j, dy in enumerate(self.dy):
-            lo = max(r0, -dy)
-            hi = min(r1, n_rows - dy)
-            if hi <= lo:
-                continue
-            acc[lo:hi, j] += cfa[lo - r0 : hi - r0] * FB[lo + dy : hi + dy]
 
     # ---- public
     def add(self, a, b, mask_a, mask_b) -> EnsembleAccumulator:
@@ -567,35 +752,47 @@ class EnsembleAccumulator:
         ma, mb = (np.asarray(x, dtype=bool) for x in arrs[2:])
         if not ma.any() or not mb.any():
             raise InputError("a strip of this pair has no pixel in the bed (empty mask)")
+        a, b = np.ascontiguousarray(a), np.ascontiguousarray(b)
+        ma, mb = np.ascontiguousarray(ma), np.ascontiguousarray(mb)
         if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
             raise InputError("the strips hold non-finite values")
-        # high-pass each strip over its whole bed, then keep A's Sigma columns as the first
-        # factor: A's Sigma pixels, B's row and A's row are filtered alike
-        pa_full = _highpass(a, ma, self.highpass_px)
-        pb = _highpass(b, mb, self.highpass_px)
-        ms = ma & self._sigma_cols
-        if not ms.any():
+        # high-pass each strip over its whole bed (A's row is also the autocorrelation's
+        # second factor); A's Sigma columns are the first factor: A's Sigma pixels, B's row and
+        # A's row are filtered alike. Within Sigma the first factor is A's filtered row, so
+        # its prefix sums are A's.
+        n, w = a.shape
+        k = self.highpass_px
+        c = self._scratch
+        pf = np.empty((n, w))
+        pb = np.empty((n, w))
+        lf, hf = np.empty(n, np.int64), np.empty(n, np.int64)
+        lb, hb = np.empty(n, np.int64), np.empty(n, np.int64)
+        i_f = _highpass_rows(a, ma, k, pf, c[0], c[1], lf, hf)
+        ib = _highpass_rows(b, mb, k, pb, c[2], c[3], lb, hb)
+        s0, s1 = self._sigma_span
+        if i_f:
+            la = np.maximum(lf, s0)
+            ha = np.maximum(np.minimum(hf, s1), la)
+            cnt = ha - la
+        else:  # a user's mask cut the rows: Sigma's pixels and their spans by mask
+            ms = ma & self._sigma_cols
+            la, ha, _ = _row_intervals(ms)
+            cnt = ms.sum(axis=1)
+        rows_any = np.flatnonzero(cnt > 0)
+        if len(rows_any) == 0:
             raise InputError("frame A's strip has no bed pixel within Sigma (empty mask)")
-        pa = pa_full * self._sigma_cols
-        rows_any = np.flatnonzero(ms.any(axis=1))
         r0, r1 = int(rows_any[0]), int(rows_any[-1]) + 1
-        FA = np.zeros((g.n_rows, self.nfft // 2 + 1), np.complex64)
-        FA[r0:r1] = sfft.rfft(pa[r0:r1], self.nfft, axis=1)
-        FB = sfft.rfft(pb, self.nfft, axis=1)
-        self._spectra_into(self.X, FA, FB, r0, r1)
-        rows = np.arange(r0, r1)
-        K, Da, Db = self._norm_terms(pa, ms, pb, mb, rows)
-        self.K[r0:r1] += K
-        self.Da[r0:r1] += Da
-        self.Db[r0:r1] += Db
+        sy, sx = self.search_px
+        _accumulate(pf, la, ha, c[0], c[1], pb, lb, hb, c[2], c[3], r0, r1, sy, sx,
+                    i_f and ib, self.X, self.K, self.Da, self.Db)
+        if not (i_f and ib):
+            pa, ms = pf * self._sigma_cols, ma & self._sigma_cols
+            self._general_terms(pa, ms, pb, mb, r0, r1, self.K, self.Da, self.Db)
         if self.auto:
-            FF = sfft.rfft(pa_full, self.nfft, axis=1)
-            self._spectra_into(self.Y, FA, FF, r0, r1)
-            KA, DA, DF = self._norm_terms(pa, ms, pa_full, ma, rows)
-            self.KA[r0:r1] += KA
-            self.DA[r0:r1] += DA
-            self.DF[r0:r1] += DF
-        cnt = ms.sum(axis=1)
+            _accumulate(pf, la, ha, c[0], c[1], pf, lf, hf, c[0], c[1], r0, r1, sy, sx,
+                        i_f, self.Y, self.KA, self.DA, self.DF)
+            if not i_f:
+                self._general_terms(pa, ms, pf, ma, r0, r1, self.KA, self.DA, self.DF)
         self.n_valid += cnt
         self.n_pairs_row += cnt > 0
         self.n_pairs += 1
@@ -926,10 +1123,9 @@ def ensemble_result(
     rr = np.arange(g.n_rows, dtype=float)
     rows_w = _band_sums(acc.n_valid * rr, starts, band) / nv
     npairs = np.array([acc.n_pairs_row[s : s + band].max() for s in starts])
-    lags = acc.dx % acc.nfft
 
     def ncc(Xs, Ks, Das, Dbs):
-        C = sfft.irfft(_band_sums(Xs, starts, band), acc.nfft, axis=2)[:, :, lags]
+        C = _band_sums(Xs, starts, band)
         K = _band_sums(Ks, starts, band)
         den = np.sqrt(_band_sums(Das, starts, band) * _band_sums(Dbs, starts, band))
         with np.errstate(divide="ignore", invalid="ignore"):

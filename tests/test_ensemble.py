@@ -216,3 +216,36 @@ def test_to_profile_bins(geom, uniform_pairs):
     assert p.n_pairs == 4 and len(p.z_m) == len(e) - 1
     rows = f.per_z()
     assert np.all(np.diff(rows["z_m"]) >= 0)
+
+
+def test_kernels_equal_the_numpy_sums(geom, uniform_pairs):
+    """One pair's sums (numba kernels) against numpy: the direct correlation over Sigma at each
+    (dy, dx) and Padfield's terms from the prefix-sum formulas, to 1e-9 relative."""
+    a, b = uniform_pairs[0]
+    sa, sb, ma, mb = E.extract_ensemble_strips(a, b, geom, THETA, ROT, H * M)
+    acc = E.EnsembleAccumulator(geom, search_px=(3, 5)).add(sa, sb, ma, mb)
+    k = acc.highpass_px
+    # the high-pass against its cv2 form (float32 box filter)
+    pa_full = E._highpass(sa, ma, k).astype(np.float64)
+    pb = E._highpass(sb, mb, k).astype(np.float64)
+    n, w = sa.shape
+    pf_nb = np.empty((n, w))
+    c = np.zeros((2, n, w + 1))
+    lo, hi = np.empty(n, np.int64), np.empty(n, np.int64)
+    assert E._highpass_rows(np.ascontiguousarray(sa), ma, k, pf_nb, c[0], c[1], lo, hi)
+    assert np.allclose(pf_nb, pa_full, atol=1e-4 * np.abs(pa_full).max())
+    pbn = np.empty((n, w))
+    E._highpass_rows(np.ascontiguousarray(sb), mb, k, pbn, c[0], c[1], lo, hi)
+    assert np.allclose(pbn, pb, atol=1e-4 * np.abs(pb).max())
+    ms = ma & acc._sigma_cols
+    pa = pf_nb * acc._sigma_cols
+    rows = np.flatnonzero(ms.any(axis=1))
+    K, Da, Db = acc._norm_terms(pa, ms, pbn, mb, rows)
+    for x, y in ((acc.K[rows], K), (acc.Da[rows], Da), (acc.Db[rows], Db)):
+        assert np.allclose(x, y, rtol=1e-9, atol=1e-9 * np.abs(y).max())
+    ref = np.zeros((len(rows), 7, 11))
+    for q, r in enumerate(rows):
+        for iy, dy in enumerate(range(-3, 4)):
+            for ix, dx in enumerate(range(-5, 6)):
+                ref[q, iy, ix] = np.dot(pa[r], np.roll(pbn[r + dy], -dx))
+    assert np.allclose(acc.X[rows], ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
