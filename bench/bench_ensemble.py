@@ -33,7 +33,8 @@ def main():
     ap.add_argument("--no-auto", action="store_true")
     args = ap.parse_args()
     p = SynthParams(n_frames=args.pairs + 1, seed=4)
-    frames = [f if f.ndim == 2 else cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in iter_synth_frames(p)]
+    frames = [f if f.ndim == 2 else cv2.cvtColor(f, cv2.COLOR_BGR2GRAY)
+              for f in iter_synth_frames(p)]
     t = synth_truth(p)
     drum = DrumFrame(tuple(t["center_px"]), t["radius_px"], t["m_per_px"])
     H_m = drum.radius_m - p.c_m
@@ -44,7 +45,8 @@ def main():
           f"{len(pairs)} pairs, load {os.getloadavg()[0]:.1f}")
     pred = None
     for k, search in enumerate((E.FIRST_PASS_SEARCH, (4, 4), (4, 4))):
-        acc = E.EnsembleAccumulator(geom, predictor=pred, search_px=search, auto=not args.no_auto)
+        acc = E.EnsembleAccumulator(geom, predictor=pred, search_px=search,
+                                    auto=(k == 2) and not args.no_auto)
         te = ta = 0.0
         for a, b in pairs:
             c0 = time.process_time()
@@ -60,7 +62,7 @@ def main():
         tr = time.process_time() - c0
         pred = f.predictor()
         n = len(pairs)
-        print(f"pass {k + 1} search {search}: extract {1e3 * te / n:.2f} ms/pair, "
+        print(f"pass {k + 1} search {search} auto {acc.auto}: extract {1e3 * te / n:.2f} ms/pair, "
               f"add {1e3 * ta / n:.2f} ms/pair, result {1e3 * tr:.0f} ms (once)")
     zt, vt = np.asarray(t["profile_z_m"]), np.asarray(t["profile_vx_m_s"])
     vmax = np.abs(vt).max()

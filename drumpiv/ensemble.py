@@ -58,7 +58,6 @@ FIRST_PASS_SEARCH = (4, 16)
 #: strip px under the surface always left out: the rows a resampling reads across the
 #: surface's (static) edge; measured on the shear pair, the top row then read u ~ 0 (-98 %).
 SURFACE_EDGE_PX = 1.5
-FIT = "conv"  # "gauss": Gaussian fits to both peaks (biased +20-45 % on grain textures)
 
 
 # -- geometry ------------------------------------------------------------------------------
@@ -295,7 +294,9 @@ def extract_ensemble_strips(
     fa = np.asarray(frame_a)
     fb = np.asarray(frame_b)
     if fa.ndim != 2 or fa.shape != fb.shape:
-        raise InputError(f"ensemble PIV needs two grey frames of one shape, got {fa.shape}, {fb.shape}")
+        raise InputError(
+            f"ensemble PIV needs two grey frames of one shape, got {fa.shape}, {fb.shape}"
+        )
     if excluded is not None and np.shape(excluded) != fa.shape:
         raise InputError(f"the mask is {np.shape(excluded)}, the frames {fa.shape}")
     H = np.broadcast_to(np.asarray(H_sigma_m, dtype=float), (2,)) / g.m_per_px
@@ -913,8 +914,9 @@ class EnsembleField:
         v = np.interp(rows, rc[o], self.v_px[ok][o])
         if smooth_rows > 1:
             k = np.ones(smooth_rows) / smooth_rows
-            u = np.convolve(np.pad(u, smooth_rows, mode="edge"), k, "same")[smooth_rows:-smooth_rows]
-            v = np.convolve(np.pad(v, smooth_rows, mode="edge"), k, "same")[smooth_rows:-smooth_rows]
+            sr = smooth_rows
+            u = np.convolve(np.pad(u, sr, mode="edge"), k, "same")[sr:-sr]
+            v = np.convolve(np.pad(v, sr, mode="edge"), k, "same")[sr:-sr]
         return RowPredictor(u, v)
 
 
@@ -1011,7 +1013,7 @@ def _conv_fit(C, A, pi, pj, sy, sx, n_taps=2):
             for b_ in range(2 * r + 1):
                 sh[a_, b_] = Ai[np.ix_(ty - (a_ - r), tx - (b_ - r))]
 
-        def resid(p):
+        def resid(p, sh=sh, target=target):
             ky = _kernel(p[0], p[2], r)
             kx = _kernel(p[1], p[3], r)
             m = np.einsum("a,b,abij->ij", ky, kx, sh)
@@ -1163,11 +1165,13 @@ def ensemble_result(
         An = ncc(acc.Y, acc.KA, acc.DA, acc.DF)
         Sc = _gauss_cov(Cn, pic, pjc, fit_half_px, exclude_centre=True)
         Sa = _gauss_cov(An, np.full(n, sy), np.full(n, sx), fit_half_px, exclude_centre=True)
-        if FIT == "conv":
-            V = _conv_fit(Cn, An, pic, pjc, sy, sx)
-            Sc = Sc.copy()
-            Sc[:, 0] = Sa[:, 0] + V[:, 0]
-            Sc[:, 1] = Sa[:, 1] + V[:, 1]
+        # the PDF's variances from C = alpha (A * kernel) (Gaussian widths of both peaks
+        # were biased +20-45 % on grain textures); Sc keeps C's own fitted covariance for the
+        # reported widths' tilt only
+        V = _conv_fit(Cn, An, pic, pjc, sy, sx)
+        Sc = Sc.copy()
+        Sc[:, 0] = Sa[:, 0] + V[:, 0]
+        Sc[:, 1] = Sa[:, 1] + V[:, 1]
         # the band's own spread of the mean displacement over its rows (residual shear)
         res = np.where(valid, dx, np.nan)
         var_u = _row_spread(rows_w, res, band)
@@ -1243,8 +1247,8 @@ def to_profile(field: EnsembleField, z_edges_m):
             continue
         vx, vz = field.vx_m_s[s], field.vz_m_s[s]
         out["vx"][i], out["vz"][i] = vx.mean(), vz.mean()
-        out["vxs"][i] = np.nanmean(field.vx_rms_m_s[s]) if np.isfinite(field.vx_rms_m_s[s]).any() else np.nan
-        out["vzs"][i] = np.nanmean(field.vz_rms_m_s[s]) if np.isfinite(field.vz_rms_m_s[s]).any() else np.nan
+        for key, rms in (("vxs", field.vx_rms_m_s[s]), ("vzs", field.vz_rms_m_s[s])):
+            out[key][i] = np.nanmean(rms) if np.isfinite(rms).any() else np.nan
         out["vxe"][i] = vx.std(ddof=1) / math.sqrt(m) if m > 1 else np.nan
         out["vze"][i] = vz.std(ddof=1) / math.sqrt(m) if m > 1 else np.nan
         n[i] = int(field.n_pairs[s].max())

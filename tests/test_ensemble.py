@@ -249,3 +249,62 @@ def test_kernels_equal_the_numpy_sums(geom, uniform_pairs):
             for ix, dx in enumerate(range(-5, 6)):
                 ref[q, iy, ix] = np.dot(pa[r], np.roll(pbn[r + dy], -dx))
     assert np.allclose(acc.X[rows], ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason=(
+    "ensemble RMS and pair-mode std measure different spreads on synth videos: rigid grains "
+    "move with their centres, so a strip row carries displacements v(z +- d/2) (ensemble: "
+    "texture spread, ~|dv/dz| d/sqrt(12)), while a window's vector averages them (pair std: "
+    "window-to-window variation + the bin's gradient); ratio 0.4-1.5 where the pairs resolve"))
+def test_fluctuations_against_pair_std_on_a_synth_video(tmp_path):
+    """720p synth video (2 s, seed 4): ensemble v_x RMS per 0.5 d bin within 15 % of the pair
+    mode's vx_std_m_s where the pairs resolve it (pair std >= 3x its noise floor, the median
+    pair std of the bins below 0.6 H, where the synth flow has no spread but the noise)."""
+    from drumpiv.piv import measure_slice
+    from drumpiv.profile import ProfileAccumulator, bin_edges
+    from drumpiv.surface import detect_surface
+    from drumpiv.synth import SynthParams, write_synth_video
+
+    p = SynthParams(duration_s=2, seed=4)
+    path = tmp_path / "s.mp4"
+    t = write_synth_video(path, p)
+    cap = cv2.VideoCapture(str(path))
+    frames = []
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        frames.append(cv2.cvtColor(f, cv2.COLOR_BGR2GRAY))
+    drum = DrumFrame(tuple(t["center_px"]), t["radius_px"], t["m_per_px"])
+    dt = 1 / p.fps
+    surf = [detect_surface(f, drum, grain_diameter_m=p.d_m) for f in frames]
+    H_m = drum.radius_m - np.nanmedian([s.c_m for s in surf])
+    e, w = bin_edges(H_m, p.d_m), 6 * p.d_m
+    pacc = ProfileAccumulator(e, 0.5 * w)
+    pairs = []
+    for i in range(len(frames) - 1):
+        sa, sb = surf[i], surf[i + 1]
+        if not (sa.ok and sb.ok):
+            continue
+        th, c = 0.5 * (sa.theta_rad + sb.theta_rad), 0.5 * (sa.c_m + sb.c_m)
+        pairs.append((i, th, sa.H_sigma_m, sb.H_sigma_m))
+        pacc.add(measure_slice(frames[i], frames[i + 1], drum=drum, theta_rad=th,
+                               rotation=p.rotation, c_m=c, d_m=p.d_m, dt_s=dt, slice_width_m=w,
+                               H_sigma_m=0.5 * (sa.H_sigma_m + sb.H_sigma_m)))
+    pp = pacc.result()
+    geom = E.ensemble_strip_geometry(drum, p.d_m, w, max(max(q[2:]) for q in pairs) + 0.5 * p.d_m)
+    pred = None
+    for k, s in enumerate((E.FIRST_PASS_SEARCH, (4, 4), (4, 4))):
+        acc = E.EnsembleAccumulator(geom, predictor=pred, search_px=s, auto=(k == 2))
+        for i, th, ha, hb in pairs:
+            acc.add_frames(frames[i], frames[i + 1], th, p.rotation, (ha, hb))
+        f = E.ensemble_result(acc, max(1, round(0.1 * geom.d_px)), dt, fluctuations=(k == 2))
+        pred = f.predictor()
+    ep = E.to_profile(f, e)
+    zc = pp.z_m / H_m
+    floor = np.nanmedian(pp.vx_std_m_s[zc < 0.6])
+    res = np.isfinite(pp.vx_std_m_s) & (pp.vx_std_m_s >= 3 * floor)
+    assert res.sum() >= 4
+    ratio = ep.vx_std_m_s[res] / pp.vx_std_m_s[res]
+    assert np.all(np.abs(ratio - 1) <= 0.15), ratio
