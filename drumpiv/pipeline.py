@@ -53,6 +53,10 @@ __all__ = [
 ]
 
 
+#: How the profile is measured (AnalyzeSettings.mode).
+MODES = ("pairs", "ensemble")
+
+
 @dataclass(frozen=True)
 class AnalyzeSettings:
     """Every setting of an `analyze` run (all recorded in ``run.json``).
@@ -91,6 +95,11 @@ class AnalyzeSettings:
         Part of the profile the model is fitted on, as fractions of H.
     include_non_rolling : bool
         Analyse a run even when its regime is not rolling (otherwise it is refused).
+    mode : {"pairs", "ensemble"}
+        ``pairs``: PIV pair by pair, the vectors binned and averaged (per-pair statistics, the
+        time series). ``ensemble``: the correlation maps of every pair summed per strip row and
+        the peak found once (:mod:`drumpiv.ensemble`): the time-averaged profile in bands of
+        0.1 d, and the fluctuation RMS from the peak's width; for steady flows.
     mask : str, optional
         PNG of the frames' size whose non-zero pixels are excluded (glare, a bolt, a label):
         never bed for the surface detector, never correlated by the PIV (:mod:`drumpiv.mask`).
@@ -134,6 +143,7 @@ class AnalyzeSettings:
     max_ellipse: float = 0.03
     mask: str | None = None
     full_field_every: int = 0
+    mode: str = "pairs"
 
     def __post_init__(self):
         problems = []
@@ -170,6 +180,10 @@ class AnalyzeSettings:
         problems += _piv_problems(self.piv, self.calibration)
         if self.mask is not None and not Path(self.mask).is_file():
             problems.append(f"--mask {self.mask}: no such file")
+        if self.mode not in MODES:
+            problems.append(f"--mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+        elif self.mode == "ensemble" and self.full_field_every:
+            problems.append("--full-field needs --mode pairs (the whole bed is measured per pair)")
         if not (isinstance(self.full_field_every, int) and self.full_field_every >= 0):
             problems.append(f"--full-field-every must be >= 1, got {self.full_field_every}")
         if problems:
@@ -218,13 +232,13 @@ class DrumLocation:
     warnings: tuple = ()  # {"code", "message"} dicts: level_unknown, rim_ellipse
 
 
-def locate_drum(source, settings: AnalyzeSettings, *, executor=None) -> DrumLocation:
+def locate_drum(source, settings: AnalyzeSettings, *, threads: int = 1) -> DrumLocation:
     """The drum rim and scale: from the calibration file, given by hand, or detected.
 
     Detection runs on the mean of a few frames spread over the analysed range, where the moving
     grains blur out and the rim stays. ``settings.roll_deg`` overrides the calibration's roll;
-    an unknown roll (and a rim ellipse beyond 1 %) is reported in ``warnings``. With an
-    ``executor`` the frames of the mean image are decoded on its workers.
+    an unknown roll (and a rim ellipse beyond 1 %) is reported in ``warnings``. The frames of
+    the mean image are decoded on ``threads`` threads.
     """
     from dataclasses import replace
 
@@ -253,7 +267,7 @@ def locate_drum(source, settings: AnalyzeSettings, *, executor=None) -> DrumLoca
         drum = DrumFrame(rim.center_px, rim.radius_px, mpp)
         rot, where, nominal = None, "given", 0.5 * settings.drum_diameter_m
     else:
-        img = mean_image(source, executor=executor)
+        img = mean_image(source, threads=threads)
         if settings.mask:  # glare edges under the mask must not pass for the rim
             from drumpiv.mask import fill_excluded, read_mask
 
@@ -305,6 +319,7 @@ class _ChunkTask:
     auto_excluded: np.ndarray | None = None  # fixed glare found on the sampled frames
     full_field: object = None  # drumpiv.full_field.FullFieldTask, or None
     omega_rad_s: float = 0.0  # for the solid-body check of each pair (0: no check)
+    ensemble: object = None  # _EnsemblePass (--mode ensemble), or None
 
 
 @dataclass
@@ -618,6 +633,197 @@ def _run_chunk(task: _ChunkTask, ring) -> _ChunkResult:
     )
 
 
+# --------------------------------------------------------------------------------------------
+# --mode ensemble: the correlation maps summed over the pairs (drumpiv.ensemble)
+# --------------------------------------------------------------------------------------------
+
+#: Pairs from the start of the selection the predictor passes of ensemble mode sum over (the
+#: last pass sums over every pair, with the predictor they give).
+ENSEMBLE_PILOT_PAIRS = 60
+#: Band height of the ensemble profile, grain diameters (the issue's "row band of 0.1 d").
+ENSEMBLE_BAND_D = 0.1
+
+
+@dataclass
+class _EnsemblePass:
+    """One pass of ensemble mode: the strip grid, the predictor, the search (strip px)."""
+
+    geometry: object  # drumpiv.ensemble.EnsembleStrip
+    predictor: object  # drumpiv.ensemble.RowPredictor, or None (the first pass)
+    search_px: tuple
+    auto: bool  # sum the autocorrelation too (the fluctuations; the last pass only)
+
+
+def _frame_height_m(s, drum: DrumFrame) -> float:
+    """The local bed height at Sigma of one frame's surface (the chord's where not found)."""
+    return float(s.H_sigma_m) if math.isfinite(s.H_sigma_m) else drum.radius_m - float(s.c_m)
+
+
+def _run_ensemble_chunk(task: _ChunkTask, ring) -> _ChunkResult:
+    """Surface per frame and the pairs' correlation maps summed over one chunk (a worker).
+
+    The frames are read as in :func:`_run_chunk`; every pair whose two frames have a surface
+    and do not repeat is added to one :class:`~drumpiv.ensemble.EnsembleAccumulator`, which is
+    the chunk's result (merged in chunk order by the caller).
+    """
+    import cv2
+
+    from drumpiv.ensemble import EnsembleAccumulator
+    from drumpiv.surface import detect_surface, series_row
+
+    cv2.setNumThreads(1)
+    t0 = time.perf_counter()
+    ens = task.ensemble
+    excluded = _union_excluded(_read_excluded(task.mask_path, task.source.shape),
+                               task.auto_excluded)
+    acc = EnsembleAccumulator(ens.geometry, ens.predictor, ens.search_px, auto=ens.auto)
+    stage = dict.fromkeys(("repeat_check_s", "surface_s", "strip_s", "correlation_s"), 0.0)
+    repeats: set[int] = set()
+    frames: dict[int, np.ndarray] = {}
+    surfaces: dict[int, object] = {}
+    rows = []
+    prev = None
+    n_pairs = n_skipped = n_dup = n_outside = 0
+    sample_frame = sample_surface = None
+    lo, last = _chunk_frames(task)
+    starts = set(range(task.first_pair, task.stop_pair, task.pair_stride))
+    needed = starts | {s + task.pair_gap for s in starts}
+    if lo < task.first_pair:
+        prev = ring.frame(lo)
+    for idx in range(task.first_pair, last + 1):
+        frame = ring.frame(idx)
+        t1 = time.perf_counter()
+        if _repeats_previous(prev, frame):
+            repeats.add(idx)
+        prev = frame
+        t2 = time.perf_counter()
+        surf = detect_surface(frame, task.drum, grain_diameter_m=task.d_m, mask=excluded)
+        stage["repeat_check_s"] += t2 - t1
+        stage["surface_s"] += time.perf_counter() - t2
+        if idx < task.report_stop:
+            rows.append(series_row(idx, task.source.time_s(idx), surf))
+        if idx in needed:
+            frames[idx] = frame
+            surfaces[idx] = surf
+        a = idx - task.pair_gap
+        if a in starts:
+            sa, sb = surfaces[a], surf
+            if any(i in repeats for i in range(a + 1, idx + 1)):
+                n_dup += 1
+            elif not (sa.ok and sb.ok):
+                n_skipped += 1
+            else:
+                theta, _ = _pair_surface(sa, sb)
+                t3 = time.perf_counter()
+                try:
+                    from drumpiv.ensemble import extract_ensemble_strips
+
+                    strips = extract_ensemble_strips(
+                        frames[a], frame, ens.geometry, theta, task.rotation,
+                        (_frame_height_m(sa, task.drum), _frame_height_m(sb, task.drum)),
+                        excluded, predictor=acc.predictor,
+                    )
+                except InputError:  # the surface rose above the video's strip grid
+                    n_outside += 1
+                    continue
+                t4 = time.perf_counter()
+                acc.add(*strips)
+                stage["strip_s"] += t4 - t3
+                stage["correlation_s"] += time.perf_counter() - t4
+                n_pairs += 1
+                if task.keep_sample and sample_frame is None:
+                    sample_frame, sample_surface = frames[a].copy(), _pair_surface(sa, sb)
+        for old in [i for i in frames if i <= a]:
+            frames.pop(old, None)
+            surfaces.pop(old, None)
+    return _ChunkResult(
+        task.index, acc, rows, n_pairs, n_skipped + n_outside, 0, 0, [],
+        None, sample_frame, sample_surface, time.perf_counter() - t0,
+        n_pairs_duplicate=n_dup, stage_s=stage,
+    )
+
+
+def _ensemble_passes(tasks, source, samples, drum, settings, frame_range, jobs, executor,
+                     parallel, collect):
+    """The passes of ensemble mode; returns ``(timings of the passes, ensemble record)``.
+
+    Two predictor passes sum the first :data:`ENSEMBLE_PILOT_PAIRS` pairs (a wide search,
+    then +-4 px about the first one's field), and the last pass sums every pair about the
+    second one's field, with the autocorrelation for the fluctuations; its chunks are the
+    video's results (``collect``). The record holds the final
+    :class:`~drumpiv.ensemble.EnsembleField` under ``"field"`` and the passes' numbers.
+    """
+    from dataclasses import replace
+
+    from drumpiv.ensemble import (
+        FIRST_PASS_SEARCH,
+        ensemble_result,
+        ensemble_strip_geometry,
+    )
+
+    if not getattr(source, "regular_timing", True):
+        raise InputError(
+            f"{source.path}: the frame intervals are irregular; ensemble correlation sums "
+            "displacements over pairs of one interval: use --mode pairs"
+        )
+    d_m = settings.grain_diameter_m
+    heights = [_frame_height_m(s, drum) for s in samples if s.ok]
+    H_max = max(heights) + 1.0 * d_m  # the grid's top; a pair above it is counted, not used
+    geom = ensemble_strip_geometry(drum, d_m, settings.slice_width_d * d_m, H_max,
+                                   settings.piv_settings())
+    dt_s = settings.pair_gap / source.fps
+    band_px = max(1, int(round(ENSEMBLE_BAND_D * geom.d_px)))
+    pilot_stop = tasks[0].first_pair + ENSEMBLE_PILOT_PAIRS * settings.pair_stride
+    pilot = [replace(t, stop_pair=min(t.stop_pair, pilot_stop), keep_sample=False,
+                     report_stop=t.first_pair) for t in tasks if t.first_pair < pilot_stop]
+    passes = [("pilot", FIRST_PASS_SEARCH, False), ("pilot", (4, 4), False),
+              ("final", (4, 4), True)]
+    predictor = None
+    timings = {}
+    record = {"band_px": band_px, "band_d": ENSEMBLE_BAND_D, "passes": []}
+    for k, (kind, search, auto) in enumerate(passes):
+        ens = _EnsemblePass(geom, predictor, tuple(search), auto)
+        todo = [replace(t, ensemble=ens) for t in (pilot if kind == "pilot" else tasks)]
+        got = []
+        stop = max(_chunk_frames(t)[1] for t in todo) + 1
+        info = _run_pass(todo, source, frame_range[0], stop, jobs, executor, parallel,
+                         collect if kind == "final" else got.append, _run_ensemble_chunk)
+        for key, val in info.items():
+            timings[key] = timings.get(key, 0) + val if key.endswith("_s") else val
+        chunks = sorted(got, key=lambda r: r.index) if kind == "pilot" else None
+        if chunks is not None:
+            acc = chunks[0].accumulator
+            for r in chunks[1:]:
+                acc.merge(r.accumulator)
+            n = acc.n_pairs
+            if n == 0:
+                raise InputError(f"{source.path}: no pair for the ensemble predictor")
+            field_k = ensemble_result(acc, band_px, dt_s, fluctuations=False)
+            predictor = field_k.predictor()
+            record["passes"].append({"pass": k + 1, "pairs": int(n), "search_px": list(search)})
+    record["dt_s"] = dt_s
+    return timings, record
+
+
+def _ensemble_finish(results, record: dict) -> dict:
+    """Merge the last pass's chunks (in chunk order) and find the peaks: ``record`` gains the
+    field (``"field"``) and its fine bands (``"bands"``, :meth:`EnsembleField.per_z`)."""
+    from drumpiv.ensemble import ensemble_result
+
+    accs = [r.accumulator for r in results if r.accumulator is not None]
+    acc = accs[0]
+    for other in accs[1:]:
+        acc.merge(other)
+    t0 = time.perf_counter()
+    field = ensemble_result(acc, record["band_px"], record["dt_s"], fluctuations=True)
+    record["peak_fit_s"] = time.perf_counter() - t0
+    record["passes"].append({"pass": len(record["passes"]) + 1, "pairs": int(acc.n_pairs),
+                             "search_px": list(acc.search_px)})
+    record["field"] = field
+    record["bands"] = field.per_z()
+    return record
+
+
 @dataclass
 class VideoResult:
     """What one video gives: its profile, its surface series, its regime and its numbers."""
@@ -642,6 +848,8 @@ class VideoResult:
     pass_s: float = float("nan")
     # seconds per stage of this video (open, drum, sampling, decode, surface, PIV, ...)
     timings: dict = field(default_factory=dict)
+    # --mode ensemble: the passes and the fine bands (drumpiv.ensemble.EnsembleField.per_z)
+    ensemble: dict | None = None
     sha256: str = ""
     # What the video could not show well, each {"code": short_name, "message": why}; listed in
     # run.json and the summary (a number the camera could not support is never silent).
@@ -697,9 +905,6 @@ def _warm() -> int:
     return os.getpid()
 
 
-#: Stages timed inside the chunks (summed over the chunks: CPU-bound seconds of the workers).
-_STAGES = ("repeat_check_s", "surface_s", "piv_s", "accumulate_s")
-
 #: Frame pairs per chunk of the pass, at most (fixed: serial and parallel runs measure the same
 #: chunks); fewer for large frames, so that the frames in flight stay within RING_MB.
 CHUNK_PAIRS = 24
@@ -718,7 +923,8 @@ def chunk_pairs(source, pair_stride: int = 1) -> int:
     return int(max(4, min(CHUNK_PAIRS, per_chunk)))
 
 
-def _run_pass(tasks, source, start, stop, jobs, executor, parallel, collect) -> dict:
+def _run_pass(tasks, source, start, stop, jobs, executor, parallel, collect,
+              runner=None) -> dict:
     """Run the chunks over frames decoded once into a :class:`~drumpiv.frame_ring.FrameRing`.
 
     Chunks go to the workers in order, at most ``2 * jobs`` at a time, and their results are
@@ -731,6 +937,7 @@ def _run_pass(tasks, source, start, stop, jobs, executor, parallel, collect) -> 
 
     from drumpiv.frame_ring import FrameRing
 
+    runner = runner or _run_chunk
     spans = [_chunk_frames(t) for t in tasks]
     max_inflight = 2 * jobs if parallel else 1
     longest = max(hi - lo + 1 for lo, hi in spans)
@@ -766,9 +973,9 @@ def _run_pass(tasks, source, start, stop, jobs, executor, parallel, collect) -> 
                             report_stop=min(t.report_stop, hi + 1))
                 spans[i] = (lo, hi)
             if parallel:
-                pending.append((i, ex.submit(_run_chunk, t, ring.ref())))
+                pending.append((i, ex.submit(runner, t, ring.ref())))
             else:
-                pending.append((i, _run_chunk(t, ring)))
+                pending.append((i, runner(t, ring)))
             while len(pending) > (max_inflight - 1 if parallel else 0):
                 _finish()
             if not complete:
@@ -910,7 +1117,7 @@ def measure_video(
         raise InputError(f"{path}: {n_frames} frame(s) is too few for a PIV pair")
     _read_excluded(settings.mask, source.shape)  # a mask of the wrong size: said at once
     t_open = time.perf_counter()
-    loc = locate_drum(source, settings, executor=executor)
+    loc = locate_drum(source, settings, threads=_n_jobs(settings.jobs))
     t_drum = time.perf_counter()
     drum = loc.drum
     samples, glare = _sample_surfaces(source, drum, settings)
@@ -994,13 +1201,23 @@ def measure_video(
         progress(0, n_pair_starts)
     t_pass = time.perf_counter()
     parallel = executor is not None or jobs > 1
-    ring_info = _run_pass(tasks, source, offset, offset + n_frames, jobs, executor, parallel,
-                          _collect)
+    ensemble = None
+    if settings.mode == "ensemble":
+        ring_info, ensemble = _ensemble_passes(
+            tasks, source, samples, drum, settings, (offset, offset + n_frames), jobs, executor,
+            parallel, _collect,
+        )
+    else:
+        ring_info = _run_pass(tasks, source, offset, offset + n_frames, jobs, executor,
+                              parallel, _collect)
     pass_s = time.perf_counter() - t_pass  # the streaming pass alone (set-up excluded)
     results.sort(key=lambda r: r.index)
     acc = ProfileAccumulator(z_edges, 0.5 * settings.slice_width_d * d_m)
-    for r in results:
-        acc.merge(r.accumulator)
+    if ensemble is None:
+        for r in results:
+            acc.merge(r.accumulator)
+    elif sum(r.n_pairs for r in results):
+        ensemble = _ensemble_finish(results, ensemble)
     frame_warnings, n_excluded = _frame_warnings(source, results, acc, settings)
     rows = [row for r in results for row in r.surface_rows]
     surface = series_frame(rows)
@@ -1019,8 +1236,13 @@ def measure_video(
         R_m=drum.radius_m,
         omega_rad_s=settings.omega_rad_s,
     )
-    sample = next((r for r in results if r.sample_field is not None), None)
-    profile = acc.result()
+    sample = next((r for r in results if r.sample_frame is not None), None)
+    if ensemble is None:
+        profile = acc.result()
+    else:
+        from drumpiv.ensemble import to_profile
+
+        profile = to_profile(ensemble.pop("field"), z_edges)
     full = None
     if ff_task is not None:
         from drumpiv.full_field import merge_parts
@@ -1045,13 +1267,15 @@ def measure_video(
         sample_surface=sample.sample_surface if sample else None,
         seconds=time.perf_counter() - t0,
         pass_s=pass_s,
+        ensemble=ensemble,
         timings={
             "open_s": t_open - t0,
             "drum_s": t_drum - t_open,
             "sampling_s": t_sample - t_drum,
             "pass_s": pass_s,
             **ring_info,
-            **{k: sum(r.stage_s.get(k, 0.0) for r in results) for k in _STAGES},
+            **{k: sum(r.stage_s.get(k, 0.0) for r in results)
+               for k in sorted({k for r in results for k in r.stage_s})},
             "chunk_s": sum(r.seconds for r in results),
             "n_chunks": len(results),
             "workers": jobs if parallel else 1,

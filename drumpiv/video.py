@@ -1030,7 +1030,7 @@ def mean_image(
     n_frames: int = 100,
     *,
     max_span_s: float | None = 10.0,
-    executor=None,
+    threads: int = 1,
 ) -> np.ndarray:
     """Time average of ``n_frames`` frames spread evenly over the selection (float32).
 
@@ -1048,10 +1048,11 @@ def mean_image(
         are decoded but not converted: ~2 s of CPU for 10 s of 720p). None: the whole
         selection. 10 s is a third to most of a revolution at the paper's speeds (2-5 rpm):
         enough for the grains to blur out.
-    executor : concurrent.futures.Executor, optional
-        Decode the span in :data:`MEAN_PARTS` parts on these workers (each seeks to its part):
-        the decoding is what costs, and it is sequential within a part. The parts are the same
-        with or without an executor, and summed in the same order, so the image is too.
+    threads : int
+        Decode the span in :data:`MEAN_PARTS` parts on this many threads, each with its own
+        decoder seeking to its part (OpenCV releases the GIL while it decodes): the decoding is
+        what costs, and it is sequential within a part. The parts are the same however many
+        threads decode them, and summed in the same order, so the image is too.
     """
     sel = source.frame_indices
     if max_span_s is not None:
@@ -1062,10 +1063,15 @@ def mean_image(
     picked = sel[::step][:n]
     bounds = np.linspace(0, len(picked), min(MEAN_PARTS, len(picked)) + 1).round().astype(int)
     parts = [picked[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
-    if executor is None:
+    if threads <= 1:
         sums = [_frame_sum(source, p) for p in parts]
     else:
-        sums = [f.result() for f in [executor.submit(_frame_sum, source, p) for p in parts]]
+        import copy
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=int(threads)) as pool:
+            # each part its own decoder: a copy of the source opens its own (see __getstate__)
+            sums = list(pool.map(lambda p: _frame_sum(copy.deepcopy(source), p), parts))
     acc = np.zeros(source.shape, dtype=np.float64)
     count = 0
     for part_sum, part_count in sums:
@@ -1088,5 +1094,5 @@ def _frame_sum(source: FrameSource, frames: range) -> tuple[np.ndarray, int]:
     for _, frame in source.iter_range(frames.start, frames.stop, frames.step):
         acc += frame
         count += 1
-    source.close()  # a worker keeps no decoder open between tasks
+    source.close()
     return acc, count

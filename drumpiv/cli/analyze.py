@@ -96,6 +96,11 @@ def analyze(
     full_field: bool = typer.Option(
         False, "--full-field", help="Also measure the whole bed (full_field.nc, figure)."
     ),
+    mode: str = typer.Option(
+        "pairs", "--mode", help="pairs (PIV pair by pair: per-pair statistics, time series) | "
+        "ensemble (correlation summed over all pairs: the time-averaged profile in 0.1 d bands "
+        "and its fluctuation RMS; steady flows, ~2x faster)."
+    ),
     full_field_every: int = typer.Option(
         None, "--full-field-every", help="Whole-bed field on every Nth PIV pair (default 10; "
         "implies --full-field)."
@@ -177,6 +182,7 @@ def analyze(
             roll_deg=roll_deg,
             mask=str(mask) if mask else None,
             full_field_every=_full_field_every(full_field, full_field_every),
+            mode=mode,
         )
     except InputError as exc:  # options that contradict each other or make no sense: usage
         raise UsageError(str(exc)) from None
