@@ -143,6 +143,8 @@ class _Plan:
     interior_idx: np.ndarray  # flat indices of ``interior``
     interior_X: np.ndarray  # drum-frame pixels (gravity frame, Y up) of the interior pixels
     interior_Y: np.ndarray
+    X: np.ndarray  # drum-frame pixels of every working pixel (h_w, w_w): the first line's points
+    Y: np.ndarray
     bottom_idx: np.ndarray  # flat indices of the interior's lowest cap (always bed)
     top_w: np.ndarray  # per working column: first interior row
     bottom_w: np.ndarray  # per working column: last interior row
@@ -204,6 +206,8 @@ def _plan(
         np.flatnonzero(interior),
         X[interior],
         Y[interior],
+        X,
+        Y,
         np.flatnonzero(low),
         top,
         bottom,
@@ -216,15 +220,21 @@ def _plan(
     )
 
 
-def _otsu(values: np.ndarray, n_bins: int = 128) -> float:
-    """Otsu's threshold of a 1-D float array (between-class variance maximum)."""
-    lo, hi = float(values.min()), float(values.max())
+def _otsu(values: np.ndarray, n_bins: int = 128, lo=None, hi=None) -> float:
+    """Otsu's threshold of a 1-D float array (between-class variance maximum).
+
+    ``lo`` and ``hi`` are the array's minimum and maximum if the caller has them already.
+    """
+    if lo is None or hi is None:
+        lo, hi = float(values.min()), float(values.max())
     if not hi > lo:
         return lo
-    hist = np.bincount(
-        np.minimum(((values - lo) * (n_bins / (hi - lo))).astype(np.int32), n_bins - 1),
-        minlength=n_bins,
-    ).astype(float)
+    # the bin of each value, in place: one float and one integer temporary, not four
+    t = values - lo
+    t *= n_bins / (hi - lo)
+    b = t.astype(np.int32)
+    np.minimum(b, n_bins - 1, out=b)
+    hist = np.bincount(b, minlength=n_bins).astype(float)
     centers = lo + (np.arange(n_bins) + 0.5) * (hi - lo) / n_bins
     w0 = np.cumsum(hist)
     w1 = w0[-1] - w0
@@ -236,17 +246,32 @@ def _otsu(values: np.ndarray, n_bins: int = 128) -> float:
     return float(lo + (k + 1) * (hi - lo) / n_bins)
 
 
-def _ls_line(x: np.ndarray, y: np.ndarray, w: np.ndarray):
-    """Weighted least-squares ``y = a + b x`` (closed form); None if degenerate."""
-    sw = w.sum()
-    if sw <= 0:
-        return None
-    xm, ym = (w * x).sum() / sw, (w * y).sum() / sw
-    dx = x - xm
-    sxx = (w * dx * dx).sum()
+_sum = np.add.reduce  # ndarray.sum without its Python wrapper: the same pairwise sum
+
+
+def _ls_line(x: np.ndarray, y: np.ndarray, w: np.ndarray | None):
+    """Weighted least-squares ``y = a + b x`` (closed form); None if degenerate.
+
+    ``w`` None: unit weights (the same numbers as ``np.ones_like(x)``, fewer operations).
+    """
+    if w is None:
+        sw = float(len(x))
+        if sw <= 0:
+            return None
+        xm, ym = _sum(x) / sw, _sum(y) / sw
+        dx = x - xm
+        wdx = dx
+    else:
+        sw = _sum(w)
+        if sw <= 0:
+            return None
+        xm, ym = _sum(w * x) / sw, _sum(w * y) / sw
+        dx = x - xm
+        wdx = w * dx
+    sxx = _sum(wdx * dx)
     if sxx <= 0:
         return None
-    b = (w * dx * (y - ym)).sum() / sxx
+    b = _sum(wdx * (y - ym)) / sxx
     return ym - b * xm, b
 
 
@@ -256,6 +281,18 @@ def _median(a: np.ndarray) -> float:
     return float(np.partition(a, k)[k])
 
 
+def _tukey(r: np.ndarray, c_tukey: float = 4.685) -> np.ndarray:
+    """Tukey-biweight weights of residuals ``r`` about their median, on their MAD scale
+    (floored at 0.3 px so that an almost perfect line does not reject its own points)."""
+    med = _median(r)
+    d = r - med
+    scale = max(1.4826 * _median(np.abs(d)), 0.3)
+    u = d / (c_tukey * scale)
+    uu = u * u
+    # |u| < 1 as u * u < 1: the same points (u * u rounds below 1 exactly when |u| < 1)
+    return np.where(uu < 1, (1 - uu) ** 2, 0.0)
+
+
 def _robust_line(x: np.ndarray, y: np.ndarray, n_iter: int = 2, c_tukey: float = 4.685):
     """``y = a + b x`` by least squares with Tukey-biweight reweighting (robust, fast).
 
@@ -263,29 +300,39 @@ def _robust_line(x: np.ndarray, y: np.ndarray, n_iter: int = 2, c_tukey: float =
     0.3 px so that an almost perfect line does not reject its own points.
     """
     w = np.ones_like(x)
-    fit = _ls_line(x, y, w)
+    fit = _ls_line(x, y, None)
     if fit is None:
         return None
     for _ in range(n_iter):
         a, b = fit
-        r = y - (a + b * x)
-        med = _median(r)
-        scale = max(1.4826 * _median(np.abs(r - med)), 0.3)
-        u = (r - med) / (c_tukey * scale)
-        w = np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
+        w = _tukey(y - (a + b * x), c_tukey)
         fit = _ls_line(x, y, w)
         if fit is None:
             return None
     return fit[0], fit[1], w
 
 
-def _polyfit(x: np.ndarray, y: np.ndarray, deg: int, w: np.ndarray | None = None) -> np.ndarray:
+def _polyfit(
+    x: np.ndarray, y: np.ndarray, deg: int, w: np.ndarray | None = None, V: np.ndarray | None = None
+) -> np.ndarray:
     """Weighted least-squares polynomial (highest power first, as np.polyfit) by the normal
     equations: a few hundred points and degree <= 3, well conditioned on a normalised ``x``,
-    and several times faster than np.polyfit's SVD."""
-    V = np.vander(x, deg + 1)
+    and several times faster than np.polyfit's SVD. ``V``: ``np.vander(x, deg + 1)`` if the
+    caller refits on the same ``x``."""
+    if V is None:
+        V = np.vander(x, deg + 1)
     Vw = V if w is None else V * w[:, None]
     return np.linalg.solve(Vw.T @ V, Vw.T @ y)
+
+
+def _polyval3(p: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``np.polyval`` of a cubic, the same Horner steps without its checks."""
+    y = p[0] * x + p[1]
+    y *= x
+    y += p[2]
+    y *= x
+    y += p[3]
+    return y
 
 
 def _roughness(
@@ -307,14 +354,12 @@ def _roughness(
     xm, xs = float(x.mean()), float(np.ptp(x)) or 1.0
     xn = (x - xm) / xs  # conditioning
     w = np.ones_like(xn)
+    V = np.vander(xn, deg + 1)
     for _ in range(3):
-        p = _polyfit(xn, y, deg, w)
-        r = y - np.polyval(p, xn)
-        med = _median(r)
-        scale = max(1.4826 * _median(np.abs(r - med)), 0.3)
-        u = (r - med) / (4.685 * scale)
-        w = np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
-        if (w > 0).sum() < n_min:
+        p = _polyfit(xn, y, deg, w, V)
+        r = y - (_polyval3(p, xn) if deg == 3 else np.polyval(p, xn))
+        w = _tukey(r)
+        if np.count_nonzero(w) < n_min:
             return math.nan, 0.0
     rk = r[w > 0]
     rms = float(np.sqrt(np.mean((rk - rk.mean()) ** 2)))
@@ -585,7 +630,7 @@ def detect_surface(
     lo, hi = float(inside.min()), float(inside.max())
     if not hi - lo > 1e-6 * max(abs(hi), 1.0):
         return SurfaceLine(**_NO_LINE)
-    thr = _otsu(inside)
+    thr = _otsu(inside, lo=lo, hi=hi)
     bottom_idx = plan.bottom_idx
     if excl is not None:
         bottom_idx = bottom_idx[~excl.ravel()[bottom_idx]]
@@ -593,7 +638,9 @@ def detect_surface(
     if bed not in ("auto", "bright", "dark"):
         raise ValueError(f"bed must be auto, bright or dark, got {bed!r}")
     dark = bed == "dark" or (
-        bed == "auto" and len(bottom_idx) and np.mean(small.ravel()[bottom_idx] > thr) < 0.5
+        bed == "auto"
+        and len(bottom_idx)
+        and np.count_nonzero(small.ravel()[bottom_idx] > thr) / len(bottom_idx) < 0.5
     )
     if dark:  # a dark bed on a bright drum: flip the intensities, the rest is the same
         small, inside, thr = -small, -inside, -thr
@@ -603,10 +650,13 @@ def detect_surface(
         return SurfaceLine(**_NO_LINE)
     # Grains flying above the surface are not the bed: drop bright regions of less than a few
     # grains (the bed itself may come in several large pieces where it is loose).
-    area = np.bincount(labels.ravel(), minlength=n_lab)
-    area[0] = 0
-    keep = area >= min(plan.min_area_w, area.max())
-    bed_mask = keep[labels]
+    if n_lab == 2:  # one region (the usual bed): the largest, always kept; no areas needed
+        bed_mask = bed_mask.view(bool)
+    else:
+        area = np.bincount(labels.ravel(), minlength=n_lab)
+        area[0] = 0
+        keep = area >= min(plan.min_area_w, area.max())
+        bed_mask = keep[labels]
 
     # -- 3. first line: top-most bed pixel of each image column, in the drum frame ----------
     cols = plan.cols
@@ -621,10 +671,8 @@ def detect_surface(
     if len(cols) < min_columns:
         return SurfaceLine(**_NO_LINE)
     f = 2**plan.n_halvings
-    xs = (cols + 0.5) * f - 0.5 + plan.x0
-    ys = (top + 0.5) * f - 0.5 + plan.y0
-    Xm, Ym = drum.to_drum(xs, ys)
-    fit = _robust_line(Xm / drum.m_per_px, Ym / drum.m_per_px)
+    # the plan's drum-frame grid holds these points' coordinates (the same conversion)
+    fit = _robust_line(plan.X[top, cols], plan.Y[top, cols])
     if fit is None:
         return SurfaceLine(**_NO_LINE)
     a0, b0, _ = fit
@@ -707,7 +755,7 @@ def detect_surface(
 
     # does the line explain the picture? bright bed below it, empty drum above it
     below = plan.interior_X[use] * n_line[0] + plan.interior_Y[use] * n_line[1] < -c_fit
-    agreement = float(np.mean(below == (inside > thr)))
+    agreement = np.count_nonzero(below == (inside > thr)) / below.size
     ok = bool(
         agreement >= min_agreement
         and inl.sum() >= min_columns
