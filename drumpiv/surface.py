@@ -232,9 +232,12 @@ def _otsu(values: np.ndarray, n_bins: int = 128, lo=None, hi=None) -> float:
     # the bin of each value, in place: one float and one integer temporary, not four
     t = values - lo
     t *= n_bins / (hi - lo)
-    b = t.astype(np.int32)
-    np.minimum(b, n_bins - 1, out=b)
-    hist = np.bincount(b, minlength=n_bins).astype(float)
+    # the maximum falls in bin n_bins (or just below): counted there, then folded into the
+    # last bin, as clipping the indices would (without a pass over the values)
+    hist = np.bincount(t.astype(np.intp), minlength=n_bins + 1).astype(float)
+    if len(hist) > n_bins:
+        hist[n_bins - 1] += hist[n_bins:].sum()
+        hist = hist[:n_bins]
     centers = lo + (np.arange(n_bins) + 0.5) * (hi - lo) / n_bins
     w0 = np.cumsum(hist)
     w1 = w0[-1] - w0
@@ -394,7 +397,7 @@ def _upper_line(x: np.ndarray, y: np.ndarray, w: np.ndarray, keep: float, a, b, 
     return a, b
 
 
-def _local_threshold(img_s, bed, inner, top, has, thr, grain_px, step, step_v):
+def _local_threshold(img_s, bed, inner, top, thr, grain_px, step, step_v):
     """A threshold per strip column that follows the lighting along the surface.
 
     Under a light ramp or a back-light's falloff, one threshold puts the interface higher where
@@ -403,16 +406,25 @@ def _local_threshold(img_s, bed, inner, top, has, thr, grain_px, step, step_v):
     per column, smoothed along the surface over ~8 grains; the threshold keeps the global one's
     place between the two levels, so under even light nothing changes. None if either level is
     missing.
+
+    ``top`` is the first bed row of each column, 0 where the column has no bed (``argmax``).
     """
     n_rows = img_s.shape[0]
-    rows = np.arange(n_rows)[:, None]
     k = max(2, int(round(3.0 * grain_px / step_v)))
-    above = inner & has[None, :] & (rows < top[None, :]) & (img_s <= thr)
-    below = bed & has[None, :] & (rows < top[None, :] + k)
+    # Only the rows above the lowest interface (and k below it) can count: the sums run over
+    # those alone. The column sums add the rows in order (numpy's axis-0 reduction), and the
+    # rows left out would add exact zeros, so the sums are the same. A column without bed has
+    # top = 0 (nothing above it) and no bed pixel (nothing below it).
+    ra = int(top.max())
+    rb = min(ra + k, n_rows)
+    rows = np.arange(rb)[:, None]
+    above = inner[:ra] & (rows[:ra] < top[None, :]) & (img_s[:ra] <= thr)
+    below = bed[:rb] & (rows < top[None, :] + k)
     ne, nb = above.sum(axis=0).astype(float), below.sum(axis=0).astype(float)
     if ne.sum() == 0 or nb.sum() == 0:
         return None
-    se, sb = np.where(above, img_s, 0).sum(axis=0), np.where(below, img_s, 0).sum(axis=0)
+    se = np.where(above, img_s[:ra], 0).sum(axis=0)
+    sb = np.where(below, img_s[:rb], 0).sum(axis=0)
     e_g, b_g = se.sum() / ne.sum(), sb.sum() / nb.sum()
     if not b_g > e_g:
         return None
@@ -458,10 +470,13 @@ def _strip_interface(
     u = -half + step * np.arange(n_cols)
     v = band - step_v * np.arange(n_rows)
     # interior of the drum on the strip (analytic: the rim band is never bed nor empty)
-    r2 = (F[0] + u[None, :] * t[0] + v[:, None] * n[0]) ** 2 + (
-        F[1] + u[None, :] * t[1] + v[:, None] * n[1]
-    ) ** 2
-    inner = r2 < plan.r_in_px**2
+    # (the same operations as (F0 + u t0 + v n0)**2 + (F1 + u t1 + v n1)**2, in place)
+    rx = np.add.outer(v * n[0], F[0] + u * t[0])
+    ry = np.add.outer(v * n[1], F[1] + u * t[1])
+    np.multiply(rx, rx, out=rx)
+    np.multiply(ry, ry, out=ry)
+    rx += ry
+    inner = rx < plan.r_in_px**2
     if excl is not None:  # the user's mask: neither bed nor empty drum, no interface on it
         excl_s = cv2.warpAffine(
             excl.astype(np.float32), M, (n_cols, n_rows), flags=flags, borderValue=0.0
@@ -471,14 +486,14 @@ def _strip_interface(
     member = (bed_s > 0.25) & inner
     bed = (img_s > thr) & member
     top = np.argmax(bed, axis=0)
-    thr_u = _local_threshold(img_s, bed, inner, top, bed.any(axis=0), thr, grain_px, step, step_v)
+    thr_u = _local_threshold(img_s, bed, inner, top, thr, grain_px, step, step_v)
     if thr_u is not None:
         bed = (img_s > thr_u[None, :]) & member
         top = np.argmax(bed, axis=0)
     else:
         thr_u = np.full(n_cols, thr, dtype=np.float32)
-    has = bed.any(axis=0)
     cols = np.arange(n_cols)
+    has = bed[top, cols]  # argmax is 0 in a column without bed: bed.any(axis=0), cheaper
     # the pixel above the interface must be empty drum (not the band's edge, not the wall)
     ok = has & (top > 0)
     top_c = np.maximum(top, 1)
