@@ -278,10 +278,16 @@ def _ls_line(x: np.ndarray, y: np.ndarray, w: np.ndarray | None):
     return ym - b * xm, b
 
 
-def _median(a: np.ndarray) -> float:
-    """Median (upper middle element for an even count): np.median's overhead is not needed."""
+def _median(a: np.ndarray, scratch: bool = False) -> float:
+    """Median (upper middle element for an even count): np.median's overhead is not needed.
+
+    ``scratch``: ``a`` is a temporary the caller drops, partitioned in place (no copy).
+    """
     k = len(a) // 2
-    return float(np.partition(a, k)[k])
+    if not scratch:
+        a = a.copy()
+    a.partition(k)
+    return float(a[k])
 
 
 def _tukey(r: np.ndarray, c_tukey: float = 4.685) -> np.ndarray:
@@ -289,7 +295,7 @@ def _tukey(r: np.ndarray, c_tukey: float = 4.685) -> np.ndarray:
     (floored at 0.3 px so that an almost perfect line does not reject its own points)."""
     med = _median(r)
     d = r - med
-    scale = max(1.4826 * _median(np.abs(d)), 0.3)
+    scale = max(1.4826 * _median(np.abs(d), scratch=True), 0.3)
     u = d / (c_tukey * scale)
     uu = u * u
     # |u| < 1 as u * u < 1: the same points (u * u rounds below 1 exactly when |u| < 1)
@@ -423,8 +429,10 @@ def _local_threshold(img_s, bed, inner, top, thr, grain_px, step, step_v):
     ne, nb = above.sum(axis=0).astype(float), below.sum(axis=0).astype(float)
     if ne.sum() == 0 or nb.sum() == 0:
         return None
-    se = np.where(above, img_s[:ra], 0).sum(axis=0)
-    sb = np.where(below, img_s[:rb], 0).sum(axis=0)
+    # a product, not np.where (three times faster): the same sums (a masked pixel adds a zero,
+    # at worst -0.0, which changes no sum that has any other term)
+    se = (img_s[:ra] * above).sum(axis=0)
+    sb = (img_s[:rb] * below).sum(axis=0)
     e_g, b_g = se.sum() / ne.sum(), sb.sum() / nb.sum()
     if not b_g > e_g:
         return None
