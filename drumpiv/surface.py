@@ -290,6 +290,13 @@ def _median(a: np.ndarray, scratch: bool = False) -> float:
     return float(a[k])
 
 
+def _rms_about_mean(a: np.ndarray) -> float:
+    """``sqrt(mean((a - mean(a))**2))``, the same sums as np.mean's, without its wrapper."""
+    n = len(a)
+    d = a - _sum(a) / n
+    return math.sqrt(_sum(d * d) / n)
+
+
 def _tukey(r: np.ndarray, c_tukey: float = 4.685) -> np.ndarray:
     """Tukey-biweight weights of residuals ``r`` about their median, on their MAD scale
     (floored at 0.3 px so that an almost perfect line does not reject its own points)."""
@@ -360,9 +367,9 @@ def _roughness(
     n_min = 2 * (deg + 1)
     if len(x) < n_min:
         return math.nan, 0.0
-    xm, xs = float(x.mean()), float(np.ptp(x)) or 1.0
+    xm, xs = float(_sum(x) / len(x)), float(x.max() - x.min()) or 1.0  # mean, ptp
     xn = (x - xm) / xs  # conditioning
-    w = np.ones_like(xn)
+    w = None  # unit weights: V * 1 is V
     V = np.vander(xn, deg + 1)
     for _ in range(3):
         p = _polyfit(xn, y, deg, w, V)
@@ -371,7 +378,7 @@ def _roughness(
         if np.count_nonzero(w) < n_min:
             return math.nan, 0.0
     rk = r[w > 0]
-    rms = float(np.sqrt(np.mean((rk - rk.mean()) ** 2)))
+    rms = _rms_about_mean(rk)
     if envelope is None:
         return rms, 0.0
     k_up = min(int(upper * len(rk)), len(rk) - 1)
@@ -722,7 +729,7 @@ def detect_surface(
     # -- 5. the chord line, in the first line's frame ---------------------------------------
     # the chord is the line's, wall to wall (R, not the interior's radius): its central part
     central = np.abs(u) <= chord_fraction * math.sqrt(max(R * R - c0 * c0, 0.0))
-    if central.sum() < min_columns:
+    if np.count_nonzero(central) < min_columns:
         return SurfaceLine(**_NO_LINE)
     u_c, w_c = u[central], wdown[central]
     fit = _robust_line(u_c, w_c)
@@ -732,15 +739,16 @@ def detect_surface(
     if upper_fraction < 1.0:
         a, b = _upper_line(u_c, w_c, wt, upper_fraction, a, b)
     inl = wt > 0
+    n_inl = np.count_nonzero(inl)
     norm = math.hypot(1.0, b)
     res_all = (wdown - (a + b * u)) / norm  # every interface point, below the fitted line
     res = res_all[central]
-    resid = float(np.sqrt(np.mean((res[inl] - res[inl].mean()) ** 2))) if inl.any() else math.nan
+    ri = res[inl]
+    resid = _rms_about_mean(ri) if n_inl else math.nan
     q = 0.0
-    if envelope_quantile is not None and inl.sum() >= min_columns:
+    if envelope_quantile is not None and n_inl >= min_columns:
         # the surface is where the top grains end: raise the line to the envelope of the
         # interface (all but the top ``envelope_quantile`` of the inlier points below it)
-        ri = res[inl]
         k = int(envelope_quantile * (len(ri) - 1))
         q = float(np.partition(ri, k)[k])
     # the line w = a + b u in drum-frame vectors: direction e, up-normal n_line
@@ -751,11 +759,11 @@ def detect_surface(
     theta = math.atan2(abs(e[1]), abs(e[0]))
     curvature = float("nan")
     s_all = (u + b * (wdown - a)) / norm  # position along the fitted line
-    if inl.sum() >= 6:
+    if n_inl >= 6:
         # quadratic in the line's own frame: s along it, res across (down)
         s_in = s_all[central][inl]
-        scale_s = float(np.ptp(s_in)) or 1.0  # normalised for the normal equations
-        kq = _polyfit(s_in / scale_s, res[inl], 2)[0] / scale_s**2
+        scale_s = float(s_in.max() - s_in.min()) or 1.0  # normalised for the normal equations
+        kq = _polyfit(s_in / scale_s, ri, 2)[0] / scale_s**2
         curvature = float(2.0 * kq / drum.m_per_px)  # res down: k > 0 is a bulge upward
 
     rough, q_rough = _roughness(s_all[central], res, upper_fraction, envelope_quantile)
@@ -781,7 +789,7 @@ def detect_surface(
     agreement = np.count_nonzero(below == (inside > thr)) / below.size
     ok = bool(
         agreement >= min_agreement
-        and inl.sum() >= min_columns
+        and n_inl >= min_columns
         and rough <= max(max_residual_d * grain_px, 1.0)
         and theta < math.radians(80.0)
     )
@@ -792,7 +800,7 @@ def detect_surface(
         c_m=float(c_px * m),
         H_m=float((R - c_px) * m),
         ok=ok,
-        n_inliers=int(inl.sum()),
+        n_inliers=int(n_inl),
         residual_px=resid,
         curvature_1_m=curvature,
         bed_agreement=agreement,
