@@ -817,7 +817,15 @@ def _excluded_work(mask: np.ndarray, plan: _Plan, shape) -> np.ndarray:
     m = np.asarray(mask, dtype=bool)
     if m.shape != tuple(shape):
         raise InputError(f"mask {m.shape[::-1]} and frame {tuple(shape)[::-1]} differ in size")
-    small = m[plan.y0 : plan.y1, plan.x0 : plan.x1].astype(np.float32)
+    # A working pixel is excluded if any pixel of its block is: the area average of the 0/1 mask
+    # is > 0. On 0/255 bytes the halving's rounded average ((a+b+c+d+2)>>2) of a block holding
+    # one nonzero pixel is 64, then 16, 4, 1: up to four halvings "> 0" is that same "any",
+    # several times faster than on floats.
+    crop = m[plan.y0 : plan.y1, plan.x0 : plan.x1]
+    if plan.n_halvings <= 4:
+        small = crop.view(np.uint8) * np.uint8(255)
+    else:
+        small = crop.astype(np.float32)
     for _ in range(plan.n_halvings):
         hh, ww = small.shape
         small = cv2.resize(small, (ww // 2, hh // 2), interpolation=cv2.INTER_AREA)

@@ -120,3 +120,23 @@ def test_same_as_before_rolled_synth():
             old = ref.detect_surface(frame, d, grain_diameter_m=d_m)
             new = detect_surface(frame, d, grain_diameter_m=d_m)
             assert_same(new, old, f"roll {roll} q {q} frame {i}")
+
+
+@pytest.mark.parametrize(("shape", "radius", "grain_px", "work_px"), [
+    ((720, 1280), 316.8, 27.2, 120),  # 2 halvings (the analyze benchmark's 720p)
+    ((1080, 1920), 475.2, 40.7, 120),  # 3
+    ((2160, 3840), 1000.0, 70.0, 60),  # 4: the last on bytes
+    ((2160, 3840), 1000.0, 140.0, 40),  # 5: on floats
+])
+def test_excluded_grid_same_as_before(shape, radius, grain_px, work_px):
+    """The mask on the working grid (its block-wise "any", then grown), on sparse and dense
+    random masks: a lone excluded pixel must exclude its working pixel, whatever the halvings."""
+    from drumpiv.surface import _excluded_work, _plan
+
+    rng = np.random.default_rng(3)
+    drum = DrumFrame((shape[1] / 2 - 0.3, shape[0] / 2 + 0.2), radius, 1e-4)
+    plan = _plan(drum, shape, work_px, grain_px, 0.02)
+    plan_ref = ref._plan(drum, shape, work_px, grain_px, 0.02)
+    for p in (1e-6, 1e-4, 0.02):
+        m = rng.random(shape) < p
+        assert (_excluded_work(m, plan, shape) == ref._excluded_work(m, plan_ref, shape)).all()
