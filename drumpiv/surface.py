@@ -486,8 +486,8 @@ def _strip_interface(
     v = band - step_v * np.arange(n_rows)
     # interior of the drum on the strip (analytic: the rim band is never bed nor empty)
     # (the same operations as (F0 + u t0 + v n0)**2 + (F1 + u t1 + v n1)**2, in place)
-    rx = np.add.outer(v * n[0], F[0] + u * t[0])
-    ry = np.add.outer(v * n[1], F[1] + u * t[1])
+    rx = (v * n[0])[:, None] + (F[0] + u * t[0])
+    ry = (v * n[1])[:, None] + (F[1] + u * t[1])
     np.multiply(rx, rx, out=rx)
     np.multiply(ry, ry, out=ry)
     rx += ry
