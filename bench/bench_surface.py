@@ -1,6 +1,16 @@
 """Speed (and accuracy) of the free-surface detection on 720p frames.
 
 Run: ``.venv/bin/python bench/bench_surface.py [--frames 24] [--seconds 5] [--workers 2]``
+(``--compare-only`` for the first part alone, ``--no-compare`` to skip it)
+
+First, old against new (issue #11: the analyze pass needs the surface at <= 1 ms CPU per frame
+at 720p): the videos of ``drumpiv.synth.write_synth_video`` (``SynthParams(duration_s=2,
+seed=4)``: 1280x720, 120 frames, d = 27 px; and the same at 1920x1080), decoded as ``drumpiv
+analyze`` decodes them, with the drum of the calibration written beside them. The detector of
+``tests/_surface_ref.py`` (a frozen copy from before the speed work) and today's run on the
+same frames in alternating rounds, one OpenCV thread; CPU ms per frame (``time.process_time``)
+of the fastest round and the mean over rounds, and the number of frames whose
+:class:`~drumpiv.surface.SurfaceLine` differs (it must be 0: ``tests/test_surface_identity.py``).
 
 Frames: synthetic 1280x720 drums from :func:`drumpiv.synth.drum_frame` (R = 317 px, grains of
 24 px, d/R = 0.076 as in the paper's experiment; theta from 20 to 43 deg, both senses, fill
@@ -21,7 +31,10 @@ from __future__ import annotations
 import argparse
 import multiprocessing as mp
 import os
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -78,12 +91,75 @@ def _worker(args):
     return _loop(frames, _drum(truths[0]), seconds)
 
 
+def _video_frames(folder: Path, **params):
+    """The decoded frames of a synthetic video, its calibrated drum and grain diameter."""
+    from drumpiv.calibration import read_calibration
+    from drumpiv.synth import SynthParams, write_synth_video
+    from drumpiv.video import open_frames
+
+    p = SynthParams(**params)
+    truth = write_synth_video(folder / "video.mp4", p)
+    drum = read_calibration(truth["calibration"]).drum
+    return [f for _, f in open_frames(truth["video"])], drum, p.d_m
+
+
+def compare_old_new(rounds: int = 5) -> None:
+    """CPU ms per frame of the frozen detector and today's, on the same frames (see above)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+    import _surface_ref as ref  # noqa: PLC0415
+    from test_surface_identity import assert_same  # noqa: PLC0415
+
+    cv2.setNumThreads(1)
+    cases = {
+        "720p": dict(duration_s=2, seed=4),
+        "1080p": dict(width_px=1920, height_px=1080, duration_s=2, seed=4),
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, params in cases.items():
+            frames, drum, d_m = _video_frames(Path(tmp) / label, **params)
+            kw = {"grain_diameter_m": d_m}
+            n_diff = 0
+            for f in frames:  # also warms both plan caches
+                new, old = detect_surface(f, drum, **kw), ref.detect_surface(f, drum, **kw)
+                try:
+                    assert_same(new, old, "")
+                except AssertionError:
+                    n_diff += 1
+            cpu = {"old": [], "new": []}
+            for _ in range(rounds):
+                for name, fn in (("old", ref.detect_surface), ("new", detect_surface)):
+                    c0 = time.process_time()
+                    for f in frames:
+                        fn(f, drum, **kw)
+                    cpu[name].append(1e3 * (time.process_time() - c0) / len(frames))
+            best = {k: min(v) for k, v in cpu.items()}
+            mean = {k: float(np.mean(v)) for k, v in cpu.items()}
+            h, w = frames[0].shape
+            print(
+                f"{label} ({w}x{h}, R = {drum.radius_px:.0f} px, d = {d_m / drum.m_per_px:.1f} px, "
+                f"{len(frames)} frames x {rounds} rounds): CPU ms/frame old {best['old']:.3f} "
+                f"(mean {mean['old']:.3f}), new {best['new']:.3f} (mean {mean['new']:.3f}), "
+                f"new/old {best['new'] / best['old']:.2f}; frames that differ: {n_diff}",
+                flush=True,
+            )
+    print(f"load average: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=24)
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=5, help="old/new rounds of the comparison")
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--no-compare", action="store_true", help="skip the old/new comparison")
+    g.add_argument("--compare-only", action="store_true", help="only the old/new comparison")
     a = ap.parse_args()
+
+    if not a.no_compare:
+        compare_old_new(a.rounds)
+        if a.compare_only:
+            return
 
     print(f"making {a.frames} synthetic {SHAPE[1]}x{SHAPE[0]} frames ...", flush=True)
     frames, truths = make_frames(a.frames)

@@ -112,7 +112,8 @@ def test_same_as_before_options():
 
 
 def test_same_as_before_rolled_synth():
-    """A rolled, slightly tilted camera on the synthetic drum (the drum frame is not the image's)."""
+    """A rolled, slightly tilted camera on the synthetic drum (the drum frame is not the
+    image's)."""
     frames, drum, d_m, _ = synth_case(4, seed=12)
     for roll, q in ((2.0, 1.0), (-1.5, 0.97)):
         d = replace(drum, roll_deg=roll, axis_ratio=q, ellipse_angle_deg=20.0)
