@@ -410,6 +410,101 @@ def _upper_line(x: np.ndarray, y: np.ndarray, w: np.ndarray, keep: float, a, b, 
     return a, b
 
 
+# -- the strip's per-column scans, compiled (numba, a dependency already) ----------------------
+# The numpy path below does each step as a whole-array operation on the strip (~12k pixels,
+# ~30 passes): at this size the calls, not the arithmetic, cost. The kernels walk each column
+# once and give the same numbers: the same float64 interior test (no fused multiply-add: numba
+# sets no fast-math flags), the thresholds compared in float32 as numpy compares a float32
+# array with a Python float, and the float32 column sums added in row order, as numpy's axis-0
+# reduction adds them. tests/test_surface_identity.py runs both paths against the frozen copy.
+USE_NUMBA = True  # False: the numpy path (the same results; for tests and where numba fails)
+
+
+@lru_cache(maxsize=1)
+def _kernels():
+    """The compiled column scans, or None without numba (compiled once, cached on disk)."""
+    try:
+        import numba
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return None
+
+    @numba.njit(cache=True, nogil=True)
+    def scan(img_s, bed_s, excl_s, ex, ey, cx, cy, r_in2, thr32, k):  # pragma: no cover
+        """Per column: interior and bed-member flags (state bit 0, 1), first bed row ``top``
+        (0 if none), and the empty-drum / bed sums of the local threshold."""
+        n_rows, n_cols = img_s.shape
+        state = np.zeros((n_rows, n_cols), np.uint8)
+        top = np.zeros(n_cols, np.int64)
+        ne = np.zeros(n_cols)
+        nb = np.zeros(n_cols)
+        se = np.zeros(n_cols, np.float32)
+        sb = np.zeros(n_cols, np.float32)
+        use_excl = excl_s.shape[0] > 0
+        for j in range(n_cols):
+            first = -1
+            for i in range(n_rows):
+                x = cx[i] + ex[j]  # (v n0) + (F0 + u t0), as the numpy path adds them
+                y = cy[i] + ey[j]
+                inner = x * x + y * y < r_in2
+                if use_excl and not excl_s[i, j] <= 0.0:
+                    inner = False
+                member = inner and bed_s[i, j] > np.float32(0.25)
+                state[i, j] = np.uint8(inner) | (np.uint8(member) << np.uint8(1))
+                if first < 0 and member and img_s[i, j] > thr32:
+                    first = i
+            t = max(first, 0)
+            top[j] = t
+            acc_e = np.float32(0.0)
+            cnt_e = 0
+            for i in range(t):  # empty drum above the interface
+                if state[i, j] & 1 and img_s[i, j] <= thr32:
+                    acc_e += img_s[i, j]
+                    cnt_e += 1
+            acc_b = np.float32(0.0)
+            cnt_b = 0
+            if first >= 0:
+                for i in range(t, min(t + k, n_rows)):  # the bed just below it
+                    if state[i, j] & 2 and img_s[i, j] > thr32:
+                        acc_b += img_s[i, j]
+                        cnt_b += 1
+            ne[j], nb[j], se[j], sb[j] = cnt_e, cnt_b, acc_e, acc_b
+        return state, top, ne, nb, se, sb
+
+    @numba.njit(cache=True, nogil=True)
+    def rescan(img_s, state, thr_u):  # pragma: no cover
+        """First bed row per column under the per-column threshold, and whether the column
+        has an interface point: bed there, the pixel above inside and not bed."""
+        n_rows, n_cols = img_s.shape
+        top = np.zeros(n_cols, np.int64)
+        ok = np.zeros(n_cols, np.bool_)
+        for j in range(n_cols):
+            for i in range(n_rows):
+                if state[i, j] & 2 and img_s[i, j] > thr_u[j]:
+                    top[j] = i
+                    ok[j] = i > 0 and (state[i - 1, j] & 1) != 0 and (state[i, j] & 1) != 0
+                    break
+        return top, ok
+
+    return scan, rescan
+
+
+def _threshold_from_sums(ne, nb, se, sb, thr, grain_px, step):
+    """The per-column threshold from the per-column sums (see :func:`_local_threshold`)."""
+    if ne.sum() == 0 or nb.sum() == 0:
+        return None
+    e_g, b_g = se.sum() / ne.sum(), sb.sum() / nb.sum()
+    if not b_g > e_g:
+        return None
+    rho = (thr - e_g) / (b_g - e_g)
+    m = max(3, int(round(8.0 * grain_px / step)) | 1)
+    kern = np.ones(m)
+    cse, cne = np.convolve(se, kern, "same"), np.convolve(ne, kern, "same")
+    csb, cnb = np.convolve(sb, kern, "same"), np.convolve(nb, kern, "same")
+    e = np.where(cne > 0, cse / np.maximum(cne, 1), e_g)
+    b = np.where(cnb > 0, csb / np.maximum(cnb, 1), b_g)
+    return (e + rho * (b - e)).astype(np.float32)
+
+
 def _local_threshold(img_s, bed, inner, top, thr, grain_px, step, step_v):
     """A threshold per strip column that follows the lighting along the surface.
 
@@ -440,17 +535,7 @@ def _local_threshold(img_s, bed, inner, top, thr, grain_px, step, step_v):
     # at worst -0.0, which changes no sum that has any other term)
     se = (img_s[:ra] * above).sum(axis=0)
     sb = (img_s[:rb] * below).sum(axis=0)
-    e_g, b_g = se.sum() / ne.sum(), sb.sum() / nb.sum()
-    if not b_g > e_g:
-        return None
-    rho = (thr - e_g) / (b_g - e_g)
-    m = max(3, int(round(8.0 * grain_px / step)) | 1)
-    kern = np.ones(m)
-    cse, cne = np.convolve(se, kern, "same"), np.convolve(ne, kern, "same")
-    csb, cnb = np.convolve(sb, kern, "same"), np.convolve(nb, kern, "same")
-    e = np.where(cne > 0, cse / np.maximum(cne, 1), e_g)
-    b = np.where(cnb > 0, csb / np.maximum(cnb, 1), b_g)
-    return (e + rho * (b - e)).astype(np.float32)
+    return _threshold_from_sums(ne, nb, se, sb, thr, grain_px, step)
 
 
 def _strip_interface(
@@ -484,6 +569,32 @@ def _strip_interface(
     )
     u = -half + step * np.arange(n_cols)
     v = band - step_v * np.arange(n_rows)
+    kernels = _kernels() if USE_NUMBA else None
+    if kernels is not None:
+        scan, rescan = kernels
+        if excl is not None:
+            excl_s = cv2.warpAffine(
+                excl.astype(np.float32), M, (n_cols, n_rows), flags=flags, borderValue=0.0
+            )
+        else:
+            excl_s = np.empty((0, 0), np.float32)
+        k = max(2, int(round(3.0 * grain_px / step_v)))
+        state, top, ne, nb, se, sb = scan(
+            img_s, bed_s, excl_s, F[0] + u * t[0], F[1] + u * t[1], v * n[0], v * n[1],
+            plan.r_in_px**2, np.float32(thr), k,
+        )
+        thr_u = _threshold_from_sums(ne, nb, se, sb, thr, grain_px, step)
+        if thr_u is None:
+            thr_u = np.full(n_cols, thr, dtype=np.float32)
+        top, ok = rescan(img_s, state, thr_u)
+        cols = np.nonzero(ok)[0]
+        top = top[ok]
+        if len(cols) == 0:
+            return np.empty(0), np.empty(0)
+        above = img_s[top - 1, cols]
+        at = img_s[top, cols]
+        frac = np.clip((at - thr_u[cols]) / np.maximum(at - above, 1e-9), 0.0, 1.0)
+        return u[cols], v[0] - step_v * (top - frac)
     # interior of the drum on the strip (analytic: the rim band is never bed nor empty)
     # (the same operations as (F0 + u t0 + v n0)**2 + (F1 + u t1 + v n1)**2, in place)
     rx = (v * n[0])[:, None] + (F[0] + u * t[0])

@@ -6,7 +6,9 @@ out the same, on frames of several kinds: the synthetic 720p drum of the analyze
 senses, fill below and above half), a 1080p one, and lab-camera stressors (a light ramp, fixed
 glare with its automatic mask, a rolled camera, a rim ellipse, a back-lit dark bed). Integers and
 flags exactly; floats to 1e-9 relative, as only the order of a floating-point sum may change.
-Any other difference is a change of the detector, not a refactoring, and fails here.
+Any other difference is a change of the detector, not a refactoring, and fails here. Both paths
+of the detector are held to it: the compiled column scans and fits (numba) and the numpy one
+(``drumpiv.surface.USE_NUMBA = False``).
 """
 
 import math
@@ -16,6 +18,7 @@ import _surface_ref as ref
 import numpy as np
 import pytest
 
+import drumpiv.surface
 from drumpiv.geometry import DrumFrame
 from drumpiv.labcam import LabCamera, LabScene, lab_truth, stressor_scene
 from drumpiv.mask import static_glare
@@ -23,6 +26,13 @@ from drumpiv.surface import SurfaceLine, detect_surface
 from drumpiv.synth import SynthParams, iter_synth_frames
 
 REL = 1e-9
+
+
+@pytest.fixture(params=[True, False], ids=["numba", "numpy"], autouse=True)
+def path(request, monkeypatch):
+    """Every test on both paths of the detector."""
+    monkeypatch.setattr(drumpiv.surface, "USE_NUMBA", request.param)
+    return request.param
 
 
 def synth_case(n_frames: int, **params):
