@@ -220,6 +220,240 @@ def _plan(
     )
 
 
+# -- the strip's per-column scans, compiled (numba, a dependency already) ----------------------
+# The numpy path below does each step as a whole-array operation on the strip (~12k pixels,
+# ~30 passes): at this size the calls, not the arithmetic, cost. The kernels walk each column
+# once and give the same numbers: the same float64 interior test (no fused multiply-add: numba
+# sets no fast-math flags), the thresholds compared in float32 as numpy compares a float32
+# array with a Python float, and the float32 column sums added in row order, as numpy's axis-0
+# reduction adds them. tests/test_surface_identity.py runs both paths against the frozen copy.
+USE_NUMBA = True  # False: the numpy path (the same results; for tests and where numba fails)
+
+
+@lru_cache(maxsize=1)
+def _kernels():
+    """The compiled column scans, or None without numba (compiled once, cached on disk)."""
+    try:
+        import numba
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return None
+
+    @numba.njit(cache=True, nogil=True)
+    def scan(img_s, bed_s, excl_s, ex, ey, cx, cy, r_in2, thr32, k):  # pragma: no cover
+        """Per column: interior and bed-member flags (state bit 0, 1), first bed row ``top``
+        (0 if none), and the empty-drum / bed sums of the local threshold."""
+        n_rows, n_cols = img_s.shape
+        state = np.zeros((n_rows, n_cols), np.uint8)
+        top = np.zeros(n_cols, np.int64)
+        ne = np.zeros(n_cols)
+        nb = np.zeros(n_cols)
+        se = np.zeros(n_cols, np.float32)
+        sb = np.zeros(n_cols, np.float32)
+        use_excl = excl_s.shape[0] > 0
+        for j in range(n_cols):
+            first = -1
+            for i in range(n_rows):
+                x = cx[i] + ex[j]  # (v n0) + (F0 + u t0), as the numpy path adds them
+                y = cy[i] + ey[j]
+                inner = x * x + y * y < r_in2
+                if use_excl and not excl_s[i, j] <= 0.0:
+                    inner = False
+                member = inner and bed_s[i, j] > np.float32(0.25)
+                state[i, j] = np.uint8(inner) | (np.uint8(member) << np.uint8(1))
+                if first < 0 and member and img_s[i, j] > thr32:
+                    first = i
+            t = max(first, 0)
+            top[j] = t
+            acc_e = np.float32(0.0)
+            cnt_e = 0
+            for i in range(t):  # empty drum above the interface
+                if state[i, j] & 1 and img_s[i, j] <= thr32:
+                    acc_e += img_s[i, j]
+                    cnt_e += 1
+            acc_b = np.float32(0.0)
+            cnt_b = 0
+            if first >= 0:
+                for i in range(t, min(t + k, n_rows)):  # the bed just below it
+                    if state[i, j] & 2 and img_s[i, j] > thr32:
+                        acc_b += img_s[i, j]
+                        cnt_b += 1
+            ne[j], nb[j], se[j], sb[j] = cnt_e, cnt_b, acc_e, acc_b
+        return state, top, ne, nb, se, sb
+
+    @numba.njit(cache=True, nogil=True)
+    def rescan(img_s, state, thr_u):  # pragma: no cover
+        """First bed row per column under the per-column threshold, and whether the column
+        has an interface point: bed there, the pixel above inside and not bed."""
+        n_rows, n_cols = img_s.shape
+        top = np.zeros(n_cols, np.int64)
+        ok = np.zeros(n_cols, np.bool_)
+        for j in range(n_cols):
+            for i in range(n_rows):
+                if state[i, j] & 2 and img_s[i, j] > thr_u[j]:
+                    top[j] = i
+                    ok[j] = i > 0 and (state[i - 1, j] & 1) != 0 and (state[i, j] & 1) != 0
+                    break
+        return top, ok
+
+    return scan, rescan
+
+
+@lru_cache(maxsize=1)
+def _fit_kernels():
+    """The robust line fits compiled, or None without numba.
+
+    They give numpy's numbers: every sum is numpy's pairwise sum (``np.add.reduce`` of a
+    contiguous float64 array: blocks of 8 partial sums up to 128 elements, halved above), every
+    other step the same IEEE operation in the same order; a median is the same order statistic.
+    """
+    try:
+        import numba
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return None
+
+    @numba.njit(cache=True, nogil=True, inline="always")
+    def block(a, lo, n):  # pragma: no cover
+        if n < 8:
+            res = 0.0
+            for i in range(lo, lo + n):
+                res += a[i]
+            return res
+        r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+        r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+        m = n - n % 8
+        i = 8
+        while i < m:
+            j = lo + i
+            r0 += a[j]
+            r1 += a[j + 1]
+            r2 += a[j + 2]
+            r3 += a[j + 3]
+            r4 += a[j + 4]
+            r5 += a[j + 5]
+            r6 += a[j + 6]
+            r7 += a[j + 7]
+            i += 8
+        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+        while i < n:
+            res += a[lo + i]
+            i += 1
+        return res
+
+    @numba.njit(cache=True, nogil=True)
+    def psum(a):  # pragma: no cover
+        """numpy's pairwise sum; its recursion (halves, multiples of 8) on an explicit stack."""
+        n = a.shape[0]
+        if n <= 128:
+            return block(a, 0, n)
+        s_lo = np.empty(64, np.int64)
+        s_n = np.empty(64, np.int64)
+        s_st = np.empty(64, np.int64)
+        vals = np.empty(64)
+        top, nv = 0, 0
+        s_lo[0], s_n[0], s_st[0] = 0, n, 0
+        while top >= 0:
+            lo, m, st = s_lo[top], s_n[top], s_st[top]
+            if m <= 128:
+                vals[nv] = block(a, lo, m)
+                nv += 1
+                top -= 1
+                continue
+            n2 = m // 2
+            n2 -= n2 % 8
+            if st == 0:  # the left half first
+                s_st[top] = 1
+                top += 1
+                s_lo[top], s_n[top], s_st[top] = lo, n2, 0
+            elif st == 1:  # then the right half
+                s_st[top] = 2
+                top += 1
+                s_lo[top], s_n[top], s_st[top] = lo + n2, m - n2, 0
+            else:  # left + right
+                vals[nv - 2] = vals[nv - 2] + vals[nv - 1]
+                nv -= 1
+                top -= 1
+        return vals[0]
+
+    @numba.njit(cache=True, nogil=True)
+    def ls_line(x, y, w, weighted):  # pragma: no cover
+        """:func:`_ls_line`: ``(ok, a, b)``."""
+        if not weighted:
+            sw = float(len(x))
+            if sw <= 0:
+                return False, 0.0, 0.0
+            xm, ym = psum(x) / sw, psum(y) / sw
+            dx = x - xm
+            sxx = psum(dx * dx)
+            if sxx <= 0:
+                return False, 0.0, 0.0
+            b = psum(dx * (y - ym)) / sxx
+            return True, ym - b * xm, b
+        sw = psum(w)
+        if sw <= 0:
+            return False, 0.0, 0.0
+        xm, ym = psum(w * x) / sw, psum(w * y) / sw
+        dx = x - xm
+        wdx = w * dx
+        sxx = psum(wdx * dx)
+        if sxx <= 0:
+            return False, 0.0, 0.0
+        b = psum(wdx * (y - ym)) / sxx
+        return True, ym - b * xm, b
+
+    @numba.njit(cache=True, nogil=True)
+    def median(a):  # pragma: no cover
+        return np.sort(a)[len(a) // 2]
+
+    @numba.njit(cache=True, nogil=True)
+    def tukey(r, c_tukey):  # pragma: no cover
+        """:func:`_tukey`."""
+        med = median(r)
+        d = r - med
+        scale = max(1.4826 * median(np.abs(d)), 0.3)
+        u = d / (c_tukey * scale)
+        w = np.zeros_like(u)
+        for i in range(len(u)):
+            uu = u[i] * u[i]
+            if uu < 1:
+                t = 1 - uu
+                w[i] = t * t
+        return w
+
+    @numba.njit(cache=True, nogil=True)
+    def robust_line(x, y, n_iter, c_tukey):  # pragma: no cover
+        """:func:`_robust_line`: ``(ok, a, b, w)``."""
+        w = np.ones_like(x)
+        ok, a, b = ls_line(x, y, w, False)
+        if not ok:
+            return False, 0.0, 0.0, w
+        for _ in range(n_iter):
+            w = tukey(y - (a + b * x), c_tukey)
+            ok, a, b = ls_line(x, y, w, True)
+            if not ok:
+                return False, 0.0, 0.0, w
+        return True, a, b, w
+
+    @numba.njit(cache=True, nogil=True)
+    def upper_line(x, y, w, keep, a, b, n_iter):  # pragma: no cover
+        """:func:`_upper_line`."""
+        use = w > 0
+        n_use = np.count_nonzero(use)
+        if n_use < 6:
+            return a, b
+        for _ in range(n_iter):
+            r = y - (a + b * x)
+            ru = r[use]
+            k = min(int(keep * len(ru)), len(ru) - 1)
+            cut = np.sort(ru)[k]
+            ok, a2, b2 = ls_line(x, y, (use & (r <= cut)).astype(np.float64), True)
+            if not ok:
+                break
+            a, b = a2, b2
+        return a, b
+
+    return robust_line, upper_line, tukey
+
+
 def _otsu(values: np.ndarray, n_bins: int = 128, lo=None, hi=None) -> float:
     """Otsu's threshold of a 1-D float array (between-class variance maximum).
 
@@ -300,6 +534,9 @@ def _rms_about_mean(a: np.ndarray) -> float:
 def _tukey(r: np.ndarray, c_tukey: float = 4.685) -> np.ndarray:
     """Tukey-biweight weights of residuals ``r`` about their median, on their MAD scale
     (floored at 0.3 px so that an almost perfect line does not reject its own points)."""
+    kernels = _fit_kernels() if USE_NUMBA else None
+    if kernels is not None:
+        return kernels[2](np.ascontiguousarray(r, dtype=np.float64), c_tukey)
     med = _median(r)
     d = r - med
     scale = max(1.4826 * _median(np.abs(d), scratch=True), 0.3)
@@ -315,6 +552,13 @@ def _robust_line(x: np.ndarray, y: np.ndarray, n_iter: int = 2, c_tukey: float =
     Returns ``(a, b, weights)`` or None; the scale is the MAD of the residuals, floored at
     0.3 px so that an almost perfect line does not reject its own points.
     """
+    kernels = _fit_kernels() if USE_NUMBA else None
+    if kernels is not None:
+        ok, a, b, w = kernels[0](
+            np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64),
+            n_iter, c_tukey,
+        )
+        return (a, b, w) if ok else None
     w = np.ones_like(x)
     fit = _ls_line(x, y, None)
     if fit is None:
@@ -395,6 +639,12 @@ def _upper_line(x: np.ndarray, y: np.ndarray, w: np.ndarray, keep: float, a, b, 
     to the top carries the line with less scatter than all of them (a trimmed, quantile-like
     regression).
     """
+    kernels = _fit_kernels() if USE_NUMBA else None
+    if kernels is not None:
+        return kernels[1](
+            np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64),
+            np.ascontiguousarray(w, dtype=np.float64), float(keep), float(a), float(b), n_iter,
+        )
     use = w > 0
     if use.sum() < 6:
         return a, b
@@ -408,84 +658,6 @@ def _upper_line(x: np.ndarray, y: np.ndarray, w: np.ndarray, keep: float, a, b, 
             break
         a, b = fit
     return a, b
-
-
-# -- the strip's per-column scans, compiled (numba, a dependency already) ----------------------
-# The numpy path below does each step as a whole-array operation on the strip (~12k pixels,
-# ~30 passes): at this size the calls, not the arithmetic, cost. The kernels walk each column
-# once and give the same numbers: the same float64 interior test (no fused multiply-add: numba
-# sets no fast-math flags), the thresholds compared in float32 as numpy compares a float32
-# array with a Python float, and the float32 column sums added in row order, as numpy's axis-0
-# reduction adds them. tests/test_surface_identity.py runs both paths against the frozen copy.
-USE_NUMBA = True  # False: the numpy path (the same results; for tests and where numba fails)
-
-
-@lru_cache(maxsize=1)
-def _kernels():
-    """The compiled column scans, or None without numba (compiled once, cached on disk)."""
-    try:
-        import numba
-    except ImportError:  # pragma: no cover - numba is a dependency
-        return None
-
-    @numba.njit(cache=True, nogil=True)
-    def scan(img_s, bed_s, excl_s, ex, ey, cx, cy, r_in2, thr32, k):  # pragma: no cover
-        """Per column: interior and bed-member flags (state bit 0, 1), first bed row ``top``
-        (0 if none), and the empty-drum / bed sums of the local threshold."""
-        n_rows, n_cols = img_s.shape
-        state = np.zeros((n_rows, n_cols), np.uint8)
-        top = np.zeros(n_cols, np.int64)
-        ne = np.zeros(n_cols)
-        nb = np.zeros(n_cols)
-        se = np.zeros(n_cols, np.float32)
-        sb = np.zeros(n_cols, np.float32)
-        use_excl = excl_s.shape[0] > 0
-        for j in range(n_cols):
-            first = -1
-            for i in range(n_rows):
-                x = cx[i] + ex[j]  # (v n0) + (F0 + u t0), as the numpy path adds them
-                y = cy[i] + ey[j]
-                inner = x * x + y * y < r_in2
-                if use_excl and not excl_s[i, j] <= 0.0:
-                    inner = False
-                member = inner and bed_s[i, j] > np.float32(0.25)
-                state[i, j] = np.uint8(inner) | (np.uint8(member) << np.uint8(1))
-                if first < 0 and member and img_s[i, j] > thr32:
-                    first = i
-            t = max(first, 0)
-            top[j] = t
-            acc_e = np.float32(0.0)
-            cnt_e = 0
-            for i in range(t):  # empty drum above the interface
-                if state[i, j] & 1 and img_s[i, j] <= thr32:
-                    acc_e += img_s[i, j]
-                    cnt_e += 1
-            acc_b = np.float32(0.0)
-            cnt_b = 0
-            if first >= 0:
-                for i in range(t, min(t + k, n_rows)):  # the bed just below it
-                    if state[i, j] & 2 and img_s[i, j] > thr32:
-                        acc_b += img_s[i, j]
-                        cnt_b += 1
-            ne[j], nb[j], se[j], sb[j] = cnt_e, cnt_b, acc_e, acc_b
-        return state, top, ne, nb, se, sb
-
-    @numba.njit(cache=True, nogil=True)
-    def rescan(img_s, state, thr_u):  # pragma: no cover
-        """First bed row per column under the per-column threshold, and whether the column
-        has an interface point: bed there, the pixel above inside and not bed."""
-        n_rows, n_cols = img_s.shape
-        top = np.zeros(n_cols, np.int64)
-        ok = np.zeros(n_cols, np.bool_)
-        for j in range(n_cols):
-            for i in range(n_rows):
-                if state[i, j] & 2 and img_s[i, j] > thr_u[j]:
-                    top[j] = i
-                    ok[j] = i > 0 and (state[i - 1, j] & 1) != 0 and (state[i, j] & 1) != 0
-                    break
-        return top, ok
-
-    return scan, rescan
 
 
 def _threshold_from_sums(ne, nb, se, sb, thr, grain_px, step):
