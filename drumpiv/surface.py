@@ -295,7 +295,27 @@ def _kernels():
                     break
         return top, ok
 
-    return scan, rescan
+    @numba.njit(cache=True, nogil=True)
+    def otsu_hist(values, lo32, scale32, n_bins):  # pragma: no cover
+        """:func:`_otsu`'s histogram: ``(values - lo) * scale`` in float32, truncated, clipped
+        to the last bin, as the numpy path computes the bins."""
+        hist = np.zeros(n_bins, np.int64)
+        for i in range(values.shape[0]):
+            b = int((values[i] - lo32) * scale32)
+            hist[min(b, n_bins - 1)] += 1
+        return hist
+
+    @numba.njit(cache=True, nogil=True)
+    def agreement(X, Y, n0, n1, c, inside, thr32):  # pragma: no cover
+        """Pixels where "below the line" (``X n0 + Y n1 < -c``) and "bed" (``inside > thr``)
+        agree."""
+        k = 0
+        for i in range(X.shape[0]):
+            if (X[i] * n0 + Y[i] * n1 < -c) == (inside[i] > thr32):
+                k += 1
+        return k
+
+    return scan, rescan, otsu_hist, agreement
 
 
 @lru_cache(maxsize=1)
@@ -463,6 +483,10 @@ def _otsu(values: np.ndarray, n_bins: int = 128, lo=None, hi=None) -> float:
         lo, hi = float(values.min()), float(values.max())
     if not hi > lo:
         return lo
+    kernels = _kernels() if USE_NUMBA and values.dtype == np.float32 else None
+    if kernels is not None:  # the same float32 bins, in one pass
+        hist = kernels[2](values, np.float32(lo), np.float32(n_bins / (hi - lo)), n_bins)
+        return _otsu_from_hist(hist.astype(float), lo, hi, n_bins)
     # the bin of each value, in place: one float and one integer temporary, not four
     t = values - lo
     t *= n_bins / (hi - lo)
@@ -472,6 +496,11 @@ def _otsu(values: np.ndarray, n_bins: int = 128, lo=None, hi=None) -> float:
     if len(hist) > n_bins:
         hist[n_bins - 1] += hist[n_bins:].sum()
         hist = hist[:n_bins]
+    return _otsu_from_hist(hist, lo, hi, n_bins)
+
+
+def _otsu_from_hist(hist: np.ndarray, lo: float, hi: float, n_bins: int) -> float:
+    """Otsu's threshold from the histogram of ``n_bins`` equal bins over ``[lo, hi]``."""
     centers = lo + (np.arange(n_bins) + 0.5) * (hi - lo) / n_bins
     w0 = np.cumsum(hist)
     w1 = w0[-1] - w0
@@ -743,7 +772,7 @@ def _strip_interface(
     v = band - step_v * np.arange(n_rows)
     kernels = _kernels() if USE_NUMBA else None
     if kernels is not None:
-        scan, rescan = kernels
+        scan, rescan = kernels[:2]
         if excl is not None:
             excl_s = cv2.warpAffine(
                 excl.astype(np.float32), M, (n_cols, n_rows), flags=flags, borderValue=0.0
@@ -1068,8 +1097,15 @@ def detect_surface(
         theta_sigma = math.atan2(abs(d_loc[1]), abs(d_loc[0]))
 
     # does the line explain the picture? bright bed below it, empty drum above it
-    below = plan.interior_X[use] * n_line[0] + plan.interior_Y[use] * n_line[1] < -c_fit
-    agreement = np.count_nonzero(below == (inside > thr)) / below.size
+    kernels = _kernels() if USE_NUMBA else None
+    if kernels is not None:  # one pass; thr in float32, as numpy compares the float32 image
+        X_in, Y_in = plan.interior_X[use], plan.interior_Y[use]
+        n_agree = kernels[3](X_in, Y_in, float(n_line[0]), float(n_line[1]), float(c_fit),
+                             inside, np.float32(thr))
+        agreement = n_agree / len(X_in)
+    else:
+        below = plan.interior_X[use] * n_line[0] + plan.interior_Y[use] * n_line[1] < -c_fit
+        agreement = np.count_nonzero(below == (inside > thr)) / below.size
     ok = bool(
         agreement >= min_agreement
         and n_inl >= min_columns
