@@ -298,12 +298,38 @@ def _kernels():
     @numba.njit(cache=True, nogil=True)
     def otsu_hist(values, lo32, scale32, n_bins):  # pragma: no cover
         """:func:`_otsu`'s histogram: ``(values - lo) * scale`` in float32, truncated, clipped
-        to the last bin, as the numpy path computes the bins."""
-        hist = np.zeros(n_bins, np.int64)
+        to the last bin, as the numpy path computes the bins. Four interleaved histograms, so
+        that consecutive values in one bin do not wait on each other's increment."""
+        h4 = np.zeros((4, n_bins), np.int64)
         for i in range(values.shape[0]):
             b = int((values[i] - lo32) * scale32)
-            hist[min(b, n_bins - 1)] += 1
-        return hist
+            h4[i & 3, min(b, n_bins - 1)] += 1
+        return h4[0] + h4[1] + h4[2] + h4[3]
+
+    @numba.njit(cache=True, nogil=True)
+    def otsu(values, lo, hi, n_bins):  # pragma: no cover
+        """:func:`_otsu` (histogram and :func:`_otsu_from_hist`, the same operations)."""
+        hist = otsu_hist(values, np.float32(lo), np.float32(n_bins / (hi - lo)), n_bins)
+        w0 = np.empty(n_bins)
+        m0 = np.empty(n_bins)
+        acc_w = 0.0
+        acc_m = 0.0
+        for i in range(n_bins):  # cumulative sums, in order, as np.cumsum
+            h = float(hist[i])
+            acc_w += h
+            acc_m += h * (lo + (i + 0.5) * (hi - lo) / n_bins)
+            w0[i] = acc_w
+            m0[i] = acc_m
+        best, k = -1.0, 0
+        for i in range(n_bins - 1):
+            w1 = w0[n_bins - 1] - w0[i]
+            mu0 = m0[i] / max(w0[i], 1e-12)
+            mu1 = (m0[n_bins - 1] - m0[i]) / max(w1, 1e-12)
+            d = mu0 - mu1
+            between = w0[i] * w1 * (d * d)
+            if between > best:  # the first maximum, as np.argmax
+                best, k = between, i
+        return lo + (k + 1) * (hi - lo) / n_bins
 
     @numba.njit(cache=True, nogil=True)
     def agreement(X, Y, n0, n1, c, inside, thr32):  # pragma: no cover
@@ -315,7 +341,7 @@ def _kernels():
                 k += 1
         return k
 
-    return scan, rescan, otsu_hist, agreement
+    return scan, rescan, otsu, agreement
 
 
 @lru_cache(maxsize=1)
@@ -485,8 +511,7 @@ def _otsu(values: np.ndarray, n_bins: int = 128, lo=None, hi=None) -> float:
         return lo
     kernels = _kernels() if USE_NUMBA and values.dtype == np.float32 else None
     if kernels is not None:  # the same float32 bins, in one pass
-        hist = kernels[2](values, np.float32(lo), np.float32(n_bins / (hi - lo)), n_bins)
-        return _otsu_from_hist(hist.astype(float), lo, hi, n_bins)
+        return float(kernels[2](values, float(lo), float(hi), n_bins))
     # the bin of each value, in place: one float and one integer temporary, not four
     t = values - lo
     t *= n_bins / (hi - lo)
@@ -601,6 +626,17 @@ def _robust_line(x: np.ndarray, y: np.ndarray, n_iter: int = 2, c_tukey: float =
     return fit[0], fit[1], w
 
 
+def _vander(x: np.ndarray, n: int) -> np.ndarray:
+    """``np.vander(x, n)`` (highest power first; powers by repeated products, as numpy's)."""
+    V = np.empty((len(x), n))
+    V[:, n - 1] = 1.0
+    if n > 1:
+        V[:, n - 2] = x
+        for j in range(n - 3, -1, -1):
+            np.multiply(V[:, j + 1], x, out=V[:, j])
+    return V
+
+
 def _polyfit(
     x: np.ndarray, y: np.ndarray, deg: int, w: np.ndarray | None = None, V: np.ndarray | None = None
 ) -> np.ndarray:
@@ -609,7 +645,7 @@ def _polyfit(
     and several times faster than np.polyfit's SVD. ``V``: ``np.vander(x, deg + 1)`` if the
     caller refits on the same ``x``."""
     if V is None:
-        V = np.vander(x, deg + 1)
+        V = _vander(x, deg + 1)
     Vw = V if w is None else V * w[:, None]
     return np.linalg.solve(Vw.T @ V, Vw.T @ y)
 
@@ -643,7 +679,7 @@ def _roughness(
     xm, xs = float(_sum(x) / len(x)), float(x.max() - x.min()) or 1.0  # mean, ptp
     xn = (x - xm) / xs  # conditioning
     w = None  # unit weights: V * 1 is V
-    V = np.vander(xn, deg + 1)
+    V = _vander(xn, deg + 1)
     for _ in range(3):
         p = _polyfit(xn, y, deg, w, V)
         r = y - (_polyval3(p, xn) if deg == 3 else np.polyval(p, xn))
