@@ -266,3 +266,46 @@ def upper_line(x, y, w, keep, a, b, n_iter):  # pragma: no cover
         a, b = a2, b2
     return a, b
 
+
+
+@numba.njit(cache=True, nogil=True)
+def keep_regions(labels, n_lab, min_area):  # pragma: no cover
+    """The bed regions of at least ``min(min_area, largest area)`` pixels, as a bool mask."""
+    h, w = labels.shape
+    area = np.zeros(n_lab, np.int64)
+    for i in range(h):
+        for j in range(w):
+            area[labels[i, j]] += 1
+    area[0] = 0
+    keep = area >= min(min_area, area.max())
+    out = np.empty((h, w), np.bool_)
+    for i in range(h):
+        for j in range(w):
+            out[i, j] = keep[labels[i, j]]
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def first_points(bed, cols, top_w, bottom_w, excl):  # pragma: no cover
+    """The top-most bed pixel of each working column that is free: below the column's first
+    interior row + 1, above its last, and (with a mask) not under an excluded pixel."""
+    n = cols.shape[0]
+    out_c = np.empty(n, np.int64)
+    out_t = np.empty(n, np.int64)
+    use_excl = excl.shape[0] > 0
+    m = 0
+    for q in range(n):
+        j = cols[q]
+        top = -1
+        for i in range(bed.shape[0]):
+            if bed[i, j]:
+                top = i
+                break
+        if top < 0 or not (top > top_w[j] + 1 and top < bottom_w[j]):
+            continue
+        if use_excl and excl[max(top - 1, 0), j]:
+            continue
+        out_c[m] = j
+        out_t[m] = top
+        m += 1
+    return out_c[:m], out_t[:m]

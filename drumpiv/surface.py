@@ -230,6 +230,10 @@ def _plan(
 USE_NUMBA = True  # False: the numpy path (the same results; for tests and where numba fails)
 
 
+_NO_EXCL = np.zeros((0, 0), bool)  # "no mask" for the kernels (one array type, one compilation)
+
+
+@lru_cache(maxsize=1)
 def _load_nb():
     """The compiled kernels (:mod:`drumpiv._surface_nb`), or None without numba."""
     try:
@@ -783,6 +787,8 @@ def detect_surface(
     # grains (the bed itself may come in several large pieces where it is loose).
     if n_lab == 2:  # one region (the usual bed): the largest, always kept; no areas needed
         bed_mask = bed_mask.view(bool)
+    elif (nb := _load_nb() if USE_NUMBA else None) is not None:
+        bed_mask = nb.keep_regions(labels, n_lab, float(plan.min_area_w))
     else:
         area = np.bincount(labels.ravel(), minlength=n_lab)
         area[0] = 0
@@ -790,15 +796,19 @@ def detect_surface(
         bed_mask = keep[labels]
 
     # -- 3. first line: top-most bed pixel of each image column, in the drum frame ----------
-    cols = plan.cols
-    colbed = bed_mask[:, cols]
-    has = colbed.any(axis=0)
-    top = np.argmax(colbed, axis=0)
-    # a column whose bed starts at the wall is not on the surface
-    free = has & (top > plan.top_w[cols] + 1) & (top < plan.bottom_w[cols])
-    if excl is not None:  # the interface is hidden where the pixel above the bed is excluded
-        free &= ~excl[np.maximum(top - 1, 0), cols]
-    cols, top = cols[free], top[free]
+    if (nb := _load_nb() if USE_NUMBA else None) is not None:
+        cols, top = nb.first_points(bed_mask, plan.cols, plan.top_w, plan.bottom_w,
+                                    _NO_EXCL if excl is None else excl)
+    else:
+        cols = plan.cols
+        colbed = bed_mask[:, cols]
+        has = colbed.any(axis=0)
+        top = np.argmax(colbed, axis=0)
+        # a column whose bed starts at the wall is not on the surface
+        free = has & (top > plan.top_w[cols] + 1) & (top < plan.bottom_w[cols])
+        if excl is not None:  # the interface is hidden where the pixel above the bed is excluded
+            free &= ~excl[np.maximum(top - 1, 0), cols]
+        cols, top = cols[free], top[free]
     if len(cols) < min_columns:
         return SurfaceLine(**_NO_LINE)
     f = 2**plan.n_halvings
