@@ -220,15 +220,15 @@ def _plan(
     )
 
 
-# -- the strip's per-column scans, compiled (numba, a dependency already) ----------------------
-# The numpy path below does each step as a whole-array operation on the strip (~12k pixels,
-# ~30 passes): at this size the calls, not the arithmetic, cost. The kernels walk each column
-# once and give the same numbers: the same float64 interior test (no fused multiply-add: numba
-# sets no fast-math flags), the thresholds compared in float32 as numpy compares a float32
-# array with a Python float, and the float32 column sums added in row order, as numpy's axis-0
-# reduction adds them. tests/test_surface_identity.py runs both paths against the frozen copy.
+# -- compiled kernels (numba, a dependency already) --------------------------------------------
+# The numpy path does each step as whole-array operations on small arrays (a strip of ~12k
+# pixels, ~150 interface points): at this size the calls, not the arithmetic, cost, ~1 us each
+# and about a thousand per frame. drumpiv/_surface_nb.py does the strip's column scans, Otsu's
+# threshold, the robust fits, the bed regions and the bed check in loops that give the numpy
+# path's numbers to the bit (how: that module's docstring); tests/test_surface_identity.py runs
+# both paths against the frozen copy of the detector. It is imported on the first frame, not
+# with this module (numba takes ~0.3 s to import).
 USE_NUMBA = True  # False: the numpy path (the same results; for tests and where numba fails)
-
 
 _NO_EXCL = np.zeros((0, 0), bool)  # "no mask" for the kernels (one array type, one compilation)
 
