@@ -143,6 +143,8 @@ class _Plan:
     interior_idx: np.ndarray  # flat indices of ``interior``
     interior_X: np.ndarray  # drum-frame pixels (gravity frame, Y up) of the interior pixels
     interior_Y: np.ndarray
+    X: np.ndarray  # drum-frame pixels of every working pixel (h_w, w_w): the first line's points
+    Y: np.ndarray
     bottom_idx: np.ndarray  # flat indices of the interior's lowest cap (always bed)
     top_w: np.ndarray  # per working column: first interior row
     bottom_w: np.ndarray  # per working column: last interior row
@@ -204,6 +206,8 @@ def _plan(
         np.flatnonzero(interior),
         X[interior],
         Y[interior],
+        X,
+        Y,
         np.flatnonzero(low),
         top,
         bottom,
@@ -216,15 +220,69 @@ def _plan(
     )
 
 
-def _otsu(values: np.ndarray, n_bins: int = 128) -> float:
-    """Otsu's threshold of a 1-D float array (between-class variance maximum)."""
-    lo, hi = float(values.min()), float(values.max())
+# -- compiled kernels (numba, a dependency already) --------------------------------------------
+# The numpy path does each step as whole-array operations on small arrays (a strip of ~12k
+# pixels, ~150 interface points): at this size the calls, not the arithmetic, cost, ~1 us each
+# and about a thousand per frame. drumpiv/_surface_nb.py does the strip's column scans, Otsu's
+# threshold, the robust fits, the bed regions and the bed check in loops that give the numpy
+# path's numbers to the bit (how: that module's docstring); tests/test_surface_identity.py runs
+# both paths against the frozen copy of the detector. It is imported on the first frame, not
+# with this module (numba takes ~0.3 s to import).
+USE_NUMBA = True  # False: the numpy path (the same results; for tests and where numba fails)
+
+_NO_EXCL = np.zeros((0, 0), bool)  # "no mask" for the kernels (one array type, one compilation)
+
+
+@lru_cache(maxsize=1)
+def _load_nb():
+    """The compiled kernels (:mod:`drumpiv._surface_nb`), or None without numba."""
+    try:
+        from drumpiv import _surface_nb
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return None
+    return _surface_nb
+
+
+@lru_cache(maxsize=1)
+def _kernels():
+    """The compiled column scans, Otsu and agreement (``scan, rescan, otsu, agreement``)."""
+    nb = _load_nb()
+    return None if nb is None else (nb.scan, nb.rescan, nb.otsu, nb.agreement)
+
+
+@lru_cache(maxsize=1)
+def _fit_kernels():
+    """The compiled robust fits (``robust_line, upper_line, tukey``)."""
+    nb = _load_nb()
+    return None if nb is None else (nb.robust_line, nb.upper_line, nb.tukey)
+
+
+def _otsu(values: np.ndarray, n_bins: int = 128, lo=None, hi=None) -> float:
+    """Otsu's threshold of a 1-D float array (between-class variance maximum).
+
+    ``lo`` and ``hi`` are the array's minimum and maximum if the caller has them already.
+    """
+    if lo is None or hi is None:
+        lo, hi = float(values.min()), float(values.max())
     if not hi > lo:
         return lo
-    hist = np.bincount(
-        np.minimum(((values - lo) * (n_bins / (hi - lo))).astype(np.int32), n_bins - 1),
-        minlength=n_bins,
-    ).astype(float)
+    kernels = _kernels() if USE_NUMBA and values.dtype == np.float32 else None
+    if kernels is not None:  # the same float32 bins, in one pass
+        return float(kernels[2](values, float(lo), float(hi), n_bins))
+    # the bin of each value, in place: one float and one integer temporary, not four
+    t = values - lo
+    t *= n_bins / (hi - lo)
+    # the maximum falls in bin n_bins (or just below): counted there, then folded into the
+    # last bin, as clipping the indices would (without a pass over the values)
+    hist = np.bincount(t.astype(np.intp), minlength=n_bins + 1).astype(float)
+    if len(hist) > n_bins:
+        hist[n_bins - 1] += hist[n_bins:].sum()
+        hist = hist[:n_bins]
+    return _otsu_from_hist(hist, lo, hi, n_bins)
+
+
+def _otsu_from_hist(hist: np.ndarray, lo: float, hi: float, n_bins: int) -> float:
+    """Otsu's threshold from the histogram of ``n_bins`` equal bins over ``[lo, hi]``."""
     centers = lo + (np.arange(n_bins) + 0.5) * (hi - lo) / n_bins
     w0 = np.cumsum(hist)
     w1 = w0[-1] - w0
@@ -236,24 +294,67 @@ def _otsu(values: np.ndarray, n_bins: int = 128) -> float:
     return float(lo + (k + 1) * (hi - lo) / n_bins)
 
 
-def _ls_line(x: np.ndarray, y: np.ndarray, w: np.ndarray):
-    """Weighted least-squares ``y = a + b x`` (closed form); None if degenerate."""
-    sw = w.sum()
-    if sw <= 0:
-        return None
-    xm, ym = (w * x).sum() / sw, (w * y).sum() / sw
-    dx = x - xm
-    sxx = (w * dx * dx).sum()
+_sum = np.add.reduce  # ndarray.sum without its Python wrapper: the same pairwise sum
+
+
+def _ls_line(x: np.ndarray, y: np.ndarray, w: np.ndarray | None):
+    """Weighted least-squares ``y = a + b x`` (closed form); None if degenerate.
+
+    ``w`` None: unit weights (the same numbers as ``np.ones_like(x)``, fewer operations).
+    """
+    if w is None:
+        sw = float(len(x))
+        if sw <= 0:
+            return None
+        xm, ym = _sum(x) / sw, _sum(y) / sw
+        dx = x - xm
+        wdx = dx
+    else:
+        sw = _sum(w)
+        if sw <= 0:
+            return None
+        xm, ym = _sum(w * x) / sw, _sum(w * y) / sw
+        dx = x - xm
+        wdx = w * dx
+    sxx = _sum(wdx * dx)
     if sxx <= 0:
         return None
-    b = (w * dx * (y - ym)).sum() / sxx
+    b = _sum(wdx * (y - ym)) / sxx
     return ym - b * xm, b
 
 
-def _median(a: np.ndarray) -> float:
-    """Median (upper middle element for an even count): np.median's overhead is not needed."""
+def _median(a: np.ndarray, scratch: bool = False) -> float:
+    """Median (upper middle element for an even count): np.median's overhead is not needed.
+
+    ``scratch``: ``a`` is a temporary the caller drops, partitioned in place (no copy).
+    """
     k = len(a) // 2
-    return float(np.partition(a, k)[k])
+    if not scratch:
+        a = a.copy()
+    a.partition(k)
+    return float(a[k])
+
+
+def _rms_about_mean(a: np.ndarray) -> float:
+    """``sqrt(mean((a - mean(a))**2))``, the same sums as np.mean's, without its wrapper."""
+    n = len(a)
+    d = a - _sum(a) / n
+    return math.sqrt(_sum(d * d) / n)
+
+
+def _tukey(r: np.ndarray, c_tukey: float = 4.685) -> np.ndarray:
+    """Tukey-biweight weights of residuals ``r`` about their median, on their MAD scale
+    (floored at 0.3 px so that an almost perfect line does not reject its own points)."""
+    kernels = _fit_kernels() if USE_NUMBA else None
+    if kernels is not None:
+        return kernels[2](np.ascontiguousarray(r, dtype=np.float64), c_tukey)
+    med = _median(r)
+    d = r - med
+    scale = max(1.4826 * _median(np.abs(d), scratch=True), 0.3)
+    u = d / (c_tukey * scale)
+    uu = u * u
+    # |u| < 1 as u * u < 1: the same points (u * u rounds below 1 exactly when |u| < 1)
+    return np.where(uu < 1, (1 - uu) ** 2, 0.0)
 
 
 def _robust_line(x: np.ndarray, y: np.ndarray, n_iter: int = 2, c_tukey: float = 4.685):
@@ -262,30 +363,58 @@ def _robust_line(x: np.ndarray, y: np.ndarray, n_iter: int = 2, c_tukey: float =
     Returns ``(a, b, weights)`` or None; the scale is the MAD of the residuals, floored at
     0.3 px so that an almost perfect line does not reject its own points.
     """
+    kernels = _fit_kernels() if USE_NUMBA else None
+    if kernels is not None:
+        ok, a, b, w = kernels[0](
+            np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64),
+            n_iter, c_tukey,
+        )
+        return (a, b, w) if ok else None
     w = np.ones_like(x)
-    fit = _ls_line(x, y, w)
+    fit = _ls_line(x, y, None)
     if fit is None:
         return None
     for _ in range(n_iter):
         a, b = fit
-        r = y - (a + b * x)
-        med = _median(r)
-        scale = max(1.4826 * _median(np.abs(r - med)), 0.3)
-        u = (r - med) / (c_tukey * scale)
-        w = np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
+        w = _tukey(y - (a + b * x), c_tukey)
         fit = _ls_line(x, y, w)
         if fit is None:
             return None
     return fit[0], fit[1], w
 
 
-def _polyfit(x: np.ndarray, y: np.ndarray, deg: int, w: np.ndarray | None = None) -> np.ndarray:
+def _vander(x: np.ndarray, n: int) -> np.ndarray:
+    """``np.vander(x, n)`` (highest power first; powers by repeated products, as numpy's)."""
+    V = np.empty((len(x), n))
+    V[:, n - 1] = 1.0
+    if n > 1:
+        V[:, n - 2] = x
+        for j in range(n - 3, -1, -1):
+            np.multiply(V[:, j + 1], x, out=V[:, j])
+    return V
+
+
+def _polyfit(
+    x: np.ndarray, y: np.ndarray, deg: int, w: np.ndarray | None = None, V: np.ndarray | None = None
+) -> np.ndarray:
     """Weighted least-squares polynomial (highest power first, as np.polyfit) by the normal
     equations: a few hundred points and degree <= 3, well conditioned on a normalised ``x``,
-    and several times faster than np.polyfit's SVD."""
-    V = np.vander(x, deg + 1)
+    and several times faster than np.polyfit's SVD. ``V``: ``np.vander(x, deg + 1)`` if the
+    caller refits on the same ``x``."""
+    if V is None:
+        V = _vander(x, deg + 1)
     Vw = V if w is None else V * w[:, None]
     return np.linalg.solve(Vw.T @ V, Vw.T @ y)
+
+
+def _polyval3(p: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``np.polyval`` of a cubic, the same Horner steps without its checks."""
+    y = p[0] * x + p[1]
+    y *= x
+    y += p[2]
+    y *= x
+    y += p[3]
+    return y
 
 
 def _roughness(
@@ -304,20 +433,18 @@ def _roughness(
     n_min = 2 * (deg + 1)
     if len(x) < n_min:
         return math.nan, 0.0
-    xm, xs = float(x.mean()), float(np.ptp(x)) or 1.0
+    xm, xs = float(_sum(x) / len(x)), float(x.max() - x.min()) or 1.0  # mean, ptp
     xn = (x - xm) / xs  # conditioning
-    w = np.ones_like(xn)
+    w = None  # unit weights: V * 1 is V
+    V = _vander(xn, deg + 1)
     for _ in range(3):
-        p = _polyfit(xn, y, deg, w)
-        r = y - np.polyval(p, xn)
-        med = _median(r)
-        scale = max(1.4826 * _median(np.abs(r - med)), 0.3)
-        u = (r - med) / (4.685 * scale)
-        w = np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
-        if (w > 0).sum() < n_min:
+        p = _polyfit(xn, y, deg, w, V)
+        r = y - (_polyval3(p, xn) if deg == 3 else np.polyval(p, xn))
+        w = _tukey(r)
+        if np.count_nonzero(w) < n_min:
             return math.nan, 0.0
     rk = r[w > 0]
-    rms = float(np.sqrt(np.mean((rk - rk.mean()) ** 2)))
+    rms = _rms_about_mean(rk)
     if envelope is None:
         return rms, 0.0
     k_up = min(int(upper * len(rk)), len(rk) - 1)
@@ -334,6 +461,12 @@ def _upper_line(x: np.ndarray, y: np.ndarray, w: np.ndarray, keep: float, a, b, 
     to the top carries the line with less scatter than all of them (a trimmed, quantile-like
     regression).
     """
+    kernels = _fit_kernels() if USE_NUMBA else None
+    if kernels is not None:
+        return kernels[1](
+            np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64),
+            np.ascontiguousarray(w, dtype=np.float64), float(keep), float(a), float(b), n_iter,
+        )
     use = w > 0
     if use.sum() < 6:
         return a, b
@@ -349,25 +482,10 @@ def _upper_line(x: np.ndarray, y: np.ndarray, w: np.ndarray, keep: float, a, b, 
     return a, b
 
 
-def _local_threshold(img_s, bed, inner, top, has, thr, grain_px, step, step_v):
-    """A threshold per strip column that follows the lighting along the surface.
-
-    Under a light ramp or a back-light's falloff, one threshold puts the interface higher where
-    the drum is brighter: the angle tilts (0.4-0.6 deg for +-50 %). The empty-drum level just
-    above the interface and the bed level in the three grain diameters below it are averaged
-    per column, smoothed along the surface over ~8 grains; the threshold keeps the global one's
-    place between the two levels, so under even light nothing changes. None if either level is
-    missing.
-    """
-    n_rows = img_s.shape[0]
-    rows = np.arange(n_rows)[:, None]
-    k = max(2, int(round(3.0 * grain_px / step_v)))
-    above = inner & has[None, :] & (rows < top[None, :]) & (img_s <= thr)
-    below = bed & has[None, :] & (rows < top[None, :] + k)
-    ne, nb = above.sum(axis=0).astype(float), below.sum(axis=0).astype(float)
+def _threshold_from_sums(ne, nb, se, sb, thr, grain_px, step):
+    """The per-column threshold from the per-column sums (see :func:`_local_threshold`)."""
     if ne.sum() == 0 or nb.sum() == 0:
         return None
-    se, sb = np.where(above, img_s, 0).sum(axis=0), np.where(below, img_s, 0).sum(axis=0)
     e_g, b_g = se.sum() / ne.sum(), sb.sum() / nb.sum()
     if not b_g > e_g:
         return None
@@ -379,6 +497,39 @@ def _local_threshold(img_s, bed, inner, top, has, thr, grain_px, step, step_v):
     e = np.where(cne > 0, cse / np.maximum(cne, 1), e_g)
     b = np.where(cnb > 0, csb / np.maximum(cnb, 1), b_g)
     return (e + rho * (b - e)).astype(np.float32)
+
+
+def _local_threshold(img_s, bed, inner, top, thr, grain_px, step, step_v):
+    """A threshold per strip column that follows the lighting along the surface.
+
+    Under a light ramp or a back-light's falloff, one threshold puts the interface higher where
+    the drum is brighter: the angle tilts (0.4-0.6 deg for +-50 %). The empty-drum level just
+    above the interface and the bed level in the three grain diameters below it are averaged
+    per column, smoothed along the surface over ~8 grains; the threshold keeps the global one's
+    place between the two levels, so under even light nothing changes. None if either level is
+    missing.
+
+    ``top`` is the first bed row of each column, 0 where the column has no bed (``argmax``).
+    """
+    n_rows = img_s.shape[0]
+    k = max(2, int(round(3.0 * grain_px / step_v)))
+    # Only the rows above the lowest interface (and k below it) can count: the sums run over
+    # those alone. The column sums add the rows in order (numpy's axis-0 reduction), and the
+    # rows left out would add exact zeros, so the sums are the same. A column without bed has
+    # top = 0 (nothing above it) and no bed pixel (nothing below it).
+    ra = int(top.max())
+    rb = min(ra + k, n_rows)
+    rows = np.arange(rb)[:, None]
+    above = inner[:ra] & (rows[:ra] < top[None, :]) & (img_s[:ra] <= thr)
+    below = bed[:rb] & (rows < top[None, :] + k)
+    ne, nb = above.sum(axis=0).astype(float), below.sum(axis=0).astype(float)
+    if ne.sum() == 0 or nb.sum() == 0:
+        return None
+    # a product, not np.where (three times faster): the same sums (a masked pixel adds a zero,
+    # at worst -0.0, which changes no sum that has any other term)
+    se = (img_s[:ra] * above).sum(axis=0)
+    sb = (img_s[:rb] * below).sum(axis=0)
+    return _threshold_from_sums(ne, nb, se, sb, thr, grain_px, step)
 
 
 def _strip_interface(
@@ -412,11 +563,40 @@ def _strip_interface(
     )
     u = -half + step * np.arange(n_cols)
     v = band - step_v * np.arange(n_rows)
+    kernels = _kernels() if USE_NUMBA else None
+    if kernels is not None:
+        scan, rescan = kernels[:2]
+        if excl is not None:
+            excl_s = cv2.warpAffine(
+                excl.astype(np.float32), M, (n_cols, n_rows), flags=flags, borderValue=0.0
+            )
+        else:
+            excl_s = np.empty((0, 0), np.float32)
+        k = max(2, int(round(3.0 * grain_px / step_v)))
+        state, top, ne, nb, se, sb = scan(
+            img_s, bed_s, excl_s, F[0] + u * t[0], F[1] + u * t[1], v * n[0], v * n[1],
+            plan.r_in_px**2, np.float32(thr), k,
+        )
+        thr_u = _threshold_from_sums(ne, nb, se, sb, thr, grain_px, step)
+        if thr_u is None:
+            thr_u = np.full(n_cols, thr, dtype=np.float32)
+        top, ok = rescan(img_s, state, thr_u)
+        cols = np.nonzero(ok)[0]
+        top = top[ok]
+        if len(cols) == 0:
+            return np.empty(0), np.empty(0)
+        above = img_s[top - 1, cols]
+        at = img_s[top, cols]
+        frac = np.clip((at - thr_u[cols]) / np.maximum(at - above, 1e-9), 0.0, 1.0)
+        return u[cols], v[0] - step_v * (top - frac)
     # interior of the drum on the strip (analytic: the rim band is never bed nor empty)
-    r2 = (F[0] + u[None, :] * t[0] + v[:, None] * n[0]) ** 2 + (
-        F[1] + u[None, :] * t[1] + v[:, None] * n[1]
-    ) ** 2
-    inner = r2 < plan.r_in_px**2
+    # (the same operations as (F0 + u t0 + v n0)**2 + (F1 + u t1 + v n1)**2, in place)
+    rx = (v * n[0])[:, None] + (F[0] + u * t[0])
+    ry = (v * n[1])[:, None] + (F[1] + u * t[1])
+    np.multiply(rx, rx, out=rx)
+    np.multiply(ry, ry, out=ry)
+    rx += ry
+    inner = rx < plan.r_in_px**2
     if excl is not None:  # the user's mask: neither bed nor empty drum, no interface on it
         excl_s = cv2.warpAffine(
             excl.astype(np.float32), M, (n_cols, n_rows), flags=flags, borderValue=0.0
@@ -426,14 +606,14 @@ def _strip_interface(
     member = (bed_s > 0.25) & inner
     bed = (img_s > thr) & member
     top = np.argmax(bed, axis=0)
-    thr_u = _local_threshold(img_s, bed, inner, top, bed.any(axis=0), thr, grain_px, step, step_v)
+    thr_u = _local_threshold(img_s, bed, inner, top, thr, grain_px, step, step_v)
     if thr_u is not None:
         bed = (img_s > thr_u[None, :]) & member
         top = np.argmax(bed, axis=0)
     else:
         thr_u = np.full(n_cols, thr, dtype=np.float32)
-    has = bed.any(axis=0)
     cols = np.arange(n_cols)
+    has = bed[top, cols]  # argmax is 0 in a column without bed: bed.any(axis=0), cheaper
     # the pixel above the interface must be empty drum (not the band's edge, not the wall)
     ok = has & (top > 0)
     top_c = np.maximum(top, 1)
@@ -585,7 +765,7 @@ def detect_surface(
     lo, hi = float(inside.min()), float(inside.max())
     if not hi - lo > 1e-6 * max(abs(hi), 1.0):
         return SurfaceLine(**_NO_LINE)
-    thr = _otsu(inside)
+    thr = _otsu(inside, lo=lo, hi=hi)
     bottom_idx = plan.bottom_idx
     if excl is not None:
         bottom_idx = bottom_idx[~excl.ravel()[bottom_idx]]
@@ -593,7 +773,9 @@ def detect_surface(
     if bed not in ("auto", "bright", "dark"):
         raise ValueError(f"bed must be auto, bright or dark, got {bed!r}")
     dark = bed == "dark" or (
-        bed == "auto" and len(bottom_idx) and np.mean(small.ravel()[bottom_idx] > thr) < 0.5
+        bed == "auto"
+        and len(bottom_idx)
+        and np.count_nonzero(small.ravel()[bottom_idx] > thr) / len(bottom_idx) < 0.5
     )
     if dark:  # a dark bed on a bright drum: flip the intensities, the rest is the same
         small, inside, thr = -small, -inside, -thr
@@ -603,28 +785,35 @@ def detect_surface(
         return SurfaceLine(**_NO_LINE)
     # Grains flying above the surface are not the bed: drop bright regions of less than a few
     # grains (the bed itself may come in several large pieces where it is loose).
-    area = np.bincount(labels.ravel(), minlength=n_lab)
-    area[0] = 0
-    keep = area >= min(plan.min_area_w, area.max())
-    bed_mask = keep[labels]
+    if n_lab == 2:  # one region (the usual bed): the largest, always kept; no areas needed
+        bed_mask = bed_mask.view(bool)
+    elif (nb := _load_nb() if USE_NUMBA else None) is not None:
+        bed_mask = nb.keep_regions(labels, n_lab, float(plan.min_area_w))
+    else:
+        area = np.bincount(labels.ravel(), minlength=n_lab)
+        area[0] = 0
+        keep = area >= min(plan.min_area_w, area.max())
+        bed_mask = keep[labels]
 
     # -- 3. first line: top-most bed pixel of each image column, in the drum frame ----------
-    cols = plan.cols
-    colbed = bed_mask[:, cols]
-    has = colbed.any(axis=0)
-    top = np.argmax(colbed, axis=0)
-    # a column whose bed starts at the wall is not on the surface
-    free = has & (top > plan.top_w[cols] + 1) & (top < plan.bottom_w[cols])
-    if excl is not None:  # the interface is hidden where the pixel above the bed is excluded
-        free &= ~excl[np.maximum(top - 1, 0), cols]
-    cols, top = cols[free], top[free]
+    if (nb := _load_nb() if USE_NUMBA else None) is not None:
+        cols, top = nb.first_points(bed_mask, plan.cols, plan.top_w, plan.bottom_w,
+                                    _NO_EXCL if excl is None else excl)
+    else:
+        cols = plan.cols
+        colbed = bed_mask[:, cols]
+        has = colbed.any(axis=0)
+        top = np.argmax(colbed, axis=0)
+        # a column whose bed starts at the wall is not on the surface
+        free = has & (top > plan.top_w[cols] + 1) & (top < plan.bottom_w[cols])
+        if excl is not None:  # the interface is hidden where the pixel above the bed is excluded
+            free &= ~excl[np.maximum(top - 1, 0), cols]
+        cols, top = cols[free], top[free]
     if len(cols) < min_columns:
         return SurfaceLine(**_NO_LINE)
     f = 2**plan.n_halvings
-    xs = (cols + 0.5) * f - 0.5 + plan.x0
-    ys = (top + 0.5) * f - 0.5 + plan.y0
-    Xm, Ym = drum.to_drum(xs, ys)
-    fit = _robust_line(Xm / drum.m_per_px, Ym / drum.m_per_px)
+    # the plan's drum-frame grid holds these points' coordinates (the same conversion)
+    fit = _robust_line(plan.X[top, cols], plan.Y[top, cols])
     if fit is None:
         return SurfaceLine(**_NO_LINE)
     a0, b0, _ = fit
@@ -651,7 +840,7 @@ def detect_surface(
     # -- 5. the chord line, in the first line's frame ---------------------------------------
     # the chord is the line's, wall to wall (R, not the interior's radius): its central part
     central = np.abs(u) <= chord_fraction * math.sqrt(max(R * R - c0 * c0, 0.0))
-    if central.sum() < min_columns:
+    if np.count_nonzero(central) < min_columns:
         return SurfaceLine(**_NO_LINE)
     u_c, w_c = u[central], wdown[central]
     fit = _robust_line(u_c, w_c)
@@ -661,15 +850,16 @@ def detect_surface(
     if upper_fraction < 1.0:
         a, b = _upper_line(u_c, w_c, wt, upper_fraction, a, b)
     inl = wt > 0
+    n_inl = np.count_nonzero(inl)
     norm = math.hypot(1.0, b)
     res_all = (wdown - (a + b * u)) / norm  # every interface point, below the fitted line
     res = res_all[central]
-    resid = float(np.sqrt(np.mean((res[inl] - res[inl].mean()) ** 2))) if inl.any() else math.nan
+    ri = res[inl]
+    resid = _rms_about_mean(ri) if n_inl else math.nan
     q = 0.0
-    if envelope_quantile is not None and inl.sum() >= min_columns:
+    if envelope_quantile is not None and n_inl >= min_columns:
         # the surface is where the top grains end: raise the line to the envelope of the
         # interface (all but the top ``envelope_quantile`` of the inlier points below it)
-        ri = res[inl]
         k = int(envelope_quantile * (len(ri) - 1))
         q = float(np.partition(ri, k)[k])
     # the line w = a + b u in drum-frame vectors: direction e, up-normal n_line
@@ -680,11 +870,11 @@ def detect_surface(
     theta = math.atan2(abs(e[1]), abs(e[0]))
     curvature = float("nan")
     s_all = (u + b * (wdown - a)) / norm  # position along the fitted line
-    if inl.sum() >= 6:
+    if n_inl >= 6:
         # quadratic in the line's own frame: s along it, res across (down)
         s_in = s_all[central][inl]
-        scale_s = float(np.ptp(s_in)) or 1.0  # normalised for the normal equations
-        kq = _polyfit(s_in / scale_s, res[inl], 2)[0] / scale_s**2
+        scale_s = float(s_in.max() - s_in.min()) or 1.0  # normalised for the normal equations
+        kq = _polyfit(s_in / scale_s, ri, 2)[0] / scale_s**2
         curvature = float(2.0 * kq / drum.m_per_px)  # res down: k > 0 is a bulge upward
 
     rough, q_rough = _roughness(s_all[central], res, upper_fraction, envelope_quantile)
@@ -706,11 +896,18 @@ def detect_surface(
         theta_sigma = math.atan2(abs(d_loc[1]), abs(d_loc[0]))
 
     # does the line explain the picture? bright bed below it, empty drum above it
-    below = plan.interior_X[use] * n_line[0] + plan.interior_Y[use] * n_line[1] < -c_fit
-    agreement = float(np.mean(below == (inside > thr)))
+    kernels = _kernels() if USE_NUMBA else None
+    if kernels is not None:  # one pass; thr in float32, as numpy compares the float32 image
+        X_in, Y_in = plan.interior_X[use], plan.interior_Y[use]
+        n_agree = kernels[3](X_in, Y_in, float(n_line[0]), float(n_line[1]), float(c_fit),
+                             inside, np.float32(thr))
+        agreement = n_agree / len(X_in)
+    else:
+        below = plan.interior_X[use] * n_line[0] + plan.interior_Y[use] * n_line[1] < -c_fit
+        agreement = np.count_nonzero(below == (inside > thr)) / below.size
     ok = bool(
         agreement >= min_agreement
-        and inl.sum() >= min_columns
+        and n_inl >= min_columns
         and rough <= max(max_residual_d * grain_px, 1.0)
         and theta < math.radians(80.0)
     )
@@ -721,7 +918,7 @@ def detect_surface(
         c_m=float(c_px * m),
         H_m=float((R - c_px) * m),
         ok=ok,
-        n_inliers=int(inl.sum()),
+        n_inliers=int(n_inl),
         residual_px=resid,
         curvature_1_m=curvature,
         bed_agreement=agreement,
@@ -738,7 +935,15 @@ def _excluded_work(mask: np.ndarray, plan: _Plan, shape) -> np.ndarray:
     m = np.asarray(mask, dtype=bool)
     if m.shape != tuple(shape):
         raise InputError(f"mask {m.shape[::-1]} and frame {tuple(shape)[::-1]} differ in size")
-    small = m[plan.y0 : plan.y1, plan.x0 : plan.x1].astype(np.float32)
+    # A working pixel is excluded if any pixel of its block is: the area average of the 0/1 mask
+    # is > 0. On 0/255 bytes the halving's rounded average ((a+b+c+d+2)>>2) of a block holding
+    # one nonzero pixel is 64, then 16, 4, 1: up to four halvings "> 0" is that same "any",
+    # several times faster than on floats.
+    crop = m[plan.y0 : plan.y1, plan.x0 : plan.x1]
+    if plan.n_halvings <= 4:
+        small = crop.view(np.uint8) * np.uint8(255)
+    else:
+        small = crop.astype(np.float32)
     for _ in range(plan.n_halvings):
         hh, ww = small.shape
         small = cv2.resize(small, (ww // 2, hh // 2), interpolation=cv2.INTER_AREA)
