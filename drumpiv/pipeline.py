@@ -860,8 +860,8 @@ class VideoResult:
 
 
 #: Modules a worker needs, imported once by the fork server that the workers fork from.
-WORKER_MODULES = ["drumpiv.pipeline", "drumpiv.piv", "drumpiv.surface", "drumpiv.profile",
-                  "drumpiv.figures.analysis"]
+WORKER_MODULES = ["drumpiv.pipeline", "drumpiv.piv", "drumpiv.surface", "drumpiv._surface_nb",
+                  "drumpiv.profile", "drumpiv.ensemble", "drumpiv.figures.analysis"]
 
 
 def process_pool(max_workers: int) -> ProcessPoolExecutor:
