@@ -1671,6 +1671,27 @@ def _fit_json(res: AnalyzeResult) -> dict:
     return out
 
 
+def _bands_table(cond: ConditionResult) -> pd.DataFrame | None:
+    """The ensemble profile in its fine bands (every repeat, ``repeat`` column for several), or
+    None in pair mode."""
+    parts = []
+    for i, r in enumerate(cond.runs):
+        if not r.ensemble or "bands" not in r.ensemble:
+            continue
+        t = pd.DataFrame(r.ensemble["bands"])
+        if len(cond.runs) > 1:
+            t["repeat"] = i
+            t["video"] = Path(r.path).name
+        parts.append(t)
+    return pd.concat(parts, ignore_index=True) if parts else None
+
+
+def _ensemble_summary(r: VideoResult) -> dict:
+    """run.json's record of one video's ensemble passes (the bands are in profile_bands.csv)."""
+    e = r.ensemble or {}
+    return {k: v for k, v in e.items() if k not in ("bands", "field")}
+
+
 def _surface_table(cond: ConditionResult) -> pd.DataFrame:
     parts = []
     for i, r in enumerate(cond.runs):
@@ -1857,6 +1878,9 @@ def _write_outputs(res: AnalyzeResult, out: Path, *, figures: bool, executor=Non
     table = cond.profile.to_frame()
     written["profile.csv"] = write_csv(out / "profile.csv", table)
     written["surface.csv"] = write_csv(out / "surface.csv", _surface_table(cond))
+    bands = _bands_table(cond)
+    if bands is not None:  # --mode ensemble: the profile in its fine bands
+        written["profile_bands.csv"] = write_csv(out / "profile_bands.csv", bands)
     ds = to_xarray(res)
     with atomic_path(out / "analysis.nc") as tmp:
         ds.to_netcdf(tmp, engine="h5netcdf", encoding=_netcdf_encoding(ds))
@@ -1914,6 +1938,9 @@ def _write_outputs(res: AnalyzeResult, out: Path, *, figures: bool, executor=Non
         ],
         "timings": {**res.timings, "outputs_s": t_tables, "figures_s": t_fig},
         "full_field": full_field_summary([r.full_field for r in cond.runs]),
+        "mode": res.settings.mode,
+        "ensemble": [_ensemble_summary(r) for r in cond.runs] if res.settings.mode == "ensemble"
+        else None,
         "warnings": run_warnings(res),
         "outputs": names,
     }

@@ -62,7 +62,8 @@ def figure_jobs(res, fig_dir) -> dict:
     ))
     series = pd.concat([r.surface for r in cond.runs], ignore_index=True)
     jobs["figures/theta.png"] = ("plot_theta", dict(series=series, path=fig_dir / "theta.png"))
-    run = next((r for r in cond.runs if r.sample_field is not None), None)
+    # pair mode keeps one pair's vectors; ensemble mode has no per-pair field, only the frame
+    run = next((r for r in cond.runs if r.sample_frame is not None), None)
     if run is not None:
         theta, c = run.sample_surface
         jobs["figures/frame_overlay.png"] = ("plot_frame_overlay", dict(
@@ -76,6 +77,7 @@ def figure_jobs(res, fig_dir) -> dict:
             path=fig_dir / "frame_overlay.png",
             excluded=_excluded(s),
         ))
+    if run is not None and run.sample_field is not None:
         jobs["figures/vector_field.png"] = ("plot_vector_field", dict(
             field=run.sample_field,
             H_m=cond.H_fit_m,
