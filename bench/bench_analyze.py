@@ -1,18 +1,28 @@
-"""Throughput and memory of `drumpiv analyze` on 720p 60 fps video, beside OpenPIV's windef.
+"""Speed and memory of the whole `drumpiv analyze` command, beside OpenPIV's windef, same run.
 
-Run: ``.venv/bin/python bench/bench_analyze.py [--seconds 2 6] [--jobs 2] [--windef-pairs 4]``
+Run (2 cores, an otherwise idle machine)::
 
-For each length it writes a 1280x720, 60 fps synthetic drum video (``drumpiv.synth``, the default
-drum: half full, 12 mm grains of ~27 px, 4 rpm), then runs ``drumpiv analyze`` on it in a child
-process with ``--jobs`` workers and reports:
+    .venv/bin/python bench/bench_analyze.py --workdir bench/out/analyze
+    .venv/bin/python bench/bench_analyze.py --workdir bench/out/analyze --quick   # 720p only
 
-* frame pairs per second of the whole analysis (decoding, surface per frame, PIV in Sigma,
-  accumulation; from ``run.json``) and the wall time of the command (start-up and figures too);
-* the peak resident memory of the largest process (the CLI or one of its workers), which must
-  not grow with the number of frames;
+The videos are drawn by :mod:`drumpiv.labcam` (its own grains, light and rim, not drumpiv's
+renderers) and written as H.264 (libx264, CRF 18, a key frame every second), the codec cameras
+write: 1280x720 and 1920x1080 at 60 fps, a 0.28 m drum 30 % full (h/R = 0.75) of 14 mm grains
+(30 px at 720p, 45 px at 1080p), 4 rpm. They are kept in ``--workdir`` and reused.
 
-and, on pairs of the same video, OpenPIV's own full-frame ``windef`` (64/32/16 px, 50 % overlap),
-in this process, one core, as the baseline. The machine load is printed: the CPU may be shared.
+For each video ``drumpiv analyze`` runs as a user runs it (``--drum-diameter``, the rim found
+from the video; ``--jobs 2``, figures included) in a child process, and the bench reports:
+
+* the whole command's wall time, process start to exit, and frame pairs per second from it
+  (the issue's bar: >= 120 at 720p, >= 60 at 1080p; real time is 60);
+* the stages of ``run.json["timings"]`` (start-up, drum, decode, surface, PIV, figures...);
+* the peak resident memory of the largest process (the CLI or a worker; shared frame slots
+  count in every process that reads them) and the peak proportional total (PSS summed over
+  the processes: what the machine really gives), sampled from ``/proc`` every 50 ms;
+* the same for ``--mode ensemble`` (the issue #15 bar: >= 10x the pair mode's throughput);
+* OpenPIV's ``windef`` (64/32/16 px, 50 % overlap, 3 passes, full frame, one core) on pairs of
+  the same 720p video in this process, and the ratio of the command's throughput to windef's
+  on the same two cores (the bar: >= 130x).
 """
 
 from __future__ import annotations
@@ -22,63 +32,115 @@ import contextlib
 import io
 import json
 import os
-import resource
 import subprocess
 import sys
-import tempfile
+import threading
 import time
 from pathlib import Path
 
+#: (name, width, height, seconds): the videos of the full run.
+VIDEOS = [
+    ("720p_2s", 1280, 720, 2.0),
+    ("720p_10s", 1280, 720, 10.0),
+    ("720p_20s", 1280, 720, 20.0),
+    ("720p_60s", 1280, 720, 60.0),
+    ("1080p_10s", 1920, 1080, 10.0),
+    ("1080p_20s", 1920, 1080, 20.0),
+    ("1080p_60s", 1920, 1080, 60.0),
+]
+QUICK = {"720p_2s", "720p_10s", "720p_20s"}
 
-def _make_video(folder: Path, seconds: float) -> tuple[Path, dict]:
-    from drumpiv.synth import SynthParams, write_synth_video
 
-    path = folder / f"synth_720p_{seconds:g}s.mp4"
-    truth = write_synth_video(path, SynthParams(duration_s=seconds, seed=4))
-    return path, truth
+def make_video(folder: Path, name: str, width: int, height: int, seconds: float) -> Path:
+    """The labcam drum video ``name`` in ``folder`` (drawn once, then reused)."""
+    from drumpiv.labcam import LabScene, write_lab_video
 
-
-def _run_analyze(video: Path, out: Path, jobs: int) -> dict:
-    cmd = [
-        sys.executable,
-        "-m",
-        "drumpiv.cli",
-        "analyze",
-        str(video),
-        "--out",
-        str(out),
-        "--drum-diameter",
-        "0.28",
-        "--grain-diameter",
-        "0.012",
-        "--omega-rpm",
-        "4",
-        "--jobs",
-        str(jobs),
-        "--no-figures",
-    ]
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    path = folder / f"{name}.mp4"
+    if path.is_file() and (folder / f"{name}.truth.json").is_file():
+        return path
+    scene = LabScene(width_px=width, height_px=height, fps=60.0, duration_s=seconds,
+                     grain_diameter_m=0.014, h_over_r=0.75, crf=18, gop=60)
     t0 = time.perf_counter()
-    res = subprocess.run(cmd, capture_output=True, text=True)
+    write_lab_video(path, scene, truth_path=folder / f"{name}.truth.json")
+    print(f"  drew {path.name} in {time.perf_counter() - t0:.0f} s", flush=True)
+    return path
+
+
+def _descendants(pid: int) -> list[int]:
+    kids = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+            kids.setdefault(ppid, []).append(int(d.name))
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        todo.extend(kids.get(p, []))
+    return out
+
+
+def _kb(text: str, key: str) -> int:
+    for line in text.splitlines():
+        if line.startswith(key):
+            return int(line.split()[1])
+    return 0
+
+
+class MemorySampler:
+    """Peak RSS of the largest process and peak summed PSS of a process tree (``/proc``)."""
+
+    def __init__(self, pid: int, every_s: float = 0.05):
+        self.pid, self.every_s = pid, every_s
+        self.peak_rss_kb = self.peak_pss_kb = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while not self._stop.is_set():
+            pss = 0
+            for p in _descendants(self.pid):
+                try:
+                    status = Path(f"/proc/{p}/status").read_text()
+                    rollup = Path(f"/proc/{p}/smaps_rollup").read_text()
+                except OSError:
+                    continue
+                self.peak_rss_kb = max(self.peak_rss_kb, _kb(status, "VmHWM:"))
+                pss += _kb(rollup, "Pss:")
+            self.peak_pss_kb = max(self.peak_pss_kb, pss)
+            time.sleep(self.every_s)
+
+    def stop(self):
+        self._stop.set()
+        self._thread.join()
+
+
+def run_analyze(video: Path, out: Path, *, jobs: int, mode: str) -> dict:
+    """``drumpiv analyze`` on ``video`` in a child process: wall time, memory, run.json."""
+    cmd = [sys.executable, "-m", "drumpiv.cli", "analyze", str(video), "--out", str(out),
+           "--drum-diameter", "0.28", "--grain-diameter", "0.014", "--omega-rpm", "4",
+           "--jobs", str(jobs), "--mode", mode, "-q"]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    mem = MemorySampler(proc.pid)
+    stdout, stderr = proc.communicate()
     wall = time.perf_counter() - t0
-    if res.returncode != 0:
-        raise SystemExit(f"analyze failed ({res.returncode}):\n{res.stderr[-2000:]}")
-    peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    mem.stop()
+    if proc.returncode != 0:
+        raise SystemExit(f"analyze failed ({proc.returncode}):\n{stderr[-3000:]}")
     run = json.loads((out / "run.json").read_text())
-    return {
-        "wall_s": wall,
-        "pairs": run["timings"]["pairs"],
-        "pairs_per_s": run["timings"]["pairs_per_s"],
-        "measure_s": run["timings"]["measure_s"],
-        "pass_pairs_per_s": run["timings"]["pass_pairs_per_s"],
-        # ru_maxrss of children is the max over every waited-for descendant; it only grows, so
-        # a later, longer run reports its own peak only if it is higher (that is the question).
-        "peak_rss_mb": max(peak_kb, before) / 1024,
-    }
+    pairs = run["timings"]["pairs"]
+    return {"command": " ".join(cmd[1:]), "wall_s": wall, "pairs": pairs,
+            "pairs_per_s": pairs / wall, "peak_rss_mb": mem.peak_rss_kb / 1024,
+            "peak_pss_mb": mem.peak_pss_kb / 1024, "timings": run["timings"]}
 
 
-def _windef(video: Path, n_pairs: int) -> float:
-    """CPU seconds per pair of OpenPIV's windef on full frames of the video (one core)."""
+def windef_cpu_s_per_pair(video: Path, n_pairs: int) -> float:
+    """CPU seconds per pair of OpenPIV's windef on full frames of ``video`` (one core)."""
     from openpiv.settings import PIVSettings as OpenPIVSettings
 
     from drumpiv.piv import windef_reference
@@ -96,42 +158,66 @@ def _windef(video: Path, n_pairs: int) -> float:
     return (time.process_time() - cpu) / n_pairs
 
 
+def _stages(t: dict) -> str:
+    st = t.get("stages", {})
+    keys = ("drum_s", "sampling_s", "pass_s", "decode_s", "surface_s", "strip_s",
+            "correlation_s", "validation_s", "transfer_s")
+    parts = [f"startup {t.get('startup_s', float('nan')):.2f}"]
+    parts += [f"{k[:-2]} {st[k]:.2f}" for k in keys if k in st]
+    parts += [f"outputs {t.get('outputs_s', 0):.2f}", f"figures {t.get('figures_s', 0):.2f}"]
+    return ", ".join(parts)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, nargs="+", default=[2.0, 6.0])
+    ap.add_argument("--workdir", type=Path, default=Path("bench/out/analyze"))
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--windef-pairs", type=int, default=4)
-    ap.add_argument("--workdir", type=Path, default=None)
+    ap.add_argument("--quick", action="store_true", help="720p 2/10/20 s only")
+    ap.add_argument("--only", nargs="+", default=None, help="names of VIDEOS to run")
+    ap.add_argument("--no-ensemble", action="store_true")
+    ap.add_argument("--json", type=Path, default=None, help="write every number here")
+    ap.add_argument("--draw-only", action="store_true", help="draw the videos, then stop")
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    tmp = args.workdir or Path(tempfile.mkdtemp(prefix="drumpiv_bench_"))
-    tmp.mkdir(parents=True, exist_ok=True)
-    print(f"machine: {os.cpu_count()} cores, load (1 min) {os.getloadavg()[0]:.2f}")
+    wd = args.workdir
+    wd.mkdir(parents=True, exist_ok=True)
+    videos = [v for v in VIDEOS if (not args.quick or v[0] in QUICK)
+              and (args.only is None or v[0] in args.only)]
+    print("drawing the videos (labcam, H.264) where missing ...", flush=True)
+    paths = {name: make_video(wd, name, w, h, s) for name, w, h, s in videos}
+    if args.draw_only:
+        return
+    print(f"machine: {os.cpu_count()} cores, load (1 min) {os.getloadavg()[0]:.2f}", flush=True)
     rows = []
-    video = None
-    for sec in sorted(args.seconds):
-        video, truth = _make_video(tmp, sec)
-        r = _run_analyze(video, tmp / f"out_{sec:g}s", args.jobs)
-        rows.append((sec, truth["n_frames"], r))
-        print(
-            f"analyze {sec:g} s ({truth['n_frames']} frames 1280x720 @60 fps, jobs={args.jobs}): "
-            f"{r['pairs']} pairs in {r['measure_s']:.1f} s = {r['pairs_per_s']:.1f} pairs/s "
-            f"(real time = 60), streaming pass alone {r['pass_pairs_per_s']:.1f} pairs/s; "
-            f"command wall {r['wall_s']:.1f} s; "
-            f"peak RSS {r['peak_rss_mb']:.0f} MB"
-        )
-    cpu_windef = _windef(video, args.windef_pairs)
-    print(
-        f"openpiv windef 64/32/16 50 % overlap, full frame, 1 core: {cpu_windef * 1e3:.0f} ms/pair"
-        f" = {1 / cpu_windef:.2f} pairs/s/core, {args.jobs / cpu_windef:.2f} pairs/s on "
-        f"{args.jobs} cores (ideal scaling)"
-    )
-    best = rows[-1][2]["pass_pairs_per_s"]
-    print(f"ratio analyze pass / windef (same cores): {best / (args.jobs / cpu_windef):.0f}x")
-    if len(rows) > 1:
-        a, b = rows[0][2]["peak_rss_mb"], rows[-1][2]["peak_rss_mb"]
-        print(f"peak memory {rows[0][1]} -> {rows[-1][1]} frames: {a:.0f} -> {b:.0f} MB")
-    print(f"load (1 min) at the end {os.getloadavg()[0]:.2f}; files in {tmp}")
+    for name, _, _, sec in videos:
+        for mode in ("pairs",) + (() if args.no_ensemble else ("ensemble",)):
+            r = run_analyze(paths[name], wd / f"out_{name}_{mode}", jobs=args.jobs, mode=mode)
+            r.update(name=name, mode=mode, seconds=sec)
+            rows.append(r)
+            print(f"{name} {mode:8s}: {r['pairs']} pairs, command {r['wall_s']:.2f} s = "
+                  f"{r['pairs_per_s']:.0f} pairs/s ({r['pairs_per_s'] / 60:.2f}x real time); "
+                  f"peak RSS {r['peak_rss_mb']:.0f} MB (largest process), PSS total "
+                  f"{r['peak_pss_mb']:.0f} MB; load {os.getloadavg()[0]:.1f}", flush=True)
+            print(f"    {_stages(r['timings'])}", flush=True)
+    base = next((p for n, p in paths.items() if n.startswith("720p")), None)
+    windef = windef_cpu_s_per_pair(base, args.windef_pairs) if base else float("nan")
+    windef_rate = args.jobs / windef
+    print(f"openpiv windef 64/32/16, 50 % overlap, full frame of {base.name}: "
+          f"{windef * 1e3:.0f} ms CPU/pair = {windef_rate:.2f} pairs/s on {args.jobs} cores "
+          "(ideal scaling)")
+    for r in rows:
+        r["ratio_to_windef"] = r["pairs_per_s"] / windef_rate
+        ens = next((e for e in rows if e["name"] == r["name"] and e["mode"] == "ensemble"), None)
+        if r["mode"] == "pairs" and ens:
+            r["ensemble_speedup"] = ens["pairs_per_s"] / r["pairs_per_s"]
+        print(f"  {r['name']} {r['mode']:8s}: {r['ratio_to_windef']:.0f}x windef"
+              + (f"; ensemble {r['ensemble_speedup']:.2f}x pairs" if "ensemble_speedup" in r
+                 else ""))
+    print(f"load (1 min) at the end {os.getloadavg()[0]:.2f}")
+    if args.json:
+        args.json.write_text(json.dumps({"windef_cpu_s_per_pair": windef, "rows": rows},
+                                        indent=1, default=str))
 
 
 if __name__ == "__main__":

@@ -232,13 +232,16 @@ class DrumLocation:
     warnings: tuple = ()  # {"code", "message"} dicts: level_unknown, rim_ellipse
 
 
-def locate_drum(source, settings: AnalyzeSettings, *, threads: int = 1) -> DrumLocation:
+def locate_drum(
+    source, settings: AnalyzeSettings, *, threads: int = 1, keep: dict | None = None
+) -> DrumLocation:
     """The drum rim and scale: from the calibration file, given by hand, or detected.
 
     Detection runs on the mean of a few frames spread over the analysed range, where the moving
     grains blur out and the rim stays. ``settings.roll_deg`` overrides the calibration's roll;
     an unknown roll (and a rim ellipse beyond 1 %) is reported in ``warnings``. The frames of
-    the mean image are decoded on ``threads`` threads.
+    the mean image are decoded on ``threads`` threads; ``keep`` is passed to
+    :func:`drumpiv.video.mean_image` (frames wanted later, kept when it decodes them).
     """
     from dataclasses import replace
 
@@ -267,7 +270,7 @@ def locate_drum(source, settings: AnalyzeSettings, *, threads: int = 1) -> DrumL
         drum = DrumFrame(rim.center_px, rim.radius_px, mpp)
         rot, where, nominal = None, "given", 0.5 * settings.drum_diameter_m
     else:
-        img = mean_image(source, threads=threads)
+        img = mean_image(source, threads=threads, keep=keep)
         if settings.mask:  # glare edges under the mask must not pass for the rim
             from drumpiv.mask import fill_excluded, read_mask
 
@@ -1000,22 +1003,38 @@ def _n_jobs(jobs: int) -> int:
     return max(1, os.cpu_count() or 1) if jobs <= 0 else jobs
 
 
-def _sample_surfaces(
-    source, drum: DrumFrame, settings: AnalyzeSettings, n_samples: int = 25, step: int = 4
-):
-    """The free surface on a few frames near the start of the selection (before the main pass),
-    and the fixed glare those frames show (:func:`drumpiv.mask.static_glare`, or None).
+def _sample_indices(source, settings: AnalyzeSettings, n_samples: int = 25,
+                    min_step: int = 4) -> range:
+    """The frames sampled before the pass: ``n_samples`` near the start, ``>= min_step`` apart.
 
-    Every ``step``-th frame is decoded in one forward sweep: seeking a compressed video costs a
-    decode from the previous key frame (~50 ms at 720p), a skipped frame about 1 ms. The glare
-    is excluded as the user's ``--mask`` is, from these surfaces and from the main pass.
-    Returns ``(surfaces, glare)``.
+    When the rim is found from the video they are frames the mean image decodes anyway
+    (:func:`drumpiv.video.mean_image_frames`), so they are not decoded twice; otherwise every
+    ``min_step``-th frame from the start.
+    """
+    sel = source.frame_indices
+    if settings.calibration is None and settings.center_px is None:
+        from drumpiv.video import mean_image_frames
+
+        picked = mean_image_frames(source)
+        k = max(1, math.ceil(min_step / max(picked.step, 1)))
+        return picked[::k][:n_samples]
+    return sel[: n_samples * min_step : min_step]
+
+
+def _sample_surfaces(source, drum: DrumFrame, settings: AnalyzeSettings, at: range, *,
+                     frames=None):
+    """The free surface on the frames ``at`` near the start of the selection (before the main
+    pass), and the fixed glare those frames show (:func:`drumpiv.mask.static_glare`, or None).
+
+    ``frames``: those frames already decoded (by the mean image); otherwise they are decoded
+    in one forward sweep (seeking a compressed video costs a decode from the previous key
+    frame, ~50 ms at 720p; a skipped frame about 1 ms). The glare is excluded as the user's
+    ``--mask`` is, from these surfaces and from the main pass. Returns ``(surfaces, glare)``.
     """
     from drumpiv.surface import detect_surface
 
-    sel = source.frame_indices
-    stop = min(sel.stop, sel.start + n_samples * step)
-    frames = [frame for _, frame in source.iter_range(sel.start, stop, step)]
+    if frames is None:
+        frames = [frame for _, frame in source.iter_range(at.start, at.stop, at.step)]
     glare = _glare_mask(frames, drum, settings)
     excluded = _union_excluded(_read_excluded(settings.mask, source.shape), glare)
     surfaces = [
@@ -1117,10 +1136,14 @@ def measure_video(
         raise InputError(f"{path}: {n_frames} frame(s) is too few for a PIV pair")
     _read_excluded(settings.mask, source.shape)  # a mask of the wrong size: said at once
     t_open = time.perf_counter()
-    loc = locate_drum(source, settings, threads=_n_jobs(settings.jobs))
+    sample_at = _sample_indices(source, settings)
+    kept = {"wanted": set(sample_at)}
+    loc = locate_drum(source, settings, threads=_n_jobs(settings.jobs), keep=kept)
     t_drum = time.perf_counter()
     drum = loc.drum
-    samples, glare = _sample_surfaces(source, drum, settings)
+    decoded = [kept[i] for i in sample_at if i in kept]
+    samples, glare = _sample_surfaces(source, drum, settings, sample_at,
+                                      frames=decoded if len(decoded) == len(sample_at) else None)
     t_sample = time.perf_counter()
     if not any(s.ok for s in samples):
         raise InputError(

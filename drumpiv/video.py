@@ -1031,6 +1031,7 @@ def mean_image(
     *,
     max_span_s: float | None = 10.0,
     threads: int = 1,
+    keep: dict | None = None,
 ) -> np.ndarray:
     """Time average of ``n_frames`` frames spread evenly over the selection (float32).
 
@@ -1053,30 +1054,31 @@ def mean_image(
         decoder seeking to its part (OpenCV releases the GIL while it decodes): the decoding is
         what costs, and it is sequential within a part. The parts are the same however many
         threads decode them, and summed in the same order, so the image is too.
+    keep : dict, optional
+        Filled with ``{index: frame}`` for the frames among those decoded that are wanted
+        elsewhere: ``keep["wanted"]`` (a set of absolute indices) says which. This saves a
+        second decode of the frames the analysis samples before its pass.
     """
-    sel = source.frame_indices
-    if max_span_s is not None:
-        n_span = max(1, int(round(max_span_s * source.fps / sel.step)))
-        sel = sel[:n_span]
-    n = max(1, min(int(n_frames), len(sel)))
-    step = max(1, len(sel) // n)
-    picked = sel[::step][:n]
+    picked = mean_image_frames(source, n_frames, max_span_s)
     bounds = np.linspace(0, len(picked), min(MEAN_PARTS, len(picked)) + 1).round().astype(int)
     parts = [picked[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+    wanted = frozenset(keep.get("wanted", ())) if keep is not None else frozenset()
     if threads <= 1:
-        sums = [_frame_sum(source, p) for p in parts]
+        sums = [_frame_sum(source, p, wanted) for p in parts]
     else:
         import copy
         from concurrent.futures import ThreadPoolExecutor
 
         with ThreadPoolExecutor(max_workers=int(threads)) as pool:
             # each part its own decoder: a copy of the source opens its own (see __getstate__)
-            sums = list(pool.map(lambda p: _frame_sum(copy.deepcopy(source), p), parts))
+            sums = list(pool.map(lambda p: _frame_sum(copy.deepcopy(source), p, wanted), parts))
     acc = np.zeros(source.shape, dtype=np.float64)
     count = 0
-    for part_sum, part_count in sums:
+    for part_sum, part_count, kept in sums:
         acc += part_sum
         count += part_count
+        if keep is not None:
+            keep.update(kept)
     if count == 0:
         raise InputError(f"{source.path}: no frame could be read to build the mean image")
     return (acc / count).astype(np.float32)
@@ -1087,12 +1089,28 @@ def mean_image(
 MEAN_PARTS = 4
 
 
-def _frame_sum(source: FrameSource, frames: range) -> tuple[np.ndarray, int]:
-    """Sum (float64) and number of the frames ``frames`` (absolute indices, one stride)."""
+def _frame_sum(source: FrameSource, frames: range, wanted=frozenset()):
+    """Sum (float64) and number of the frames ``frames`` (absolute indices, one stride), and
+    ``{index: frame}`` of those in ``wanted``."""
     acc = np.zeros(source.shape, dtype=np.float64)
     count = 0
-    for _, frame in source.iter_range(frames.start, frames.stop, frames.step):
+    kept = {}
+    for i, frame in source.iter_range(frames.start, frames.stop, frames.step):
         acc += frame
         count += 1
+        if i in wanted:
+            kept[i] = frame
     source.close()
-    return acc, count
+    return acc, count, kept
+
+
+def mean_image_frames(source: FrameSource, n_frames: int = 100,
+                      max_span_s: float | None = 10.0) -> range:
+    """The absolute indices :func:`mean_image` decodes (its span and step)."""
+    sel = source.frame_indices
+    if max_span_s is not None:
+        n_span = max(1, int(round(max_span_s * source.fps / sel.step)))
+        sel = sel[:n_span]
+    n = max(1, min(int(n_frames), len(sel)))
+    step = max(1, len(sel) // n)
+    return sel[::step][:n]
