@@ -1,7 +1,9 @@
 """PIV in the slice Sigma: masked window-deformation multipass on a surface-frame strip.
 
-The public entry point is :func:`measure_slice` (one call per frame pair); :func:`piv_pair` is the
-same multipass on a plain image pair in pixels.
+The public entry point is :func:`measure_slice` (one call per frame pair), which is
+:func:`measure_strip` of :func:`extract_strip` (the strip resampling and its mask, a small
+picklable :class:`StripPair`, then the multipass: the two halves can run in different processes);
+:func:`piv_pair` is the same multipass on a plain image pair in pixels.
 
 Method (details and the measurements behind each choice: ``docs/piv.md``):
 
@@ -47,6 +49,9 @@ __all__ = [
     "SliceField",
     "piv_pair",
     "measure_slice",
+    "extract_strip",
+    "measure_strip",
+    "StripPair",
     "strip_transform",
     "window_sizes_for_grain",
     "strip_scale",
@@ -1030,12 +1035,45 @@ def measure_slice(
     """
     if dt_s <= 0 or slice_width_m <= 0 or d_m <= 0:
         raise InputError("dt_s, d_m and slice_width_m must be positive")
+    if settings.surface_frame:
+        return measure_strip(
+            extract_strip(
+                frame_a, frame_b, drum=drum, theta_rad=theta_rad, rotation=rotation, c_m=c_m,
+                d_m=d_m, dt_s=dt_s, slice_width_m=slice_width_m, settings=settings,
+                H_sigma_m=H_sigma_m, excluded=excluded,
+            )
+        )
+    a, b = _check_frames(frame_a, frame_b)
+    scale, settings, drum = _strip_px(settings, drum, d_m)
+    m_per_px = drum.m_per_px
+    H_px = _bed_height_px(drum, c_m, H_sigma_m)
+    half_w = 0.5 * slice_width_m / m_per_px
+    bound = _bound(settings, dt_s / m_per_px)
+    fld, offset = _image_piv(
+        a, b, drum, theta_rad, rotation, H_px, half_w, settings, bound, excluded
+    )
+    X, Y = drum.to_drum(fld.x_px + offset[0], fld.y_px + offset[1])
+    xs_m, z_m_all = surface_coordinates(X, Y, theta_rad, rotation, drum.radius_m)
+    vX, vY = drum.velocity_to_drum(fld.u_px, fld.v_px, dt_s)
+    vx_all, vz_all = velocity_to_surface(vX, vY, theta_rad, rotation)
+    keep = fld.in_bed & (np.abs(xs_m) <= 0.5 * slice_width_m)
+    return _slice_field(
+        fld, keep, xs_m[keep] / m_per_px, z_m_all[keep] / m_per_px, vx_all[keep], vz_all[keep],
+        m_per_px,
+    )
+
+
+def _check_frames(frame_a, frame_b):
     a = np.asarray(frame_a)
     b = np.asarray(frame_b)
     if a.ndim != 2 or a.shape != b.shape:
         raise InputError(f"PIV needs two grey frames of one shape, got {a.shape} and {b.shape}")
-    # large grains in pixels: the strip is sampled coarser, and everything below is in its px
-    scale, settings, drum = _strip_px(settings, drum, d_m)
+    return a, b
+
+
+def _bed_height_px(drum, c_m, H_sigma_m):
+    """Height of the bed on Sigma's axis in (strip) pixels: the local surface ``H_sigma_m``
+    where given and inside the drum, else the chord's ``R - c``."""
     m_per_px = drum.m_per_px
     R_px = drum.radius_px
     H_px = R_px - c_m / m_per_px
@@ -1043,28 +1081,10 @@ def measure_slice(
         raise InputError(f"the surface line (c = {c_m:.4g} m) does not cut the drum")
     if H_sigma_m is not None and math.isfinite(H_sigma_m) and 0 < H_sigma_m / m_per_px <= 2 * R_px:
         H_px = H_sigma_m / m_per_px  # the local surface at Sigma bounds the bed
-    half_w = 0.5 * slice_width_m / m_per_px
-    px_per_speed = dt_s / m_per_px
-    bound = _bound(settings, px_per_speed)
-    if settings.surface_frame:
-        fld, to_surface = _strip_piv(
-            a, b, drum, theta_rad, rotation, H_px, half_w, settings, bound, excluded, scale
-        )
-        keep = fld.in_bed & (np.abs(to_surface[0]) <= half_w + 0.5)
-        x_s_px, z_px = to_surface[0][keep], to_surface[1][keep]
-        vx = fld.u_px[keep] * m_per_px / dt_s
-        vz = -fld.v_px[keep] * m_per_px / dt_s
-    else:
-        fld, offset = _image_piv(
-            a, b, drum, theta_rad, rotation, H_px, half_w, settings, bound, excluded
-        )
-        X, Y = drum.to_drum(fld.x_px + offset[0], fld.y_px + offset[1])
-        xs_m, z_m_all = surface_coordinates(X, Y, theta_rad, rotation, drum.radius_m)
-        vX, vY = drum.velocity_to_drum(fld.u_px, fld.v_px, dt_s)
-        vx_all, vz_all = velocity_to_surface(vX, vY, theta_rad, rotation)
-        keep = fld.in_bed & (np.abs(xs_m) <= 0.5 * slice_width_m)
-        x_s_px, z_px = xs_m[keep] / m_per_px, z_m_all[keep] / m_per_px
-        vx, vz = vx_all[keep], vz_all[keep]
+    return H_px
+
+
+def _slice_field(fld, keep, x_s_px, z_px, vx, vz, m_per_px):
     valid = fld.valid[keep]
     return SliceField(
         x_s_m=x_s_px * m_per_px,
@@ -1075,6 +1095,133 @@ def measure_slice(
         s2n=np.asarray(fld.s2n[keep], dtype=float),
         n_rejected=int((~valid).sum()),
         n_total=int(valid.size),
+    )
+
+
+@dataclass
+class StripPair:
+    """The two frames of a pair resampled into Sigma's surface-frame strip, with everything the
+    PIV still needs (:func:`extract_strip`, then :func:`measure_strip`).
+
+    Small (two strips of ~100 KB at 720p) and picklable, so the process that decodes the video
+    and detects the surface can ship it to a worker that only runs the PIV.
+
+    Attributes
+    ----------
+    a, b : (n_rows, n_cols) arrays
+        The strips of frames A and B: uint8 when the frames are uint8 (what ``cv2.warpAffine``
+        returns for them), float32 otherwise. Columns along ``+e_x``, rows down from above the
+        surface (:func:`strip_transform`).
+    mask : (n_rows, n_cols) uint8 array
+        1 where a strip pixel is bed (inside the drum, under the surface, in the image, not
+        excluded by the user's mask).
+    settings : PIVSettings
+        Resolved settings, in strip pixels (window sizes filled in, margins converted).
+    layouts : list of (tops, lefts)
+        Window corners per pass (:func:`_strip_layouts`).
+    x0_px, z_top_px : float
+        Strip column of ``x_s = 0`` and ``z`` of strip row 0 (strip pixels).
+    H_px, half_w_px : float
+        Bed height on Sigma's axis and Sigma's half width (strip pixels).
+    bound_px : float
+        Bound on ``|u|, |v|`` (strip pixels per pair).
+    m_per_px : float
+        Metres per strip pixel.
+    dt_s : float
+        Time between the two frames.
+    scale : float
+        Strip pixels per image pixel (:func:`strip_scale`; 1 at 720p).
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    mask: np.ndarray
+    settings: PIVSettings
+    layouts: list
+    x0_px: float
+    z_top_px: float
+    H_px: float
+    half_w_px: float
+    bound_px: float
+    m_per_px: float
+    dt_s: float
+    scale: float = 1.0
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.a.nbytes + self.b.nbytes + self.mask.nbytes)
+
+
+def extract_strip(
+    frame_a,
+    frame_b,
+    *,
+    drum: DrumFrame,
+    theta_rad: float,
+    rotation: str,
+    c_m: float,
+    d_m: float,
+    dt_s: float,
+    slice_width_m: float,
+    settings: PIVSettings = PIVSettings(),
+    H_sigma_m: float | None = None,
+    excluded: np.ndarray | None = None,
+) -> StripPair:
+    """First step of :func:`measure_slice`: the pair resampled into Sigma's strip, and its mask.
+
+    Parameters are those of :func:`measure_slice`. Only the surface-frame strip
+    (``settings.surface_frame``, the default) is split this way.
+
+    Returns
+    -------
+    StripPair
+        For :func:`measure_strip`, in this process or another.
+
+    Raises
+    ------
+    InputError
+        Bad frames or geometry, a slice smaller than a window, or ``surface_frame=False``.
+    """
+    if dt_s <= 0 or slice_width_m <= 0 or d_m <= 0:
+        raise InputError("dt_s, d_m and slice_width_m must be positive")
+    if not settings.surface_frame:
+        raise InputError("extract_strip needs surface_frame=True (use measure_slice)")
+    a, b = _check_frames(frame_a, frame_b)
+    # large grains in pixels: the strip is sampled coarser, and everything below is in its px
+    scale, settings, drum = _strip_px(settings, drum, d_m)
+    m_per_px = drum.m_per_px
+    H_px = _bed_height_px(drum, c_m, H_sigma_m)
+    half_w = 0.5 * slice_width_m / m_per_px
+    bound = _bound(settings, dt_s / m_per_px)
+    sa, sb, mask, x0, z_top = _strip_images(
+        a, b, drum, theta_rad, rotation, H_px, half_w, settings, excluded, scale
+    )
+    layouts = _strip_layouts(settings, mask.shape[0], mask.shape[1], x0, z_top, H_px, half_w)
+    return StripPair(
+        a=sa, b=sb, mask=mask, settings=settings, layouts=layouts, x0_px=float(x0),
+        z_top_px=float(z_top), H_px=float(H_px), half_w_px=float(half_w), bound_px=float(bound),
+        m_per_px=float(m_per_px), dt_s=float(dt_s), scale=float(scale),
+    )
+
+
+def measure_strip(strip: StripPair) -> SliceField:
+    """Second step of :func:`measure_slice`: the multipass on a :class:`StripPair`.
+
+    Returns
+    -------
+    SliceField
+        As :func:`measure_slice` (``measure_slice(...) == measure_strip(extract_strip(...))``).
+    """
+    sa = strip.a.astype(np.float32, copy=False)
+    sb = strip.b.astype(np.float32, copy=False)
+    fld = _multipass(
+        sa, sb, strip.mask, strip.settings, strip.layouts, strip.bound_px, detrend_rows=True
+    )
+    x_s_px, z_px = fld.x_px - strip.x0_px, strip.z_top_px - fld.y_px
+    keep = fld.in_bed & (np.abs(x_s_px) <= strip.half_w_px + 0.5)
+    m, dt = strip.m_per_px, strip.dt_s
+    return _slice_field(
+        fld, keep, x_s_px[keep], z_px[keep], fld.u_px[keep] * m / dt, -fld.v_px[keep] * m / dt, m
     )
 
 
@@ -1097,9 +1244,11 @@ def _strip_geometry(settings, H_px, half_w):
     return n_rows, n_cols, x0, z_top
 
 
-def _strip_piv(
-    a, b, drum, theta_rad, rotation, H_px, half_w, settings, bound, excluded=None, scale=1.0
+def _strip_images(
+    a, b, drum, theta_rad, rotation, H_px, half_w, settings, excluded=None, scale=1.0
 ):
+    """Both frames resampled into the strip (uint8 kept uint8, else float32) and its bed mask
+    (uint8, 1 = bed): ``(sa, sb, mask, x0, z_top)``."""
     n_rows, n_cols, x0, z_top = _strip_geometry(settings, H_px, half_w)
     # drum is in strip pixels (_strip_px): M / scale maps the strip to the real image
     M = strip_transform(drum, theta_rad, rotation, z_top, x0) / scale
@@ -1109,12 +1258,8 @@ def _strip_piv(
     src_a = a if a.dtype in (np.uint8, np.float32) else a.astype(np.float32)
     src_b = b if b.dtype in (np.uint8, np.float32) else b.astype(np.float32)
     (src_a, src_b), M_src = _area_presample((src_a, src_b), M, (n_cols, n_rows), scale)
-    sa = cv2.warpAffine(
-        src_a, M_src, (n_cols, n_rows), flags=flag, borderMode=cv2.BORDER_CONSTANT
-    ).astype(np.float32)
-    sb = cv2.warpAffine(
-        src_b, M_src, (n_cols, n_rows), flags=flag, borderMode=cv2.BORDER_CONSTANT
-    ).astype(np.float32)
+    sa = cv2.warpAffine(src_a, M_src, (n_cols, n_rows), flags=flag, borderMode=cv2.BORDER_CONSTANT)
+    sb = cv2.warpAffine(src_b, M_src, (n_cols, n_rows), flags=flag, borderMode=cv2.BORDER_CONSTANT)
     xs = np.arange(n_cols) - x0
     zs = z_top - np.arange(n_rows)
     r_in = drum.radius_px - settings.wall_margin_px
@@ -1136,10 +1281,7 @@ def _strip_piv(
         from drumpiv.mask import warp_mask
 
         mask &= ~warp_mask(excluded, M, (n_cols, n_rows))
-    mask = mask.astype(np.uint8)
-    layouts = _strip_layouts(settings, n_rows, n_cols, x0, z_top, H_px, half_w)
-    fld = _multipass(sa, sb, mask, settings, layouts, bound, detrend_rows=True)
-    return fld, (fld.x_px - x0, z_top - fld.y_px)
+    return sa, sb, mask.astype(np.uint8), x0, z_top
 
 
 def _image_piv(a, b, drum, theta_rad, rotation, H_px, half_w, settings, bound, excluded=None):

@@ -1,0 +1,155 @@
+"""drumpiv.piv: measure_slice split into extract_strip (main process) and measure_strip (worker)."""
+
+from __future__ import annotations
+
+import pickle
+
+import cv2
+import numpy as np
+import pytest
+
+from drumpiv import piv
+from drumpiv._shear_pair import shear_profile_px, sheared_drum_pair
+from drumpiv.errors import InputError
+from drumpiv.geometry import DrumFrame
+
+M_PER_PX = 1e-4
+R_PX = 200.0
+D_PX = 20.0
+DRUM = DrumFrame((240.0, 240.0), R_PX, M_PER_PX)
+FIELDS = ("x_s_m", "z_m", "vx_m_s", "vz_m_s", "valid", "s2n", "n_rejected", "n_total")
+
+
+def _old_measure_slice(a, b, *, drum, theta_rad, rotation, c_m, d_m, dt_s, slice_width_m,
+                       settings=piv.PIVSettings(), H_sigma_m=None, excluded=None):
+    """Frozen copy of the one-call path of measure_slice (surface frame) before the split
+    (main 94f0029): strip, mask, layouts, multipass and the conversion, inline."""
+    import math
+
+    a, b = np.asarray(a), np.asarray(b)
+    scale, settings, drum = piv._strip_px(settings, drum, d_m)
+    m_per_px = drum.m_per_px
+    R_px = drum.radius_px
+    H_px = R_px - c_m / m_per_px
+    if H_sigma_m is not None and math.isfinite(H_sigma_m) and 0 < H_sigma_m / m_per_px <= 2 * R_px:
+        H_px = H_sigma_m / m_per_px
+    half_w = 0.5 * slice_width_m / m_per_px
+    bound = piv._bound(settings, dt_s / m_per_px)
+    n_rows, n_cols, x0, z_top = piv._strip_geometry(settings, H_px, half_w)
+    M = piv.strip_transform(drum, theta_rad, rotation, z_top, x0) / scale
+    flag = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    src_a = a if a.dtype in (np.uint8, np.float32) else a.astype(np.float32)
+    src_b = b if b.dtype in (np.uint8, np.float32) else b.astype(np.float32)
+    (src_a, src_b), M_src = piv._area_presample((src_a, src_b), M, (n_cols, n_rows), scale)
+    sa = cv2.warpAffine(src_a, M_src, (n_cols, n_rows), flags=flag).astype(np.float32)
+    sb = cv2.warpAffine(src_b, M_src, (n_cols, n_rows), flags=flag).astype(np.float32)
+    xs = np.arange(n_cols) - x0
+    zs = z_top - np.arange(n_rows)
+    r_in = drum.radius_px - settings.wall_margin_px
+    mask = (xs[None, :] ** 2 + (zs[:, None] - drum.radius_px) ** 2 <= r_in**2) & (
+        zs[:, None] <= H_px - settings.surface_margin_px
+    )
+    jj, ii = np.meshgrid(np.arange(n_cols, dtype=float), np.arange(n_rows, dtype=float))
+    xi = M[0, 0] * jj + M[0, 1] * ii + M[0, 2]
+    yi = M[1, 0] * jj + M[1, 1] * ii + M[1, 2]
+    ny, nx = a.shape
+    mask &= (xi >= 0) & (yi >= 0) & (xi <= nx - 1) & (yi <= ny - 1)
+    if excluded is not None:
+        from drumpiv.mask import warp_mask
+
+        mask &= ~warp_mask(excluded, M, (n_cols, n_rows))
+    mask = mask.astype(np.uint8)
+    layouts = piv._strip_layouts(settings, n_rows, n_cols, x0, z_top, H_px, half_w)
+    fld = piv._multipass(sa, sb, mask, settings, layouts, bound, detrend_rows=True)
+    x_s, z = fld.x_px - x0, z_top - fld.y_px
+    keep = fld.in_bed & (np.abs(x_s) <= half_w + 0.5)
+    valid = fld.valid[keep]
+    return piv.SliceField(
+        x_s_m=x_s[keep] * m_per_px,
+        z_m=z[keep] * m_per_px,
+        vx_m_s=np.asarray(fld.u_px[keep] * m_per_px / dt_s, dtype=float),
+        vz_m_s=np.asarray(-fld.v_px[keep] * m_per_px / dt_s, dtype=float),
+        valid=np.asarray(valid, dtype=bool),
+        s2n=np.asarray(fld.s2n[keep], dtype=float),
+        n_rejected=int((~valid).sum()),
+        n_total=int(valid.size),
+    )
+
+
+def _kwargs(theta, rotation, H_px, **extra):
+    return dict(
+        drum=DRUM, theta_rad=theta, rotation=rotation, c_m=(R_PX - H_px) * M_PER_PX,
+        d_m=D_PX * M_PER_PX, dt_s=1.0, slice_width_m=6 * D_PX * M_PER_PX, **extra,
+    )
+
+
+def _shear(seed, rotation="cw", H_px=0.9 * R_PX, theta_deg=30.0):
+    theta = np.deg2rad(theta_deg)
+    a, b = sheared_drum_pair(
+        drum=DRUM, theta_rad=theta, rotation=rotation, H_px=H_px, d_px=D_PX,
+        profile=lambda z: shear_profile_px(z, H_px), seed=seed,
+    )
+    return a, b, theta
+
+
+def _equal(f, g):
+    for k in FIELDS:
+        np.testing.assert_array_equal(getattr(f, k), getattr(g, k), err_msg=k)
+
+
+@pytest.mark.parametrize(
+    "case", ["cw", "ccw", "H_sigma", "excluded", "float", "cut_by_frame", "large_grains"]
+)
+def test_measure_slice_is_measure_strip_of_extract_strip_and_the_old_path(case):
+    rotation = "ccw" if case == "ccw" else "cw"
+    H_px = 0.9 * R_PX
+    a, b, theta = _shear(3, rotation, H_px, 10.0 if case == "cut_by_frame" else 30.0)
+    kw = _kwargs(theta, rotation, H_px)
+    if case == "H_sigma":
+        kw["H_sigma_m"] = (H_px - 7.0) * M_PER_PX
+    if case == "excluded":
+        ex = np.zeros(a.shape, bool)
+        ex[200:240, 230:280] = True
+        kw["excluded"] = ex
+    if case == "float":
+        a, b = a.astype(np.float64) * 3.1, b.astype(np.float64) * 3.1
+    if case == "cut_by_frame":
+        a, b = a[:420], b[:420]
+    if case == "large_grains":  # the strip at 28 px per grain (area presampling)
+        a, b = (cv2.resize(x, None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC) for x in (a, b))
+        kw["drum"] = DrumFrame((480.5, 480.5), 2 * R_PX, M_PER_PX / 2)
+    old = _old_measure_slice(a, b, **kw)
+    strip = piv.extract_strip(a, b, **kw)
+    # uint8 frames give uint8 strips, unless area-averaged first (float32)
+    assert strip.a.dtype == (np.float32 if case in ("float", "large_grains") else np.uint8)
+    new = piv.measure_strip(pickle.loads(pickle.dumps(strip)))  # shipped to a worker
+    _equal(old, new)
+    _equal(old, piv.measure_slice(a, b, **kw))
+    assert old.n_total > 20
+
+
+def test_strip_pair_is_small_at_720p():
+    from drumpiv.synth import SynthParams, iter_synth_frames, synth_truth
+
+    p = SynthParams(n_frames=2, seed=4)
+    fa, fb = iter_synth_frames(p)
+    t = synth_truth(p)
+    drum = DrumFrame(tuple(t["center_px"]), t["radius_px"], t["m_per_px"])
+    strip = piv.extract_strip(
+        fa, fb, drum=drum, theta_rad=p.theta_rad, rotation=p.rotation, c_m=p.c_m, d_m=p.d_m,
+        dt_s=1 / p.fps, slice_width_m=6 * p.d_m,
+    )
+    assert strip.a.dtype == np.uint8 and strip.mask.dtype == np.uint8
+    assert len(pickle.dumps(strip)) < 400_000  # ~2 x 100 KB of strips, and the mask
+    assert piv.measure_strip(strip).n_total > 50
+
+
+def test_extract_strip_refuses_the_image_frame_and_bad_input():
+    a, b, theta = _shear(0)
+    kw = _kwargs(theta, "cw", 0.9 * R_PX)
+    with pytest.raises(InputError):
+        piv.extract_strip(a, b, **kw, settings=piv.PIVSettings(surface_frame=False))
+    with pytest.raises(InputError):
+        piv.extract_strip(a, b[:50], **kw)
+    with pytest.raises(InputError):
+        piv.extract_strip(a, b, **{**kw, "dt_s": 0.0})
