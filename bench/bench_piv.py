@@ -2,6 +2,18 @@
 
 Run: ``.venv/bin/python bench/bench_piv.py [--pairs 8] [--source synth|shear] [--size 3840x2160]``
 
+``--strip`` (issue #11: the PIV half of the pipeline, ``measure_strip`` alone)::
+
+    PYTHONPATH=. .venv/bin/python bench/bench_piv.py --strip [--workdir DIR] [--profile]
+
+writes (once, kept in ``--workdir``) a 2 s 1280x720 60 fps synth video
+(``SynthParams(duration_s=2, seed=4)``), decodes it, detects every frame's surface
+(``drumpiv.surface.detect_surface``), forms the pairs as ``pipeline._run_chunk`` does (mean
+line of the two frames, mean ``H_sigma``), extracts the strips (``piv.extract_strip``) and
+times ``piv.measure_strip`` over all of them with ``time.process_time`` (CPU, one thread: the
+machine is shared), best of ``--repeat`` sweeps; it prints ms/pair, the strips' size, and the
+profile error against the truth (0.5 d bins over 0.05-0.92 H, % of max|v|, top bins).
+
 Pairs: ``synth`` (default): consecutive frames of a 1280x720 60 fps video of
 ``drumpiv.synth`` (moving lit grains, default parameters: half full, 27 px grains, 4 rpm);
 ``shear``: a 720p drum (R = 340 px, 20 px grains, fill 0.9 R, θ = 30°) whose bed is sheared by
@@ -105,13 +117,120 @@ def _windef_pair(a, b, s):
     return piv.windef_reference(a, b, s)
 
 
+def _strips_720p(workdir, settings):
+    """Strips of every pair of the 2 s 720p synth video, as the pipeline makes them."""
+    from pathlib import Path
+
+    from drumpiv.pipeline import _pair_H_sigma, _pair_surface
+    from drumpiv.surface import detect_surface
+    from drumpiv.synth import SynthParams, synth_truth, write_synth_video
+    from drumpiv.video import open_frames
+
+    p = SynthParams(duration_s=2, seed=4)
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    video = workdir / "synth720_seed4.mp4"
+    if not video.exists():
+        write_synth_video(video, p)
+    truth = synth_truth(p)
+    drum = DrumFrame(tuple(truth["center_px"]), truth["radius_px"], truth["m_per_px"])
+    frames = [f for _, f in open_frames(video).iter_range(0, 10**9)]
+    surf = [detect_surface(f, drum, grain_diameter_m=p.d_m) for f in frames]
+    strips = []
+    for i in range(len(frames) - 1):
+        sa, sb = surf[i], surf[i + 1]
+        if not (sa.ok and sb.ok):
+            continue
+        theta, c = _pair_surface(sa, sb)
+        strips.append(
+            piv.extract_strip(
+                frames[i], frames[i + 1], drum=drum, theta_rad=theta, rotation=p.rotation,
+                c_m=c, d_m=p.d_m, dt_s=1.0 / p.fps, slice_width_m=6.0 * p.d_m,
+                settings=settings, H_sigma_m=_pair_H_sigma(sa, sb),
+            )
+        )
+    return strips, truth, p
+
+
+def _profile_error(fields, truth, p):
+    """Pooled profile of the fields against the truth: (RMS % of max|v|, top-5 bins %, valid)."""
+    from drumpiv.profile import ProfileAccumulator, bin_edges
+
+    acc = ProfileAccumulator(bin_edges(p.H_m, p.d_m), 3.0 * p.d_m)
+    for f in fields:
+        acc.add(f)
+    prof = acc.result()
+    zt, vt = np.asarray(truth["profile_z_m"]), np.asarray(truth["profile_vx_m_s"])
+    vmax = np.max(np.abs(vt))
+    err = (prof.vx_m_s - np.interp(prof.z_m, zt, vt)) / vmax
+    sel = (prof.z_m >= 0.05 * p.H_m) & (prof.z_m <= 0.92 * p.H_m)
+    rms = 100 * np.sqrt(np.nanmean(err[sel] ** 2))
+    top = 100 * err[np.isfinite(err)][-5:]
+    n_tot = sum(f.n_total for f in fields)
+    valid = 1.0 - sum(f.n_rejected for f in fields) / max(n_tot, 1)
+    return rms, top, valid
+
+
+def strip_main(args):
+    import pickle
+
+    settings = piv.PIVSettings()
+    t0 = time.perf_counter()
+    strips, truth, p = _strips_720p(args.workdir, settings)
+    t_prep = time.perf_counter() - t0
+    strips = strips[: args.pairs] if args.pairs else strips
+    size = np.mean([len(pickle.dumps(s)) for s in strips])
+    piv.measure_strip(strips[0])  # warm-up
+    load0 = os.getloadavg()
+    best = np.inf
+    for _ in range(args.repeat):
+        cpu = time.process_time()
+        fields = [piv.measure_strip(s) for s in strips]
+        best = min(best, (time.process_time() - cpu) / len(strips))
+    load1 = os.getloadavg()
+    rms, top, valid = _profile_error(fields, truth, p)
+    print(
+        f"machine load (1 min) before/after: {load0[0]:.2f} / {load1[0]:.2f}"
+        f" on {os.cpu_count()} cores; preparing the strips took {t_prep:.1f} s wall"
+    )
+    print(
+        f"{len(strips)} pairs, synth 1280x720 60 fps seed 4, d = {truth['d_px']:.1f} px; "
+        f"strip {strips[0].a.shape} {strips[0].a.dtype}, {size / 1e3:.0f} KB pickled"
+    )
+    print(
+        f"measure_strip: {best * 1e3:.2f} ms CPU/pair (best of {args.repeat} sweeps), "
+        f"{1 / best:.0f} pairs/s/core"
+    )
+    print(
+        f"profile: RMS {rms:.2f} % of max|v| (0.05-0.92 H), top bins (surface last) "
+        + " ".join(f"{t:+.1f}" for t in top) + f" %, valid {100 * valid:.1f} %"
+    )
+    if args.profile:
+        import cProfile
+        import pstats
+
+        pr = cProfile.Profile()
+        pr.enable()
+        for s in strips:
+            piv.measure_strip(s)
+        pr.disable()
+        pstats.Stats(pr).sort_stats("tottime").print_stats(25)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--pairs", type=int, default=8)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--source", choices=("synth", "shear"), default="synth")
     ap.add_argument("--size", default="1280x720", help="synth frame size, e.g. 3840x2160")
+    ap.add_argument("--strip", action="store_true", help="time measure_strip (issue #11)")
+    ap.add_argument("--workdir", default="/tmp/drumpiv-bench-piv", help="--strip: video here")
+    ap.add_argument("--profile", action="store_true", help="--strip: cProfile one sweep")
     args = ap.parse_args()
+    if args.strip:
+        if args.pairs == 8:  # the default: every pair of the 2 s video
+            args.pairs = 0
+        return strip_main(args)
     if args.source == "synth":
         size = tuple(int(v) for v in args.size.split("x"))
         pairs, kw, truth_px, to_px, info = _pairs_synth(args.pairs, size)

@@ -150,7 +150,10 @@ def masked_ncc(
 def integral_images(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Sum and squared-sum integral images ``(h+1, w+1)`` (float64) of an image, for
     :func:`full_ncc`."""
-    s, sq = cv2.integral2(np.ascontiguousarray(img, dtype=np.float64))
+    img = np.ascontiguousarray(img)
+    if img.dtype not in (np.uint8, np.float32, np.float64):
+        img = img.astype(np.float64)
+    s, sq = cv2.integral2(img, sdepth=cv2.CV_64F, sqdepth=cv2.CV_64F)
     return s, sq
 
 
@@ -211,11 +214,10 @@ def full_ncc(
     mu_b = _gather_rects(integrals_b[0], tops, lefts, full_y, hh, full_x, ww)[:, 0, 0] / (h * w)
     a = np.asarray(win_a, dtype=np.float32) - mu_a[:, None, None].astype(np.float32)
     b = np.asarray(win_b, dtype=np.float32) - mu_b[:, None, None].astype(np.float32)
-    fa = sfft.rfft2(a, s=(py, px))
-    fb = sfft.rfft2(b, s=(py, px))
+    fab = sfft.rfft2(np.concatenate([a, b]), s=(py, px))
     sy = np.arange(-ry - 1, ry + 2)
     sx = np.arange(-rx - 1, rx + 2)
-    s_ab = sfft.irfft2(np.conj(fa) * fb, s=(py, px))[:, sy % py][:, :, sx % px]
+    s_ab = sfft.irfft2(np.conj(fab[:n]) * fab[n:], s=(py, px))[:, sy % py][:, :, sx % px]
     # overlap of A at shift s: rows [max(0, -s), h - max(0, s)); of B: the same plus s
     ya0, ya1 = np.maximum(0, -sy), h - np.maximum(0, sy)
     xa0, xa1 = np.maximum(0, -sx), w - np.maximum(0, sx)

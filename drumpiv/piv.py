@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+import scipy.fft as sfft
 from numpy.lib.stride_tricks import sliding_window_view
 from openpiv import filters, validation
 from scipy import ndimage
@@ -178,6 +179,7 @@ class PIVSettings:
     wall_margin_px: float = 2.0
     strip_margin_px: int = 16
     strip_grain_px: float | None = 28.0
+    first_pass_bin: int = 1
 
     def __post_init__(self):
         if (self.window_sizes is None) != (self.overlaps is None):
@@ -209,6 +211,8 @@ class PIVSettings:
             raise ValueError("interpolation must be 'linear' or 'cubic'")
         if not 0.0 < self.mask_threshold <= 1.0:
             raise ValueError("mask_threshold must be in (0, 1]")
+        if self.first_pass_bin not in (1, 2, 3, 4):
+            raise ValueError("first_pass_bin must be 1, 2, 3 or 4")
         if self.strip_grain_px is not None and not self.strip_grain_px >= 8.0:
             raise ValueError("strip_grain_px must be at least 8 px, or None")
         _correlation.resolve_backend(self.backend)
@@ -383,14 +387,16 @@ def _cubic_weights(nodes: np.ndarray, query: np.ndarray) -> np.ndarray:
     f = t - i0
     a = -0.5
     rows = np.arange(len(query))
-    for k in (-1, 0, 1, 2):
-        x = np.abs(f - k)
-        wk = np.where(
-            x <= 1,
-            (a + 2) * x**3 - (a + 3) * x**2 + 1,
-            np.where(x < 2, a * x**3 - 5 * a * x**2 + 8 * a * x - 4 * a, 0.0),
-        )
-        np.add.at(W, (rows, np.clip(i0 + k, 0, n - 1)), wk)
+    k = np.arange(-1, 3)[:, None]
+    x = np.abs(f[None, :] - k)
+    wk = np.where(
+        x <= 1,
+        (a + 2) * x**3 - (a + 3) * x**2 + 1,
+        np.where(x < 2, a * x**3 - 5 * a * x**2 + 8 * a * x - 4 * a, 0.0),
+    )
+    # the four taps in order (k = -1 .. 2), summed where the clipped ones meet at an end
+    flat = rows[None, :] * n + np.clip(i0[None, :] + k, 0, n - 1)
+    W += np.bincount(flat.ravel(), wk.ravel(), minlength=W.size).reshape(W.shape)
     return W
 
 
@@ -657,31 +663,119 @@ def _deform(a, b, ma, mb, yc, xc, up, vp, settings):
     wx = _cubic_weights(xc, np.arange(nx)).T
     ut = (wy @ up @ wx).astype(np.float32)
     vt = (wy @ vp @ wx).astype(np.float32)
-    gx, gy = np.meshgrid(np.arange(nx, dtype=np.float32), np.arange(ny, dtype=np.float32))
+    gx = np.arange(nx, dtype=np.float32)[None, :]
+    gy = np.arange(ny, dtype=np.float32)[:, None]
     flag = cv2.INTER_CUBIC if settings.interpolation == "cubic" else cv2.INTER_LINEAR
     if settings.deformation_method == "symmetric":
         fa, fb = 0.5, 0.5
     else:
         fa, fb = 0.0, 1.0
 
-    def warp(img, s, interp):
+    def warp(images, s):
         if s == 0.0:
-            return img
-        return cv2.remap(img, gx + s * ut, gy + s * vt, interp, borderMode=cv2.BORDER_REPLICATE)
+            return images
+        mx, my = gx + s * ut, gy + s * vt
+        return [
+            cv2.remap(img, mx, my, interp, borderMode=cv2.BORDER_REPLICATE)
+            for img, interp in zip(images, (flag, cv2.INTER_NEAREST), strict=True)
+        ]
 
-    a2 = warp(a, -fa, flag)
-    b2 = warp(b, fb, flag)
-    ma2 = warp(ma, -fa, cv2.INTER_NEAREST)
-    mb2 = warp(mb, fb, cv2.INTER_NEAREST)
+    a2, ma2 = warp((a, ma), -fa)
+    b2, mb2 = warp((b, mb), fb)
     return a2, b2, ma2, mb2
 
 
-def _centroids(ii, iy, ix, tops, lefts, h, w):
-    cnt = np.maximum(_window_sums(ii, tops, lefts, h, w), 1)
-    return _window_sums(iy, tops, lefts, h, w) / cnt, _window_sums(ix, tops, lefts, h, w) / cnt
+def _centroids(mask, ii, tops, lefts, h, w):
+    """Centroid ``(y, x)`` of each window's valid pixels (the window's centre when it is wholly
+    valid, 0 when it has none). Exact integer sums: only the windows the mask cuts are summed."""
+    cnt = _window_sums(ii, tops, lefts, h, w)
+    shape = cnt.shape
+    ycen = np.broadcast_to(tops[:, None] + (h - 1) / 2.0, shape).astype(float)
+    xcen = np.broadcast_to(lefts[None, :] + (w - 1) / 2.0, shape).astype(float)
+    ycen[cnt == 0] = 0.0
+    xcen[cnt == 0] = 0.0
+    cut = (cnt > 0) & (cnt < h * w)
+    if cut.any():
+        ti, lj = np.nonzero(cut)
+        t, lft = tops[ti].astype(np.int64), lefts[lj].astype(np.int64)
+        mw = sliding_window_view(mask, (h, w))[t, lft]
+        n = cnt[ti, lj].astype(np.int64)
+        sy = t * n + mw.sum(axis=2, dtype=np.int64) @ np.arange(h, dtype=np.int64)
+        sx = lft * n + mw.sum(axis=1, dtype=np.int64) @ np.arange(w, dtype=np.int64)
+        ycen[ti, lj] = sy / n
+        xcen[ti, lj] = sx / n
+    return ycen, xcen
 
 
-def _multipass(a, b, mask, settings, layouts, bound, detrend_rows=False):
+def _binned_first_pass(a, b, mask, ii, tops, lefts, h, w, settings, bound, f):
+    """The first (predictor) pass with the FFT correlation on ``f x f`` area-averaged images.
+
+    Which windows are measured, and their positions, come from the full-resolution mask (as
+    :func:`_correlate_pass`); only the correlation is coarser: windows ``h/f x w/f`` over the same
+    pixels (the binning starts at the windows' parity), the mask averaged too (a weight in
+    [0, 1] for the cut windows), displacements scaled back by ``f``. Returns what
+    :func:`_correlate_pass` returns.
+    """
+    nr, nc = len(tops), len(lefts)
+    n_valid = _window_sums(ii, tops, lefts, h, w)
+    frac = n_valid / float(h * w)
+    in_bed = frac >= settings.mask_threshold
+    u = np.full((nr, nc), np.nan)
+    v = np.full((nr, nc), np.nan)
+    s2n = np.zeros((nr, nc))
+    if not in_bed.any():
+        return u, v, s2n, frac, in_bed
+    oy, ox = int(tops[0]) % f, int(lefts[0]) % f
+    ny, nx = (a.shape[0] - oy) // f, (a.shape[1] - ox) // f
+    hb, wb = h // f, w // f
+
+    def binned(img):
+        return cv2.resize(
+            img[oy : oy + f * ny, ox : ox + f * nx], (nx, ny), interpolation=cv2.INTER_AREA
+        )
+
+    ab, bb = binned(a), binned(b)
+    mb = binned(mask.astype(np.float32))
+    ti, lj = np.nonzero(in_bed)
+    tb, lb = (tops[ti] - oy) // f, (lefts[lj] - ox) // f
+    view = (hb, wb)
+    wa = sliding_window_view(ab, view)[tb, lb]
+    wbb = sliding_window_view(bb, view)[tb, lb]
+    cut = (n_valid < h * w)[ti, lj]
+    za = np.empty_like(wa)
+    zb = np.empty_like(wbb)
+    for win, z in ((wa, za), (wbb, zb)):
+        z[:] = win
+        if cut.any():
+            wm = sliding_window_view(mb, view)[tb[cut], lb[cut]]
+            nm = np.maximum(wm.sum(axis=(1, 2)), 1e-6)
+            zc = win[cut]
+            mean = (zc * wm).sum(axis=(1, 2)) / nm
+            z[cut] = (zc - mean[:, None, None]) * wm
+            if settings.normalized_correlation:
+                var = (z[cut] ** 2).sum(axis=(1, 2)) / nm
+                z[cut] /= np.maximum(np.sqrt(var), 1e-6)[:, None, None]
+        full = ~cut
+        if full.any():
+            zf = z[full]
+            zf -= zf.mean(axis=(1, 2), keepdims=True)
+            if settings.normalized_correlation:
+                zf /= np.maximum(zf.std(axis=(1, 2), keepdims=True), 1e-6)
+            z[full] = zf
+    fa = sfft.rfft2(np.concatenate([za, zb]))
+    n = len(ti)
+    corr = np.fft.fftshift(sfft.irfft2(np.conj(fa[:n]) * fa[n:], s=view), axes=(-2, -1))
+    ry = min(hb // 2 - 1, int(np.ceil(bound / f)) + 1)
+    rx = min(wb // 2 - 1, int(np.ceil(bound / f)) + 1)
+    dy, dx, sn = _correlation.peak_subpixel(
+        corr, (hb // 2, wb // 2), radius=(ry, rx), method=settings.subpixel_method,
+        s2n_width=settings.sig2noise_width,
+    )
+    u[ti, lj], v[ti, lj], s2n[ti, lj] = f * dx, f * dy, sn
+    return u, v, s2n, frac, in_bed
+
+
+def _multipass(a, b, mask, settings, layouts, bound, detrend_rows=False, first_bin=1):
     """Window-deformation multipass on float32 images with a bed mask (uint8 1 = bed).
 
     ``layouts`` gives per pass ``(tops, lefts)`` of the windows (ints, windows inside the image,
@@ -689,9 +783,6 @@ def _multipass(a, b, mask, settings, layouts, bound, detrend_rows=False):
     window's valid pixels.
     """
     ii = _integral(mask)
-    m64 = mask.astype(np.float64)
-    iy = cv2.integral(m64 * np.arange(mask.shape[0])[:, None])
-    ix = cv2.integral(m64 * np.arange(mask.shape[1])[None, :])
     up = vp = None
     yc_prev = xc_prev = None
     info = []
@@ -699,7 +790,7 @@ def _multipass(a, b, mask, settings, layouts, bound, detrend_rows=False):
     for k, ((h, w), (tops, lefts)) in enumerate(zip(settings.window_sizes, layouts, strict=True)):
         yc = tops + (h - 1) / 2.0
         xc = lefts + (w - 1) / 2.0
-        ycen, xcen = _centroids(ii, iy, ix, tops, lefts, h, w)
+        ycen, xcen = _centroids(mask, ii, tops, lefts, h, w)
         if k == 0:
             a_k, b_k, ma_k, mb_k = a, b, mask, mask
             pred = None
@@ -709,9 +800,15 @@ def _multipass(a, b, mask, settings, layouts, bound, detrend_rows=False):
                 _interp_grid(yc_prev, xc_prev, up, ycen, xcen),
                 _interp_grid(yc_prev, xc_prev, vp, ycen, xcen),
             )
-        u, v, s2n, frac, in_bed = _correlate_pass(
-            a_k, b_k, ma_k, mb_k, ii, tops, lefts, h, w, pred, settings, bound, k == n_pass - 1
-        )
+        if k == 0 and first_bin > 1 and settings.first_pass_correlation == "fft":
+            u, v, s2n, frac, in_bed = _binned_first_pass(
+                a, b, mask, ii, tops, lefts, h, w, settings, bound, first_bin
+            )
+        else:
+            u, v, s2n, frac, in_bed = _correlate_pass(
+                a_k, b_k, ma_k, mb_k, ii, tops, lefts, h, w, pred, settings, bound,
+                k == n_pass - 1,
+            )
         bad = _validate(u, v, s2n, in_bed, bound, settings, detrend_rows)
         info.append(
             {
@@ -1215,7 +1312,8 @@ def measure_strip(strip: StripPair) -> SliceField:
     sa = strip.a.astype(np.float32, copy=False)
     sb = strip.b.astype(np.float32, copy=False)
     fld = _multipass(
-        sa, sb, strip.mask, strip.settings, strip.layouts, strip.bound_px, detrend_rows=True
+        sa, sb, strip.mask, strip.settings, strip.layouts, strip.bound_px, detrend_rows=True,
+        first_bin=strip.settings.first_pass_bin,
     )
     x_s_px, z_px = fld.x_px - strip.x0_px, strip.z_top_px - fld.y_px
     keep = fld.in_bed & (np.abs(x_s_px) <= strip.half_w_px + 0.5)
