@@ -157,15 +157,20 @@ def integral_images(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return s, sq
 
 
-def _gather_rects(ii, tops, lefts, y0, y1, x0, x1):
-    """Sums over the rectangles ``[top + y0, top + y1) x [left + x0, left + x1)`` of an
-    integral image, for every window ``k`` and every (y-range, x-range) pair:
-    ``(n, len(y0), len(x0))``. One gather of all the corners, then four slices."""
+def _gather_rects(iis, tops, lefts, y0, y1, x0, x1):
+    """Sums over the rectangles ``[top + y0, top + y1) x [left + x0, left + x1)`` of each
+    integral image of ``iis`` (of one shape), for every window ``k`` and every (y-range,
+    x-range) pair: a list of ``(n, len(y0), len(x0))``. One flat gather of all the corners per
+    image, then four slices."""
     ny, nx = len(y0), len(x0)
     ys = tops[:, None, None] + np.concatenate([y0, y1])[None, :, None]
     xs = lefts[:, None, None] + np.concatenate([x0, x1])[None, None, :]
-    g = ii[ys, xs]
-    return g[:, ny:, nx:] - g[:, :ny, nx:] - g[:, ny:, :nx] + g[:, :ny, :nx]
+    flat = ys * iis[0].shape[1] + xs
+    out = []
+    for ii in iis:
+        g = ii.ravel().take(flat)
+        out.append(g[:, ny:, nx:] - g[:, :ny, nx:] - g[:, ny:, :nx] + g[:, :ny, :nx])
+    return out
 
 
 def full_ncc(
@@ -207,27 +212,24 @@ def full_ncc(
     px = sfft.next_fast_len(w + rx + 1, real=True)
     tops = np.asarray(tops, dtype=np.intp)
     lefts = np.asarray(lefts, dtype=np.intp)
-    # window means (over the whole window) for a well-conditioned float32 FFT
-    full_y, full_x = np.array([0]), np.array([0])
-    hh, ww = np.array([h]), np.array([w])
-    mu_a = _gather_rects(integrals_a[0], tops, lefts, full_y, hh, full_x, ww)[:, 0, 0] / (h * w)
-    mu_b = _gather_rects(integrals_b[0], tops, lefts, full_y, hh, full_x, ww)[:, 0, 0] / (h * w)
-    a = np.asarray(win_a, dtype=np.float32) - mu_a[:, None, None].astype(np.float32)
-    b = np.asarray(win_b, dtype=np.float32) - mu_b[:, None, None].astype(np.float32)
-    fab = sfft.rfft2(np.concatenate([a, b]), s=(py, px))
     sy = np.arange(-ry - 1, ry + 2)
     sx = np.arange(-rx - 1, rx + 2)
-    s_ab = sfft.irfft2(np.conj(fab[:n]) * fab[n:], s=(py, px))[:, sy % py][:, :, sx % px]
     # overlap of A at shift s: rows [max(0, -s), h - max(0, s)); of B: the same plus s
     ya0, ya1 = np.maximum(0, -sy), h - np.maximum(0, sy)
     xa0, xa1 = np.maximum(0, -sx), w - np.maximum(0, sx)
     n_ov = ((ya1 - ya0)[:, None] * (xa1 - xa0)[None, :]).astype(np.float64)[None]
     ra = (ya0, ya1, xa0, xa1)
     rb = (ya0 + sy, ya1 + sy, xa0 + sx, xa1 + sx)
-    s_a = _gather_rects(integrals_a[0], tops, lefts, *ra)
-    s_a2 = _gather_rects(integrals_a[1], tops, lefts, *ra)
-    s_b = _gather_rects(integrals_b[0], tops, lefts, *rb)
-    s_b2 = _gather_rects(integrals_b[1], tops, lefts, *rb)
+    s_a, s_a2 = _gather_rects(integrals_a, tops, lefts, *ra)
+    s_b, s_b2 = _gather_rects(integrals_b, tops, lefts, *rb)
+    # window means (the zero-shift overlap is the whole window) for a well-conditioned
+    # float32 FFT
+    mu_a = s_a[:, ry + 1, rx + 1] / (h * w)
+    mu_b = s_b[:, ry + 1, rx + 1] / (h * w)
+    a = np.asarray(win_a, dtype=np.float32) - mu_a[:, None, None].astype(np.float32)
+    b = np.asarray(win_b, dtype=np.float32) - mu_b[:, None, None].astype(np.float32)
+    fab = sfft.rfft2(np.concatenate([a, b]), s=(py, px))
+    s_ab = sfft.irfft2(np.conj(fab[:n]) * fab[n:], s=(py, px))[:, sy % py][:, :, sx % px]
     var_a = np.maximum(s_a2 - s_a**2 / n_ov, 0.0)
     var_b = np.maximum(s_b2 - s_b**2 / n_ov, 0.0)
     # the covariance is blind to the constants removed before the FFT

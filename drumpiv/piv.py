@@ -53,6 +53,7 @@ __all__ = [
     "extract_strip",
     "measure_strip",
     "StripPair",
+    "SlicePredictor",
     "strip_transform",
     "window_sizes_for_grain",
     "strip_scale",
@@ -179,7 +180,7 @@ class PIVSettings:
     wall_margin_px: float = 2.0
     strip_margin_px: int = 16
     strip_grain_px: float | None = 28.0
-    first_pass_bin: int = 1
+    first_pass_bin: int = 2
 
     def __post_init__(self):
         if (self.window_sizes is None) != (self.overlaps is None):
@@ -350,11 +351,6 @@ def _window_sums(ii: np.ndarray, tops: np.ndarray, lefts: np.ndarray, h: int, w:
     return ii[t + h, lft + w] - ii[t, lft + w] - ii[t + h, lft] + ii[t, lft]
 
 
-def _windows(img: np.ndarray, tops: np.ndarray, lefts: np.ndarray, h: int, w: int) -> np.ndarray:
-    view = sliding_window_view(img, (h, w))
-    return view[tops[:, None], lefts[None, :]]
-
-
 def _interp_grid(yc, xc, f, yq, xq, *, cubic: bool = True) -> np.ndarray:
     """Interpolate a field given on a regular grid (node centres ``yc`` x ``xc``) at the query
     points ``(yq, xq)`` (arrays of one shape), constant beyond the outermost nodes.
@@ -491,10 +487,10 @@ def _correlate_pass(a, b, ma, mb, ii_a, tops, lefts, h, w, predictor, settings, 
     else:
         ry = min(h // 2 - 1, settings.search_radius_px)
         rx = min(w // 2 - 1, settings.search_radius_px)
-    wa = _windows(a, tops, lefts, h, w)
-    wb = _windows(b, tops, lefts, h, w)
-    wma = _windows(ma, tops, lefts, h, w)
-    wmb = _windows(mb, tops, lefts, h, w)
+    def pick(img, sel):  # the windows of img where sel, in row-major order (as img[sel])
+        ti, lj = np.nonzero(sel)
+        return sliding_window_view(img, (h, w))[tops[ti], lefts[lj]]
+
     cut = in_bed & (n_valid < h * w)
     if predictor is None and settings.first_pass_correlation == "fft":
         ncc, full, fft = np.zeros_like(in_bed), np.zeros_like(in_bed), in_bed
@@ -510,8 +506,8 @@ def _correlate_pass(a, b, ma, mb, ii_a, tops, lefts, h, w, predictor, settings, 
     if full.any():
         ti, lj = np.nonzero(full)
         corr = _correlation.full_ncc(
-            wa[full],
-            wb[full],
+            pick(a, full),
+            pick(b, full),
             tops=tops[ti],
             lefts=lefts[lj],
             integrals_a=_correlation.integral_images(a),
@@ -525,12 +521,12 @@ def _correlate_pass(a, b, ma, mb, ii_a, tops, lefts, h, w, predictor, settings, 
         stats_b = _valid_stats(b, mb, tops, lefts, h, w, n_valid if ma is mb else None)
         cut_f = cut[fft]
         za, zb = [], []
-        for win, wm, (mean, std) in ((wa, wma, stats_a), (wb, wmb, stats_b)):
+        for img, m_img, (mean, std), out in ((a, ma, stats_a, za), (b, mb, stats_b, zb)):
             sd = std[fft] if settings.normalized_correlation else None
-            z = _zero_mean_windows(win[fft], None, mean[fft], sd)
+            z = _zero_mean_windows(pick(img, fft), None, mean[fft], sd)
             if cut_f.any():
-                z[cut_f] *= wm[fft][cut_f]
-            (za if win is wa else zb).append(z)
+                z[cut_f] *= pick(m_img, fft & cut)
+            out.append(z)
         corr = _correlation.circular_correlation(
             za[0], zb[0], normalized=False, backend=settings.backend
         )
@@ -538,10 +534,10 @@ def _correlate_pass(a, b, ma, mb, ii_a, tops, lefts, h, w, predictor, settings, 
         u[fft], v[fft], s2n[fft] = dx, dy, sn
     if ncc.any():
         corr = _correlation.masked_ncc(
-            wa[ncc],
-            wb[ncc],
-            wma[ncc],
-            wmb[ncc],
+            pick(a, ncc),
+            pick(b, ncc),
+            pick(ma, ncc),
+            pick(mb, ncc),
             max_shift=(ry, rx),
             min_overlap_ratio=settings.min_overlap_ratio,
         )
@@ -775,23 +771,32 @@ def _binned_first_pass(a, b, mask, ii, tops, lefts, h, w, settings, bound, f):
     return u, v, s2n, frac, in_bed
 
 
-def _multipass(a, b, mask, settings, layouts, bound, detrend_rows=False, first_bin=1):
+def _multipass(
+    a, b, mask, settings, layouts, bound, detrend_rows=False, first_bin=1, initial=None
+):
     """Window-deformation multipass on float32 images with a bed mask (uint8 1 = bed).
 
     ``layouts`` gives per pass ``(tops, lefts)`` of the windows (ints, windows inside the image,
     regular steps). Every value is measured, validated and predicted at the centroid of its
-    window's valid pixels.
+    window's valid pixels. ``first_bin > 1``: the first pass correlates ``first_bin``-binned
+    images (:func:`_binned_first_pass`). ``initial = (yc, xc, u, v)``: a predictor on a regular
+    grid of nodes (pixels), which replaces the first pass (skipped when there are two or more).
     """
     ii = _integral(mask)
     up = vp = None
     yc_prev = xc_prev = None
     info = []
     n_pass = len(settings.window_sizes)
-    for k, ((h, w), (tops, lefts)) in enumerate(zip(settings.window_sizes, layouts, strict=True)):
+    start = 0
+    if initial is not None:
+        yc_prev, xc_prev, up, vp = initial
+        start = 1 if n_pass > 1 else 0
+    for k in range(start, n_pass):
+        (h, w), (tops, lefts) = settings.window_sizes[k], layouts[k]
         yc = tops + (h - 1) / 2.0
         xc = lefts + (w - 1) / 2.0
         ycen, xcen = _centroids(mask, ii, tops, lefts, h, w)
-        if k == 0:
+        if up is None:
             a_k, b_k, ma_k, mb_k = a, b, mask, mask
             pred = None
         else:
@@ -800,7 +805,7 @@ def _multipass(a, b, mask, settings, layouts, bound, detrend_rows=False, first_b
                 _interp_grid(yc_prev, xc_prev, up, ycen, xcen),
                 _interp_grid(yc_prev, xc_prev, vp, ycen, xcen),
             )
-        if k == 0 and first_bin > 1 and settings.first_pass_correlation == "fft":
+        if up is None and first_bin > 1 and settings.first_pass_correlation == "fft":
             u, v, s2n, frac, in_bed = _binned_first_pass(
                 a, b, mask, ii, tops, lefts, h, w, settings, bound, first_bin
             )
@@ -1301,8 +1306,60 @@ def extract_strip(
     )
 
 
-def measure_strip(strip: StripPair) -> SliceField:
+@dataclass(frozen=True)
+class SlicePredictor:
+    """A guess of the flow in Sigma that replaces the first (predictor) pass of the PIV.
+
+    For :func:`measure_strip` when the flow is known roughly beforehand, e.g. the profile of
+    the pairs measured so far (a pilot or ensemble field): the passes after the first search
+    only ``search_radius_px`` around it, so it must be within a few pixels of each pair's
+    displacement (a steady flow's fluctuations; docs/piv.md).
+
+    Attributes
+    ----------
+    z_m, vx_m_s : 1-D arrays
+        ``v_x(z)``: interpolated linearly, constant beyond the ends; non-finite values ignored.
+    vz_per_xs_1_s : float
+        ``v_z = vz_per_xs_1_s * x_s``: the drum's rigid rotation in Sigma is ``-Omega``
+        (``Omega > 0`` the angular speed, either sense: ``v_x = -Omega (R - z)``,
+        ``v_z = -Omega x_s``). 0: no ``v_z``.
+    """
+
+    z_m: np.ndarray
+    vx_m_s: np.ndarray
+    vz_per_xs_1_s: float = 0.0
+
+    def grid(self, strip: StripPair):
+        """The predictor on a grid of strip nodes, ``(yc, xc, u, v)`` in strip pixels per pair:
+        rows at the last pass's window centres, five columns across the strip."""
+        z = np.asarray(self.z_m, dtype=float)
+        vx = np.asarray(self.vx_m_s, dtype=float)
+        ok = np.isfinite(z) & np.isfinite(vx)
+        if not ok.any():
+            raise InputError("the predictor profile has no finite value")
+        order = np.argsort(z[ok])
+        z, vx = z[ok][order], vx[ok][order]
+        (h, _), (tops, _) = strip.settings.window_sizes[-1], strip.layouts[-1]
+        yc = tops + (h - 1) / 2.0
+        xc = np.linspace(0.0, strip.a.shape[1] - 1.0, 5)
+        m, dt = strip.m_per_px, strip.dt_s
+        u_row = np.interp((strip.z_top_px - yc) * m, z, vx) * dt / m
+        v_col = -self.vz_per_xs_1_s * (xc - strip.x0_px) * dt
+        return yc, xc, np.repeat(u_row[:, None], len(xc), axis=1), np.repeat(
+            v_col[None, :], len(yc), axis=0
+        )
+
+
+def measure_strip(strip: StripPair, predictor: SlicePredictor | None = None) -> SliceField:
     """Second step of :func:`measure_slice`: the multipass on a :class:`StripPair`.
+
+    Parameters
+    ----------
+    strip : StripPair
+        From :func:`extract_strip`.
+    predictor : SlicePredictor, optional
+        A guess of the flow that replaces the first pass (about 30 % of the time; docs/piv.md).
+        None: the pair's own first pass.
 
     Returns
     -------
@@ -1314,6 +1371,7 @@ def measure_strip(strip: StripPair) -> SliceField:
     fld = _multipass(
         sa, sb, strip.mask, strip.settings, strip.layouts, strip.bound_px, detrend_rows=True,
         first_bin=strip.settings.first_pass_bin,
+        initial=None if predictor is None else predictor.grid(strip),
     )
     x_s_px, z_px = fld.x_px - strip.x0_px, strip.z_top_px - fld.y_px
     keep = fld.in_bed & (np.abs(x_s_px) <= strip.half_w_px + 0.5)

@@ -60,7 +60,11 @@ def _old_measure_slice(a, b, *, drum, theta_rad, rotation, c_m, d_m, dt_s, slice
         mask &= ~warp_mask(excluded, M, (n_cols, n_rows))
     mask = mask.astype(np.uint8)
     layouts = piv._strip_layouts(settings, n_rows, n_cols, x0, z_top, H_px, half_w)
-    fld = piv._multipass(sa, sb, mask, settings, layouts, bound, detrend_rows=True)
+    # (since 94f0029 the first pass may correlate binned images: settings.first_pass_bin)
+    fld = piv._multipass(
+        sa, sb, mask, settings, layouts, bound, detrend_rows=True,
+        first_bin=settings.first_pass_bin,
+    )
     x_s, z = fld.x_px - x0, z_top - fld.y_px
     keep = fld.in_bed & (np.abs(x_s) <= half_w + 0.5)
     valid = fld.valid[keep]
@@ -153,3 +157,46 @@ def test_extract_strip_refuses_the_image_frame_and_bad_input():
         piv.extract_strip(a, b[:50], **kw)
     with pytest.raises(InputError):
         piv.extract_strip(a, b, **{**kw, "dt_s": 0.0})
+
+
+def test_a_predictor_replaces_the_first_pass_and_keeps_the_profile(monkeypatch):
+    H_px = 0.9 * R_PX
+    a, b, theta = _shear(1, "cw", H_px)
+    strip = piv.extract_strip(a, b, **_kwargs(theta, "cw", H_px))
+    own = piv.measure_strip(strip)
+    z = np.linspace(0.0, H_px, 40)
+    # a rough guess: the true profile 1 px/pair off (the residual search is +-4 px)
+    guess = piv.SlicePredictor(z * M_PER_PX, (shear_profile_px(z, H_px) + 1.0) * M_PER_PX)
+    calls = []
+    monkeypatch.setattr(piv, "_binned_first_pass", lambda *a, **k: calls.append(1))
+    f = piv.measure_strip(strip, guess)
+    assert not calls  # no first pass
+    assert f.n_total == own.n_total
+    assert f.valid.mean() > 0.9
+    err = (f.vx_m_s / M_PER_PX - shear_profile_px(f.z_m / M_PER_PX, H_px))[f.valid]
+    err_own = (own.vx_m_s / M_PER_PX - shear_profile_px(own.z_m / M_PER_PX, H_px))[own.valid]
+    assert np.sqrt(np.mean(err**2)) < max(0.1, 1.5 * np.sqrt(np.mean(err_own**2)))
+    with pytest.raises(InputError):
+        piv.measure_strip(strip, piv.SlicePredictor(np.array([0.0]), np.array([np.nan])))
+
+
+def test_the_predictors_v_z_is_the_drums_rigid_rotation():
+    """v_z = -Omega x_s in Sigma for either sense (what SlicePredictor.vz_per_xs_1_s says)."""
+    from drumpiv.synth import SynthParams, iter_synth_frames, synth_truth
+
+    for rotation in ("cw", "ccw"):
+        p = SynthParams(width_px=640, height_px=480, n_frames=3, seed=2, rotation=rotation)
+        frames = list(iter_synth_frames(p))
+        t = synth_truth(p)
+        drum = DrumFrame(tuple(t["center_px"]), t["radius_px"], t["m_per_px"])
+        xs, vz = [], []
+        for fa, fb in zip(frames[:-1], frames[1:], strict=True):
+            f = piv.measure_slice(
+                fa, fb, drum=drum, theta_rad=p.theta_rad, rotation=rotation, c_m=p.c_m,
+                d_m=p.d_m, dt_s=1 / p.fps, slice_width_m=6 * p.d_m,
+            )
+            deep = f.valid & (f.z_m < 0.6 * p.H_m)
+            xs.append(f.x_s_m[deep])
+            vz.append(f.vz_m_s[deep])
+        slope = np.polyfit(np.concatenate(xs), np.concatenate(vz), 1)[0]
+        assert slope == pytest.approx(-t["omega_rad_s"], rel=0.3), rotation
