@@ -122,7 +122,10 @@ def masked_ncc(
     a = (a - (a * ma).sum(axis=(1, 2), keepdims=True) / na) * ma
     b = (b - (b * mb).sum(axis=(1, 2), keepdims=True) / nb) * mb
     shape = (py, px)
-    fa, fa2, fma, fb, fb2, fmb = sfft.rfft2(np.stack([a, a * a, ma, b, b * b, mb]), s=shape)
+    buf = np.zeros((6, n, py, px), np.float32)  # zero-padded in place (no stack, no pad copy)
+    for i, x in enumerate((a, a * a, ma, b, b * b, mb)):
+        buf[i, :, :h, :w] = x
+    fa, fa2, fma, fb, fb2, fmb = sfft.rfft2(buf)
     cfa, cfa2, cfma = np.conj(fa), np.conj(fa2), np.conj(fma)
     inv = sfft.irfft2(
         np.stack([cfma * fmb, cfa * fmb, cfma * fb, cfa * fb, cfa2 * fmb, cfma * fb2]), s=shape
@@ -226,9 +229,16 @@ def full_ncc(
     # float32 FFT
     mu_a = s_a[:, ry + 1, rx + 1] / (h * w)
     mu_b = s_b[:, ry + 1, rx + 1] / (h * w)
-    a = np.asarray(win_a, dtype=np.float32) - mu_a[:, None, None].astype(np.float32)
-    b = np.asarray(win_b, dtype=np.float32) - mu_b[:, None, None].astype(np.float32)
-    fab = sfft.rfft2(np.concatenate([a, b]), s=(py, px))
+    buf = np.zeros((2 * n, py, px), np.float32)  # both frames, zero-padded in place
+    np.subtract(
+        np.asarray(win_a, dtype=np.float32), mu_a[:, None, None].astype(np.float32),
+        out=buf[:n, :h, :w],
+    )
+    np.subtract(
+        np.asarray(win_b, dtype=np.float32), mu_b[:, None, None].astype(np.float32),
+        out=buf[n:, :h, :w],
+    )
+    fab = sfft.rfft2(buf)
     s_ab = sfft.irfft2(np.conj(fab[:n]) * fab[n:], s=(py, px))[:, sy % py][:, :, sx % px]
     var_a = np.maximum(s_a2 - s_a**2 / n_ov, 0.0)
     var_b = np.maximum(s_b2 - s_b**2 / n_ov, 0.0)
