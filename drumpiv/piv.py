@@ -730,37 +730,20 @@ def _binned_first_pass(a, b, mask, ii, tops, lefts, h, w, settings, bound, f):
             img[oy : oy + f * ny, ox : ox + f * nx], (nx, ny), interpolation=cv2.INTER_AREA
         )
 
-    ab, bb = binned(a), binned(b)
-    mb = binned(mask.astype(np.float32))
+    mb = binned(mask.astype(np.float32))  # 1 where the f x f pixels are all bed
     ti, lj = np.nonzero(in_bed)
     tb, lb = (tops[ti] - oy) // f, (lefts[lj] - ox) // f
     view = (hb, wb)
-    wa = sliding_window_view(ab, view)[tb, lb]
-    wbb = sliding_window_view(bb, view)[tb, lb]
-    cut = (n_valid < h * w)[ti, lj]
-    za = np.empty_like(wa)
-    zb = np.empty_like(wbb)
-    for win, z in ((wa, za), (wbb, zb)):
-        z[:] = win
-        if cut.any():
-            wm = sliding_window_view(mb, view)[tb[cut], lb[cut]]
-            nm = np.maximum(wm.sum(axis=(1, 2)), 1e-6)
-            zc = win[cut]
-            mean = (zc * wm).sum(axis=(1, 2)) / nm
-            z[cut] = (zc - mean[:, None, None]) * wm
-            if settings.normalized_correlation:
-                var = (z[cut] ** 2).sum(axis=(1, 2)) / nm
-                z[cut] /= np.maximum(np.sqrt(var), 1e-6)[:, None, None]
-        full = ~cut
-        if full.any():
-            zf = z[full]
-            zf -= zf.mean(axis=(1, 2), keepdims=True)
-            if settings.normalized_correlation:
-                zf /= np.maximum(zf.std(axis=(1, 2), keepdims=True), 1e-6)
-            z[full] = zf
-    fa = sfft.rfft2(np.concatenate([za, zb]))
+    wins = np.stack([sliding_window_view(binned(x), view)[tb, lb] for x in (a, b)])
+    wm = sliding_window_view(mb, view)[tb, lb]
+    nm = np.maximum(wm.sum(axis=(1, 2)), 1e-6)[:, None, None]
+    # valid (weighted) mean removed, masked pixels then zero, divided by the valid std
+    z = (wins - (wins * wm).sum(axis=(2, 3), keepdims=True) / nm) * wm
+    if settings.normalized_correlation:
+        z /= np.maximum(np.sqrt((z * z).sum(axis=(2, 3), keepdims=True) / nm), 1e-6)
     n = len(ti)
-    corr = np.fft.fftshift(sfft.irfft2(np.conj(fa[:n]) * fa[n:], s=view), axes=(-2, -1))
+    fz = sfft.rfft2(z.reshape(2 * n, hb, wb))
+    corr = np.fft.fftshift(sfft.irfft2(np.conj(fz[:n]) * fz[n:], s=view), axes=(-2, -1))
     ry = min(hb // 2 - 1, int(np.ceil(bound / f)) + 1)
     rx = min(wb // 2 - 1, int(np.ceil(bound / f)) + 1)
     dy, dx, sn = _correlation.peak_subpixel(
