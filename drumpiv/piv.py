@@ -503,6 +503,7 @@ def _correlate_pass(a, b, ma, mb, ii_a, tops, lefts, h, w, predictor, settings, 
     peak = dict(
         radius=(ry, rx), method=settings.subpixel_method, s2n_width=settings.sig2noise_width
     )
+    maps = []  # (selection, NCC maps)
     if full.any():
         ti, lj = np.nonzero(full)
         corr = _correlation.full_ncc(
@@ -514,8 +515,7 @@ def _correlate_pass(a, b, ma, mb, ii_a, tops, lefts, h, w, predictor, settings, 
             integrals_b=_correlation.integral_images(b),
             max_shift=(ry, rx),
         )
-        dy, dx, sn = _correlation.peak_subpixel(corr, (ry + 1, rx + 1), **peak)
-        u[full], v[full], s2n[full] = dx, dy, sn
+        maps.append((full, corr))
     if fft.any():
         stats_a = _valid_stats(a, ma, tops, lefts, h, w, n_valid if ma is mb else None)
         stats_b = _valid_stats(b, mb, tops, lefts, h, w, n_valid if ma is mb else None)
@@ -541,8 +541,16 @@ def _correlate_pass(a, b, ma, mb, ii_a, tops, lefts, h, w, predictor, settings, 
             max_shift=(ry, rx),
             min_overlap_ratio=settings.min_overlap_ratio,
         )
-        dy, dx, sn = _correlation.peak_subpixel(corr, (ry + 1, rx + 1), **peak)
-        u[ncc], v[ncc], s2n[ncc] = dx, dy, sn
+        maps.append((ncc, corr))
+    if maps:  # the NCC maps of both kinds share their layout: one peak search
+        dy, dx, sn = _correlation.peak_subpixel(
+            np.concatenate([c for _, c in maps]), (ry + 1, rx + 1), **peak
+        )
+        k = 0
+        for sel, c in maps:
+            n_sel = len(c)
+            u[sel], v[sel], s2n[sel] = dx[k : k + n_sel], dy[k : k + n_sel], sn[k : k + n_sel]
+            k += n_sel
     if predictor is not None:
         u = u + predictor[0]
         v = v + predictor[1]
@@ -591,10 +599,10 @@ def _detrend_rows(f: np.ndarray) -> np.ndarray:
     In the strip a row is a line of constant ``z`` and the flow is ``v_x(z)`` plus the drum's
     rotation, whose ``v_z = Ω x_s`` is a column term: the polish removes both and leaves the
     fluctuations (and the outliers) for the median test. Medians, so one outlier does not move
-    the fit.
+    the fit. ``f`` may be a stack ``(c, rows, columns)`` of fields, each polished on its own.
     """
-    r = f - np.nan_to_num(_nanmedian_last(f))[:, None]
-    return r - np.nan_to_num(_nanmedian_last(r.T))[None, :]
+    r = f - np.nan_to_num(_nanmedian_last(f))[..., None]
+    return r - np.nan_to_num(_nanmedian_last(np.swapaxes(r, -1, -2)))[..., None, :]
 
 
 def _validate(u, v, s2n, in_bed, bound, settings, detrend_rows=False):
@@ -614,8 +622,7 @@ def _validate(u, v, s2n, in_bed, bound, settings, detrend_rows=False):
     uu = np.where(in_bed & ~bad, u, np.nan)
     vv = np.where(in_bed & ~bad, v, np.nan)
     if detrend_rows and np.isfinite(uu).any():
-        uu = _detrend_rows(uu)
-        vv = _detrend_rows(vv)
+        uu, vv = _detrend_rows(np.stack([uu, vv]))
     if np.isfinite(uu).sum() >= 3:
         bad |= in_bed & normalized_median_test(
             uu,
@@ -627,6 +634,39 @@ def _validate(u, v, s2n, in_bed, bound, settings, detrend_rows=False):
     return bad
 
 
+def _replace_localmean(f, flags, max_iter, tol=1e-3):
+    """``openpiv.filters.replace_outliers(u, v, flags, method="localmean", kernel_size=1)`` for
+    the components stacked in ``f`` (c, ny, nx) at once (its ``lib.replace_nans``, the same
+    operations, each component stopping on its own tolerance test): the flagged values are set
+    to NaN, then every NaN replaced by the mean of its finite 3x3 neighbours, ``max_iter``
+    sweeps or until the mean squared change is below ``tol``."""
+    f = np.array(f, dtype=float)
+    f[:, flags] = np.nan
+    nan = np.isnan(f)
+    active = nan.reshape(len(f), -1).any(axis=1)
+    old = [np.zeros(int(nan[c].sum())) for c in range(len(f))]
+    kernel_b = np.ones((1, 1, 1, 3, 3), dtype=int)
+    for _ in range(max_iter):
+        if not active.any():
+            break
+        padded = np.pad(f, ((0, 0), (1, 1), (1, 1)), mode="constant", constant_values=np.nan)
+        windows = sliding_window_view(padded, (3, 3), axis=(1, 2))
+        valid = ~np.isnan(windows)
+        non_nan = np.where(valid, kernel_b, 0).sum(axis=(3, 4))
+        weighted_sum = (np.where(valid, windows, 0) * kernel_b).sum(axis=(3, 4))
+        full_new = np.divide(
+            weighted_sum, non_nan, out=np.full(f.shape, np.nan), where=non_nan > 0
+        )
+        for c in np.nonzero(active)[0]:
+            new = full_new[c][nan[c]]
+            f[c][nan[c]] = new
+            if np.mean((new - old[c]) ** 2) < tol:
+                active[c] = False
+            else:
+                old[c] = new
+    return f
+
+
 def _predictor(u, v, bad, in_bed, settings):
     """Outliers replaced (OpenPIV), masked nodes filled by their nearest measured neighbour."""
     good = in_bed & ~bad & np.isfinite(u) & np.isfinite(v)
@@ -636,7 +676,9 @@ def _predictor(u, v, bad, in_bed, settings):
     uf = np.where(in_bed, u, _fill_nearest(u, good))
     vf = np.where(in_bed, v, _fill_nearest(v, good))
     out = bad & in_bed
-    if out.any():
+    if out.any() and settings.replace_method == "localmean" and settings.replace_kernel_size == 1:
+        uf, vf = _replace_localmean(np.stack([uf, vf]), out, settings.replace_max_iter)
+    elif out.any():
         uf, vf = filters.replace_outliers(
             uf,
             vf,

@@ -200,3 +200,22 @@ def test_the_predictors_v_z_is_the_drums_rigid_rotation():
             vz.append(f.vz_m_s[deep])
         slope = np.polyfit(np.concatenate(xs), np.concatenate(vz), 1)[0]
         assert slope == pytest.approx(-t["omega_rad_s"], rel=0.3), rotation
+
+
+def test_the_stacked_outlier_replacement_equals_openpivs():
+    from openpiv import filters
+
+    rng = np.random.default_rng(0)
+    for trial in range(60):
+        ny, nx = rng.integers(2, 30), rng.integers(1, 6)
+        u, v = rng.normal(size=(2, ny, nx))
+        flags = rng.random((ny, nx)) < rng.random() * 0.6
+        if trial % 3 == 0:
+            u[rng.random((ny, nx)) < 0.1] = np.nan
+        for it in (1, 4, 10):
+            ru, rv = filters.replace_outliers(
+                u, v, flags, method="localmean", max_iter=it, kernel_size=1
+            )
+            mu, mv = piv._replace_localmean(np.stack([u, v]), flags, it)
+            np.testing.assert_array_equal(np.asarray(ru), mu)
+            np.testing.assert_array_equal(np.asarray(rv), mv)
