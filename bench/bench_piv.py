@@ -12,7 +12,8 @@ writes (once, kept in ``--workdir``) a 2 s 1280x720 60 fps synth video
 line of the two frames, mean ``H_sigma``), extracts the strips (``piv.extract_strip``) and
 times ``piv.measure_strip`` over all of them with ``time.process_time`` (CPU, one thread: the
 machine is shared), best of ``--repeat`` sweeps; it prints ms/pair, the strips' size, and the
-profile error against the truth (0.5 d bins over 0.05-0.92 H, % of max|v|, top bins).
+profile error against the truth (0.5 d bins over 0.05-0.92 H, % of max|v|, top bins); then the
+same with a ``SlicePredictor`` (the profile of the first 10 pairs) instead of the first pass.
 
 Pairs: ``synth`` (default): consecutive frames of a 1280x720 60 fps video of
 ``drumpiv.synth`` (moving lit grains, default parameters: half full, 27 px grains, 4 rpm);
@@ -144,9 +145,17 @@ def _strips_720p(workdir, settings):
         theta, c = _pair_surface(sa, sb)
         strips.append(
             piv.extract_strip(
-                frames[i], frames[i + 1], drum=drum, theta_rad=theta, rotation=p.rotation,
-                c_m=c, d_m=p.d_m, dt_s=1.0 / p.fps, slice_width_m=6.0 * p.d_m,
-                settings=settings, H_sigma_m=_pair_H_sigma(sa, sb),
+                frames[i],
+                frames[i + 1],
+                drum=drum,
+                theta_rad=theta,
+                rotation=p.rotation,
+                c_m=c,
+                d_m=p.d_m,
+                dt_s=1.0 / p.fps,
+                slice_width_m=6.0 * p.d_m,
+                settings=settings,
+                H_sigma_m=_pair_H_sigma(sa, sb),
             )
         )
     return strips, truth, p
@@ -187,8 +196,24 @@ def strip_main(args):
         cpu = time.process_time()
         fields = [piv.measure_strip(s) for s in strips]
         best = min(best, (time.process_time() - cpu) / len(strips))
-    load1 = os.getloadavg()
     rms, top, valid = _profile_error(fields, truth, p)
+    fields_p = None
+    if hasattr(piv, "SlicePredictor"):  # (a tree before it can be timed too)
+        # with a predictor (no first pass): the profile of the first 10 pairs, as a pilot
+        from drumpiv.profile import ProfileAccumulator, bin_edges
+
+        pilot = ProfileAccumulator(bin_edges(p.H_m, p.d_m), 3.0 * p.d_m)
+        for f in fields[:10]:
+            pilot.add(f)
+        pilot = pilot.result()
+        guess = piv.SlicePredictor(pilot.z_m, pilot.vx_m_s, -truth["omega_rad_s"])
+        best_p = np.inf
+        for _ in range(args.repeat):
+            cpu = time.process_time()
+            fields_p = [piv.measure_strip(s, guess) for s in strips]
+            best_p = min(best_p, (time.process_time() - cpu) / len(strips))
+        rms_p, top_p, valid_p = _profile_error(fields_p, truth, p)
+    load1 = os.getloadavg()
     print(
         f"machine load (1 min) before/after: {load0[0]:.2f} / {load1[0]:.2f}"
         f" on {os.cpu_count()} cores; preparing the strips took {t_prep:.1f} s wall"
@@ -203,8 +228,16 @@ def strip_main(args):
     )
     print(
         f"profile: RMS {rms:.2f} % of max|v| (0.05-0.92 H), top bins (surface last) "
-        + " ".join(f"{t:+.1f}" for t in top) + f" %, valid {100 * valid:.1f} %"
+        + " ".join(f"{t:+.1f}" for t in top)
+        + f" %, valid {100 * valid:.1f} %"
     )
+    if fields_p is not None:
+        print(
+            f"measure_strip with a predictor (profile of the first 10 pairs, v_z = -Omega x_s): "
+            f"{best_p * 1e3:.2f} ms CPU/pair, profile RMS {rms_p:.2f} %, top bins "
+            + " ".join(f"{t:+.1f}" for t in top_p)
+            + f" %, valid {100 * valid_p:.1f} %"
+        )
     if args.profile:
         import cProfile
         import pstats

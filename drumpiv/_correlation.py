@@ -127,13 +127,12 @@ def masked_ncc(
         buf[i, :, :h, :w] = x
     fa, fa2, fma, fb, fb2, fmb = sfft.rfft2(buf)
     cfa, cfa2, cfma = np.conj(fa), np.conj(fa2), np.conj(fma)
-    inv = sfft.irfft2(
-        np.stack([cfma * fmb, cfa * fmb, cfma * fb, cfa * fb, cfa2 * fmb, cfma * fb2]), s=shape
-    )
     # shifts -ry-1..ry+1 and -rx-1..rx+1, wrapped
     iy = np.arange(-ry - 1, ry + 2) % py
     ix = np.arange(-rx - 1, rx + 2) % px
-    inv = inv[:, :, iy][:, :, :, ix]
+    inv = _irfft2_rows(
+        np.stack([cfma * fmb, cfa * fmb, cfma * fb, cfa * fb, cfa2 * fmb, cfma * fb2]), shape, iy
+    )[..., ix]
     n_ov, s_a, s_b, s_ab, s_a2, s_b2 = inv
     n_ov = np.round(n_ov)
     safe = np.maximum(n_ov, 1.0)
@@ -148,6 +147,13 @@ def masked_ncc(
     out = np.zeros_like(num)
     np.divide(num, den, out=out, where=ok)
     return out
+
+
+def _irfft2_rows(spec, shape, rows):
+    """``irfft2(spec, s=shape)[..., rows, :]`` computing only those rows: the inverse along
+    the rows' axis for every column, then the real inverse along the last axis of the rows kept
+    (the shifts searched are a few of the map's rows)."""
+    return sfft.irfft(sfft.ifft(spec, n=shape[0], axis=-2)[..., rows, :], n=shape[1], axis=-1)
 
 
 def integral_images(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -239,7 +245,7 @@ def full_ncc(
         out=buf[n:, :h, :w],
     )
     fab = sfft.rfft2(buf)
-    s_ab = sfft.irfft2(np.conj(fab[:n]) * fab[n:], s=(py, px))[:, sy % py][:, :, sx % px]
+    s_ab = _irfft2_rows(np.conj(fab[:n]) * fab[n:], (py, px), sy % py)[..., sx % px]
     var_a = np.maximum(s_a2 - s_a**2 / n_ov, 0.0)
     var_b = np.maximum(s_b2 - s_b**2 / n_ov, 0.0)
     # the covariance is blind to the constants removed before the FFT
