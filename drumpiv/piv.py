@@ -150,6 +150,12 @@ class PIVSettings:
         ``median_epsilon_px`` and ``strip_margin_px`` are then in strip pixels;
         ``max_displacement_px``, ``surface_margin_px`` and ``wall_margin_px`` stay in image
         pixels.
+    first_pass_bin : {1, 2, 3, 4}
+        In the strip (:func:`measure_strip`), the first pass, a predictor only, correlates the
+        strips area-averaged by this factor (windows ``h/f x w/f`` over the same pixels, mask
+        averaged too): 2 (the default) costs a quarter of the FFTs and measured the same
+        profiles (docs/piv.md, "Speed"). 1: full resolution. Only with
+        ``first_pass_correlation="fft"``; ``piv_pair`` and the whole-bed field always use 1.
     """
 
     window_sizes: tuple | None = None
