@@ -836,7 +836,12 @@ def _multipass(
                 _interp_grid(yc_prev, xc_prev, up, ycen, xcen),
                 _interp_grid(yc_prev, xc_prev, vp, ycen, xcen),
             )
-        if up is None and first_bin > 1 and settings.first_pass_correlation == "fft":
+        if (
+            up is None
+            and first_bin > 1
+            and settings.first_pass_correlation == "fft"
+            and min(h, w) >= 8 * first_bin  # binned windows of at least 8 px
+        ):
             u, v, s2n, frac, in_bed = _binned_first_pass(
                 a, b, mask, ii, tops, lefts, h, w, settings, bound, first_bin
             )

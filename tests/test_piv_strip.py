@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import pickle
 
 import cv2
@@ -219,3 +220,21 @@ def test_the_stacked_outlier_replacement_equals_openpivs():
             mu, mv = piv._replace_localmean(np.stack([u, v]), flags, it)
             np.testing.assert_array_equal(np.asarray(ru), mu)
             np.testing.assert_array_equal(np.asarray(rv), mv)
+
+
+@pytest.mark.parametrize(
+    "windows", [((33, 70), (17, 35)), ((17, 63), (9, 31)), ((16, 32), (8, 16))]
+)
+def test_the_binned_first_pass_takes_any_window_size(windows):
+    """Odd sizes and steps (tops of both parities), and windows too small to bin (full res)."""
+    H_px = 0.9 * R_PX
+    a, b, theta = _shear(2, "cw", H_px)
+    ws, ov = windows
+    st = piv.PIVSettings(window_sizes=(ws, (16, 64)), overlaps=(ov, (8, 0)))
+    f = piv.measure_slice(a, b, **_kwargs(theta, "cw", H_px), settings=st)
+    g = piv.measure_slice(
+        a, b, **_kwargs(theta, "cw", H_px), settings=dataclasses.replace(st, first_pass_bin=1)
+    )
+    assert f.valid.mean() > 0.85
+    both = f.valid & g.valid
+    assert np.median(np.abs(f.vx_m_s - g.vx_m_s)[both]) / M_PER_PX < 0.02  # px/pair
