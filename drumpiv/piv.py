@@ -155,7 +155,8 @@ class PIVSettings:
         strips area-averaged by this factor (windows ``h/f x w/f`` over the same pixels, mask
         averaged too): 2 (the default) costs a quarter of the FFTs and measured the same
         profiles (docs/piv.md, "Speed"). 1: full resolution. Only with
-        ``first_pass_correlation="fft"``; ``piv_pair`` and the whole-bed field always use 1.
+        ``first_pass_correlation="fft"`` and where the binned windows keep at least 8 px;
+        ``piv_pair`` and the whole-bed field always use 1.
     """
 
     window_sizes: tuple | None = None
