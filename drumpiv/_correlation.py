@@ -122,15 +122,17 @@ def masked_ncc(
     a = (a - (a * ma).sum(axis=(1, 2), keepdims=True) / na) * ma
     b = (b - (b * mb).sum(axis=(1, 2), keepdims=True) / nb) * mb
     shape = (py, px)
-    fa, fa2, fma, fb, fb2, fmb = sfft.rfft2(np.stack([a, a * a, ma, b, b * b, mb]), s=shape)
+    buf = np.zeros((6, n, py, px), np.float32)  # zero-padded in place (no stack, no pad copy)
+    for i, x in enumerate((a, a * a, ma, b, b * b, mb)):
+        buf[i, :, :h, :w] = x
+    fa, fa2, fma, fb, fb2, fmb = sfft.rfft2(buf)
     cfa, cfa2, cfma = np.conj(fa), np.conj(fa2), np.conj(fma)
-    inv = sfft.irfft2(
-        np.stack([cfma * fmb, cfa * fmb, cfma * fb, cfa * fb, cfa2 * fmb, cfma * fb2]), s=shape
-    )
     # shifts -ry-1..ry+1 and -rx-1..rx+1, wrapped
     iy = np.arange(-ry - 1, ry + 2) % py
     ix = np.arange(-rx - 1, rx + 2) % px
-    inv = inv[:, :, iy][:, :, :, ix]
+    inv = _irfft2_rows(
+        np.stack([cfma * fmb, cfa * fmb, cfma * fb, cfa * fb, cfa2 * fmb, cfma * fb2]), shape, iy
+    )[..., ix]
     n_ov, s_a, s_b, s_ab, s_a2, s_b2 = inv
     n_ov = np.round(n_ov)
     safe = np.maximum(n_ov, 1.0)
@@ -147,22 +149,37 @@ def masked_ncc(
     return out
 
 
+def _irfft2_rows(spec, shape, rows):
+    """``irfft2(spec, s=shape)[..., rows, :]`` computing only those rows: the inverse along
+    the rows' axis for every column, then the real inverse along the last axis of the rows kept
+    (the shifts searched are a few of the map's rows)."""
+    return sfft.irfft(sfft.ifft(spec, n=shape[0], axis=-2)[..., rows, :], n=shape[1], axis=-1)
+
+
 def integral_images(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Sum and squared-sum integral images ``(h+1, w+1)`` (float64) of an image, for
     :func:`full_ncc`."""
-    s, sq = cv2.integral2(np.ascontiguousarray(img, dtype=np.float64))
+    img = np.ascontiguousarray(img)
+    if img.dtype not in (np.uint8, np.float32, np.float64):
+        img = img.astype(np.float64)
+    s, sq = cv2.integral2(img, sdepth=cv2.CV_64F, sqdepth=cv2.CV_64F)
     return s, sq
 
 
-def _gather_rects(ii, tops, lefts, y0, y1, x0, x1):
-    """Sums over the rectangles ``[top + y0, top + y1) x [left + x0, left + x1)`` of an
-    integral image, for every window ``k`` and every (y-range, x-range) pair:
-    ``(n, len(y0), len(x0))``. One gather of all the corners, then four slices."""
+def _gather_rects(iis, tops, lefts, y0, y1, x0, x1):
+    """Sums over the rectangles ``[top + y0, top + y1) x [left + x0, left + x1)`` of each
+    integral image of ``iis`` (of one shape), for every window ``k`` and every (y-range,
+    x-range) pair: a list of ``(n, len(y0), len(x0))``. One flat gather of all the corners per
+    image, then four slices."""
     ny, nx = len(y0), len(x0)
     ys = tops[:, None, None] + np.concatenate([y0, y1])[None, :, None]
     xs = lefts[:, None, None] + np.concatenate([x0, x1])[None, None, :]
-    g = ii[ys, xs]
-    return g[:, ny:, nx:] - g[:, :ny, nx:] - g[:, ny:, :nx] + g[:, :ny, :nx]
+    flat = ys * iis[0].shape[1] + xs
+    out = []
+    for ii in iis:
+        g = ii.ravel().take(flat)
+        out.append(g[:, ny:, nx:] - g[:, :ny, nx:] - g[:, ny:, :nx] + g[:, :ny, :nx])
+    return out
 
 
 def full_ncc(
@@ -204,28 +221,31 @@ def full_ncc(
     px = sfft.next_fast_len(w + rx + 1, real=True)
     tops = np.asarray(tops, dtype=np.intp)
     lefts = np.asarray(lefts, dtype=np.intp)
-    # window means (over the whole window) for a well-conditioned float32 FFT
-    full_y, full_x = np.array([0]), np.array([0])
-    hh, ww = np.array([h]), np.array([w])
-    mu_a = _gather_rects(integrals_a[0], tops, lefts, full_y, hh, full_x, ww)[:, 0, 0] / (h * w)
-    mu_b = _gather_rects(integrals_b[0], tops, lefts, full_y, hh, full_x, ww)[:, 0, 0] / (h * w)
-    a = np.asarray(win_a, dtype=np.float32) - mu_a[:, None, None].astype(np.float32)
-    b = np.asarray(win_b, dtype=np.float32) - mu_b[:, None, None].astype(np.float32)
-    fa = sfft.rfft2(a, s=(py, px))
-    fb = sfft.rfft2(b, s=(py, px))
     sy = np.arange(-ry - 1, ry + 2)
     sx = np.arange(-rx - 1, rx + 2)
-    s_ab = sfft.irfft2(np.conj(fa) * fb, s=(py, px))[:, sy % py][:, :, sx % px]
     # overlap of A at shift s: rows [max(0, -s), h - max(0, s)); of B: the same plus s
     ya0, ya1 = np.maximum(0, -sy), h - np.maximum(0, sy)
     xa0, xa1 = np.maximum(0, -sx), w - np.maximum(0, sx)
     n_ov = ((ya1 - ya0)[:, None] * (xa1 - xa0)[None, :]).astype(np.float64)[None]
     ra = (ya0, ya1, xa0, xa1)
     rb = (ya0 + sy, ya1 + sy, xa0 + sx, xa1 + sx)
-    s_a = _gather_rects(integrals_a[0], tops, lefts, *ra)
-    s_a2 = _gather_rects(integrals_a[1], tops, lefts, *ra)
-    s_b = _gather_rects(integrals_b[0], tops, lefts, *rb)
-    s_b2 = _gather_rects(integrals_b[1], tops, lefts, *rb)
+    s_a, s_a2 = _gather_rects(integrals_a, tops, lefts, *ra)
+    s_b, s_b2 = _gather_rects(integrals_b, tops, lefts, *rb)
+    # window means (the zero-shift overlap is the whole window) for a well-conditioned
+    # float32 FFT
+    mu_a = s_a[:, ry + 1, rx + 1] / (h * w)
+    mu_b = s_b[:, ry + 1, rx + 1] / (h * w)
+    buf = np.zeros((2 * n, py, px), np.float32)  # both frames, zero-padded in place
+    np.subtract(
+        np.asarray(win_a, dtype=np.float32), mu_a[:, None, None].astype(np.float32),
+        out=buf[:n, :h, :w],
+    )
+    np.subtract(
+        np.asarray(win_b, dtype=np.float32), mu_b[:, None, None].astype(np.float32),
+        out=buf[n:, :h, :w],
+    )
+    fab = sfft.rfft2(buf)
+    s_ab = _irfft2_rows(np.conj(fab[:n]) * fab[n:], (py, px), sy % py)[..., sx % px]
     var_a = np.maximum(s_a2 - s_a**2 / n_ov, 0.0)
     var_b = np.maximum(s_b2 - s_b**2 / n_ov, 0.0)
     # the covariance is blind to the constants removed before the FFT

@@ -1,7 +1,9 @@
 """PIV in the slice Sigma: masked window-deformation multipass on a surface-frame strip.
 
-The public entry point is :func:`measure_slice` (one call per frame pair); :func:`piv_pair` is the
-same multipass on a plain image pair in pixels.
+The public entry point is :func:`measure_slice` (one call per frame pair), which is
+:func:`measure_strip` of :func:`extract_strip` (the strip resampling and its mask, a small
+picklable :class:`StripPair`, then the multipass: the two halves can run in different processes);
+:func:`piv_pair` is the same multipass on a plain image pair in pixels.
 
 Method (details and the measurements behind each choice: ``docs/piv.md``):
 
@@ -33,6 +35,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+import scipy.fft as sfft
 from numpy.lib.stride_tricks import sliding_window_view
 from openpiv import filters, validation
 from scipy import ndimage
@@ -47,6 +50,10 @@ __all__ = [
     "SliceField",
     "piv_pair",
     "measure_slice",
+    "extract_strip",
+    "measure_strip",
+    "StripPair",
+    "SlicePredictor",
     "strip_transform",
     "window_sizes_for_grain",
     "strip_scale",
@@ -143,6 +150,13 @@ class PIVSettings:
         ``median_epsilon_px`` and ``strip_margin_px`` are then in strip pixels;
         ``max_displacement_px``, ``surface_margin_px`` and ``wall_margin_px`` stay in image
         pixels.
+    first_pass_bin : {1, 2, 3, 4}
+        In the strip (:func:`measure_strip`), the first pass, a predictor only, correlates the
+        strips area-averaged by this factor (windows ``h/f x w/f`` over the same pixels, mask
+        averaged too): 2 (the default) costs a quarter of the FFTs and measured the same
+        profiles (docs/piv.md, "Speed"). 1: full resolution. Only with
+        ``first_pass_correlation="fft"`` and where the binned windows keep at least 8 px;
+        ``piv_pair`` and the whole-bed field always use 1.
     """
 
     window_sizes: tuple | None = None
@@ -173,6 +187,7 @@ class PIVSettings:
     wall_margin_px: float = 2.0
     strip_margin_px: int = 16
     strip_grain_px: float | None = 28.0
+    first_pass_bin: int = 2
 
     def __post_init__(self):
         if (self.window_sizes is None) != (self.overlaps is None):
@@ -204,6 +219,8 @@ class PIVSettings:
             raise ValueError("interpolation must be 'linear' or 'cubic'")
         if not 0.0 < self.mask_threshold <= 1.0:
             raise ValueError("mask_threshold must be in (0, 1]")
+        if self.first_pass_bin not in (1, 2, 3, 4):
+            raise ValueError("first_pass_bin must be 1, 2, 3 or 4")
         if self.strip_grain_px is not None and not self.strip_grain_px >= 8.0:
             raise ValueError("strip_grain_px must be at least 8 px, or None")
         _correlation.resolve_backend(self.backend)
@@ -341,11 +358,6 @@ def _window_sums(ii: np.ndarray, tops: np.ndarray, lefts: np.ndarray, h: int, w:
     return ii[t + h, lft + w] - ii[t, lft + w] - ii[t + h, lft] + ii[t, lft]
 
 
-def _windows(img: np.ndarray, tops: np.ndarray, lefts: np.ndarray, h: int, w: int) -> np.ndarray:
-    view = sliding_window_view(img, (h, w))
-    return view[tops[:, None], lefts[None, :]]
-
-
 def _interp_grid(yc, xc, f, yq, xq, *, cubic: bool = True) -> np.ndarray:
     """Interpolate a field given on a regular grid (node centres ``yc`` x ``xc``) at the query
     points ``(yq, xq)`` (arrays of one shape), constant beyond the outermost nodes.
@@ -378,14 +390,16 @@ def _cubic_weights(nodes: np.ndarray, query: np.ndarray) -> np.ndarray:
     f = t - i0
     a = -0.5
     rows = np.arange(len(query))
-    for k in (-1, 0, 1, 2):
-        x = np.abs(f - k)
-        wk = np.where(
-            x <= 1,
-            (a + 2) * x**3 - (a + 3) * x**2 + 1,
-            np.where(x < 2, a * x**3 - 5 * a * x**2 + 8 * a * x - 4 * a, 0.0),
-        )
-        np.add.at(W, (rows, np.clip(i0 + k, 0, n - 1)), wk)
+    k = np.arange(-1, 3)[:, None]
+    x = np.abs(f[None, :] - k)
+    wk = np.where(
+        x <= 1,
+        (a + 2) * x**3 - (a + 3) * x**2 + 1,
+        np.where(x < 2, a * x**3 - 5 * a * x**2 + 8 * a * x - 4 * a, 0.0),
+    )
+    # the four taps in order (k = -1 .. 2), summed where the clipped ones meet at an end
+    flat = rows[None, :] * n + np.clip(i0[None, :] + k, 0, n - 1)
+    W += np.bincount(flat.ravel(), wk.ravel(), minlength=W.size).reshape(W.shape)
     return W
 
 
@@ -480,10 +494,10 @@ def _correlate_pass(a, b, ma, mb, ii_a, tops, lefts, h, w, predictor, settings, 
     else:
         ry = min(h // 2 - 1, settings.search_radius_px)
         rx = min(w // 2 - 1, settings.search_radius_px)
-    wa = _windows(a, tops, lefts, h, w)
-    wb = _windows(b, tops, lefts, h, w)
-    wma = _windows(ma, tops, lefts, h, w)
-    wmb = _windows(mb, tops, lefts, h, w)
+    def pick(img, sel):  # the windows of img where sel, in row-major order (as img[sel])
+        ti, lj = np.nonzero(sel)
+        return sliding_window_view(img, (h, w))[tops[ti], lefts[lj]]
+
     cut = in_bed & (n_valid < h * w)
     if predictor is None and settings.first_pass_correlation == "fft":
         ncc, full, fft = np.zeros_like(in_bed), np.zeros_like(in_bed), in_bed
@@ -496,30 +510,30 @@ def _correlate_pass(a, b, ma, mb, ii_a, tops, lefts, h, w, predictor, settings, 
     peak = dict(
         radius=(ry, rx), method=settings.subpixel_method, s2n_width=settings.sig2noise_width
     )
+    maps = []  # (selection, NCC maps)
     if full.any():
         ti, lj = np.nonzero(full)
         corr = _correlation.full_ncc(
-            wa[full],
-            wb[full],
+            pick(a, full),
+            pick(b, full),
             tops=tops[ti],
             lefts=lefts[lj],
             integrals_a=_correlation.integral_images(a),
             integrals_b=_correlation.integral_images(b),
             max_shift=(ry, rx),
         )
-        dy, dx, sn = _correlation.peak_subpixel(corr, (ry + 1, rx + 1), **peak)
-        u[full], v[full], s2n[full] = dx, dy, sn
+        maps.append((full, corr))
     if fft.any():
         stats_a = _valid_stats(a, ma, tops, lefts, h, w, n_valid if ma is mb else None)
         stats_b = _valid_stats(b, mb, tops, lefts, h, w, n_valid if ma is mb else None)
         cut_f = cut[fft]
         za, zb = [], []
-        for win, wm, (mean, std) in ((wa, wma, stats_a), (wb, wmb, stats_b)):
+        for img, m_img, (mean, std), out in ((a, ma, stats_a, za), (b, mb, stats_b, zb)):
             sd = std[fft] if settings.normalized_correlation else None
-            z = _zero_mean_windows(win[fft], None, mean[fft], sd)
+            z = _zero_mean_windows(pick(img, fft), None, mean[fft], sd)
             if cut_f.any():
-                z[cut_f] *= wm[fft][cut_f]
-            (za if win is wa else zb).append(z)
+                z[cut_f] *= pick(m_img, fft & cut)
+            out.append(z)
         corr = _correlation.circular_correlation(
             za[0], zb[0], normalized=False, backend=settings.backend
         )
@@ -527,15 +541,23 @@ def _correlate_pass(a, b, ma, mb, ii_a, tops, lefts, h, w, predictor, settings, 
         u[fft], v[fft], s2n[fft] = dx, dy, sn
     if ncc.any():
         corr = _correlation.masked_ncc(
-            wa[ncc],
-            wb[ncc],
-            wma[ncc],
-            wmb[ncc],
+            pick(a, ncc),
+            pick(b, ncc),
+            pick(ma, ncc),
+            pick(mb, ncc),
             max_shift=(ry, rx),
             min_overlap_ratio=settings.min_overlap_ratio,
         )
-        dy, dx, sn = _correlation.peak_subpixel(corr, (ry + 1, rx + 1), **peak)
-        u[ncc], v[ncc], s2n[ncc] = dx, dy, sn
+        maps.append((ncc, corr))
+    if maps:  # the NCC maps of both kinds share their layout: one peak search
+        dy, dx, sn = _correlation.peak_subpixel(
+            np.concatenate([c for _, c in maps]), (ry + 1, rx + 1), **peak
+        )
+        k = 0
+        for sel, c in maps:
+            n_sel = len(c)
+            u[sel], v[sel], s2n[sel] = dx[k : k + n_sel], dy[k : k + n_sel], sn[k : k + n_sel]
+            k += n_sel
     if predictor is not None:
         u = u + predictor[0]
         v = v + predictor[1]
@@ -584,10 +606,10 @@ def _detrend_rows(f: np.ndarray) -> np.ndarray:
     In the strip a row is a line of constant ``z`` and the flow is ``v_x(z)`` plus the drum's
     rotation, whose ``v_z = Ω x_s`` is a column term: the polish removes both and leaves the
     fluctuations (and the outliers) for the median test. Medians, so one outlier does not move
-    the fit.
+    the fit. ``f`` may be a stack ``(c, rows, columns)`` of fields, each polished on its own.
     """
-    r = f - np.nan_to_num(_nanmedian_last(f))[:, None]
-    return r - np.nan_to_num(_nanmedian_last(r.T))[None, :]
+    r = f - np.nan_to_num(_nanmedian_last(f))[..., None]
+    return r - np.nan_to_num(_nanmedian_last(np.swapaxes(r, -1, -2)))[..., None, :]
 
 
 def _validate(u, v, s2n, in_bed, bound, settings, detrend_rows=False):
@@ -607,8 +629,7 @@ def _validate(u, v, s2n, in_bed, bound, settings, detrend_rows=False):
     uu = np.where(in_bed & ~bad, u, np.nan)
     vv = np.where(in_bed & ~bad, v, np.nan)
     if detrend_rows and np.isfinite(uu).any():
-        uu = _detrend_rows(uu)
-        vv = _detrend_rows(vv)
+        uu, vv = _detrend_rows(np.stack([uu, vv]))
     if np.isfinite(uu).sum() >= 3:
         bad |= in_bed & normalized_median_test(
             uu,
@@ -620,6 +641,39 @@ def _validate(u, v, s2n, in_bed, bound, settings, detrend_rows=False):
     return bad
 
 
+def _replace_localmean(f, flags, max_iter, tol=1e-3):
+    """``openpiv.filters.replace_outliers(u, v, flags, method="localmean", kernel_size=1)`` for
+    the components stacked in ``f`` (c, ny, nx) at once (its ``lib.replace_nans``, the same
+    operations, each component stopping on its own tolerance test): the flagged values are set
+    to NaN, then every NaN replaced by the mean of its finite 3x3 neighbours, ``max_iter``
+    sweeps or until the mean squared change is below ``tol``."""
+    f = np.array(f, dtype=float)
+    f[:, flags] = np.nan
+    nan = np.isnan(f)
+    active = nan.reshape(len(f), -1).any(axis=1)
+    old = [np.zeros(int(nan[c].sum())) for c in range(len(f))]
+    kernel_b = np.ones((1, 1, 1, 3, 3), dtype=int)
+    for _ in range(max_iter):
+        if not active.any():
+            break
+        padded = np.pad(f, ((0, 0), (1, 1), (1, 1)), mode="constant", constant_values=np.nan)
+        windows = sliding_window_view(padded, (3, 3), axis=(1, 2))
+        valid = ~np.isnan(windows)
+        non_nan = np.where(valid, kernel_b, 0).sum(axis=(3, 4))
+        weighted_sum = (np.where(valid, windows, 0) * kernel_b).sum(axis=(3, 4))
+        full_new = np.divide(
+            weighted_sum, non_nan, out=np.full(f.shape, np.nan), where=non_nan > 0
+        )
+        for c in np.nonzero(active)[0]:
+            new = full_new[c][nan[c]]
+            f[c][nan[c]] = new
+            if np.mean((new - old[c]) ** 2) < tol:
+                active[c] = False
+            else:
+                old[c] = new
+    return f
+
+
 def _predictor(u, v, bad, in_bed, settings):
     """Outliers replaced (OpenPIV), masked nodes filled by their nearest measured neighbour."""
     good = in_bed & ~bad & np.isfinite(u) & np.isfinite(v)
@@ -629,7 +683,9 @@ def _predictor(u, v, bad, in_bed, settings):
     uf = np.where(in_bed, u, _fill_nearest(u, good))
     vf = np.where(in_bed, v, _fill_nearest(v, good))
     out = bad & in_bed
-    if out.any():
+    if out.any() and settings.replace_method == "localmean" and settings.replace_kernel_size == 1:
+        uf, vf = _replace_localmean(np.stack([uf, vf]), out, settings.replace_max_iter)
+    elif out.any():
         uf, vf = filters.replace_outliers(
             uf,
             vf,
@@ -652,50 +708,127 @@ def _deform(a, b, ma, mb, yc, xc, up, vp, settings):
     wx = _cubic_weights(xc, np.arange(nx)).T
     ut = (wy @ up @ wx).astype(np.float32)
     vt = (wy @ vp @ wx).astype(np.float32)
-    gx, gy = np.meshgrid(np.arange(nx, dtype=np.float32), np.arange(ny, dtype=np.float32))
+    gx = np.arange(nx, dtype=np.float32)[None, :]
+    gy = np.arange(ny, dtype=np.float32)[:, None]
     flag = cv2.INTER_CUBIC if settings.interpolation == "cubic" else cv2.INTER_LINEAR
     if settings.deformation_method == "symmetric":
         fa, fb = 0.5, 0.5
     else:
         fa, fb = 0.0, 1.0
 
-    def warp(img, s, interp):
+    def warp(images, s):
         if s == 0.0:
-            return img
-        return cv2.remap(img, gx + s * ut, gy + s * vt, interp, borderMode=cv2.BORDER_REPLICATE)
+            return images
+        mx, my = gx + s * ut, gy + s * vt
+        return [
+            cv2.remap(img, mx, my, interp, borderMode=cv2.BORDER_REPLICATE)
+            for img, interp in zip(images, (flag, cv2.INTER_NEAREST), strict=True)
+        ]
 
-    a2 = warp(a, -fa, flag)
-    b2 = warp(b, fb, flag)
-    ma2 = warp(ma, -fa, cv2.INTER_NEAREST)
-    mb2 = warp(mb, fb, cv2.INTER_NEAREST)
+    a2, ma2 = warp((a, ma), -fa)
+    b2, mb2 = warp((b, mb), fb)
     return a2, b2, ma2, mb2
 
 
-def _centroids(ii, iy, ix, tops, lefts, h, w):
-    cnt = np.maximum(_window_sums(ii, tops, lefts, h, w), 1)
-    return _window_sums(iy, tops, lefts, h, w) / cnt, _window_sums(ix, tops, lefts, h, w) / cnt
+def _centroids(mask, ii, tops, lefts, h, w):
+    """Centroid ``(y, x)`` of each window's valid pixels (the window's centre when it is wholly
+    valid, 0 when it has none). Exact integer sums: only the windows the mask cuts are summed."""
+    cnt = _window_sums(ii, tops, lefts, h, w)
+    shape = cnt.shape
+    ycen = np.broadcast_to(tops[:, None] + (h - 1) / 2.0, shape).astype(float)
+    xcen = np.broadcast_to(lefts[None, :] + (w - 1) / 2.0, shape).astype(float)
+    ycen[cnt == 0] = 0.0
+    xcen[cnt == 0] = 0.0
+    cut = (cnt > 0) & (cnt < h * w)
+    if cut.any():
+        ti, lj = np.nonzero(cut)
+        t, lft = tops[ti].astype(np.int64), lefts[lj].astype(np.int64)
+        mw = sliding_window_view(mask, (h, w))[t, lft]
+        n = cnt[ti, lj].astype(np.int64)
+        sy = t * n + mw.sum(axis=2, dtype=np.int64) @ np.arange(h, dtype=np.int64)
+        sx = lft * n + mw.sum(axis=1, dtype=np.int64) @ np.arange(w, dtype=np.int64)
+        ycen[ti, lj] = sy / n
+        xcen[ti, lj] = sx / n
+    return ycen, xcen
 
 
-def _multipass(a, b, mask, settings, layouts, bound, detrend_rows=False):
+def _binned_first_pass(a, b, mask, ii, tops, lefts, h, w, settings, bound, f):
+    """The first (predictor) pass with the FFT correlation on ``f x f`` area-averaged images.
+
+    Which windows are measured, and their positions, come from the full-resolution mask (as
+    :func:`_correlate_pass`); only the correlation is coarser: windows ``h/f x w/f`` over the same
+    pixels (the binning starts at the windows' parity), the mask averaged too (a weight in
+    [0, 1] for the cut windows), displacements scaled back by ``f``. Returns what
+    :func:`_correlate_pass` returns.
+    """
+    nr, nc = len(tops), len(lefts)
+    n_valid = _window_sums(ii, tops, lefts, h, w)
+    frac = n_valid / float(h * w)
+    in_bed = frac >= settings.mask_threshold
+    u = np.full((nr, nc), np.nan)
+    v = np.full((nr, nc), np.nan)
+    s2n = np.zeros((nr, nc))
+    if not in_bed.any():
+        return u, v, s2n, frac, in_bed
+    oy, ox = int(tops[0]) % f, int(lefts[0]) % f
+    ny, nx = (a.shape[0] - oy) // f, (a.shape[1] - ox) // f
+    hb, wb = h // f, w // f
+
+    def binned(img):
+        return cv2.resize(
+            img[oy : oy + f * ny, ox : ox + f * nx], (nx, ny), interpolation=cv2.INTER_AREA
+        )
+
+    mb = binned(mask.astype(np.float32))  # 1 where the f x f pixels are all bed
+    ti, lj = np.nonzero(in_bed)
+    tb, lb = (tops[ti] - oy) // f, (lefts[lj] - ox) // f
+    view = (hb, wb)
+    wins = np.stack([sliding_window_view(binned(x), view)[tb, lb] for x in (a, b)])
+    wm = sliding_window_view(mb, view)[tb, lb]
+    nm = np.maximum(wm.sum(axis=(1, 2)), 1e-6)[:, None, None]
+    # valid (weighted) mean removed, masked pixels then zero, divided by the valid std
+    z = (wins - (wins * wm).sum(axis=(2, 3), keepdims=True) / nm) * wm
+    if settings.normalized_correlation:
+        z /= np.maximum(np.sqrt((z * z).sum(axis=(2, 3), keepdims=True) / nm), 1e-6)
+    n = len(ti)
+    fz = sfft.rfft2(z.reshape(2 * n, hb, wb))
+    corr = np.fft.fftshift(sfft.irfft2(np.conj(fz[:n]) * fz[n:], s=view), axes=(-2, -1))
+    ry = min(hb // 2 - 1, int(np.ceil(bound / f)) + 1)
+    rx = min(wb // 2 - 1, int(np.ceil(bound / f)) + 1)
+    dy, dx, sn = _correlation.peak_subpixel(
+        corr, (hb // 2, wb // 2), radius=(ry, rx), method=settings.subpixel_method,
+        s2n_width=settings.sig2noise_width,
+    )
+    u[ti, lj], v[ti, lj], s2n[ti, lj] = f * dx, f * dy, sn
+    return u, v, s2n, frac, in_bed
+
+
+def _multipass(
+    a, b, mask, settings, layouts, bound, detrend_rows=False, first_bin=1, initial=None
+):
     """Window-deformation multipass on float32 images with a bed mask (uint8 1 = bed).
 
     ``layouts`` gives per pass ``(tops, lefts)`` of the windows (ints, windows inside the image,
     regular steps). Every value is measured, validated and predicted at the centroid of its
-    window's valid pixels.
+    window's valid pixels. ``first_bin > 1``: the first pass correlates ``first_bin``-binned
+    images (:func:`_binned_first_pass`). ``initial = (yc, xc, u, v)``: a predictor on a regular
+    grid of nodes (pixels), which replaces the first pass (skipped when there are two or more).
     """
     ii = _integral(mask)
-    m64 = mask.astype(np.float64)
-    iy = cv2.integral(m64 * np.arange(mask.shape[0])[:, None])
-    ix = cv2.integral(m64 * np.arange(mask.shape[1])[None, :])
     up = vp = None
     yc_prev = xc_prev = None
     info = []
     n_pass = len(settings.window_sizes)
-    for k, ((h, w), (tops, lefts)) in enumerate(zip(settings.window_sizes, layouts, strict=True)):
+    start = 0
+    if initial is not None:
+        yc_prev, xc_prev, up, vp = initial
+        start = 1 if n_pass > 1 else 0
+    for k in range(start, n_pass):
+        (h, w), (tops, lefts) = settings.window_sizes[k], layouts[k]
         yc = tops + (h - 1) / 2.0
         xc = lefts + (w - 1) / 2.0
-        ycen, xcen = _centroids(ii, iy, ix, tops, lefts, h, w)
-        if k == 0:
+        ycen, xcen = _centroids(mask, ii, tops, lefts, h, w)
+        if up is None:
             a_k, b_k, ma_k, mb_k = a, b, mask, mask
             pred = None
         else:
@@ -704,9 +837,20 @@ def _multipass(a, b, mask, settings, layouts, bound, detrend_rows=False):
                 _interp_grid(yc_prev, xc_prev, up, ycen, xcen),
                 _interp_grid(yc_prev, xc_prev, vp, ycen, xcen),
             )
-        u, v, s2n, frac, in_bed = _correlate_pass(
-            a_k, b_k, ma_k, mb_k, ii, tops, lefts, h, w, pred, settings, bound, k == n_pass - 1
-        )
+        if (
+            up is None
+            and first_bin > 1
+            and settings.first_pass_correlation == "fft"
+            and min(h, w) >= 8 * first_bin  # binned windows of at least 8 px
+        ):
+            u, v, s2n, frac, in_bed = _binned_first_pass(
+                a, b, mask, ii, tops, lefts, h, w, settings, bound, first_bin
+            )
+        else:
+            u, v, s2n, frac, in_bed = _correlate_pass(
+                a_k, b_k, ma_k, mb_k, ii, tops, lefts, h, w, pred, settings, bound,
+                k == n_pass - 1,
+            )
         bad = _validate(u, v, s2n, in_bed, bound, settings, detrend_rows)
         info.append(
             {
@@ -1030,12 +1174,45 @@ def measure_slice(
     """
     if dt_s <= 0 or slice_width_m <= 0 or d_m <= 0:
         raise InputError("dt_s, d_m and slice_width_m must be positive")
+    if settings.surface_frame:
+        return measure_strip(
+            extract_strip(
+                frame_a, frame_b, drum=drum, theta_rad=theta_rad, rotation=rotation, c_m=c_m,
+                d_m=d_m, dt_s=dt_s, slice_width_m=slice_width_m, settings=settings,
+                H_sigma_m=H_sigma_m, excluded=excluded,
+            )
+        )
+    a, b = _check_frames(frame_a, frame_b)
+    scale, settings, drum = _strip_px(settings, drum, d_m)
+    m_per_px = drum.m_per_px
+    H_px = _bed_height_px(drum, c_m, H_sigma_m)
+    half_w = 0.5 * slice_width_m / m_per_px
+    bound = _bound(settings, dt_s / m_per_px)
+    fld, offset = _image_piv(
+        a, b, drum, theta_rad, rotation, H_px, half_w, settings, bound, excluded
+    )
+    X, Y = drum.to_drum(fld.x_px + offset[0], fld.y_px + offset[1])
+    xs_m, z_m_all = surface_coordinates(X, Y, theta_rad, rotation, drum.radius_m)
+    vX, vY = drum.velocity_to_drum(fld.u_px, fld.v_px, dt_s)
+    vx_all, vz_all = velocity_to_surface(vX, vY, theta_rad, rotation)
+    keep = fld.in_bed & (np.abs(xs_m) <= 0.5 * slice_width_m)
+    return _slice_field(
+        fld, keep, xs_m[keep] / m_per_px, z_m_all[keep] / m_per_px, vx_all[keep], vz_all[keep],
+        m_per_px,
+    )
+
+
+def _check_frames(frame_a, frame_b):
     a = np.asarray(frame_a)
     b = np.asarray(frame_b)
     if a.ndim != 2 or a.shape != b.shape:
         raise InputError(f"PIV needs two grey frames of one shape, got {a.shape} and {b.shape}")
-    # large grains in pixels: the strip is sampled coarser, and everything below is in its px
-    scale, settings, drum = _strip_px(settings, drum, d_m)
+    return a, b
+
+
+def _bed_height_px(drum, c_m, H_sigma_m):
+    """Height of the bed on Sigma's axis in (strip) pixels: the local surface ``H_sigma_m``
+    where given and inside the drum, else the chord's ``R - c``."""
     m_per_px = drum.m_per_px
     R_px = drum.radius_px
     H_px = R_px - c_m / m_per_px
@@ -1043,28 +1220,10 @@ def measure_slice(
         raise InputError(f"the surface line (c = {c_m:.4g} m) does not cut the drum")
     if H_sigma_m is not None and math.isfinite(H_sigma_m) and 0 < H_sigma_m / m_per_px <= 2 * R_px:
         H_px = H_sigma_m / m_per_px  # the local surface at Sigma bounds the bed
-    half_w = 0.5 * slice_width_m / m_per_px
-    px_per_speed = dt_s / m_per_px
-    bound = _bound(settings, px_per_speed)
-    if settings.surface_frame:
-        fld, to_surface = _strip_piv(
-            a, b, drum, theta_rad, rotation, H_px, half_w, settings, bound, excluded, scale
-        )
-        keep = fld.in_bed & (np.abs(to_surface[0]) <= half_w + 0.5)
-        x_s_px, z_px = to_surface[0][keep], to_surface[1][keep]
-        vx = fld.u_px[keep] * m_per_px / dt_s
-        vz = -fld.v_px[keep] * m_per_px / dt_s
-    else:
-        fld, offset = _image_piv(
-            a, b, drum, theta_rad, rotation, H_px, half_w, settings, bound, excluded
-        )
-        X, Y = drum.to_drum(fld.x_px + offset[0], fld.y_px + offset[1])
-        xs_m, z_m_all = surface_coordinates(X, Y, theta_rad, rotation, drum.radius_m)
-        vX, vY = drum.velocity_to_drum(fld.u_px, fld.v_px, dt_s)
-        vx_all, vz_all = velocity_to_surface(vX, vY, theta_rad, rotation)
-        keep = fld.in_bed & (np.abs(xs_m) <= 0.5 * slice_width_m)
-        x_s_px, z_px = xs_m[keep] / m_per_px, z_m_all[keep] / m_per_px
-        vx, vz = vx_all[keep], vz_all[keep]
+    return H_px
+
+
+def _slice_field(fld, keep, x_s_px, z_px, vx, vz, m_per_px):
     valid = fld.valid[keep]
     return SliceField(
         x_s_m=x_s_px * m_per_px,
@@ -1075,6 +1234,187 @@ def measure_slice(
         s2n=np.asarray(fld.s2n[keep], dtype=float),
         n_rejected=int((~valid).sum()),
         n_total=int(valid.size),
+    )
+
+
+@dataclass
+class StripPair:
+    """The two frames of a pair resampled into Sigma's surface-frame strip, with everything the
+    PIV still needs (:func:`extract_strip`, then :func:`measure_strip`).
+
+    Small (two strips of ~100 KB at 720p) and picklable, so the process that decodes the video
+    and detects the surface can ship it to a worker that only runs the PIV.
+
+    Attributes
+    ----------
+    a, b : (n_rows, n_cols) arrays
+        The strips of frames A and B: uint8 when the frames are uint8 (what ``cv2.warpAffine``
+        returns for them), float32 otherwise. Columns along ``+e_x``, rows down from above the
+        surface (:func:`strip_transform`).
+    mask : (n_rows, n_cols) uint8 array
+        1 where a strip pixel is bed (inside the drum, under the surface, in the image, not
+        excluded by the user's mask).
+    settings : PIVSettings
+        Resolved settings, in strip pixels (window sizes filled in, margins converted).
+    layouts : list of (tops, lefts)
+        Window corners per pass (:func:`_strip_layouts`).
+    x0_px, z_top_px : float
+        Strip column of ``x_s = 0`` and ``z`` of strip row 0 (strip pixels).
+    H_px, half_w_px : float
+        Bed height on Sigma's axis and Sigma's half width (strip pixels).
+    bound_px : float
+        Bound on ``|u|, |v|`` (strip pixels per pair).
+    m_per_px : float
+        Metres per strip pixel.
+    dt_s : float
+        Time between the two frames.
+    scale : float
+        Strip pixels per image pixel (:func:`strip_scale`; 1 at 720p).
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    mask: np.ndarray
+    settings: PIVSettings
+    layouts: list
+    x0_px: float
+    z_top_px: float
+    H_px: float
+    half_w_px: float
+    bound_px: float
+    m_per_px: float
+    dt_s: float
+    scale: float = 1.0
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.a.nbytes + self.b.nbytes + self.mask.nbytes)
+
+
+def extract_strip(
+    frame_a,
+    frame_b,
+    *,
+    drum: DrumFrame,
+    theta_rad: float,
+    rotation: str,
+    c_m: float,
+    d_m: float,
+    dt_s: float,
+    slice_width_m: float,
+    settings: PIVSettings = PIVSettings(),
+    H_sigma_m: float | None = None,
+    excluded: np.ndarray | None = None,
+) -> StripPair:
+    """First step of :func:`measure_slice`: the pair resampled into Sigma's strip, and its mask.
+
+    Parameters are those of :func:`measure_slice`. Only the surface-frame strip
+    (``settings.surface_frame``, the default) is split this way.
+
+    Returns
+    -------
+    StripPair
+        For :func:`measure_strip`, in this process or another.
+
+    Raises
+    ------
+    InputError
+        Bad frames or geometry, a slice smaller than a window, or ``surface_frame=False``.
+    """
+    if dt_s <= 0 or slice_width_m <= 0 or d_m <= 0:
+        raise InputError("dt_s, d_m and slice_width_m must be positive")
+    if not settings.surface_frame:
+        raise InputError("extract_strip needs surface_frame=True (use measure_slice)")
+    a, b = _check_frames(frame_a, frame_b)
+    # large grains in pixels: the strip is sampled coarser, and everything below is in its px
+    scale, settings, drum = _strip_px(settings, drum, d_m)
+    m_per_px = drum.m_per_px
+    H_px = _bed_height_px(drum, c_m, H_sigma_m)
+    half_w = 0.5 * slice_width_m / m_per_px
+    bound = _bound(settings, dt_s / m_per_px)
+    sa, sb, mask, x0, z_top = _strip_images(
+        a, b, drum, theta_rad, rotation, H_px, half_w, settings, excluded, scale
+    )
+    layouts = _strip_layouts(settings, mask.shape[0], mask.shape[1], x0, z_top, H_px, half_w)
+    return StripPair(
+        a=sa, b=sb, mask=mask, settings=settings, layouts=layouts, x0_px=float(x0),
+        z_top_px=float(z_top), H_px=float(H_px), half_w_px=float(half_w), bound_px=float(bound),
+        m_per_px=float(m_per_px), dt_s=float(dt_s), scale=float(scale),
+    )
+
+
+@dataclass(frozen=True)
+class SlicePredictor:
+    """A guess of the flow in Sigma that replaces the first (predictor) pass of the PIV.
+
+    For :func:`measure_strip` when the flow is known roughly beforehand, e.g. the profile of
+    the pairs measured so far (a pilot or ensemble field): the passes after the first search
+    only ``search_radius_px`` around it, so it must be within a few pixels of each pair's
+    displacement (a steady flow's fluctuations; docs/piv.md).
+
+    Attributes
+    ----------
+    z_m, vx_m_s : 1-D arrays
+        ``v_x(z)``: interpolated linearly, constant beyond the ends; non-finite values ignored.
+    vz_per_xs_1_s : float
+        ``v_z = vz_per_xs_1_s * x_s``: the drum's rigid rotation in Sigma is ``-Omega``
+        (``Omega > 0`` the angular speed, either sense: ``v_x = -Omega (R - z)``,
+        ``v_z = -Omega x_s``). 0: no ``v_z``.
+    """
+
+    z_m: np.ndarray
+    vx_m_s: np.ndarray
+    vz_per_xs_1_s: float = 0.0
+
+    def grid(self, strip: StripPair):
+        """The predictor on a grid of strip nodes, ``(yc, xc, u, v)`` in strip pixels per pair:
+        rows at the last pass's window centres, five columns across the strip."""
+        z = np.asarray(self.z_m, dtype=float)
+        vx = np.asarray(self.vx_m_s, dtype=float)
+        ok = np.isfinite(z) & np.isfinite(vx)
+        if not ok.any():
+            raise InputError("the predictor profile has no finite value")
+        order = np.argsort(z[ok])
+        z, vx = z[ok][order], vx[ok][order]
+        (h, _), (tops, _) = strip.settings.window_sizes[-1], strip.layouts[-1]
+        yc = tops + (h - 1) / 2.0
+        xc = np.linspace(0.0, strip.a.shape[1] - 1.0, 5)
+        m, dt = strip.m_per_px, strip.dt_s
+        u_row = np.interp((strip.z_top_px - yc) * m, z, vx) * dt / m
+        v_col = -self.vz_per_xs_1_s * (xc - strip.x0_px) * dt
+        return yc, xc, np.repeat(u_row[:, None], len(xc), axis=1), np.repeat(
+            v_col[None, :], len(yc), axis=0
+        )
+
+
+def measure_strip(strip: StripPair, predictor: SlicePredictor | None = None) -> SliceField:
+    """Second step of :func:`measure_slice`: the multipass on a :class:`StripPair`.
+
+    Parameters
+    ----------
+    strip : StripPair
+        From :func:`extract_strip`.
+    predictor : SlicePredictor, optional
+        A guess of the flow that replaces the first pass (about 30 % of the time; docs/piv.md).
+        None: the pair's own first pass.
+
+    Returns
+    -------
+    SliceField
+        As :func:`measure_slice` (``measure_slice(...) == measure_strip(extract_strip(...))``).
+    """
+    sa = strip.a.astype(np.float32, copy=False)
+    sb = strip.b.astype(np.float32, copy=False)
+    fld = _multipass(
+        sa, sb, strip.mask, strip.settings, strip.layouts, strip.bound_px, detrend_rows=True,
+        first_bin=strip.settings.first_pass_bin,
+        initial=None if predictor is None else predictor.grid(strip),
+    )
+    x_s_px, z_px = fld.x_px - strip.x0_px, strip.z_top_px - fld.y_px
+    keep = fld.in_bed & (np.abs(x_s_px) <= strip.half_w_px + 0.5)
+    m, dt = strip.m_per_px, strip.dt_s
+    return _slice_field(
+        fld, keep, x_s_px[keep], z_px[keep], fld.u_px[keep] * m / dt, -fld.v_px[keep] * m / dt, m
     )
 
 
@@ -1097,9 +1437,11 @@ def _strip_geometry(settings, H_px, half_w):
     return n_rows, n_cols, x0, z_top
 
 
-def _strip_piv(
-    a, b, drum, theta_rad, rotation, H_px, half_w, settings, bound, excluded=None, scale=1.0
+def _strip_images(
+    a, b, drum, theta_rad, rotation, H_px, half_w, settings, excluded=None, scale=1.0
 ):
+    """Both frames resampled into the strip (uint8 kept uint8, else float32) and its bed mask
+    (uint8, 1 = bed): ``(sa, sb, mask, x0, z_top)``."""
     n_rows, n_cols, x0, z_top = _strip_geometry(settings, H_px, half_w)
     # drum is in strip pixels (_strip_px): M / scale maps the strip to the real image
     M = strip_transform(drum, theta_rad, rotation, z_top, x0) / scale
@@ -1109,12 +1451,8 @@ def _strip_piv(
     src_a = a if a.dtype in (np.uint8, np.float32) else a.astype(np.float32)
     src_b = b if b.dtype in (np.uint8, np.float32) else b.astype(np.float32)
     (src_a, src_b), M_src = _area_presample((src_a, src_b), M, (n_cols, n_rows), scale)
-    sa = cv2.warpAffine(
-        src_a, M_src, (n_cols, n_rows), flags=flag, borderMode=cv2.BORDER_CONSTANT
-    ).astype(np.float32)
-    sb = cv2.warpAffine(
-        src_b, M_src, (n_cols, n_rows), flags=flag, borderMode=cv2.BORDER_CONSTANT
-    ).astype(np.float32)
+    sa = cv2.warpAffine(src_a, M_src, (n_cols, n_rows), flags=flag, borderMode=cv2.BORDER_CONSTANT)
+    sb = cv2.warpAffine(src_b, M_src, (n_cols, n_rows), flags=flag, borderMode=cv2.BORDER_CONSTANT)
     xs = np.arange(n_cols) - x0
     zs = z_top - np.arange(n_rows)
     r_in = drum.radius_px - settings.wall_margin_px
@@ -1136,10 +1474,7 @@ def _strip_piv(
         from drumpiv.mask import warp_mask
 
         mask &= ~warp_mask(excluded, M, (n_cols, n_rows))
-    mask = mask.astype(np.uint8)
-    layouts = _strip_layouts(settings, n_rows, n_cols, x0, z_top, H_px, half_w)
-    fld = _multipass(sa, sb, mask, settings, layouts, bound, detrend_rows=True)
-    return fld, (fld.x_px - x0, z_top - fld.y_px)
+    return sa, sb, mask.astype(np.uint8), x0, z_top
 
 
 def _image_piv(a, b, drum, theta_rad, rotation, H_px, half_w, settings, bound, excluded=None):
