@@ -15,13 +15,14 @@ frame A moved by ``(dy, dx)`` pixels.
 
 from __future__ import annotations
 
+import functools
+
 import cv2
 import numpy as np
 import scipy.fft as sfft
-from openpiv import pyprocess
 
 __all__ = [
-    "HAS_RUST",
+    "has_rust",
     "resolve_backend",
     "circular_correlation",
     "masked_ncc",
@@ -30,7 +31,21 @@ __all__ = [
     "peak_subpixel",
 ]
 
-HAS_RUST = bool(pyprocess.HAS_RUST)
+
+
+@functools.lru_cache(maxsize=1)
+def _pyprocess():
+    """``openpiv.pyprocess``, imported on first use: it takes ~0.9 s (scipy.signal), which a
+    process that only reads settings (the CLI, the main process of a parallel run) never pays.
+    """
+    from openpiv import pyprocess
+
+    return pyprocess
+
+
+def has_rust() -> bool:
+    """True when OpenPIV's openpiv-rust correlation backend is installed."""
+    return bool(_pyprocess().HAS_RUST)
 
 
 def resolve_backend(backend: str) -> str:
@@ -40,10 +55,10 @@ def resolve_backend(backend: str) -> str:
     here.
     """
     if backend == "auto":
-        return "rust" if HAS_RUST else "scipy"
+        return "rust" if has_rust() else "scipy"
     if backend not in ("rust", "scipy"):
         raise ValueError(f"backend must be 'auto', 'rust' or 'scipy', got {backend!r}")
-    if backend == "rust" and not HAS_RUST:
+    if backend == "rust" and not has_rust():
         raise ValueError("backend='rust' asked for but openpiv-rust is not installed")
     return backend
 
@@ -55,7 +70,7 @@ def circular_correlation(
 
     Returns ``(n, h, w)`` maps with zero shift at ``(h // 2, w // 2)``.
     """
-    return pyprocess.fft_correlate_images(
+    return _pyprocess().fft_correlate_images(
         win_a,
         win_b,
         correlation_method="circular",

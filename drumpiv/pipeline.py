@@ -523,7 +523,7 @@ def _run_chunk(task: _ChunkTask, ring) -> _ChunkResult:
     """
     import cv2
 
-    from drumpiv.piv import measure_slice
+    from drumpiv.piv import extract_strip, measure_strip
     from drumpiv.profile import ProfileAccumulator
     from drumpiv.surface import detect_surface, series_row
 
@@ -551,7 +551,8 @@ def _run_chunk(task: _ChunkTask, ring) -> _ChunkResult:
     lo, last = _chunk_frames(task)
     starts = set(range(task.first_pair, task.stop_pair, task.pair_stride))
     needed = starts | {s + task.pair_gap for s in starts}
-    stage = dict.fromkeys(("repeat_check_s", "surface_s", "piv_s", "accumulate_s"), 0.0)
+    stage = dict.fromkeys(("repeat_check_s", "surface_s", "strip_s", "correlation_s",
+                           "validation_s", "accumulate_s"), 0.0)
     if lo < task.first_pair:
         prev = ring.frame(lo)
     for idx in range(task.first_pair, last + 1):
@@ -580,7 +581,7 @@ def _run_chunk(task: _ChunkTask, ring) -> _ChunkResult:
             else:
                 theta, c = _pair_surface(sa, sb)
                 t4 = time.perf_counter()
-                fld = measure_slice(
+                strip = extract_strip(
                     frames[a],
                     frame,
                     drum=task.drum,
@@ -594,12 +595,13 @@ def _run_chunk(task: _ChunkTask, ring) -> _ChunkResult:
                     H_sigma_m=_pair_H_sigma(sa, sb),
                     excluded=excluded,
                 )
+                stage["strip_s"] += time.perf_counter() - t4
+                fld = measure_strip(strip, timings=stage)
                 t5 = time.perf_counter()
                 ratios.append(_solid_body_ratio(fld, task, c))
                 fast = _too_fast(ratios[-1], task.pair_gap)
                 n_fast += fast
                 (acc_fast if fast else acc).add(fld)
-                stage["piv_s"] += t5 - t4
                 stage["accumulate_s"] += time.perf_counter() - t5
                 n_pairs += 1
                 n_vec += int(fld.n_total)

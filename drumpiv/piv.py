@@ -31,14 +31,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 import scipy.fft as sfft
 from numpy.lib.stride_tricks import sliding_window_view
-from openpiv import filters, validation
-from scipy import ndimage
 
 from drumpiv import _correlation
 from drumpiv.errors import InputError
@@ -445,6 +444,8 @@ def _fill_nearest(f: np.ndarray, known: np.ndarray) -> np.ndarray:
         return f
     if not known.any():
         return np.zeros_like(f)
+    from scipy import ndimage
+
     idx = ndimage.distance_transform_edt(~known, return_distances=False, return_indices=True)
     return f[tuple(idx)]
 
@@ -623,7 +624,8 @@ def _validate(u, v, s2n, in_bed, bound, settings, detrend_rows=False):
     of the vectors rejected on a synthetic drum at 60 fps).
     """
     bad = in_bed & ~(np.isfinite(u) & np.isfinite(v))
-    bad |= in_bed & validation.sig2noise_val(s2n, threshold=settings.sig2noise_threshold)
+    with np.errstate(invalid="ignore"):  # openpiv.validation.sig2noise_val, without its import
+        bad |= in_bed & (s2n < settings.sig2noise_threshold)
     with np.errstate(invalid="ignore"):
         bad |= in_bed & ((np.abs(u) > bound) | (np.abs(v) > bound))
     uu = np.where(in_bed & ~bad, u, np.nan)
@@ -686,6 +688,8 @@ def _predictor(u, v, bad, in_bed, settings):
     if out.any() and settings.replace_method == "localmean" and settings.replace_kernel_size == 1:
         uf, vf = _replace_localmean(np.stack([uf, vf]), out, settings.replace_max_iter)
     elif out.any():
+        from openpiv import filters
+
         uf, vf = filters.replace_outliers(
             uf,
             vf,
@@ -804,7 +808,8 @@ def _binned_first_pass(a, b, mask, ii, tops, lefts, h, w, settings, bound, f):
 
 
 def _multipass(
-    a, b, mask, settings, layouts, bound, detrend_rows=False, first_bin=1, initial=None
+    a, b, mask, settings, layouts, bound, detrend_rows=False, first_bin=1, initial=None,
+    timings=None,
 ):
     """Window-deformation multipass on float32 images with a bed mask (uint8 1 = bed).
 
@@ -813,7 +818,11 @@ def _multipass(
     window's valid pixels. ``first_bin > 1``: the first pass correlates ``first_bin``-binned
     images (:func:`_binned_first_pass`). ``initial = (yc, xc, u, v)``: a predictor on a regular
     grid of nodes (pixels), which replaces the first pass (skipped when there are two or more).
+    ``timings``: a dict that gains ``correlation_s`` (the correlation maps and their peaks) and
+    ``validation_s`` (everything else: validation, replacement, predictor, deformation).
     """
+    t_start = time.perf_counter()
+    t_corr = 0.0
     ii = _integral(mask)
     up = vp = None
     yc_prev = xc_prev = None
@@ -837,6 +846,7 @@ def _multipass(
                 _interp_grid(yc_prev, xc_prev, up, ycen, xcen),
                 _interp_grid(yc_prev, xc_prev, vp, ycen, xcen),
             )
+        t0 = time.perf_counter()
         if (
             up is None
             and first_bin > 1
@@ -851,6 +861,7 @@ def _multipass(
                 a_k, b_k, ma_k, mb_k, ii, tops, lefts, h, w, pred, settings, bound,
                 k == n_pass - 1,
             )
+        t_corr += time.perf_counter() - t0
         bad = _validate(u, v, s2n, in_bed, bound, settings, detrend_rows)
         info.append(
             {
@@ -868,6 +879,10 @@ def _multipass(
     valid = in_bed & ~bad
     u = np.where(in_bed, u, np.nan)
     v = np.where(in_bed, v, np.nan)
+    if timings is not None:
+        timings["correlation_s"] = timings.get("correlation_s", 0.0) + t_corr
+        timings["validation_s"] = (timings.get("validation_s", 0.0)
+                                   + time.perf_counter() - t_start - t_corr)
     return PIVField(xcen, ycen, u, v, valid, s2n, frac, in_bed, info)
 
 
@@ -1387,7 +1402,9 @@ class SlicePredictor:
         )
 
 
-def measure_strip(strip: StripPair, predictor: SlicePredictor | None = None) -> SliceField:
+def measure_strip(
+    strip: StripPair, predictor: SlicePredictor | None = None, *, timings: dict | None = None
+) -> SliceField:
     """Second step of :func:`measure_slice`: the multipass on a :class:`StripPair`.
 
     Parameters
@@ -1397,6 +1414,8 @@ def measure_strip(strip: StripPair, predictor: SlicePredictor | None = None) -> 
     predictor : SlicePredictor, optional
         A guess of the flow that replaces the first pass (about 30 % of the time; docs/piv.md).
         None: the pair's own first pass.
+    timings : dict, optional
+        Gains ``correlation_s`` and ``validation_s`` (seconds; what ``run.json`` reports).
 
     Returns
     -------
@@ -1408,7 +1427,7 @@ def measure_strip(strip: StripPair, predictor: SlicePredictor | None = None) -> 
     fld = _multipass(
         sa, sb, strip.mask, strip.settings, strip.layouts, strip.bound_px, detrend_rows=True,
         first_bin=strip.settings.first_pass_bin,
-        initial=None if predictor is None else predictor.grid(strip),
+        initial=None if predictor is None else predictor.grid(strip), timings=timings,
     )
     x_s_px, z_px = fld.x_px - strip.x0_px, strip.z_top_px - fld.y_px
     keep = fld.in_bed & (np.abs(x_s_px) <= strip.half_w_px + 0.5)
