@@ -865,8 +865,8 @@ class VideoResult:
 
 
 #: Modules a worker needs, imported once by the fork server that the workers fork from.
-WORKER_MODULES = ["drumpiv.pipeline", "drumpiv.piv", "drumpiv.surface", "drumpiv._surface_nb",
-                  "drumpiv.profile", "drumpiv.ensemble", "drumpiv.figures.analysis"]
+WORKER_MODULES = ["drumpiv.pipeline", "drumpiv.piv", "openpiv.pyprocess", "drumpiv.surface",
+                  "drumpiv._surface_nb", "drumpiv.profile", "drumpiv.ensemble"]
 
 
 def process_pool(max_workers: int) -> ProcessPoolExecutor:
@@ -1024,26 +1024,35 @@ def _sample_indices(source, settings: AnalyzeSettings, n_samples: int = 25,
 
 
 def _sample_surfaces(source, drum: DrumFrame, settings: AnalyzeSettings, at: range, *,
-                     frames=None):
+                     frames=None, executor=None):
     """The free surface on the frames ``at`` near the start of the selection (before the main
     pass), and the fixed glare those frames show (:func:`drumpiv.mask.static_glare`, or None).
 
     ``frames``: those frames already decoded (by the mean image); otherwise they are decoded
     in one forward sweep (seeking a compressed video costs a decode from the previous key
     frame, ~50 ms at 720p; a skipped frame about 1 ms). The glare is excluded as the user's
-    ``--mask`` is, from these surfaces and from the main pass. Returns ``(surfaces, glare)``.
+    ``--mask`` is, from these surfaces and from the main pass. With an ``executor`` the
+    surfaces are found on its workers. Returns ``(surfaces, glare)``.
     """
-    from drumpiv.surface import detect_surface
-
     if frames is None:
         frames = [frame for _, frame in source.iter_range(at.start, at.stop, at.step)]
     glare = _glare_mask(frames, drum, settings)
     excluded = _union_excluded(_read_excluded(settings.mask, source.shape), glare)
-    surfaces = [
-        detect_surface(frame, drum, grain_diameter_m=settings.grain_diameter_m, mask=excluded)
-        for frame in frames
-    ]
+    if executor is None:
+        surfaces = _surfaces_of(frames, drum, settings.grain_diameter_m, excluded)
+    else:  # the surface detector's compiled kernels stay out of this process (~120 MB)
+        half = (len(frames) + 1) // 2
+        parts = [executor.submit(_surfaces_of, part, drum, settings.grain_diameter_m, excluded)
+                 for part in (frames[:half], frames[half:]) if part]
+        surfaces = [srf for f in parts for srf in f.result()]
     return surfaces, glare
+
+
+def _surfaces_of(frames, drum: DrumFrame, d_m: float, excluded) -> list:
+    """The free surface of each frame (a task for a worker)."""
+    from drumpiv.surface import detect_surface
+
+    return [detect_surface(f, drum, grain_diameter_m=d_m, mask=excluded) for f in frames]
 
 
 def _glare_mask(frames, drum: DrumFrame, settings: AnalyzeSettings):
@@ -1145,7 +1154,8 @@ def measure_video(
     drum = loc.drum
     decoded = [kept[i] for i in sample_at if i in kept]
     samples, glare = _sample_surfaces(source, drum, settings, sample_at,
-                                      frames=decoded if len(decoded) == len(sample_at) else None)
+                                      frames=decoded if len(decoded) == len(sample_at) else None,
+                                      executor=executor)
     t_sample = time.perf_counter()
     if not any(s.ok for s in samples):
         raise InputError(
@@ -1624,9 +1634,9 @@ def analyze(
     return AnalyzeResult(settings, cond, fit, timings, inputs)
 
 
-#: What writing analysis.nc imports: over a second, most of it xarray asking whether dask is
-#: installed (it imports dask.array to know).
-OUTPUT_MODULES = ("xarray", "h5netcdf", "dask.array")
+#: What the drum detection (scipy.ndimage) and writing analysis.nc import: over a second,
+#: most of it xarray asking whether dask is installed (it imports dask.array to know).
+OUTPUT_MODULES = ("scipy.ndimage", "xarray", "h5netcdf", "dask.array")
 
 
 def _preload_output_modules() -> None:
