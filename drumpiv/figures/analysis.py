@@ -5,6 +5,8 @@
 * ``theta.png`` — theta(t) with its histogram (the paper's Fig. exp_angle inset).
 * ``frame_overlay.png`` — one frame with the rim, the free surface, Sigma and a few vectors.
 * ``vector_field.png`` — the vector field of one pair in Sigma, in the surface frame.
+* ``profile_bands.png`` — ``--mode ensemble``: v_x(z) in the fine bands with the 0.5 d profile
+  and the model, and the fluctuation RMS v_x', v_z' against z/H.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ __all__ = [
     "plot_profile_fit",
     "plot_frame_overlay",
     "plot_vector_field",
+    "plot_profile_bands",
     "analysis_figures",
 ]
 
@@ -189,6 +192,83 @@ def plot_vector_field(field, *, H_m, d_m, path) -> Path:
     ax.set_xlabel("$x_s / d$ (along the surface, downhill)")
     ax.set_ylabel("$z/H$")
     ax.set_ylim(0, 1.05)
+    return save_figure(fig, path)
+
+
+def plot_profile_bands(
+    bands,
+    *,
+    z_m,
+    vx_m_s,
+    H_m,
+    omega_rad_s,
+    R_m,
+    vx_std_m_s=None,
+    model_z_m=None,
+    model_vx_m_s=None,
+    fit_label="model",
+    title="",
+    path,
+) -> Path:
+    """The ensemble profile in its fine bands, and their fluctuation RMS, against z/H.
+
+    Parameters
+    ----------
+    bands : list of dict
+        One per video (repeat): the fine bands of
+        :meth:`drumpiv.ensemble.EnsembleField.per_z` (``z_m, vx_m_s, vx_rms_m_s,
+        vz_rms_m_s, valid``), with an optional ``label``.
+    z_m, vx_m_s : arrays
+        The profile on the pipeline's 0.5 d bins (``profile.csv``).
+    vx_std_m_s : array, optional
+        Its ``vx_std_m_s`` (in ensemble mode the bands' mean v_x fluctuation RMS), drawn as a
+        line beside the bands' RMS.
+    H_m, omega_rad_s, R_m : float
+        Bed height (z/H), drum speed and radius (the solid-body line).
+    model_z_m, model_vx_m_s : arrays, optional
+        The fitted model.
+    path : path-like
+        PNG written (atomically).
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    fig, (ax, ax2) = new_figure(1, 2, figsize=(8.6, 5.2), sharey=True,
+                                gridspec_kw={"width_ratios": [1.4, 1.0]})
+    zz = np.linspace(0, H_m, 200)
+    ax.plot(-omega_rad_s * (R_m - zz), zz / H_m, "--", color="tab:blue", lw=1.2,
+            label="drum (solid body)")
+    colours = ["0.45", "tab:green", "tab:purple", "tab:brown", "tab:pink"]
+    for i, b in enumerate(bands):
+        ok = np.asarray(b["valid"], dtype=bool)
+        z = np.asarray(b["z_m"], dtype=float)
+        c = colours[i % len(colours)]
+        name = b.get("label") or "0.1 d bands"
+        ax.plot(np.asarray(b["vx_m_s"])[ok], z[ok] / H_m, ".", ms=2.5, color=c, label=name)
+        ax2.plot(np.asarray(b["vx_rms_m_s"])[ok], z[ok] / H_m, ".", ms=2.5, color=c,
+                 label="$v_x'$" if i == 0 else None)
+        ax2.plot(np.asarray(b["vz_rms_m_s"])[ok], z[ok] / H_m, "x", ms=2.5, color="tab:orange",
+                 alpha=0.8, label="$v_z'$" if i == 0 else None)
+    ax.plot(vx_m_s, np.asarray(z_m) / H_m, "o", ms=4.5, mfc="none", color="k",
+            label="0.5 d bins (profile.csv)")
+    if vx_std_m_s is not None:
+        ax2.plot(vx_std_m_s, np.asarray(z_m) / H_m, "-o", ms=3, color="k", lw=1.2,
+                 label="$v_x'$, 0.5 d bins")
+    if model_z_m is not None:
+        ax.plot(model_vx_m_s, np.asarray(model_z_m) / H_m, "-", color="tab:red", lw=1.6,
+                label=fit_label)
+    ax.axvline(0, color="0.85", lw=0.8, zorder=0)
+    ax.set_xlabel("$v_x$ (m/s), positive downhill")
+    ax.set_ylabel("$z/H$ (height above the wall)")
+    ax.set_ylim(0, 1.05)
+    ax.legend(loc="lower right", fontsize=7, frameon=False)
+    ax2.set_xlabel("fluctuation RMS (m/s)")
+    ax2.set_xlim(left=0)
+    ax2.legend(loc="upper right", fontsize=7, framealpha=0.9)
+    ax2.set_title("ensemble fluctuation RMS", fontsize=9)
+    if title:
+        ax.set_title(title, fontsize=9)
     return save_figure(fig, path)
 
 

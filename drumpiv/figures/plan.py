@@ -77,6 +77,28 @@ def figure_jobs(res, fig_dir) -> dict:
             path=fig_dir / "frame_overlay.png",
             excluded=_excluded(s),
         ))
+    # --mode ensemble: the fine bands and their fluctuation RMS
+    ens = [(i, r) for i, r in enumerate(cond.runs) if r.ensemble and "bands" in r.ensemble]
+    if ens:
+        bands = [{k: np.asarray(r.ensemble["bands"][k]) for k in
+                  ("z_m", "vx_m_s", "vx_rms_m_s", "vz_rms_m_s", "valid")}
+                 | ({"label": f"repeat {i}: 0.1 d bands"} if len(cond.runs) > 1 else {})
+                 for i, r in ens]
+        jobs["figures/profile_bands.png"] = ("plot_profile_bands", dict(
+            bands=bands,
+            z_m=prof.z_m,
+            vx_m_s=prof.vx_m_s,
+            H_m=cond.H_fit_m,
+            omega_rad_s=s.omega_rad_s,
+            R_m=cond.R_m,
+            vx_std_m_s=prof.vx_std_m_s,
+            model_z_m=zz,
+            model_vx_m_s=res.fit.predict(zz),
+            fit_label=label,
+            title=f"ensemble: {ens[0][1].ensemble.get('band_d', 0.1):g} d bands, "
+                  f"{sum(int(r.n_pairs) for _, r in ens)} pairs",
+            path=fig_dir / "profile_bands.png",
+        ))
     if run is not None and run.sample_field is not None:
         jobs["figures/vector_field.png"] = ("plot_vector_field", dict(
             field=run.sample_field,
