@@ -144,8 +144,11 @@ def dem_model_truth(truth: dict) -> dict:
 
 
 def run_analyze(video: Path, truth: dict, out: Path, *, k: float | None = None,
-                jobs: int = 1, include_non_rolling: bool = False) -> tuple[dict, pd.DataFrame]:
+                jobs: int = 1, include_non_rolling: bool = False,
+                mode: str = "pairs") -> tuple[dict, pd.DataFrame]:
     """``drumpiv analyze`` on the video with the truth's drum, grains, speed and k.
+
+    ``mode`` is ``analyze --mode`` (``pairs`` or ``ensemble``); both are scored alike.
 
     ``include_non_rolling`` passes ``--include-non-rolling``: for DEM films, whose small drums
     flow less steadily than a lab drum, the comparison with the truth of the same frames holds
@@ -161,7 +164,7 @@ def run_analyze(video: Path, truth: dict, out: Path, *, k: float | None = None,
     args = ["analyze", str(video), "--out", str(out),
             "--drum-diameter", repr(2 * truth["R_m"]), "--grain-diameter", repr(truth["d_m"]),
             "--omega-rpm", repr(truth["omega_rpm"]), "--k", repr(float(k)),
-            "--jobs", str(jobs), "--no-figures"]
+            "--jobs", str(jobs), "--no-figures", "--mode", mode]
     if include_non_rolling:
         args.append("--include-non-rolling")
     err = io.StringIO()
@@ -347,6 +350,35 @@ def score(fit: dict, prof: pd.DataFrame, truth: dict, model_truth: dict | None =
     return out
 
 
+def fluctuation_comparison(pairs: pd.DataFrame, ensemble: pd.DataFrame, H_m: float, *,
+                           floor_band: float = 0.6, resolved_factor: float = 3.0) -> dict:
+    """The ensemble's fluctuation RMS against the pair mode's std of the vectors, per bin.
+
+    Both ``profile.csv`` tables of one video (``vx_std_m_s``: the std of the pair vectors in
+    pair mode, the fluctuation RMS of the summed correlation in ensemble mode; the same bins).
+    A bin is *resolved* by the pairs where their std is at least ``resolved_factor`` times
+    the pair mode's noise floor, the median std of the bins below ``floor_band`` H (on the
+    synthetic videos the flow there has no spread at all). Returns ``fluct_floor_m_s``,
+    ``fluct_z_m`` and ``fluct_ratio`` (ensemble / pairs, resolved bins), ``fluct_ratio_median``
+    and ``fluct_ratio_worst`` (the ratio farthest from 1), NaN when no bin is resolved.
+    """
+    m = pairs.merge(ensemble, on="z_m", suffixes=("_p", "_e"))
+    z = m["z_m"].to_numpy(float)
+    sp = m["vx_std_m_s_p"].to_numpy(float)
+    se = m["vx_std_m_s_e"].to_numpy(float)
+    low = (z < floor_band * H_m) & np.isfinite(sp)
+    floor = float(np.median(sp[low])) if low.any() else float("nan")
+    res = np.isfinite(sp) & np.isfinite(se) & (sp >= resolved_factor * floor) & (z <= H_m)
+    ratio = se[res] / sp[res]
+    out = {"fluct_floor_m_s": floor, "fluct_z_m": z[res].tolist(), "fluct_ratio": ratio.tolist()}
+    if ratio.size:
+        out["fluct_ratio_median"] = float(np.median(ratio))
+        out["fluct_ratio_worst"] = float(ratio[np.argmax(np.abs(ratio - 1))])
+    else:
+        out["fluct_ratio_median"] = out["fluct_ratio_worst"] = float("nan")
+    return out
+
+
 def failures(s: dict, *, profile_tol: float = PROFILE_RMS_TOL, model: bool = True) -> list[str]:
     """The bars a scored case misses (empty when it passes)."""
     bad = []
@@ -382,6 +414,9 @@ SYNTH_SLOW = [
               duration_s=4.0, width_px=960, height_px=720,
               extra={"omega_rad_s": 2 * RPM, "zs_over_h": 0.7, "lambda_over_h": 0.35}),
 ]
+
+# The cases bench/accuracy.py also runs with ``analyze --mode ensemble`` (issue #15).
+ENSEMBLE_CASES = tuple(c.name for c in SYNTH_SLOW)
 
 # DEM runs from the filled drum, filmed over their second half at 60 fps (the save rate). Small
 # drums (a few hundred grains) avalanche: at 10 rpm a 30 r drum's theta swings by 3-5 deg
