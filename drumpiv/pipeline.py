@@ -774,14 +774,18 @@ def _ensemble_passes(tasks, source, samples, drum, settings, frame_range, jobs, 
     d_m = settings.grain_diameter_m
     heights = [_frame_height_m(s, drum) for s in samples if s.ok]
     H_max = max(heights) + 1.0 * d_m  # the grid's top; a pair above it is counted, not used
-    geom = ensemble_strip_geometry(drum, d_m, settings.slice_width_d * d_m, H_max,
-                                   settings.piv_settings())
+    args = (drum, d_m, settings.slice_width_d * d_m, H_max, settings.piv_settings())
+    d_px = ensemble_strip_geometry(*args).d_px  # grains in strip px (<= strip_grain_px)
+    # The first pass must reach the fastest grains with no predictor: 1.2 d per pair (the top
+    # of an 8 rpm synth drum moves 27 px = 1.0 d per frame; +-16 px found no top band there).
+    first_search = (FIRST_PASS_SEARCH[0], max(FIRST_PASS_SEARCH[1], math.ceil(1.2 * d_px)))
+    geom = ensemble_strip_geometry(*args, max_shift_px=(4 + 0.15 * d_px, first_search[1] + 5))
     dt_s = settings.pair_gap / source.fps
     band_px = max(1, int(round(ENSEMBLE_BAND_D * geom.d_px)))
     pilot_stop = tasks[0].first_pair + ENSEMBLE_PILOT_PAIRS * settings.pair_stride
     pilot = [replace(t, stop_pair=min(t.stop_pair, pilot_stop), keep_sample=False,
                      report_stop=t.first_pair) for t in tasks if t.first_pair < pilot_stop]
-    passes = [("pilot", FIRST_PASS_SEARCH, False), ("pilot", (4, 4), False),
+    passes = [("pilot", first_search, False), ("pilot", (4, 4), False),
               ("final", (4, 4), True)]
     predictor = None
     timings = {}
