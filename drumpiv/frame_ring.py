@@ -110,7 +110,7 @@ class FrameRing:
         self._error: BaseException | None = None
         self._ended = False
         self._closing = False
-        self.decode_s = 0.0  # the decoder thread's time in the decoder (wall, GIL released)
+        self.decode_s = 0.0  # CPU seconds of the decoder thread (decode, grey, copy into a slot)
         self.wait_s = 0.0  # time the decoder waited for a free slot
         self._thread = threading.Thread(
             target=self._run, args=(source,), name="drumpiv-decoder", daemon=True
@@ -129,13 +129,13 @@ class FrameRing:
                         self.wait_s += time.perf_counter() - t0
                     if self._closing:
                         return
-                t0 = time.perf_counter()
+                t0 = time.thread_time()  # the decoder's CPU (its wall time waits on the cores)
                 item = next(it, None)
                 if item is None:
                     break
                 idx, frame = item
                 self._slots[idx % self.n_slots] = frame
-                self.decode_s += time.perf_counter() - t0
+                self.decode_s += time.thread_time() - t0
                 with self._cond:
                     self._next = idx + 1
                     self._cond.notify_all()

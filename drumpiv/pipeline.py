@@ -270,7 +270,7 @@ def locate_drum(
         drum = DrumFrame(rim.center_px, rim.radius_px, mpp)
         rot, where, nominal = None, "given", 0.5 * settings.drum_diameter_m
     else:
-        img = mean_image(source, threads=threads, keep=keep)
+        img = mean_image(source, max_span_s=mean_span_s(settings), threads=threads, keep=keep)
         if settings.mask:  # glare edges under the mask must not pass for the rim
             from drumpiv.mask import fill_excluded, read_mask
 
@@ -368,17 +368,19 @@ def _pair_dt_s(task: _ChunkTask, a: int, b: int) -> float:
 def _repeats_previous(prev: np.ndarray | None, frame: np.ndarray) -> bool:
     """True when ``frame`` is a copy of ``prev`` (a camera that repeated a frame).
 
-    Compares every other pixel: a repeated frame decodes identical (H.264 codes it with skip
-    blocks, MJPEG the same JPEG), up to a grey level or two on a handful of pixels, while
-    consecutive frames of a turning drum differ over the whole moving bed. A frame is a repeat
-    when fewer than 1 in 10^4 of the compared pixels differ by more than 3 grey levels.
+    Compares every fourth row (a quarter of the pixels, in whole rows: 7x cheaper than every
+    other pixel of every other row, the same count): a repeated frame decodes identical (H.264
+    codes it with skip blocks, MJPEG the same JPEG), up to a grey level or two on a handful of
+    pixels, while consecutive frames of a turning drum differ over the whole moving bed. A frame
+    is a repeat when fewer than 1 in 10^4 of the compared pixels differ by more than 3 grey
+    levels.
     """
     if prev is None or prev.shape != frame.shape:
         return False
     import cv2
 
     thr = 3 * (257 if frame.dtype == np.uint16 else 1)
-    d = cv2.absdiff(prev[::2, ::2], frame[::2, ::2])
+    d = cv2.absdiff(prev[::4], frame[::4])
     return int(np.count_nonzero(d > thr)) <= 1e-4 * d.size
 
 
@@ -557,13 +559,13 @@ def _run_chunk(task: _ChunkTask, ring) -> _ChunkResult:
         prev = ring.frame(lo)
     for idx in range(task.first_pair, last + 1):
         frame = ring.frame(idx)
-        t1 = time.perf_counter()
+        t1 = time.thread_time()
         if _repeats_previous(prev, frame):
             repeats.add(idx)
         prev = frame
-        t2 = time.perf_counter()
+        t2 = time.thread_time()
         surf = detect_surface(frame, task.drum, grain_diameter_m=task.d_m, mask=excluded)
-        t3 = time.perf_counter()
+        t3 = time.thread_time()
         stage["repeat_check_s"] += t2 - t1
         stage["surface_s"] += t3 - t2
         if idx < task.report_stop:
@@ -580,7 +582,7 @@ def _run_chunk(task: _ChunkTask, ring) -> _ChunkResult:
                 n_skipped += 1
             else:
                 theta, c = _pair_surface(sa, sb)
-                t4 = time.perf_counter()
+                t4 = time.thread_time()
                 strip = extract_strip(
                     frames[a],
                     frame,
@@ -595,14 +597,14 @@ def _run_chunk(task: _ChunkTask, ring) -> _ChunkResult:
                     H_sigma_m=_pair_H_sigma(sa, sb),
                     excluded=excluded,
                 )
-                stage["strip_s"] += time.perf_counter() - t4
+                stage["strip_s"] += time.thread_time() - t4
                 fld = measure_strip(strip, timings=stage)
-                t5 = time.perf_counter()
+                t5 = time.thread_time()
                 ratios.append(_solid_body_ratio(fld, task, c))
                 fast = _too_fast(ratios[-1], task.pair_gap)
                 n_fast += fast
                 (acc_fast if fast else acc).add(fld)
-                stage["accumulate_s"] += time.perf_counter() - t5
+                stage["accumulate_s"] += time.thread_time() - t5
                 n_pairs += 1
                 n_vec += int(fld.n_total)
                 n_rej += int(fld.n_rejected)
@@ -697,14 +699,14 @@ def _run_ensemble_chunk(task: _ChunkTask, ring) -> _ChunkResult:
         prev = ring.frame(lo)
     for idx in range(task.first_pair, last + 1):
         frame = ring.frame(idx)
-        t1 = time.perf_counter()
+        t1 = time.thread_time()
         if _repeats_previous(prev, frame):
             repeats.add(idx)
         prev = frame
-        t2 = time.perf_counter()
+        t2 = time.thread_time()
         surf = detect_surface(frame, task.drum, grain_diameter_m=task.d_m, mask=excluded)
         stage["repeat_check_s"] += t2 - t1
-        stage["surface_s"] += time.perf_counter() - t2
+        stage["surface_s"] += time.thread_time() - t2
         if idx < task.report_stop:
             rows.append(series_row(idx, task.source.time_s(idx), surf))
         if idx in needed:
@@ -719,7 +721,7 @@ def _run_ensemble_chunk(task: _ChunkTask, ring) -> _ChunkResult:
                 n_skipped += 1
             else:
                 theta, _ = _pair_surface(sa, sb)
-                t3 = time.perf_counter()
+                t3 = time.thread_time()
                 try:
                     from drumpiv.ensemble import extract_ensemble_strips
 
@@ -731,10 +733,10 @@ def _run_ensemble_chunk(task: _ChunkTask, ring) -> _ChunkResult:
                 except InputError:  # the surface rose above the video's strip grid
                     n_outside += 1
                     continue
-                t4 = time.perf_counter()
+                t4 = time.thread_time()
                 acc.add(*strips)
                 stage["strip_s"] += t4 - t3
-                stage["correlation_s"] += time.perf_counter() - t4
+                stage["correlation_s"] += time.thread_time() - t4
                 n_pairs += 1
                 if task.keep_sample and sample_frame is None:
                     sample_frame, sample_surface = frames[a].copy(), _pair_surface(sa, sb)
@@ -790,13 +792,24 @@ def _ensemble_passes(tasks, source, samples, drum, settings, frame_range, jobs, 
     predictor = None
     timings = {}
     record = {"band_px": band_px, "band_d": ENSEMBLE_BAND_D, "passes": []}
+    merged = {}
+
+    def _merge_final(res):  # in chunk order: memory stays one accumulator, whatever the length
+        if res.accumulator is not None:
+            if "acc" in merged:
+                merged["acc"].merge(res.accumulator)
+            else:
+                merged["acc"] = res.accumulator
+            res.accumulator = None
+        collect(res)
+
     for k, (kind, search, auto) in enumerate(passes):
         ens = _EnsemblePass(geom, predictor, tuple(search), auto)
         todo = [replace(t, ensemble=ens) for t in (pilot if kind == "pilot" else tasks)]
         got = []
         stop = max(_chunk_frames(t)[1] for t in todo) + 1
         info = _run_pass(todo, source, frame_range[0], stop, jobs, executor, parallel,
-                         collect if kind == "final" else got.append, _run_ensemble_chunk)
+                         _merge_final if kind == "final" else got.append, _run_ensemble_chunk)
         for key, val in info.items():
             timings[key] = timings.get(key, 0) + val if key.endswith("_s") else val
         chunks = sorted(got, key=lambda r: r.index) if kind == "pilot" else None
@@ -811,18 +824,16 @@ def _ensemble_passes(tasks, source, samples, drum, settings, frame_range, jobs, 
             predictor = field_k.predictor()
             record["passes"].append({"pass": k + 1, "pairs": int(n), "search_px": list(search)})
     record["dt_s"] = dt_s
+    record["acc"] = merged.get("acc")
     return timings, record
 
 
-def _ensemble_finish(results, record: dict) -> dict:
-    """Merge the last pass's chunks (in chunk order) and find the peaks: ``record`` gains the
-    field (``"field"``) and its fine bands (``"bands"``, :meth:`EnsembleField.per_z`)."""
+def _ensemble_finish(record: dict) -> dict:
+    """Find the peaks of the last pass's merged maps: ``record`` gains the field (``"field"``)
+    and its fine bands (``"bands"``, :meth:`EnsembleField.per_z`)."""
     from drumpiv.ensemble import ensemble_result
 
-    accs = [r.accumulator for r in results if r.accumulator is not None]
-    acc = accs[0]
-    for other in accs[1:]:
-        acc.merge(other)
+    acc = record.pop("acc")  # the last pass's chunks, merged in order as they came
     t0 = time.perf_counter()
     field = ensemble_result(acc, record["band_px"], record["dt_s"], fluctuations=True)
     record["peak_fit_s"] = time.perf_counter() - t0
@@ -1009,6 +1020,27 @@ def _n_jobs(jobs: int) -> int:
     return max(1, os.cpu_count() or 1) if jobs <= 0 else jobs
 
 
+#: Grain diameters the rim must travel during the mean image for the grains to blur out, and
+#: the bounds of its span (seconds).
+MEAN_TRAVEL_D = 10.0
+MEAN_SPAN_S = (2.0, 10.0)
+
+
+def mean_span_s(settings: AnalyzeSettings) -> float:
+    """How many seconds of video the mean image of the rim detection averages.
+
+    Long enough for the grains at the wall, which move with the drum at Omega R, to travel
+    :data:`MEAN_TRAVEL_D` grain diameters (they then blur out; the rim does not move), within
+    :data:`MEAN_SPAN_S`: 2.4 s for 14 mm grains at 4 rpm in a 0.28 m drum, where a fixed 10 s
+    decoded four times as many frames for the same image.
+    """
+    lo, hi = MEAN_SPAN_S
+    speed = settings.omega_rad_s * 0.5 * (settings.drum_diameter_m or 0.0)
+    if not speed > 0:
+        return hi
+    return float(np.clip(MEAN_TRAVEL_D * settings.grain_diameter_m / speed, lo, hi))
+
+
 def _sample_indices(source, settings: AnalyzeSettings, n_samples: int = 25,
                     min_step: int = 4) -> range:
     """The frames sampled before the pass: ``n_samples`` near the start, ``>= min_step`` apart.
@@ -1021,7 +1053,7 @@ def _sample_indices(source, settings: AnalyzeSettings, n_samples: int = 25,
     if settings.calibration is None and settings.center_px is None:
         from drumpiv.video import mean_image_frames
 
-        picked = mean_image_frames(source)
+        picked = mean_image_frames(source, max_span_s=mean_span_s(settings))
         k = max(1, math.ceil(min_step / max(picked.step, 1)))
         return picked[::k][:n_samples]
     return sel[: n_samples * min_step : min_step]
@@ -1255,8 +1287,8 @@ def measure_video(
     if ensemble is None:
         for r in results:
             acc.merge(r.accumulator)
-    elif sum(r.n_pairs for r in results):
-        ensemble = _ensemble_finish(results, ensemble)
+    elif ensemble.get("acc") is not None:
+        ensemble = _ensemble_finish(ensemble)
     frame_warnings, n_excluded = _frame_warnings(source, results, acc, settings)
     rows = [row for r in results for row in r.surface_rows]
     surface = series_frame(rows)
@@ -1638,9 +1670,11 @@ def analyze(
     return AnalyzeResult(settings, cond, fit, timings, inputs)
 
 
-#: What the drum detection (scipy.ndimage) and writing analysis.nc import: over a second,
-#: most of it xarray asking whether dask is installed (it imports dask.array to know).
-OUTPUT_MODULES = ("scipy.ndimage", "xarray", "h5netcdf", "dask.array")
+#: What the drum detection (scipy.ndimage), the fit (scipy.stats, 0.5 s) and writing
+#: analysis.nc import: over a second, most of it xarray asking whether dask is installed (it
+#: imports dask.array, and dask the distributed scheduler where installed, to know).
+OUTPUT_MODULES = ("scipy.ndimage", "drumpiv.fit", "xarray", "h5netcdf", "dask.array",
+                  "distributed")
 
 
 def _preload_output_modules() -> None:

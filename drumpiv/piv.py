@@ -821,7 +821,7 @@ def _multipass(
     ``timings``: a dict that gains ``correlation_s`` (the correlation maps and their peaks) and
     ``validation_s`` (everything else: validation, replacement, predictor, deformation).
     """
-    t_start = time.perf_counter()
+    t_start = time.thread_time()  # CPU of this thread: what a stage costs, not what it waits
     t_corr = 0.0
     ii = _integral(mask)
     up = vp = None
@@ -846,7 +846,7 @@ def _multipass(
                 _interp_grid(yc_prev, xc_prev, up, ycen, xcen),
                 _interp_grid(yc_prev, xc_prev, vp, ycen, xcen),
             )
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         if (
             up is None
             and first_bin > 1
@@ -861,7 +861,7 @@ def _multipass(
                 a_k, b_k, ma_k, mb_k, ii, tops, lefts, h, w, pred, settings, bound,
                 k == n_pass - 1,
             )
-        t_corr += time.perf_counter() - t0
+        t_corr += time.thread_time() - t0
         bad = _validate(u, v, s2n, in_bed, bound, settings, detrend_rows)
         info.append(
             {
@@ -882,7 +882,7 @@ def _multipass(
     if timings is not None:
         timings["correlation_s"] = timings.get("correlation_s", 0.0) + t_corr
         timings["validation_s"] = (timings.get("validation_s", 0.0)
-                                   + time.perf_counter() - t_start - t_corr)
+                                   + time.thread_time() - t_start - t_corr)
     return PIVField(xcen, ycen, u, v, valid, s2n, frac, in_bed, info)
 
 
@@ -1006,13 +1006,20 @@ def _strip_px(settings: PIVSettings, drum: DrumFrame, d_m: float):
     return scale, settings, drum
 
 
+#: Strip scales below which the image is area-averaged before the warp (grains above
+#: ``strip_grain_px / AREA_PRESAMPLE_BELOW`` = 37 px by default).
+AREA_PRESAMPLE_BELOW = 0.75
+
+
 def _area_presample(images, M, size, scale):
     """Images and strip map ready for ``cv2.warpAffine`` when the strip is coarser than the
     image (``scale < 1``): the image region under the strip, area-averaged (``cv2.INTER_AREA``,
     float32) by ``scale``, and ``M`` (strip -> image) composed with that resize. Sampling the
     full-resolution image at every 1/scale pixel instead would alias the grain edges and the
-    sensor noise. ``scale = 1``: unchanged."""
-    if scale >= 1.0:
+    sensor noise. ``scale >= AREA_PRESAMPLE_BELOW``: unchanged (the warp samples the image
+    directly: a 0.93x sampling of 30 px grains aliases nothing, and the area average of a
+    region cost 1 ms per frame, as much as the rest of the strip)."""
+    if scale >= AREA_PRESAMPLE_BELOW:
         return images, M
     n_cols, n_rows = size
     cols = np.array([0, n_cols - 1, 0, n_cols - 1], dtype=float)

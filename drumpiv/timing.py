@@ -2,11 +2,13 @@
 
 ``run.json`` gets one number per stage so that the next person sees at once what costs, without
 a profiler: ``startup_s`` (process start to the first video), per video ``open_s``, ``drum_s``,
-``sampling_s``, ``pass_s`` and, inside the pass, ``decode_s`` (the decoder thread),
-``surface_s``, ``strip_s`` (resampling into the strip), ``correlation_s``, ``validation_s``,
-``accumulate_s`` (summed over the workers: CPU-bound seconds, which on two workers add up to
-about twice the wall time of the pass), ``transfer_s`` (what the main process waited for
-results beyond the workers' own time), then ``fit_s``, ``outputs_s`` and ``figures_s``.
+``sampling_s``, ``pass_s`` (wall seconds) and, inside the pass, ``decode_s`` (the decoder
+thread), ``surface_s``, ``strip_s`` (resampling into the strip), ``correlation_s``,
+``validation_s``, ``accumulate_s``: CPU seconds of the threads that did them
+(:func:`time.thread_time`), summed over the workers, so that a loaded machine does not inflate
+them and two busy workers add up to about twice the wall time of the pass; ``transfer_s``
+(the workers' wall time not spent in chunks: moving work and results, idle workers), then
+``fit_s``, ``outputs_s`` and ``figures_s`` (wall).
 """
 
 from __future__ import annotations
@@ -22,13 +24,13 @@ STAGE_DOC = {
     "drum_s": "finding the drum (mean image and rim) or reading the calibration",
     "sampling_s": "surfaces and glare on the sampled frames before the pass",
     "pass_s": "the streaming pass (wall): decode, surface, PIV, accumulation",
-    "decode_s": "decoding the frames (the decoder thread, overlapped with the rest)",
-    "repeat_check_s": "comparing each frame with the one before it (repeated frames)",
-    "surface_s": "free surface per frame (summed over workers)",
-    "strip_s": "resampling each pair into the surface-frame strip (summed over workers)",
-    "correlation_s": "correlation maps and peaks, all passes (summed over workers)",
-    "validation_s": "validation, replacement, predictor and deformation (summed over workers)",
-    "accumulate_s": "binning the vectors into the profile accumulators (summed over workers)",
+    "decode_s": "CPU: decoding the frames (the decoder thread, overlapped with the rest)",
+    "repeat_check_s": "CPU: comparing each frame with the one before it (repeated frames)",
+    "surface_s": "CPU: free surface per frame (summed over workers)",
+    "strip_s": "CPU: resampling each pair into the surface-frame strip (summed over workers)",
+    "correlation_s": "CPU: correlation maps and peaks, all passes (summed over workers)",
+    "validation_s": "CPU: validation, replacement, predictor, deformation (summed over workers)",
+    "accumulate_s": "CPU: binning the vectors into the profile accumulators (summed)",
     "transfer_s": "waiting for workers' results beyond their compute (IPC, idle workers)",
     "fit_s": "the model fit",
     "outputs_s": "writing the tables and netCDF files",
