@@ -929,7 +929,7 @@ def _warm() -> int:
 #: chunks); fewer for large frames, so that the frames in flight stay within RING_MB.
 CHUNK_PAIRS = 24
 #: Memory the frames of the chunks in flight may take (the ring), MB, for two workers.
-RING_MB = 100.0
+RING_MB = 64.0
 
 
 def chunk_pairs(source, pair_stride: int = 1) -> int:
@@ -1272,6 +1272,8 @@ def measure_video(
         progress(0, n_pair_starts)
     t_pass = time.perf_counter()
     parallel = executor is not None or jobs > 1
+    if parallel:  # from here on this process mostly waits for the workers
+        _preload_output_modules()
     ensemble = None
     if settings.mode == "ensemble":
         ring_info, ensemble = _ensemble_passes(
@@ -1620,8 +1622,6 @@ def analyze(
     t0 = time.perf_counter()
     runs = []
     jobs = _n_jobs(settings.jobs)
-    if jobs > 1:
-        _preload_output_modules()
     own = executor is None and jobs > 1
     ex = process_pool(jobs) if own else executor
     try:
@@ -1670,20 +1670,25 @@ def analyze(
     return AnalyzeResult(settings, cond, fit, timings, inputs)
 
 
-#: What the drum detection (scipy.ndimage), the fit (scipy.stats, 0.5 s) and writing
+#: What the fit (scipy.stats, 0.5 s) and writing
 #: analysis.nc import: over a second, most of it xarray asking whether dask is installed (it
 #: imports dask.array, and dask the distributed scheduler where installed, to know).
-OUTPUT_MODULES = ("scipy.ndimage", "drumpiv.fit", "xarray", "h5netcdf", "dask.array",
+OUTPUT_MODULES = ("drumpiv.fit", "xarray", "h5netcdf", "dask.array",
                   "distributed")
 
 
 def _preload_output_modules() -> None:
-    """Import :data:`OUTPUT_MODULES` on a thread while the workers measure.
+    """Import :data:`OUTPUT_MODULES` on a thread while the workers measure (once).
 
     With workers, this process mostly waits for their results during the pass; the imports
-    the outputs need then cost no wall time instead of a second at the end.
+    the outputs need then cost no wall time instead of a second at the end. Started earlier,
+    the thread's imports held the GIL against the drum detection (measured: 1.0 -> 2-3 s).
     """
     import importlib
+    import sys
+
+    if all(name in sys.modules for name in OUTPUT_MODULES):
+        return
 
     def _load():
         for name in OUTPUT_MODULES:

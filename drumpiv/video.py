@@ -26,6 +26,7 @@ import os
 # says what went wrong in its own words, so keep FFmpeg quiet unless the user asked otherwise.
 os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 
+import math  # noqa: E402
 import re  # noqa: E402
 import subprocess  # noqa: E402
 import warnings  # noqa: E402
@@ -1060,7 +1061,8 @@ def mean_image(
         second decode of the frames the analysis samples before its pass.
     """
     picked = mean_image_frames(source, n_frames, max_span_s)
-    bounds = np.linspace(0, len(picked), min(MEAN_PARTS, len(picked)) + 1).round().astype(int)
+    n_parts = min(max(MEAN_PARTS, math.ceil(len(picked) / 256)), len(picked))
+    bounds = np.linspace(0, len(picked), n_parts + 1).round().astype(int)
     parts = [picked[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
     wanted = frozenset(keep.get("wanted", ())) if keep is not None else frozenset()
     if threads <= 1:
@@ -1074,7 +1076,7 @@ def mean_image(
             sums = list(pool.map(lambda p: _frame_sum(copy.deepcopy(source), p, wanted), parts))
     acc = np.zeros(source.shape, dtype=np.float64)
     count = 0
-    for part_sum, part_count, kept in sums:
+    for part_sum, part_count, kept in sums:  # float32 parts: exact below 256 uint16 frames
         acc += part_sum
         count += part_count
         if keep is not None:
@@ -1091,8 +1093,14 @@ MEAN_PARTS = 4
 
 def _frame_sum(source: FrameSource, frames: range, wanted=frozenset()):
     """Sum (float64) and number of the frames ``frames`` (absolute indices, one stride), and
-    ``{index: frame}`` of those in ``wanted``."""
-    acc = np.zeros(source.shape, dtype=np.float64)
+    ``{index: frame}`` of those in ``wanted``.
+
+    The sum is float32 (half the memory of four parts of a 1080p frame): integers up to 2^24
+    are exact in it, so up to 256 frames of 16 bits sum without rounding (a part holds 25).
+    """
+    if len(frames) > 256:
+        raise ValueError("a part of the mean image sums at most 256 frames (float32 exact)")
+    acc = np.zeros(source.shape, dtype=np.float32)
     count = 0
     kept = {}
     for i, frame in source.iter_range(frames.start, frames.stop, frames.step):
