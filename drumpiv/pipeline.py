@@ -271,6 +271,7 @@ def locate_drum(
         rot, where, nominal = None, "given", 0.5 * settings.drum_diameter_m
     else:
         img = mean_image(source, max_span_s=mean_span_s(settings), threads=threads, keep=keep)
+        release_freed_memory()  # the decoder threads' buffers, before the rim search's
         if settings.mask:  # glare edges under the mask must not pass for the rim
             from drumpiv.mask import fill_excluded, read_mask
 
@@ -659,6 +660,24 @@ class _EnsemblePass:
     predictor: object  # drumpiv.ensemble.RowPredictor, or None (the first pass)
     search_px: tuple
     auto: bool  # sum the autocorrelation too (the fluctuations; the last pass only)
+
+
+def release_freed_memory() -> None:
+    """Give the memory freed so far back to the system (glibc's ``malloc_trim``; a no-op
+    elsewhere).
+
+    The decoder threads and the rim search free hundreds of MB of large temporaries at 1080p,
+    which glibc keeps in its per-thread arenas: the process would carry them through the whole
+    pass as resident memory it does not use.
+    """
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc.malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
 
 
 def _frame_height_m(s, drum: DrumFrame) -> float:
@@ -1186,12 +1205,15 @@ def measure_video(
     sample_at = _sample_indices(source, settings)
     kept = {"wanted": set(sample_at)}
     loc = locate_drum(source, settings, threads=_n_jobs(settings.jobs), keep=kept)
+    release_freed_memory()  # the rim search's images (~150 MB at 1080p) before the ring's
     t_drum = time.perf_counter()
     drum = loc.drum
     decoded = [kept[i] for i in sample_at if i in kept]
     samples, glare = _sample_surfaces(source, drum, settings, sample_at,
                                       frames=decoded if len(decoded) == len(sample_at) else None,
                                       executor=executor)
+    del decoded, kept
+    release_freed_memory()
     t_sample = time.perf_counter()
     if not any(s.ok for s in samples):
         raise InputError(

@@ -122,7 +122,12 @@ def plot_frame_overlay(
     R = drum.radius_m
     H = R - c_m
     fig, ax = new_figure(figsize=(6.4, 6.4 * frame.shape[0] / frame.shape[1]))
-    ax.imshow(frame, cmap="gray", interpolation="nearest")
+    # the figure is ~1000 px wide: a 1080p or 4K frame is shown decimated (drawing it whole
+    # cost a worker 200 MB), on the same pixel coordinates as the overlays
+    step = max(1, math.ceil(frame.shape[1] / 1000))
+    ny, nx = frame.shape[:2]
+    ax.imshow(frame[::step, ::step], cmap="gray", interpolation="nearest",
+              extent=(-0.5, nx - 0.5, ny - 0.5, -0.5))
     t = np.linspace(0, 2 * np.pi, 400)
     ax.plot(
         drum.center_px[0] + drum.radius_px * np.cos(t),
