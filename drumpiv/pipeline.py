@@ -900,7 +900,8 @@ class VideoResult:
 
 #: Modules a worker needs, imported once by the fork server that the workers fork from.
 WORKER_MODULES = ["drumpiv.pipeline", "drumpiv.piv", "openpiv.pyprocess", "drumpiv.surface",
-                  "drumpiv._surface_nb", "drumpiv.profile", "drumpiv.ensemble"]
+                  "drumpiv._surface_nb", "drumpiv.profile", "drumpiv.ensemble",
+                  "drumpiv._preload"]
 
 
 def process_pool(max_workers: int) -> ProcessPoolExecutor:
