@@ -3,11 +3,13 @@
 It runs the free-surface detector on a small drawn drum, so that its numba kernels are loaded
 from their cache (or compiled, the first time on a machine) in the fork server, before any
 worker exists: every worker forks with them ready instead of paying ~0.45 s on its first frame,
-in the middle of the pass.
+in the middle of the pass. OpenCV runs single-threaded here (below): a fork server with
+OpenCV's thread pool started would fork workers that deadlock.
 """
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from drumpiv.geometry import DrumFrame
@@ -31,4 +33,7 @@ def warm_surface_kernels() -> bool:
     return bool(line.ok)
 
 
+# OpenCV with its own thread pool in the fork server would hand the workers that pool's locks,
+# held: a forked child deadlocks at its first OpenCV call. One thread: no pool is started.
+cv2.setNumThreads(1)
 warm_surface_kernels()
