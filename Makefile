@@ -35,7 +35,7 @@ test-slow: $(TESTSTAMP)
 	$(BIN)/python -m pytest -m slow -q
 
 bench: $(TESTSTAMP)
-	$(BIN)/python bench/bench_analyze.py --seconds 2 10
+	$(BIN)/python bench/bench_analyze.py --quick
 	$(BIN)/python bench/bench_piv.py --pairs 6
 	$(BIN)/python bench/bench_surface.py --seconds 3
 	$(BIN)/python bench/bench_dem.py --full-revolution

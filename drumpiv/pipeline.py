@@ -517,6 +517,54 @@ def _chunk_frames(task: _ChunkTask) -> tuple[int, int]:
     return lo, min(task.stop_pair - 1 + task.pair_gap, task.last_frame)
 
 
+def _chunk_pairs(task: _ChunkTask, ring, excluded, stage: dict, rows: list, counts: dict):
+    """Walk a chunk's frames: the surface of each, and every complete pair that can be measured.
+
+    Per frame: the repeat check and the free surface (timed in ``stage``), its surface row
+    (appended to ``rows``). Per pair starting in the chunk, once its second frame is read:
+    pairs that span a repeated frame or lack a surface in either frame are counted in
+    ``counts`` (``"duplicate"``, ``"skipped"``); the others are yielded as
+    ``(a, b, frame_a, frame_b, surface_a, surface_b)``. Both chunk runners (pairs and
+    ensemble) measure what this yields.
+    """
+    from drumpiv.surface import detect_surface, series_row
+
+    repeats: set[int] = set()  # frames that repeat the frame before them
+    frames: dict[int, np.ndarray] = {}
+    surfaces: dict[int, object] = {}
+    lo, last = _chunk_frames(task)
+    starts = set(range(task.first_pair, task.stop_pair, task.pair_stride))
+    needed = starts | {s + task.pair_gap for s in starts}
+    prev = ring.frame(lo) if lo < task.first_pair else None
+    for idx in range(task.first_pair, last + 1):
+        frame = ring.frame(idx)
+        t1 = time.thread_time()
+        if _repeats_previous(prev, frame):
+            repeats.add(idx)
+        prev = frame
+        t2 = time.thread_time()
+        surf = detect_surface(frame, task.drum, grain_diameter_m=task.d_m, mask=excluded)
+        stage["repeat_check_s"] += t2 - t1
+        stage["surface_s"] += time.thread_time() - t2
+        if idx < task.report_stop:
+            rows.append(series_row(idx, task.source.time_s(idx), surf))
+        if idx in needed:
+            frames[idx] = frame
+            surfaces[idx] = surf
+        a = idx - task.pair_gap
+        if a in starts:
+            sa, sb = surfaces[a], surf
+            if any(i in repeats for i in range(a + 1, idx + 1)):
+                counts["duplicate"] += 1  # the pair does not span the time its numbers say
+            elif not (sa.ok and sb.ok):
+                counts["skipped"] += 1
+            else:
+                yield a, idx, frames[a], frame, sa, sb
+        for old in [i for i in frames if i <= a]:
+            frames.pop(old, None)
+            surfaces.pop(old, None)
+
+
 def _run_chunk(task: _ChunkTask, ring) -> _ChunkResult:
     """Surface per frame and PIV per pair over one chunk of a video; runs in a worker process.
 
@@ -528,7 +576,6 @@ def _run_chunk(task: _ChunkTask, ring) -> _ChunkResult:
 
     from drumpiv.piv import extract_strip, measure_strip
     from drumpiv.profile import ProfileAccumulator
-    from drumpiv.surface import detect_surface, series_row
 
     cv2.setNumThreads(1)
     t0 = time.perf_counter()
@@ -541,90 +588,56 @@ def _run_chunk(task: _ChunkTask, ring) -> _ChunkResult:
         ff = ChunkWriter(task.full_field, task.index)
     acc = ProfileAccumulator(task.z_edges_m, 0.5 * task.slice_width_m)
     acc_fast = ProfileAccumulator(task.z_edges_m, 0.5 * task.slice_width_m)
-    repeats: set[int] = set()  # frames that repeat the frame before them
-    prev = None
-    n_dup = n_fast = 0
+    n_fast = 0
     ratios = []
-    frames: dict[int, np.ndarray] = {}
-    surfaces: dict[int, object] = {}
     rows = []
-    n_pairs = n_skipped = n_vec = n_rej = 0
+    counts = {"duplicate": 0, "skipped": 0}
+    n_pairs = n_vec = n_rej = 0
     rej_frac = []
     sample = sample_frame = sample_surface = None
-    lo, last = _chunk_frames(task)
-    starts = set(range(task.first_pair, task.stop_pair, task.pair_stride))
-    needed = starts | {s + task.pair_gap for s in starts}
     stage = dict.fromkeys(("repeat_check_s", "surface_s", "strip_s", "correlation_s",
                            "validation_s", "accumulate_s"), 0.0)
-    if lo < task.first_pair:
-        prev = ring.frame(lo)
-    for idx in range(task.first_pair, last + 1):
-        frame = ring.frame(idx)
-        t1 = time.thread_time()
-        if _repeats_previous(prev, frame):
-            repeats.add(idx)
-        prev = frame
-        t2 = time.thread_time()
-        surf = detect_surface(frame, task.drum, grain_diameter_m=task.d_m, mask=excluded)
-        t3 = time.thread_time()
-        stage["repeat_check_s"] += t2 - t1
-        stage["surface_s"] += t3 - t2
-        if idx < task.report_stop:
-            rows.append(series_row(idx, task.source.time_s(idx), surf))
-        if idx in needed:
-            frames[idx] = frame
-            surfaces[idx] = surf
-        a = idx - task.pair_gap
-        if a in starts:
-            sa, sb = surfaces[a], surf
-            if any(i in repeats for i in range(a + 1, idx + 1)):
-                n_dup += 1  # the pair does not span the time its frame numbers say
-            elif not (sa.ok and sb.ok):
-                n_skipped += 1
-            else:
-                theta, c = _pair_surface(sa, sb)
-                t4 = time.thread_time()
-                strip = extract_strip(
-                    frames[a],
-                    frame,
-                    drum=task.drum,
-                    theta_rad=theta,
-                    rotation=task.rotation,
-                    c_m=c,
-                    d_m=task.d_m,
-                    dt_s=_pair_dt_s(task, a, idx),
-                    slice_width_m=task.slice_width_m,
-                    settings=task.piv_settings,
-                    H_sigma_m=_pair_H_sigma(sa, sb),
-                    excluded=excluded,
-                )
-                stage["strip_s"] += time.thread_time() - t4
-                fld = measure_strip(strip, timings=stage)
-                t5 = time.thread_time()
-                ratios.append(_solid_body_ratio(fld, task, c))
-                fast = _too_fast(ratios[-1], task.pair_gap)
-                n_fast += fast
-                (acc_fast if fast else acc).add(fld)
-                stage["accumulate_s"] += time.thread_time() - t5
-                n_pairs += 1
-                n_vec += int(fld.n_total)
-                n_rej += int(fld.n_rejected)
-                rej_frac.append(fld.n_rejected / max(fld.n_total, 1))
-                if ff is not None and ff.task.wants(a):
-                    ff.measure(frames[a], frame, a, task.source.time_s(a), task.drum, theta,
-                               task.rotation, c, _pair_dt_s(task, a, idx), excluded)
-                if task.keep_sample and sample is None and n_pairs >= 1:
-                    sample, sample_frame = fld, frames[a].copy()
-                    sample_surface = (theta, c)
-        for old in [i for i in frames if i <= a]:
-            frames.pop(old, None)
-            surfaces.pop(old, None)
+    for a, b, frame_a, frame_b, sa, sb in _chunk_pairs(task, ring, excluded, stage, rows, counts):
+        theta, c = _pair_surface(sa, sb)
+        t4 = time.thread_time()
+        strip = extract_strip(
+            frame_a,
+            frame_b,
+            drum=task.drum,
+            theta_rad=theta,
+            rotation=task.rotation,
+            c_m=c,
+            d_m=task.d_m,
+            dt_s=_pair_dt_s(task, a, b),
+            slice_width_m=task.slice_width_m,
+            settings=task.piv_settings,
+            H_sigma_m=_pair_H_sigma(sa, sb),
+            excluded=excluded,
+        )
+        stage["strip_s"] += time.thread_time() - t4
+        fld = measure_strip(strip, timings=stage)
+        t5 = time.thread_time()
+        ratios.append(_solid_body_ratio(fld, task, c))
+        fast = _too_fast(ratios[-1], task.pair_gap)
+        n_fast += fast
+        (acc_fast if fast else acc).add(fld)
+        stage["accumulate_s"] += time.thread_time() - t5
+        n_pairs += 1
+        n_vec += int(fld.n_total)
+        n_rej += int(fld.n_rejected)
+        rej_frac.append(fld.n_rejected / max(fld.n_total, 1))
+        if ff is not None and ff.task.wants(a):
+            ff.measure(frame_a, frame_b, a, task.source.time_s(a), task.drum, theta,
+                       task.rotation, c, _pair_dt_s(task, a, b), excluded)
+        if task.keep_sample and sample is None:
+            sample, sample_frame = fld, frame_a.copy()
+            sample_surface = (theta, c)
     return _ChunkResult(
         task.index,
         acc,
         rows,
         n_pairs,
-        n_skipped,
+        counts["skipped"],
         n_vec,
         n_rej,
         rej_frac,
@@ -633,7 +646,7 @@ def _run_chunk(task: _ChunkTask, ring) -> _ChunkResult:
         sample_surface,
         time.perf_counter() - t0,
         None if ff is None else ff.close(),
-        n_pairs_duplicate=n_dup,
+        n_pairs_duplicate=counts["duplicate"],
         n_pairs_fast=n_fast,
         fast_accumulator=acc_fast if n_fast else None,
         motion_ratios=ratios,
@@ -694,8 +707,7 @@ def _run_ensemble_chunk(task: _ChunkTask, ring) -> _ChunkResult:
     """
     import cv2
 
-    from drumpiv.ensemble import EnsembleAccumulator
-    from drumpiv.surface import detect_surface, series_row
+    from drumpiv.ensemble import EnsembleAccumulator, extract_ensemble_strips
 
     cv2.setNumThreads(1)
     t0 = time.perf_counter()
@@ -704,68 +716,33 @@ def _run_ensemble_chunk(task: _ChunkTask, ring) -> _ChunkResult:
                                task.auto_excluded)
     acc = EnsembleAccumulator(ens.geometry, ens.predictor, ens.search_px, auto=ens.auto)
     stage = dict.fromkeys(("repeat_check_s", "surface_s", "strip_s", "correlation_s"), 0.0)
-    repeats: set[int] = set()
-    frames: dict[int, np.ndarray] = {}
-    surfaces: dict[int, object] = {}
     rows = []
-    prev = None
-    n_pairs = n_skipped = n_dup = n_outside = 0
+    counts = {"duplicate": 0, "skipped": 0}
+    n_pairs = n_outside = 0
     sample_frame = sample_surface = None
-    lo, last = _chunk_frames(task)
-    starts = set(range(task.first_pair, task.stop_pair, task.pair_stride))
-    needed = starts | {s + task.pair_gap for s in starts}
-    if lo < task.first_pair:
-        prev = ring.frame(lo)
-    for idx in range(task.first_pair, last + 1):
-        frame = ring.frame(idx)
-        t1 = time.thread_time()
-        if _repeats_previous(prev, frame):
-            repeats.add(idx)
-        prev = frame
-        t2 = time.thread_time()
-        surf = detect_surface(frame, task.drum, grain_diameter_m=task.d_m, mask=excluded)
-        stage["repeat_check_s"] += t2 - t1
-        stage["surface_s"] += time.thread_time() - t2
-        if idx < task.report_stop:
-            rows.append(series_row(idx, task.source.time_s(idx), surf))
-        if idx in needed:
-            frames[idx] = frame
-            surfaces[idx] = surf
-        a = idx - task.pair_gap
-        if a in starts:
-            sa, sb = surfaces[a], surf
-            if any(i in repeats for i in range(a + 1, idx + 1)):
-                n_dup += 1
-            elif not (sa.ok and sb.ok):
-                n_skipped += 1
-            else:
-                theta, _ = _pair_surface(sa, sb)
-                t3 = time.thread_time()
-                try:
-                    from drumpiv.ensemble import extract_ensemble_strips
-
-                    strips = extract_ensemble_strips(
-                        frames[a], frame, ens.geometry, theta, task.rotation,
-                        (_frame_height_m(sa, task.drum), _frame_height_m(sb, task.drum)),
-                        excluded, predictor=acc.predictor,
-                    )
-                except InputError:  # the surface rose above the video's strip grid
-                    n_outside += 1
-                    continue
-                t4 = time.thread_time()
-                acc.add(*strips)
-                stage["strip_s"] += t4 - t3
-                stage["correlation_s"] += time.thread_time() - t4
-                n_pairs += 1
-                if task.keep_sample and sample_frame is None:
-                    sample_frame, sample_surface = frames[a].copy(), _pair_surface(sa, sb)
-        for old in [i for i in frames if i <= a]:
-            frames.pop(old, None)
-            surfaces.pop(old, None)
+    for _, _, frame_a, frame_b, sa, sb in _chunk_pairs(task, ring, excluded, stage, rows, counts):
+        theta, _ = _pair_surface(sa, sb)
+        t3 = time.thread_time()
+        try:
+            strips = extract_ensemble_strips(
+                frame_a, frame_b, ens.geometry, theta, task.rotation,
+                (_frame_height_m(sa, task.drum), _frame_height_m(sb, task.drum)),
+                excluded, predictor=acc.predictor,
+            )
+        except InputError:  # the surface rose above the video's strip grid
+            n_outside += 1
+            continue
+        t4 = time.thread_time()
+        acc.add(*strips)
+        stage["strip_s"] += t4 - t3
+        stage["correlation_s"] += time.thread_time() - t4
+        n_pairs += 1
+        if task.keep_sample and sample_frame is None:
+            sample_frame, sample_surface = frame_a.copy(), _pair_surface(sa, sb)
     return _ChunkResult(
-        task.index, acc, rows, n_pairs, n_skipped + n_outside, 0, 0, [],
+        task.index, acc, rows, n_pairs, counts["skipped"] + n_outside, 0, 0, [],
         None, sample_frame, sample_surface, time.perf_counter() - t0,
-        n_pairs_duplicate=n_dup, stage_s=stage,
+        n_pairs_duplicate=counts["duplicate"], stage_s=stage,
     )
 
 
