@@ -61,6 +61,12 @@ __all__ = [
 ]
 
 
+#: Grains (strip px) from which the first pass is binned 2x2 by default (``first_pass_bin``):
+#: binned, a 27 px grain keeps 13 px of texture and measured the same profiles; 16 px grains
+#: (8 px binned) lost accuracy on the DEM films.
+FIRST_PASS_BIN_MIN_GRAIN_PX = 24.0
+
+
 def _pair(v) -> tuple[int, int]:
     if np.ndim(v) == 0:
         return (int(v), int(v))
@@ -149,13 +155,15 @@ class PIVSettings:
         ``median_epsilon_px`` and ``strip_margin_px`` are then in strip pixels;
         ``max_displacement_px``, ``surface_margin_px`` and ``wall_margin_px`` stay in image
         pixels.
-    first_pass_bin : {1, 2, 3, 4}
+    first_pass_bin : {1, 2, 3, 4} or None
         In the strip (:func:`measure_strip`), the first pass, a predictor only, correlates the
         strips area-averaged by this factor (windows ``h/f x w/f`` over the same pixels, mask
-        averaged too): 2 (the default) costs a quarter of the FFTs and measured the same
-        profiles (docs/piv.md, "Speed"). 1: full resolution. Only with
-        ``first_pass_correlation="fft"`` and where the binned windows keep at least 8 px;
-        ``piv_pair`` and the whole-bed field always use 1.
+        averaged too): 2 costs a quarter of the FFTs and measured the same profiles on 27 px
+        grains (docs/piv.md, "Speed"). 1: full resolution. None (the default): 2 for grains of
+        at least :data:`FIRST_PASS_BIN_MIN_GRAIN_PX` strip pixels, 1 below, where the binned
+        grains lose their texture (16 px DEM films: profile RMS 4.5 -> 6.4 % of max|v| binned).
+        Only with ``first_pass_correlation="fft"`` and where the binned windows keep at least
+        8 px; ``piv_pair`` and the whole-bed field always use 1.
     """
 
     window_sizes: tuple | None = None
@@ -186,7 +194,7 @@ class PIVSettings:
     wall_margin_px: float = 2.0
     strip_margin_px: int = 16
     strip_grain_px: float | None = 28.0
-    first_pass_bin: int = 2
+    first_pass_bin: int | None = None
 
     def __post_init__(self):
         if (self.window_sizes is None) != (self.overlaps is None):
@@ -218,18 +226,23 @@ class PIVSettings:
             raise ValueError("interpolation must be 'linear' or 'cubic'")
         if not 0.0 < self.mask_threshold <= 1.0:
             raise ValueError("mask_threshold must be in (0, 1]")
-        if self.first_pass_bin not in (1, 2, 3, 4):
-            raise ValueError("first_pass_bin must be 1, 2, 3 or 4")
+        if self.first_pass_bin not in (None, 1, 2, 3, 4):
+            raise ValueError("first_pass_bin must be 1, 2, 3 or 4 (or unset: by grain size)")
         if self.strip_grain_px is not None and not self.strip_grain_px >= 8.0:
             raise ValueError("strip_grain_px must be at least 8 px, or None")
         _correlation.resolve_backend(self.backend)
 
     def resolved(self, grain_px: float) -> PIVSettings:
-        """These settings with the window sizes filled in from the grain diameter (if unset)."""
+        """These settings with the window sizes and the first pass's binning filled in from
+        the grain diameter (where unset)."""
+        out = self
+        if self.first_pass_bin is None:
+            out = dataclasses.replace(
+                out, first_pass_bin=2 if grain_px >= FIRST_PASS_BIN_MIN_GRAIN_PX else 1)
         if self.window_sizes is not None:
-            return self
+            return out
         ws, ov = window_sizes_for_grain(grain_px, self.passes)
-        return dataclasses.replace(self, window_sizes=ws, overlaps=ov)
+        return dataclasses.replace(out, window_sizes=ws, overlaps=ov)
 
     def to_dict(self, grain_px: float | None = None) -> dict:
         """Plain JSON-able dict of every setting (for run.json), with the backend resolved.
@@ -1433,7 +1446,7 @@ def measure_strip(
     sb = strip.b.astype(np.float32, copy=False)
     fld = _multipass(
         sa, sb, strip.mask, strip.settings, strip.layouts, strip.bound_px, detrend_rows=True,
-        first_bin=strip.settings.first_pass_bin,
+        first_bin=strip.settings.first_pass_bin or 1,
         initial=None if predictor is None else predictor.grid(strip), timings=timings,
     )
     x_s_px, z_px = fld.x_px - strip.x0_px, strip.z_top_px - fld.y_px
