@@ -54,3 +54,18 @@ def write_ffmpeg(path, frames, *, fps=30.0, codec="libx264", bitrate="5M", gop=2
     subprocess.run(cmd, input=b"".join(np.ascontiguousarray(f).tobytes() for f in frames),
                    check=True, capture_output=True)
     return Path(path)
+
+
+#: The small synthetic drum the end-to-end analyze tests share (400x400, 1 s at 60 fps, 12 mm
+#: grains, 4 rpm, ccw, H/R = 0.9, seed 3).
+SMALL_SYNTH = dict(width_px=400, height_px=400, fps=60, duration_s=1.0, d_m=0.012, theta_deg=32,
+                   rotation="ccw", h_over_r=0.9, omega_rad_s=4 * 2 * 3.141592653589793 / 60,
+                   seed=3)
+
+
+def small_synth_params(**overrides):
+    """:data:`SMALL_SYNTH` as :class:`drumpiv.synth.SynthParams`, with ``overrides``."""
+    from drumpiv.synth import SynthParams
+
+    return SynthParams(**{**SMALL_SYNTH, **overrides})
+

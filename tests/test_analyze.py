@@ -15,20 +15,18 @@ import numpy as np
 import pandas as pd
 import pytest
 import xarray as xr
+from _videos import small_synth_params
 
 from drumpiv.cli import main
 from drumpiv.pipeline import AnalyzeSettings, analyze
-from drumpiv.synth import SynthParams, drum_frame, write_synth_video
+from drumpiv.synth import drum_frame, write_synth_video
 
 RPM = 2 * math.pi / 60
 D_M = 0.012
 
 
 def _params(**kw):
-    base = dict(width_px=400, height_px=400, fps=60, duration_s=1.0, d_m=D_M, theta_deg=32,
-                rotation="ccw", h_over_r=0.9, omega_rad_s=4 * RPM, seed=3)
-    base.update(kw)
-    return SynthParams(**base)
+    return small_synth_params(d_m=D_M, omega_rad_s=4 * RPM, **kw)
 
 
 @pytest.fixture(scope="module")
