@@ -193,8 +193,11 @@ class FrameRing:
         self._thread.join(timeout=10)
         self._slots = None
         if self._shm is not None:
-            self._shm.close()
-            self._shm.unlink()
+            self._shm.unlink()  # the name goes now; the memory when the last mapping does
+            try:
+                self._shm.close()
+            except BufferError:  # a frame view still held by the caller keeps the mapping
+                pass
             self._shm = None
 
     def __enter__(self) -> FrameRing:
