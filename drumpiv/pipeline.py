@@ -1602,12 +1602,15 @@ def analyze(
     progress: Callable[[str, int, int], None] | None = None,
     checksums: bool = True,
     executor=None,
+    startup_s: float | None = None,
 ) -> AnalyzeResult:
     """Run the chain on the repeats of one condition; nothing is written (see write_outputs).
 
     ``executor``: a worker pool (:func:`process_pool`) to use and leave open, e.g. for the
     figures of :func:`write_outputs` and the next condition; by default one is made for the
-    run (``settings.jobs`` > 1) and shut down at its end.
+    run (``settings.jobs`` > 1) and shut down at its end. ``startup_s``: what the caller
+    spent before (the CLI: from the process start, :func:`drumpiv.timing.process_age_s`),
+    recorded in the timings.
     """
     from drumpiv.io import file_sha256
 
@@ -1616,9 +1619,6 @@ def analyze(
     for v in videos:
         if not Path(v).exists():
             raise InputError(f"{v}: no such file or folder")
-    from drumpiv.timing import process_age_s
-
-    startup_s = process_age_s()  # the interpreter, the imports and the settings, so far
     t0 = time.perf_counter()
     runs = []
     jobs = _n_jobs(settings.jobs)
@@ -1664,7 +1664,7 @@ def analyze(
         "pass_s": pass_s,
         "pass_pairs_per_s": n_pairs / pass_s if pass_s > 0 else float("nan"),
         "jobs": jobs,
-        "startup_s": startup_s,
+        "startup_s": startup_s,  # from the process start, when a command line gives it
         "stages": _stage_timings(runs),
     }
     return AnalyzeResult(settings, cond, fit, timings, inputs)

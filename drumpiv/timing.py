@@ -19,7 +19,7 @@ __all__ = ["process_age_s", "STAGE_DOC"]
 
 #: What each stage of ``run.json["timings"]["stages"]`` holds.
 STAGE_DOC = {
-    "startup_s": "process start to the first video opened (imports, settings, worker start)",
+    "startup_s": "process start to the analysis (the command line only: imports, settings)",
     "open_s": "opening the videos: probe, timestamps, colour mapping",
     "drum_s": "finding the drum (mean image and rim) or reading the calibration",
     "sampling_s": "surfaces and glare on the sampled frames before the pass",

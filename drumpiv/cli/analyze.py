@@ -122,6 +122,7 @@ def analyze(
         read_piv_config,
         resolved_piv_toml,
     )
+    from drumpiv.timing import process_age_s
 
     try:
         piv = read_piv_config(piv_config) if piv_config else {}
@@ -211,7 +212,7 @@ def analyze(
 
         with worker_pool(settings.jobs) as pool:  # started now: it warms up while we work
             result = run_analysis([str(v) for v in videos], settings, progress=progress,
-                                  executor=pool)
+                                  executor=pool, startup_s=process_age_s())
             written = write_outputs(result, out, figures=not no_figures, executor=pool)
     _print_summary(result, out, written)
 
