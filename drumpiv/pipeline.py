@@ -875,10 +875,13 @@ class VideoResult:
     frames_info: dict = field(default_factory=dict)
 
 
-#: Modules a worker needs, imported once by the fork server that the workers fork from.
+#: Modules a worker needs, imported once by the fork server that the workers fork from. The
+#: figures' (matplotlib) among them: imported there once, their pages are shared by the workers
+#: (measured: peak RSS of the largest process 364 -> 327 MB at 720p, PSS of all 767 -> 650 MB,
+#: figures 0.6 -> 0.25 s), where each worker importing it for its figure paid it again.
 WORKER_MODULES = ["drumpiv.pipeline", "drumpiv.piv", "openpiv.pyprocess", "drumpiv.surface",
                   "drumpiv._surface_nb", "drumpiv.profile", "drumpiv.ensemble",
-                  "drumpiv._preload"]
+                  "drumpiv._preload", "drumpiv.figures.analysis"]
 
 
 def process_pool(max_workers: int) -> ProcessPoolExecutor:
