@@ -12,7 +12,7 @@ Order of use (one pass = one sweep over the pairs, or a subsample for the first 
 
     geom = ensemble_strip_geometry(drum, d_m, slice_width_m, H_max_m)
     pred = None
-    for search in (FIRST_PASS_SEARCH, (4, 4), (4, 4)):
+    for search in (first_pass_search(geom.d_px), (4, 4), (4, 4)):
         acc = EnsembleAccumulator(geom, predictor=pred, search_px=search)
         for each pair (chunks may use their own accumulators, then ``merge``):
             a, b, ma, mb = extract_ensemble_strips(fa, fb, geom, theta, rotation, H_sigma_m,
@@ -50,11 +50,21 @@ __all__ = [
     "ensemble_result",
     "to_profile",
     "FIRST_PASS_SEARCH",
+    "first_pass_search",
 ]
 
-#: search of a first pass without predictor, (rows, columns) in strip px: fits 720p60 synth
-#: (12 px/frame at the surface); pipelines with faster flows pass their own.
+#: smallest search of a first pass without predictor, (rows, columns) in strip px
+#: (:func:`first_pass_search` widens the columns with the grain size).
 FIRST_PASS_SEARCH = (4, 16)
+
+
+def first_pass_search(d_px: float) -> tuple[int, int]:
+    """The search of a first pass without predictor, ``(rows, columns)`` strip px, for grains of
+    ``d_px`` strip px: it must reach the fastest grains, 1.2 d per pair along the surface (the
+    top of the 8 rpm synth drum moves 27 px = 1.0 d per frame, where +-16 px found no band
+    above 0.88 H)."""
+    return FIRST_PASS_SEARCH[0], max(FIRST_PASS_SEARCH[1], math.ceil(1.2 * d_px))
+
 #: strip px under the surface always left out: the rows a resampling reads across the
 #: surface's (static) edge; measured on the shear pair, the top row then read u ~ 0 (-98 %).
 SURFACE_EDGE_PX = 1.5
@@ -164,7 +174,8 @@ def ensemble_strip_geometry(
         used (the margins in image px, as in ``measure_slice``).
     max_shift_px : (rows, cols), optional
         Largest ``|predictor| + search`` a pass may use, strip px. Default
-        ``(4 + 0.15 d, max(FIRST_PASS_SEARCH[1], 0.75 d) + 5)``.
+        ``(4 + 0.15 d, first_pass_search(d)[1] + 5)``: room for a first pass and, after it,
+        a predictor as fast plus a +-4 px search.
 
     Returns
     -------
@@ -181,7 +192,7 @@ def ensemble_strip_geometry(
     if not 0 < H_px <= 2 * drum_s.radius_px:
         raise InputError(f"H_max = {H_max_m:.4g} m does not fit the drum")
     if max_shift_px is None:
-        max_shift_px = (4 + 0.15 * d_px, max(FIRST_PASS_SEARCH[1], 0.75 * d_px) + 5)
+        max_shift_px = (4 + 0.15 * d_px, first_pass_search(d_px)[1] + 5)
     row_pad = int(math.ceil(max_shift_px[0])) + 1
     margin = int(math.ceil(max_shift_px[1])) + 1
     half_w = 0.5 * slice_width_m / drum_s.m_per_px

@@ -721,11 +721,11 @@ def _run_ensemble_chunk(task: _ChunkTask, ring) -> _ChunkResult:
     n_pairs = n_outside = 0
     sample_frame = sample_surface = None
     for _, _, frame_a, frame_b, sa, sb in _chunk_pairs(task, ring, excluded, stage, rows, counts):
-        theta, _ = _pair_surface(sa, sb)
+        surface = _pair_surface(sa, sb)
         t3 = time.thread_time()
         try:
             strips = extract_ensemble_strips(
-                frame_a, frame_b, ens.geometry, theta, task.rotation,
+                frame_a, frame_b, ens.geometry, surface[0], task.rotation,
                 (_frame_height_m(sa, task.drum), _frame_height_m(sb, task.drum)),
                 excluded, predictor=acc.predictor,
             )
@@ -738,7 +738,7 @@ def _run_ensemble_chunk(task: _ChunkTask, ring) -> _ChunkResult:
         stage["correlation_s"] += time.thread_time() - t4
         n_pairs += 1
         if task.keep_sample and sample_frame is None:
-            sample_frame, sample_surface = frame_a.copy(), _pair_surface(sa, sb)
+            sample_frame, sample_surface = frame_a.copy(), surface
     return _ChunkResult(
         task.index, acc, rows, n_pairs, counts["skipped"] + n_outside, 0, 0, [],
         None, sample_frame, sample_surface, time.perf_counter() - t0,
@@ -758,11 +758,7 @@ def _ensemble_passes(tasks, source, samples, drum, settings, frame_range, jobs, 
     """
     from dataclasses import replace
 
-    from drumpiv.ensemble import (
-        FIRST_PASS_SEARCH,
-        ensemble_result,
-        ensemble_strip_geometry,
-    )
+    from drumpiv.ensemble import ensemble_result, ensemble_strip_geometry, first_pass_search
 
     if not getattr(source, "regular_timing", True):
         raise InputError(
@@ -772,18 +768,14 @@ def _ensemble_passes(tasks, source, samples, drum, settings, frame_range, jobs, 
     d_m = settings.grain_diameter_m
     heights = [_frame_height_m(s, drum) for s in samples if s.ok]
     H_max = max(heights) + 1.0 * d_m  # the grid's top; a pair above it is counted, not used
-    args = (drum, d_m, settings.slice_width_d * d_m, H_max, settings.piv_settings())
-    d_px = ensemble_strip_geometry(*args).d_px  # grains in strip px (<= strip_grain_px)
-    # The first pass must reach the fastest grains with no predictor: 1.2 d per pair (the top
-    # of an 8 rpm synth drum moves 27 px = 1.0 d per frame; +-16 px found no top band there).
-    first_search = (FIRST_PASS_SEARCH[0], max(FIRST_PASS_SEARCH[1], math.ceil(1.2 * d_px)))
-    geom = ensemble_strip_geometry(*args, max_shift_px=(4 + 0.15 * d_px, first_search[1] + 5))
+    geom = ensemble_strip_geometry(drum, d_m, settings.slice_width_d * d_m, H_max,
+                                   settings.piv_settings())
     dt_s = settings.pair_gap / source.fps
     band_px = max(1, int(round(ENSEMBLE_BAND_D * geom.d_px)))
     pilot_stop = tasks[0].first_pair + ENSEMBLE_PILOT_PAIRS * settings.pair_stride
     pilot = [replace(t, stop_pair=min(t.stop_pair, pilot_stop), keep_sample=False,
                      report_stop=t.first_pair) for t in tasks if t.first_pair < pilot_stop]
-    passes = [("pilot", first_search, False), ("pilot", (4, 4), False),
+    passes = [("pilot", first_pass_search(geom.d_px), False), ("pilot", (4, 4), False),
               ("final", (4, 4), True)]
     predictor = None
     timings = {}
