@@ -232,6 +232,11 @@ class DrumLocation:
     warnings: tuple = ()  # {"code", "message"} dicts: level_unknown, rim_ellipse
 
 
+def rim_from_video(settings: AnalyzeSettings) -> bool:
+    """True when the rim is found on the video's mean image (no calibration, no rim by hand)."""
+    return not settings.calibration and settings.center_px is None
+
+
 def locate_drum(
     source, settings: AnalyzeSettings, *, threads: int = 1, keep: dict | None = None
 ) -> DrumLocation:
@@ -1042,7 +1047,7 @@ def _sample_indices(source, settings: AnalyzeSettings, n_samples: int = 25,
     ``min_step``-th frame from the start.
     """
     sel = source.frame_indices
-    if settings.calibration is None and settings.center_px is None:
+    if rim_from_video(settings):
         from drumpiv.video import mean_image_frames
 
         picked = mean_image_frames(source, max_span_s=mean_span_s(settings))
