@@ -5,7 +5,8 @@ Run (2 cores, an otherwise idle machine)::
     .venv/bin/python bench/bench_analyze.py --workdir bench/out/analyze
     .venv/bin/python bench/bench_analyze.py --workdir bench/out/analyze --quick   # 720p only
 
-The videos are drawn by :mod:`drumpiv.labcam` (its own grains, light and rim, not drumpiv's
+The videos are drawn by :mod:`drumpiv.synthetic.labcam` (its own grains, light and rim, not
+drumpiv's
 renderers) and written as H.264 (libx264, CRF 18, a key frame every second), the codec cameras
 write: 1280x720 and 1920x1080 at 60 fps, a 0.28 m drum 30 % full (h/R = 0.75) of 14 mm grains
 (30 px at 720p, 45 px at 1080p), 4 rpm. They are kept in ``--workdir`` and reused.
@@ -53,7 +54,7 @@ QUICK = {"720p_2s", "720p_10s", "720p_20s"}
 
 def make_video(folder: Path, name: str, width: int, height: int, seconds: float) -> Path:
     """The labcam drum video ``name`` in ``folder`` (drawn once, then reused)."""
-    from drumpiv.labcam import LabScene, write_lab_video
+    from drumpiv.synthetic.labcam import LabScene, write_lab_video
 
     path = folder / f"{name}.mp4"
     if path.is_file() and (folder / f"{name}.truth.json").is_file():
@@ -143,8 +144,8 @@ def windef_cpu_s_per_pair(video: Path, n_pairs: int) -> float:
     """CPU seconds per pair of OpenPIV's windef on full frames of ``video`` (one core)."""
     from openpiv.settings import PIVSettings as OpenPIVSettings
 
-    from drumpiv.piv import windef_reference
-    from drumpiv.video import open_frames
+    from drumpiv.camera.video import open_frames
+    from drumpiv.piv.strip import windef_reference
 
     src = open_frames(video)
     frames = [f for _, f in src.iter_range(0, n_pairs + 1)]

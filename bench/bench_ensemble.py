@@ -1,4 +1,4 @@
-"""CPU cost per pair of drumpiv.ensemble at 720p (synth video frames, d = 27 px), against
+"""CPU cost per pair of drumpiv.piv.ensemble at 720p (synth video frames, d = 27 px), against
 piv.measure_slice on the same pairs, and the profile error of both against the synth truth.
 
 Run: ``PYTHONPATH=. .venv/bin/python bench/bench_ensemble.py [--pairs 30] [--band 3]``
@@ -17,11 +17,11 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from drumpiv import ensemble as E  # noqa: E402
-from drumpiv import piv  # noqa: E402
-from drumpiv.geometry import DrumFrame  # noqa: E402
-from drumpiv.profile import bin_edges  # noqa: E402
-from drumpiv.synth import SynthParams, iter_synth_frames, synth_truth  # noqa: E402
+from drumpiv.camera.drum_frame import DrumFrame  # noqa: E402
+from drumpiv.piv import ensemble as E  # noqa: E402
+from drumpiv.piv import strip as piv  # noqa: E402
+from drumpiv.piv.profile import bin_edges  # noqa: E402
+from drumpiv.synthetic.synth import SynthParams, iter_synth_frames, synth_truth  # noqa: E402
 
 cv2.setNumThreads(1)
 

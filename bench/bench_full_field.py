@@ -2,7 +2,8 @@
 
 Run: ``.venv/bin/python bench/bench_full_field.py [--pairs 6]``
 
-Pairs: consecutive frames of a 1280x720 60 fps ``drumpiv.synth`` video (default parameters:
+Pairs: consecutive frames of a 1280x720 60 fps ``drumpiv.synthetic.synth`` video (default
+parameters:
 half full, 27 px grains, 4 rpm). Prints CPU ms per pair of ``measure_slice`` (Sigma only) and of
 ``full_field.measure_full_field`` (the whole bed), the part of the latter spent resampling the
 frames onto the drum-frame grid, the machine load, and the error of the full field against the
@@ -21,14 +22,15 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from drumpiv import full_field, piv  # noqa: E402
-from drumpiv.geometry import DrumFrame, surface_coordinates  # noqa: E402
+from drumpiv.camera.drum_frame import DrumFrame, surface_coordinates  # noqa: E402
+from drumpiv.piv import full_field as full_field
+from drumpiv.piv import strip as piv  # noqa: E402
 
 cv2.setNumThreads(1)
 
 
 def main():
-    from drumpiv.synth import SynthParams, iter_synth_frames, synth_truth
+    from drumpiv.synthetic.synth import SynthParams, iter_synth_frames, synth_truth
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--pairs", type=int, default=6)
@@ -62,7 +64,7 @@ def main():
     sign = 1.0 if p.rotation == "ccw" else -1.0
     uT, vT = -sign * p.omega_rad_s * Y, sign * p.omega_rad_s * X
     _, z = surface_coordinates(X, Y, p.theta_rad, p.rotation, p.R_m)
-    from drumpiv.model import drum_velocity, velocity_profile
+    from drumpiv.model.equations import drum_velocity, velocity_profile
 
     # the synth's flow is the rotation plus v_r(z) along the surface: deep = where v_r is small
     v_r = velocity_profile(np.clip(z, 0, p.H_m), **p.model_kwargs()) - drum_velocity(

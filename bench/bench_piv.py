@@ -1,4 +1,4 @@
-"""Speed of drumpiv.piv.measure_slice against OpenPIV's full-frame windef, same 720p pairs.
+"""Speed of drumpiv.piv.strip.measure_slice against OpenPIV's full-frame windef, same 720p pairs.
 
 Run: ``.venv/bin/python bench/bench_piv.py [--pairs 8] [--source synth|shear] [--size 3840x2160]``
 
@@ -8,7 +8,7 @@ Run: ``.venv/bin/python bench/bench_piv.py [--pairs 8] [--source synth|shear] [-
 
 writes (once, kept in ``--workdir``) a 2 s 1280x720 60 fps synth video
 (``SynthParams(duration_s=2, seed=4)``), decodes it, detects every frame's surface
-(``drumpiv.surface.detect_surface``), forms the pairs as ``pipeline._run_chunk`` does (mean
+(``drumpiv.surface.detect.detect_surface``), forms the pairs as ``pipeline._run_chunk`` does (mean
 line of the two frames, mean ``H_sigma``), extracts the strips (``piv.extract_strip``) and
 times ``piv.measure_strip`` over all of them with ``time.process_time`` (CPU, one thread: the
 machine is shared), best of ``--repeat`` sweeps; it prints ms/pair, the strips' size, and the
@@ -16,9 +16,9 @@ profile error against the truth (0.5 d bins over 0.05-0.92 H, % of max|v|, top b
 same with a ``SlicePredictor`` (the profile of the first 10 pairs) instead of the first pass.
 
 Pairs: ``synth`` (default): consecutive frames of a 1280x720 60 fps video of
-``drumpiv.synth`` (moving lit grains, default parameters: half full, 27 px grains, 4 rpm);
+``drumpiv.synthetic.synth`` (moving lit grains, default parameters: half full, 27 px grains, 4 rpm);
 ``shear``: a 720p drum (R = 340 px, 20 px grains, fill 0.9 R, θ = 30°) whose bed is sheared by
-a known profile (``drumpiv._shear_pair``). Prints CPU time and wall time per pair for both,
+a known profile (``drumpiv.piv._shear_pair``). Prints CPU time and wall time per pair for both,
 pairs/s and the ratio, the machine load (the CPU is shared), and the error of measure_slice's
 vectors against the truth. One process, one thread (the budget is per core).
 """
@@ -36,9 +36,9 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 from openpiv.settings import PIVSettings as OpenPIVSettings  # noqa: E402
 
-from drumpiv import piv  # noqa: E402
-from drumpiv._shear_pair import shear_profile_px, sheared_drum_pair  # noqa: E402
-from drumpiv.geometry import DrumFrame  # noqa: E402
+from drumpiv.camera.drum_frame import DrumFrame  # noqa: E402
+from drumpiv.piv import strip as piv  # noqa: E402
+from drumpiv.piv._shear_pair import shear_profile_px, sheared_drum_pair  # noqa: E402
 
 cv2.setNumThreads(1)
 
@@ -76,7 +76,7 @@ def _pairs_synthetic(n):
 
 
 def _pairs_synth(n, size=(1280, 720)):
-    from drumpiv.synth import SynthParams, iter_synth_frames, synth_truth
+    from drumpiv.synthetic.synth import SynthParams, iter_synth_frames, synth_truth
 
     p = SynthParams(width_px=size[0], height_px=size[1], n_frames=n + 1, seed=2)
     frames = list(iter_synth_frames(p))
@@ -114,7 +114,7 @@ def _time(fn, pairs, repeat=1):
 
 
 def _windef_pair(a, b, s):
-    """OpenPIV's windef on a whole frame pair (drumpiv.piv.windef_reference)."""
+    """OpenPIV's windef on a whole frame pair (drumpiv.piv.strip.windef_reference)."""
     return piv.windef_reference(a, b, s)
 
 
@@ -122,10 +122,10 @@ def _strips_720p(workdir, settings):
     """Strips of every pair of the 2 s 720p synth video, as the pipeline makes them."""
     from pathlib import Path
 
-    from drumpiv.pipeline import _pair_H_sigma, _pair_surface
-    from drumpiv.surface import detect_surface
-    from drumpiv.synth import SynthParams, synth_truth, write_synth_video
-    from drumpiv.video import open_frames
+    from drumpiv.camera.video import open_frames
+    from drumpiv.pipeline._pairs import _pair_H_sigma, _pair_surface
+    from drumpiv.surface.detect import detect_surface
+    from drumpiv.synthetic.synth import SynthParams, synth_truth, write_synth_video
 
     p = SynthParams(duration_s=2, seed=4)
     workdir = Path(workdir)
@@ -163,7 +163,7 @@ def _strips_720p(workdir, settings):
 
 def _profile_error(fields, truth, p):
     """Pooled profile of the fields against the truth: (RMS % of max|v|, top-5 bins %, valid)."""
-    from drumpiv.profile import ProfileAccumulator, bin_edges
+    from drumpiv.piv.profile import ProfileAccumulator, bin_edges
 
     acc = ProfileAccumulator(bin_edges(p.H_m, p.d_m), 3.0 * p.d_m)
     for f in fields:
@@ -200,7 +200,7 @@ def strip_main(args):
     fields_p = None
     if hasattr(piv, "SlicePredictor"):  # (a tree before it can be timed too)
         # with a predictor (no first pass): the profile of the first 10 pairs, as a pilot
-        from drumpiv.profile import ProfileAccumulator, bin_edges
+        from drumpiv.piv.profile import ProfileAccumulator, bin_edges
 
         pilot = ProfileAccumulator(bin_edges(p.H_m, p.d_m), 3.0 * p.d_m)
         for f in fields[:10]:

@@ -4,15 +4,17 @@ Run: ``.venv/bin/python bench/bench_surface.py [--frames 24] [--seconds 5] [--wo
 (``--compare-only`` for the first part alone, ``--no-compare`` to skip it)
 
 First, old against new (issue #11: the analyze pass needs the surface at <= 1 ms CPU per frame
-at 720p): the videos of ``drumpiv.synth.write_synth_video`` (``SynthParams(duration_s=2,
+at 720p): the videos of ``drumpiv.synthetic.synth.write_synth_video`` (``SynthParams(duration_s=2,
 seed=4)``: 1280x720, 120 frames, d = 27 px; and the same at 1920x1080), decoded as ``drumpiv
 analyze`` decodes them, with the drum of the calibration written beside them. The detector of
 ``tests/_surface_ref.py`` (a frozen copy from before the speed work) and today's run on the
 same frames in alternating rounds, one OpenCV thread; CPU ms per frame (``time.process_time``)
 of the fastest round and the mean over rounds, and the number of frames whose
-:class:`~drumpiv.surface.SurfaceLine` differs (it must be 0: ``tests/test_surface_identity.py``).
+:class:`~drumpiv.surface.detect.SurfaceLine` differs (it must be 0:
+``tests/test_surface_identity.py``).
 
-Frames: synthetic 1280x720 drums from :func:`drumpiv.synth.drum_frame` (R = 317 px, grains of
+Frames: synthetic 1280x720 drums from :func:`drumpiv.synthetic.synth.drum_frame` (R = 317 px,
+grains of
 24 px, d/R = 0.076 as in the paper's experiment; theta from 20 to 43 deg, both senses, fill
 below and above half), made once, then detected over and over for ``--seconds``:
 
@@ -41,9 +43,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from drumpiv.geometry import DrumFrame  # noqa: E402
-from drumpiv.surface import detect_surface  # noqa: E402
-from drumpiv.synth import drum_frame  # noqa: E402
+from drumpiv.camera.drum_frame import DrumFrame  # noqa: E402
+from drumpiv.surface.detect import detect_surface  # noqa: E402
+from drumpiv.synthetic.synth import drum_frame  # noqa: E402
 
 SHAPE = (720, 1280)
 D_PX = 24.0
@@ -93,9 +95,9 @@ def _worker(args):
 
 def _video_frames(folder: Path, **params):
     """The decoded frames of a synthetic video, its calibrated drum and grain diameter."""
-    from drumpiv.calibration import read_calibration
-    from drumpiv.synth import SynthParams, write_synth_video
-    from drumpiv.video import open_frames
+    from drumpiv.camera.calibration import read_calibration
+    from drumpiv.camera.video import open_frames
+    from drumpiv.synthetic.synth import SynthParams, write_synth_video
 
     p = SynthParams(**params)
     truth = write_synth_video(folder / "video.mp4", p)

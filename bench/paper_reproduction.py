@@ -43,7 +43,7 @@ def _row(name: str, s: dict) -> dict:
 
 
 def _profile_data(name, s, prof):
-    from drumpiv.fit import ProfileData
+    from drumpiv.model.fit import ProfileData
 
     H = s["H_m"]
     p = prof[(prof["z_m"] > 0) & (prof["z_m"] <= H) & np.isfinite(prof["vx_m_s"])]
@@ -105,7 +105,7 @@ def main() -> None:
     table = pd.DataFrame(rows)
     table.to_csv(out / "runs.csv", index=False)
     pd.DataFrame(unfinished).to_csv(out / "unfinished.csv", index=False)
-    from drumpiv.fit import fit_global_k
+    from drumpiv.model.fit import fit_global_k
 
     kfits: dict = {"per_run": {}}
     for name, pd_ in pds.items():

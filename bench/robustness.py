@@ -1,6 +1,7 @@
 """The lab-camera robustness record: every case of tests/_robustness.py through the CLI.
 
-For each case: make (or reuse) the video of :mod:`drumpiv.labcam`, run ``drumpiv calibrate``
+For each case: make (or reuse) the video of :mod:`drumpiv.synthetic.labcam`, run ``drumpiv
+calibrate``
 and ``drumpiv analyze`` as a new user would, score against ``truth.json`` and write the table
 stressor x metric to ``bench/robustness.md`` and every number to ``bench/robustness.json``.
 

@@ -86,7 +86,7 @@ def output_lock(folder: str | os.PathLike) -> Iterator[Path]:
     refuses at once (:class:`OutputBusy`, exit 1) and names the process that holds it. The lock
     is ``fcntl.flock`` on a hidden file beside the folder, so the system releases it when the
     holder exits, however it exits (a ``kill -9`` leaves no stale lock). Re-entrant within one
-    process (the CLI holds it for the whole command; :func:`drumpiv.pipeline.write_outputs`
+    process (the CLI holds it for the whole command; :func:`drumpiv.pipeline.outputs.write_outputs`
     takes it again).
     """
     folder = Path(folder).absolute()

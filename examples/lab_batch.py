@@ -32,9 +32,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from drumpiv import batch
+from drumpiv.campaign import batch as batch
+from drumpiv.campaign.executors import make_executor
 from drumpiv.errors import DrumpivError
-from drumpiv.executors import make_executor
 
 NAME = re.compile(
     r"eta(?P<eta>\d+(?:\.\d+)?).*?omega(?P<omega>\d+(?:\.\d+)?)(?:rpm)?.*?rep(?P<rep>\d+)",
@@ -67,7 +67,7 @@ def manifest_from_names(folder: Path, manifest: Path) -> pd.DataFrame:
 
 def make_demo_videos(folder: Path) -> None:
     """A tiny campaign: 2 shapes x 2 speeds x 3 repeats of 0.75 s synthetic videos (k = 1)."""
-    from drumpiv.synth import SynthParams, write_synth_video
+    from drumpiv.synthetic.synth import SynthParams, write_synth_video
 
     shapes = {0.0: (26.0, 0.55, 0.32), 0.7: (33.0, 0.62, 0.25)}
     seed = 0

@@ -1,7 +1,8 @@
 """Known-truth cases for the regression suite and bench/accuracy.py (one definition of each).
 
 A case makes a video whose truth is known -- a prescribed-field synthetic video
-(:func:`drumpiv.synth.write_synth_video`) or a DEM run filmed by :mod:`drumpiv.dem.render` --
+(:func:`drumpiv.synthetic.synth.write_synth_video`) or a DEM run filmed by
+:mod:`drumpiv.dem.render` --
 runs ``drumpiv analyze`` on it (the command line, so the output files of the contract are
 what is checked), and scores the result against ``truth.json`` with the design's measures:
 
@@ -36,13 +37,13 @@ BAND = (0.05, 0.92)
 # The top bins of issue #15, scored but held to no bar.
 TOP_BAND = (0.92, 1.0)
 # A measured bin's centre truth is defined where the truth's grain centres in it number at
-# least this fraction of the typical count over its width (drumpiv.synth's rule).
+# least this fraction of the typical count over its width (drumpiv.synthetic.synth's rule).
 TOP_MIN_COUNT_FRACTION = 0.1
 
 
 @dataclass(frozen=True)
 class SynthCase:
-    """A prescribed-field synthetic video (parameters of :class:`drumpiv.synth.SynthParams`)."""
+    """A prescribed-field synthetic video (the parameters of ``SynthParams``)."""
 
     name: str
     rotation: str = "ccw"
@@ -56,7 +57,7 @@ class SynthCase:
     kind = "synth"
 
     def params(self):
-        from drumpiv.synth import SynthParams
+        from drumpiv.synthetic.synth import SynthParams
 
         return SynthParams(width_px=self.width_px, height_px=self.height_px, fps=self.fps,
                            duration_s=self.duration_s, rotation=self.rotation,
@@ -99,7 +100,7 @@ def make_video(case, workdir: Path, *, reuse: bool = False) -> tuple[Path, dict]
     if reuse and video.exists() and (video.parent / "truth.json").exists():
         return video, json.loads((video.parent / "truth.json").read_text())
     if case.kind == "synth":
-        from drumpiv.synth import write_synth_video
+        from drumpiv.synthetic.synth import write_synth_video
 
         write_synth_video(video, case.params())
     else:
@@ -130,7 +131,7 @@ def dem_model_truth(truth: dict) -> dict:
     Gives the DEM cases "true" model parameters, so the fit of the measured profile (with
     this k) can be scored like a synthetic case.
     """
-    from drumpiv.fit import fit_profile_free
+    from drumpiv.model.fit import fit_profile_free
 
     z = np.asarray(truth["profile_z_m"], dtype=float)
     v = np.asarray(truth["profile_vx_m_s"], dtype=float)
@@ -234,7 +235,7 @@ def _truth_bins(truth: dict, kind: str):
 
 def _model_vx(truth: dict, z_m):
     """The synthetic video's prescribed v_x(z) (the model with the truth's parameters)."""
-    from drumpiv.model import velocity_profile
+    from drumpiv.model.equations import velocity_profile
 
     return velocity_profile(np.asarray(z_m, dtype=float), theta_rad=math.radians(
         truth["theta_deg"]), H_m=truth["H_m"], R_m=truth["R_m"], d_m=truth["d_m"],

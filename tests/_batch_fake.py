@@ -1,11 +1,13 @@
 """Stand-ins for the batch tests: "videos" that are JSON files of model parameters.
 
 A fake video holds the truth of one run (theta, H, R, d, Omega, k, xi, z_s, lambda, noise, seed,
-regime, or ``fail``); :func:`fake_measure` turns it into a :class:`drumpiv.pipeline.VideoResult`
-whose profile is drumpiv.model.velocity_profile plus Gaussian noise, so the batch logic (cache,
+regime, or ``fail``); :func:`fake_measure` turns it into a
+:class:`drumpiv.pipeline.measure.VideoResult`
+whose profile is drumpiv.model.equations.velocity_profile plus Gaussian noise, so the batch logic
+(cache,
 failures, executors, global k, aggregation) is tested without decoding any video.
 
-The profile is the real :class:`drumpiv.profile.Profile`: a test must fail, not pass, when
+The profile is the real :class:`drumpiv.piv.profile.Profile`: a test must fail, not pass, when
 drumpiv's own modules do not import. ``DRUMPIV_FAKE_SLEEP_S`` makes each measurement take that
 long (the kill-and-resume test needs a run to be caught in the middle).
 """
@@ -21,11 +23,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from drumpiv.camera.drum_frame import DrumFrame
 from drumpiv.errors import InputError
-from drumpiv.geometry import DrumFrame
-from drumpiv.model import velocity_profile
-from drumpiv.pipeline import DrumLocation, VideoResult
-from drumpiv.profile import Profile
+from drumpiv.model.equations import velocity_profile
+from drumpiv.pipeline.locate import DrumLocation
+from drumpiv.pipeline.measure import VideoResult
+from drumpiv.piv.profile import Profile
 
 CALLS_DIR_ENV = "DRUMPIV_FAKE_CALLS"
 SLEEP_ENV = "DRUMPIV_FAKE_SLEEP_S"
@@ -142,9 +145,11 @@ def write_campaign(folder: Path, *, extra_rows=(), manifest_name="manifest.csv")
 
 
 def fake_analyze_result(folder: Path, *, k: float = 1.0, n_repeats: int = 1, eta=0.0, rpm=2.0):
-    """An :class:`drumpiv.pipeline.AnalyzeResult` of fake repeats, as ``analyze`` returns it,
+    """An :class:`drumpiv.pipeline.run.AnalyzeResult` of fake repeats, as ``analyze`` returns it,
     without decoding a video (for the output-writing tests)."""
-    from drumpiv.pipeline import AnalyzeResult, AnalyzeSettings, combine_runs, fit_condition
+    from drumpiv.pipeline.combine import combine_runs, fit_condition
+    from drumpiv.pipeline.run import AnalyzeResult
+    from drumpiv.pipeline.settings import AnalyzeSettings
 
     t = truth_of(eta, rpm)
     settings = AnalyzeSettings(grain_diameter_m=D_M, drum_diameter_m=2 * R_M,

@@ -14,8 +14,8 @@ import math
 import numpy as np
 import xarray as xr
 
-from drumpiv.geometry import drum_coordinates, surface_basis, surface_coordinates
-from drumpiv.synth import pack_bed
+from drumpiv.camera.drum_frame import drum_coordinates, surface_basis, surface_coordinates
+from drumpiv.synthetic.synth import pack_bed
 
 
 def linear_profile(omega_rad_s: float, R_m: float, shear_s: float):

@@ -1,6 +1,7 @@
 """Test helpers: lab-like synthetic drum frames, videos and image folders, and a truncated mp4.
 
-The frame generator is deliberately small and independent from ``drumpiv.synth`` so that the
+The frame generator is deliberately small and independent from ``drumpiv.synthetic.synth`` so that
+the
 geometry tests check the detectors against a truth built here, not by the code under test.
 """
 
@@ -263,7 +264,8 @@ def surface_scene(
 ):
     """A drum frame drawn from a known interface curve; returns ``(uint8 frame, SurfaceScene)``.
 
-    Independent from the detector and from ``drumpiv.synth``: grains are shaded disks, a top
+    Independent from the detector and from ``drumpiv.synthetic.synth``: grains are shaded disks, a
+    top
     layer of grains tangent to the interface from below (spaced one diameter along it) on a
     jittered lattice that fills the bed underneath.
 
@@ -401,7 +403,7 @@ def ring_drum(
     below a line at signed distance ``fill_c_px`` from the centre, rising at ``surface_deg``.
     ``roll_deg`` turns the whole scene (gravity) counter-clockwise on screen;
     ``axis_ratio``/``ellipse_angle_deg`` foreshorten it (a tilted camera, see
-    drumpiv.geometry.DrumFrame). ``levels`` = (empty drum, ring, background) replaces the
+    drumpiv.camera.drum_frame.DrumFrame). ``levels`` = (empty drum, ring, background) replaces the
     style's grey levels; ``blur_px`` blurs the drawing (optics, Gaussian sigma in px) and
     ``jpeg_quality`` > 0 passes it through a JPEG coder at that quality (MJPEG's ringing and
     8x8 blocks along the edges). Returns float32 grey levels 0..255.

@@ -2,7 +2,8 @@
 
 One definition shared by ``tests/test_robustness.py`` and ``bench/robustness.py``.
 
-A case is a video of :mod:`drumpiv.labcam` (a drum drawn apart from drumpiv's renderers) with
+A case is a video of :mod:`drumpiv.synthetic.labcam` (a drum drawn apart from drumpiv's renderers)
+with
 one stressor at one strength. :func:`run_case` does what a new user does::
 
     python -m drumpiv calibrate VIDEO --drum-diameter D --out cal.toml [--level-line X1,Y1,X2,Y2]
@@ -50,7 +51,7 @@ from _accuracy import (
     Z0_OVER_H_TOL,
 )
 
-from drumpiv.labcam import GENERATOR_VERSION, LabScene, stressor_scene, write_lab_video
+from drumpiv.synthetic.labcam import GENERATOR_VERSION, LabScene, stressor_scene, write_lab_video
 
 RIM_TOL = 0.003  # rim centre (as a fraction of R) and radius, relative
 BINS_FRACTION = 0.8  # of the band's bins the profile must fill

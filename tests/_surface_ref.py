@@ -25,8 +25,8 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from drumpiv.camera.drum_frame import SURFACE_CHORD_FRACTION, DrumFrame, rotation_from_rise
 from drumpiv.errors import InputError
-from drumpiv.geometry import SURFACE_CHORD_FRACTION, DrumFrame, rotation_from_rise
 
 __all__ = [
     "SurfaceLine",
@@ -754,7 +754,7 @@ def _excluded_work(mask: np.ndarray, plan: _Plan, shape) -> np.ndarray:
 
 def chord_px(line: SurfaceLine, drum: DrumFrame) -> tuple[tuple[float, float], tuple[float, float]]:
     """End points ``((x0, y0), (x1, y1))`` in image pixels of the surface chord (for overlays)."""
-    from drumpiv.geometry import drum_coordinates
+    from drumpiv.camera.drum_frame import drum_coordinates
 
     R = drum.radius_m
     c = line.c_m

@@ -64,8 +64,8 @@ SMALL_SYNTH = dict(width_px=400, height_px=400, fps=60, duration_s=1.0, d_m=0.01
 
 
 def small_synth_params(**overrides):
-    """:data:`SMALL_SYNTH` as :class:`drumpiv.synth.SynthParams`, with ``overrides``."""
-    from drumpiv.synth import SynthParams
+    """:data:`SMALL_SYNTH` as :class:`drumpiv.synthetic.synth.SynthParams`, with ``overrides``."""
+    from drumpiv.synthetic.synth import SynthParams
 
     return SynthParams(**{**SMALL_SYNTH, **overrides})
 

@@ -18,8 +18,9 @@ import xarray as xr
 from _videos import small_synth_params
 
 from drumpiv.cli import main
-from drumpiv.pipeline import AnalyzeSettings, analyze
-from drumpiv.synth import drum_frame, write_synth_video
+from drumpiv.pipeline.run import analyze
+from drumpiv.pipeline.settings import AnalyzeSettings
+from drumpiv.synthetic.synth import drum_frame, write_synth_video
 
 RPM = 2 * math.pi / 60
 D_M = 0.012
@@ -152,7 +153,7 @@ def test_solid_body_rotation_has_no_flowing_layer(tmp_path):
 
 def test_time_range_reads_the_right_frames(video, tmp_path):
     """With --start-s the frames analysed are the file's frames from that time on."""
-    from drumpiv.calibration import Calibration, write_calibration
+    from drumpiv.camera.calibration import Calibration, write_calibration
 
     path, truth = video
     cal = tmp_path / "cal.toml"  # the same drum for both runs, so theta can be compared exactly

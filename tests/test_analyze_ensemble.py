@@ -17,8 +17,9 @@ import pytest
 from _videos import small_synth_params, write_ffmpeg
 
 from drumpiv.cli import main
-from drumpiv.pipeline import AnalyzeSettings, analyze
-from drumpiv.synth import write_synth_video
+from drumpiv.pipeline.run import analyze
+from drumpiv.pipeline.settings import AnalyzeSettings
+from drumpiv.synthetic.synth import write_synth_video
 
 RPM = 2 * math.pi / 60
 D_M = 0.012

@@ -17,10 +17,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from drumpiv import batch as B
+from drumpiv.campaign import batch as B
+from drumpiv.campaign.executors import DaskExecutor, LocalExecutor, SerialExecutor, make_executor
 from drumpiv.cli import main
 from drumpiv.errors import InputError
-from drumpiv.executors import DaskExecutor, LocalExecutor, SerialExecutor, make_executor
 
 CONFIG = {"grain_diameter_m": F.D_M, "drum_diameter_m": 2 * F.R_M}
 # The global fit of k costs a few seconds per k value on 2 shared cores: the tests that are not

@@ -7,7 +7,7 @@ import _batch_fake as F
 import pandas as pd
 import pytest
 
-from drumpiv import batch as B
+from drumpiv.campaign import batch as B
 from drumpiv.cli import main
 
 CONFIG = f"grain_diameter_m = {F.D_M}\ndrum_diameter_m = {2 * F.R_M}\nk = 1.0\n"

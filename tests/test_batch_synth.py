@@ -1,6 +1,7 @@
 """drumpiv batch end to end on a synthetic campaign with a known common k.
 
-2 speeds x 2 shapes x 3 repeats of short 320 x 320 px synthetic videos (drumpiv.synth: grains
+2 speeds x 2 shapes x 3 repeats of short 320 x 320 px synthetic videos (drumpiv.synthetic.synth:
+grains
 advected by the model's flow, so v_x(z) in Sigma is known exactly). The shapes differ as the
 paper's shapes do, by their angle, z_s/H and lambda/H; all share k. One extra row is a truncated
 video. The campaign is made and measured once (session fixture) on local processes; the tests
@@ -20,9 +21,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from drumpiv import batch as B
+from drumpiv.campaign import batch as B
+from drumpiv.campaign.executors import DaskExecutor, LocalExecutor
 from drumpiv.cli import main
-from drumpiv.executors import DaskExecutor, LocalExecutor
 
 K_TRUE = 1.0
 SHAPES = {  # eta -> (theta_deg, z_s/H, lambda/H)
@@ -45,7 +46,7 @@ def _truth(eta, omega_rpm):
 
 @pytest.fixture(scope="session")
 def synth_campaign(tmp_path_factory):
-    from drumpiv.synth import SynthParams, write_synth_video
+    from drumpiv.synthetic.synth import SynthParams, write_synth_video
 
     root = tmp_path_factory.mktemp("synth_campaign")
     vids = root / "videos"

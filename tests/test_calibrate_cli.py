@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from _frames import truncated_mp4, write_images
 
-from drumpiv.calibration import (
+from drumpiv.camera.calibration import (
     Calibration,
     read_calibration,
     validate_calibration,
@@ -14,7 +14,8 @@ from drumpiv.calibration import (
 )
 from drumpiv.cli import main
 from drumpiv.errors import InputError
-from drumpiv.synth import drum_frame, write_frames
+from drumpiv.synthetic.drawing import write_frames
+from drumpiv.synthetic.synth import drum_frame
 
 SHAPE = (240, 320)
 
@@ -182,7 +183,7 @@ def test_shipped_calibrations_are_valid():
 def test_calibrate_a_moving_synth_video(tmp_path):
     """Grains moving in the drum (drumpiv synth): they keep off the wall, leaving a dark moat
     inside the lit rim; the inner rim is still the one found, at its true radius."""
-    from drumpiv.synth import SynthParams, write_synth_video
+    from drumpiv.synthetic.synth import SynthParams, write_synth_video
 
     truth = write_synth_video(
         tmp_path / "s.mp4",

@@ -7,8 +7,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from drumpiv import model as m
 from drumpiv.cli import main
+from drumpiv.model import equations as m
 
 THETA_DEG, H, R, D, RPM = 31.0, 0.1, 0.14, 0.003, 4.0
 ZS, LAM, K = 0.06, 0.018, 1.0

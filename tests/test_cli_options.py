@@ -9,9 +9,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from drumpiv import model as m
 from drumpiv.cli import main
 from drumpiv.errors import InputError
+from drumpiv.model import equations as m
 
 COMMANDS = ["analyze", "calibrate", "fit", "batch", "simulate", "render", "synth"]
 GEO = ["--theta-deg", "31", "--height-m", "0.1", "--drum-radius-m", "0.14",
@@ -61,7 +61,7 @@ def test_verbose_logs_the_library_steps(tmp_path, capsys):
     csv = _profile(tmp_path / "p.csv")
     assert main(["fit", str(csv), *GEO, "--out", str(tmp_path / "o"), "-v"]) == 0
     err = capsys.readouterr().err
-    assert "drumpiv.fit" in err and "fit of 40 points" in err
+    assert "drumpiv.model.fit" in err and "fit of 40 points" in err
     # the next call starts from the defaults again: no INFO log
     assert main(["fit", str(csv), *GEO, "--out", str(tmp_path / "o2")]) == 0
     assert "fit of 40 points" not in capsys.readouterr().err

@@ -14,6 +14,7 @@ import pandas as pd
 import pytest
 import xarray as xr
 
+from drumpiv.camera.drum_frame import drum_coordinates, surface_basis, surface_coordinates
 from drumpiv.dem.analysis import (
     DemAnalysis,
     analyze_states,
@@ -33,7 +34,6 @@ from drumpiv.dem.voronoi import (
     polygon_area,
 )
 from drumpiv.errors import InputError
-from drumpiv.geometry import drum_coordinates, surface_basis, surface_coordinates
 
 R_GRAIN = 1e-3
 R_DRUM = 40 * R_GRAIN

@@ -23,7 +23,7 @@ import xarray as xr
 from _accuracy import DEM_PROFILE_RMS_TOL, failures, score
 from _demfake import write_run
 
-from drumpiv.calibration import read_calibration
+from drumpiv.camera.calibration import read_calibration
 from drumpiv.cli import main
 from drumpiv.dem.render import film_start, open_run
 

@@ -1,4 +1,4 @@
-"""Ensemble correlation (drumpiv.ensemble): truth drawn here, apart from the code under test."""
+"""Ensemble correlation (drumpiv.piv.ensemble): truth drawn here, apart from the code under test."""
 
 from __future__ import annotations
 
@@ -6,10 +6,10 @@ import cv2
 import numpy as np
 import pytest
 
-from drumpiv import ensemble as E
-from drumpiv._shear_pair import grain_texture, shear_profile_px, sheared_drum_pair
+from drumpiv.camera.drum_frame import DrumFrame, surface_coordinates
 from drumpiv.errors import InputError
-from drumpiv.geometry import DrumFrame, surface_coordinates
+from drumpiv.piv import ensemble as E
+from drumpiv.piv._shear_pair import grain_texture, shear_profile_px, sheared_drum_pair
 
 R, D, M = 200.0, 20.0, 1e-4
 DRUM = DrumFrame((240.0, 240.0), R, M)
@@ -206,7 +206,7 @@ def test_bad_input_raises(geom, uniform_pairs):
 
 
 def test_to_profile_bins(geom, uniform_pairs):
-    from drumpiv.profile import bin_edges
+    from drumpiv.piv.profile import bin_edges
 
     f, _ = _multipass(geom, uniform_pairs[:4], band=2, step=1)
     e = bin_edges(H * M, D * M)
@@ -261,10 +261,10 @@ def test_fluctuations_against_pair_std_on_a_synth_video(tmp_path):
     """720p synth video (2 s, seed 4): ensemble v_x RMS per 0.5 d bin within 15 % of the pair
     mode's vx_std_m_s where the pairs resolve it (pair std >= 3x its noise floor, the median
     pair std of the bins below 0.6 H, where the synth flow has no spread but the noise)."""
-    from drumpiv.piv import measure_slice
-    from drumpiv.profile import ProfileAccumulator, bin_edges
-    from drumpiv.surface import detect_surface
-    from drumpiv.synth import SynthParams, write_synth_video
+    from drumpiv.piv.profile import ProfileAccumulator, bin_edges
+    from drumpiv.piv.strip import measure_slice
+    from drumpiv.surface.detect import detect_surface
+    from drumpiv.synthetic.synth import SynthParams, write_synth_video
 
     p = SynthParams(duration_s=2, seed=4)
     path = tmp_path / "s.mp4"

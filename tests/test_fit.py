@@ -7,10 +7,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from drumpiv import fit as F
-from drumpiv import model as m
 from drumpiv.errors import InputError
 from drumpiv.io import to_jsonable
+from drumpiv.model import equations as m
+from drumpiv.model import fit as F
 
 
 def _geo(theta_deg=30.0, H=0.1, R=0.14, d=0.003, omega=0.4):

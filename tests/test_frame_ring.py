@@ -1,5 +1,5 @@
-"""The pass's single decoder (drumpiv.frame_ring): frames as OpenCV decodes them, slots reused
-only after release, a worker process reading them in place, errors raised to the reader."""
+"""The pass's single decoder (drumpiv.camera.frame_ring): frames as OpenCV decodes them, slots
+reused only after release, a worker process reading them in place, errors raised to the reader."""
 
 from __future__ import annotations
 
@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from _videos import write_ffmpeg
 
+from drumpiv.camera.frame_ring import FrameRing
+from drumpiv.camera.video import open_frames
 from drumpiv.errors import InputError
-from drumpiv.frame_ring import FrameRing
-from drumpiv.video import open_frames
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +27,7 @@ def video(tmp_path_factory):
 
 
 def _reference(path):
-    """Every frame as plain OpenCV decodes it (grey), independent of drumpiv.video."""
+    """Every frame as plain OpenCV decodes it (grey), independent of drumpiv.camera.video."""
     cap = cv2.VideoCapture(str(path))
     out = []
     while True:

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from drumpiv import full_field
-from drumpiv._shear_pair import grain_texture
+from drumpiv.camera.drum_frame import DrumFrame, surface_coordinates
 from drumpiv.cli import main
-from drumpiv.geometry import DrumFrame, surface_coordinates
-from drumpiv.model import drum_velocity, velocity_profile
-from drumpiv.piv import PIVSettings
-from drumpiv.synth import SynthParams, write_synth_video
+from drumpiv.model.equations import drum_velocity, velocity_profile
+from drumpiv.piv import full_field as full_field
+from drumpiv.piv._shear_pair import grain_texture
+from drumpiv.piv.strip import PIVSettings
+from drumpiv.synthetic.synth import SynthParams, write_synth_video
 from drumpiv.units import rpm_to_rad_s
 
 D_M = 0.012

@@ -6,16 +6,15 @@ import numpy as np
 import pytest
 from _frames import drum_frame
 
-from drumpiv.errors import InputError
-from drumpiv.geometry import (
+from drumpiv.camera.drum_frame import (
     DrumFrame,
-    detect_drum,
     drum_coordinates,
-    find_rim,
     rotation_from_rise,
     surface_basis,
     surface_coordinates,
 )
+from drumpiv.camera.rim import detect_drum, find_rim
+from drumpiv.errors import InputError
 
 
 def test_frames_round_trip_and_basis():
@@ -78,8 +77,8 @@ def test_bad_diameter():
 @pytest.mark.parametrize("rim", ["lit", "dark"])
 @pytest.mark.parametrize("h_over_r", [0.7, 1.3])
 def test_rim_on_synth_frames(rim, h_over_r):
-    """drumpiv.synth's shaded random beds (the other generator), off-centre drum."""
-    from drumpiv.synth import drum_frame as synth_frame
+    """drumpiv.synthetic.synth's shaded random beds (the other generator), off-centre drum."""
+    from drumpiv.synthetic.synth import drum_frame as synth_frame
 
     center, radius = (171.4, 112.9), 101.7
     frames = [
@@ -106,7 +105,7 @@ def test_drumframe_roll_and_ellipse_round_trip_and_gravity():
     drum frame appears turned counter-clockwise on screen by roll_deg (conventions.md)."""
     import math
 
-    from drumpiv.geometry import DrumFrame
+    from drumpiv.camera.drum_frame import DrumFrame
 
     d = DrumFrame((400.0, 300.0), 200.0, 1e-3, roll_deg=2.5, axis_ratio=0.98,
                   ellipse_angle_deg=30.0)
@@ -135,8 +134,8 @@ def test_drumframe_roll_and_ellipse_round_trip_and_gravity():
 
 def test_strip_transform_follows_the_drum_frame():
     """The PIV strip's affine map agrees with DrumFrame.to_image for a rolled, tilted camera."""
-    from drumpiv.geometry import DrumFrame, drum_coordinates
-    from drumpiv.piv import strip_transform
+    from drumpiv.camera.drum_frame import DrumFrame, drum_coordinates
+    from drumpiv.piv.strip import strip_transform
 
     d = DrumFrame((400.0, 300.0), 200.0, 1e-3, roll_deg=-1.7, axis_ratio=0.98,
                   ellipse_angle_deg=-20.0)

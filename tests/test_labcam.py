@@ -1,4 +1,5 @@
-"""The lab-camera generator's own correctness (drumpiv.labcam), checked by independent means.
+"""The lab-camera generator's own correctness (drumpiv.synthetic.labcam), checked by independent
+means.
 
 Each truth the generator claims is measured back on what it drew or wrote: the rim's step edge
 on radial intensity profiles, the grains' displacement between two frames by cross-correlation
@@ -18,7 +19,7 @@ import numpy as np
 import pytest
 from scipy.ndimage import map_coordinates
 
-from drumpiv.labcam import (
+from drumpiv.synthetic.labcam import (
     ISOLUMINANT_RGB,
     LabCamera,
     LabScene,
@@ -82,7 +83,7 @@ def test_ellipse_rim_follows_the_true_axes():
     sc = stressor_scene(BASE, "ellipse", 2)
     cam = LabCamera(sc)
     img = _grey(cam.frame(0.0, 0)).astype(float)
-    from drumpiv.labcam import lab_truth
+    from drumpiv.synthetic.labcam import lab_truth
 
     t = lab_truth(sc, cam)
     e = t["rim_ellipse"]
@@ -99,7 +100,7 @@ def test_ellipse_rim_follows_the_true_axes():
 def test_truth_profile_is_the_papers_model():
     sc = BASE
     t = stressor_scene(sc, "clean", 0)
-    from drumpiv.labcam import lab_truth
+    from drumpiv.synthetic.labcam import lab_truth
 
     truth = lab_truth(t)
     assert all(k in truth for k in DESIGN_KEYS)
@@ -164,7 +165,7 @@ def test_grains_move_at_the_truth_profile_on_sigma(rotation):
 def test_rolled_frame_level_edge_is_at_roll_deg():
     sc = stressor_scene(BASE, "roll", 2)
     cam = LabCamera(sc)
-    from drumpiv.labcam import lab_truth
+    from drumpiv.synthetic.labcam import lab_truth
 
     t = lab_truth(sc, cam)
     assert t["roll_deg"] == pytest.approx(3.0, abs=1e-9)
@@ -301,8 +302,8 @@ def test_lens_turn_of_a_corner_level_line_is_the_bad_day_roll_error():
     under the lens's 1 % barrel, not the order of roll and tilt: the bar seen on screen is
     turned by 2 k x y / r_n^2 on top of the camera's roll (1.0 deg drawn, 1.36 deg read), the
     amount lens_turn_of_line_deg predicts; on the image's middle row it is not turned."""
-    from drumpiv.calibration import lens_turn_of_line_deg, roll_from_level_line
-    from drumpiv.labcam import LabCamera, LabScene, world_to_screen
+    from drumpiv.camera.calibration import lens_turn_of_line_deg, roll_from_level_line
+    from drumpiv.synthetic.labcam import LabCamera, LabScene, world_to_screen
 
     scene = LabScene(width_px=1280, height_px=720, roll_deg=1.0, barrel=0.01, level_mark=True)
     x0, x1, yb = LabCamera(scene).level_bar_world()

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from _frames import drum_frame
 
-from drumpiv._shear_pair import shear_profile_px, sheared_drum_pair
+from drumpiv.camera.drum_frame import DrumFrame, drum_coordinates
+from drumpiv.camera.mask import read_mask, warp_mask
 from drumpiv.errors import InputError
-from drumpiv.geometry import DrumFrame, drum_coordinates
-from drumpiv.mask import read_mask, warp_mask
-from drumpiv.piv import measure_slice
-from drumpiv.surface import detect_surface
+from drumpiv.piv._shear_pair import shear_profile_px, sheared_drum_pair
+from drumpiv.piv.strip import measure_slice
+from drumpiv.surface.detect import detect_surface
 
 
 def _disc(shape, cx, cy, r):
@@ -98,8 +98,8 @@ def test_glare_inside_the_bed_biases_the_profile_unless_masked():
 
 def test_calibrate_and_analyze_take_a_mask_of_the_frames_size(tmp_path, capsys):
     from drumpiv.cli import main
-    from drumpiv.synth import drum_frame as synth_frame
-    from drumpiv.synth import write_frames
+    from drumpiv.synthetic.drawing import write_frames
+    from drumpiv.synthetic.synth import drum_frame as synth_frame
 
     shape = (240, 320)
     glare = _disc(shape, 90, 60, 12)
@@ -130,7 +130,8 @@ def test_calibrate_and_analyze_take_a_mask_of_the_frames_size(tmp_path, capsys):
     assert not (tmp_path / "b.toml").exists() and not (tmp_path / "o").exists()
 
 
-# -- fixed glare found automatically (drumpiv.mask.static_glare) -------------------------------
+# -- fixed glare found automatically (drumpiv.surface.glare.static_glare)
+# -------------------------------
 _GLARE_BLOBS = [(120, 60, 9), (190, 45, 7), (215, 95, 6), (150, 95, 8), (240, 70, 5), (100, 100, 6)]
 _GLARE_STREAKS = [(110, 150, 230, 40), (150, 120, 250, 110)]  # from the surface up to the rim
 
@@ -164,7 +165,7 @@ _GLARE_DRUM = DrumFrame(center_px=(161.3, 118.7), radius_px=101.4, m_per_px=1e-3
 
 
 def test_static_glare_is_found_and_excluded_so_the_surface_holds():
-    from drumpiv.mask import static_glare
+    from drumpiv.surface.glare import static_glare
 
     frames = _glare_video()
     plain = detect_surface(frames[0], _GLARE_DRUM, grain_diameter_m=9e-3)
@@ -181,7 +182,7 @@ def test_static_glare_is_found_and_excluded_so_the_surface_holds():
 
 
 def test_static_glare_leaves_a_moving_bed_and_a_still_video_alone():
-    from drumpiv.mask import static_glare
+    from drumpiv.surface.glare import static_glare
 
     moving = [drum_frame(theta_deg=30, c_px=20.0, grain_px=9.0, seed=k) for k in range(12)]
     assert static_glare(moving, _GLARE_DRUM, 9.0) is None
@@ -191,7 +192,7 @@ def test_static_glare_leaves_a_moving_bed_and_a_still_video_alone():
 
 
 def test_glare_warning_names_the_fraction_of_the_drum_excluded():
-    from drumpiv.pipeline import glare_warning
+    from drumpiv.pipeline.locate import glare_warning
 
     assert glare_warning(None, _GLARE_DRUM) == ([], None)
     ex = np.zeros((240, 320), bool)

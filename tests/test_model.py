@@ -6,8 +6,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad
 
-from drumpiv import model as m
 from drumpiv.errors import InputError
+from drumpiv.model import equations as m
 
 G = 9.81
 

@@ -15,8 +15,8 @@ import pandas as pd
 import pytest
 import xarray as xr
 
-from drumpiv import batch as B
 from drumpiv import cf
+from drumpiv.campaign import batch as B
 from drumpiv.dem.analysis import (
     LEGACY_COLUMNS,
     normalize_profile_columns,
@@ -24,13 +24,10 @@ from drumpiv.dem.analysis import (
     stress_model_check,
 )
 from drumpiv.dem.states import StateWriter, read_states
-from drumpiv.pipeline import (
-    AnalyzeResult,
-    AnalyzeSettings,
-    combine_runs,
-    fit_condition,
-    write_outputs,
-)
+from drumpiv.pipeline.combine import combine_runs, fit_condition
+from drumpiv.pipeline.outputs import write_outputs
+from drumpiv.pipeline.run import AnalyzeResult
+from drumpiv.pipeline.settings import AnalyzeSettings
 
 
 def _assert_cf(ds: xr.Dataset) -> None:

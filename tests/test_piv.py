@@ -1,4 +1,4 @@
-"""drumpiv.piv: masked window-deformation PIV in the slice Sigma."""
+"""drumpiv.piv.strip: masked window-deformation PIV in the slice Sigma."""
 
 from __future__ import annotations
 
@@ -11,11 +11,11 @@ from openpiv import tools, windef
 from openpiv.settings import PIVSettings as OpenPIVSettings
 from skimage.registration._masked_phase_cross_correlation import cross_correlate_masked
 
-from drumpiv import piv
-from drumpiv._correlation import masked_ncc, peak_subpixel
-from drumpiv._shear_pair import grain_texture, shear_profile_px, sheared_drum_pair
+from drumpiv.camera.drum_frame import DrumFrame, drum_coordinates, surface_coordinates
 from drumpiv.errors import InputError
-from drumpiv.geometry import DrumFrame, drum_coordinates, surface_coordinates
+from drumpiv.piv import strip as piv
+from drumpiv.piv._correlation import masked_ncc, peak_subpixel
+from drumpiv.piv._shear_pair import grain_texture, shear_profile_px, sheared_drum_pair
 
 M_PER_PX = 1e-4
 R_PX = 200.0
@@ -102,7 +102,7 @@ def test_strip_transform_agrees_with_geometry():
         rows = np.array([0.0, 5.0, 100.0, 249.0])
         x_img = M[0, 0] * cols + M[0, 1] * rows + M[0, 2]
         y_img = M[1, 0] * cols + M[1, 1] * rows + M[1, 2]
-        # the same points through drumpiv.geometry
+        # the same points through drumpiv.camera.rim
         X, Y = drum_coordinates(cols - x0, z_top - rows, theta, rotation, R_PX)
         x_ref, y_ref = DRUM.center_px[0] + X, DRUM.center_px[1] - Y
         np.testing.assert_allclose(x_img, x_ref, atol=1e-9)
@@ -200,7 +200,7 @@ def _slice_kwargs(theta, rotation, H_px):
 def _naive_windef(a, b, theta, rotation, H_px):
     """The trap: zero-fill the empty drum and run openpiv.windef as is (its own static mask,
     as ``windef.process_image_pair`` does, minus the file I/O), then keep Sigma."""
-    from drumpiv.geometry import velocity_to_surface
+    from drumpiv.camera.drum_frame import velocity_to_surface
 
     yy, xx = np.mgrid[0 : a.shape[0], 0 : a.shape[1]]
     X, Y = DRUM.to_drum(xx, yy)
@@ -301,8 +301,8 @@ def test_bad_input_is_an_input_error():
 
 @pytest.mark.parametrize(("rotation", "h_over_r", "fps"), [("ccw", 1.0, 60.0), ("cw", 0.8, 30.0)])
 def test_synth_video_profile_within_the_design_tolerance(rotation, h_over_r, fps):
-    from drumpiv.profile import ProfileAccumulator, bin_edges
-    from drumpiv.synth import SynthParams, iter_synth_frames, synth_truth
+    from drumpiv.piv.profile import ProfileAccumulator, bin_edges
+    from drumpiv.synthetic.synth import SynthParams, iter_synth_frames, synth_truth
 
     p = SynthParams(
         width_px=640,

@@ -8,8 +8,8 @@ import pytest
 
 from drumpiv.cli import main
 from drumpiv.errors import InputError
-from drumpiv.piv import PIVSettings, window_sizes_for_grain
-from drumpiv.piv_config import normalize_piv_table, piv_settings_from_table, resolved_piv_toml
+from drumpiv.piv.config import normalize_piv_table, piv_settings_from_table, resolved_piv_toml
+from drumpiv.piv.strip import PIVSettings, window_sizes_for_grain
 
 
 def test_openpiv_names_map_to_the_same_settings():
@@ -123,8 +123,8 @@ def test_cli_bad_piv_config_is_usage_error(tmp_path, capsys):
 
 
 def test_batch_config_and_calibration_piv_tables_are_checked_up_front(tmp_path):
-    from drumpiv.batch import run_settings
-    from drumpiv.pipeline import AnalyzeSettings
+    from drumpiv.campaign.batch import run_settings
+    from drumpiv.pipeline.settings import AnalyzeSettings
 
     cfg = {"grain_diameter_m": 0.01, "drum_diameter_m": 0.28, "piv": {"median_treshold": 2}}
     with pytest.raises(InputError, match="did you mean 'median_threshold'"):

@@ -14,9 +14,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from drumpiv import piv_import as P
 from drumpiv.errors import InputError
-from drumpiv.model import drum_velocity, velocity_profile
+from drumpiv.model.equations import drum_velocity, velocity_profile
+from drumpiv.pipeline import vectors as P
 
 DATA = resources.files("pivpy") / "data"
 
@@ -81,7 +81,7 @@ PX = dict(cx=400.0, cy=300.0, m_per_px=0.1 / 250.0, dt_s=1 / 60.0, step=8.0)
 
 def _model_field(rotation="ccw", jitter=0.0, seed=0):
     """Vectors of the prescribed drum flow (solid body + v_r(z) e_x) on a pixel grid, y down."""
-    from drumpiv.geometry import surface_basis, surface_coordinates
+    from drumpiv.camera.drum_frame import surface_basis, surface_coordinates
 
     t = TRUTH
     th = math.radians(t["theta_deg"])
@@ -152,7 +152,7 @@ def test_a_model_drum_flow_gives_the_model_in_sigma(tmp_path, rotation):
 
 
 def test_a_folder_of_vector_files_gives_a_profile_and_a_batch_row(tmp_path):
-    from drumpiv import batch as B
+    from drumpiv.campaign import batch as B
 
     rows = []
     for rep in (1, 2, 3):
@@ -190,7 +190,7 @@ def test_pivpy_loses_the_pivlab_example_positions_and_we_say_so():
 
 def test_an_insight_file_goes_through_sigma_and_the_profile():
     """pivpy's Insight example (mm, m/s, y up) as one imported run, a drum laid over it."""
-    from drumpiv.pipeline import AnalyzeSettings
+    from drumpiv.pipeline.settings import AnalyzeSettings
 
     path = DATA / "Insight/Run000001.T000.D000.P000.H001.L.vec"
     ds = P.read_vector_fields(path)
@@ -216,8 +216,8 @@ def test_the_surface_angle_taken_from_the_images(tmp_path):
     """Vectors in image pixels plus the recording's frames: theta detected as analyze does."""
     import cv2
 
-    from drumpiv.pipeline import AnalyzeSettings
-    from drumpiv.synth import drum_frame
+    from drumpiv.pipeline.settings import AnalyzeSettings
+    from drumpiv.synthetic.synth import drum_frame
 
     R_px = TRUTH["R_m"] / PX["m_per_px"]
     frames = tmp_path / "frames"

@@ -1,4 +1,5 @@
-"""drumpiv.piv on grains that are large in pixels (1080p, 4K): the strip sampled at <= 28 px/grain.
+"""drumpiv.piv.strip on grains that are large in pixels (1080p, 4K): the strip sampled at
+<= 28 px/grain.
 
 On 81 px grains (a 4K synth video) every first-pass vector failed the signal-to-noise test (the
 second peak, sought 3 px from the first, sits on the same ~80 px wide peak) and the last pass,
@@ -12,9 +13,9 @@ import numpy as np
 import pytest
 from _accuracy import SynthCase, failures, make_video, run_analyze, score
 
-from drumpiv import piv
-from drumpiv._shear_pair import shear_profile_px, sheared_drum_pair
-from drumpiv.geometry import DrumFrame
+from drumpiv.camera.drum_frame import DrumFrame
+from drumpiv.piv import strip as piv
+from drumpiv.piv._shear_pair import shear_profile_px, sheared_drum_pair
 
 
 def test_strip_scale_follows_the_grain_size_only_when_the_windows_do():

@@ -1,4 +1,5 @@
-"""drumpiv.piv: measure_slice split into extract_strip (main process) and measure_strip (worker)."""
+"""drumpiv.piv.strip: measure_slice split into extract_strip (main process) and measure_strip
+(worker)."""
 
 from __future__ import annotations
 
@@ -9,10 +10,10 @@ import cv2
 import numpy as np
 import pytest
 
-from drumpiv import piv
-from drumpiv._shear_pair import shear_profile_px, sheared_drum_pair
+from drumpiv.camera.drum_frame import DrumFrame
 from drumpiv.errors import InputError
-from drumpiv.geometry import DrumFrame
+from drumpiv.piv import strip as piv
+from drumpiv.piv._shear_pair import shear_profile_px, sheared_drum_pair
 
 M_PER_PX = 1e-4
 R_PX = 200.0
@@ -56,7 +57,7 @@ def _old_measure_slice(a, b, *, drum, theta_rad, rotation, c_m, d_m, dt_s, slice
     ny, nx = a.shape
     mask &= (xi >= 0) & (yi >= 0) & (xi <= nx - 1) & (yi <= ny - 1)
     if excluded is not None:
-        from drumpiv.mask import warp_mask
+        from drumpiv.camera.mask import warp_mask
 
         mask &= ~warp_mask(excluded, M, (n_cols, n_rows))
     mask = mask.astype(np.uint8)
@@ -134,7 +135,7 @@ def test_measure_slice_is_measure_strip_of_extract_strip_and_the_old_path(case):
 
 
 def test_strip_pair_is_small_at_720p():
-    from drumpiv.synth import SynthParams, iter_synth_frames, synth_truth
+    from drumpiv.synthetic.synth import SynthParams, iter_synth_frames, synth_truth
 
     p = SynthParams(n_frames=2, seed=4)
     fa, fb = iter_synth_frames(p)
@@ -183,7 +184,7 @@ def test_a_predictor_replaces_the_first_pass_and_keeps_the_profile(monkeypatch):
 
 def test_the_predictors_v_z_is_the_drums_rigid_rotation():
     """v_z = -Omega x_s in Sigma for either sense (what SlicePredictor.vz_per_xs_1_s says)."""
-    from drumpiv.synth import SynthParams, iter_synth_frames, synth_truth
+    from drumpiv.synthetic.synth import SynthParams, iter_synth_frames, synth_truth
 
     for rotation in ("cw", "ccw"):
         p = SynthParams(width_px=640, height_px=480, n_frames=3, seed=2, rotation=rotation)

@@ -1,4 +1,4 @@
-"""drumpiv.profile: streaming bins, merge, repeats, checks."""
+"""drumpiv.piv.profile: streaming bins, merge, repeats, checks."""
 
 from __future__ import annotations
 
@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from drumpiv.errors import InputError
-from drumpiv.piv import SliceField
-from drumpiv.profile import (
+from drumpiv.piv.profile import (
     PROFILE_COLUMNS,
     ProfileAccumulator,
     bin_edges,
@@ -15,6 +14,7 @@ from drumpiv.profile import (
     combine_repeats,
     mean_with_spread,
 )
+from drumpiv.piv.strip import SliceField
 
 H, D = 0.05, 0.002
 
@@ -152,7 +152,7 @@ def test_check_profile_rejects_a_profile_with_almost_no_valid_vector():
 
 
 def test_grids_that_differ_by_empty_bins_on_top_combine_and_trim():
-    from drumpiv.profile import trim_empty_bins
+    from drumpiv.piv.profile import trim_empty_bins
 
     long_edges = np.arange(0.0, 1.3 * H, 0.5 * D)
     short_edges = long_edges[:-3]  # a drum a little smaller: the same bins, fewer on top

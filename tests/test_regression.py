@@ -76,7 +76,7 @@ def test_dem_rendered_video_matches_the_dem_profile(tmp_path):
 
 
 def test_synth_refuses_a_drum_with_no_flowing_layer():
-    from drumpiv.synth import SynthParams
+    from drumpiv.synthetic.synth import SynthParams
 
     # z_s above the surface and a thin tanh: the bed moves with the drum up to the surface
     with pytest.raises(InputError, match="no flowing layer"):
@@ -88,7 +88,7 @@ def test_synth_refuses_a_drum_with_no_flowing_layer():
 
 @pytest.mark.parametrize("h_over_r", [0.0, 2.0, 2.5, -0.3])
 def test_synth_refuses_a_surface_outside_the_drum(h_over_r):
-    from drumpiv.synth import SynthParams
+    from drumpiv.synthetic.synth import SynthParams
 
     with pytest.raises(InputError, match="outside the drum"):
         SynthParams(width_px=320, height_px=240, h_over_r=h_over_r)

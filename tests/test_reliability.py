@@ -25,10 +25,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from drumpiv import batch as B
-from drumpiv import pipeline
+from drumpiv.campaign import batch as B
 from drumpiv.cli import main
 from drumpiv.io import OutputBusy, output_lock
+from drumpiv.pipeline import outputs as pipeline
+from drumpiv.pipeline import run as pipeline_run
 
 REPO = Path(__file__).resolve().parents[1]
 TESTS = Path(__file__).resolve().parent
@@ -52,7 +53,7 @@ def _one_error_line(err: str) -> str:
 BATCH_SCRIPT = textwrap.dedent("""
     import sys
     import _batch_fake as F
-    from drumpiv import batch as B
+    from drumpiv.campaign import batch as B
     B.measure_run = F.fake_measure
     from drumpiv.cli import main
     sys.exit(main(sys.argv[1:]))
@@ -132,7 +133,7 @@ def test_a_second_analyze_into_a_busy_folder_refuses_and_the_first_stays_whole(
     try:
         assert holder.stdout.readline().strip() == "locked"
         called = []
-        monkeypatch.setattr(pipeline, "analyze", lambda *a, **k: called.append(1))
+        monkeypatch.setattr(pipeline_run, "analyze", lambda *a, **k: called.append(1))
         code = main(["analyze", str(tmp_path / "v.mp4"), "--out", str(out), "--drum-diameter",
                      "0.2", "--grain-diameter", "0.004", "--omega-rpm", "2"])
         assert code == 1 and not called  # refused before any work
@@ -151,7 +152,7 @@ WRITE_SCRIPT = textwrap.dedent("""
     import sys
     from pathlib import Path
     import _batch_fake as F
-    from drumpiv import pipeline
+    from drumpiv.pipeline import outputs as pipeline
     from drumpiv.io import OutputBusy
     res = F.fake_analyze_result(Path(sys.argv[2]), k=float(sys.argv[3]))
     print("ready", flush=True)
@@ -208,7 +209,7 @@ FIT_ARGS = ["--theta-deg", "31", "--height-m", "0.1", "--drum-radius-m", "0.14",
 
 
 def _profile_csv(path):
-    from drumpiv.model import velocity_profile
+    from drumpiv.model.equations import velocity_profile
 
     z = np.linspace(0.002, 0.098, 40)
     v = velocity_profile(z, theta_rad=np.radians(31), H_m=0.1, R_m=0.14, d_m=0.003,
@@ -267,7 +268,7 @@ def test_an_output_folder_removed_during_the_analysis_is_written_whole(tmp_path,
         shutil.rmtree(out)  # e.g. a clean-up script while the video was measured
         return fake
 
-    monkeypatch.setattr(pipeline, "analyze", analyze_then_folder_removed)
+    monkeypatch.setattr(pipeline_run, "analyze", analyze_then_folder_removed)
     assert main(["analyze", "v.mp4", "--out", str(out), "--drum-diameter", "0.2",
                  "--grain-diameter", "0.004", "--omega-rpm", "2", "--no-figures", "-q"]) == 0
     assert _finished_folder_is_whole(out)["settings"]["k"] == 2.0
@@ -279,7 +280,7 @@ def test_an_output_folder_vanishing_while_written_is_not_marked_finished(
 
     out = tmp_path / "out"
     fake = F.fake_analyze_result(tmp_path / "a")
-    monkeypatch.setattr(pipeline, "analyze", lambda *a, **k: fake)
+    monkeypatch.setattr(pipeline_run, "analyze", lambda *a, **k: fake)
     real = pipeline.to_xarray
 
     def to_xarray_while_the_folder_goes(res):
@@ -316,7 +317,7 @@ CALIBRATION = {"format": '"drumpiv-calibration-1"', "center_px": "[100.0, 100.0]
 
 @pytest.fixture(scope="module")
 def small_video(tmp_path_factory):
-    from drumpiv.synth import SynthParams, write_synth_video
+    from drumpiv.synthetic.synth import SynthParams, write_synth_video
 
     path = tmp_path_factory.mktemp("fuzzvid") / "v.avi"
     write_synth_video(path, SynthParams(width_px=200, height_px=200, fps=30, duration_s=0.2,

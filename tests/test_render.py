@@ -149,7 +149,7 @@ def test_slice_truth_bins_like_the_pipeline_and_reads_the_wall_speed():
 def test_slice_truth_standard_error_is_that_of_the_mean_over_frames():
     # grains at the bin centres on Sigma's axis; each frame gives each bin an independent
     # velocity error of sigma: the mean of n frames has the standard error sigma / sqrt(n)
-    from drumpiv.geometry import drum_coordinates, surface_basis
+    from drumpiv.camera.drum_frame import drum_coordinates, surface_basis
 
     R, d, theta, sigma, n_frames = 0.05, 0.002, math.radians(30.0), 0.01, 400
     zc = (np.arange(40) + 0.5) * 0.5 * d

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from _frames import ring_drum, write_images
 
-from drumpiv.calibration import (
+from drumpiv.camera.calibration import (
     LEVEL_UNKNOWN,
     read_calibration,
     roll_from_level_line,
@@ -20,9 +20,10 @@ from drumpiv.calibration import (
     validate_calibration,
     write_calibration,
 )
+from drumpiv.camera.drum_frame import DrumFrame
+from drumpiv.camera.rim import detect_drum, find_rim
 from drumpiv.cli import main
 from drumpiv.errors import InputError
-from drumpiv.geometry import DrumFrame, detect_drum, find_rim
 
 C, R = (321.37, 238.81), 201.3
 STYLES = {
@@ -219,7 +220,8 @@ class _Src:
 
 
 def test_locate_drum_given_roll_and_warnings(tmp_path):
-    from drumpiv.pipeline import AnalyzeSettings, locate_drum
+    from drumpiv.pipeline.locate import locate_drum
+    from drumpiv.pipeline.settings import AnalyzeSettings
 
     src = _Src(tmp_path / "v.mp4", (720, 1280))
     s = AnalyzeSettings(
@@ -350,13 +352,13 @@ def test_turning_ribs_rim_at_their_base(tooth_px):
 
 def test_ring_with_a_dark_moat_on_the_bed_side_is_not_an_ellipse(tmp_path):
     """A bright ring over the empty arc and a dark gap between the bed and the wall (grains
-    keeping off it; drumpiv.synth's 960x720 cw drum, H/R = 0.8): the ring is the wall. The
+    keeping off it; drumpiv.synthetic.synth's 960x720 cw drum, H/R = 0.8): the ring is the wall. The
     bed-end search for ring-less drums followed the moat instead and made a round rim an
     ellipse (q = 0.975, centre 11 px off, profile 12.8 % of max|v|). The truth is where synth
     placed the drum."""
-    from drumpiv.synth import SynthParams, write_synth_video
+    from drumpiv.camera.video import mean_image, open_frames
+    from drumpiv.synthetic.synth import SynthParams, write_synth_video
     from drumpiv.units import rpm_to_rad_s
-    from drumpiv.video import mean_image, open_frames
 
     p = SynthParams(width_px=960, height_px=720, fps=60.0, duration_s=3.0, rotation="cw",
                     h_over_r=0.8, seed=7, omega_rad_s=rpm_to_rad_s(8), zs_over_h=0.5,

@@ -1,6 +1,7 @@
 """The lab-camera stressor suite through the command line (tests/_robustness.py).
 
-Each case makes (once, cached in ``bench/out/robustness/``) a video of :mod:`drumpiv.labcam`
+Each case makes (once, cached in ``bench/out/robustness/``) a video of
+:mod:`drumpiv.synthetic.labcam`
 -- a drum drawn apart from drumpiv's own renderers -- with one stressor, runs ``drumpiv
 calibrate`` then ``drumpiv analyze`` as a new user would, and holds the result to the design's
 bars, or accepts a refusal / a warning that names the stressor's cause. A failing bar with no

@@ -3,9 +3,9 @@ of a curved surface's ends) must not make PIV windows of empty drum count as bed
 
 import numpy as np
 
-from drumpiv import piv
-from drumpiv._shear_pair import shear_profile_px, sheared_drum_pair
-from drumpiv.geometry import DrumFrame
+from drumpiv.camera.drum_frame import DrumFrame
+from drumpiv.piv import strip as piv
+from drumpiv.piv._shear_pair import shear_profile_px, sheared_drum_pair
 
 M_PER_PX = 1e-4
 R_PX = 200.0

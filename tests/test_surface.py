@@ -8,18 +8,14 @@ import pytest
 from _frames import drum_frame as lattice_frame
 from _frames import write_images
 
+from drumpiv.camera.drum_frame import DrumFrame, rotation_from_rise, surface_coordinates
+from drumpiv.camera.video import open_frames
 from drumpiv.errors import InputError
 from drumpiv.figures.surface import plot_theta
-from drumpiv.geometry import DrumFrame, rotation_from_rise, surface_coordinates
-from drumpiv.surface import (
-    chord_px,
-    classify_regime,
-    detect_surface,
-    rotation_sense,
-    surface_series,
-)
-from drumpiv.synth import drum_frame
-from drumpiv.video import open_frames
+from drumpiv.surface.detect import chord_px, detect_surface
+from drumpiv.surface.regime import classify_regime
+from drumpiv.surface.series import rotation_sense, surface_series
+from drumpiv.synthetic.synth import drum_frame
 
 R_M = 0.14  # the paper's drum radius: only sets the scale
 
@@ -221,7 +217,7 @@ def test_unsteady_and_cataracting():
 
 def test_series_from_a_compressed_mp4_with_time_range(tmp_path):
     """mp4 compression (mp4v) and a time range: absolute frame indices, theta still recovered."""
-    from drumpiv.synth import write_frames
+    from drumpiv.synthetic.drawing import write_frames
 
     truths = []
 

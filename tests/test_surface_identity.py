@@ -1,14 +1,16 @@
 """The fast surface detector gives what the detector gave before it was made fast.
 
-``tests/_surface_ref.py`` is a frozen copy of ``drumpiv/surface.py`` as it was before the speed
-work of issue #11 (main 94f0029). Every field of :class:`~drumpiv.surface.SurfaceLine` must come
+``tests/_surface_ref.py`` is a frozen copy of ``drumpiv/surface/detect.py`` as it was before the
+speed
+work of issue #11 (main 94f0029). Every field of :class:`~drumpiv.surface.detect.SurfaceLine` must
+come
 out the same, on frames of several kinds: the synthetic 720p drum of the analyze benchmark (both
 senses, fill below and above half), a 1080p one, and lab-camera stressors (a light ramp, fixed
 glare with its automatic mask, a rolled camera, a rim ellipse, a back-lit dark bed). Integers and
 flags exactly; floats to 1e-9 relative, as only the order of a floating-point sum may change.
 Any other difference is a change of the detector, not a refactoring, and fails here. Both paths
 of the detector are held to it: the compiled column scans and fits (numba) and the numpy one
-(``drumpiv.surface.USE_NUMBA = False``).
+(``drumpiv.surface.detect.USE_NUMBA = False``).
 """
 
 import math
@@ -18,12 +20,12 @@ import _surface_ref as ref
 import numpy as np
 import pytest
 
-import drumpiv.surface
-from drumpiv.geometry import DrumFrame
-from drumpiv.labcam import LabCamera, LabScene, lab_truth, stressor_scene
-from drumpiv.mask import static_glare
-from drumpiv.surface import SurfaceLine, detect_surface
-from drumpiv.synth import SynthParams, iter_synth_frames
+import drumpiv.surface.detect
+from drumpiv.camera.drum_frame import DrumFrame
+from drumpiv.surface.detect import SurfaceLine, detect_surface
+from drumpiv.surface.glare import static_glare
+from drumpiv.synthetic.labcam import LabCamera, LabScene, lab_truth, stressor_scene
+from drumpiv.synthetic.synth import SynthParams, iter_synth_frames
 
 REL = 1e-9
 
@@ -31,19 +33,20 @@ REL = 1e-9
 @pytest.fixture(params=[True, False], ids=["numba", "numpy"], autouse=True)
 def path(request, monkeypatch):
     """Every test on both paths of the detector."""
-    monkeypatch.setattr(drumpiv.surface, "USE_NUMBA", request.param)
+    monkeypatch.setattr(drumpiv.surface.detect, "USE_NUMBA", request.param)
     return request.param
 
 
 def synth_case(n_frames: int, **params):
-    """``n_frames`` frames of :func:`drumpiv.synth.iter_synth_frames`, its exact drum and d."""
+    """``n_frames`` frames of ``iter_synth_frames``, its exact drum and d."""
     p = SynthParams(n_frames=n_frames, **params)
     frames = [f for f, _ in iter_synth_frames(p, grains=True)]
     return frames, DrumFrame(p.center, p.radius_px, 1.0 / p.px_per_m), p.d_m, None
 
 
 def lab_case(stressor: str, strength: int, rotation: str, n_frames: int, mask: bool = False):
-    """``n_frames`` frames of a :mod:`drumpiv.labcam` stressor (640x360, as the fast cases of
+    """``n_frames`` frames of a :mod:`drumpiv.synthetic.labcam` stressor (640x360, as the fast
+    cases of
     ``tests/_robustness.py``), the drum its truth says, and the automatic glare mask if asked."""
     base = LabScene(width_px=640, height_px=360, fps=60.0, duration_s=0.5, rotation=rotation)
     sc = stressor_scene(base, stressor, strength)
@@ -142,7 +145,7 @@ def test_same_as_before_rolled_synth():
 def test_excluded_grid_same_as_before(shape, radius, grain_px, work_px):
     """The mask on the working grid (its block-wise "any", then grown), on sparse and dense
     random masks: a lone excluded pixel must exclude its working pixel, whatever the halvings."""
-    from drumpiv.surface import _excluded_work, _plan
+    from drumpiv.surface.detect import _excluded_work, _plan
 
     rng = np.random.default_rng(3)
     drum = DrumFrame((shape[1] / 2 - 0.3, shape[0] / 2 + 0.2), radius, 1e-4)

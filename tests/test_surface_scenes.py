@@ -15,9 +15,10 @@ import pandas as pd
 import pytest
 from _frames import surface_scene
 
-from drumpiv.geometry import DrumFrame
-from drumpiv.pipeline import CURVED_SURFACE_D, FEW_SURFACES_FRACTION, surface_warnings
-from drumpiv.surface import detect_surface, series_frame, series_row
+from drumpiv.camera.drum_frame import DrumFrame
+from drumpiv.pipeline.measure import CURVED_SURFACE_D, FEW_SURFACES_FRACTION, surface_warnings
+from drumpiv.surface.detect import detect_surface
+from drumpiv.surface.series import series_frame, series_row
 
 R_PX = 186.0
 M_PER_PX = 0.021 / R_PX  # the reported case: a 42 mm drum on a 400x400 frame
@@ -203,7 +204,8 @@ def test_no_rim_image_sequence_through_measure_video(tmp_path):
     chord misses the bed at Sigma."""
     from _frames import write_images
 
-    from drumpiv.pipeline import AnalyzeSettings, measure_video
+    from drumpiv.pipeline.measure import measure_video
+    from drumpiv.pipeline.settings import AnalyzeSettings
 
     still = surface_scene(
         (400, 400),

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from drumpiv.errors import InputError
-from drumpiv.synth import drum_frame, write_frames
+from drumpiv.synthetic.drawing import write_frames
+from drumpiv.synthetic.synth import drum_frame
 
 # ---------------------------------------------------------------------------------------------
 # helpers: measure the image independently of the generator
@@ -205,12 +206,12 @@ def test_writer_bad_input(tmp_path):
 # ---------------------------------------------------------------------------------------------
 # moving grains: the prescribed field and its truth
 
-from drumpiv.geometry import surface_basis  # noqa: E402
-from drumpiv.model import velocity_profile  # noqa: E402
-from drumpiv.synth import (  # noqa: E402
+from drumpiv.camera.drum_frame import surface_basis  # noqa: E402
+from drumpiv.model.equations import velocity_profile  # noqa: E402
+from drumpiv.synthetic.drawing import render_background  # noqa: E402
+from drumpiv.synthetic.synth import (  # noqa: E402
     SynthParams,
     iter_synth_frames,
-    render_background,
     render_grains,
     synth_truth,
     write_synth_video,
@@ -287,7 +288,7 @@ def test_bed_density_in_the_centre_stays_constant():
     late = counts[-20:].mean()
     assert abs(late / counts[0] - 1) < 0.08  # no voids open, no grains pile up
     # and the image of the bed stays a dense one, sheared as it is
-    from drumpiv.synth import _coverage_fraction
+    from drumpiv.synthetic.synth import _coverage_fraction
 
     s = p.px_per_m
     v = snap.visible
@@ -299,7 +300,7 @@ def test_bed_density_in_the_centre_stays_constant():
 
 @pytest.mark.parametrize("rotation", ["ccw", "cw"])
 def test_grains_spin_with_the_flow(rotation):
-    from drumpiv.synth import GrainFlow
+    from drumpiv.synthetic.synth import GrainFlow
 
     p = SynthParams(**SMALL, rotation=rotation)
     flow = GrainFlow(p)
@@ -321,7 +322,7 @@ def test_grains_spin_with_the_flow(rotation):
 def test_subpixel_shift_is_rendered(dx, dy):
     from skimage.registration import phase_cross_correlation
 
-    from drumpiv.synth import finish_frame
+    from drumpiv.synthetic.drawing import finish_frame
 
     rng = np.random.default_rng(0)
     n = 400
@@ -363,7 +364,7 @@ def test_grain_truth_is_the_drawn_grains_of_the_video(tmp_path):
     mean velocity of the drawn grains in Sigma per bin, the same in truth.json."""
     import json
 
-    from drumpiv.synth import GrainTruth, grain_truth
+    from drumpiv.synthetic.synth import GrainTruth, grain_truth
 
     p = SynthParams(**SMALL, rotation="cw", h_over_r=0.9, theta_jitter_deg=0.5)
     snaps = [s for _, s in iter_synth_frames(p, grains=True)]
@@ -407,7 +408,7 @@ def test_grain_truth_is_the_drawn_grains_of_the_video(tmp_path):
 
 @pytest.fixture(scope="module")
 def half_full_truth():
-    from drumpiv.synth import grain_truth
+    from drumpiv.synthetic.synth import grain_truth
 
     p = SynthParams(**{**SMALL, "duration_s": 2.0}, rotation="ccw")
     return p, grain_truth(p)
@@ -630,7 +631,7 @@ def test_cli_writes_the_exact_calibration_and_prints_the_analyze_command(tmp_pat
                                                                          suffix):
     import json
 
-    from drumpiv.calibration import read_calibration
+    from drumpiv.camera.calibration import read_calibration
     from drumpiv.cli import main
 
     out = tmp_path / "demo" / f"synth{suffix}"

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from _frames import drum_frame, truncated_mp4, write_images, write_video
 
+from drumpiv.camera.video import mean_image, open_frames
 from drumpiv.errors import InputError
-from drumpiv.video import mean_image, open_frames
 
 
 def _frames(n=20, shape=(240, 320)):

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from _videos import write_ffmpeg
 
+from drumpiv.camera.video import grey_weights, open_frames
 from drumpiv.errors import InputError
-from drumpiv.video import grey_weights, open_frames
 
 
 def _bars(n, shape=(96, 128), step=2):
@@ -89,7 +89,7 @@ def test_constant_rate_keeps_index_over_fps(tmp_path, codec, ext):
 # -- repeated frames -----------------------------------------------------------------------
 @pytest.mark.parametrize("codec,bitrate", [("libx264", "2M"), ("libx264", "10M"), ("mjpeg", None)])
 def test_repeated_frame_detected_after_compression(tmp_path, codec, bitrate):
-    from drumpiv.pipeline import _repeats_previous
+    from drumpiv.pipeline._pairs import _repeats_previous
 
     rng = np.random.default_rng(1)
     tex = (rng.uniform(0, 1, (240, 700)) > 0.5).astype(np.float32)
@@ -221,7 +221,7 @@ def test_cine_without_reader_says_what_to_do(tmp_path, monkeypatch):
 
 
 def test_cine_frames_and_camera_clock(tmp_path, monkeypatch):
-    from drumpiv import video
+    from drumpiv.camera import video as video
 
     frames = _bars(10)
     clock = np.r_[np.arange(6), np.arange(7, 11)] / 1000.0  # 1 kHz, one frame lost
@@ -252,7 +252,7 @@ def test_cine_frames_and_camera_clock(tmp_path, monkeypatch):
 
 
 def test_vector_files_natural_order(tmp_path):
-    from drumpiv.piv_import import vector_files
+    from drumpiv.pipeline.vectors import vector_files
 
     for i in (10, 2, 1, 33, 3):
         (tmp_path / f"B{i:d}.vec").write_text("x")
@@ -263,7 +263,7 @@ def test_vector_files_natural_order(tmp_path):
 def test_pair_dt_from_timestamps_only_when_irregular(vfr, tmp_path):
     from types import SimpleNamespace
 
-    from drumpiv.pipeline import _pair_dt_s
+    from drumpiv.pipeline._pairs import _pair_dt_s
 
     src = open_frames(vfr[0])
     task = SimpleNamespace(source=src, dt_s=1 / src.fps)
@@ -277,7 +277,9 @@ def test_pair_dt_from_timestamps_only_when_irregular(vfr, tmp_path):
 def test_fast_pairs_excluded_when_rare_merged_back_when_the_rule():
     from types import SimpleNamespace
 
-    from drumpiv.pipeline import AnalyzeSettings, _frame_warnings, _too_fast
+    from drumpiv.pipeline._pairs import _too_fast
+    from drumpiv.pipeline.measure import _frame_warnings
+    from drumpiv.pipeline.settings import AnalyzeSettings
 
     assert _too_fast(2.0, 1) and not _too_fast(1.05, 1) and not _too_fast(float("nan"), 1)
     assert _too_fast(1.3, 2) and not _too_fast(1.2, 2)  # halfway to 1.5

@@ -1,4 +1,11 @@
-"""Command-line entry point ``drumpiv``: one module per command, all on one typer app."""
+"""The command line ``drumpiv``: one module per command, all on one typer app.
+
+Each command parses its options, converts rpm and degrees to SI at once, calls the library
+(:mod:`drumpiv.pipeline`, :mod:`drumpiv.campaign`, :mod:`drumpiv.dem` ...) and prints what it
+gives; no science here. :func:`main` maps errors to exit codes (1 bad input, 2 bad usage) and
+keeps tracebacks for ``--debug``. The library is imported inside the commands, so that
+``drumpiv --help`` loads none of it.
+"""
 
 from __future__ import annotations
 

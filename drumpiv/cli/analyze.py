@@ -112,9 +112,12 @@ def analyze(
     """
     from drumpiv.cli.calibrate import parse_floats
     from drumpiv.io import output_lock
-    from drumpiv.pipeline import AnalyzeSettings, worker_pool, write_outputs
-    from drumpiv.pipeline import analyze as run_analysis
-    from drumpiv.piv_config import (
+    from drumpiv.pipeline.outputs import write_outputs
+    from drumpiv.pipeline.pool import worker_pool
+    from drumpiv.pipeline.run import analyze as run_analysis
+    from drumpiv.pipeline.settings import AnalyzeSettings
+    from drumpiv.pipeline.timing import process_age_s
+    from drumpiv.piv.config import (
         calibration_piv_table,
         grain_px_for,
         normalize_piv_table,
@@ -122,7 +125,6 @@ def analyze(
         read_piv_config,
         resolved_piv_toml,
     )
-    from drumpiv.timing import process_age_s
 
     try:
         piv = read_piv_config(piv_config) if piv_config else {}
@@ -250,7 +252,7 @@ def _print_summary(result, out, written) -> None:
         f"({tm['pass_pairs_per_s']:.0f} pairs/s in the pass)",
     )
     console.print(t)
-    from drumpiv.pipeline import run_warnings
+    from drumpiv.pipeline.outputs import run_warnings
 
     for w in run_warnings(result):
         console.print(f"[yellow]warning ({w['code']}):[/yellow] {w['message']}")

@@ -69,8 +69,8 @@ def batch(
     Exit codes: 0 every run fitted, 3 some runs failed or were excluded (failed.csv and
     excluded.csv say which and why), 1 no condition could be fitted, 2 bad usage.
     """
-    from drumpiv import batch as B
-    from drumpiv.executors import make_executor
+    from drumpiv.campaign import batch as B
+    from drumpiv.campaign.executors import make_executor
 
     if dry_run:
         n_workers = 1

@@ -63,17 +63,17 @@ def calibrate(
     ),
 ) -> None:
     """Find the drum rim and scale on a video and write a calibration TOML and an overlay PNG."""
-    from drumpiv.calibration import (
+    from drumpiv.camera.calibration import (
         LEVEL_UNKNOWN,
         WARN_ELLIPSE,
         WARN_LENS_TURN_DEG,
-        calibrate_video,
         lens_turn_of_line_deg,
         roll_from_level_line,
         roll_from_plumb_line,
         write_calibration,
     )
     from drumpiv.figures.surface import plot_calibration_overlay
+    from drumpiv.pipeline.calibrate import calibrate_video
 
     if rotation not in ("auto", "cw", "ccw"):
         raise UsageError(f"--rotation must be auto, cw or ccw, got {rotation!r}")

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
-import pandas as pd
 import typer
 from rich.table import Table
 
@@ -14,6 +13,9 @@ from drumpiv import __version__
 from drumpiv.cli._app import app, console, err_console
 from drumpiv.errors import InputError, UsageError
 from drumpiv.units import rpm_to_rad_s
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 REQUIRED_COLUMNS = ("z_m", "vx_m_s")
 
@@ -24,6 +26,9 @@ def read_profile_csv(path: Path) -> tuple[pd.DataFrame, list[str]]:
     Rows with ``n == 0`` (empty bins of ``drumpiv analyze``) are dropped; any other NaN is an
     error. Missing standard errors make the fit unweighted.
     """
+    import numpy as np
+    import pandas as pd
+
     if not path.exists():
         raise InputError(f"{path}: no such file")
     if path.is_dir():
@@ -55,6 +60,8 @@ def read_profile_csv(path: Path) -> tuple[pd.DataFrame, list[str]]:
 
 def _pm(value, err, scale=1.0):
     """'value ± error' with the error to two significant figures and the value to match."""
+    import numpy as np
+
     if value is None or not np.isfinite(value):
         return "-"
     v = value * scale
@@ -66,6 +73,8 @@ def _pm(value, err, scale=1.0):
 
 
 def _fit_table(d: dict, title: str, k_note: str | None = None) -> Table:
+    import numpy as np
+
     t = Table(title=title, show_header=True, header_style="bold")
     t.add_column("parameter")
     t.add_column("value", justify="right")
@@ -127,9 +136,9 @@ def fit(
     unweighted: bool = typer.Option(False, "--unweighted", help="Ignore vx_sem_m_s."),
 ) -> None:
     """Fit the fluidity model (z_s, lambda; optionally k) to a velocity profile."""
-    from drumpiv import fit as F
     from drumpiv.figures.analysis import plot_profile_fit
     from drumpiv.io import file_sha256, write_json
+    from drumpiv.model import fit as F
 
     json_path, fig_path = _output_paths(out)
     if k is not None and fit_k:

@@ -68,8 +68,9 @@ def simulate(
 ) -> None:
     """Run the 2D DEM rotating drum (disks to concave crosses): dem.nc, summary.json,
     profiles.csv."""
-    from drumpiv.dem.solver import DemConfig, simulate_sweep, simulate_to_folder, validate_config
-    from drumpiv.executors import make_executor
+    from drumpiv.campaign.executors import make_executor
+    from drumpiv.campaign.simulate import simulate_sweep, simulate_to_folder
+    from drumpiv.dem.solver import DemConfig, validate_config
 
     etas = _floats(eta, "--eta")
     rpms = _floats(omega_rpm, "--omega-rpm")

@@ -83,7 +83,7 @@ def synth(
     VIDEO_STEM.toml the exact calibration for `analyze --calibration`. Prints the `drumpiv
     analyze` command that reproduces the truth (also in truth.json as `analyze_command`).
     """
-    from drumpiv.synth import RPM, SynthParams, write_synth_video
+    from drumpiv.synthetic.synth import RPM, SynthParams, write_synth_video
 
     params = SynthParams(
         width_px=width,

@@ -9,7 +9,7 @@ states that :mod:`drumpiv.dem.solver` saves in ``dem.nc``:
    (:func:`fit_surface_line`, :func:`surface_series`), and the steady-state check of
    Fig. Macro_mean_num_theta(a).
 2. In Sigma (width ``slice_width_r`` r, layers of ``layer_r`` r; the paper uses 40 r and 1.5 r),
-   with each state's own surface frame (:func:`drumpiv.geometry.surface_coordinates`):
+   with each state's own surface frame (:func:`drumpiv.camera.drum_frame.surface_coordinates`):
 
    * phi(z) = sum V^p / sum V_v^p (Eq_compacity_z), V_v^p the Voronoi cell of grain p clipped
      to the drum and the free surface (:mod:`drumpiv.dem.voronoi`);
@@ -24,7 +24,7 @@ states that :mod:`drumpiv.dem.solver` saves in ``dem.nc``:
 4. The model check: sigma_zz and sigma_xz against eq:Pressure2 and Eq_tau2 with the measured
    phi(z) and <theta> (and Appendix C's Eq:tau2_plus with the measured sigma_xx), as RMS
    relative errors; the DEM-mode velocity fit (z_s from phi, xi and lambda from the velocity
-   and the fluidity) when :func:`drumpiv.fit.fit_dem_mode` is available.
+   and the fluidity) when :func:`drumpiv.model.fit.fit_dem_mode` is available.
 
 Sign and unit conventions (see ``docs/dem_analysis.md``)
 --------------------------------------------------------
@@ -52,16 +52,16 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 
-from drumpiv import model
-from drumpiv.dem.voronoi import clipped_voronoi_areas
-from drumpiv.errors import InputError
-from drumpiv.geometry import (
+from drumpiv.camera.drum_frame import (
     ROTATIONS,
     SURFACE_CHORD_FRACTION,
     surface_basis,
     surface_coordinates,
     velocity_to_surface,
 )
+from drumpiv.dem.voronoi import clipped_voronoi_areas
+from drumpiv.errors import InputError
+from drumpiv.model import equations as model
 from drumpiv.units import rad_s_to_rpm
 
 __all__ = [
@@ -152,7 +152,7 @@ class SurfaceLine:
         Inclination, positive when the surface rises on the side the drum carries up
         (given ``rotation``); a state tilted the other way has theta < 0.
     rotation : str
-        ``"cw"`` or ``"ccw"`` (see :mod:`drumpiv.geometry`).
+        ``"cw"`` or ``"ccw"`` (see :mod:`drumpiv.camera.drum_frame`).
     c_m : float
         Signed distance from the drum centre to the line (> 0 below half full).
     H_m : float
@@ -346,7 +346,7 @@ def fit_surface_line(
         The final fit uses the samples whose foot on the line lies within this fraction of
         the half-chord from Sigma's axis (the ends of the surface curve near the wall).
     rotation : {"cw", "ccw"}, optional
-        Sense of rotation; read from the tilt (:func:`drumpiv.geometry.rotation_from_rise`)
+        Sense of rotation; read from the tilt (:func:`drumpiv.camera.drum_frame.rotation_from_rise`)
         when None.
 
     Returns
@@ -782,7 +782,7 @@ def stress_model(z_m, phi, *, theta_rad, H_m, rho0_kg_m2, g_m_s2=9.81, d_m=None,
     Returns
     -------
     dict of arrays
-        From :mod:`drumpiv.model` with rho = rho0 phi(z):
+        From :mod:`drumpiv.model.equations` with rho = rho0 phi(z):
         ``sigma_zz`` = rho0 phi g (H - z) cos<theta> (eq:Pressure2),
         ``sigma_xz`` = rho0 phi g (H^2 - z^2)/(2H) sin<theta> (Eq_tau2) and, when the measured
         stresses are given, ``sigma_xz_plus`` = Eq_tau2 + rho0 g d sqrt|sigma_xx^2 -
@@ -930,7 +930,7 @@ class DemAnalysis:
 
 def fit_velocity_dem_mode(profiles: pd.DataFrame, *, z_s_m, theta_rad, H_m, R_m, d_m,
                           omega_rad_s, k=None, g_m_s2=9.81, packing=None):
-    """The DEM-mode fit of Section III on a DEM profile, through drumpiv.fit.fit_dem_mode.
+    """The DEM-mode fit of Section III on a DEM profile, through drumpiv.model.fit.fit_dem_mode.
 
     z_s is fixed (from phi(z)); xi and lambda are fitted together on v_x(z) (eq:shear_rate)
     and on the fluidity, F(phi(z)) ~ f(z) (eq:Fphi against eq:orig_f).
@@ -945,7 +945,7 @@ def fit_velocity_dem_mode(profiles: pd.DataFrame, *, z_s_m, theta_rad, H_m, R_m,
     k : float, optional
         The model's k. None fits it too (one run pins k only loosely; the paper fits k = 10
         over all its simulations at once: pass that k here).
-    packing : drumpiv.fit.PackingFit, optional
+    packing : drumpiv.model.fit.PackingFit, optional
         The piecewise fit of phi(z) that gave z_s (phi_s and phi_0 are read from it).
 
     Returns
@@ -958,9 +958,9 @@ def fit_velocity_dem_mode(profiles: pd.DataFrame, *, z_s_m, theta_rad, H_m, R_m,
         ``F_phi`` (eq:Fphi with the measured phi) on every layer.
     """
     try:
-        from drumpiv.fit import fit_dem_mode  # noqa: PLC0415  (issue 2, may land later)
+        from drumpiv.model.fit import fit_dem_mode  # noqa: PLC0415  (issue 2, may land later)
     except ImportError:
-        return {"vx_fit_status": "drumpiv.fit.fit_dem_mode not available"}, {}
+        return {"vx_fit_status": "drumpiv.model.fit.fit_dem_mode not available"}, {}
     p = profiles
     z_all = p["z_m"].to_numpy()
     sel = (z_all <= H_m) & np.isfinite(p["vx_m_s"].to_numpy()) & np.isfinite(p["phi"].to_numpy())
@@ -1028,7 +1028,8 @@ def analyze_states(
     rotation : {"cw", "ccw"}, optional
         Force the sense; default the states' attribute, else the tilt.
     k : float, optional
-        The model's k for the DEM-mode velocity fit; None lets :func:`drumpiv.fit.fit_dem_mode`
+        The model's k for the DEM-mode velocity fit; None lets
+        :func:`drumpiv.model.fit.fit_dem_mode`
         fit it (the paper finds k = 10 over its whole set of simulations).
     sample_spacing_r, chord_fraction : float
         Free-surface detection (:func:`fit_surface_line`).
@@ -1167,10 +1168,10 @@ def _grain_density(ds, areas):
 
 
 def _phi_fit(prof, *, z_min_m, z_max_m):
-    """z_s, phi_s, ... through drumpiv.fit.fit_packing_fraction, else the local fit."""
+    """z_s, phi_s, ... through drumpiv.model.fit.fit_packing_fraction, else the local fit."""
     sel = (prof["z_m"] >= z_min_m) & (prof["z_m"] <= z_max_m) & np.isfinite(prof["phi"])
     try:
-        from drumpiv.fit import fit_packing_fraction  # noqa: PLC0415
+        from drumpiv.model.fit import fit_packing_fraction  # noqa: PLC0415
     except ImportError:
         fit_packing_fraction = None
     if fit_packing_fraction is not None and sel.sum() >= 5:
@@ -1181,7 +1182,7 @@ def _phi_fit(prof, *, z_min_m, z_max_m):
             return {"z_s_m": z_s, "phi_s": float(pf.phi_s), "z_c_m": z_c,
                     "phi_c": float(pf.phi_c),
                     "phi_bar": float(prof["phi"][liquid].mean()) if liquid.any() else np.nan,
-                    "source": "drumpiv.fit.fit_packing_fraction", "packing": pf}
+                    "source": "drumpiv.model.fit.fit_packing_fraction", "packing": pf}
         except Exception:  # fall back to the local fit rather than lose the analysis
             pass
     out = fit_phi_piecewise(prof["z_m"], prof["phi"], z_min_m=z_min_m, z_max_m=z_max_m,

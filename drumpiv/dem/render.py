@@ -6,7 +6,7 @@ grains as their real shapes (disks, or crosses of two capsules at their orientat
 shaded, with per-grain reflectance, uneven lighting, optical blur, sensor noise and real mp4
 compression -- and writes ``truth.json`` beside it: the free-surface angle and bed height of the
 rendered frames and the true v_x(z) in the slice Sigma, from the grains' own velocities, binned
-exactly as :func:`drumpiv.pipeline.analyze` bins its PIV vectors.
+exactly as :func:`drumpiv.pipeline.run.analyze` bins its PIV vectors.
 
 One streaming pass: each frame's state is read from the netCDF file (lazily, one time step, or
 the two that bracket it), drawn, finished, handed to the video writer and added to the truth
@@ -29,9 +29,10 @@ Truth
 Per rendered frame, the free surface is the DEM analysis' line through the grains' upper
 envelope (:func:`drumpiv.dem.analysis.fit_surface_line`, exact tops of crosses), fitted over
 the central part of the chord that ``analyze``'s surface detection fits (80 %); that frame's
-surface frame (:func:`drumpiv.geometry.surface_coordinates`) places every grain centre at
+surface frame (:func:`drumpiv.camera.drum_frame.surface_coordinates`) places every grain centre at
 ``(x_s, z)``; grains with ``|x_s| <= w/2`` (``w`` = ``slice_width_d`` d, d = 2 r_mean) add their
-``v_x`` (:func:`drumpiv.geometry.velocity_to_surface`) to the bin ``floor(z / (bin_d d))``, the
+``v_x`` (:func:`drumpiv.camera.drum_frame.velocity_to_surface`) to the bin ``floor(z / (bin_d
+d))``, the
 bins of ``analyze`` (edges from the wall, ``0, b, 2b, ...``). The standard error of a bin is that
 of its per-frame means by batch means over contiguous blocks of frames (consecutive frames are
 strongly correlated, so the spread of single frames would understate it).
@@ -39,7 +40,7 @@ strongly correlated, so the spread of single frames would understate it).
 Beside the video
 ----------------
 ``truth.json`` (the truth of the filmed frames only), ``<video stem>.toml`` (the camera's exact
-calibration, :func:`drumpiv.synth.write_exact_calibration`) and, in ``truth.json``,
+calibration, :func:`drumpiv.synthetic.drawing.write_exact_calibration`) and, in ``truth.json``,
 ``analyze_command``: the ``drumpiv analyze`` line that measures the video against this truth
 (the calibration, d = 2 r_mean, Omega), so no number is copied by hand.
 """
@@ -57,15 +58,15 @@ import numba
 import numpy as np
 import xarray as xr
 
-from drumpiv.errors import InputError
-from drumpiv.geometry import (
+from drumpiv.camera.drum_frame import (
     ROTATIONS,
     SURFACE_CHORD_FRACTION,
     DrumFrame,
     surface_coordinates,
     velocity_to_surface,
 )
-from drumpiv.synth import HALF_VECTOR, LIGHT, VIDEO_SUFFIXES, shade
+from drumpiv.errors import InputError
+from drumpiv.synthetic.drawing import HALF_VECTOR, LIGHT, VIDEO_SUFFIXES, shade
 from drumpiv.units import rad_s_to_rpm
 
 __all__ = [
@@ -93,7 +94,8 @@ REQUIRED_VARIABLES = ("x_m", "y_m", "angle_rad", "vx_m_s", "vy_m_s", "radius_m",
 #: Attributes it must carry.
 REQUIRED_ATTRS = ("R_m", "omega_rad_s", "rotation")
 
-# Light from the upper left and slightly in front (the same light as drumpiv.synth), in the
+# Light from the upper left and slightly in front (the same light as drumpiv.synthetic.synth), in
+# the
 # drum frame (Y up) with z towards the camera.
 _LIGHT = LIGHT
 _HALF = HALF_VECTOR
@@ -132,10 +134,12 @@ class RenderSettings:
         Height of the truth profile's z bins, in d (as ``analyze``).
     surface_chord_fraction : float
         Central fraction of the surface chord the truth's line is fitted on; default
-        :data:`drumpiv.geometry.SURFACE_CHORD_FRACTION`, the one definition that ``analyze``
-        (:func:`drumpiv.surface.detect_surface`) and the DEM analysis use too.
+        :data:`drumpiv.camera.drum_frame.SURFACE_CHORD_FRACTION`, the one definition that
+        ``analyze``
+        (:func:`drumpiv.surface.detect.detect_surface`) and the DEM analysis use too.
     codec : str, optional
-        FourCC of the video; default 'mp4v' for .mp4 (see :func:`drumpiv.synth.write_frames`).
+        FourCC of the video; default 'mp4v' for .mp4 (see
+        :func:`drumpiv.synthetic.drawing.write_frames`).
     """
 
     width: int = 640
@@ -578,7 +582,7 @@ def draw_grains(
     distance to the shape's edge ramped over one pixel, so the image is a continuous function
     of the grain's position and orientation (a 0.1 px move is drawn as such). The shading is
     that of a tube with round caps lit from the upper left (Lambert plus a soft highlight); for
-    a disk it is drumpiv.synth's lit sphere. Later grains cover earlier ones.
+    a disk it is drumpiv.synthetic.synth's lit sphere. Later grains cover earlier ones.
 
     Parameters
     ----------
@@ -793,7 +797,7 @@ def iter_rendered_frames(
     truth : SliceTruth, optional
         Receives every rendered frame's grains and surface line.
     """
-    from drumpiv.synth import finish_frame, render_background
+    from drumpiv.synthetic.drawing import finish_frame, render_background
 
     check_states(ds)
     run = _run_scalars(ds)
@@ -876,7 +880,8 @@ def render_video(
         profile_z_m, profile_vx_m_s, profile_vx_std_m_s, profile_vx_sem_m_s, profile_n``, the
         per-frame ``frames_time_s, frames_theta_deg, frames_H_m``, ``calibration`` (the exact
         calibration TOML written beside the video, ``<video stem>.toml``) and
-        ``analyze_command`` (:func:`drumpiv.synth.analyze_command`: ``drumpiv analyze`` with
+        ``analyze_command`` (:func:`drumpiv.synthetic.drawing.analyze_command`: ``drumpiv analyze``
+        with
         that calibration, ``--grain-diameter`` d = 2 r_mean -- the d of the truth's Sigma and
         bins -- and ``--omega-rpm``). Everything describes the filmed frames only.
 
@@ -887,7 +892,7 @@ def render_video(
     no truth.
     """
     from drumpiv.io import write_json
-    from drumpiv.synth import (
+    from drumpiv.synthetic.drawing import (
         analyze_command,
         calibration_path_for,
         write_exact_calibration,

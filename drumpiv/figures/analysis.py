@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from drumpiv.camera.drum_frame import drum_coordinates, surface_basis
 from drumpiv.figures.base import new_figure, save_figure
-from drumpiv.geometry import drum_coordinates, surface_basis
 
 __all__ = [
     "save_figure",
@@ -26,7 +26,6 @@ __all__ = [
     "plot_frame_overlay",
     "plot_vector_field",
     "plot_profile_bands",
-    "analysis_figures",
 ]
 
 
@@ -83,7 +82,8 @@ def plot_profile(
 
 
 def plot_profile_fit(fit, path, *, title: str = "") -> Path:
-    """The profile a :class:`drumpiv.fit.ProfileFit` was fitted to, with the model and drum line.
+    """The profile a :class:`drumpiv.model.fit.ProfileFit` was fitted to, with the model and drum
+    line.
 
     Parameters
     ----------
@@ -221,7 +221,7 @@ def plot_profile_bands(
     ----------
     bands : list of dict
         One per video (repeat): the fine bands of
-        :meth:`drumpiv.ensemble.EnsembleField.per_z` (``z_m, vx_m_s, vx_rms_m_s,
+        :meth:`drumpiv.piv.ensemble.EnsembleField.per_z` (``z_m, vx_m_s, vx_rms_m_s,
         vz_rms_m_s, valid``), with an optional ``label``.
     z_m, vx_m_s : arrays
         The profile on the pipeline's 0.5 d bins (``profile.csv``).
@@ -276,17 +276,4 @@ def plot_profile_bands(
         ax.set_title(title, fontsize=9)
     return save_figure(fig, path)
 
-
-def analysis_figures(res, fig_dir, *, executor=None) -> dict:
-    """Every figure of an `analyze` result (see :mod:`drumpiv.pipeline`). Returns name -> path.
-
-    With an ``executor`` (the run's worker pool, idle by then) the figures are drawn in
-    parallel (:func:`drumpiv.figures.plan.submit_figures`); each is the same file either way.
-    """
-    from drumpiv.figures import plan
-
-    if executor is None:
-        jobs = plan.figure_jobs(res, fig_dir)
-        return {name: plan.draw(fn, kw) for name, (fn, kw) in jobs.items()}
-    return {name: f.result() for name, f in plan.submit_figures(res, fig_dir, executor).items()}
 

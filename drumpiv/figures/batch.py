@@ -194,8 +194,8 @@ def plot_global_k(k_grid, chi2, *, k_best, k_ci=None, threshold=None, path) -> P
 
 
 def batch_figures(res, fig_dir) -> dict:
-    """All campaign figures of a :class:`drumpiv.batch.BatchResult`. Returns name -> path."""
-    from drumpiv.model import drum_velocity
+    """All campaign figures of a :class:`~drumpiv.campaign.batch.BatchResult`; name -> path."""
+    from drumpiv.model.equations import drum_velocity
 
     fig_dir = Path(fig_dir)
     out = {}

@@ -18,7 +18,7 @@ def draw_mask(ax, excluded, *, color="magenta") -> None:
     """Outline and hatch the user's excluded regions on an image axis."""
     from matplotlib.patches import Polygon
 
-    from drumpiv.mask import mask_outline
+    from drumpiv.camera.mask import mask_outline
 
     for i, xy in enumerate(mask_outline(np.asarray(excluded, dtype=bool))):
         ax.add_patch(
@@ -33,7 +33,7 @@ def plot_full_field(ff, drum, *, path, excluded=None, omega_rad_s=None, rotation
 
     Parameters
     ----------
-    ff : drumpiv.full_field.FullFieldResult
+    ff : drumpiv.piv.full_field.FullFieldResult
     drum : DrumFrame
         Drum-frame vectors are drawn through ``drum.to_image`` (a rolled camera draws right).
     path : path-like

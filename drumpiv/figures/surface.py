@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from drumpiv.camera.drum_frame import DrumFrame, drum_coordinates
 from drumpiv.figures.base import new_figure, save_figure
-from drumpiv.geometry import DrumFrame, drum_coordinates
-from drumpiv.surface import SurfaceLine
+from drumpiv.surface.detect import SurfaceLine
 
 __all__ = ["plot_theta", "plot_calibration_overlay"]
 
@@ -27,7 +27,7 @@ def plot_theta(series: pd.DataFrame, path, *, title: str = "", regime=None) -> P
     Parameters
     ----------
     series : DataFrame
-        Columns ``time_s, theta_deg, ok`` (:func:`drumpiv.surface.surface_series`); several
+        Columns ``time_s, theta_deg, ok`` (:func:`drumpiv.surface.series.surface_series`); several
         runs concatenated are fine (each keeps its own times).
     path : path-like
         PNG written (atomically).

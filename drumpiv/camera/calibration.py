@@ -1,0 +1,453 @@
+"""Calibration of a camera set-up: drum rim, scale and frame rate, in a small TOML file.
+
+One file per set-up (``calibration/NAME.toml``), written by ``drumpiv calibrate`` and read by
+``drumpiv analyze --calibration``, which then skips the rim detection. The format is flat and
+commented so that a person can read and edit it::
+
+    format = "drumpiv-calibration-1"
+    drum_diameter_m = 0.28        # inner diameter of the drum
+    center_px = [640.0, 360.0]    # drum centre (x right, y down), pixels
+    radius_px = 330.0             # inner rim radius, pixels
+    m_per_px = 0.000424242        # = drum_diameter_m / (2 radius_px)
+    fps = 60.0
+    image_width_px = 1280
+    image_height_px = 720
+    rotation = "ccw"              # "cw", "ccw" or "auto" (read from each video's tilt)
+    source = "run01.mp4"          # optional: the video it was made from
+
+:func:`read_calibration` checks every key and their consistency and names the culprit.
+
+The record only: finding a calibration on a video (rim, rotation sense from the surface tilt)
+is a workflow above the surface detector, :func:`drumpiv.pipeline.calibrate.calibrate_video`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from drumpiv.camera.drum_frame import DrumFrame
+from drumpiv.errors import InputError
+from drumpiv.io import atomic_path
+
+__all__ = [
+    "Calibration",
+    "read_calibration",
+    "write_calibration",
+    "validate_calibration",
+    "FORMAT",
+    "roll_from_level_line",
+    "roll_from_plumb_line",
+    "lens_turn_of_line_deg",
+    "LEVEL_UNKNOWN",
+    "MAX_ELLIPSE",
+]
+
+#: Said once by calibrate, and a warning of analyze, when the camera roll is not known.
+LEVEL_UNKNOWN = (
+    "theta is measured against the image rows: the camera is assumed level; "
+    "give --roll-deg or calibrate with --level-line"
+)
+#: Default bound on 1 - axis_ratio of the rim (a camera not square to the drum); above it
+#: calibrate and analyze refuse unless --max-ellipse is raised.
+MAX_ELLIPSE = 0.03
+#: Above this 1 - axis_ratio the analysis warns (rim_ellipse) though it corrects it.
+WARN_ELLIPSE = 0.01
+
+
+def _segment(points, what: str):
+    x1, y1, x2, y2 = (float(v) for v in points)
+    if not all(math.isfinite(v) for v in (x1, y1, x2, y2)) or math.hypot(x2 - x1, y2 - y1) < 10:
+        raise InputError(f"{what} needs two distinct points at least 10 px apart, got {points}")
+    return x2 - x1, -(y2 - y1)  # screen vector, y up
+
+
+def roll_from_level_line(points) -> float:
+    """Camera roll (deg) from two image points ``(x1, y1, x2, y2)`` of a level edge.
+
+    A level edge appears turned counter-clockwise on screen by the roll, so the roll is its
+    inclination on screen (y up), folded into (-90, 90].
+    """
+    dx, dy = _segment(points, "--level-line")
+    a = math.degrees(math.atan2(dy, dx))
+    return (a + 90.0) % 180.0 - 90.0
+
+
+def roll_from_plumb_line(points) -> float:
+    """Camera roll (deg) from two image points ``(x1, y1, x2, y2)`` of a plumb line.
+
+    The upward plumb direction appears turned counter-clockwise by the roll: ``(-sin r, cos r)``
+    on screen (y up).
+    """
+    dx, dy = _segment(points, "--plumb-line")
+    if dy < 0:
+        dx, dy = -dx, -dy
+    return math.degrees(math.atan2(-dx, dy))
+
+
+#: Radial distortion assumed for an uncorrected lens when judging where a level or plumb
+#: line may be measured: ``rho -> rho (1 + k rho^2)``, ``rho`` over the half diagonal.
+LENS_BARREL_K = 0.01
+#: A roll line whose possible turn by that lens exceeds this (deg) gets a warning.
+WARN_LENS_TURN_DEG = 0.1
+
+
+def lens_turn_of_line_deg(points, image_size, k: float = LENS_BARREL_K) -> float:
+    """How far (deg) a radial lens distortion ``k`` turns a short line at ``points``.
+
+    A barrel (or pincushion) distortion about the image centre turns a horizontal or
+    vertical segment at ``(x, y)`` from the centre by ``2 k x y / r_n^2`` rad (``r_n``: the
+    half diagonal); zero on the image's middle row and column, largest in the corners. The
+    roll measured from a level line in a corner is off by that much, and theta with it
+    (bad_day: a level bar in the top-left corner of a 1280x720 frame, 1 % barrel: 0.36 deg;
+    the drum itself, about the image centre, is hardly turned). ``image_size``: (w, h).
+    """
+    x1, y1, x2, y2 = (float(v) for v in points)
+    w, h = (float(v) for v in image_size)
+    x = (x1 + x2) / 2 - (w - 1) / 2
+    y = (y1 + y2) / 2 - (h - 1) / 2
+    rn2 = (w / 2) ** 2 + (h / 2) ** 2
+    return abs(math.degrees(2.0 * k * x * y / rn2))
+
+
+FORMAT = "drumpiv-calibration-2"
+# format 1 had no roll, ellipse or geometry source; it still reads (a level camera not known)
+_FORMATS = ("drumpiv-calibration-1", FORMAT)
+# 2 radius_px m_per_px must equal drum_diameter_m to this relative precision (values are
+# written exactly; a hand edit of one without the other is caught)
+_SCALE_RTOL = 1e-3
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A camera set-up: where the drum is in the image, the scale and the frame rate.
+
+    Attributes
+    ----------
+    center_px : (float, float)
+        Drum centre ``(x, y)`` in image pixels (``y`` down).
+    radius_px : float
+        Inner rim radius, pixels.
+    m_per_px : float
+        Scale, metres per pixel.
+    drum_diameter_m : float
+        Inner diameter of the drum.
+    fps : float
+        Frames per second.
+    image_size : (int, int)
+        ``(width, height)`` of the frames, pixels.
+    rotation : str
+        ``"cw"``, ``"ccw"`` or ``"auto"``.
+    source : str or None
+        The video the calibration was made from.
+    theta_deg : float or None
+        Mean surface angle found while calibrating (information only).
+    notes : dict
+        Free-form extra keys (kept, not interpreted).
+    roll_deg : float or None
+        Camera roll, degrees (> 0: the true horizontal appears turned counter-clockwise on
+        screen); None when unknown (theta is then measured against the image rows).
+    roll_source : str or None
+        How the roll was obtained: ``"given"``, ``"level-line"`` or ``"plumb-line"``.
+    axis_ratio, ellipse_angle_deg : float
+        The rim ellipse (minor/major; major axis CCW on screen from +x), 1.0/0.0 for a circle.
+    geometry_source : str
+        ``"detected"`` (rim detection) or ``"given"`` (``--center-px``/``--radius-px``).
+    """
+
+    center_px: tuple[float, float]
+    radius_px: float
+    m_per_px: float
+    drum_diameter_m: float
+    fps: float
+    image_size: tuple[int, int]
+    rotation: str = "auto"
+    source: str | None = None
+    theta_deg: float | None = None
+    notes: dict = field(default_factory=dict)
+    roll_deg: float | None = None
+    roll_source: str | None = None
+    axis_ratio: float = 1.0
+    ellipse_angle_deg: float = 0.0
+    geometry_source: str = "detected"
+
+    @property
+    def roll_known(self) -> bool:
+        """Whether the camera roll was measured or given (else theta assumes a level camera)."""
+        return self.roll_deg is not None
+
+    @property
+    def drum(self) -> DrumFrame:
+        """The full :class:`~drumpiv.camera.drum_frame.DrumFrame` (roll and rim ellipse in it)."""
+        return DrumFrame(
+            center_px=self.center_px,
+            radius_px=self.radius_px,
+            m_per_px=self.m_per_px,
+            roll_deg=0.0 if self.roll_deg is None else float(self.roll_deg),
+            axis_ratio=float(self.axis_ratio),
+            ellipse_angle_deg=float(self.ellipse_angle_deg),
+        )
+
+    def drum_frame(self) -> DrumFrame:
+        """Same as :attr:`drum` (a method, for symmetry with the pipeline's other steps)."""
+        return self.drum
+
+    @property
+    def image_shape(self) -> tuple[int, int]:
+        """``(height, width)`` of the frames, as numpy shapes read."""
+        return (int(self.image_size[1]), int(self.image_size[0]))
+
+    def check_frame_shape(self, shape: tuple[int, int], what: str = "the video") -> None:
+        """Raise InputError unless frames of ``shape = (h, w)`` fit this calibration."""
+        w, h = self.image_size
+        if tuple(shape) != (h, w):
+            raise InputError(
+                f"calibration is for {w}x{h} frames but {what} has {shape[1]}x{shape[0]}: "
+                "recalibrate (drumpiv calibrate) or pick the right file"
+            )
+
+
+_REQUIRED = (
+    "drum_diameter_m",
+    "center_px",
+    "radius_px",
+    "m_per_px",
+    "fps",
+    "image_width_px",
+    "image_height_px",
+)
+# "piv": the set-up's PIV settings (drumpiv.piv.config reads and checks that table)
+_KNOWN = set(_REQUIRED) | {
+    "format",
+    "rotation",
+    "source",
+    "theta_deg",
+    "notes",
+    "piv",
+    "roll_deg",
+    "roll_source",
+    "axis_ratio",
+    "ellipse_angle_deg",
+    "geometry_source",
+}
+_ROLL_SOURCES = ("given", "level-line", "plumb-line")
+_GEOMETRY_SOURCES = ("detected", "given")
+
+
+def _positive(d: dict, key: str, where: str) -> float:
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
+        raise InputError(f"{where}: key '{key}' must be a positive number, got {v!r}")
+    return float(v)
+
+
+def validate_calibration(data: dict, where: str = "calibration") -> Calibration:
+    """Check a calibration mapping (as read from TOML) and build a :class:`Calibration`.
+
+    Raises
+    ------
+    InputError
+        A required key is missing, has the wrong type or sign, or the keys disagree
+        (``2 radius_px m_per_px != drum_diameter_m``, centre outside the image, a rim that
+        does not fit the image, an unknown rotation).
+    """
+    missing = [k for k in _REQUIRED if k not in data]
+    if missing:
+        raise InputError(f"{where}: missing key '{missing[0]}' (required: {', '.join(_REQUIRED)})")
+    fmt = data.get("format", FORMAT)
+    if fmt not in _FORMATS:
+        raise InputError(f"{where}: key 'format' is {fmt!r}, expected {FORMAT!r}")
+    D = _positive(data, "drum_diameter_m", where)
+    r = _positive(data, "radius_px", where)
+    mpp = _positive(data, "m_per_px", where)
+    fps = _positive(data, "fps", where)
+    size = []
+    for key in ("image_width_px", "image_height_px"):
+        v = data[key]
+        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+            raise InputError(f"{where}: key '{key}' must be a positive integer, got {v!r}")
+        size.append(v)
+    c = data["center_px"]
+    if (
+        not isinstance(c, list)
+        or len(c) != 2
+        or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in c)
+        or not all(math.isfinite(v) for v in c)
+    ):
+        raise InputError(f"{where}: key 'center_px' must be [x, y] in pixels, got {c!r}")
+    cx, cy = float(c[0]), float(c[1])
+    if not (0 <= cx < size[0] and 0 <= cy < size[1]):
+        raise InputError(
+            f"{where}: key 'center_px' = [{cx:g}, {cy:g}] lies outside the "
+            f"{size[0]}x{size[1]} image"
+        )
+    if r > max(size):
+        raise InputError(f"{where}: key 'radius_px' = {r:g} is larger than the image")
+    if abs(2 * r * mpp - D) > _SCALE_RTOL * D:
+        raise InputError(
+            f"{where}: keys 'radius_px', 'm_per_px' and 'drum_diameter_m' disagree: "
+            f"2 x {r:g} px x {mpp:g} m/px = {2 * r * mpp:.6g} m, not {D:g} m"
+        )
+    rotation = data.get("rotation", "auto")
+    if rotation not in ("cw", "ccw", "auto"):
+        raise InputError(f"{where}: key 'rotation' must be cw, ccw or auto, got {rotation!r}")
+    source = data.get("source")
+    if source is not None and not isinstance(source, str):
+        raise InputError(f"{where}: key 'source' must be a string, got {source!r}")
+    theta = data.get("theta_deg")
+    if theta is not None and (isinstance(theta, bool) or not isinstance(theta, int | float)):
+        raise InputError(f"{where}: key 'theta_deg' must be a number, got {theta!r}")
+    roll = data.get("roll_deg")
+    if roll is not None and (
+        isinstance(roll, bool) or not isinstance(roll, int | float) or not abs(roll) <= 45.0
+    ):
+        raise InputError(
+            f"{where}: key 'roll_deg' must be a number of degrees in [-45, 45], got {roll!r}"
+        )
+    roll_source = data.get("roll_source")
+    if roll_source is not None and roll_source not in _ROLL_SOURCES:
+        raise InputError(
+            f"{where}: key 'roll_source' must be one of {', '.join(_ROLL_SOURCES)}, "
+            f"got {roll_source!r}"
+        )
+    q = data.get("axis_ratio", 1.0)
+    if isinstance(q, bool) or not isinstance(q, int | float) or not 0.5 < q <= 1.0:
+        raise InputError(f"{where}: key 'axis_ratio' must be in (0.5, 1] (minor/major), got {q!r}")
+    e_ang = data.get("ellipse_angle_deg", 0.0)
+    if isinstance(e_ang, bool) or not isinstance(e_ang, int | float) or not math.isfinite(e_ang):
+        raise InputError(f"{where}: key 'ellipse_angle_deg' must be a number, got {e_ang!r}")
+    geo = data.get("geometry_source", "detected")
+    if geo not in _GEOMETRY_SOURCES:
+        raise InputError(f"{where}: key 'geometry_source' must be detected or given, got {geo!r}")
+    notes = dict(data.get("notes", {})) if isinstance(data.get("notes", {}), dict) else {}
+    unknown = sorted(set(data) - _KNOWN)
+    if unknown:
+        raise InputError(
+            f"{where}: unknown key '{unknown[0]}' (a typo?); "
+            f"known keys: {', '.join(sorted(_KNOWN))}"
+        )
+    return Calibration(
+        center_px=(cx, cy),
+        radius_px=r,
+        m_per_px=mpp,
+        drum_diameter_m=D,
+        fps=fps,
+        image_size=(size[0], size[1]),
+        rotation=rotation,
+        source=source,
+        theta_deg=None if theta is None else float(theta),
+        notes=notes,
+        roll_deg=None if roll is None else float(roll),
+        roll_source=roll_source if roll is not None else None,
+        axis_ratio=float(q),
+        ellipse_angle_deg=float(e_ang),
+        geometry_source=geo,
+    )
+
+
+def read_calibration(path: str | os.PathLike) -> Calibration:
+    """Read and check a calibration TOML file.
+
+    Raises
+    ------
+    InputError
+        Missing or unreadable file, invalid TOML, or any problem found by
+        :func:`validate_calibration` (the message names the key).
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: no such calibration file")
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{p}: not a valid TOML file ({exc})") from None
+    return validate_calibration(data, where=str(p))
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(float(v))  # shortest repr that reads back exactly
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def calibration_toml(cal: Calibration, header: str | None = None) -> str:
+    """The TOML text of a calibration (flat, commented)."""
+    lines = []
+    if header:
+        lines += [f"# {h}".rstrip() for h in header.splitlines()]
+        lines.append("")
+    rows = [
+        ("format", FORMAT, "drumpiv calibration file"),
+        ("drum_diameter_m", cal.drum_diameter_m, "inner diameter of the drum, m"),
+        ("center_px", [float(cal.center_px[0]), float(cal.center_px[1])], "drum centre (x, y)"),
+        ("radius_px", float(cal.radius_px), "inner rim radius, px"),
+        ("m_per_px", float(cal.m_per_px), "scale = drum_diameter_m / (2 radius_px)"),
+        ("fps", float(cal.fps), "frames per second"),
+        ("image_width_px", int(cal.image_size[0]), ""),
+        ("image_height_px", int(cal.image_size[1]), ""),
+        ("rotation", cal.rotation, "cw | ccw (as the camera sees it) | auto"),
+        ("geometry_source", cal.geometry_source, "detected | given (--center-px/--radius-px)"),
+        ("axis_ratio", float(cal.axis_ratio), "rim ellipse minor/major (1 = circle)"),
+        ("ellipse_angle_deg", float(cal.ellipse_angle_deg), "major axis, CCW on screen from +x"),
+    ]
+    if cal.roll_deg is not None:
+        rows.append(("roll_deg", float(cal.roll_deg), "camera roll, > 0: horizon turned CCW"))
+        rows.append(("roll_source", cal.roll_source or "given", "given | level-line | plumb-line"))
+    if cal.theta_deg is not None:
+        rows.append(("theta_deg", float(cal.theta_deg), "mean surface angle seen (info only)"))
+    if cal.source is not None:
+        rows.append(("source", str(cal.source), "video the calibration was made from"))
+    for key, value, comment in rows:
+        text = f"{key} = {_toml_value(value)}"
+        lines.append(f"{text:<40} # {comment}" if comment else text)
+    if cal.notes:
+        lines += ["", "[notes]"]
+        lines += [f"{k} = {_toml_value(v)}" for k, v in cal.notes.items()]
+    return "\n".join(lines) + "\n"
+
+
+def write_calibration(path: str | os.PathLike, cal: Calibration, header: str | None = None) -> Path:
+    """Write a calibration TOML atomically (checked by reading it back). Returns the path."""
+
+    text = calibration_toml(cal, header)
+    validate_calibration(tomllib.loads(text), where=str(path))
+    p = Path(path)
+    with atomic_path(p) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    return p
+
+
+def given_rim(center_px, radius_px, shape):
+    """A RimFit for a rim given by hand (checked against the image ``shape = (h, w)``)."""
+    from drumpiv.camera.rim import RimFit
+
+    cx, cy = (float(v) for v in center_px)
+    r = float(radius_px)
+    h, w = shape
+    if not (math.isfinite(cx) and math.isfinite(cy) and 0 <= cx < w and 0 <= cy < h):
+        raise InputError(f"--center-px {cx:g},{cy:g} lies outside the {w}x{h} image")
+    if not (math.isfinite(r) and 0 < r <= max(h, w)):
+        raise InputError(f"--radius-px must be > 0 and fit the {w}x{h} image, got {r:g}")
+    return RimFit((cx, cy), r, 0.0, 1.0, 0, r)
+
+
+def check_ellipse(axis_ratio: float, max_ellipse: float, where: str) -> None:
+    """Refuse a rim further from a circle than ``max_ellipse`` (1 - minor/major)."""
+    if 1.0 - axis_ratio > max_ellipse:
+        raise InputError(
+            f"{where}: the rim is an ellipse (axis ratio {axis_ratio:.4f}, "
+            f"{1 - axis_ratio:.1%} from round, more than {max_ellipse:.0%}): the camera looks "
+            "at the drum obliquely; square it up, or accept it with --max-ellipse "
+            f"{min(0.2, round(1 - axis_ratio + 0.01, 2)):g}"
+        )

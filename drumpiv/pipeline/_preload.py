@@ -1,0 +1,39 @@
+"""Imported once by the worker pool's fork server (:data:`drumpiv.pipeline.pool.WORKER_MODULES`).
+
+It runs the free-surface detector on a small drawn drum, so that its numba kernels are loaded
+from their cache (or compiled, the first time on a machine) in the fork server, before any
+worker exists: every worker forks with them ready instead of paying ~0.45 s on its first frame,
+in the middle of the pass. OpenCV runs single-threaded here (below): a fork server with
+OpenCV's thread pool started would fork workers that deadlock.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from drumpiv.camera.drum_frame import DrumFrame
+from drumpiv.surface.detect import detect_surface
+
+
+def warm_surface_kernels() -> bool:
+    """One surface detection on a drawn half-full drum (grey bed texture, dark empty half).
+
+    Returns whether a surface was found (the kernels ran along the whole detector).
+    """
+    rng = np.random.default_rng(0)
+    ny, nx, r = 240, 320, 100.0
+    yy, xx = np.mgrid[0:ny, 0:nx]
+    inside = (xx - 160.0) ** 2 + (yy - 120.0) ** 2 <= r**2
+    bed = inside & (yy > 120 + 0.3 * (xx - 160))  # a bed tilted by ~17 degrees
+    frame = np.full((ny, nx), 18, np.uint8)
+    texture = rng.integers(90, 230, size=(ny // 4 + 1, nx // 4 + 1)).astype(np.uint8)
+    frame[bed] = np.kron(texture, np.ones((4, 4), np.uint8))[:ny, :nx][bed]
+    line = detect_surface(frame, DrumFrame((160.0, 120.0), r, 1e-3), grain_diameter_m=4e-3)
+    return bool(line.ok)
+
+
+# OpenCV with its own thread pool in the fork server would hand the workers that pool's locks,
+# held: a forked child deadlocks at its first OpenCV call. One thread: no pool is started.
+cv2.setNumThreads(1)
+warm_surface_kernels()

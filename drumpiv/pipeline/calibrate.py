@@ -1,0 +1,172 @@
+"""``drumpiv calibrate``: a calibration found on a video (rim, scale, roll, rotation sense).
+
+Takes a video, the drum's inner diameter and, optionally, a roll (given, or a level or plumb
+line), a rim by hand and a mask; gives a :class:`CalibrationRun`: the
+:class:`~drumpiv.camera.calibration.Calibration` record to write, the rim fit and what to draw
+on the overlay. It lives in the pipeline (not in ``camera/``) because the rotation sense is read
+from the tilt of the free surface (:mod:`drumpiv.surface`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+from drumpiv.camera.calibration import MAX_ELLIPSE, Calibration, check_ellipse, given_rim
+from drumpiv.camera.drum_frame import DrumFrame
+from drumpiv.errors import InputError
+
+__all__ = [
+    "CalibrationRun",
+    "calibrate_video",
+]
+
+@dataclass(frozen=True)
+class CalibrationRun:
+    """What :func:`calibrate_video` found: the calibration and the evidence behind it."""
+
+    calibration: Calibration
+    rim: object  # drumpiv.camera.rim.RimFit
+    surface: object  # pandas.DataFrame from drumpiv.surface.series.surface_series
+    sample_frame: object  # a frame for the overlay
+    sample_line: object  # its SurfaceLine
+    rotation_found: str | None  # from the tilt (None if no surface was found)
+    excluded: object = None  # the user's mask (bool image, True = excluded), or None
+
+
+def calibrate_video(
+    path: str | os.PathLike,
+    *,
+    drum_diameter_m: float,
+    fps: float | None = None,
+    rotation: str = "auto",
+    start_s: float = 0.0,
+    duration_s: float | None = None,
+    n_frames: int = 100,
+    grain_diameter_m: float | None = None,
+    allow_truncated: bool = False,
+    center_px: tuple[float, float] | None = None,
+    radius_px: float | None = None,
+    roll_deg: float | None = None,
+    roll_source: str | None = None,
+    max_ellipse: float = MAX_ELLIPSE,
+    mask: str | os.PathLike | None = None,
+) -> CalibrationRun:
+    """Calibrate a camera set-up from one of its videos (what ``drumpiv calibrate`` runs).
+
+    The rim is found on the mean of ``n_frames`` frames (:func:`drumpiv.camera.video.mean_image`,
+    :func:`drumpiv.camera.rim.find_rim`); the free surface is measured on up to 50 of them, which
+    gives the rotation sense (unless forced) and the mean angle.
+
+    Parameters
+    ----------
+    path : path-like
+        Video file or image folder.
+    drum_diameter_m : float
+        Inner drum diameter (0.28 m for the paper's drum).
+    fps : float, optional
+        Overrides the video's frame rate (required for image folders).
+    rotation : {"auto", "cw", "ccw"}
+        Force the rotation sense; ``"auto"`` reads it from the surface tilt.
+    start_s, duration_s, n_frames, allow_truncated
+        Frame selection (see :func:`drumpiv.camera.video.open_frames`).
+    grain_diameter_m : float, optional
+        Grain size for the surface detection.
+    center_px, radius_px : optional
+        The rim given by hand (both or neither): no detection (``geometry_source = "given"``).
+    roll_deg, roll_source : optional
+        Camera roll (degrees, > 0: horizon turned CCW on screen) and how it was obtained
+        (``"given"``, ``"level-line"``, ``"plumb-line"``); None: unknown (a level camera assumed).
+    max_ellipse : float
+        Largest ``1 - axis_ratio`` of a detected rim accepted (default 3 %).
+    mask : path-like, optional
+        PNG of the frames' size, non-zero = excluded (:mod:`drumpiv.camera.mask`): painted over on
+        the
+        mean image before the rim search, and left out by the surface detector.
+
+    Returns
+    -------
+    CalibrationRun
+
+    Raises
+    ------
+    InputError
+        Unreadable video, no drum found, bad parameters.
+    """
+    from drumpiv.camera.rim import find_rim
+    from drumpiv.camera.video import mean_image, open_frames
+    from drumpiv.surface.detect import detect_surface
+    from drumpiv.surface.series import rotation_sense, surface_series
+
+    if not (math.isfinite(drum_diameter_m) and drum_diameter_m > 0):
+        raise InputError(f"--drum-diameter must be a positive length in m, got {drum_diameter_m}")
+    if rotation not in ("auto", "cw", "ccw"):
+        raise InputError(f"--rotation must be auto, cw or ccw, got {rotation!r}")
+    src = open_frames(
+        path, fps=fps, start_s=start_s, duration_s=duration_s, allow_truncated=allow_truncated
+    )
+    excluded = None
+    if (center_px is None) != (radius_px is None):
+        raise InputError("give both --center-px X,Y and --radius-px R, or neither")
+    if mask is not None:
+        from drumpiv.camera.mask import read_mask
+
+        excluded = read_mask(mask, src.shape)
+    if center_px is not None:
+        rim = given_rim(center_px, radius_px, src.shape)
+        geometry_source = "given"
+    else:
+        img = mean_image(src, n_frames=n_frames)
+        if excluded is not None:
+            from drumpiv.camera.mask import fill_excluded
+
+            img = fill_excluded(img, excluded)  # a glare edge must not pass for the rim
+        try:
+            rim = find_rim(img)
+        except InputError as exc:
+            raise InputError(f"{src.path}: {exc}") from None
+        check_ellipse(rim.axis_ratio, max_ellipse, str(src.path))
+        geometry_source = "detected"
+    drum = DrumFrame(
+        rim.center_px,
+        rim.radius_px,
+        drum_diameter_m / (2 * rim.radius_px),
+        roll_deg=0.0 if roll_deg is None else float(roll_deg),
+        axis_ratio=rim.axis_ratio,
+        ellipse_angle_deg=rim.ellipse_angle_deg,
+    )
+    sel = src.frame_indices
+    picked = sel[:: max(1, len(sel) // 50)][:50]
+    series = surface_series(
+        src, drum, frames=picked, grain_diameter_m=grain_diameter_m, mask=excluded
+    )
+    found = None
+    if series["ok"].any():
+        try:
+            found = rotation_sense(series)
+        except InputError:
+            found = None
+    final = rotation if rotation != "auto" else (found or "auto")
+    ok = series[series["ok"]]
+    theta = float(ok["theta_deg"].mean()) if len(ok) else None
+    sample_index = int(ok["frame"].iloc[len(ok) // 2]) if len(ok) else int(picked[0])
+    sample = src.read(sample_index)
+    line = detect_surface(sample, drum, grain_diameter_m=grain_diameter_m, mask=excluded)
+    cal = Calibration(
+        center_px=rim.center_px,
+        radius_px=rim.radius_px,
+        m_per_px=drum.m_per_px,
+        drum_diameter_m=float(drum_diameter_m),
+        fps=src.fps,
+        image_size=(src.shape[1], src.shape[0]),
+        rotation=final,
+        source=src.path.name,
+        theta_deg=theta,
+        roll_deg=None if roll_deg is None else float(roll_deg),
+        roll_source=None if roll_deg is None else (roll_source or "given"),
+        axis_ratio=float(rim.axis_ratio),
+        ellipse_angle_deg=float(rim.ellipse_angle_deg),
+        geometry_source=geometry_source,
+    )
+    return CalibrationRun(cal, rim, series, sample, line, found, excluded)

@@ -1,0 +1,185 @@
+"""Steps 3 and 4 of ``analyze``: the repeats of one condition combined, and the fit.
+
+:func:`combine_runs` -- the videos' profiles combined bin by bin (the paper's three repeats),
+the surface angle and heights averaged, the regime kept; gives a :class:`ConditionResult`.
+:func:`fit_condition` -- the model fitted to it with xi and k fixed
+(:func:`drumpiv.model.fit.fit_profile`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from drumpiv.errors import InputError
+from drumpiv.pipeline.measure import VideoResult
+from drumpiv.pipeline.settings import AnalyzeSettings
+
+__all__ = [
+    "ConditionResult",
+    "combine_runs",
+    "fit_condition",
+]
+
+def _finite_mean(x) -> float:
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    return float(x.mean()) if len(x) else float("nan")
+
+
+def _surface_means(runs) -> dict:
+    """The local surface at Sigma (means over the ok frames, then over the repeats), its
+    spread (over the frames of one video, between repeats for several) and the fraction of
+    frames with a surface."""
+    th, H, frac, H_frames = [], [], [], []
+    for r in runs:
+        s = r.surface
+        ok = s["ok"].to_numpy(bool)
+        frac.append(float(ok.mean()) if len(ok) else 0.0)
+        if "H_sigma_m" in s:
+            th.append(_finite_mean(s["theta_sigma_deg"].to_numpy(float)[ok]))
+            H_frames = s["H_sigma_m"].to_numpy(float)[ok]
+            H.append(_finite_mean(H_frames))
+    spread = np.asarray(H if len(runs) > 1 else H_frames, dtype=float)
+    spread = spread[np.isfinite(spread)]
+    return {
+        "theta_sigma_deg": _finite_mean(th),
+        "H_sigma_m": _finite_mean(H),
+        "H_sigma_std_m": float(spread.std(ddof=1)) if len(spread) > 1 else float("nan"),
+        "surface_fraction": float(np.mean(frac)) if frac else float("nan"),
+    }
+
+
+# Step 3: repeats of one condition combined
+
+
+@dataclass
+class ConditionResult:
+    """Repeats of one condition, combined; the input of the fit."""
+
+    runs: list[VideoResult]
+    profile: object  # combined Profile
+    theta_deg: float
+    theta_std_deg: float
+    H_m: float
+    H_std_m: float
+    R_m: float
+    rotation: str
+    regime: str
+    # the local surface at Sigma (means over the ok frames) and the fraction of frames with a
+    # surface; theta_deg/H_m above are the chord's
+    theta_sigma_deg: float = float("nan")
+    H_sigma_m: float = float("nan")
+    H_sigma_std_m: float = float("nan")
+    surface_fraction: float = float("nan")
+
+    @property
+    def H_fit_m(self) -> float:
+        """The bed height the model is fitted with: the local one at Sigma where measured."""
+        return self.H_sigma_m if math.isfinite(self.H_sigma_m) else self.H_m
+
+
+def _regime_name(regime) -> str:
+    return getattr(regime, "regime", str(regime))
+
+
+def combine_runs(runs: Sequence[VideoResult], settings: AnalyzeSettings) -> ConditionResult:
+    """Combine repeats: the profile is their mean, its uncertainty the spread between repeats.
+
+    With one video the profile is that video's, with its own per-bin standard errors. Repeats must
+    share the frame rate, the rotation sense and the drum (radius within 1 %).
+    """
+    from drumpiv.piv.profile import combine_repeats, trim_empty_bins
+
+    if not runs:
+        raise InputError("no video to combine")
+    ref = runs[0]
+    for r in runs[1:]:
+        if abs(r.fps - ref.fps) > 1e-6 * ref.fps:
+            raise InputError(
+                f"repeats have different frame rates: {ref.path} {ref.fps:g} fps, "
+                f"{r.path} {r.fps:g} fps"
+            )
+        if r.rotation != ref.rotation:
+            raise InputError(
+                f"repeats rotate in different senses: {ref.path} {ref.rotation}, "
+                f"{r.path} {r.rotation}"
+            )
+        Ra, Rb = ref.drum.drum.radius_m, r.drum.drum.radius_m
+        if abs(Ra - Rb) > 0.01 * Ra:
+            raise InputError(
+                f"repeats see different drums: radius {Ra:.4g} m in {ref.path}, "
+                f"{Rb:.4g} m in {r.path}"
+            )
+    non_rolling = [
+        (r.path, _regime_name(r.regime)) for r in runs if _regime_name(r.regime) != "rolling"
+    ]
+    if non_rolling and not settings.include_non_rolling:
+        msg = ", ".join(f"{p}: {g}" for p, g in non_rolling)
+        raise InputError(
+            f"not in the rolling regime ({msg}); the model describes rolling flows only "
+            "(--include-non-rolling to analyse anyway)"
+        )
+    thetas = np.array([r.surface.loc[r.surface["ok"], "theta_deg"].mean() for r in runs])
+    Hs = np.array([r.surface.loc[r.surface["ok"], "H_m"].mean() for r in runs])
+    if len(runs) == 1:
+        s = runs[0].surface.loc[runs[0].surface["ok"]]
+        theta_std, H_std = float(s["theta_deg"].std(ddof=1)), float(s["H_m"].std(ddof=1))
+        profile = runs[0].profile
+    else:
+        theta_std, H_std = float(thetas.std(ddof=1)), float(Hs.std(ddof=1))
+        profile = combine_repeats([r.profile for r in runs])
+    profile = trim_empty_bins(profile)
+    regimes = {_regime_name(r.regime) for r in runs}
+    return ConditionResult(
+        runs=list(runs),
+        profile=profile,
+        theta_deg=float(thetas.mean()),
+        theta_std_deg=theta_std,
+        H_m=float(Hs.mean()),
+        H_std_m=H_std,
+        R_m=float(np.mean([r.drum.drum.radius_m for r in runs])),
+        rotation=ref.rotation,
+        regime=regimes.pop() if len(regimes) == 1 else "mixed",
+        **_surface_means(runs),
+    )
+
+
+# Step 4: the fit
+
+
+def fit_condition(cond: ConditionResult, settings: AnalyzeSettings):
+    """Fit z_s and lambda (xi and k fixed) on the part of the profile the model covers."""
+    from drumpiv.model.fit import fit_profile
+    from drumpiv.piv.profile import check_profile
+
+    prof = cond.profile
+    check_profile(prof)
+    z = np.asarray(prof.z_m)
+    keep = np.isfinite(prof.vx_m_s) & (prof.n > 0)
+    H = cond.H_fit_m  # z/H with the local height at Sigma (the chord's theta stays the model's)
+    keep &= (z >= settings.fit_z_min_h * H) & (z <= settings.fit_z_max_h * H)
+    sem = np.asarray(prof.vx_sem_m_s)[keep]
+    sem = sem if np.all(np.isfinite(sem) & (sem > 0)) else None
+    repeats = None
+    if len(cond.runs) > 1:
+        repeats = []
+        for r in cond.runs:
+            ok = np.isfinite(r.profile.vx_m_s)
+            repeats.append(np.interp(z[keep], r.profile.z_m[ok], r.profile.vx_m_s[ok]))
+    return fit_profile(
+        z[keep],
+        np.asarray(prof.vx_m_s)[keep],
+        theta_rad=math.radians(cond.theta_deg),
+        H_m=H,
+        R_m=cond.R_m,
+        d_m=settings.grain_diameter_m,
+        omega_rad_s=settings.omega_rad_s,
+        k=settings.k,
+        xi=settings.xi,
+        sem_m_s=sem,
+        repeats=repeats,
+    )

@@ -1,0 +1,222 @@
+"""Step 1 of ``analyze``: where the drum is, and the surfaces sampled before the pass.
+
+Takes the settings and an open frame source; gives a :class:`DrumLocation` (the
+:class:`~drumpiv.camera.drum_frame.DrumFrame` from a calibration file, a rim given by hand, or
+the rim found on the mean image of the first seconds, :func:`locate_drum`), the surfaces of
+frames sampled across the video (rotation sense, glare, the regime check before the pass) and
+the automatic glare mask with its warning.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from drumpiv.camera.drum_frame import DrumFrame
+from drumpiv.errors import InputError
+from drumpiv.pipeline._excluded import _read_excluded, _union_excluded
+from drumpiv.pipeline.pool import release_freed_memory
+from drumpiv.pipeline.settings import AnalyzeSettings
+
+__all__ = [
+    "locate_drum",
+]
+
+
+
+@dataclass(frozen=True)
+class DrumLocation:
+    """Where the drum is in the image, and where that came from."""
+
+    drum: DrumFrame
+    source: str  # "calibration:<file>" or "detected"
+    nominal_radius_m: float  # half the drum diameter the user or the calibration gave
+    rotation: str | None = None  # from the calibration, when it says
+    warnings: tuple = ()  # {"code", "message"} dicts: level_unknown, rim_ellipse
+
+
+def rim_from_video(settings: AnalyzeSettings) -> bool:
+    """True when the rim is found on the video's mean image (no calibration, no rim by hand)."""
+    return not settings.calibration and settings.center_px is None
+
+
+def locate_drum(
+    source, settings: AnalyzeSettings, *, threads: int = 1, keep: dict | None = None
+) -> DrumLocation:
+    """The drum rim and scale: from the calibration file, given by hand, or detected.
+
+    Detection runs on the mean of a few frames spread over the analysed range, where the moving
+    grains blur out and the rim stays. ``settings.roll_deg`` overrides the calibration's roll;
+    an unknown roll (and a rim ellipse beyond 1 %) is reported in ``warnings``. The frames of
+    the mean image are decoded on ``threads`` threads; ``keep`` is passed to
+    :func:`drumpiv.camera.video.mean_image` (frames wanted later, kept when it decodes them).
+    """
+    from dataclasses import replace
+
+    from drumpiv.camera import calibration as calib
+    from drumpiv.camera.rim import detect_drum
+    from drumpiv.camera.video import mean_image
+
+    roll = settings.roll_deg
+    if settings.calibration:
+        cal = calib.read_calibration(settings.calibration)
+        drum = cal.drum
+        cal.check_frame_shape(source.shape, what=str(source.path))
+        if settings.drum_diameter_m is not None:
+            d_cal = 2 * drum.radius_m
+            if abs(d_cal - settings.drum_diameter_m) > 0.01 * settings.drum_diameter_m:
+                raise InputError(
+                    f"--drum-diameter {settings.drum_diameter_m} m disagrees with the calibration: "
+                    f"{d_cal:.4g} m ({settings.calibration})"
+                )
+        rot = cal.rotation if cal.rotation in ("cw", "ccw") else None
+        where, nominal = f"calibration:{settings.calibration}", 0.5 * cal.drum_diameter_m
+        roll = cal.roll_deg if roll is None else roll
+    elif settings.center_px is not None:
+        rim = calib.given_rim(settings.center_px, settings.radius_px, source.shape)
+        mpp = settings.drum_diameter_m / (2 * rim.radius_px)
+        drum = DrumFrame(rim.center_px, rim.radius_px, mpp)
+        rot, where, nominal = None, "given", 0.5 * settings.drum_diameter_m
+    else:
+        img = mean_image(source, max_span_s=mean_span_s(settings), threads=threads, keep=keep)
+        release_freed_memory()  # the decoder threads' buffers, before the rim search's
+        if settings.mask:  # glare edges under the mask must not pass for the rim
+            from drumpiv.camera.mask import fill_excluded, read_mask
+
+            img = fill_excluded(img, read_mask(settings.mask, img.shape))
+        drum = detect_drum(img, drum_diameter_m=settings.drum_diameter_m)
+        calib.check_ellipse(drum.axis_ratio, settings.max_ellipse, str(source.path))
+        rot, where, nominal = None, "detected", 0.5 * settings.drum_diameter_m
+    warnings = []
+    if roll is None:
+        warnings.append({"code": "level_unknown", "message": calib.LEVEL_UNKNOWN})
+    else:
+        drum = replace(drum, roll_deg=float(roll))
+    if 1.0 - drum.axis_ratio > calib.WARN_ELLIPSE:
+        warnings.append(
+            {
+                "code": "rim_ellipse",
+                "message": f"the rim is an ellipse (axis ratio {drum.axis_ratio:.4f}): the camera "
+                "is not square to the drum; corrected, but square it up if you can",
+            }
+        )
+    return DrumLocation(drum, where, nominal, rot, tuple(warnings))
+
+
+#: Grain diameters the rim must travel during the mean image for the grains to blur out, and
+#: the bounds of its span (seconds).
+MEAN_TRAVEL_D = 10.0
+MEAN_SPAN_S = (2.0, 10.0)
+
+
+def mean_span_s(settings: AnalyzeSettings) -> float:
+    """How many seconds of video the mean image of the rim detection averages.
+
+    Long enough for the grains at the wall, which move with the drum at Omega R, to travel
+    :data:`MEAN_TRAVEL_D` grain diameters (they then blur out; the rim does not move), within
+    :data:`MEAN_SPAN_S`: 2.4 s for 14 mm grains at 4 rpm in a 0.28 m drum, where a fixed 10 s
+    decoded four times as many frames for the same image.
+    """
+    lo, hi = MEAN_SPAN_S
+    speed = settings.omega_rad_s * 0.5 * (settings.drum_diameter_m or 0.0)
+    if not speed > 0:
+        return hi
+    return float(np.clip(MEAN_TRAVEL_D * settings.grain_diameter_m / speed, lo, hi))
+
+
+def _sample_indices(source, settings: AnalyzeSettings, n_samples: int = 25,
+                    min_step: int = 4) -> range:
+    """The frames sampled before the pass: ``n_samples`` near the start, ``>= min_step`` apart.
+
+    When the rim is found from the video they are frames the mean image decodes anyway
+    (:func:`drumpiv.camera.video.mean_image_frames`), so they are not decoded twice; otherwise every
+    ``min_step``-th frame from the start.
+    """
+    sel = source.frame_indices
+    if rim_from_video(settings):
+        from drumpiv.camera.video import mean_image_frames
+
+        picked = mean_image_frames(source, max_span_s=mean_span_s(settings))
+        k = max(1, math.ceil(min_step / max(picked.step, 1)))
+        return picked[::k][:n_samples]
+    return sel[: n_samples * min_step : min_step]
+
+
+def _sample_surfaces(source, drum: DrumFrame, settings: AnalyzeSettings, at: range, *,
+                     frames=None, executor=None):
+    """The free surface on the frames ``at`` near the start of the selection (before the main
+    pass), and the fixed glare those frames show (:func:`drumpiv.surface.glare.static_glare`, or
+    None).
+
+    ``frames``: those frames already decoded (by the mean image); otherwise they are decoded
+    in one forward sweep (seeking a compressed video costs a decode from the previous key
+    frame, ~50 ms at 720p; a skipped frame about 1 ms). The glare is excluded as the user's
+    ``--mask`` is, from these surfaces and from the main pass. With an ``executor`` the
+    surfaces are found on its workers. Returns ``(surfaces, glare)``.
+    """
+    if frames is None:
+        frames = [frame for _, frame in source.iter_range(at.start, at.stop, at.step)]
+    glare = _glare_mask(frames, drum, settings)
+    excluded = _union_excluded(_read_excluded(settings.mask, source.shape), glare)
+    if executor is None:
+        surfaces = _surfaces_of(frames, drum, settings.grain_diameter_m, excluded)
+    else:  # the surface detector's compiled kernels stay out of this process (~120 MB)
+        half = (len(frames) + 1) // 2
+        parts = [executor.submit(_surfaces_of, part, drum, settings.grain_diameter_m, excluded)
+                 for part in (frames[:half], frames[half:]) if part]
+        surfaces = [srf for f in parts for srf in f.result()]
+    return surfaces, glare
+
+
+def _surfaces_of(frames, drum: DrumFrame, d_m: float, excluded) -> list:
+    """The free surface of each frame (a task for a worker)."""
+    from drumpiv.surface.detect import detect_surface
+
+    return [detect_surface(f, drum, grain_diameter_m=d_m, mask=excluded) for f in frames]
+
+
+def _glare_mask(frames, drum: DrumFrame, settings: AnalyzeSettings):
+    """Fixed, still, bright regions on the glass in the sampled frames (None if there are none)."""
+    from drumpiv.surface.glare import static_glare
+
+    if not frames or np.asarray(frames[0]).ndim != 2:
+        return None
+    return static_glare(frames, drum, settings.grain_diameter_m * drum.px_per_m)
+
+
+def glare_warning(glare, drum: DrumFrame) -> tuple[list[dict], dict | None]:
+    """The ``glare`` warning and the run.json record of an automatic glare exclusion."""
+    if glare is None:
+        return [], None
+    n = int(np.count_nonzero(glare))
+    frac = n / (math.pi * drum.radius_px**2)
+    info = {"n_px": n, "drum_fraction": round(float(frac), 4)}
+    msg = (
+        f"fixed glare on the glass: {100 * frac:.1f} % of the drum is bright and still in every "
+        "sampled frame and was excluded from the surface detection and the PIV (as a --mask "
+        "would be); no surface or vector is measured there"
+    )
+    return [{"code": "glare", "message": msg}], info
+
+
+def _rotation_sense(source, samples, settings: AnalyzeSettings, cal_rotation):
+    """The rotation sense: forced, from the calibration, or read from the tilt of sampled frames."""
+    if settings.rotation != "auto":
+        return settings.rotation, "forced"
+    if cal_rotation in ("cw", "ccw"):
+        return cal_rotation, "calibration"
+    votes = []
+    for s in samples:
+        if s.ok:
+            votes.append(bool(s.rises_to_the_right))
+    if not votes:
+        raise InputError(f"{source.path}: no free surface found in any sampled frame")
+    right = sum(votes)
+    if 0.2 < right / len(votes) < 0.8:
+        raise InputError(
+            f"{source.path}: the surface tilt changes side between frames ({right} of {len(votes)} "
+            "rise to the right): not a steady rolling flow; force --rotation if you are sure"
+        )
+    return ("ccw" if right > len(votes) / 2 else "cw"), "tilt"

@@ -1,0 +1,429 @@
+"""Step 2 of ``analyze``: one streaming pass over one video.
+
+Takes an open frame source, the settings and the drum; gives a :class:`VideoResult` (the
+per-frame surface table, the profile accumulator, the warnings with their codes, the frames
+used and skipped, timings per stage). :func:`measure_video` samples surfaces across the video
+(:mod:`drumpiv.pipeline.locate`), runs the pass of :mod:`drumpiv.pipeline._pairs` or
+:mod:`drumpiv.pipeline._ensemble` on the pool, classifies the regime from the per-frame angle
+and turns what the frames said into warnings (:func:`surface_warnings`: too few surfaces, a
+curved surface).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from drumpiv.errors import InputError
+from drumpiv.pipeline._ensemble import _ensemble_finish, _ensemble_passes
+from drumpiv.pipeline._excluded import _read_excluded
+from drumpiv.pipeline._output_imports import _preload_output_modules
+from drumpiv.pipeline._pairs import _ChunkResult, _ChunkTask
+from drumpiv.pipeline.locate import (
+    DrumLocation,
+    _rotation_sense,
+    _sample_indices,
+    _sample_surfaces,
+    glare_warning,
+    locate_drum,
+)
+from drumpiv.pipeline.pool import _n_jobs, _run_pass, chunk_pairs, release_freed_memory
+from drumpiv.pipeline.settings import AnalyzeSettings
+
+__all__ = [
+    "VideoResult",
+    "measure_video",
+]
+
+#: A rolling surface is visible in every frame; below this fraction of frames with one, the
+#: detector struggles with the footage (contrast, light, grains in the way) and the frames it
+#: kept may be a biased subset of the flow (the calm moments): a warning, not a refusal (the
+#: regime check refuses below 50 %).
+FEW_SURFACES_FRACTION = 0.9
+#: |H_sigma - H_chord| beyond this many grain diameters (mean over the frames): the surface is
+#: curved enough at Sigma for the chord's height to mislead, so z/H uses the local one.
+CURVED_SURFACE_D = 0.5
+
+
+def surface_warnings(surface: pd.DataFrame, d_m: float) -> list[dict]:
+    """Warnings about the free surface of one video, each ``{"code", "message"}``.
+
+    ``few_surfaces`` when fewer than :data:`FEW_SURFACES_FRACTION` of the frames had an ok
+    surface; ``surface_curved`` when the local height at Sigma differs from the chord's by
+    more than :data:`CURVED_SURFACE_D` grain diameters on average.
+    """
+    out = []
+    n = len(surface)
+    ok = surface["ok"].to_numpy(bool) if n else np.zeros(0, bool)
+    frac = float(ok.mean()) if n else 0.0
+    if n and frac < FEW_SURFACES_FRACTION:
+        out.append(
+            {
+                "code": "few_surfaces",
+                "message": f"a free surface was found in {ok.sum()} of {n} frames ({frac:.0%}, "
+                f"below {FEW_SURFACES_FRACTION:.0%}): check the calibration (centre, radius) "
+                "and the bed's contrast; the frames kept may not represent the flow",
+            }
+        )
+    if "H_sigma_m" in surface and ok.any():
+        dH = (surface["H_sigma_m"] - surface["H_m"]).to_numpy(float)[ok]
+        dH = dH[np.isfinite(dH)]
+        if len(dH) and abs(float(dH.mean())) > CURVED_SURFACE_D * d_m:
+            m = float(dH.mean())
+            out.append(
+                {
+                    "code": "surface_curved",
+                    "message": f"the surface is curved: at Sigma it lies {abs(m) / d_m:.1f} d "
+                    f"({abs(m) * 1e3:.3g} mm) {'above' if m > 0 else 'below'} the chord line; "
+                    "H, z/H and the Sigma mask use the local height H_sigma, theta is the "
+                    "chord's",
+                }
+            )
+    return out
+
+
+@dataclass
+class VideoResult:
+    """What one video gives: its profile, its surface series, its regime and its numbers."""
+
+    path: str
+    fps: float
+    shape: tuple[int, int]
+    drum: DrumLocation
+    rotation: str
+    rotation_source: str
+    profile: object  # drumpiv.piv.profile.Profile
+    surface: pd.DataFrame
+    regime: object
+    n_pairs: int
+    n_pairs_skipped: int
+    rejected_fraction_mean: float
+    rejected_fraction_max: float
+    sample_field: object
+    sample_frame: np.ndarray | None
+    sample_surface: tuple | None
+    seconds: float
+    pass_s: float = float("nan")
+    # seconds per stage of this video (open, drum, sampling, decode, surface, PIV, ...)
+    timings: dict = field(default_factory=dict)
+    # --mode ensemble: the passes and the fine bands (drumpiv.piv.ensemble.EnsembleField.per_z)
+    ensemble: dict | None = None
+    sha256: str = ""
+    # What the video could not show well, each {"code": short_name, "message": why}; listed in
+    # run.json and the summary (a number the camera could not support is never silent).
+    warnings: list = field(default_factory=list)
+    full_field: object = None  # drumpiv.piv.full_field.FullFieldResult with --full-field
+    # the frames as read: source kind, timestamps, colour-to-grey weights (run.json "inputs")
+    frames_info: dict = field(default_factory=dict)
+
+
+def measure_video(
+    path: str | os.PathLike,
+    settings: AnalyzeSettings,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+    executor=None,
+) -> VideoResult:
+    """One streaming pass over a video: surface per frame, PIV per pair, per-bin accumulation.
+
+    Parameters
+    ----------
+    path : path-like
+        A video file or a folder of images.
+    settings : AnalyzeSettings
+    progress : callable, optional
+        Called as ``progress(pairs_done, pairs_total)`` after each chunk.
+    executor : concurrent.futures.Executor, optional
+        Where chunks run; by default a process pool of ``settings.jobs`` workers (serial for 1).
+
+    Returns
+    -------
+    VideoResult
+    """
+    from drumpiv.camera.video import open_frames
+    from drumpiv.piv.profile import ProfileAccumulator
+    from drumpiv.surface.regime import classify_regime
+    from drumpiv.surface.series import series_frame
+
+    t0 = time.perf_counter()
+    source = open_frames(
+        path,
+        fps=settings.fps,
+        start_s=settings.start_s,
+        duration_s=settings.duration_s,
+        allow_truncated=settings.allow_truncated,
+    )
+    n_frames = len(source)
+    if n_frames < settings.pair_gap + 1:
+        raise InputError(f"{path}: {n_frames} frame(s) is too few for a PIV pair")
+    _read_excluded(settings.mask, source.shape)  # a mask of the wrong size: said at once
+    t_open = time.perf_counter()
+    sample_at = _sample_indices(source, settings)
+    kept = {"wanted": set(sample_at)}
+    loc = locate_drum(source, settings, threads=_n_jobs(settings.jobs), keep=kept)
+    release_freed_memory()  # the rim search's images (~150 MB at 1080p) before the ring's
+    t_drum = time.perf_counter()
+    drum = loc.drum
+    decoded = [kept[i] for i in sample_at if i in kept]
+    samples, glare = _sample_surfaces(source, drum, settings, sample_at,
+                                      frames=decoded if len(decoded) == len(sample_at) else None,
+                                      executor=executor)
+    del decoded, kept
+    release_freed_memory()
+    t_sample = time.perf_counter()
+    if not any(s.ok for s in samples):
+        raise InputError(
+            f"{path}: no free surface found in any of {len(samples)} frames sampled across the "
+            "video (is the drum detected right? is there a bed of grains?)"
+        )
+    rotation, rotation_source = _rotation_sense(source, samples, settings, loc.rotation)
+    d_m = settings.grain_diameter_m
+    if d_m * drum.px_per_m < 3:
+        raise InputError(
+            f"grains of {d_m} m are {d_m * drum.px_per_m:.1f} px in this video: too small for PIV "
+            "(check --grain-diameter and the drum diameter/calibration)"
+        )
+    bin_m = settings.bin_d * d_m
+    # Bins from the wall across the whole drum diameter: z is measured from the wall, so the
+    # edges do not move with H, and repeats of one drum share them bin for bin. Empty bins above
+    # the surface are trimmed once the repeats are combined.
+    z_edges = np.arange(0.0, 2 * loc.nominal_radius_m + bin_m, bin_m)
+    n_pair_starts = len(range(0, n_frames - settings.pair_gap, settings.pair_stride))
+    jobs = _n_jobs(settings.jobs)
+    # Chunks of a fixed number of pairs, whatever the number of workers: a serial run and a
+    # parallel one measure the same chunks and merge them in the same order, so they agree to
+    # the last bit. Small chunks keep both workers busy to the end of a short clip and keep the
+    # frames in flight (the ring below) few.
+    n_chunks = max(1, math.ceil(n_pair_starts / chunk_pairs(source, settings.pair_stride)))
+    bounds = np.linspace(0, n_pair_starts, n_chunks + 1).round().astype(int)
+    piv_settings = settings.piv_settings()
+    ff_task = None
+    if settings.full_field_every:
+        from drumpiv.piv.full_field import FullFieldTask
+
+        ff_task = FullFieldTask.for_video(
+            drum, source.shape, piv_settings, d_m, settings.full_field_every,
+            origin=source.frame_indices.start, stride=settings.pair_stride,
+        )
+    tasks = []
+    offset = source.frame_indices.start  # positions in the selection -> file frame numbers
+    for i in range(n_chunks):
+        first = int(bounds[i]) * settings.pair_stride
+        stop = int(bounds[i + 1]) * settings.pair_stride
+        report_stop = stop if i < n_chunks - 1 else n_frames
+        first, stop, report_stop = offset + first, offset + stop, offset + report_stop
+        tasks.append(
+            _ChunkTask(
+                i,
+                source,
+                drum,
+                rotation,
+                first,
+                min(stop, offset + n_frames - settings.pair_gap),
+                report_stop,
+                offset + n_frames - 1,
+                settings.pair_gap,
+                settings.pair_stride,
+                settings.pair_gap / source.fps,
+                d_m,
+                settings.slice_width_d * d_m,
+                z_edges,
+                piv_settings,
+                keep_sample=(i == n_chunks // 2),
+                mask_path=settings.mask,
+                auto_excluded=glare,
+                full_field=ff_task,
+                omega_rad_s=settings.omega_rad_s,
+            )
+        )
+    results: list[_ChunkResult] = []
+    done = 0
+
+    def _collect(res):
+        nonlocal done
+        results.append(res)
+        done += res.n_pairs + res.n_pairs_skipped + res.n_pairs_duplicate
+        if progress:
+            progress(done, n_pair_starts)
+
+    if progress:
+        progress(0, n_pair_starts)
+    t_pass = time.perf_counter()
+    parallel = executor is not None or jobs > 1
+    if parallel:  # from here on this process mostly waits for the workers
+        _preload_output_modules()
+    ensemble = None
+    if settings.mode == "ensemble":
+        ring_info, ensemble = _ensemble_passes(
+            tasks, source, samples, drum, settings, (offset, offset + n_frames), jobs, executor,
+            parallel, _collect,
+        )
+    else:
+        ring_info = _run_pass(tasks, source, offset, offset + n_frames, jobs, executor,
+                              parallel, _collect)
+    pass_s = time.perf_counter() - t_pass  # the streaming pass alone (set-up excluded)
+    results.sort(key=lambda r: r.index)
+    acc = ProfileAccumulator(z_edges, 0.5 * settings.slice_width_d * d_m)
+    if ensemble is None:
+        for r in results:
+            acc.merge(r.accumulator)
+    elif ensemble.get("acc") is not None:
+        ensemble = _ensemble_finish(ensemble)
+    frame_warnings, n_excluded = _frame_warnings(source, results, acc, settings)
+    rows = [row for r in results for row in r.surface_rows]
+    surface = series_frame(rows)
+    n_pairs = sum(r.n_pairs for r in results) - n_excluded
+    n_skipped = sum(r.n_pairs_skipped for r in results)
+    rej = [f for r in results for f in r.rejected_fraction]
+    if n_pairs == 0:
+        raise InputError(
+            f"{path}: no frame pair had a free surface in both images; nothing measured"
+        )
+    regime = classify_regime(
+        surface["theta_deg"].to_numpy(),
+        surface["time_s"].to_numpy(),
+        ok=surface["ok"].to_numpy(),
+        curvature_1_m=surface["curvature_1_m"].to_numpy(),
+        R_m=drum.radius_m,
+        omega_rad_s=settings.omega_rad_s,
+    )
+    sample = next((r for r in results if r.sample_frame is not None), None)
+    if ensemble is None:
+        profile = acc.result()
+    else:
+        from drumpiv.piv.ensemble import to_profile
+
+        profile = to_profile(ensemble.pop("field"), z_edges)
+    full = None
+    if ff_task is not None:
+        from drumpiv.piv.full_field import merge_parts
+
+        full = merge_parts(ff_task, [r.full_field for r in results])
+    return VideoResult(
+        path=str(path),
+        fps=float(source.fps),
+        shape=tuple(source.shape),
+        drum=loc,
+        rotation=rotation,
+        rotation_source=rotation_source,
+        profile=profile,
+        surface=surface,
+        regime=regime,
+        n_pairs=n_pairs,
+        n_pairs_skipped=n_skipped,
+        rejected_fraction_mean=float(np.mean(rej)) if rej else float("nan"),
+        rejected_fraction_max=float(np.max(rej)) if rej else float("nan"),
+        sample_field=sample.sample_field if sample else None,
+        sample_frame=sample.sample_frame if sample else None,
+        sample_surface=sample.sample_surface if sample else None,
+        seconds=time.perf_counter() - t0,
+        pass_s=pass_s,
+        ensemble=ensemble,
+        timings={
+            "open_s": t_open - t0,
+            "drum_s": t_drum - t_open,
+            "sampling_s": t_sample - t_drum,
+            "pass_s": pass_s,
+            **ring_info,
+            **{k: sum(r.stage_s.get(k, 0.0) for r in results)
+               for k in sorted({k for r in results for k in r.stage_s})},
+            "chunk_s": sum(r.seconds for r in results),
+            "n_chunks": len(results),
+            "workers": jobs if parallel else 1,
+        },
+        full_field=full,
+        warnings=[dict(w) for w in loc.warnings] + frame_warnings + surface_warnings(surface, d_m)
+        + glare_warning(glare, drum)[0],
+        frames_info={**_frames_info(source, results, n_excluded),
+                     "glare": glare_warning(glare, drum)[1]},
+    )
+
+
+def _frame_warnings(source, results, acc, settings: AnalyzeSettings) -> tuple[list, int]:
+    """Warnings on the frames themselves (timing, repeats, colour) and the pairs excluded.
+
+    Pairs whose lower bed moved ~(gap + 1) / gap times what Omega predicts were kept apart:
+    a few of them are frames the camera dropped in a constant-rate file, and stay excluded;
+    when they are the rule (over 10 % of the pairs) the fault is more likely Omega itself,
+    so they are merged back and the warning says so. Returns ``(warnings, n_excluded)``.
+    """
+    out = list(source.timing_warnings())
+    n_dup = sum(r.n_pairs_duplicate for r in results)
+    if n_dup:
+        out.append(
+            {
+                "code": "duplicate_frames",
+                "message": (
+                    f"{n_dup} pair(s) skipped: a frame repeats the one before it (the camera "
+                    "duplicated it), so the pair does not span its nominal time"
+                ),
+            }
+        )
+    n_fast = sum(r.n_pairs_fast for r in results)
+    n_measured = sum(r.n_pairs for r in results)
+    excluded = 0
+    if n_fast and n_fast <= 0.1 * n_measured:
+        excluded = n_fast
+        out.append(
+            {
+                "code": "dropped_frames",
+                "message": (
+                    f"{n_fast} pair(s) of {n_measured} excluded: the bed near the wall moved "
+                    f"~{(settings.pair_gap + 1) / settings.pair_gap:g}x what the drum speed "
+                    "predicts, as when the camera dropped a frame in a constant-rate file"
+                ),
+            }
+        )
+    elif n_fast:
+        for r in results:
+            if r.fast_accumulator is not None:
+                acc.merge(r.fast_accumulator)
+        ratios = np.array([x for r in results for x in r.motion_ratios], dtype=float)
+        med = float(np.nanmedian(ratios)) if np.isfinite(ratios).any() else float("nan")
+        out.append(
+            {
+                "code": "omega_mismatch",
+                "message": (
+                    f"in {n_fast} of {n_measured} pairs the bed near the wall moves faster than "
+                    f"the drum speed predicts (median ratio {med:.2f} over all pairs): check "
+                    "--omega-rpm and the frame rate"
+                ),
+            }
+        )
+    col = source.colour
+    if col is not None and col.get("method") != "luma":
+        out.append(
+            {
+                "code": "colour_converted",
+                "message": (
+                    "colour video: grey = {:.3f} B + {:.3f} G + {:.3f} R + {:.1f}, chosen once "
+                    "for the video because the luma alone keeps {:.2g} of the grain texture "
+                    "({:.1f} of {:.1f} grey levels)".format(
+                        *col["weights_bgr"],
+                        col["offset"],
+                        col["contrast_luma"] / col["contrast"],
+                        col["contrast_luma"],
+                        col["contrast"],
+                    )
+                ),
+            }
+        )
+    return out, excluded
+
+
+def _frames_info(source, results, n_excluded: int) -> dict:
+    """What run.json records about the frames: timing, colour mapping, pairs set aside."""
+    col = source.colour
+    return {
+        "kind": source.kind,
+        "timing": {k: v for k, v in source.timing.items()},
+        "colour": None if col is None else {k: v for k, v in col.items() if k != "matrix"},
+        "n_pairs_duplicate": int(sum(r.n_pairs_duplicate for r in results)),
+        "n_pairs_dropped": int(n_excluded),
+    }

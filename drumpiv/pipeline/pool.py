@@ -1,0 +1,184 @@
+"""The worker pool of ``analyze`` and the chunked pass it runs.
+
+:func:`process_pool` / :func:`worker_pool` -- processes forked from a fork server that has
+imported :data:`WORKER_MODULES` once (never from a process that has decoded video: OpenCV's
+locks); :func:`_run_pass` -- one decoder thread fills the shared frame ring
+(:mod:`drumpiv.camera.frame_ring`) while the workers measure chunks of
+:data:`CHUNK_PAIRS` pairs, whose results are collected in chunk order.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import threading
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+from drumpiv.pipeline._pairs import _chunk_frames, _run_chunk
+
+
+def release_freed_memory() -> None:
+    """Give the memory freed so far back to the system (glibc's ``malloc_trim``; a no-op
+    elsewhere).
+
+    The decoder threads and the rim search free hundreds of MB of large temporaries at 1080p,
+    which glibc keeps in its per-thread arenas: the process would carry them through the whole
+    pass as resident memory it does not use.
+    """
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc.malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
+#: Modules a worker needs, imported once by the fork server that the workers fork from. The
+#: figures' (matplotlib) among them: imported there once, their pages are shared by the workers
+#: (measured: peak RSS of the largest process 364 -> 327 MB at 720p, PSS of all 767 -> 650 MB,
+#: figures 0.6 -> 0.25 s), where each worker importing it for its figure paid it again.
+WORKER_MODULES = ["drumpiv.pipeline._pairs", "drumpiv.pipeline._ensemble",
+                  "drumpiv.pipeline.figure_plan", "drumpiv.piv.strip", "openpiv.pyprocess",
+                  "drumpiv.surface.detect", "drumpiv.surface._kernels", "drumpiv.piv.profile",
+                  "drumpiv.piv.ensemble", "drumpiv.pipeline._preload", "drumpiv.figures.analysis"]
+
+
+def process_pool(max_workers: int) -> ProcessPoolExecutor:
+    """A process pool whose workers fork from a clean fork server, started at once.
+
+    Forking a process that has already decoded video with OpenCV deadlocks the child at its
+    first OpenCV call (the parent's thread-pool locks are copied held), so the workers are not
+    forked from this process. They fork from multiprocessing's fork server, a fresh interpreter
+    that has imported :data:`WORKER_MODULES` once and never decoded anything: the import is
+    paid once per session, not once per worker, and forking a worker then takes milliseconds.
+    Every worker is started here (:func:`_warm`), so that it starts while this process finds
+    the drum, not when the first chunk waits for it.
+    """
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(WORKER_MODULES)
+    ex = ProcessPoolExecutor(max_workers=max_workers, mp_context=ctx)
+    # One spawn per submit without an idle worker: start them all. A start waits for the fork
+    # server to finish its imports, so it is done on a thread while this process goes on.
+    threading.Thread(target=lambda: [ex.submit(_warm) for _ in range(max_workers)],
+                     name="drumpiv-pool-start", daemon=True).start()
+    return ex
+
+
+@contextlib.contextmanager
+def worker_pool(jobs: int):
+    """:func:`process_pool` of ``jobs`` workers (0: one per core) for a ``with`` block, or None
+    for one job; shut down at the end of the block."""
+    n = _n_jobs(jobs)
+    ex = process_pool(n) if n > 1 else None
+    try:
+        yield ex
+    finally:
+        if ex is not None:
+            ex.shutdown(cancel_futures=True)
+
+
+def _warm() -> int:
+    """A no-op task: its only purpose is to make the pool start a worker."""
+    return os.getpid()
+
+
+#: Frame pairs per chunk of the pass, at most (fixed: serial and parallel runs measure the same
+#: chunks); fewer for large frames, so that the frames in flight stay within RING_MB.
+CHUNK_PAIRS = 24
+#: Memory the frames of the chunks in flight may take (the ring), MB, for two workers.
+RING_MB = 64.0
+
+
+def chunk_pairs(source, pair_stride: int = 1) -> int:
+    """Pairs per chunk for this video: :data:`CHUNK_PAIRS`, fewer where the frames are large.
+
+    Two workers keep four chunks in flight and the decoder fills a fifth; those five chunks'
+    frames must fit in :data:`RING_MB`. It depends on the frame size only, never on the number
+    of workers (the serial and parallel results must be the same chunks).
+    """
+    per_chunk = RING_MB * 2**20 / (6 * ring_bytes(source) * max(int(pair_stride), 1))
+    return int(max(4, min(CHUNK_PAIRS, per_chunk)))
+
+
+def _run_pass(tasks, source, start, stop, jobs, executor, parallel, collect,
+              runner=None) -> dict:
+    """Run the chunks over frames decoded once into a :class:`~drumpiv.camera.frame_ring.FrameRing`.
+
+    Chunks go to the workers in order, at most ``2 * jobs`` at a time, and their results are
+    collected in the same order; a chunk's frames stay in the ring until its result is back.
+    Serially (``parallel`` False) the chunks run here, while the decoder thread reads ahead.
+    Returns the pass's timings (decode, waits).
+    """
+    from collections import deque
+    from dataclasses import replace
+
+    from drumpiv.camera.frame_ring import FrameRing
+
+    runner = runner or _run_chunk
+    spans = [_chunk_frames(t) for t in tasks]
+    max_inflight = 2 * jobs if parallel else 1
+    longest = max(hi - lo + 1 for lo, hi in spans)
+    n_slots = (max_inflight + 1) * longest + 2
+    own = parallel and executor is None
+    ex = (executor or process_pool(jobs)) if parallel else None
+    wait_s = 0.0
+    pending: deque = deque()
+
+    def _finish():
+        nonlocal wait_s
+        i, item = pending.popleft()
+        t0 = time.perf_counter()
+        res = item.result() if parallel else item
+        wait_s += time.perf_counter() - t0
+        collect(res)
+        later = [spans[j][0] for j, _ in pending] + ([spans[i + 1][0]] if i + 1 < len(tasks)
+                                                      else [stop])
+        ring.release(min(later))
+
+    ring = FrameRing(source, start, stop, n_slots, shared=parallel)
+    try:
+        for i, t in enumerate(tasks):
+            lo, hi = spans[i]
+            t0 = time.perf_counter()
+            complete = ring.wait_for(hi)
+            wait_s += time.perf_counter() - t0
+            if not complete:  # a truncated file (allowed): this chunk runs on what decoded
+                hi = ring.n_decoded - 1
+                if hi < t.first_pair + t.pair_gap:
+                    break
+                t = replace(t, last_frame=hi, stop_pair=min(t.stop_pair, hi - t.pair_gap + 1),
+                            report_stop=min(t.report_stop, hi + 1))
+                spans[i] = (lo, hi)
+            if parallel:
+                pending.append((i, ex.submit(runner, t, ring.ref())))
+            else:
+                pending.append((i, runner(t, ring)))
+            while len(pending) > (max_inflight - 1 if parallel else 0):
+                _finish()
+            if not complete:
+                break
+        while pending:
+            _finish()
+    finally:
+        decode_s, decode_wait_s = ring.decode_s, ring.wait_s
+        ring.close()
+        if own:
+            ex.shutdown(cancel_futures=True)
+    return {"decode_s": decode_s, "decoder_waited_s": decode_wait_s, "collect_wait_s": wait_s,
+            "n_slots": n_slots, "ring_mb": n_slots * ring_bytes(source) / 2**20}
+
+
+def ring_bytes(source) -> int:
+    """Bytes of one frame slot."""
+    return int(np.prod(source.shape)) * np.dtype(source.dtype).itemsize
+
+
+def _n_jobs(jobs: int) -> int:
+    return max(1, os.cpu_count() or 1) if jobs <= 0 else jobs

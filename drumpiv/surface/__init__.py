@@ -1,0 +1,30 @@
+"""Stage 2, the free surface: frames and the drum in, the surface line per frame out.
+
+Takes greyscale frames and a :class:`~drumpiv.camera.drum_frame.DrumFrame`; gives, per frame,
+the chord line (theta, c, H = R - c) and the local surface at Sigma (theta_Sigma, H_Sigma),
+over a video the per-frame table, the rotation sense and the flow regime, and the glare on the
+glass to exclude.
+
+=================  ===================================================================
+:mod:`.detect`     one frame -> :class:`SurfaceLine` (:func:`detect_surface`)
+:mod:`.series`     a video -> the per-frame table (:func:`surface_series`), :func:`rotation_sense`
+:mod:`.regime`     theta(t) -> rolling, slumping, cataracting, unsteady (:func:`classify_regime`)
+:mod:`.glare`      fixed bright regions on the glass (:func:`static_glare`)
+:mod:`._kernels`   the detector's numba kernels (private)
+=================  ===================================================================
+
+A new surface criterion goes in :mod:`.detect` (see ``docs/architecture.md``).
+"""
+
+import lazy_loader as _lazy
+
+__getattr__, __dir__, __all__ = _lazy.attach(
+    __name__,
+    submodules=["detect", "glare", "regime", "series"],
+    submod_attrs={
+        "detect": ["SurfaceLine", "detect_surface", "chord_px"],
+        "series": ["surface_series", "rotation_sense"],
+        "regime": ["RegimeVerdict", "classify_regime", "REGIMES"],
+        "glare": ["static_glare"],
+    },
+)
