@@ -514,7 +514,14 @@ def test_end_to_end_on_a_tiny_dem_run(tiny_run):
     assert (low["vx_m_s"] < 0).all()
     np.testing.assert_allclose(low["vx_m_s"], low["vx_drum_m_s"], rtol=0.35)
     assert p[p["z_m"] < H]["vx_m_s"].iloc[-1] > 0
-    assert s["vx_fit_status"] == "ok"
+    # a drum of 7 layers has a flowing layer of about two: the model does not explain it (R^2
+    # 0.69 here), and the status must say so rather than "ok" (issue #21)
+    from drumpiv.dem.analysis import fit_quality_problems
+
+    problems = fit_quality_problems(r2=s["vx_fit_r2"], rmse_m_s=s["vx_fit_rmse_m_s"],
+                                    vmax_m_s=s["vx_fit_rmse_m_s"] / s["vx_fit_rmse_over_vmax"],
+                                    at_bound=s["vx_fit_at_bound"])
+    assert s["vx_fit_status"] == ("ok" if not problems else "poor: " + "; ".join(problems))
 
 
 def state_revolutions_of(ds):
@@ -570,3 +577,43 @@ def test_z_s_found_from_a_packing_that_dilates_above_it():
     assert abs(s["z_s_m"] - zs) < 3 * r  # two layers of 1.5 r
     assert abs(s["phi_s"] - SQUARE_PHI) < 0.02
     assert SQUARE_PHI > s["phi_bar"] > phc
+
+
+def _model_profile(z_s_over_H=0.45, lambda_over_H=0.3, k=10.0, xi=2.0, noise=0.0, seed=0):
+    """A DEM-like profile drawn from the model itself (eq:shear_rate) with a three-zone phi."""
+    from drumpiv.model import equations as model
+
+    R, d, omega, theta = 0.3, 0.004, 2 * math.pi * 10 / 60, math.radians(25.0)
+    H = R
+    z = np.linspace(0.02 * H, 0.98 * H, 60)
+    z_s, lam = z_s_over_H * H, lambda_over_H * H
+    v = model.velocity_profile(z, theta_rad=theta, H_m=H, R_m=R, d_m=d, omega_rad_s=omega,
+                               k=k, xi=xi, z_s_m=z_s, lambda_m=lam)
+    v = v + noise * np.max(np.abs(v)) * np.random.default_rng(seed).normal(size=z.size)
+    phi = np.where(z < z_s, 0.845, 0.845 - 0.1 * (z - z_s) / H)
+    prof = pd.DataFrame({"z_m": z, "vx_m_s": v, "phi": phi})
+    return prof, dict(theta_rad=theta, H_m=H, R_m=R, d_m=d, omega_rad_s=omega)
+
+
+def test_the_dem_fit_says_ok_only_when_it_explains_the_profile():
+    """issue #21: a z_s put near the surface (as the 150 r drum's phi fit did) cannot explain
+    the profile; the status must say so and why, not "ok"."""
+    from drumpiv.dem.analysis import fit_velocity_dem_mode
+
+    prof, geo = _model_profile(noise=0.005)
+    good, _ = fit_velocity_dem_mode(prof, z_s_m=0.45 * geo["H_m"], k=10.0, **geo)
+    assert good["vx_fit_status"] == "ok", good["vx_fit_status"]
+    assert good["vx_fit_lambda_over_H"] == pytest.approx(0.3, rel=0.1)
+    bad, _ = fit_velocity_dem_mode(prof, z_s_m=0.956 * geo["H_m"], k=10.0, **geo)
+    assert bad["vx_fit_status"].startswith("poor: "), bad["vx_fit_status"]
+    assert "R^2" in bad["vx_fit_status"] or "RMSE" in bad["vx_fit_status"]
+
+
+def test_fit_quality_problems_names_each_failed_test():
+    from drumpiv.dem.analysis import fit_quality_problems
+
+    assert fit_quality_problems(r2=0.999, rmse_m_s=0.01, vmax_m_s=1.0, at_bound=[]) == []
+    got = fit_quality_problems(r2=0.36, rmse_m_s=0.2, vmax_m_s=1.0, at_bound=["xi"])
+    assert len(got) == 3 and "0.36" in got[0] and "20.0 %" in got[1] and "xi" in got[2]
+    assert fit_quality_problems(r2=float("nan"), rmse_m_s=0.0, vmax_m_s=1.0,
+                                at_bound=[]) == ["R^2 undefined"]

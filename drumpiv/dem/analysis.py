@@ -66,6 +66,7 @@ from drumpiv.units import rad_s_to_rpm
 
 __all__ = [
     "DemAnalysis",
+    "fit_quality_problems",
     "SurfaceLine",
     "analyze_states",
     "grain_tops",
@@ -928,6 +929,38 @@ class DemAnalysis:
         return cf.finish(ds, title="drumpiv DEM analysis: profiles in Sigma and theta(t)")
 
 
+#: A DEM-mode fit is "ok" only if it explains the profile: R^2 at least this ...
+FIT_MIN_R2 = 0.98
+#: ... its RMSE at most this fraction of max|v_x| (the design's profile bar) ...
+FIT_MAX_RMSE_FRAC = 0.05
+# ... and no parameter at a bound of its search (a bound is where the optimiser stopped, not
+# where the data put it).
+
+
+def fit_quality_problems(*, r2, rmse_m_s, vmax_m_s, at_bound) -> list[str]:
+    """Why a fit does not explain its profile, in words (empty when it does).
+
+    Parameters
+    ----------
+    r2 : float
+        Coefficient of determination of the velocity fit.
+    rmse_m_s, vmax_m_s : float
+        RMS residual and the largest measured |v_x| over the fitted range, m/s.
+    at_bound : list of str
+        Parameters that ended at a bound of the search.
+    """
+    out = []
+    if r2 is None or not np.isfinite(r2) or r2 < FIT_MIN_R2:
+        out.append(f"R^2 = {r2:.3g} < {FIT_MIN_R2:g}" if r2 is not None and np.isfinite(r2)
+                   else "R^2 undefined")
+    if rmse_m_s is not None and vmax_m_s > 0 and rmse_m_s > FIT_MAX_RMSE_FRAC * vmax_m_s:
+        out.append(f"RMSE {100 * rmse_m_s / vmax_m_s:.1f} % of max|v_x| "
+                   f"> {100 * FIT_MAX_RMSE_FRAC:g} %")
+    if at_bound:
+        out.append(f"at a bound of the search: {', '.join(at_bound)}")
+    return out
+
+
 def fit_velocity_dem_mode(profiles: pd.DataFrame, *, z_s_m, theta_rad, H_m, R_m, d_m,
                           omega_rad_s, k=None, g_m_s2=9.81, packing=None):
     """The DEM-mode fit of Section III on a DEM profile, through drumpiv.model.fit.fit_dem_mode.
@@ -951,7 +984,8 @@ def fit_velocity_dem_mode(profiles: pd.DataFrame, *, z_s_m, theta_rad, H_m, R_m,
     Returns
     -------
     summary : dict
-        ``vx_fit_status`` ("ok", or why not) and the fit's ``vx_fit_*`` values (k, xi,
+        ``vx_fit_status`` ("ok"; "poor: ..." naming each test of :func:`fit_quality_problems`
+        that failed; or why no fit was made) and the fit's ``vx_fit_*`` values (k, xi,
         lambda_m, z0_m, l_m, lambda_over_H, z0_over_H, rmse_m_s, rmse_fluidity, ...).
     columns : dict of arrays
         ``vx_model_m_s`` (eq:shear_rate integrated, NaN above H), ``f_model`` (eq:orig_f) and
@@ -979,7 +1013,13 @@ def fit_velocity_dem_mode(profiles: pd.DataFrame, *, z_s_m, theta_rad, H_m, R_m,
     except Exception as exc:  # a failed fit must not lose the measured profiles
         return {"vx_fit_status": f"failed: {exc}"}, {}
     d = best.to_dict()
-    out = {"vx_fit_status": "ok", "vx_fit_k_source": "given" if k is not None else "fitted"}
+    vmax = float(np.max(np.abs(v))) if len(v) else float("nan")
+    problems = fit_quality_problems(r2=d.get("r2"), rmse_m_s=d.get("rmse_m_s"), vmax_m_s=vmax,
+                                    at_bound=d.get("at_bound_params") or [])
+    out = {"vx_fit_status": "ok" if not problems else "poor: " + "; ".join(problems),
+           "vx_fit_k_source": "given" if k is not None else "fitted",
+           "vx_fit_rmse_over_vmax": d.get("rmse_m_s", np.nan) / vmax if vmax > 0 else np.nan,
+           "vx_fit_at_bound": list(d.get("at_bound_params") or [])}
     for key in ("k", "xi", "z_s_m", "lambda_m", "z0_m", "l_m", "lambda_over_H", "z0_over_H",
                 "rmse_m_s", "rmse_fluidity", "r2", "xi_err", "lambda_err_m", "phi_0"):
         if key in d:
