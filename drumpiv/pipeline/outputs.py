@@ -288,7 +288,6 @@ def _write_outputs(res: AnalyzeResult, out: Path, *, figures: bool, executor=Non
 
         written.update(analysis_figures(res, out / "figures"))
     t_fig = time.perf_counter() - t0  # beyond the tables' time when the workers drew them
-    from drumpiv.pipeline.outputs import write_full_field_outputs
     from drumpiv.piv.full_field import summary as full_field_summary
 
     written.update(write_full_field_outputs(res, out, figures=figures))
