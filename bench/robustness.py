@@ -9,6 +9,12 @@ Usage::
 
     .venv/bin/python bench/robustness.py [--fast] [--only NAME ...] [--jobs N]
                                          [--workdir DIR] [--reuse] [--merge]
+    .venv/bin/python bench/robustness.py --random fast|slow [--jobs N] [--reuse]
+
+``--random`` runs the random stressor suite instead (issue #19: every stressor drawn at once,
+30 fixed seeds for ``fast``, 200 for ``slow``), writes ``bench/robustness_random.json`` and the
+section "Random scenes" of ``bench/robustness.md`` (the one-at-a-time table is kept from
+``bench/robustness.json``).
 
 ``--workdir`` (default ``bench/out/robustness``, git-ignored) holds one folder per case: the
 video and its truth under ``video/``, the calibration ``cal.toml`` and the outputs ``out/``.
@@ -33,9 +39,13 @@ from _robustness import (  # noqa: E402
     ACCEPT,
     CACHE_DIR,
     CASES,
+    RANDOM_FAST,
+    RANDOM_PASS_FRACTION,
+    RANDOM_SLOW,
     REFUSAL_OK,
     RIM_TOL,
     fmt,
+    random_summary,
     run_case,
     score,
 )
@@ -71,22 +81,44 @@ def table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--fast", action="store_true", help="only the fast cases (make test's)")
-    ap.add_argument("--only", nargs="*", help="case names to run (default all)")
-    ap.add_argument("--jobs", type=int, default=1, help="analyze --jobs (default 1)")
-    ap.add_argument("--workdir", type=Path, default=CACHE_DIR)
-    ap.add_argument("--reuse", action="store_true", help="keep videos already made")
-    ap.add_argument("--out", type=Path, default=HERE / "robustness.md")
-    ap.add_argument("--merge", action="store_true",
-                    help="keep the other cases' rows of the existing robustness.json (re-run "
-                         "a few cases without losing the rest of the table)")
-    args = ap.parse_args(argv)
-    cases = [c for c in CASES if (not args.fast or c.fast) and (not args.only
-                                                                 or c.name in args.only)]
+def random_section(rows: list[dict], note: str) -> str:
+    """The "Random scenes" section: the acceptance, the verdicts, the stressors of the scenes
+    that did not pass, and one line per scene not within the bars."""
+    sm = random_summary(rows)
+    out = ["## Random scenes (issue #19)", "",
+           f"Every stressor drawn at once from a fixed seed "
+           f"(`drumpiv.synthetic.labcam.random_scene`; `tests/_robustness.py` "
+           f"`RANDOM_FAST`/`RANDOM_SLOW`). Acceptance: at least {RANDOM_PASS_FRACTION:.0%} "
+           "of the scenes within every bar, every other one refused or warned with a code "
+           "that names its cause, none silently wrong (FAIL) or crashed (ERROR).", "",
+           f"**{sm['within_bars']} of {sm['n']} scenes within the bars "
+           f"({100 * sm['within_bars_fraction']:.0f} %)**; verdicts: "
+           + ", ".join(f"{k} {v}" for k, v in sorted(sm["verdicts"].items()))
+           + f"; silently wrong or crashed: {sm['silently_wrong']}.", "",
+           "| stressor | strong (≥ 0.5) in scenes | of which not within the bars | rate |",
+           "|---|---|---|---|"]
+    for name, b in sorted(sm["by_stressor"].items(),
+                          key=lambda kv: -(kv[1]["not_passed_rate_when_strong"] or 0)):
+        rate = b["not_passed_rate_when_strong"]
+        out.append(f"| {name} | {b['strong_in_scenes']} | {b['strong_in_not_passed']} | "
+                   f"{fmt(None if rate is None else 100 * rate, '.0f')} % |")
+    out += ["", "| scene | size | verdict | strong stressors | what failed |",
+            "|---|---|---|---|---|"]
+    for r in rows:
+        if r.get("verdict") == "pass":
+            continue
+        strong = ", ".join(k for k, v in sorted(r.get("strengths", {}).items()) if v >= 0.5)
+        why = "; ".join(r.get("fails", []))
+        if r.get("message"):
+            why = (why + " — " if why else "") + r["message"][:160]
+        why = why.replace("|", "/") or r.get("error", "")
+        out.append(f"| {r['case']} | {r.get('size', '')} | **{r.get('verdict', 'ERROR')}** | "
+                   f"{strong or '—'} | {why} |")
+    return "\n".join(out + ["", note, ""])
+
+
+def _run_rows(cases, args) -> list[dict]:
     rows = []
-    t0 = time.perf_counter()
     for case in cases:
         print(f"{case.name} ...", flush=True)
         t1 = time.perf_counter()
@@ -105,6 +137,50 @@ def main(argv=None) -> int:
         rows.append(r)
         print(f"  {r.get('verdict', 'ERROR')}: {'; '.join(r.get('fails', [])) or ''} "
               f"({r['wall_s']:.0f} s)", flush=True)
+    return rows
+
+
+def _stamp(t0: float, args) -> str:
+    from drumpiv import __version__
+
+    return (f"drumpiv {__version__} (from `{Path(sys.modules['drumpiv'].__file__).parent}`), "
+            f"Python {platform.python_version()}, {platform.machine()}, "
+            f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, total "
+            f"{time.perf_counter() - t0:.0f} s (`--jobs {args.jobs}`"
+            + (", videos reused" if args.reuse else "") + ")")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--fast", action="store_true", help="only the fast cases (make test's)")
+    ap.add_argument("--only", nargs="*", help="case names to run (default all)")
+    ap.add_argument("--jobs", type=int, default=1, help="analyze --jobs (default 1)")
+    ap.add_argument("--workdir", type=Path, default=CACHE_DIR)
+    ap.add_argument("--reuse", action="store_true", help="keep videos already made")
+    ap.add_argument("--out", type=Path, default=HERE / "robustness.md")
+    ap.add_argument("--merge", action="store_true",
+                    help="keep the other cases' rows of the existing robustness.json (re-run "
+                         "a few cases without losing the rest of the table)")
+    ap.add_argument("--random", choices=["fast", "slow"],
+                    help="run the random stressor suite (30 or 200 fixed seeds) instead")
+    args = ap.parse_args(argv)
+    random_json = args.out.with_name("robustness_random.json")
+    if args.random:
+        t0 = time.perf_counter()
+        rows = _run_rows(RANDOM_FAST if args.random == "fast" else RANDOM_SLOW, args)
+        note = _stamp(t0, args) + f", `--random {args.random}`."
+        random_json.write_text(json.dumps({"note": note, "rows": rows}, indent=1,
+                                          default=str) + "\n")
+        text = args.out.read_text() if args.out.exists() else HEADER
+        text = text.split("## Random scenes (issue #19)")[0].rstrip("\n") + "\n\n"
+        args.out.write_text(text + random_section(rows, note))
+        sm = random_summary(rows)
+        print(f"wrote {args.out}: {sm['within_bars']}/{sm['n']} random scenes within the bars")
+        return 0 if sm["within_bars_fraction"] >= RANDOM_PASS_FRACTION else 1
+    cases = [c for c in CASES if (not args.fast or c.fast) and (not args.only
+                                                                 or c.name in args.only)]
+    t0 = time.perf_counter()
+    rows = _run_rows(cases, args)
     if args.merge and args.out.with_suffix(".json").exists():
         old = {r["case"]: r for r in json.loads(args.out.with_suffix(".json").read_text())}
         old.update({r["case"]: r for r in rows})
@@ -124,6 +200,9 @@ def main(argv=None) -> int:
                                    if k != "bad_day")
           + f"; refusal accepted for: {', '.join(sorted(REFUSAL_OK))}. Rim bar {RIM_TOL:.1%}.",
           ""]
+    if random_json.exists():  # keep the random suite's section
+        rec = json.loads(random_json.read_text())
+        md.append(random_section(rec["rows"], rec["note"]))
     args.out.write_text("\n".join(md))
     args.out.with_suffix(".json").write_text(json.dumps(rows, indent=1, default=str) + "\n")
     print(f"wrote {args.out} ({n_pass}/{len(rows)} pass)")

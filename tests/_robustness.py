@@ -51,7 +51,14 @@ from _accuracy import (
     Z0_OVER_H_TOL,
 )
 
-from drumpiv.synthetic.labcam import GENERATOR_VERSION, LabScene, stressor_scene, write_lab_video
+from drumpiv.synthetic.labcam import (
+    GENERATOR_VERSION,
+    RANDOM_STRESSORS,
+    LabScene,
+    random_scene,
+    stressor_scene,
+    write_lab_video,
+)
 
 RIM_TOL = 0.003  # rim centre (as a fraction of R) and radius, relative
 BINS_FRACTION = 0.8  # of the band's bins the profile must fill
@@ -215,6 +222,77 @@ KNOWN_FAILURES = {
     "so the roll reads 1.36 deg (true 1.0): theta -0.5 deg; needs a lens correction or a warning",
 }
 FAST_CASES = [c for c in CASES if c.fast]
+
+
+@dataclass(frozen=True)
+class RandomCase:
+    """One scene of the random suite: every stressor's strength drawn at once from ``seed``
+    (:func:`drumpiv.synthetic.labcam.random_scene`); the same interface as :class:`Case`.
+
+    Any refusal is honest here (exit 1 with a message), but only a run within every bar
+    counts as a pass of the suite (:func:`random_summary`); a warning excuses a failing bar
+    only if it names a cause of that bar, as for the single-stressor cases.
+    """
+
+    seed: int
+    hd_fraction: float = 0.0
+    duration_s: float = 1.0
+    stressor: str = "random"
+    strength: int = 0
+    refusal_ok: bool = True
+    fast: bool = True
+    #: The level line is given (a lab measures its camera's roll once, with the set-up).
+    level_line: bool = True
+
+    @property
+    def name(self) -> str:
+        return f"random-{self.seed:03d}"
+
+    @property
+    def accept(self) -> tuple[str, ...]:
+        return ACCEPT["bad_day"] + ("rim_not_found", "corrupt_frames")
+
+    def scene(self) -> LabScene:
+        return random_scene(self.seed, hd_fraction=self.hd_fraction,
+                            duration_s=self.duration_s)
+
+
+    def key(self) -> str:
+        blob = json.dumps([GENERATOR_VERSION, asdict(self.scene())], sort_keys=True, default=str)
+        return hashlib.sha1(blob.encode()).hexdigest()[:16]
+
+    @property
+    def video_name(self) -> str:
+        return "video.avi" if self.scene().codec == "mjpeg" else "video.mp4"
+
+
+#: The seeds of the random suite: 30 in ``make test`` (640x360, 1 s), 200 in ``make test-slow``
+#: (a third of them at 1280x720). Fixed, so that a change of the verdicts is a change of the code.
+RANDOM_FAST = [RandomCase(seed) for seed in range(30)]
+RANDOM_SLOW = [RandomCase(seed, hd_fraction=1 / 3, duration_s=1.5) for seed in range(1000, 1200)]
+#: The suite's acceptance (issue #19): this fraction within every bar, none silently wrong.
+RANDOM_PASS_FRACTION = 0.95
+
+
+def random_summary(rows: list[dict]) -> dict:
+    """The random suite's verdicts: the fraction within the bars, the counts per verdict, and
+    for the scenes not within the bars, how often each stressor was strong (strength >= 0.5)
+    in them against how often it was strong in all scenes."""
+    n = len(rows)
+    verdicts = {}
+    for r in rows:
+        verdicts[r.get("verdict", "ERROR")] = verdicts.get(r.get("verdict", "ERROR"), 0) + 1
+    bad = [r for r in rows if r.get("verdict") != "pass"]
+    by = {}
+    for name in RANDOM_STRESSORS:
+        strong_all = sum(1 for r in rows if r.get("strengths", {}).get(name, 0) >= 0.5)
+        strong_bad = sum(1 for r in bad if r.get("strengths", {}).get(name, 0) >= 0.5)
+        by[name] = {"strong_in_scenes": strong_all, "strong_in_not_passed": strong_bad,
+                    "not_passed_rate_when_strong": strong_bad / strong_all if strong_all else None}
+    return {"n": n, "within_bars": verdicts.get("pass", 0),
+            "within_bars_fraction": verdicts.get("pass", 0) / n if n else float("nan"),
+            "verdicts": verdicts, "silently_wrong": verdicts.get("FAIL", 0)
+            + verdicts.get("ERROR", 0), "by_stressor": by}
 SLOW_CASES = [c for c in CASES if not c.fast]
 
 
@@ -319,7 +397,8 @@ def score(case: Case, res: dict) -> dict:
     s = {"case": case.name, "stressor": case.stressor, "strength": case.strength,
          "size": f"{truth['width_px']}x{truth['height_px']}", "n_frames": truth["n_frames"],
          "commands": res["commands"], "accept": list(case.accept),
-         "refusal_ok": case.refusal_ok, "fails": [], "failed_bars": set()}
+         "refusal_ok": case.refusal_ok, "fails": [], "failed_bars": set(),
+         "strengths": ((truth.get("scene") or {}).get("extra") or {}).get("strengths", {})}
     s["calibrate_exit"] = res["calibrate"]["exit"]
     s["analyze_exit"] = res["analyze"]["exit"] if res["analyze"] else None
     warn = warnings_of(res)

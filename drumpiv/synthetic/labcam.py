@@ -65,6 +65,8 @@ __all__ = [
     "write_lab_video",
     "read_timestamps_s",
     "ffmpeg_exe",
+    "RANDOM_STRESSORS",
+    "random_scene",
 ]
 
 G_M_S2 = 9.81
@@ -139,6 +141,22 @@ class LabScene:
         corners.
     glare : int
         0 none; 1 a few blobs and a streak; 2 more and brighter (saturating) on the glass.
+    glare_items : tuple of tuples
+        Glare placed by hand, drawn over ``glare``'s: ``("spot", u, v, size, amp)`` a soft
+        Gaussian spot at ``(cx + u R, cy + v R)`` of standard deviation ``size R``;
+        ``("stripe", u, v, angle_deg, width, length, amp)`` a long reflection through that
+        point (``width`` and ``length`` as fractions of ``R``). ``amp`` is in full-scale units
+        (1 saturates on a dark back).
+    back_rgb : (float, float, float), optional
+        The empty drum's back (the interior level) as an RGB colour (0..1), instead of the rim
+        style's grey level: a front-lit drum with a grey or coloured back.
+    grain_levels : (float, float)
+        Range of the grey grains' level (``colour="grey"``), uniform.
+    palette_rgb : tuple of RGB, optional
+        The grain colours of ``colour="several"`` (0..1 each), instead of the built-in six.
+    grain_gain : float
+        Every grain colour is multiplied by it (clipped to 1): with ``back_rgb``, grains whose
+        luma is only a little above the back's.
     flicker : float
         LED flicker: each frame's brightness is ``1 + f U(-1, 1)``.
     backlit : bool
@@ -197,6 +215,11 @@ class LabScene:
     light_gradient: float = 0.0
     vignetting: float = 0.0
     glare: int = 0
+    glare_items: tuple = ()
+    back_rgb: tuple[float, float, float] | None = None
+    grain_levels: tuple[float, float] = (0.42, 0.85)
+    palette_rgb: tuple | None = None
+    grain_gain: float = 1.0
     flicker: float = 0.0
     backlit: bool = False
     colour: str = "grey"
@@ -516,19 +539,26 @@ class LabCamera:
         if sc.backlit:
             val = rng.uniform(0.06, 0.14, (n, 1))
             return val, val.copy()
+        g = sc.grain_gain
         if sc.colour == "grey":
-            val = rng.uniform(0.42, 0.85, (n, 1))
+            val = rng.uniform(*sc.grain_levels, (n, 1))
             spot = np.clip(val * rng.choice([0.45, 1.45], (n, 1)), 0, 1)
-            return val, spot
+            return (val, spot) if g == 1.0 else (np.clip(g * val, 0, 1), np.clip(g * spot, 0, 1))
         iso = np.asarray(ISOLUMINANT_RGB, float) / 255
         if sc.colour == "isoluminant":
             pick = rng.integers(0, 2, n)
-            return iso[pick], iso[1 - pick]  # the spot has the other colour, same grey
-        pal = np.vstack([iso, np.asarray(_PALETTE_RGB, float) / 255])
+            val, spot = iso[pick], iso[1 - pick]  # the spot has the other colour, same grey
+            return (val, spot) if g == 1.0 else (np.clip(g * val, 0, 1), np.clip(g * spot, 0, 1))
+        if sc.palette_rgb is not None:
+            pal = np.asarray(sc.palette_rgb, float).reshape(-1, 3)
+        else:
+            pal = np.vstack([iso, np.asarray(_PALETTE_RGB, float) / 255])
         pick = rng.integers(0, len(pal), n)
         val = pal[pick] * rng.uniform(0.8, 1.05, (n, 1))
         spot = pal[(pick + rng.integers(1, len(pal), n)) % len(pal)]
-        return np.clip(val, 0, 1), spot
+        if g != 1.0:
+            val, spot = g * val, g * spot
+        return np.clip(val, 0, 1), np.clip(spot, 0, 1)
 
     def _grain_positions(self, t_s):
         s = np.mod(self.g_s0 + self.g_v * t_s + self.g_L / 2, self.g_L) - self.g_L / 2
@@ -636,13 +666,21 @@ class LabCamera:
             cov = np.clip(self.R + ring_px - self.rr + 0.5, 0, 1)[..., None]
             img = img * (1 - cov) + cov * self._tint(ring_l)
         cov = np.clip(self.R - self.rr + 0.5, 0, 1)[..., None]  # the inner wall: a step at R
-        img = img * (1 - cov) + cov * self._tint(in_l)
+        back = self._tint(in_l) if sc.back_rgb is None else self._back_colour(sc.back_rgb)
+        img = img * (1 - cov) + cov * back
         if sc.level_mark:
             x0, x1, yb = self.level_bar_world()
             thick = max(2.0, 0.004 * self.h)
             m = ((np.abs(self.yy - yb) < thick / 2 + 0.5) & (self.xx >= x0) & (self.xx <= x1))
             img[m] = self._tint(0.05 if sc.backlit else 0.88)
         return img
+
+    def _back_colour(self, rgb):
+        """The back's colour as a (C,) value: its own RGB, or its luma on a grey camera."""
+        rgb = np.asarray(rgb, float)
+        if self.C == 3:
+            return rgb
+        return np.array([0.299 * rgb[0] + 0.587 * rgb[1] + 0.114 * rgb[2]])
 
     def level_bar_world(self) -> tuple[float, float, float]:
         """Level edge in the world image: x from, x to, y (a bar in the top-left corner)."""
@@ -720,9 +758,29 @@ class LabCamera:
                 wpx = max(1.2, 0.006 * self.R)
                 glare += amp * 0.8 * np.exp(-dperp**2 / (2 * wpx**2)) * np.exp(
                     -dpar**2 / (2 * (0.35 * self.R) ** 2))
+        for item in sc.glare_items:
+            glare += self._glare_item(item)
         self.glare = glare[..., None]
         self.noise_rng = np.random.default_rng(sc.seed + 2)
         self.flicker_rng = np.random.default_rng(sc.seed + 3)
+
+    def _glare_item(self, item) -> np.ndarray:
+        """One hand-placed glare (see :class:`LabScene`'s ``glare_items``), full-scale units."""
+        kind, u, v, *rest = item
+        x0, y0 = self.cx + u * self.R, self.cy + v * self.R
+        if kind == "spot":
+            size, amp = rest
+            s = max(size * self.R, 0.5)
+            return amp * np.exp(-((self.xx - x0) ** 2 + (self.yy - y0) ** 2) / (2 * s * s))
+        if kind == "stripe":
+            angle_deg, width, length, amp = rest
+            a = math.radians(angle_deg)
+            dpar = (self.xx - x0) * math.cos(a) + (self.yy - y0) * math.sin(a)
+            dperp = -(self.xx - x0) * math.sin(a) + (self.yy - y0) * math.cos(a)
+            wpx = max(width * self.R, 0.8)
+            return amp * np.exp(-dperp**2 / (2 * wpx**2)) * np.exp(
+                -dpar**2 / (2 * (length * self.R) ** 2))
+        raise ValueError(f"unknown glare item {kind!r} (spot or stripe)")
 
     # -- frames -------------------------------------------------------------------------------
     def world(self, t_s: float) -> np.ndarray:
@@ -1049,3 +1107,178 @@ def stressor_scene(base: LabScene, stressor: str, strength: int = 1) -> LabScene
         raise ValueError(f"unknown stressor {stressor!r}; one of {sorted(STRESSORS)}")
     sc = STRESSORS[stressor](base, strength)
     return replace(sc, stressor=stressor, strength=strength)
+
+
+# --------------------------------------------------------------------------------------------
+# random scenes: the whole stressor space at once (issue #19)
+
+#: The stressors :func:`random_scene` draws, each with a strength in [0, 1] recorded in
+#: ``scene.extra["strengths"]`` (0: absent; 1: the hardest drawn).
+RANDOM_STRESSORS = ("contrast", "colour", "backlit", "glare", "glare_on_sigma", "flicker",
+                    "light_gradient", "vignetting", "motion_blur", "noise", "compression",
+                    "roll", "ellipse", "barrel", "curved", "dropped", "duplicated", "vfr",
+                    "rim")
+
+
+def _luma(rgb) -> float:
+    r, g, b = rgb
+    return 0.299 * r + 0.587 * g + 0.114 * b
+
+
+def random_scene(seed: int, *, hd_fraction: float = 0.0, duration_s: float = 1.0) -> LabScene:
+    """A scene with every stressor's strength drawn at once, from one seed.
+
+    Each stressor is present with its own probability and, when present, its strength is
+    drawn continuously over the range the one-at-a-time suite spans (or wider); the back's
+    and the grains' levels and colours are drawn independently, down to grains barely
+    brighter than the back. The drawn strengths are in ``extra["strengths"]`` (names of
+    :data:`RANDOM_STRESSORS`, 0..1), the seed in ``extra["random_seed"]``.
+
+    Parameters
+    ----------
+    seed : int
+        The scene's seed (the grains, glare and flicker are drawn from it too).
+    hd_fraction : float
+        Probability of a 1280x720 frame (else 640x360).
+    duration_s : float
+        Length of the recording.
+    """
+    g = np.random.default_rng([19, seed])
+    st = dict.fromkeys(RANDOM_STRESSORS, 0.0)
+    hd = g.uniform() < hd_fraction
+    w, h = (1280, 720) if hd else (640, 360)
+    radius_frac = g.uniform(0.38, 0.46)
+    radius_px = radius_frac * min(w, h)
+    d_px = g.uniform(12.0, 28.0)
+    drum_d = 0.28
+    kw = dict(width_px=w, height_px=h, duration_s=duration_s, radius_frac=radius_frac,
+              drum_diameter_m=drum_d, grain_diameter_m=d_px * drum_d / (2 * radius_px),
+              center_offset_px=(float(g.uniform(-8, 8)), float(g.uniform(-8, 8))),
+              theta_deg=float(g.uniform(24.0, 40.0)), h_over_r=float(g.uniform(0.6, 1.15)),
+              omega_rpm=float(g.uniform(1.0, 10.0)),
+              rotation=str(g.choice(["cw", "ccw"])), seed=int(seed) + 1000)
+    kw["fps"] = 60.0
+    # the drum and its light
+    rim = str(g.choice(["bright", "dark", "ribs", "none"], p=[0.4, 0.3, 0.22, 0.08]))
+    kw["rim"] = rim
+    st["rim"] = {"bright": 0.0, "dark": 0.3, "ribs": 0.7, "none": 1.0}[rim]
+    if rim == "ribs":
+        kw["rib_height_m"] = float(g.uniform(0.0008, 0.002))
+    if g.uniform() < 0.15:
+        kw["backlit"] = True
+        st["backlit"] = 1.0
+    else:
+        back = float(g.uniform(0.02, 0.45))  # black to mid-grey back
+        tint = g.uniform(0.9, 1.1, 3)
+        kw["back_rgb"] = tuple(float(np.clip(back * t, 0, 1)) for t in tint)
+        lo = back + float(g.uniform(0.05, 0.35))  # the darkest grains above the back
+        hi = min(lo + float(g.uniform(0.1, 0.45)), 1.0)
+        st["contrast"] = float(np.clip((0.35 - (lo - back)) / 0.30, 0, 1))
+        mode = str(g.choice(["grey", "several", "isoluminant"], p=[0.45, 0.45, 0.10]))
+        kw["colour"] = mode
+        if mode == "grey":
+            kw["grain_levels"] = (min(lo, 0.99), max(hi, min(lo, 0.99) + 0.01))
+        elif mode == "several":
+            n_col = int(g.integers(2, 7))
+            pal = []
+            for _ in range(n_col):  # colours whose luma lies in [lo, hi]
+                c = g.uniform(0, 1, 3)
+                target = g.uniform(lo, hi)
+                c = np.clip(c * target / max(_luma(c), 1e-3), 0, 1)
+                pal.append(tuple(float(x) for x in c))
+            kw["palette_rgb"] = tuple(pal)
+            st["colour"] = n_col / 6
+        else:
+            st["colour"] = 1.0
+            kw["grain_gain"] = float(np.clip(0.5 * (lo + hi) / (123 / 255), 0.2, 1.6))
+    # glare: spots and stripes anywhere on the glass, soft or sharp, some saturating
+    items = []
+    if g.uniform() < 0.6:
+        for _ in range(int(g.integers(1, 5))):
+            a, r = g.uniform(0, 2 * np.pi), math.sqrt(g.uniform(0, 0.85))
+            items.append(("spot", float(r * math.cos(a)), float(r * math.sin(a)),
+                          float(g.uniform(0.02, 0.12)), float(g.uniform(0.2, 1.2))))
+        for _ in range(int(g.integers(0, 3))):
+            items.append(("stripe", float(g.uniform(-0.6, 0.6)), float(g.uniform(-0.6, 0.6)),
+                          float(g.uniform(0, 180)), float(g.uniform(0.004, 0.02)),
+                          float(g.uniform(0.15, 0.5)), float(g.uniform(0.2, 1.0))))
+        st["glare"] = max(it[-1] for it in items) / 1.2
+    kw["glare_items"] = tuple(items)
+    if g.uniform() < 0.5:
+        kw["flicker"] = float(g.uniform(0.0, 0.10))
+        st["flicker"] = kw["flicker"] / 0.10
+    if g.uniform() < 0.5:
+        kw["light_gradient"] = float(g.uniform(0.0, 0.4))
+        st["light_gradient"] = kw["light_gradient"] / 0.4
+    if g.uniform() < 0.5:
+        kw["vignetting"] = float(g.uniform(0.0, 0.45))
+        st["vignetting"] = kw["vignetting"] / 0.45
+    if g.uniform() < 0.4:
+        kw["exposure_s"] = float(g.uniform(0.0, 1 / 60))
+        st["motion_blur"] = kw["exposure_s"] * 60
+    kw["noise"] = float(g.uniform(0.003, 0.02))
+    st["noise"] = (kw["noise"] - 0.003) / 0.017
+    kw["edge_blur_px"] = float(g.uniform(0.5, 1.5))
+    codec = str(g.choice(["h264-cbr", "h264-crf", "mjpeg"], p=[0.7, 0.15, 0.15]))
+    if codec == "h264-cbr":
+        b720 = float(g.uniform(2.0, 10.0))  # Mbit/s at 720p; scaled to the frame's area
+        kw["bitrate_mbit_s"] = b720 * (w * h) / (1280 * 720)
+        kw["gop"] = 600
+        st["compression"] = (10 - b720) / 8
+    elif codec == "mjpeg":
+        kw["codec"], kw["mjpeg_q"] = "mjpeg", int(g.integers(3, 16))
+        st["compression"] = (kw["mjpeg_q"] - 3) / 12
+    # the camera
+    if g.uniform() < 0.5:
+        kw["roll_deg"] = float(g.uniform(-3.0, 3.0))
+        st["roll"] = abs(kw["roll_deg"]) / 3
+    if g.uniform() < 0.3:
+        kw["axis_ratio"] = float(g.uniform(0.985, 1.0))
+        kw["ellipse_angle_deg"] = float(g.uniform(0, 180))
+        st["ellipse"] = (1 - kw["axis_ratio"]) / 0.015
+    if g.uniform() < 0.3:
+        kw["barrel"] = float(g.uniform(0.0, 0.01))
+        st["barrel"] = kw["barrel"] / 0.01
+    # the flow and the recording
+    if g.uniform() < 0.3:
+        dm = kw["grain_diameter_m"]
+        kw["curve_bow_m"] = float(g.uniform(0.0, 2.0)) * dm
+        kw["curve_s_m"] = float(g.uniform(-1.0, 1.0)) * dm
+        st["curved"] = min(1.0, (kw["curve_bow_m"] + abs(kw["curve_s_m"])) / (3 * dm))
+    n = int(round(duration_s * kw["fps"]))
+    if g.uniform() < 0.15:
+        kw["dropped_frames"] = tuple(sorted(int(x) for x in g.choice(
+            np.arange(5, n - 5), size=int(g.integers(1, 4)), replace=False)))
+        st["dropped"] = len(kw["dropped_frames"]) / 3
+    if g.uniform() < 0.15:
+        kw["duplicated_frames"] = tuple(sorted(int(x) for x in g.choice(
+            np.arange(5, n - 5), size=int(g.integers(1, 4)), replace=False)))
+        st["duplicated"] = len(kw["duplicated_frames"]) / 3
+    if g.uniform() < 0.1:
+        kw["vfr_jitter"] = float(g.uniform(0.0, 0.2))
+        st["vfr"] = kw["vfr_jitter"] / 0.2
+    sc = LabScene(**kw, stressor="random", strength=0,
+                  extra={"random_seed": int(seed), "strengths": st})
+    # glare on Sigma: the glare's share of the slice band near the surface (where it matters)
+    st["glare_on_sigma"] = _glare_on_sigma(sc) if items else 0.0
+    return sc
+
+
+def _glare_on_sigma(sc: LabScene) -> float:
+    """The largest glare amplitude (over 1.2) within the slice Sigma (6 d wide) near the
+    surface line, from the hand-placed items."""
+    t = math.radians(sc.theta_deg)
+    ex, ez = _basis(t, sc.rotation)
+    R = sc.radius_px
+    H = sc.H_sigma_m * sc.px_per_m
+    d = sc.grain_diameter_m * sc.px_per_m
+    cx, cy = sc.center_px
+    worst = 0.0
+    for it in sc.glare_items:
+        x, y = cx + it[1] * R, cy + it[2] * R
+        X, Y = x - cx, cy - y  # drum frame, Y up
+        s = X * ex[0] + Y * ex[1]
+        zeta = X * ez[0] + Y * ez[1] + R
+        if abs(s) < 3 * d + 0.1 * R and H - 0.5 * R < zeta < H + 0.1 * R:
+            worst = max(worst, it[-1] / 1.2)
+    return float(worst)

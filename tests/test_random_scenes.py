@@ -1,0 +1,127 @@
+"""The random stressor suite (issue #19): every stressor drawn at once, from fixed seeds.
+
+The scenes are :func:`drumpiv.synthetic.labcam.random_scene`'s (drawn apart from drumpiv's
+renderers); each runs ``calibrate`` then ``analyze`` as a new user would
+(:func:`_robustness.run_case`) and is scored against its truth (:func:`_robustness.score`).
+The acceptance of the issue -- at least 95 % of the scenes within every bar, none silently
+wrong -- is not met by today's brightness-based surface detector; the acceptance tests are
+strict xfails that record the measured verdicts, so that the detector that meets them turns
+them into failures that ask for the mark to go.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from _robustness import (
+    RANDOM_FAST,
+    RANDOM_PASS_FRACTION,
+    RANDOM_SLOW,
+    describe,
+    random_summary,
+    run_case,
+    score,
+)
+
+from drumpiv.synthetic.labcam import RANDOM_STRESSORS, LabCamera, random_scene
+
+
+def test_a_seed_gives_one_scene():
+    assert random_scene(7) == random_scene(7)
+    assert random_scene(7) != random_scene(8)
+
+
+def test_the_strengths_cover_the_space():
+    """Over the slow suite's seeds every stressor is absent in some scenes and strong
+    (>= 0.5) in several, and scenes hold several stressors at once."""
+    scenes = [random_scene(c.seed, hd_fraction=c.hd_fraction) for c in RANDOM_SLOW]
+    st = np.array([[s.extra["strengths"][k] for k in RANDOM_STRESSORS] for s in scenes])
+    assert np.all((st >= 0) & (st <= 1 + 1e-9)), "strengths outside [0, 1]"
+    strong = (st >= 0.5).sum(axis=0)
+    absent = (st == 0).sum(axis=0)
+    for name, n_strong, n_absent in zip(RANDOM_STRESSORS, strong, absent, strict=True):
+        if name != "noise":  # the sensor always has some noise
+            assert n_absent >= 10, f"{name} is nearly always present ({n_absent} absent)"
+        assert n_strong >= 5, f"{name} is strong in only {n_strong} of {len(scenes)} scenes"
+    assert np.median((st >= 0.5).sum(axis=1)) >= 3, "too few stressors at once"
+    sizes = {(s.width_px, s.height_px) for s in scenes}
+    assert sizes == {(640, 360), (1280, 720)}
+
+
+def _bed_and_back(scene):
+    """Mean grey (0..1) of the deep bed and of the empty back on one drawn frame, from the
+    scene's own geometry (pixels well inside each region)."""
+    cam = LabCamera(scene)
+    f = cam.frame(0.0, 0).astype(float) / 255
+    grey = f if f.ndim == 2 else f @ np.array([0.299, 0.587, 0.114])
+    ez = cam.ez
+    X = cam.xx - cam.cx
+    Y = cam.cy - cam.yy
+    zeta = X * ez[0] + Y * ez[1] + cam.R  # height above the wall along e_z
+    H = scene.H_sigma_m * scene.px_per_m
+    inside = cam.rr < 0.9 * cam.R
+    d = scene.grain_diameter_m * scene.px_per_m
+    bed = inside & (zeta < H - 3 * d)
+    back = inside & (zeta > H + 2 * d)
+    return float(grey[bed].mean()), float(grey[back].mean())
+
+
+def test_grains_barely_brighter_than_the_back_are_drawn_so():
+    """Scenes drawn with a low contrast show a bed only a little above the back on the
+    frame itself (measured on the pixels, not read from the parameters); high-contrast ones
+    a lot more. Checked on glare-free, front-lit, grey scenes."""
+    seen = []
+    for seed in range(200):
+        sc = random_scene(seed)
+        if sc.glare_items or sc.backlit or sc.colour != "grey" or sc.light_gradient:
+            continue
+        bed, back = _bed_and_back(sc)
+        seen.append((sc.extra["strengths"]["contrast"], bed - back, sc))
+        if len(seen) >= 8:
+            break
+    assert len(seen) >= 5
+    for _contrast, diff, sc in seen:
+        lo, hi = sc.grain_levels
+        assert diff > 0, f"seed {sc.seed}: the bed is not brighter than the back"
+        # grains cover ~0.7 of the bed, the rest shows the back; shading darkens by <= 18 %
+        back_level = float(np.mean(sc.back_rgb)) if sc.back_rgb else 0.0
+        assert diff < hi - back_level + 0.05, f"seed {sc.seed}: bed brighter than drawn"
+    low = [d for c, d, _ in seen if c > 0.6]
+    high = [d for c, d, _ in seen if c < 0.3]
+    if low and high:
+        assert max(low) < min(high) + 0.15
+
+
+def _run_suite(cases, tmp_path_factory):
+    rows = []
+    for case in cases:
+        work = tmp_path_factory.mktemp(case.name)
+        r = score(case, run_case(case, work, jobs=1))
+        rows.append(r)
+    return rows, random_summary(rows)
+
+
+def _acceptance(rows, summary):
+    lines = [f"{r['case']}: {describe(r)[:200]}" for r in rows if r["verdict"] != "pass"]
+    detail = (f"{summary['within_bars']} of {summary['n']} within the bars "
+              f"({summary['within_bars_fraction']:.0%}), verdicts {summary['verdicts']}:\n"
+              + "\n".join(lines))
+    assert summary["silently_wrong"] == 0, "silently wrong or crashed:\n" + detail
+    assert summary["within_bars_fraction"] >= RANDOM_PASS_FRACTION, detail
+    assert not math.isnan(summary["within_bars_fraction"])
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "issue #19 open: measured 2026-12-22 on these 30 seeds, 0 within the bars (17 refused, "
+    "mostly 'no free surface found' on front-lit drums with a grey back; 10 silently wrong, "
+    "theta 0.3-1.9 deg or the rim 0.3-0.6 %; 3 warned): bench/robustness.md, 'Random scenes'"))
+def test_random_scenes_fast(tmp_path_factory):
+    _acceptance(*_run_suite(RANDOM_FAST, tmp_path_factory))
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="issue #19 open (see test_random_scenes_fast)")
+def test_random_scenes_slow(tmp_path_factory):
+    _acceptance(*_run_suite(RANDOM_SLOW, tmp_path_factory))
