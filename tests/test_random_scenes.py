@@ -125,3 +125,18 @@ def test_random_scenes_fast(tmp_path_factory):
 @pytest.mark.xfail(strict=True, reason="issue #19 open (see test_random_scenes_fast)")
 def test_random_scenes_slow(tmp_path_factory):
     _acceptance(*_run_suite(RANDOM_SLOW, tmp_path_factory))
+
+
+def test_a_refusal_for_no_surface_names_the_measured_cause(tmp_path):
+    """A front-lit drum with a grey back (seed 3): if no surface is found, the refusal says the
+    drum was found and which of the detector's tests failed by how much (issue #19, part 3),
+    not "is the drum detected right?"."""
+    case = RANDOM_FAST[3]
+    res = run_case(case, tmp_path)
+    msg = " ".join(((res["analyze"] or {}).get("stderr") or "").split())
+    if "no free surface" not in msg:
+        pytest.skip(f"seed 3 is not refused for want of a surface any more: "
+                    f"{describe(score(case, res))}")
+    assert "is the drum detected right" not in msg
+    assert "the drum is in place" in msg and "Why: " in msg
+    assert "needed" in msg or "allowed" in msg or "no bed edge" in msg, msg

@@ -310,3 +310,24 @@ def test_a_short_noisy_series_is_not_slumping():
     rng = np.random.default_rng(4)
     saw = 32.0 + 4.0 * ((np.arange(30) / 10.0) % 1.0) + rng.normal(0, 0.2, 30)
     assert classify_regime(saw, t).regime == "slumping"
+
+
+def test_why_no_surface_names_the_failed_tests_and_their_measures():
+    """issue #19, part 3: the refusal names which test failed and by how much."""
+    from drumpiv.surface.detect import SurfaceLine, why_no_surface
+
+    def line(**kw):
+        base = dict(theta_rad=0.5, rises_to_the_right=True, c_m=0.0, H_m=0.1, ok=False,
+                    n_inliers=40, residual_px=1.0, bed_agreement=0.95, roughness_px=2.0)
+        return SurfaceLine(**{**base, **kw})
+
+    grey_back = [line(bed_agreement=a) for a in (0.38, 0.40, 0.42)]
+    msg = why_no_surface(grey_back, grain_px=20.0)
+    assert "bed agreement" in msg and "0.40 in 3 of 3 frames, 0.85 needed" in msg
+    assert "roughness" not in msg and "columns" not in msg
+    rough = [line(roughness_px=60.0), line(n_inliers=0, bed_agreement=float("nan"))]
+    msg = why_no_surface(rough, grain_px=20.0)
+    assert "roughness 3.0 d in 1 of 2 frames, 1.5 d allowed" in msg
+    assert "no bed edge was found across the drum in 1 of 2 frames" in msg
+    assert "columns" not in why_no_surface([line(n_inliers=30)], grain_px=20.0)
+    assert "5 interface columns" in why_no_surface([line(n_inliers=5)], grain_px=20.0)

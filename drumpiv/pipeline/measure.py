@@ -16,6 +16,7 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -178,9 +179,14 @@ def measure_video(
     release_freed_memory()
     t_sample = time.perf_counter()
     if not any(s.ok for s in samples):
+        from drumpiv.surface.detect import why_no_surface
+
         raise InputError(
             f"{path}: no free surface found in any of {len(samples)} frames sampled across the "
-            "video (is the drum detected right? is there a bed of grains?)"
+            f"video (the drum is in place, {_where(loc.source)}: centre "
+            f"{drum.center_px[0]:.0f}, {drum.center_px[1]:.0f} px, radius "
+            f"{drum.radius_px:.0f} px). Why: "
+            + why_no_surface(samples, grain_px=settings.grain_diameter_m * drum.px_per_m)
         )
     rotation, rotation_source = _rotation_sense(source, samples, settings, loc.rotation)
     d_m = settings.grain_diameter_m
@@ -343,6 +349,13 @@ def measure_video(
         frames_info={**_frames_info(source, results, n_excluded),
                      "glare": glare_warning(glare, drum)[1]},
     )
+
+
+def _where(source: str) -> str:
+    """Where the drum's geometry came from, in words (DrumLocation.source)."""
+    if source.startswith("calibration:"):
+        return "from " + Path(source.split(":", 1)[1]).name
+    return {"detected": "on the video's mean image", "given": "given by hand"}.get(source, source)
 
 
 def _frame_warnings(source, results, acc, settings: AnalyzeSettings) -> tuple[list, int]:

@@ -31,6 +31,7 @@ __all__ = [
     "SurfaceLine",
     "detect_surface",
     "chord_px",
+    "why_no_surface",
 ]
 
 _BLUR_D = 0.2  # smoothing (Gaussian sigma) that merges grains into a bed, in diameters
@@ -925,6 +926,63 @@ def detect_surface(
         H_sigma_m=float(H_sigma * m),
         n_sigma=int(n_sigma),
     )
+
+
+def why_no_surface(lines, *, grain_px: float, min_agreement: float = 0.85,
+                   min_columns: int = 12, max_residual_d: float = 1.5) -> str:
+    """Why none of ``lines`` was trusted, from the detector's own tests, in words.
+
+    Each :class:`SurfaceLine` that is not ``ok`` failed at least one of :func:`detect_surface`'s
+    tests; this names, over the frames, how often each failed and by how much (medians), and
+    what to try. Used for the refusal when no sampled frame has a surface, so that the message
+    names the measured cause rather than the drum or the bed in general.
+
+    Parameters
+    ----------
+    lines : sequence of SurfaceLine
+        The frames' results (any mix of ok and not).
+    grain_px : float
+        Grain diameter, pixels (the roughness test's scale).
+    min_agreement, min_columns, max_residual_d : float
+        The tests' thresholds, as given to :func:`detect_surface`.
+    """
+    lines = list(lines)
+    n = len(lines)
+    if n == 0:
+        return "no frame was examined"
+    none = [ln for ln in lines if not ln.n_inliers]
+    tried = [ln for ln in lines if ln.n_inliers]
+    parts = []
+    if none:
+        parts.append(f"no bed edge was found across the drum in {len(none)} of {n} frames "
+                     "(the smoothed interior splits into bed and back nowhere along the chord)")
+    if tried:
+        agree = np.array([ln.bed_agreement for ln in tried], float)
+        low = np.isfinite(agree) & (agree < min_agreement)
+        if low.any():
+            parts.append(
+                f"bed agreement (bright below the line, dark above it) "
+                f"{np.nanmedian(agree[low]):.2f} in {int(low.sum())} of {n} frames, "
+                f"{min_agreement:g} needed")
+        cols = np.array([ln.n_inliers for ln in tried])
+        few = cols < min_columns
+        if few.any():
+            parts.append(f"{int(np.median(cols[few]))} interface columns in {int(few.sum())} "
+                         f"of {n} frames, {min_columns} needed")
+        rough = np.array([ln.roughness_px for ln in tried], float)
+        bound = max(max_residual_d * grain_px, 1.0)
+        bad = np.isfinite(rough) & (rough > bound)
+        if bad.any():
+            parts.append(f"interface roughness {np.median(rough[bad]) / grain_px:.1f} d in "
+                         f"{int(bad.sum())} of {n} frames, {max_residual_d:g} d allowed")
+        steep = np.array([ln.theta_rad for ln in tried], float) >= math.radians(80.0)
+        if steep.any():
+            parts.append(f"a line steeper than 80 deg in {int(steep.sum())} of {n} frames")
+    text = "; ".join(parts) or "every frame failed the detector's tests"
+    hint = (" The detector tells the bed from the back by brightness: a bed agreement near 0.5 "
+            "means the two are not told apart (a grey or lit back, grains barely brighter "
+            "than it, glare or flicker); give glare a --mask, or light the drum from behind.")
+    return text + "." + hint
 
 
 def _excluded_work(mask: np.ndarray, plan: _Plan, shape) -> np.ndarray:
