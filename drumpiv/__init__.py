@@ -6,16 +6,27 @@ camera -> surface -> piv -> model, run by pipeline (``analyze``) and campaign (`
 ``simulate``); dem (the 2D DEM), synthetic (videos with known truth) and figures beside; cli
 on top. SI units inside the library (m, s, rad, Pa); the CLI converts rpm and degrees at once.
 Subpackages load when first used, so ``import drumpiv`` stays cheap.
+
+From Python (``docs/api.md``)::
+
+    import drumpiv
+    a = drumpiv.analyze("run.mp4", calibration="cal.toml", grain_diameter=0.012, omega_rpm=4)
+    a.profile, a.fit["z0_over_H"], a.plot()
 """
 
 import lazy_loader as _lazy
 
 __version__ = "0.1.0"
 
-__getattr__, __dir__, _submodules = _lazy.attach(
+__getattr__, __dir__, _names = _lazy.attach(
     __name__,
-    submodules=["camera", "campaign", "cli", "dem", "figures", "model", "pipeline", "piv",
-                "surface", "synthetic"],
+    submodules=["api", "camera", "campaign", "cli", "dem", "figures", "model", "pipeline",
+                "piv", "surface", "synthetic"],
+    submod_attrs={
+        "api": ["analyze", "fit", "Analysis", "FitRun", "DrumpivWarning"],
+        "errors": ["InputError", "DrumpivError"],
+    },
 )
 
-__all__ = ["__version__"]
+__all__ = ["__version__", "analyze", "fit", "Analysis", "FitRun", "DrumpivWarning",
+           "InputError", "DrumpivError"]

@@ -35,8 +35,9 @@ RANK = {
     "drumpiv.figures": 7,
     "drumpiv.pipeline": 8,
     "drumpiv.campaign": 9,
-    "drumpiv.cli": 10,
-    "drumpiv.__main__": 11,
+    "drumpiv.api": 10,
+    "drumpiv.cli": 11,
+    "drumpiv.__main__": 12,
 }
 
 #: Heavy libraries that ``import drumpiv`` and ``drumpiv --help`` must not load (issue #23).

@@ -22,6 +22,7 @@ from drumpiv.figures.base import new_figure, save_figure
 __all__ = [
     "save_figure",
     "plot_profile",
+    "draw_profile",
     "plot_profile_fit",
     "plot_frame_overlay",
     "plot_vector_field",
@@ -44,8 +45,29 @@ def plot_profile(
     path,
 ) -> Path:
     """v_x(z) with error bars, the model and the solid-body line; z/H up, v_x across."""
-    z = np.asarray(z_m)
     fig, ax = new_figure(figsize=(5.0, 5.2))
+    draw_profile(ax, z_m, vx_m_s, vx_err_m_s, H_m=H_m, omega_rad_s=omega_rad_s, R_m=R_m,
+                 model_z_m=model_z_m, model_vx_m_s=model_vx_m_s, fit_label=fit_label,
+                 title=title)
+    return save_figure(fig, path)
+
+
+def draw_profile(
+    ax,
+    z_m,
+    vx_m_s,
+    vx_err_m_s,
+    *,
+    H_m,
+    omega_rad_s,
+    R_m,
+    model_z_m=None,
+    model_vx_m_s=None,
+    fit_label="model",
+    title="",
+):
+    """:func:`plot_profile`'s drawing on the given matplotlib axes (a notebook's); returns them."""
+    z = np.asarray(z_m)
     zz = np.linspace(0, H_m, 200)
     ax.plot(
         -omega_rad_s * (R_m - zz),
@@ -78,7 +100,7 @@ def plot_profile(
     ax.legend(loc="upper left", fontsize=8, frameon=False)
     if title:
         ax.set_title(title, fontsize=9)
-    return save_figure(fig, path)
+    return ax
 
 
 def plot_profile_fit(fit, path, *, title: str = "") -> Path:

@@ -30,6 +30,8 @@ from drumpiv.pipeline.run import AnalyzeResult
 __all__ = [
     "write_outputs",
     "run_warnings",
+    "run_record",
+    "to_xarray",
 ]
 
 def run_warnings(res: AnalyzeResult) -> list[dict]:
@@ -227,6 +229,60 @@ def _netcdf_encoding(ds) -> dict:
     return enc
 
 
+def run_record(res: AnalyzeResult, *, outputs=(), timings_extra: dict | None = None) -> dict:
+    """What ``run.json`` holds of a run: version, settings, inputs, drum, timings, warnings.
+
+    Parameters
+    ----------
+    res : AnalyzeResult
+        The run.
+    outputs : sequence of str
+        The files written (``run.json``'s ``outputs``; empty for a run not written).
+    timings_extra : dict, optional
+        Timings of the writing itself (``outputs_s``, ``figures_s``).
+    """
+    from drumpiv.io import to_jsonable
+    from drumpiv.piv.full_field import summary as full_field_summary
+
+    cond = res.condition
+    return {
+        "drumpiv_version": __version__,
+        "created_unix_s": time.time(),
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "settings": asdict(res.settings),
+        "piv_settings": res.settings.piv_settings().to_dict(
+            grain_px=res.settings.grain_diameter_m / cond.runs[0].drum.drum.m_per_px
+        ),
+        "inputs": res.inputs,
+        "drum": [
+            {
+                "path": r.path,
+                "source": r.drum.source,
+                "center_px": list(r.drum.drum.center_px),
+                "radius_px": r.drum.drum.radius_px,
+                "m_per_px": r.drum.drum.m_per_px,
+                "rotation": r.rotation,
+                "rotation_source": r.rotation_source,
+                "regime": to_jsonable(r.regime),
+                "n_pairs": r.n_pairs,
+                "n_pairs_skipped": r.n_pairs_skipped,
+                "surface_fraction": float(r.surface["ok"].mean()) if len(r.surface) else 0.0,
+                "rejected_fraction_mean": r.rejected_fraction_mean,
+                "rejected_fraction_max": r.rejected_fraction_max,
+            }
+            for r in cond.runs
+        ],
+        "timings": {**res.timings, **(timings_extra or {})},
+        "full_field": full_field_summary([r.full_field for r in cond.runs]),
+        "mode": res.settings.mode,
+        "ensemble": [_ensemble_summary(r) for r in cond.runs] if res.settings.mode == "ensemble"
+        else None,
+        "warnings": run_warnings(res),
+        "outputs": list(outputs),
+    }
+
+
 def write_outputs(
     res: AnalyzeResult, out_dir: str | os.PathLike, *, figures: bool = True, executor=None
 ) -> dict:
@@ -256,7 +312,7 @@ def _previous_outputs(out: Path) -> list[str]:
 
 
 def _write_outputs(res: AnalyzeResult, out: Path, *, figures: bool, executor=None) -> dict:
-    from drumpiv.io import atomic_path, to_jsonable, write_csv, write_json
+    from drumpiv.io import atomic_path, write_csv, write_json
     from drumpiv.pipeline import figure_plan as plots
 
     out.mkdir(parents=True, exist_ok=True)
@@ -288,7 +344,6 @@ def _write_outputs(res: AnalyzeResult, out: Path, *, figures: bool, executor=Non
 
         written.update(analysis_figures(res, out / "figures"))
     t_fig = time.perf_counter() - t0  # beyond the tables' time when the workers drew them
-    from drumpiv.piv.full_field import summary as full_field_summary
 
     written.update(write_full_field_outputs(res, out, figures=figures))
     names = sorted([*written, "fit.json", "run.json"])
@@ -301,42 +356,7 @@ def _write_outputs(res: AnalyzeResult, out: Path, *, figures: bool, executor=Non
             "folder moved or removed?); the run is not marked finished (no run.json). Run it "
             "again into a folder nothing else touches."
         )
-    run = {
-        "drumpiv_version": __version__,
-        "created_unix_s": time.time(),
-        "python": platform.python_version(),
-        "machine": platform.machine(),
-        "settings": asdict(res.settings),
-        "piv_settings": res.settings.piv_settings().to_dict(
-            grain_px=res.settings.grain_diameter_m / cond.runs[0].drum.drum.m_per_px
-        ),
-        "inputs": res.inputs,
-        "drum": [
-            {
-                "path": r.path,
-                "source": r.drum.source,
-                "center_px": list(r.drum.drum.center_px),
-                "radius_px": r.drum.drum.radius_px,
-                "m_per_px": r.drum.drum.m_per_px,
-                "rotation": r.rotation,
-                "rotation_source": r.rotation_source,
-                "regime": to_jsonable(r.regime),
-                "n_pairs": r.n_pairs,
-                "n_pairs_skipped": r.n_pairs_skipped,
-                "surface_fraction": float(r.surface["ok"].mean()) if len(r.surface) else 0.0,
-                "rejected_fraction_mean": r.rejected_fraction_mean,
-                "rejected_fraction_max": r.rejected_fraction_max,
-            }
-            for r in cond.runs
-        ],
-        "timings": {**res.timings, "outputs_s": t_tables, "figures_s": t_fig},
-        "full_field": full_field_summary([r.full_field for r in cond.runs]),
-        "mode": res.settings.mode,
-        "ensemble": [_ensemble_summary(r) for r in cond.runs] if res.settings.mode == "ensemble"
-        else None,
-        "warnings": run_warnings(res),
-        "outputs": names,
-    }
+    run = run_record(res, outputs=names, timings_extra={"outputs_s": t_tables, "figures_s": t_fig})
     # fit.json last but one, run.json last: their presence means the run completed.
     written["fit.json"] = write_json(out / "fit.json", _fit_json(res))
     written["run.json"] = write_json(out / "run.json", run)

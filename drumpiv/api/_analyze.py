@@ -1,0 +1,314 @@
+"""``drumpiv.analyze``: videos of one condition -> an :class:`Analysis` a notebook can use."""
+
+from __future__ import annotations
+
+import html
+import math
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+from drumpiv.api._warn import emit
+from drumpiv.errors import DrumpivError, InputError
+
+__all__ = ["analyze", "Analysis", "ANALYZE_DEFAULTS", "analyze_settings"]
+
+#: The options of ``analyze`` and their defaults: the command line's long names with
+#: underscores, in its units (m, rpm, degrees, grain diameters), with its defaults.
+ANALYZE_DEFAULTS = {
+    "drum_diameter": None,
+    "grain_diameter": None,
+    "omega_rpm": None,
+    "calibration": None,
+    "k": 1.0,
+    "xi": 2.0,
+    "rotation": "auto",
+    "slice_width_d": 6.0,
+    "bin_d": 0.5,
+    "pair_gap": 1,
+    "pair_stride": 1,
+    "start_s": 0.0,
+    "duration_s": None,
+    "fps": None,
+    "allow_truncated": False,
+    "jobs": 0,
+    "include_non_rolling": False,
+    "no_figures": False,
+    "center_px": None,
+    "radius_px": None,
+    "roll_deg": None,
+    "piv_config": None,
+    "mask": None,
+    "full_field": False,
+    "full_field_every": None,
+    "mode": "pairs",
+}
+
+
+def _pair(value, option: str):
+    """``(x, y)`` from a pair or an ``"X,Y"`` string (the command line's form)."""
+    if value is None:
+        return None
+    parts = value.split(",") if isinstance(value, str) else list(value)
+    try:
+        out = tuple(float(p) for p in parts)
+    except (TypeError, ValueError):
+        out = ()
+    if len(out) != 2 or not all(map(math.isfinite, out)):
+        raise InputError(f"{option} takes two numbers X,Y, got {value!r}")
+    return out
+
+
+def _full_field_every(flag: bool, every) -> int:
+    """0 (off), or N: ``full_field`` alone: every 10th pair; ``full_field_every`` implies it."""
+    if every is None:
+        return 10 if flag else 0
+    if every < 1:
+        raise InputError(f"--full-field-every must be >= 1, got {every}")
+    return int(every)
+
+
+def analyze_settings(**options):
+    """The :class:`~drumpiv.pipeline.settings.AnalyzeSettings` of ``analyze``'s options.
+
+    Parameters
+    ----------
+    **options
+        :data:`ANALYZE_DEFAULTS`' names, in the command line's units (rpm, degrees, m).
+
+    Raises
+    ------
+    InputError
+        An unknown option, a missing one (``grain_diameter``, ``omega_rpm``) or values that
+        contradict each other; the message names them.
+    """
+    from drumpiv.pipeline.settings import AnalyzeSettings
+    from drumpiv.piv.config import read_piv_config
+    from drumpiv.units import rpm_to_rad_s
+
+    unknown = sorted(set(options) - set(ANALYZE_DEFAULTS))
+    if unknown:
+        raise InputError(f"unknown option(s) {', '.join(unknown)}; analyze takes "
+                         + ", ".join(ANALYZE_DEFAULTS))
+    o = {**ANALYZE_DEFAULTS, **options}
+    missing = [name for name in ("grain_diameter", "omega_rpm") if o[name] is None]
+    if missing:
+        raise InputError(f"missing {', '.join(missing)}")
+    piv = read_piv_config(o["piv_config"]) if o["piv_config"] else {}
+    return AnalyzeSettings(
+        grain_diameter_m=float(o["grain_diameter"]),
+        omega_rad_s=rpm_to_rad_s(float(o["omega_rpm"])),
+        drum_diameter_m=o["drum_diameter"],
+        calibration=str(o["calibration"]) if o["calibration"] else None,
+        k=o["k"],
+        xi=o["xi"],
+        rotation=o["rotation"],
+        slice_width_d=o["slice_width_d"],
+        bin_d=o["bin_d"],
+        pair_gap=o["pair_gap"],
+        pair_stride=o["pair_stride"],
+        start_s=o["start_s"],
+        duration_s=o["duration_s"],
+        fps=o["fps"],
+        allow_truncated=o["allow_truncated"],
+        jobs=o["jobs"],
+        include_non_rolling=o["include_non_rolling"],
+        piv=piv,
+        center_px=_pair(o["center_px"], "--center-px"),
+        radius_px=o["radius_px"],
+        roll_deg=o["roll_deg"],
+        mask=str(o["mask"]) if o["mask"] else None,
+        full_field_every=_full_field_every(o["full_field"], o["full_field_every"]),
+        mode=o["mode"],
+    )
+
+
+def analyze(*videos, out=None, progress: Callable[[str, int, int], None] | None = None,
+            executor=None, **options) -> Analysis:
+    """Analyse one or several videos of one condition: the surface, v_x(z) in Sigma, the fit.
+
+    The function behind ``drumpiv analyze``, with the same options and defaults.
+
+    Parameters
+    ----------
+    *videos : path-like
+        Video files or image folders: repeats of one condition.
+    out : path-like, optional
+        Write the command's files there (``profile.csv``, ``fit.json``, ``run.json``,
+        ``analysis.nc``, figures). Nothing is written without it (see :meth:`Analysis.write`).
+    progress : callable, optional
+        ``progress(video, pairs_done, pairs_total)``, called as the pass goes.
+    executor : concurrent.futures.Executor, optional
+        A worker pool to reuse across calls (:func:`drumpiv.pipeline.pool.worker_pool`); by
+        default one is started for the call when ``jobs`` is not 1.
+    **options
+        The command line's options with underscores, in its units: ``grain_diameter`` (m),
+        ``omega_rpm``, ``drum_diameter`` (m) or ``calibration`` (a TOML of
+        ``drumpiv.calibrate``), ``k`` (1), ``xi`` (2), ``rotation`` ("auto"), ``roll_deg``,
+        ``mask``, ``mode`` ("pairs" or "ensemble"), ``piv_config``, ``jobs`` (0: all cores),
+        ... (:data:`ANALYZE_DEFAULTS` lists them all).
+
+    Returns
+    -------
+    Analysis
+        ``.profile``, ``.surface`` (DataFrames), ``.fit``, ``.run`` (dicts), ``.to_xarray()``,
+        ``.write(out)``, ``.plot(ax)``.
+
+    Raises
+    ------
+    InputError
+        A video or an option that cannot be analysed; the message says why. Warnings (with
+        their codes) are issued as :class:`~drumpiv.api.DrumpivWarning` and kept in
+        ``.warnings``.
+
+    Examples
+    --------
+    >>> import drumpiv
+    >>> a = drumpiv.analyze("sample_data/demo.mp4", calibration="calibration/sample_demo.toml",
+    ...                     grain_diameter=0.012, omega_rpm=4)          # doctest: +SKIP
+    >>> a.fit["z0_over_H"], a.profile.head()                           # doctest: +SKIP
+    """
+    from drumpiv.pipeline.pool import worker_pool
+    from drumpiv.pipeline.run import analyze as run_analysis
+
+    if not videos:
+        raise InputError("give at least one video")
+    try:
+        settings = analyze_settings(**options)
+    except DrumpivError as exc:  # a usage error of the command line is bad input here
+        raise InputError(str(exc)) from None
+    paths = [os.fspath(v) for v in videos]
+    try:
+        if executor is None:
+            with worker_pool(settings.jobs) as pool:
+                res = run_analysis(paths, settings, progress=progress, executor=pool)
+                result = Analysis(res)
+                if out is not None:
+                    result.write(out, figures=not options.get("no_figures", False),
+                                 executor=pool)
+        else:
+            res = run_analysis(paths, settings, progress=progress, executor=executor)
+            result = Analysis(res)
+            if out is not None:
+                result.write(out, figures=not options.get("no_figures", False),
+                             executor=executor)
+    except DrumpivError as exc:
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(str(exc)) from None
+    emit(result.warnings)
+    return result
+
+
+class Analysis:
+    """What ``drumpiv.analyze`` gives: the tables, the fit, the run record, the Dataset.
+
+    Attributes
+    ----------
+    profile : pandas.DataFrame
+        ``profile.csv``: ``z_m, vx_m_s, vx_std_m_s, vx_sem_m_s, n`` (and ``vz_m_s``).
+    surface : pandas.DataFrame
+        ``surface.csv``: ``frame, time_s, theta_deg, H_m, ok`` (and the local surface at
+        Sigma; ``repeat``, ``video`` for several videos).
+    fit : dict
+        ``fit.json``'s keys (``theta_deg, H_m, R_m, d_m, omega_rad_s, k, xi, z_s_m, lambda_m,
+        z0_over_H, lambda_over_H, rmse_m_s, regime`` ...).
+    run : dict
+        ``run.json``'s content (settings, inputs, drum, timings, warnings with codes).
+    warnings : list of dict
+        ``{"code", "message", "video"}`` of every warning.
+    result : drumpiv.pipeline.run.AnalyzeResult
+        The pipeline's own result (for what the tables do not hold).
+    """
+
+    def __init__(self, result):
+        from drumpiv.pipeline import outputs as O
+
+        self.result = result
+        self._outputs = O
+        self.written: dict = {}
+        self._run = O.run_record(result)
+
+    @property
+    def profile(self):
+        return self.result.condition.profile.to_frame()
+
+    @property
+    def surface(self):
+        return self._outputs._surface_table(self.result.condition)
+
+    @property
+    def fit(self) -> dict:
+        from drumpiv.io import to_jsonable
+
+        return to_jsonable(self._outputs._fit_json(self.result))
+
+    @property
+    def run(self) -> dict:
+        from drumpiv.io import to_jsonable
+
+        return to_jsonable(self._run)
+
+    @property
+    def warnings(self) -> list[dict]:
+        return self._outputs.run_warnings(self.result)
+
+    def to_xarray(self):
+        """The CF-1.10 :class:`xarray.Dataset` that ``analysis.nc`` holds."""
+        return self._outputs.to_xarray(self.result)
+
+    def write(self, out, *, figures: bool = True, executor=None) -> dict:
+        """Write the command's files in ``out`` (a folder); returns ``{name: path}``."""
+        import json
+
+        written = self._outputs.write_outputs(self.result, out, figures=figures,
+                                              executor=executor)
+        self._run = json.loads(Path(written["run.json"]).read_text())
+        self.written = written
+        return written
+
+    def plot(self, ax=None):
+        """v_x(z) with its error bars, the fitted model and the solid-body line, on ``ax``
+        (the current axes of pyplot when None); returns the axes."""
+        import numpy as np
+
+        from drumpiv.figures.analysis import draw_profile
+
+        if ax is None:
+            import matplotlib.pyplot as plt
+
+            ax = plt.gca()
+        cond, fit = self.result.condition, self.result.fit
+        prof = cond.profile
+        zz = np.linspace(0, cond.H_fit_m, 300)
+        d = fit.to_dict()
+        label = (f"model: $z_0/H$={d['z0_over_H']:.2f}, $\\lambda/H$={d['lambda_over_H']:.2f}"
+                 f" (k={d['k']:g}, $\\xi$={d['xi']:g})")
+        return draw_profile(ax, prof.z_m, prof.vx_m_s, prof.vx_sem_m_s, H_m=cond.H_fit_m,
+                            omega_rad_s=self.result.settings.omega_rad_s, R_m=cond.R_m,
+                            model_z_m=zz, model_vx_m_s=fit.predict(zz), fit_label=label,
+                            title=f"$\\theta$ = {cond.theta_deg:.1f}°, {len(cond.runs)} run(s)")
+
+    def _summary_rows(self) -> list[tuple[str, str]]:
+        f = self.fit
+        c = self.result.condition
+        return [
+            ("videos", ", ".join(Path(r.path).name for r in c.runs)),
+            ("θ (chord), θ_Σ", f"{f['theta_deg']:.2f}°, {f['theta_sigma_deg']:.2f}°"),
+            ("H_Σ, R", f"{f['H_sigma_m']:.4g} m, {f['R_m']:.4g} m"),
+            ("rotation, regime", f"{f['rotation']}, {f['regime']}"),
+            ("z0/H, λ/H", f"{f['z0_over_H']:.3f}, {f['lambda_over_H']:.3f}"),
+            ("k, ξ", f"{f['k']:g}, {f['xi']:g}"),
+            ("RMSE", f"{f['rmse_m_s']:.3g} m/s"),
+            ("warnings", ", ".join(w["code"] for w in self.warnings) or "none"),
+        ]
+
+    def __repr__(self) -> str:
+        rows = "\n".join(f"  {k}: {v}" for k, v in self._summary_rows())
+        return f"<drumpiv.Analysis\n{rows}>"
+
+    def _repr_html_(self) -> str:
+        rows = "".join(f"<tr><th style='text-align:left'>{html.escape(k)}</th>"
+                       f"<td style='text-align:left'>{html.escape(v)}</td></tr>"
+                       for k, v in self._summary_rows())
+        return f"<table><caption>drumpiv analysis</caption>{rows}</table>"
