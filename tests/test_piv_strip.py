@@ -204,7 +204,25 @@ def test_the_predictors_v_z_is_the_drums_rigid_rotation():
         assert slope == pytest.approx(-t["omega_rad_s"], rel=0.3), rotation
 
 
+def _sweep_rounding(f, sweeps):
+    """How far two correct implementations of ``sweeps`` local-mean sweeps over ``f`` may differ.
+
+    Each sweep sets a value to the mean of at most 9 finite neighbours, all bounded by
+    ``M = max|f|`` (a mean never leaves that bound). Summed in another order (numpy's reductions
+    take SIMD paths that depend on the CPU and on the array's layout), the sum of n <= 9 terms
+    may differ from the exact one by (n - 1) eps sum|x_i| <= 8 n eps M, so the mean by
+    8 eps M, plus half an ulp for the division: under 9 eps M per sweep. A mean is a contraction
+    (the error of a mean is at most the largest error of its terms), so the errors of
+    successive sweeps add: 9 eps M per sweep, for each of the two implementations.
+    """
+    finite = np.abs(f[np.isfinite(f)])
+    return 2 * 9 * sweeps * np.finfo(float).eps * (finite.max() if finite.size else 0.0)
+
+
 def test_the_stacked_outlier_replacement_equals_openpivs():
+    """The same operations as OpenPIV's ``replace_outliers``, up to the rounding of sums taken
+    in another order (not bit for bit: that depends on the CPU's SIMD, see ``_sweep_rounding``;
+    a wrong neighbour or weight would be off by ~0.1 here, 1e12 times the tolerance)."""
     from openpiv import filters
 
     rng = np.random.default_rng(0)
@@ -219,8 +237,10 @@ def test_the_stacked_outlier_replacement_equals_openpivs():
                 u, v, flags, method="localmean", max_iter=it, kernel_size=1
             )
             mu, mv = piv._replace_localmean(np.stack([u, v]), flags, it)
-            np.testing.assert_array_equal(np.asarray(ru), mu)
-            np.testing.assert_array_equal(np.asarray(rv), mv)
+            for ref, mine, comp in ((ru, mu, u), (rv, mv, v)):
+                # NaN where OpenPIV leaves NaN (assert_allclose checks the positions)
+                np.testing.assert_allclose(mine, np.asarray(ref), rtol=0,
+                                           atol=_sweep_rounding(comp, it))
 
 
 @pytest.mark.parametrize(
