@@ -66,3 +66,46 @@ def test_verbose_logs_the_library_steps(tmp_path, capsys):
     assert main(["fit", str(csv), *GEO, "--out", str(tmp_path / "o2")]) == 0
     assert "fit of 40 points" not in capsys.readouterr().err
     assert logging.getLogger("drumpiv").level == logging.WARNING
+
+
+@pytest.mark.parametrize("columns", [None, "40", "300"])
+def test_an_error_off_a_terminal_is_one_line_whatever_its_length(tmp_path, capsys, monkeypatch,
+                                                                  columns):
+    """A lab script greps a log for "error": the message must not be cut in two, however long
+    the path it quotes and whatever $COLUMNS says (pytest's capture is not a terminal)."""
+    if columns is None:
+        monkeypatch.delenv("COLUMNS", raising=False)
+    else:
+        monkeypatch.setenv("COLUMNS", columns)
+    missing = tmp_path / ("a-long-folder-name-" * 12) / "nope.csv"
+    assert main(["fit", str(missing), *GEO, "--out", str(tmp_path / "x")]) == 1
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(lines) == 1, lines
+    assert lines[0].startswith("error:") and str(missing) in lines[0]
+    assert "no such file" in lines[0]
+
+
+def test_a_log_warning_off_a_terminal_is_one_line(capsys, monkeypatch):
+    from drumpiv.cli._app import configure_logging, reset_verbosity
+
+    monkeypatch.setenv("COLUMNS", "40")
+    configure_logging()
+    try:
+        msg = "a warning long enough to be wrapped at forty columns " * 4
+        logging.getLogger("drumpiv.some.module").warning(msg + "\nits second line")
+    finally:
+        reset_verbosity()
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert lines == [f"WARNING drumpiv.some.module: {msg} its second line"]
+
+
+def test_on_a_terminal_messages_still_wrap_at_its_width():
+    import io
+
+    from drumpiv.cli._app import LineConsole
+
+    out = io.StringIO()
+    term = LineConsole(file=out, force_terminal=True, width=40, color_system=None)
+    term.print("word " * 30)
+    lines = out.getvalue().splitlines()
+    assert len(lines) > 1 and all(len(ln) <= 40 for ln in lines)

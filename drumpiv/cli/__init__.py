@@ -67,8 +67,9 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # a bug, not a bad input: say so, keep the traceback for --debug
         if debug:
             raise
-        err_console.print(
-            f"[bold red]internal error:[/bold red] {type(exc).__name__}: {escape(str(exc))}\n"
+        what = escape(str(exc).rstrip("."))
+        err_console.print(  # one line, as every message (see drumpiv.cli._app.LineConsole)
+            f"[bold red]internal error:[/bold red] {type(exc).__name__}: {what}. "
             "Re-run with --debug for the traceback, and please report it.",
             highlight=False,
         )

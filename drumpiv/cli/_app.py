@@ -13,7 +13,7 @@ import logging
 import sys
 
 import typer
-from rich.console import Console
+from rich.console import Console, ConsoleDimensions
 from rich.logging import RichHandler
 
 from drumpiv import __version__
@@ -29,8 +29,36 @@ app = typer.Typer(
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 
-console = Console()
-err_console = Console(stderr=True)
+# Off a terminal (a pipe, a log file, a test's capture) a message is one line, whatever its
+# length: a script that greps a log, or reads it line by line, never gets a message cut in two.
+# On a terminal, rich wraps at the terminal's width as usual.
+OFF_TERMINAL_WIDTH = 1 << 16  # wide enough that no table row of ours is folded
+
+
+class LineConsole(Console):
+    """A rich console that never wraps what it prints when its stream is not a terminal.
+
+    Text is printed with ``soft_wrap`` (no line breaks inserted, nothing cropped) and tables at
+    their natural width (the console's width off a terminal is :data:`OFF_TERMINAL_WIDTH`, not
+    ``$COLUMNS`` nor the 80 columns rich assumes). Nothing printed here expands to the full
+    width (no panels or rules), so the large width never pads a line. Whether the stream is a
+    terminal is asked at each print: the stream may be swapped (pytest's capture, a redirect).
+    """
+
+    @property
+    def size(self):
+        if self._width is None and not self.is_terminal:
+            return ConsoleDimensions(OFF_TERMINAL_WIDTH, super().size.height)
+        return super().size
+
+    def print(self, *objects, soft_wrap=None, **kwargs) -> None:  # noqa: D102 (rich's)
+        if soft_wrap is None and not self.is_terminal:
+            soft_wrap = True
+        super().print(*objects, soft_wrap=soft_wrap, **kwargs)
+
+
+console = LineConsole()
+err_console = LineConsole(stderr=True)
 
 
 def _version(value: bool) -> None:
@@ -57,6 +85,38 @@ def log_level() -> int:
     return logging.ERROR if _VERBOSITY["quiet"] else logging.WARNING
 
 
+class LineLogHandler(logging.Handler):
+    """The ``drumpiv`` log on ``console``: rich's rendering on a terminal, one plain line per
+    record off it (``LEVEL name: message``, the message's own line breaks folded to spaces).
+
+    rich's :class:`~rich.logging.RichHandler` lays a record out in a grid as wide as the
+    console, which off a terminal would either wrap at 80 columns or pad to the console's width.
+    """
+
+    def __init__(self, console: Console, level: int = logging.NOTSET) -> None:
+        super().__init__(level)
+        self.console = console
+        self._rich = RichHandler(console=console, show_time=False, show_path=False,
+                                 markup=False, rich_tracebacks=False)
+
+    def setFormatter(self, fmt) -> None:  # noqa: N802 (logging's name)
+        super().setFormatter(fmt)
+        self._rich.setFormatter(fmt)
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if self.console.is_terminal:
+            self._rich.emit(record)
+            return
+        try:
+            text = self.format(record)
+            if not record.exc_info:  # a traceback (--debug) keeps its lines; a message has one
+                text = " ".join(text.splitlines())
+            self.console.file.write(f"{record.levelname} {text}\n")
+            self.console.file.flush()
+        except Exception:  # logging's contract: a failing handler does not raise
+            self.handleError(record)
+
+
 def configure_logging() -> None:
     """Send the ``drumpiv`` loggers to stderr at the level the options ask for.
 
@@ -66,8 +126,7 @@ def configure_logging() -> None:
     """
     logger = logging.getLogger("drumpiv")
     if not any(getattr(h, "_drumpiv_cli", False) for h in logger.handlers):
-        handler = RichHandler(console=err_console, show_time=False, show_path=False,
-                              markup=False, rich_tracebacks=False)
+        handler = LineLogHandler(err_console)
         handler.setFormatter(logging.Formatter("%(name)s: %(message)s"))
         handler._drumpiv_cli = True
         logger.addHandler(handler)
