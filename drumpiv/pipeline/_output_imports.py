@@ -30,7 +30,10 @@ def _preload_output_modules() -> None:
         for name in OUTPUT_MODULES:
             try:
                 importlib.import_module(name)
-            except ImportError:
+            except Exception:  # noqa: BLE001
+                # not installed (dask), or the interpreter is ending under this daemon thread:
+                # the output stage imports what it needs itself, and raises there if it must
+                # (an exception left to this thread would be reported as unhandled)
                 pass
 
     threading.Thread(target=_load, name="drumpiv-preload", daemon=True).start()

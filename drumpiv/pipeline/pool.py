@@ -10,6 +10,7 @@ locks); :func:`_run_pass` -- one decoder thread fills the shared frame ring
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import threading
 import time
@@ -18,6 +19,8 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from drumpiv.pipeline._pairs import _chunk_frames, _run_chunk
+
+log = logging.getLogger(__name__)
 
 
 def release_freed_memory() -> None:
@@ -66,9 +69,28 @@ def process_pool(max_workers: int) -> ProcessPoolExecutor:
     ex = ProcessPoolExecutor(max_workers=max_workers, mp_context=ctx)
     # One spawn per submit without an idle worker: start them all. A start waits for the fork
     # server to finish its imports, so it is done on a thread while this process goes on.
-    threading.Thread(target=lambda: [ex.submit(_warm) for _ in range(max_workers)],
+    threading.Thread(target=_start_workers, args=(ex, max_workers),
                      name="drumpiv-pool-start", daemon=True).start()
     return ex
+
+
+def _start_workers(ex: ProcessPoolExecutor, n: int) -> None:
+    """Submit ``n`` :func:`_warm` tasks, so that the pool starts its workers now (on a thread).
+
+    The pool may be shut down before or while this runs: a short run, an error in locating the
+    drum, the end of the interpreter. Its ``submit`` then raises ``RuntimeError`` ("cannot
+    schedule new futures after shutdown"), which on this thread would be an unhandled
+    exception at the end of a run that went well. The warm-up is only a head start: a pool that
+    is shut down needs none, and a pool that is broken says so to the tasks that need it.
+    """
+    for _ in range(n):
+        try:
+            ex.submit(_warm)
+        except RuntimeError:  # shut down (by its owner, or the interpreter): nothing to start
+            return
+        except Exception as exc:  # broken (a worker died): the real tasks will report it
+            log.debug("pool warm-up stopped: %s", exc)
+            return
 
 
 @contextlib.contextmanager
