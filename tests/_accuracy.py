@@ -79,6 +79,11 @@ class DemCase:
     height_px: int = 400
     fps: float | None = None
     seed: int = 0
+    # The force sums' chunks, fixed: a new run's chunks are otherwise numba's thread count, so
+    # the (chaotic) run, and the error measured on its film, would depend on the machine's
+    # cores and on what an earlier test left numba set to (issue #22). A run is bit-for-bit
+    # the same for a given number of chunks on any number of threads.
+    chunks: int = 2
 
     kind = "dem"
 
@@ -110,7 +115,7 @@ def make_video(case, workdir: Path, *, reuse: bool = False) -> tuple[Path, dict]
         run_dir = workdir / "dem"
         done = run_dir / "run_complete.json"
         if not (reuse and done.exists()):
-            info = run_drum(case.config(), run_dir)
+            info = run_drum(case.config(), run_dir, threads=case.chunks)
             done.write_text(json.dumps({"n_grains": info.n_grains, "wall_s": info.wall_s,
                                         "particle_steps_per_s": info.particle_steps_per_s}))
         ds = open_run(run_dir)

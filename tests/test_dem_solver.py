@@ -230,6 +230,8 @@ def test_a_full_pair_list_mid_step_gives_the_same_run():
 
 
 def test_resume_on_other_threads_keeps_the_chunks_and_the_bits(tmp_path):
+    import numba
+
     cfg = DemConfig(eta=0.5, **{**TINY, "duration_s": 0.15})
     full = run_drum(cfg, tmp_path / "full", threads=2)
     assert full.n_chunks == 2
@@ -244,8 +246,12 @@ def test_resume_on_other_threads_keeps_the_chunks_and_the_bits(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         run_drum(cfg, tmp_path / "cut", progress=stop_after_four, checkpoint_every_s=0.0,
                  threads=2)
+    before = numba.get_num_threads()
     resumed = run_drum(cfg, tmp_path / "cut", resume=True, threads=1)
     assert resumed.resumed and resumed.n_chunks == 2 and resumed.n_threads == 1
+    # and the process's threads are given back: a later new run (another test) gets the
+    # chunks of the machine, not the 1 left here (issue #22: a test failed only after this one)
+    assert numba.get_num_threads() == before
     F, C = _arrays(full.states_path), _arrays(resumed.states_path)
     for k in F:
         np.testing.assert_array_equal(F[k], C[k])

@@ -877,6 +877,7 @@ def run_drum(
         Threads of the kernels (default: numba's, the cores). A new run cuts its force sums
         into that many chunks and is bit-for-bit reproducible for it; a resumed run keeps
         the chunks of its checkpoint, so it equals the uninterrupted run on any threads.
+        numba's thread count is set back to what it was when the run returns.
     initial : DemSystem, optional
         A settled drum (from :func:`fill_drum` of the same ``cfg``) to turn instead of
         filling one; it is copied, not changed. Benches use it to start several codes or
@@ -892,6 +893,21 @@ def run_drum(
         NaN or grains out of the drum; ``dem.nc`` keeps the good states, ``checkpoint.npz`` the
         last good checkpoint.
     """
+    import numba
+
+    # numba's thread count is the process's: a run asked for N threads gives it back after,
+    # or every later run of the process (a notebook, a test suite) would get N threads and,
+    # as a new system's chunks follow the threads, other numbers
+    threads_before = numba.get_num_threads()
+    try:
+        return _run_drum(cfg, out_dir, progress=progress, checkpoint_every_s=checkpoint_every_s,
+                         resume=resume, threads=threads, initial=initial)
+    finally:
+        numba.set_num_threads(threads_before)
+
+
+def _run_drum(cfg, out_dir, *, progress, checkpoint_every_s, resume, threads, initial):
+    """:func:`run_drum`, on the threads it asks for (the caller restores numba's count)."""
     from pathlib import Path
 
     from drumpiv.dem import states as st
