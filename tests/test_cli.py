@@ -1,5 +1,6 @@
 """The command-line contract: help, version, exit codes."""
 
+import inspect
 import subprocess
 import sys
 
@@ -33,3 +34,48 @@ def test_entry_point_runs_as_a_program():
     )
     assert res.returncode == 0
     assert __version__ in res.stdout
+
+
+def _plain(text: str) -> str:
+    """Rendered help without its box and line breaks: the words in order, single-spaced."""
+    for ch in "│╭╮╰╯─":
+        text = text.replace(ch, " ")
+    return " ".join(text.split())
+
+
+def test_every_help_text_is_rendered_as_written(capsys, monkeypatch):
+    """typer renders help as rich markup: "TOML with a [piv] table" lost its "[piv]". Every
+    command's and option's help must appear as written, brackets included."""
+    import typer
+
+    from drumpiv.cli import app
+
+    monkeypatch.setenv("COLUMNS", "250")  # wide: no word folded, the text in order
+    group = typer.main.get_command(app)  # fresh objects: the help texts as the source has them
+    checked = 0
+    for name, cmd in group.commands.items():
+        assert main([name, "--help"]) == 0
+        shown = _plain(capsys.readouterr().out)
+        texts = [cmd.help] + [p.help for p in cmd.params if getattr(p, "help", None)]
+        for text in filter(None, texts):
+            assert _plain(inspect.cleandoc(text)) in shown, (name, text)
+            checked += 1
+    assert checked > 50  # every command's options, not a few
+
+
+def test_the_speed_figures_in_help_are_the_records(capsys, monkeypatch):
+    """Help text is documentation: a speed it quotes is one the record measured (README's
+    table and docs/ensemble.md), not a hope ("~2x faster" where 1.09-1.38x was measured)."""
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    record = (root / "README.md").read_text() + (root / "docs" / "ensemble.md").read_text()
+    monkeypatch.setenv("COLUMNS", "250")
+    assert main(["analyze", "--help"]) == 0
+    shown = _plain(capsys.readouterr().out)
+    mode = shown[shown.index("--mode"):shown.index("--mode") + 400]
+    figures = re.findall(r"(\d+\.\d+)-(\d+\.\d+)x", mode)
+    assert len(figures) == 2 and "~2x" not in mode
+    for lo, hi in figures:
+        assert f"{lo}×" in record and f"{hi}×" in record, (lo, hi)

@@ -178,11 +178,39 @@ def hoist_common_options(argv: list[str]) -> list[str]:
 
 
 def install_common_options(group):
-    """Say in every command's help that the common options work there too. Returns the group."""
+    """Say in every command's help that the common options work there too, and have every help
+    text shown as written (:func:`help_as_written`). Returns the group."""
     for cmd in group.commands.values():
         if COMMON_EPILOG not in (cmd.epilog or ""):
             cmd.epilog = ((cmd.epilog + "\n\n") if cmd.epilog else "") + COMMON_EPILOG
+    help_as_written(group)
     return group
+
+
+def help_as_written(group) -> None:
+    """Escape rich markup in every help text of ``group`` and its commands, in place.
+
+    typer renders help as rich markup, so ``[piv]`` in "TOML with a [piv] table" was taken for
+    a style tag and vanished. No help text of drumpiv uses markup: each is escaped once (a
+    flag on the object: typer builds fresh objects per ``get_command``, but a caller may pass
+    the same group twice).
+    """
+    from rich.markup import escape
+
+    def _escape(obj, *names):
+        if getattr(obj, "_drumpiv_help_escaped", False):
+            return
+        for name in names:
+            text = getattr(obj, name, None)
+            if isinstance(text, str):
+                setattr(obj, name, escape(text))
+        obj._drumpiv_help_escaped = True
+
+    _escape(group, "help", "short_help", "epilog")
+    for cmd in group.commands.values():
+        _escape(cmd, "help", "short_help", "epilog")
+        for param in cmd.params:
+            _escape(param, "help")
 
 
 @app.callback()

@@ -99,7 +99,8 @@ def analyze(
     mode: str = typer.Option(
         "pairs", "--mode", help="pairs (PIV pair by pair: per-pair statistics, time series) | "
         "ensemble (correlation summed over all pairs: the time-averaged profile in 0.1 d bands "
-        "and its fluctuation RMS; steady flows, ~2x faster)."
+        "and its fluctuation RMS; steady flows; measured 1.09-1.38x the speed of pairs at "
+        "720p, 0.94-1.19x at 1080p: README, docs/ensemble.md)."
     ),
     full_field_every: int = typer.Option(
         None, "--full-field-every", help="Whole-bed field on every Nth PIV pair (default 10; "
