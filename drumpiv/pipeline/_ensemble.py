@@ -91,6 +91,7 @@ def _run_ensemble_chunk(task: _ChunkTask, ring) -> _ChunkResult:
         task.index, acc, rows, n_pairs, counts["skipped"] + n_outside, 0, 0, [],
         None, sample_frame, sample_surface, time.perf_counter() - t0,
         n_pairs_duplicate=counts["duplicate"], stage_s=stage,
+        corrupt_frames=counts.get("corrupt_frames", []), n_pairs_corrupt=counts.get("corrupt", 0),
     )
 
 

@@ -43,6 +43,8 @@ class _ChunkTask:
     full_field: object = None  # drumpiv.piv.full_field.FullFieldTask, or None
     omega_rad_s: float = 0.0  # for the solid-body check of each pair (0: no check)
     ensemble: object = None  # _EnsemblePass (--mode ensemble), or None
+    # drumpiv.camera.damage.StillReference: frames the decoder mangled are found and set aside
+    still_ref: object = None
 
 
 @dataclass
@@ -65,6 +67,8 @@ class _ChunkResult:
     fast_accumulator: object = None  # those pairs' vectors, merged back if they are the rule
     motion_ratios: list = field(default_factory=list)  # measured / solid-body motion per pair
     stage_s: dict = field(default_factory=dict)  # seconds per stage in this chunk (run.json)
+    corrupt_frames: list = field(default_factory=list)  # frames found damaged (file indices)
+    n_pairs_corrupt: int = 0  # pairs not measured: one of their frames is damaged
 
 
 def _pair_surface(sa, sb):
@@ -145,10 +149,12 @@ def _chunk_frames(task: _ChunkTask) -> tuple[int, int]:
 def _chunk_pairs(task: _ChunkTask, ring, excluded, stage: dict, rows: list, counts: dict):
     """Walk a chunk's frames: the surface of each, and every complete pair that can be measured.
 
-    Per frame: the repeat check and the free surface (timed in ``stage``), its surface row
-    (appended to ``rows``). Per pair starting in the chunk, once its second frame is read:
-    pairs that span a repeated frame or lack a surface in either frame are counted in
-    ``counts`` (``"duplicate"``, ``"skipped"``); the others are yielded as
+    Per frame: the damage check (:mod:`drumpiv.camera.damage`: a damaged frame gets no surface
+    and no row, its index goes to ``counts["corrupt_frames"]``), the repeat check and the free
+    surface (timed in ``stage``), its surface row (appended to ``rows``). Per pair starting in
+    the chunk, once its second frame is read: pairs with a damaged frame, that span a repeated
+    frame or lack a surface in either frame are counted in ``counts`` (``"corrupt"``,
+    ``"duplicate"``, ``"skipped"``); the others are yielded as
     ``(a, b, frame_a, frame_b, surface_a, surface_b)``. Both chunk runners (pairs and
     ensemble) measure what this yields.
     """
@@ -156,6 +162,8 @@ def _chunk_pairs(task: _ChunkTask, ring, excluded, stage: dict, rows: list, coun
     from drumpiv.surface.series import series_row
 
     repeats: set[int] = set()  # frames that repeat the frame before them
+    corrupt = counts.setdefault("corrupt_frames", [])
+    counts.setdefault("corrupt", 0)
     frames: dict[int, np.ndarray] = {}
     surfaces: dict[int, object] = {}
     lo, last = _chunk_frames(task)
@@ -164,15 +172,21 @@ def _chunk_pairs(task: _ChunkTask, ring, excluded, stage: dict, rows: list, coun
     prev = ring.frame(lo) if lo < task.first_pair else None
     for idx in range(task.first_pair, last + 1):
         frame = ring.frame(idx)
+        t0 = time.thread_time()
+        damaged = task.still_ref is not None and task.still_ref.damaged(frame)
         t1 = time.thread_time()
+        stage["damage_check_s"] = stage.get("damage_check_s", 0.0) + t1 - t0
+        if damaged:
+            corrupt.append(idx)
         if _repeats_previous(prev, frame):
             repeats.add(idx)
         prev = frame
         t2 = time.thread_time()
-        surf = detect_surface(frame, task.drum, grain_diameter_m=task.d_m, mask=excluded)
+        surf = None if damaged else detect_surface(frame, task.drum, grain_diameter_m=task.d_m,
+                                                   mask=excluded)
         stage["repeat_check_s"] += t2 - t1
         stage["surface_s"] += time.thread_time() - t2
-        if idx < task.report_stop:
+        if idx < task.report_stop and not damaged:
             rows.append(series_row(idx, task.source.time_s(idx), surf))
         if idx in needed:
             frames[idx] = frame
@@ -180,7 +194,9 @@ def _chunk_pairs(task: _ChunkTask, ring, excluded, stage: dict, rows: list, coun
         a = idx - task.pair_gap
         if a in starts:
             sa, sb = surfaces[a], surf
-            if any(i in repeats for i in range(a + 1, idx + 1)):
+            if sa is None or sb is None:
+                counts["corrupt"] += 1  # a damaged frame: its content is the decoder's guess
+            elif any(i in repeats for i in range(a + 1, idx + 1)):
                 counts["duplicate"] += 1  # the pair does not span the time its numbers say
             elif not (sa.ok and sb.ok):
                 counts["skipped"] += 1
@@ -274,6 +290,8 @@ def _run_chunk(task: _ChunkTask, ring) -> _ChunkResult:
         time.perf_counter() - t0,
         None if ff is None else ff.close(),
         n_pairs_duplicate=counts["duplicate"],
+        corrupt_frames=counts["corrupt_frames"],
+        n_pairs_corrupt=counts["corrupt"],
         n_pairs_fast=n_fast,
         fast_accumulator=acc_fast if n_fast else None,
         motion_ratios=ratios,

@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from drumpiv.errors import InputError
+from drumpiv.pipeline._damage import _corrupt_frames_warnings, _still_reference
 from drumpiv.pipeline._ensemble import _ensemble_finish, _ensemble_passes
 from drumpiv.pipeline._excluded import _read_excluded
 from drumpiv.pipeline._output_imports import _preload_output_modules
@@ -174,6 +175,8 @@ def measure_video(
     samples, glare = _sample_surfaces(source, drum, settings, sample_at,
                                       frames=decoded if len(decoded) == len(sample_at) else None,
                                       executor=executor)
+    still_ref = _still_reference(source, sample_at, decoded,
+                                 (settings.grain_diameter_m or 0.0) * drum.px_per_m)
     del decoded, kept
     release_freed_memory()
     t_sample = time.perf_counter()
@@ -240,6 +243,7 @@ def measure_video(
                 auto_excluded=glare,
                 full_field=ff_task,
                 omega_rad_s=settings.omega_rad_s,
+                still_ref=still_ref,
             )
         )
     results: list[_ChunkResult] = []
@@ -248,7 +252,7 @@ def measure_video(
     def _collect(res):
         nonlocal done
         results.append(res)
-        done += res.n_pairs + res.n_pairs_skipped + res.n_pairs_duplicate
+        done += res.n_pairs + res.n_pairs_skipped + res.n_pairs_duplicate + res.n_pairs_corrupt
         if progress:
             progress(done, n_pair_starts)
 
@@ -275,7 +279,9 @@ def measure_video(
             acc.merge(r.accumulator)
     elif ensemble.get("acc") is not None:
         ensemble = _ensemble_finish(ensemble)
+    corrupt_warnings, corrupt_info = _corrupt_frames_warnings(path, source, results, n_frames)
     frame_warnings, n_excluded = _frame_warnings(source, results, acc, settings)
+    frame_warnings = corrupt_warnings + frame_warnings
     rows = [row for r in results for row in r.surface_rows]
     surface = series_frame(rows)
     n_pairs = sum(r.n_pairs for r in results) - n_excluded
@@ -340,7 +346,7 @@ def measure_video(
         full_field=full,
         warnings=[dict(w) for w in loc.warnings] + frame_warnings + surface_warnings(surface, d_m)
         + glare_warning(glare, drum)[0],
-        frames_info={**_frames_info(source, results, n_excluded),
+        frames_info={**_frames_info(source, results, n_excluded), **corrupt_info,
                      "glare": glare_warning(glare, drum)[1]},
     )
 
