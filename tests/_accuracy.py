@@ -150,11 +150,12 @@ def dem_model_truth(truth: dict) -> dict:
 
 
 def run_analyze(video: Path, truth: dict, out: Path, *, k: float | None = None,
-                jobs: int = 1, include_non_rolling: bool = False,
+                jobs: int | None = None, include_non_rolling: bool = False,
                 mode: str = "pairs") -> tuple[dict, pd.DataFrame]:
     """``drumpiv analyze`` on the video with the truth's drum, grains, speed and k.
 
     ``mode`` is ``analyze --mode`` (``pairs`` or ``ensemble``); both are scored alike.
+    ``jobs`` is ``--jobs``; by default ``DRUMPIV_TEST_JOBS`` (tests/_portability.py, 1).
 
     ``include_non_rolling`` passes ``--include-non-rolling``: for DEM films, whose small drums
     flow less steadily than a lab drum, the comparison with the truth of the same frames holds
@@ -167,6 +168,10 @@ def run_analyze(video: Path, truth: dict, out: Path, *, k: float | None = None,
     from drumpiv.cli import main
 
     k = truth.get("k", 1.0) if k is None else k
+    if jobs is None:  # make test-portability runs these at 1 and 2 workers
+        import _portability
+
+        jobs = _portability.JOBS
     args = ["analyze", str(video), "--out", str(out),
             "--drum-diameter", repr(2 * truth["R_m"]), "--grain-diameter", repr(truth["d_m"]),
             "--omega-rpm", repr(truth["omega_rpm"]), "--k", repr(float(k)),

@@ -13,7 +13,6 @@ import json
 import shutil
 import types
 
-import _portability
 import cv2
 import numpy as np
 import pandas as pd
@@ -71,8 +70,7 @@ def test_a_damaged_video_is_measured_on_its_whole_frames_and_says_which_are_not(
         videos, tmp_path, which):
     whole, broken, truth, hit = videos
     out = tmp_path / "out"
-    fit, prof = run_analyze(whole if which == "whole" else broken, truth, out,
-                            jobs=_portability.JOBS)
+    fit, prof = run_analyze(whole if which == "whole" else broken, truth, out)
     s = score(fit, prof, truth)
     assert not failures(s), (which, failures(s), s)  # the same bars, damaged or not
     warnings = {w["code"]: w["message"] for w in json.loads((out / "run.json").read_text())

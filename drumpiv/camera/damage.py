@@ -45,6 +45,8 @@ CHANGED_LEVELS = 24
 DAMAGED_FRACTION = 0.004
 #: Below this many still pixels to compare (a drum filling the frame) there is no check.
 MIN_STILL_PIXELS = 2000
+#: At most this many are compared (evenly spread): the cost per frame stays that of 720p at 4K.
+MAX_STILL_PIXELS = 100_000
 
 
 @dataclass(frozen=True)
@@ -119,6 +121,9 @@ def still_reference(frames, margin_px: float = 0.0) -> StillReference | None:
     rr, cc = np.nonzero(still)
     if rr.size < MIN_STILL_PIXELS:
         return None
+    if rr.size > MAX_STILL_PIXELS:
+        pick = np.linspace(0, rr.size - 1, MAX_STILL_PIXELS).astype(np.intp)
+        rr, cc = rr[pick], cc[pick]
     index = (rr * ROW_STEP * w + cc * COL_STEP).astype(np.intp)
     ref = StillReference(index, levels[rr, cc], DAMAGED_FRACTION, scale)
     # what the sampled frames themselves show (a background that moves a little): the
