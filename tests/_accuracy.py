@@ -79,6 +79,11 @@ class DemCase:
     height_px: int = 400
     fps: float | None = None
     seed: int = 0
+    # The force sums' chunks, fixed: a new run's chunks are otherwise numba's thread count, so
+    # the (chaotic) run, and the error measured on its film, would depend on the machine's
+    # cores and on what an earlier test left numba set to (issue #22). A run is bit-for-bit
+    # the same for a given number of chunks on any number of threads.
+    chunks: int = 2
 
     kind = "dem"
 
@@ -110,7 +115,7 @@ def make_video(case, workdir: Path, *, reuse: bool = False) -> tuple[Path, dict]
         run_dir = workdir / "dem"
         done = run_dir / "run_complete.json"
         if not (reuse and done.exists()):
-            info = run_drum(case.config(), run_dir)
+            info = run_drum(case.config(), run_dir, threads=case.chunks)
             done.write_text(json.dumps({"n_grains": info.n_grains, "wall_s": info.wall_s,
                                         "particle_steps_per_s": info.particle_steps_per_s}))
         ds = open_run(run_dir)
@@ -145,11 +150,12 @@ def dem_model_truth(truth: dict) -> dict:
 
 
 def run_analyze(video: Path, truth: dict, out: Path, *, k: float | None = None,
-                jobs: int = 1, include_non_rolling: bool = False,
+                jobs: int | None = None, include_non_rolling: bool = False,
                 mode: str = "pairs") -> tuple[dict, pd.DataFrame]:
     """``drumpiv analyze`` on the video with the truth's drum, grains, speed and k.
 
     ``mode`` is ``analyze --mode`` (``pairs`` or ``ensemble``); both are scored alike.
+    ``jobs`` is ``--jobs``; by default ``DRUMPIV_TEST_JOBS`` (tests/_portability.py, 1).
 
     ``include_non_rolling`` passes ``--include-non-rolling``: for DEM films, whose small drums
     flow less steadily than a lab drum, the comparison with the truth of the same frames holds
@@ -162,6 +168,10 @@ def run_analyze(video: Path, truth: dict, out: Path, *, k: float | None = None,
     from drumpiv.cli import main
 
     k = truth.get("k", 1.0) if k is None else k
+    if jobs is None:  # make test-portability runs these at 1 and 2 workers
+        import _portability
+
+        jobs = _portability.JOBS
     args = ["analyze", str(video), "--out", str(out),
             "--drum-diameter", repr(2 * truth["R_m"]), "--grain-diameter", repr(truth["d_m"]),
             "--omega-rpm", repr(truth["omega_rpm"]), "--k", repr(float(k)),
