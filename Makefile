@@ -29,7 +29,7 @@ demo: $(STAMP)
 	@echo "Results in demo_out/ (profile.csv, fit.json, figures/)"
 
 test: $(TESTSTAMP)
-	$(BIN)/python -m pytest -m "not slow" -q
+	$(BIN)/python -m pytest -m "not slow" -q -p no:randomly
 
 # The suite must pass on any CPU, terminal, path, order and number of cores (issue #22): in
 # file order and shuffled (pytest-randomly), at 40 and 300 columns, with the pipeline tests on
@@ -48,7 +48,7 @@ test-portability: $(TESTSTAMP)
 	NPY_DISABLE_CPU_FEATURES="X86_V3 $(NPY_AVX512)" $(PORTABLE) -p no:randomly
 
 test-slow: $(TESTSTAMP)
-	$(BIN)/python -m pytest -m slow -q
+	$(BIN)/python -m pytest -m slow -q -p no:randomly
 
 bench: $(TESTSTAMP)
 	$(BIN)/python bench/bench_analyze.py --quick

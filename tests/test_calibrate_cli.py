@@ -200,3 +200,18 @@ def test_calibrate_a_moving_synth_video(tmp_path):
     assert np.hypot(*np.subtract(cal.center_px, truth["center_px"])) < 0.005 * truth["radius_px"]
     assert cal.rotation == truth["rotation"]
     assert cal.theta_deg == pytest.approx(31.0, abs=0.5)
+
+
+def test_calibrate_json_is_one_object_with_the_toml_and_the_warnings(video, tmp_path, capsys):
+    """issue #22: `calibrate --json` prints what the TOML says, warnings with codes, one line."""
+    out = tmp_path / "lab.toml"
+    assert main(["calibrate", str(video), "--drum-diameter", "0.28", "--out", str(out),
+                 "--json"]) == 0
+    import json
+
+    stdout = capsys.readouterr().out
+    assert stdout.count("\n") == 1, stdout
+    got = json.loads(stdout)
+    assert got["calibration"] == tomllib.loads(out.read_text())
+    assert got["outputs"] == [str(out), str(out.with_suffix(".png"))]
+    assert [w["code"] for w in got["warnings"]] == ["level_unknown"]  # no roll given

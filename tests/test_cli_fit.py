@@ -150,3 +150,17 @@ def test_z0_above_the_surface_is_not_quality_ok(tmp_path, capsys):
     assert d["quality"] == "z0_above_surface"
     assert any("above the free surface" in r for r in d["quality_reasons"])
     assert "z0_above_surface" in capsys.readouterr().err
+
+
+def test_json_prints_fit_json_as_one_object_and_nothing_else(tmp_path, capsys):
+    """issue #22: a script reads `fit --json` with json.loads, never a table."""
+    csv = _write_profile(tmp_path / "p.csv")
+    out = tmp_path / "o"
+    assert main(_args(csv, out, "--json", "--fit-k")) == 0
+    stdout = capsys.readouterr().out
+    assert stdout.count("\n") == 1, stdout
+    got = json.loads(stdout)
+    written = json.loads((out / "fit.json").read_text())
+    assert {k: got[k] for k in written} == written
+    assert [w["code"] for w in got["warnings"]] == ["k_single_profile"]
+    assert got["lambda_m"] == pytest.approx(LAM, rel=0.2)

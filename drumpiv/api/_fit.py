@@ -200,16 +200,21 @@ class FitRun:
 
     def write(self, out) -> dict:
         """``fit.json`` and ``profile_fit.png`` in the folder ``out``; returns ``{name: path}``."""
-        from drumpiv.figures.analysis import plot_profile_fit
-        from drumpiv.io import write_json
-
         out = Path(out)
         if out.exists() and not out.is_dir():
             raise InputError(f"{out} exists and is not a folder")
+        return self.write_files(out / "fit.json", out / "profile_fit.png")
+
+    def write_files(self, json_path, figure_path) -> dict:
+        """The two files at the given paths (the figure first, the JSON last: its presence
+        means the fit completed); returns ``{name: path}``."""
+        from drumpiv.figures.analysis import plot_profile_fit
+        from drumpiv.io import write_json
+
         name = Path(self.label).name if self.label else "profile"
-        fig = plot_profile_fit(self.result, out / "profile_fit.png",
+        fig = plot_profile_fit(self.result, figure_path,
                                title=f"{name}: quality {self.result.quality}")
-        js = write_json(out / "fit.json", self.fit)  # last: its presence means the fit completed
+        js = write_json(json_path, self.fit)
         self.written = {"profile_fit.png": fig, "fit.json": js}
         return self.written
 

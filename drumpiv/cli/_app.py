@@ -230,6 +230,27 @@ def _root(
 _HELD = contextlib.ExitStack()
 
 
+def json_mode(on: bool) -> None:
+    """``--json``: the results go to stdout as one JSON object (:func:`print_json`), so the
+    tables and progress bars are silenced there; errors and warnings still go to stderr."""
+    if on:
+        console.quiet = True
+
+
+def print_json(obj) -> None:
+    """One JSON object on one line of stdout (NaN as null: JSON has none)."""
+    import json
+
+    from drumpiv.io import to_jsonable
+
+    sys.stdout.write(json.dumps(to_jsonable(obj), sort_keys=False) + "\n")
+    sys.stdout.flush()
+
+
+JSON_HELP = ("Print the summary as one JSON object on stdout (what the output files say, "
+             "warnings with their codes) instead of the tables.")
+
+
 def hold(cm):
     """Enter ``cm`` now and keep it until the command ends (``main`` exits it); its value."""
     return _HELD.enter_context(cm)

@@ -9,7 +9,7 @@ from pathlib import Path
 import typer
 
 from drumpiv import __version__
-from drumpiv.cli._app import app, console
+from drumpiv.cli._app import JSON_HELP, app, console, json_mode, print_json
 from drumpiv.errors import UsageError
 
 
@@ -61,6 +61,7 @@ def calibrate(
     mask: Path = typer.Option(
         None, "--mask", help="PNG of the frames' size; non-zero pixels are excluded."
     ),
+    as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
 ) -> None:
     """Find the drum rim and scale on a video and write a calibration TOML and an overlay PNG."""
     from drumpiv.camera.calibration import (
@@ -75,6 +76,7 @@ def calibrate(
     from drumpiv.figures.surface import plot_calibration_overlay
     from drumpiv.pipeline.calibrate import calibrate_video
 
+    json_mode(as_json)
     if rotation not in ("auto", "cw", "ccw"):
         raise UsageError(f"--rotation must be auto, cw or ccw, got {rotation!r}")
     if out.suffix.lower() != ".toml":
@@ -149,6 +151,13 @@ def calibrate(
         png.unlink(missing_ok=True)
         raise
     n_ok = int(run.surface["ok"].sum())
+    if as_json:
+        import tomllib
+
+        print_json({"calibration": tomllib.loads(out.read_text()), "outputs": [str(out), str(png)],
+                    "surface_frames": [n_ok, len(run.surface)],
+                    "warnings": _calibration_warnings(cal, roll_line, roll_source)})
+        return
     console.print(f"[bold]{out}[/bold] written (overlay: {png})", soft_wrap=True)
     console.print(
         f"  centre ({cal.center_px[0]:.2f}, {cal.center_px[1]:.2f}) px, radius "
@@ -187,6 +196,32 @@ def calibrate(
             "  [yellow]no free surface found in the sampled frames: rotation left "
             f"'{cal.rotation}'[/yellow]"
         )
+
+
+def _calibration_warnings(cal, roll_line, roll_source) -> list[dict]:
+    """The warnings a calibration carries, with their codes (what the summary prints)."""
+    from drumpiv.camera.calibration import (
+        LEVEL_UNKNOWN,
+        WARN_ELLIPSE,
+        WARN_LENS_TURN_DEG,
+        lens_turn_of_line_deg,
+    )
+
+    out = []
+    if cal.geometry_source != "given" and 1 - cal.axis_ratio > WARN_ELLIPSE:
+        out.append({"code": "rim_ellipse", "message": f"rim ellipse: axis ratio "
+                    f"{cal.axis_ratio:.4f}, major axis at {cal.ellipse_angle_deg:.1f} deg"})
+    if cal.roll_deg is None:
+        out.append({"code": "level_unknown", "message": LEVEL_UNKNOWN})
+    elif roll_line:
+        turn = lens_turn_of_line_deg(roll_line, cal.image_size)
+        if turn > WARN_LENS_TURN_DEG:
+            out.append({"code": "lens_distortion", "message": f"the {roll_source} lies where an "
+                        f"uncorrected lens (1 % barrel) would turn it by up to {turn:.2f} deg"})
+    if cal.theta_deg is None:
+        out.append({"code": "few_surfaces", "message": "no free surface found in the sampled "
+                    f"frames: rotation left '{cal.rotation}'"})
+    return out
 
 
 def parse_floats(text: str, n: int, option: str) -> tuple[float, ...]:

@@ -3,60 +3,19 @@
 from __future__ import annotations
 
 import math
+import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import typer
 from rich.table import Table
 
-from drumpiv import __version__
-from drumpiv.cli._app import app, console, err_console
-from drumpiv.errors import InputError, UsageError
-from drumpiv.units import rpm_to_rad_s
+from drumpiv.api._warn import DrumpivWarning
+from drumpiv.cli._app import JSON_HELP, app, console, err_console, json_mode, print_json
+from drumpiv.errors import UsageError
 
 if TYPE_CHECKING:
     import pandas as pd
-
-REQUIRED_COLUMNS = ("z_m", "vx_m_s")
-
-
-def read_profile_csv(path: Path) -> tuple[pd.DataFrame, list[str]]:
-    """Read PROFILE.csv (``z_m, vx_m_s`` [, ``vx_sem_m_s``, ``n``]); returns the table and notes.
-
-    Rows with ``n == 0`` (empty bins of ``drumpiv analyze``) are dropped; any other NaN is an
-    error. Missing standard errors make the fit unweighted.
-    """
-    import numpy as np
-    import pandas as pd
-
-    if not path.exists():
-        raise InputError(f"{path}: no such file")
-    if path.is_dir():
-        raise InputError(f"{path}: is a folder, expected a CSV file")
-    try:
-        df = pd.read_csv(path)
-    except Exception as exc:  # pandas raises many kinds; the user needs the reason only
-        raise InputError(f"{path}: not a readable CSV ({type(exc).__name__}: {exc})") from None
-    missing = [c for c in REQUIRED_COLUMNS if c not in df.columns]
-    if missing:
-        found = ", ".join(map(str, df.columns))
-        raise InputError(f"{path}: missing column(s) {', '.join(missing)}; found {found}")
-    notes = []
-    cols = [c for c in ("z_m", "vx_m_s", "vx_sem_m_s", "n") if c in df.columns]
-    for c in cols:
-        df[c] = pd.to_numeric(df[c], errors="coerce")
-    if "n" in df.columns:
-        empty = df["n"].fillna(0) <= 0
-        if empty.any():
-            notes.append(f"dropped {int(empty.sum())} empty bin(s) (n = 0)")
-            df = df.loc[~empty]
-    if "vx_sem_m_s" in df.columns:
-        sem = df["vx_sem_m_s"].to_numpy(float)
-        if not np.all(np.isfinite(sem) & (sem > 0)):
-            notes.append("some standard errors are missing or zero: the fit is unweighted")
-            df = df.drop(columns="vx_sem_m_s")
-    return df.reset_index(drop=True), notes
-
 
 def _pm(value, err, scale=1.0):
     """'value ± error' with the error to two significant figures and the value to match."""
@@ -134,64 +93,37 @@ def fit(
     z_min_m: float = typer.Option(None, "--z-min-m", help="Fit only z >= this, m."),
     z_max_m: float = typer.Option(None, "--z-max-m", help="Fit only z <= this, m."),
     unweighted: bool = typer.Option(False, "--unweighted", help="Ignore vx_sem_m_s."),
+    as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
 ) -> None:
     """Fit the fluidity model (z_s, lambda; optionally k) to a velocity profile."""
-    from drumpiv.figures.analysis import plot_profile_fit
-    from drumpiv.io import file_sha256, write_json
-    from drumpiv.model import fit as F
+    from drumpiv.api._fit import fit as fit_profile
 
+    json_mode(as_json)
     json_path, fig_path = _output_paths(out)
     if k is not None and fit_k:
         raise UsageError("give either --k K or --fit-k, not both")
     if not math.isfinite(omega_rpm):
         raise UsageError("--omega-rpm must be a number")
-    df, notes = read_profile_csv(profile)
-    z = df["z_m"].to_numpy(float)
-    vx = df["vx_m_s"].to_numpy(float)
-    sem = None if unweighted or "vx_sem_m_s" not in df.columns else df["vx_sem_m_s"].to_numpy(float)
-    geo = dict(theta_rad=math.radians(theta_deg), H_m=height_m, R_m=drum_radius_m,
-               d_m=grain_diameter, omega_rad_s=rpm_to_rad_s(omega_rpm))
-    k_info = None
-    if fit_k:
-        c = F.validate_profile(z, vx, **geo, sem_m_s=sem, z_min_m=z_min_m, z_max_m=z_max_m)
-        g = F.fit_global_k([F.ProfileData(c.z, c.v, c.sem, label=str(profile), **geo)], xi=xi)
-        k_info = {key: val for key, val in g.to_dict().items() if key != "profiles"}
-        # the joint fit of (z_s, lambda, k) at the same minimum, so that the errors of z_s and
-        # lambda include their correlation with k
-        result = F.fit_profile_free(c.z, c.v, **geo, sem_m_s=c.sem, k0=g.k, xi0=xi)
-        result.notes = [n for n in result.notes if "degenerate" not in n]
-        result.notes.append("k fitted on a single profile")
-    else:
-        result = F.fit_profile(z, vx, **geo, k=1.0 if k is None else k, xi=xi, sem_m_s=sem,
-                               z_min_m=z_min_m, z_max_m=z_max_m)
-    comparison = None
-    if compare:
-        comparison = F.compare_models(z, vx, **geo, k=result.k, xi=xi, sem_m_s=sem,
-                                      z_min_m=z_min_m, z_max_m=z_max_m)
-    d = result.to_dict()
-    record = {
-        **d,
-        "rotation": None,  # not known from a profile; `drumpiv analyze` fills it
-        "regime": None,
-        "omega_rpm": omega_rpm,
-        "input": {"path": str(profile), "sha256": file_sha256(profile), "notes": notes},
-        "drumpiv_version": __version__,
-    }
-    if k_info is not None:
-        record["k_fit"] = k_info
-    if comparison is not None:
-        record["model_comparison"] = comparison.to_dict(orient="records")
-    plot_profile_fit(result, fig_path, title=f"{profile.name}: quality {result.quality}")
-    write_json(json_path, record)  # last: its presence means the fit completed
-
-    for n in notes:
+    with warnings.catch_warnings():  # printed below, with the notes
+        warnings.simplefilter("ignore", DrumpivWarning)
+        run = fit_profile(profile, theta_deg=theta_deg, height_m=height_m,
+                          drum_radius_m=drum_radius_m, grain_diameter=grain_diameter,
+                          omega_rpm=omega_rpm, k=k, fit_k=fit_k, xi=xi, compare=compare,
+                          z_min_m=z_min_m, z_max_m=z_max_m, unweighted=unweighted)
+    run.write_files(json_path, fig_path)
+    if as_json:
+        print_json({**run.fit, "warnings": run.warnings, "outputs": [str(json_path),
+                                                                     str(fig_path)]})
+        return
+    result, k_info = run.result, run.k_fit
+    for n in run.notes:
         err_console.print(f"[yellow]note:[/yellow] {n}", highlight=False)
     k_note = None
     if k_info is not None:
         lo, hi = k_info["k_ci"]
         k_note = (f"fitted, {k_info['confidence']:.0%} [{lo:.3g}, {hi:.3g}]"
                   + (" open" if any(k_info["ci_open"]) else ""))
-    console.print(_fit_table(d, f"fluidity model fit of {profile.name}", k_note))
+    console.print(_fit_table(result.to_dict(), f"fluidity model fit of {profile.name}", k_note))
     if k_info is not None:
         err_console.print(
             f"[yellow]warning:[/yellow] one profile pins k poorly: k = {result.k:.3g} with a "
@@ -199,8 +131,8 @@ def fit(
             "k trades off against lambda, so any model error moves it further. k is a batch "
             "constant: fit it once over many runs (`drumpiv batch`) and pass it with --k.",
             highlight=False)
-    if comparison is not None:
-        console.print(_comparison_table(comparison))
+    if run.comparison is not None:
+        console.print(_comparison_table(run.comparison))
     for n in result.notes:
         err_console.print(f"[yellow]note:[/yellow] {n}", highlight=False)
     if result.quality != "ok":
