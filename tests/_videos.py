@@ -46,8 +46,9 @@ def write_ffmpeg(path, frames, *, fps=30.0, codec="libx264", bitrate="5M", gop=2
         cmd += ["-vf", f"select='{sel}'", "-fps_mode", "passthrough",
                 "-video_track_timescale", str(int(round(tick * 100)))]
     if codec == "libx264":
+        # one encoder thread: x264's frame threads under rate control are not reproducible
         cmd += ["-c:v", "libx264", "-b:v", bitrate, "-g", str(gop), "-pix_fmt", "yuv420p",
-                "-preset", "veryfast"]
+                "-preset", "veryfast", "-threads", "1"]
     else:
         cmd += ["-c:v", codec, "-q:v", "3", "-pix_fmt", "yuvj420p"]
     cmd.append(str(path))

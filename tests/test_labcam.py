@@ -318,3 +318,20 @@ def test_lens_turn_of_a_corner_level_line_is_the_bad_day_roll_error():
     bar_mid = world_to_screen(mid, replace(scene, roll_deg=0.0)).ravel()
     assert abs(roll_from_level_line(bar_mid)) < 0.01
     assert lens_turn_of_line_deg(bar_mid, (1280, 720)) < 0.01
+
+
+def test_an_h264_scene_encodes_to_the_same_file_every_time(tmp_path):
+    """The lab-camera videos are reproducible: x264 on one thread (issue #22; with frame threads
+    and a bitrate, each encode of the bad_day scene was another file)."""
+    import hashlib
+
+    from drumpiv.synthetic.labcam import LabScene, write_lab_video
+
+    scene = LabScene(width_px=320, height_px=180, duration_s=0.5, bitrate_mbit_s=0.5, gop=600,
+                     flicker=0.05, glare=1)
+    digests = set()
+    for k in range(3):
+        path = tmp_path / f"v{k}.mp4"
+        write_lab_video(path, scene, truth_path=tmp_path / f"t{k}.json")
+        digests.add(hashlib.sha1(path.read_bytes()).hexdigest())
+    assert len(digests) == 1

@@ -71,7 +71,7 @@ __all__ = [
 
 G_M_S2 = 9.81
 #: Bumped whenever the drawing changes, so cached videos of an older drawing are remade.
-GENERATOR_VERSION = 3
+GENERATOR_VERSION = 4  # 4: H.264 encoded on one thread (reproducible files)
 RIM_STYLES = ("bright", "dark", "none", "ribs")
 COLOUR_MODES = ("grey", "several", "isoluminant")
 CODECS = ("h264", "mjpeg")
@@ -876,7 +876,9 @@ def ffmpeg_exe() -> str:
 def _codec_args(sc: LabScene) -> list[str]:
     if sc.codec == "mjpeg":
         return ["-c:v", "mjpeg", "-q:v", str(sc.mjpeg_q), "-pix_fmt", "yuvj420p"]
-    args = ["-c:v", "libx264", "-preset", "fast", "-pix_fmt", "yuv420p"]
+    # one encoder thread: libx264's frame threads with rate control give another file on every
+    # run (measured: three encodes of the bad_day scene, three files, theta moved 0.05 deg)
+    args = ["-c:v", "libx264", "-preset", "fast", "-pix_fmt", "yuv420p", "-threads", "1"]
     if sc.bitrate_mbit_s is None:
         args += ["-crf", str(sc.crf), "-g", str(sc.gop)]
     else:
