@@ -23,10 +23,13 @@ __getattr__, __dir__, _names = _lazy.attach(
     submodules=["api", "camera", "campaign", "cli", "dem", "figures", "model", "pipeline",
                 "piv", "surface", "synthetic"],
     submod_attrs={
-        "api": ["analyze", "fit", "Analysis", "FitRun", "DrumpivWarning"],
+        "api": ["analyze", "fit", "calibrate", "batch", "simulate", "render", "Analysis",
+                "FitRun", "CalibrationResult", "BatchRun", "Simulation", "Rendering",
+                "DrumpivWarning"],
         "errors": ["InputError", "DrumpivError"],
     },
 )
 
-__all__ = ["__version__", "analyze", "fit", "Analysis", "FitRun", "DrumpivWarning",
-           "InputError", "DrumpivError"]
+__all__ = ["__version__", "analyze", "fit", "calibrate", "batch", "simulate", "render",
+           "Analysis", "FitRun", "CalibrationResult", "BatchRun", "Simulation", "Rendering",
+           "DrumpivWarning", "InputError", "DrumpivError"]

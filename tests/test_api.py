@@ -166,3 +166,75 @@ def test_fit_bad_input_raises_input_error(tmp_path):
         drumpiv.fit(tmp_path / "nope.csv", **geo)
     with pytest.raises(drumpiv.InputError, match="not both"):
         drumpiv.fit(pd.DataFrame({"z_m": [0.0], "vx_m_s": [0.0]}), k=1.0, fit_k=True, **geo)
+
+
+def test_calibrate_gives_the_commands_calibration(video, tmp_path):
+    import tomllib
+
+    path, truth = video
+    toml = tmp_path / "cli.toml"
+    assert main(["calibrate", str(path), "--drum-diameter", "0.28", "--out", str(toml)]) == 0
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        c = drumpiv.calibrate(path, drum_diameter=0.28)
+    ref = tomllib.loads(toml.read_text())
+    got = tomllib.loads(c.toml)
+    for key in ("center_px", "radius_px", "m_per_px", "fps", "rotation", "axis_ratio"):
+        assert got[key] == ref[key], key
+    assert [w.message.code for w in caught] == ["level_unknown"]
+    assert [p.name for p in tmp_path.glob("*.png")] == ["cli.png"]  # calibrate() wrote nothing
+    written = c.write(tmp_path / "api.toml")
+    assert written["calibration"].is_file() and written["overlay"].is_file()
+    with pytest.raises(drumpiv.InputError, match="one of"):
+        drumpiv.calibrate(path, drum_diameter=0.28, roll_deg=1.0, level_line=(0, 0, 10, 0))
+
+
+def test_simulate_and_render_give_the_commands_results_in_a_temporary_folder(tmp_path):
+    tiny = dict(drum_radius_grains=10, revolutions=0.25, seed=3)
+    ref = tmp_path / "cli"
+    assert main(["simulate", "--eta", "0", "--omega-rpm", "10", "--out", str(ref),
+                 "--drum-radius-grains", "10", "--revolutions", "0.25", "--seed", "3",
+                 "--threads", "1"]) == 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", drumpiv.DrumpivWarning)  # a 10 r drum fits poorly
+        s = drumpiv.simulate(eta=0, omega_rpm=10, threads=1, **tiny)
+    assert s.temporary and (s.folder / "dem.nc").is_file()
+    cli_summary = json.loads((ref / "summary.json").read_text())
+    for key in ("n_grains", "n_steps", "dt_s", "theta_deg", "phi_s", "H_m"):
+        assert s.summary[key] == pytest.approx(cli_summary[key], rel=1e-12), key
+    pd.testing.assert_frame_equal(s.profiles, pd.read_csv(ref / "profiles.csv"))
+    with s.states() as ds:
+        assert ds.sizes["grain"] == cli_summary["n_grains"]
+    r = drumpiv.render(s.folder, width=160, height=120, duration_s=0.1)
+    assert r.video.is_file() and r.truth["n_frames"] >= 2
+    folder = s.folder
+    kept = s.write(tmp_path / "kept")
+    assert (kept / "summary.json").is_file()
+    del s
+    import gc
+
+    gc.collect()
+    assert not folder.exists(), "the temporary folder outlived its result"
+
+
+def test_batch_of_a_two_condition_campaign(tmp_path):
+    from drumpiv.synthetic.synth import SynthParams, write_synth_video
+
+    rows = []
+    for i, (w, theta) in enumerate(((2.0, 26.0), (4.0, 28.0))):
+        name = f"w{w:g}.mp4"
+        write_synth_video(tmp_path / name, SynthParams(
+            width_px=320, height_px=320, fps=60.0, duration_s=0.75, drum_diameter_m=0.28,
+            drum_diameter_px=304.0, d_m=0.012, h_over_r=1.0, omega_rad_s=w * RPM, k=1.0,
+            seed=40 + i, theta_deg=theta, zs_over_h=0.55, lambda_over_h=0.3))
+        rows.append({"video": name, "eta": 0.0, "omega_rpm": w, "repeat": 1})
+    man = tmp_path / "manifest.csv"
+    pd.DataFrame(rows).to_csv(man, index=False)
+    cfg = {"grain_diameter_m": 0.012, "drum_diameter_m": 0.28}
+    b = drumpiv.batch(man, config=cfg, k=1.0, no_figures=True)
+    assert b.temporary and b.exit_code == 0
+    assert len(b.results) == 2 and set(b.results["omega_rpm"]) == {2.0, 4.0}
+    assert b.results["z0_over_H"].between(0.7, 1.0).all()
+    assert "<table>" in b._repr_html_()
+    with pytest.raises(drumpiv.InputError, match="no such file"):
+        drumpiv.batch(tmp_path / "nope.csv")

@@ -74,7 +74,7 @@ def calibrate(
         write_calibration,
     )
     from drumpiv.figures.surface import plot_calibration_overlay
-    from drumpiv.pipeline.calibrate import calibrate_video
+    from drumpiv.pipeline.calibrate import calibrate_video, calibration_warnings
 
     json_mode(as_json)
     if rotation not in ("auto", "cw", "ccw"):
@@ -156,7 +156,7 @@ def calibrate(
 
         print_json({"calibration": tomllib.loads(out.read_text()), "outputs": [str(out), str(png)],
                     "surface_frames": [n_ok, len(run.surface)],
-                    "warnings": _calibration_warnings(cal, roll_line, roll_source)})
+                    "warnings": calibration_warnings(cal, roll_line, roll_source)})
         return
     console.print(f"[bold]{out}[/bold] written (overlay: {png})", soft_wrap=True)
     console.print(
@@ -196,32 +196,6 @@ def calibrate(
             "  [yellow]no free surface found in the sampled frames: rotation left "
             f"'{cal.rotation}'[/yellow]"
         )
-
-
-def _calibration_warnings(cal, roll_line, roll_source) -> list[dict]:
-    """The warnings a calibration carries, with their codes (what the summary prints)."""
-    from drumpiv.camera.calibration import (
-        LEVEL_UNKNOWN,
-        WARN_ELLIPSE,
-        WARN_LENS_TURN_DEG,
-        lens_turn_of_line_deg,
-    )
-
-    out = []
-    if cal.geometry_source != "given" and 1 - cal.axis_ratio > WARN_ELLIPSE:
-        out.append({"code": "rim_ellipse", "message": f"rim ellipse: axis ratio "
-                    f"{cal.axis_ratio:.4f}, major axis at {cal.ellipse_angle_deg:.1f} deg"})
-    if cal.roll_deg is None:
-        out.append({"code": "level_unknown", "message": LEVEL_UNKNOWN})
-    elif roll_line:
-        turn = lens_turn_of_line_deg(roll_line, cal.image_size)
-        if turn > WARN_LENS_TURN_DEG:
-            out.append({"code": "lens_distortion", "message": f"the {roll_source} lies where an "
-                        f"uncorrected lens (1 % barrel) would turn it by up to {turn:.2f} deg"})
-    if cal.theta_deg is None:
-        out.append({"code": "few_surfaces", "message": "no free surface found in the sampled "
-                    f"frames: rotation left '{cal.rotation}'"})
-    return out
 
 
 def parse_floats(text: str, n: int, option: str) -> tuple[float, ...]:

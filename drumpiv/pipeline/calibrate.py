@@ -20,6 +20,7 @@ from drumpiv.errors import InputError
 __all__ = [
     "CalibrationRun",
     "calibrate_video",
+    "calibration_warnings",
 ]
 
 @dataclass(frozen=True)
@@ -170,3 +171,39 @@ def calibrate_video(
         geometry_source=geometry_source,
     )
     return CalibrationRun(cal, rim, series, sample, line, found, excluded)
+
+
+def calibration_warnings(cal, roll_line=None, roll_source=None) -> list[dict]:
+    """The warnings a calibration carries, with their codes (what ``calibrate`` prints).
+
+    Parameters
+    ----------
+    cal : Calibration
+        The record.
+    roll_line : sequence of 4 floats, optional
+        The level or plumb line the roll was read from (its lens turn is checked).
+    roll_source : str, optional
+        ``"level-line"`` or ``"plumb-line"`` (named in the message).
+    """
+    from drumpiv.camera.calibration import (
+        LEVEL_UNKNOWN,
+        WARN_ELLIPSE,
+        WARN_LENS_TURN_DEG,
+        lens_turn_of_line_deg,
+    )
+
+    out = []
+    if cal.geometry_source != "given" and 1 - cal.axis_ratio > WARN_ELLIPSE:
+        out.append({"code": "rim_ellipse", "message": f"rim ellipse: axis ratio "
+                    f"{cal.axis_ratio:.4f}, major axis at {cal.ellipse_angle_deg:.1f} deg"})
+    if cal.roll_deg is None:
+        out.append({"code": "level_unknown", "message": LEVEL_UNKNOWN})
+    elif roll_line:
+        turn = lens_turn_of_line_deg(roll_line, cal.image_size)
+        if turn > WARN_LENS_TURN_DEG:
+            out.append({"code": "lens_distortion", "message": f"the {roll_source} lies where an "
+                        f"uncorrected lens (1 % barrel) would turn it by up to {turn:.2f} deg"})
+    if cal.theta_deg is None:
+        out.append({"code": "few_surfaces", "message": "no free surface found in the sampled "
+                    f"frames: rotation left '{cal.rotation}'"})
+    return out

@@ -1,0 +1,160 @@
+"""``drumpiv.calibrate``: a video -> the set-up's calibration (rim, scale, roll, rotation)."""
+
+from __future__ import annotations
+
+import html
+import math
+from pathlib import Path
+
+from drumpiv.api._warn import emit
+from drumpiv.errors import DrumpivError, InputError
+
+__all__ = ["calibrate", "CalibrationResult"]
+
+
+def _numbers(value, n: int, option: str):
+    if value is None:
+        return None
+    parts = value.split(",") if isinstance(value, str) else list(value)
+    try:
+        out = tuple(float(p) for p in parts)
+    except (TypeError, ValueError):
+        out = ()
+    if len(out) != n or not all(map(math.isfinite, out)):
+        raise InputError(f"{option} takes {n} numbers, got {value!r}")
+    return out
+
+
+def calibrate(video, *, drum_diameter, out=None, fps=None, rotation="auto",
+              grain_diameter=None, slice_width_d=6.0, start_s=0.0, duration_s=None,
+              n_frames=100, allow_truncated=False, center_px=None, radius_px=None,
+              roll_deg=None, level_line=None, plumb_line=None, max_ellipse=0.03,
+              mask=None) -> CalibrationResult:
+    """Find the drum rim and scale on a video (the function behind ``drumpiv calibrate``).
+
+    Parameters are the command's with underscores (``drum_diameter`` in m, ``roll_deg`` in
+    degrees; ``center_px``, ``level_line``, ``plumb_line`` as sequences or the command's
+    comma strings). ``out`` (a ``.toml``) writes the calibration and its overlay PNG beside it;
+    nothing is written without it (:meth:`CalibrationResult.write`).
+
+    Returns
+    -------
+    CalibrationResult
+        ``.calibration`` (the record ``analyze`` reads), ``.toml``, ``.warnings``,
+        ``.plot(ax)`` (the overlay), ``.write(path)``.
+    """
+    from drumpiv.camera.calibration import roll_from_level_line, roll_from_plumb_line
+    from drumpiv.pipeline.calibrate import calibrate_video, calibration_warnings
+
+    if rotation not in ("auto", "cw", "ccw"):
+        raise InputError(f"rotation must be auto, cw or ccw, got {rotation!r}")
+    if sum(v is not None for v in (roll_deg, level_line, plumb_line)) > 1:
+        raise InputError("give one of roll_deg, level_line, plumb_line")
+    if (center_px is None) != (radius_px is None):
+        raise InputError("give both center_px and radius_px, or neither")
+    roll_source = "given" if roll_deg is not None else None
+    roll_line = None
+    if level_line is not None:
+        roll_line = _numbers(level_line, 4, "level_line")
+        roll_deg, roll_source = roll_from_level_line(roll_line), "level-line"
+    elif plumb_line is not None:
+        roll_line = _numbers(plumb_line, 4, "plumb_line")
+        roll_deg, roll_source = roll_from_plumb_line(roll_line), "plumb-line"
+    try:
+        run = calibrate_video(video, drum_diameter_m=drum_diameter, fps=fps, rotation=rotation,
+                              start_s=start_s, duration_s=duration_s, n_frames=n_frames,
+                              grain_diameter_m=grain_diameter, allow_truncated=allow_truncated,
+                              center_px=_numbers(center_px, 2, "center_px"),
+                              radius_px=radius_px, roll_deg=roll_deg, roll_source=roll_source,
+                              max_ellipse=max_ellipse, mask=mask)
+    except DrumpivError as exc:
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(str(exc)) from None
+    result = CalibrationResult(run, video=video, slice_width_m=(
+        slice_width_d * grain_diameter if grain_diameter else None))
+    result.warnings = calibration_warnings(run.calibration, roll_line, roll_source)
+    if out is not None:
+        result.write(out)
+    emit(result.warnings)
+    return result
+
+
+class CalibrationResult:
+    """What ``drumpiv.calibrate`` gives.
+
+    Attributes
+    ----------
+    calibration : drumpiv.camera.calibration.Calibration
+        The record (centre, radius, m/px, fps, roll, rim ellipse, rotation).
+    run : drumpiv.pipeline.calibrate.CalibrationRun
+        The rim fit, the per-frame surface table, the frame drawn on the overlay.
+    warnings : list of dict
+        ``{"code", "message"}``: ``level_unknown``, ``rim_ellipse``, ``lens_distortion`` ...
+    """
+
+    def __init__(self, run, *, video, slice_width_m=None):
+        self.run = run
+        self.calibration = run.calibration
+        self.video = Path(video)
+        self.slice_width_m = slice_width_m
+        self.warnings: list[dict] = []
+
+    @property
+    def toml(self) -> str:
+        """The calibration file's text."""
+        from drumpiv.camera.calibration import calibration_toml
+
+        return calibration_toml(self.calibration)
+
+    def write(self, path) -> dict:
+        """The TOML at ``path`` and its overlay PNG beside it; returns ``{name: path}``."""
+        from drumpiv.camera.calibration import write_calibration
+        from drumpiv.figures.surface import plot_calibration_overlay
+
+        path = Path(path)
+        if path.suffix.lower() != ".toml":
+            raise InputError(f"the calibration file must be a .toml, got {path}")
+        png = path.with_suffix(".png")
+        cal = self.calibration
+        plot_calibration_overlay(self.run.sample_frame, cal.drum, self.run.sample_line, png,
+                                 slice_width_m=self.slice_width_m, excluded=self.run.excluded,
+                                 title=f"{self.video.name}: centre ({cal.center_px[0]:.1f}, "
+                                 f"{cal.center_px[1]:.1f}) px, R = {cal.radius_px:.1f} px")
+        write_calibration(path, cal)  # last: analyze reads it
+        return {"overlay": png, "calibration": path}
+
+    def plot(self, ax=None):
+        """The sampled frame with the rim and the free surface found on ``ax``; returns it."""
+        import numpy as np
+
+        if ax is None:
+            import matplotlib.pyplot as plt
+
+            ax = plt.gca()
+        cal = self.calibration
+        ax.imshow(self.run.sample_frame, cmap="gray")
+        t = np.linspace(0, 2 * np.pi, 400)
+        ax.plot(cal.center_px[0] + cal.radius_px * np.cos(t),
+                cal.center_px[1] + cal.radius_px * np.sin(t), color="tab:cyan", lw=1)
+        ax.set_title(f"R = {cal.radius_px:.1f} px, {cal.m_per_px * 1e3:.4f} mm/px", fontsize=9)
+        return ax
+
+    def _rows(self):
+        c = self.calibration
+        rows = [("centre, radius", f"({c.center_px[0]:.2f}, {c.center_px[1]:.2f}) px, "
+                 f"{c.radius_px:.2f} px"), ("scale", f"{c.m_per_px * 1e3:.5f} mm/px"),
+                ("fps", f"{c.fps:g}"), ("rotation", str(c.rotation)),
+                ("roll", "unknown" if c.roll_deg is None else f"{c.roll_deg:+.3f}°"),
+                ("warnings", ", ".join(w["code"] for w in self.warnings) or "none")]
+        return rows
+
+    def __repr__(self) -> str:
+        rows = "\n".join(f"  {k}: {v}" for k, v in self._rows())
+        return f"<drumpiv.CalibrationResult\n{rows}>"
+
+    def _repr_html_(self) -> str:
+        body = "".join(f"<tr><th style='text-align:left'>{html.escape(k)}</th>"
+                       f"<td style='text-align:left'>{html.escape(v)}</td></tr>"
+                       for k, v in self._rows())
+        return f"<table><caption>drumpiv calibration</caption>{body}</table>"
