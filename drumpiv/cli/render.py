@@ -48,19 +48,17 @@ def render(
     R, Omega, rotation, scale, centre, fps, d and the true v_x(z) in Sigma of the filmed frames,
     and `analyze_command`). Prints the `drumpiv analyze` command that reproduces the truth.
     """
-    from drumpiv.dem.render import RenderSettings, film_message, render_run
+    from drumpiv.api._folders import render as render_film
+    from drumpiv.dem.render import film_message
 
-    settings = RenderSettings(
-        width=width, height=height, fps=fps, px_per_m=px_per_m, noise=noise, blur_px=blur,
-        seed=seed, rim=rim, start_s=start_s, duration_s=duration_s,
-        slice_width_d=slice_width_d, bin_d=bin_d,
-    )
     with Progress(TextColumn("[bold]render"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), TimeRemainingColumn(), console=console) as bar:
         task = bar.add_task("render", total=None)
-        truth = render_run(run_dir, out, settings,
-                           progress=lambda done, total: bar.update(task, completed=done,
-                                                                   total=total))
+        truth = render_film(
+            run_dir, out=out, width=width, height=height, fps=fps, px_per_m=px_per_m,
+            noise=noise, blur=blur, seed=seed, rim=rim, start_s=start_s, duration_s=duration_s,
+            slice_width_d=slice_width_d, bin_d=bin_d,
+            progress=lambda done, total: bar.update(task, completed=done, total=total)).truth
     console.print(film_message(truth), highlight=False, soft_wrap=True)
     console.print(
         f"wrote {out} ({truth['n_frames']} frames, {truth['fps']:g} fps, "

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+from drumpiv.api._warn import DrumpivWarning
 from drumpiv.cli._app import app, console
 from drumpiv.errors import InputError, UsageError
 from drumpiv.units import rpm_to_rad_s
@@ -68,8 +70,9 @@ def simulate(
 ) -> None:
     """Run the 2D DEM rotating drum (disks to concave crosses): dem.nc, summary.json,
     profiles.csv."""
+    from drumpiv.api._folders import simulate as run_one
     from drumpiv.campaign.executors import make_executor
-    from drumpiv.campaign.simulate import simulate_sweep, simulate_to_folder
+    from drumpiv.campaign.simulate import simulate_sweep
     from drumpiv.dem.solver import DemConfig, validate_config
 
     etas = _floats(eta, "--eta")
@@ -126,9 +129,16 @@ def simulate(
                                    analyze=not no_analysis, threads=threads)
             console.print(f"{len(table)} runs; summaries in {out / 'sweep.csv'}")
             return
-        summary, _ = simulate_to_folder(cfgs[0], out, progress=progress,
-                                        checkpoint_every_s=checkpoint_every_s, resume=resume,
-                                        analyze=not no_analysis, threads=threads)
+        with warnings.catch_warnings():  # the summary below says how the fit went
+            warnings.simplefilter("ignore", DrumpivWarning)
+            summary = run_one(eta=etas[0], omega_rpm=rpms[0], out=out, rotation=rotation,
+                              drum_radius_grains=drum_radius_grains, revolutions=revolutions,
+                              seed=seed, fill=fill, save_fps=save_fps,
+                              grain_radius_m=grain_radius_m, restitution=restitution,
+                              steps_per_period=steps_per_period, dt_s=dt_s,
+                              duration_s=duration_s, checkpoint_every_s=checkpoint_every_s,
+                              resume=resume, no_analysis=no_analysis, threads=threads,
+                              progress=progress).summary
     console.print(
         f"{summary['n_grains']} grains, {summary['n_steps']} steps of {summary['dt_s']:.3g} s "
         f"in {summary['wall_s']:.1f} s ({summary['particle_steps_per_s']:.3g} particle-steps/s); "
