@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import html
 import math
 import os
 from collections.abc import Callable
 from pathlib import Path
 
+from drumpiv.api._repr import html_summary, text_summary
 from drumpiv.api._warn import emit
 from drumpiv.errors import DrumpivError, InputError
 
@@ -304,11 +304,7 @@ class Analysis:
         ]
 
     def __repr__(self) -> str:
-        rows = "\n".join(f"  {k}: {v}" for k, v in self._summary_rows())
-        return f"<drumpiv.Analysis\n{rows}>"
+        return text_summary("Analysis", self._summary_rows())
 
     def _repr_html_(self) -> str:
-        rows = "".join(f"<tr><th style='text-align:left'>{html.escape(k)}</th>"
-                       f"<td style='text-align:left'>{html.escape(v)}</td></tr>"
-                       for k, v in self._summary_rows())
-        return f"<table><caption>drumpiv analysis</caption>{rows}</table>"
+        return html_summary("drumpiv analysis", self._summary_rows())

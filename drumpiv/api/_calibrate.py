@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import html
 import math
 from pathlib import Path
 
+from drumpiv.api._repr import html_summary, text_summary
 from drumpiv.api._warn import emit
 from drumpiv.errors import DrumpivError, InputError
 
@@ -150,11 +150,7 @@ class CalibrationResult:
         return rows
 
     def __repr__(self) -> str:
-        rows = "\n".join(f"  {k}: {v}" for k, v in self._rows())
-        return f"<drumpiv.CalibrationResult\n{rows}>"
+        return text_summary("CalibrationResult", self._rows())
 
     def _repr_html_(self) -> str:
-        body = "".join(f"<tr><th style='text-align:left'>{html.escape(k)}</th>"
-                       f"<td style='text-align:left'>{html.escape(v)}</td></tr>"
-                       for k, v in self._rows())
-        return f"<table><caption>drumpiv calibration</caption>{body}</table>"
+        return html_summary("drumpiv calibration", self._rows())

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import html
 import math
 import os
 from pathlib import Path
 
+from drumpiv.api._repr import html_summary
 from drumpiv.api._warn import emit
 from drumpiv.errors import InputError
 
@@ -245,6 +245,4 @@ class FitRun:
                 ("z0/H, λ/H", f"{f['z0_over_H']:.3f}, {f['lambda_over_H']:.3f}"),
                 ("k, ξ", f"{f['k']:.3g}, {f['xi']:.3g}"), ("RMSE", f"{f['rmse_m_s']:.3g} m/s"),
                 ("quality", str(f.get("quality")))]
-        body = "".join(f"<tr><th style='text-align:left'>{html.escape(k)}</th>"
-                       f"<td style='text-align:left'>{html.escape(v)}</td></tr>" for k, v in rows)
-        return f"<table><caption>drumpiv fit</caption>{body}</table>"
+        return html_summary("drumpiv fit", rows)

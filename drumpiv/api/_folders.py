@@ -7,13 +7,13 @@ left on disk); :meth:`FolderResult.write` copies it where it should stay.
 
 from __future__ import annotations
 
-import html
 import json
 import shutil
 import tempfile
 import weakref
 from pathlib import Path
 
+from drumpiv.api._repr import html_summary, text_summary
 from drumpiv.api._warn import emit
 from drumpiv.errors import DrumpivError, InputError
 
@@ -50,14 +50,10 @@ class FolderResult:
         return [("folder", str(self.folder) + (" (temporary)" if self.temporary else ""))]
 
     def __repr__(self) -> str:
-        rows = "\n".join(f"  {k}: {v}" for k, v in self._rows())
-        return f"<drumpiv.{type(self).__name__}\n{rows}>"
+        return text_summary(type(self).__name__, self._rows())
 
     def _repr_html_(self) -> str:
-        body = "".join(f"<tr><th style='text-align:left'>{html.escape(k)}</th>"
-                       f"<td style='text-align:left'>{html.escape(v)}</td></tr>"
-                       for k, v in self._rows())
-        return f"<table><caption>drumpiv {self.kind}</caption>{body}</table>"
+        return html_summary(f"drumpiv {self.kind}", self._rows())
 
 
 def _folder(out, prefix: str) -> tuple[Path, bool]:
