@@ -64,11 +64,28 @@ def test_dem_rendered_video_matches_the_dem_profile(tmp_path):
     """
     video, truth = make_video(DEM_CI, tmp_path)
     assert truth["frame_source"] == "saved states" and truth["n_frames"] >= 55
+    _assert_grain_diameter_read(video, truth)
     fit, prof = run_analyze(video, truth, tmp_path / "out", include_non_rolling=True)
     assert fit["rotation"] == DEM_CI.rotation
     s = score(fit, prof, truth)
     bad = failures(s, profile_tol=DEM_CI_PROFILE_RMS_TOL, model=False)
     assert not bad, f"{DEM_CI.name}: " + "; ".join(bad) + f"  (scores {s})"
+
+
+def _assert_grain_diameter_read(video, truth):
+    """The grain diameter estimated from the film's bed texture (issue #20: within 10 %)."""
+    from drumpiv.camera.calibration import read_calibration
+    from drumpiv.camera.video import open_frames
+    from drumpiv.surface.detect import detect_surface
+    from drumpiv.surface.grain_size import estimate_grain_diameter
+
+    drum = read_calibration(truth["calibration"]).drum
+    src = open_frames(video)
+    frames = [src.read(i) for i in range(0, 32, 4)]
+    est = estimate_grain_diameter(
+        frames, drum, [detect_surface(f, drum, grain_diameter_m=None) for f in frames])
+    err = est.d_m / truth["d_m"] - 1
+    assert abs(err) <= 0.10, f"grain diameter off by {100 * err:+.1f} %"
 
 
 # --------------------------------------------------------------------------------------------

@@ -10,6 +10,7 @@ profile per bin of z, and, across a video, the ensemble correlation and the whol
 :mod:`.profile`       the streaming bin accumulator and :class:`Profile`, repeats combined
 :mod:`.config`        the ``[piv]`` table: OpenPIV's names, checked
 :mod:`.full_field`    the whole-bed field every Nth pair (``--full-field``)
+:mod:`.drum_speed`    Omega from the deep bed, which turns with the drum
 :mod:`._correlation`  correlation kernels (private)
 :mod:`._shear_pair`   a sheared grain texture for the PIV tests (private)
 ====================  =================================================================
@@ -19,7 +20,7 @@ import lazy_loader as _lazy
 
 __getattr__, __dir__, __all__ = _lazy.attach(
     __name__,
-    submodules=["config", "ensemble", "full_field", "profile", "strip"],
+    submodules=["config", "drum_speed", "ensemble", "full_field", "profile", "strip"],
     submod_attrs={
         "strip": [
             "PIVSettings",
@@ -34,5 +35,6 @@ __getattr__, __dir__, __all__ = _lazy.attach(
         "profile": ["Profile", "ProfileAccumulator", "combine_repeats", "check_profile"],
         "config": ["read_piv_config", "piv_settings_from_table"],
         "full_field": ["measure_full_field", "FullFieldResult", "write_full_field"],
+        "drum_speed": ["DrumSpeed", "drum_speed_from_strips"],
     },
 )

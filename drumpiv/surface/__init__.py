@@ -10,6 +10,7 @@ glass to exclude.
 :mod:`.series`     a video -> the per-frame table (:func:`surface_series`), :func:`rotation_sense`
 :mod:`.regime`     theta(t) -> rolling, slumping, cataracting, unsteady (:func:`classify_regime`)
 :mod:`.glare`      fixed bright regions on the glass (:func:`static_glare`)
+:mod:`.grain_size` the grain diameter from the bed texture (:func:`estimate_grain_diameter`)
 :mod:`._kernels`   the detector's numba kernels (private)
 =================  ===================================================================
 
@@ -20,11 +21,12 @@ import lazy_loader as _lazy
 
 __getattr__, __dir__, __all__ = _lazy.attach(
     __name__,
-    submodules=["detect", "glare", "regime", "series"],
+    submodules=["detect", "glare", "grain_size", "regime", "series"],
     submod_attrs={
         "detect": ["SurfaceLine", "detect_surface", "chord_px"],
         "series": ["surface_series", "rotation_sense"],
         "regime": ["RegimeVerdict", "classify_regime", "REGIMES"],
         "glare": ["static_glare"],
+        "grain_size": ["GrainSize", "estimate_grain_diameter"],
     },
 )

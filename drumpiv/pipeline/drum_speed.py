@@ -1,0 +1,100 @@
+"""Omega measured on a video before the pass (:mod:`drumpiv.piv.drum_speed`'s method).
+
+Takes an open frame source, the drum, the surfaces sampled before the pass and the grain
+diameter; decodes the first frames of the selection (a few for a first estimate, then as many
+as a long baseline needs: ~0.05 rad of drum turn plus :data:`~drumpiv.piv.drum_speed.N_PAIRS`
+frames) and gives a :class:`~drumpiv.piv.drum_speed.DrumSpeed`, or None when the deep bed
+cannot be followed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from drumpiv.camera.drum_frame import DrumFrame
+
+__all__ = [
+    "measure_drum_speed",
+]
+
+#: Consecutive frame pairs of the first estimate.
+N_FIRST = 4
+#: Different gaps of the long-baseline pairs.
+N_GAPS = 4
+
+
+def _strips(source, drum, positions, bands, layouts, theta_rad, rotation):
+    from drumpiv.piv.drum_speed import bed_strip
+
+    strips, times = {}, {}
+    for idx, frame in source.iter_positions(positions.start, positions.stop):
+        strips[idx] = [bed_strip(frame, drum, theta_rad=theta_rad, rotation=rotation, z_m=zb,
+                                 x_s_m=lay[0])
+                       for zb, lay in zip(bands, layouts, strict=True)]
+        times[idx] = source.time_s(idx)
+    return strips, times
+
+
+def measure_drum_speed(source, drum: DrumFrame, *, theta_rad: float, rotation: str,
+                       H_m: float, d_m: float):
+    """Omega from the deep bed of the selection's first frames, or None.
+
+    Parameters
+    ----------
+    source : drumpiv.camera.video.FrameSource
+    drum : DrumFrame
+    theta_rad, rotation : float, str
+        The surface line (the sampled surfaces' median angle) and the rotation sense.
+    H_m, d_m : float
+        Bed height at Sigma and grain diameter, metres.
+
+    Returns
+    -------
+    drumpiv.piv.drum_speed.DrumSpeed or None
+    """
+    from drumpiv.piv import drum_speed as ds
+
+    try:
+        bands = ds.bed_bands(d_m, H_m)
+    except ValueError:
+        return None
+    n = len(source)
+    if n < N_FIRST + 1:
+        return None
+    R = drum.radius_m
+    z_c = np.array([0.5 * (b[0] + b[1]) for b in bands])
+    # first estimate: consecutive frames, each strip as long as the chord allows
+    wide = [ds.strip_layout(drum, d_m, zb, ds.max_slide_m(drum, d_m, zb), tolerance=0.0)
+            for zb in bands]
+    strips, times = _strips(source, drum, range(0, N_FIRST + 1), bands, wide, theta_rad,
+                            rotation)
+    idx = sorted(strips)
+    consecutive = list(zip(idx[:-1], idx[1:], strict=True))
+    first, _ = ds.drum_speed_from_strips(strips, times, consecutive, drum, bands, wide)
+    if not np.isfinite(first).any():
+        return None
+    omega0 = abs(float(np.nanmedian(first)))
+    if not omega0 > 0:
+        return None
+    # the long baseline: a turn of ~TARGET_TURN_RAD that every band's strip can follow
+    dt_frame = float(np.median(np.diff([times[i] for i in idx])))
+    max_turn = min(ds.max_slide_m(drum, d_m, zb) / (R - zc)
+                   for zb, zc in zip(bands, z_c, strict=True))
+    gap = ds.baseline_frames(omega0, dt_frame, max_turn_rad=max_turn / 1.5)
+    gap = min(gap, max(1, n - 4))
+    # gaps of gap .. gap + N_GAPS - 1 frames: slides whose fractional pixels differ, so that
+    # the registration's error, which depends on them, averages out
+    n_gaps = max(1, min(N_GAPS, gap))
+    n_pairs = min(ds.N_PAIRS, n - gap - n_gaps + 1)
+    if n_pairs < 3:
+        return None
+    top = gap + n_gaps - 1
+    layouts = [ds.strip_layout(drum, d_m, zb, omega0 * top * dt_frame * (R - zc))
+               for zb, zc in zip(bands, z_c, strict=True)]
+    strips, times = _strips(source, drum, range(0, top + n_pairs), bands, layouts, theta_rad,
+                            rotation)
+    idx = sorted(strips)
+    pairs = [(idx[k], idx[k + gap + k % n_gaps]) for k in range(n_pairs)]
+    omega, _ = ds.drum_speed_from_strips(strips, times, pairs, drum, bands, layouts,
+                                         omega_guess_rad_s=omega0)
+    return ds.summarize(omega, gap, bands)
