@@ -12,7 +12,9 @@
 
 :func:`analyze` (:mod:`.run`) runs 1-4; :class:`AnalyzeSettings` (:mod:`.settings`) holds
 every choice. Beside the chain: :mod:`.calibrate` (``drumpiv calibrate``), :mod:`.vectors`
-(another tool's vector files measured instead of a video), :mod:`.timing`. The package is
+(another tool's vector files measured instead of a video), :mod:`.timing`; before the pass,
+:mod:`.unknowns` and :mod:`.drum_speed` read from the video what the settings do not give
+(the grain diameter) and what they are checked against (Omega). The package is
 named ``pipeline``, not ``analyze``, so that it never shadows a function ``drumpiv.analyze``.
 """
 
@@ -23,6 +25,7 @@ __getattr__, __dir__, __all__ = _lazy.attach(
     submodules=[
         "calibrate",
         "combine",
+        "drum_speed",
         "figure_plan",
         "locate",
         "measure",
@@ -31,6 +34,7 @@ __getattr__, __dir__, __all__ = _lazy.attach(
         "run",
         "settings",
         "timing",
+        "unknowns",
         "vectors",
     ],
     submod_attrs={
@@ -43,5 +47,6 @@ __getattr__, __dir__, __all__ = _lazy.attach(
         "pool": ["worker_pool"],
         "calibrate": ["CalibrationRun", "calibrate_video"],
         "vectors": ["measure_vectors", "read_vector_fields"],
+        "drum_speed": ["measure_drum_speed"],
     },
 )

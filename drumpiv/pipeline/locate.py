@@ -120,6 +120,8 @@ def mean_span_s(settings: AnalyzeSettings) -> float:
     decoded four times as many frames for the same image.
     """
     lo, hi = MEAN_SPAN_S
+    if settings.omega_rad_s is None or settings.grain_diameter_m is None:
+        return hi  # not known yet (measured after the rim is found): the longest span
     speed = settings.omega_rad_s * 0.5 * (settings.drum_diameter_m or 0.0)
     if not speed > 0:
         return hi

@@ -121,6 +121,13 @@ class VideoResult:
     full_field: object = None  # drumpiv.piv.full_field.FullFieldResult with --full-field
     # the frames as read: source kind, timestamps, colour-to-grey weights (run.json "inputs")
     frames_info: dict = field(default_factory=dict)
+    # Omega measured on the deep bed (drumpiv.piv.drum_speed.DrumSpeed, or None), the grain
+    # diameter estimated when none was given (drumpiv.surface.grain_size.GrainSize, or None),
+    # and the values this video's pass used
+    drum_speed: object = None
+    grain_size: object = None
+    omega_rad_s: float = float("nan")
+    grain_diameter_m: float = float("nan")
 
 
 def measure_video(
@@ -171,6 +178,7 @@ def measure_video(
     t_drum = time.perf_counter()
     drum = loc.drum
     decoded = [kept[i] for i in sample_at if i in kept]
+    settings, grain = _resolve_grain(source, drum, settings, sample_at, decoded)
     samples, glare = _sample_surfaces(source, drum, settings, sample_at,
                                       frames=decoded if len(decoded) == len(sample_at) else None,
                                       executor=executor)
@@ -183,6 +191,8 @@ def measure_video(
             "video (is the drum detected right? is there a bed of grains?)"
         )
     rotation, rotation_source = _rotation_sense(source, samples, settings, loc.rotation)
+    given_omega = settings.omega_rad_s
+    settings, speed, t_omega = _resolve_omega(source, drum, settings, samples, rotation)
     d_m = settings.grain_diameter_m
     if d_m * drum.px_per_m < 3:
         raise InputError(
@@ -329,6 +339,7 @@ def measure_video(
             "open_s": t_open - t0,
             "drum_s": t_drum - t_open,
             "sampling_s": t_sample - t_drum,
+            "omega_s": t_omega,
             "pass_s": pass_s,
             **ring_info,
             **{k: sum(r.stage_s.get(k, 0.0) for r in results)
@@ -339,10 +350,58 @@ def measure_video(
         },
         full_field=full,
         warnings=[dict(w) for w in loc.warnings] + frame_warnings + surface_warnings(surface, d_m)
-        + glare_warning(glare, drum)[0],
+        + glare_warning(glare, drum)[0] + _unknowns_warnings(settings, given_omega, speed, grain),
         frames_info={**_frames_info(source, results, n_excluded),
                      "glare": glare_warning(glare, drum)[1]},
+        drum_speed=speed,
+        grain_size=grain,
+        omega_rad_s=settings.omega_rad_s,
+        grain_diameter_m=d_m,
     )
+
+
+def _resolve_grain(source, drum, settings: AnalyzeSettings, sample_at, decoded):
+    """The settings with a grain diameter: given, or estimated on the sampled frames (then
+    also the estimate, else None)."""
+    if settings.grain_diameter_m is not None:
+        return settings, None
+    from dataclasses import replace
+
+    from drumpiv.pipeline.unknowns import estimate_grain_diameter_of
+
+    frames = decoded if len(decoded) == len(sample_at) and decoded else None
+    est = estimate_grain_diameter_of(source, drum, sample_at, frames=frames,
+                                     mask=_read_excluded(settings.mask, source.shape))
+    return replace(settings, grain_diameter_m=est.d_m), est
+
+
+def _resolve_omega(source, drum, settings: AnalyzeSettings, samples, rotation):
+    """Omega measured on the deep bed (always), and the settings with a drum speed: the given
+    one, or the measured one. Returns ``(settings, speed or None, seconds)``."""
+    from dataclasses import replace
+
+    from drumpiv.pipeline.unknowns import measure_omega
+
+    t0 = time.perf_counter()
+    speed = measure_omega(source, drum, samples, rotation, settings.grain_diameter_m)
+    if settings.omega_rad_s is None:
+        if speed is None:
+            raise InputError(
+                f"{source.path}: the drum speed could not be measured on the deep bed (is it "
+                "visible near the wall?); give it (--omega-rpm, omega_rpm in drumpiv.toml or "
+                "the manifest)"
+            )
+        settings = replace(settings, omega_rad_s=speed.omega_rad_s)
+    return settings, speed, time.perf_counter() - t0
+
+
+def _unknowns_warnings(settings: AnalyzeSettings, given_omega, speed, grain) -> list[dict]:
+    """``grain_diameter_estimated`` and the Omega check's warnings of one video."""
+    from drumpiv.pipeline.unknowns import grain_warning, omega_warnings
+
+    where = settings.sources.get("omega_rad_s", "the settings")
+    out = [grain_warning(grain)] if grain is not None else []
+    return out + omega_warnings(given_omega, speed, source=where)
 
 
 def _frame_warnings(source, results, acc, settings: AnalyzeSettings) -> tuple[list, int]:

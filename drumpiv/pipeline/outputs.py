@@ -37,6 +37,16 @@ def run_warnings(res: AnalyzeResult) -> list[dict]:
     return [{**w, "video": r.path} for r in res.condition.runs for w in r.warnings]
 
 
+def measured_record(res: AnalyzeResult) -> dict:
+    """run.json's record of what the videos said of the settings, and where each setting came
+    from: ``omega_rpm_measured`` (and ``_err``), ``omega_source``, the per-video measurements,
+    ``grain_diameter_estimate`` and ``settings_sources`` (docs/outputs.md)."""
+    sources = dict(res.settings.sources)
+    sources.update({k: "default" for k in asdict(res.settings)
+                    if k not in sources and k != "sources"})
+    return {**res.measured, "settings_sources": sources}
+
+
 def _fit_json(res: AnalyzeResult) -> dict:
     cond = res.condition
     out = dict(res.fit.to_dict())
@@ -337,6 +347,7 @@ def _write_outputs(res: AnalyzeResult, out: Path, *, figures: bool, executor=Non
         else None,
         "warnings": run_warnings(res),
         "outputs": names,
+        **measured_record(res),
     }
     # fit.json last but one, run.json last: their presence means the run completed.
     written["fit.json"] = write_json(out / "fit.json", _fit_json(res))
@@ -377,3 +388,24 @@ def write_full_field_outputs(res, out_dir, *, figures: bool = True) -> dict:
             excluded=excluded, omega_rad_s=res.settings.omega_rad_s, rotation=first.rotation,
         )
     return written
+
+
+def default_out_dir(videos, *, cwd=None) -> Path:
+    """Where ``analyze`` writes without ``--out``: ``STEM.drumpiv/`` beside the first video.
+
+    ``STEM`` is the video's name without its suffix; for several videos (repeats of one
+    condition) the longest start their names share, stripped of trailing ``_-. `` (``run``
+    for ``run_1.mp4, run_2.mp4``), or the first video's stem when they share none. When the
+    video's folder cannot be written (a read-only share, a camera card), the same name in
+    ``cwd`` (the current folder).
+    """
+    import os
+
+    paths = [Path(v) for v in videos]
+    stems = [p.stem if p.suffix else p.name for p in paths]
+    stem = os.path.commonprefix(stems).rstrip("_-. ") if len(stems) > 1 else stems[0]
+    name = f"{stem or stems[0]}.drumpiv"
+    parent = paths[0].resolve().parent
+    if os.access(parent, os.W_OK | os.X_OK):
+        return parent / name
+    return Path(cwd or os.getcwd()) / name

@@ -12,8 +12,10 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+
+import numpy as np
 
 from drumpiv.errors import InputError
 from drumpiv.pipeline.combine import ConditionResult, combine_runs, fit_condition
@@ -34,6 +36,9 @@ class AnalyzeResult:
     fit: object
     timings: dict
     inputs: list[dict]
+    # what the videos said of the settings: Omega measured, the grain diameter estimated
+    # (:func:`resolve_measured`; run.json)
+    measured: dict = field(default_factory=dict)
 
 
 def analyze(
@@ -65,15 +70,20 @@ def analyze(
     jobs = _n_jobs(settings.jobs)
     own = executor is None and jobs > 1
     ex = process_pool(jobs) if own else executor
+    given = settings
     try:
         for v in videos:
             cb = (lambda done, total, _v=str(v): progress(_v, done, total)) if progress else None
             runs.append(measure_video(v, settings, progress=cb, executor=ex))
+            if settings.grain_diameter_m is None:
+                # the repeats share the first video's estimate: their z bins must match
+                settings = replace(settings, grain_diameter_m=runs[0].grain_diameter_m)
     finally:
         if own:
             ex.shutdown(cancel_futures=True)
     t_measure = time.perf_counter() - t0
     pass_s = sum(r.pass_s for r in runs)
+    settings, measured = resolve_measured(given, runs)
     cond = combine_runs(runs, settings)
     t1 = time.perf_counter()
     fit = fit_condition(cond, settings)
@@ -108,7 +118,43 @@ def analyze(
         "startup_s": startup_s,  # from the process start, when a command line gives it
         "stages": _stage_timings(runs),
     }
-    return AnalyzeResult(settings, cond, fit, timings, inputs)
+    return AnalyzeResult(settings, cond, fit, timings, inputs, measured)
+
+
+def resolve_measured(settings: AnalyzeSettings, runs) -> tuple[AnalyzeSettings, dict]:
+    """The condition's settings once its videos are measured, and what was measured.
+
+    Omega: the given one, or the mean of the videos' measured ones (its standard error from
+    theirs). The grain diameter: the given one, or the first video's estimate (every video used
+    it). ``measured`` is run.json's record: ``omega_rpm_measured`` and its error (the mean over
+    the videos measured), ``omega_source`` (``given`` or ``measured``), each video's
+    measurement, and the grain diameter's estimate (or None).
+    """
+    from drumpiv.units import rad_s_to_rpm
+
+    speeds = [r.drum_speed for r in runs if r.drum_speed is not None]
+    om = float(np.mean([s.omega_rad_s for s in speeds])) if speeds else float("nan")
+    err = (float(np.sqrt(np.sum([s.omega_err_rad_s ** 2 for s in speeds]))) / len(speeds)
+           if speeds else float("nan"))
+    measured = {
+        "omega_rpm_measured": rad_s_to_rpm(om) if speeds else None,
+        "omega_rpm_measured_err": rad_s_to_rpm(err) if speeds else None,
+        "omega_source": "given" if settings.omega_rad_s is not None else "measured",
+        "omega_measured_per_video": [
+            {"path": r.path, **(r.drum_speed.to_dict() if r.drum_speed is not None else {})}
+            for r in runs
+        ],
+        "grain_diameter_estimate": (runs[0].grain_size.to_dict()
+                                    if settings.grain_diameter_m is None else None),
+    }
+    sources = dict(settings.sources)
+    if settings.omega_rad_s is None:
+        settings = replace(settings, omega_rad_s=om)
+        sources["omega_rad_s"] = "measured"
+    if settings.grain_diameter_m is None:
+        settings = replace(settings, grain_diameter_m=runs[0].grain_diameter_m)
+        sources["grain_diameter_m"] = "estimated"
+    return replace(settings, sources=sources), measured
 
 
 def _stage_timings(runs) -> dict:

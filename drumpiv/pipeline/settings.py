@@ -28,10 +28,14 @@ class AnalyzeSettings:
 
     Parameters
     ----------
-    grain_diameter_m : float
-        Grain diameter d (circumscribed sphere), metres.
-    omega_rad_s : float
-        Drum speed magnitude Omega, rad/s (>= 0).
+    grain_diameter_m : float, optional
+        Grain diameter d (circumscribed sphere), metres. None: estimated from the bed's
+        texture before the pass (:mod:`drumpiv.surface.grain_size`), with the warning
+        ``grain_diameter_estimated``.
+    omega_rad_s : float, optional
+        Drum speed magnitude Omega, rad/s (>= 0). Measured on every video all the same
+        (:mod:`drumpiv.piv.drum_speed`) and checked against this (``omega_mismatch``); None:
+        the measured one is used.
     drum_diameter_m : float, optional
         Inner drum diameter; needed when no calibration file is given.
     calibration : str, optional
@@ -79,13 +83,18 @@ class AnalyzeSettings:
         Camera roll (deg, > 0: horizon turned CCW on screen); overrides the calibration's.
     max_ellipse : float
         Largest ``1 - axis_ratio`` of a detected rim accepted.
+    sources : dict
+        Where each setting came from (``"command line"``, a set-up file's path,
+        ``"manifest"``, ...), keyed by field name; recorded in ``run.json``
+        (``settings_sources``) and used in the messages that name a value's origin. Fields
+        not listed are defaults.
         The ``[piv]`` table: overrides of :class:`drumpiv.piv.strip.PIVSettings`, with OpenPIV's
         names
         or drumpiv's (:mod:`drumpiv.piv.config`); over the calibration file's own ``[piv]``.
     """
 
-    grain_diameter_m: float
-    omega_rad_s: float
+    grain_diameter_m: float | None = None
+    omega_rad_s: float | None = None
     drum_diameter_m: float | None = None
     calibration: str | None = None
     k: float = 1.0
@@ -111,13 +120,15 @@ class AnalyzeSettings:
     mask: str | None = None
     full_field_every: int = 0
     mode: str = "pairs"
+    sources: dict = field(default_factory=dict)
 
     def __post_init__(self):
         problems = []
-        if not (self.grain_diameter_m > 0 and math.isfinite(self.grain_diameter_m)):
-            problems.append(f"grain diameter must be > 0 m, got {self.grain_diameter_m}")
-        if not (self.omega_rad_s >= 0 and math.isfinite(self.omega_rad_s)):
-            problems.append(f"drum speed must be >= 0, got {self.omega_rad_s} rad/s")
+        d, om = self.grain_diameter_m, self.omega_rad_s
+        if d is not None and not (d > 0 and math.isfinite(d)):
+            problems.append(f"grain diameter must be > 0 m, got {d}")
+        if om is not None and not (om >= 0 and math.isfinite(om)):
+            problems.append(f"drum speed must be >= 0, got {om} rad/s")
         if self.drum_diameter_m is not None and not self.drum_diameter_m > 0:
             problems.append(f"drum diameter must be > 0 m, got {self.drum_diameter_m}")
         if self.drum_diameter_m is None and self.calibration is None:
