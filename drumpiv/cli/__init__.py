@@ -19,6 +19,7 @@ from drumpiv.cli import (  # noqa: F401  (each module registers its command on t
     batch,
     calibrate,
     fit,
+    init,
     render,
     simulate,
     synth,

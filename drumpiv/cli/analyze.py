@@ -17,21 +17,28 @@ from rich.table import Table
 
 from drumpiv.cli._app import app, console, hold
 from drumpiv.errors import InputError, UsageError
-from drumpiv.units import rpm_to_rad_s
 
 
 @app.command()
 def analyze(
-    # videos, --out, --grain-diameter and --omega-rpm are required unless --print-piv-config
+    # the options a set-up file (drumpiv.toml) can give default to None: "not typed"
     videos: list[Path] = typer.Argument(
         None, help="Video file(s) or image folder(s): repeats of one condition."
     ),
-    out: Path = typer.Option(None, "--out", help="Output folder (required)."),
+    out: Path = typer.Option(
+        None, "--out", help="Output folder (default: VIDEO_STEM.drumpiv/ beside the video)."
+    ),
+    setup: Path = typer.Option(
+        None, "--setup", help="Set-up file (default: drumpiv.toml in the video's folder or a "
+        "parent, then the current folder; docs/setup.md)."
+    ),
     grain_diameter: float = typer.Option(
-        None, "--grain-diameter", help="Grain diameter d, m (required)."
+        None, "--grain-diameter", help="Grain diameter d, m (default: the set-up file's, else "
+        "estimated from the images)."
     ),
     omega_rpm: float = typer.Option(
-        None, "--omega-rpm", help="Drum speed, rpm (magnitude; required)."
+        None, "--omega-rpm", help="Drum speed, rpm (magnitude; default: the set-up file's, "
+        "else the one measured on the video; always checked against it)."
     ),
     drum_diameter: float = typer.Option(
         None, "--drum-diameter", help="Inner drum diameter, m (not needed with --calibration)."
@@ -40,16 +47,18 @@ def analyze(
         None, "--calibration", help="Calibration TOML from `drumpiv calibrate`."
     ),
     k: float = typer.Option(
-        1.0, "--k", help="Model constant k (the paper: 1 for its experiments)."
+        None, "--k", help="Model constant k (default 1, the paper's for its experiments)."
     ),
-    xi: float = typer.Option(2.0, "--xi", help="Model constant xi (the paper: 2)."),
+    xi: float = typer.Option(None, "--xi", help="Model constant xi (default 2, the paper's)."),
     rotation: str = typer.Option(
-        "auto", "--rotation", help="auto | cw | ccw (as the camera sees it)."
+        None, "--rotation", help="auto | cw | ccw (as the camera sees it; default auto)."
     ),
     slice_width_d: float = typer.Option(
-        6.0, "--slice-width-d", help="Width of the slice Sigma, in grain diameters."
+        None, "--slice-width-d", help="Width of the slice Sigma, in grain diameters (default 6)."
     ),
-    bin_d: float = typer.Option(0.5, "--bin-d", help="Height of the z bins, in grain diameters."),
+    bin_d: float = typer.Option(
+        None, "--bin-d", help="Height of the z bins, in grain diameters (default 0.5)."
+    ),
     pair_gap: int = typer.Option(
         1, "--pair-gap", help="Frames between the two images of a PIV pair."
     ),
@@ -97,7 +106,7 @@ def analyze(
         False, "--full-field", help="Also measure the whole bed (full_field.nc, figure)."
     ),
     mode: str = typer.Option(
-        "pairs", "--mode", help="pairs (PIV pair by pair: per-pair statistics, time series) | "
+        None, "--mode", help="pairs (PIV pair by pair: per-pair statistics, time series) | "
         "ensemble (correlation summed over all pairs: the time-averaged profile in 0.1 d bands "
         "and its fluctuation RMS; steady flows, ~2x faster)."
     ),
@@ -108,14 +117,17 @@ def analyze(
 ) -> None:
     """Analyse one or several videos (repeats of one condition): v_x(z) in Sigma and the fit.
 
-    Writes profile.csv, surface.csv, fit.json, analysis.nc, run.json and figures/ in OUT.
+    Writes profile.csv, surface.csv, fit.json, analysis.nc, run.json and figures/ in OUT
+    (default VIDEO_STEM.drumpiv/ beside the first video). The drum, the grains, k and the
+    calibration come from the command line, then the set-up file drumpiv.toml, then the
+    defaults; Omega is measured on every video.
     """
+    from drumpiv.campaign.setup import analyze_settings
     from drumpiv.cli.calibrate import parse_floats
     from drumpiv.io import output_lock
-    from drumpiv.pipeline.outputs import write_outputs
+    from drumpiv.pipeline.outputs import default_out_dir, write_outputs
     from drumpiv.pipeline.pool import worker_pool
     from drumpiv.pipeline.run import analyze as run_analysis
-    from drumpiv.pipeline.settings import AnalyzeSettings
     from drumpiv.pipeline.timing import process_age_s
     from drumpiv.piv.config import (
         calibration_piv_table,
@@ -147,30 +159,19 @@ def analyze(
         header = f"drumpiv PIV settings ({note})"
         typer.echo(resolved_piv_toml(settings, px, header=header), nl=False)
         raise typer.Exit(0)
-    missing = [
-        name
-        for name, val in (
-            ("VIDEOS", videos),
-            ("--out", out),
-            ("--grain-diameter", grain_diameter),
-            ("--omega-rpm", omega_rpm),
-        )
-        if not val and val != 0
-    ]
-    if missing:
-        raise UsageError(f"missing {', '.join(missing)}")
+    if not videos:
+        raise UsageError("missing VIDEOS")
     center = parse_floats(center_px, 2, "--center-px") if center_px is not None else None
+    typed = {
+        "grain_diameter": grain_diameter, "omega_rpm": omega_rpm,
+        "drum_diameter": drum_diameter, "calibration": calibration, "k": k, "xi": xi,
+        "rotation": rotation, "slice_width_d": slice_width_d, "bin_d": bin_d,
+        "mask": mask, "mode": mode, "piv": piv or None, "roll_deg": roll_deg,
+    }
     try:
-        settings = AnalyzeSettings(
-            grain_diameter_m=grain_diameter,
-            omega_rad_s=rpm_to_rad_s(omega_rpm),
-            drum_diameter_m=drum_diameter,
-            calibration=str(calibration) if calibration else None,
-            k=k,
-            xi=xi,
-            rotation=rotation,
-            slice_width_d=slice_width_d,
-            bin_d=bin_d,
+        settings, setup_used = analyze_settings(
+            typed, videos=videos, setup=setup,
+            # the rest are never in a set-up file: they pass through as typed
             pair_gap=pair_gap,
             pair_stride=pair_stride,
             start_s=start_s,
@@ -179,16 +180,16 @@ def analyze(
             allow_truncated=allow_truncated,
             jobs=jobs,
             include_non_rolling=include_non_rolling,
-            piv=piv,
             center_px=center,
             radius_px=radius_px,
-            roll_deg=roll_deg,
-            mask=str(mask) if mask else None,
             full_field_every=_full_field_every(full_field, full_field_every),
-            mode=mode,
         )
     except InputError as exc:  # options that contradict each other or make no sense: usage
         raise UsageError(str(exc)) from None
+    if setup_used is not None:
+        console.print(f"set-up: {setup_used}")
+    if out is None:
+        out = default_out_dir(videos)
     hold(output_lock(out))  # a second run into the same --out refuses now, not after the work
     with Progress(
         TextColumn("[bold]{task.description}"),
@@ -240,6 +241,10 @@ def _print_summary(result, out, written) -> None:
     t.add_row("theta_Σ, H_Σ (local)", f"{c.theta_sigma_deg:.2f} °, {c.H_sigma_m:.4g} m")
     t.add_row("surface found", f"{c.surface_fraction:.0%} of frames")
     t.add_row("rotation / regime", f"{c.rotation} / {c.regime}")
+    t.add_row("Omega (measured)", _omega_row(result))
+    est = result.measured.get("grain_diameter_estimate")
+    if est:
+        t.add_row("d (estimated)", f"{est['d_m'] * 1e3:.3g} ± {est['d_err_m'] * 1e3:.2g} mm")
     t.add_row("z_s", _pm(f, "z_s_m", "m"))
     t.add_row("lambda", _pm(f, "lambda_m", "m"))
     t.add_row("z0/H, lambda/H", f"{f['z0_over_H']:.3f}, {f['lambda_over_H']:.3f}")
@@ -259,6 +264,21 @@ def _print_summary(result, out, written) -> None:
     if f.get("at_bound"):
         console.print(f"[yellow]warning:[/yellow] the fit hit a bound: {f['at_bound']}")
     console.print(f"wrote {len(written)} files in {out}")
+
+
+def _omega_row(result) -> str:
+    """The measured Omega, and what was used when it was given."""
+    from drumpiv.units import rad_s_to_rpm
+
+    m = result.measured
+    if m.get("omega_rpm_measured") is None:
+        return "not measured"
+    text = f"{m['omega_rpm_measured']:.4g} ± {m['omega_rpm_measured_err']:.2g} rpm"
+    if m.get("omega_source") == "given":
+        text += f" (given {rad_s_to_rpm(result.settings.omega_rad_s):.4g} rpm, used)"
+    else:
+        text += " (used)"
+    return text
 
 
 def _pm(f, key, unit):
