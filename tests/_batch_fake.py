@@ -103,6 +103,10 @@ def fake_measure(path, settings, options=None):
         regime=FakeRegime(t.get("regime", "rolling"), t.get("reason", "")), n_pairs=n - 1,
         n_pairs_skipped=0, rejected_fraction_mean=0.0, rejected_fraction_max=0.0,
         sample_field=None, sample_frame=None, sample_surface=None, seconds=0.01,
+        # what analyze reads from the video when the settings do not give it (issue #20)
+        omega_rad_s=t["omega_rad_s"] if settings.omega_rad_s is None else settings.omega_rad_s,
+        grain_diameter_m=t["d_m"] if settings.grain_diameter_m is None
+        else settings.grain_diameter_m,
     )
 
 

@@ -68,11 +68,13 @@ def test_manifest_problems_are_all_listed_at_once(tmp_path):
 
 
 def test_manifest_missing_column_and_cli_exit_1(tmp_path, capsys):
+    # omega_rpm is optional (measured on each video, issue #20); repeat is not
     pd.DataFrame({"video": ["a.mp4"], "eta": [0.1]}).to_csv(tmp_path / "m.csv", index=False)
-    with pytest.raises(InputError, match="missing column.*omega_rpm, repeat"):
+    with pytest.raises(InputError, match="missing column.*repeat .a manifest needs video, eta, "
+                       "repeat"):
         B.read_manifest(tmp_path / "m.csv")
     assert main(["batch", str(tmp_path / "m.csv"), "--out", str(tmp_path / "o")]) == 1
-    assert "omega_rpm" in capsys.readouterr().err
+    assert "repeat" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()  # refused up front: nothing written
 
 
@@ -101,9 +103,10 @@ def test_config_unknown_key_and_row_override(tmp_path):
 
 
 def test_settings_problems_of_every_row_are_listed(tmp_path):
+    # (no grain diameter is no longer a problem: each video's is estimated, issue #20)
     man = F.write_campaign(tmp_path)
-    with pytest.raises(InputError, match=r"(?s)12 problem\(s\).*no grain diameter"):
-        B.load_campaign(man, {"drum_diameter_m": 0.2})
+    with pytest.raises(InputError, match=r"(?s)12 problem\(s\).*drum diameter must be > 0"):
+        B.load_campaign(man, {"drum_diameter_m": -0.2})
 
 
 # -- the campaign: k, z0/H, lambda/H, outputs ------------------------------------------------------

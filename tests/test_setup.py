@@ -270,3 +270,35 @@ def test_no_grain_diameter_is_estimated_and_said(lab, tmp_path):
     assert est["d_m"] == pytest.approx(truth["d_m"], rel=0.10)
     assert json.loads((out / "fit.json").read_text())["d_m"] == est["d_m"]
     assert run["settings_sources"]["grain_diameter_m"] == "estimated"
+
+
+# -- batch: the set-up file under the config and the manifest ----------------------------------
+
+
+def test_batch_reads_the_set_up_and_needs_only_video_eta_repeat(tmp_path):
+    """A manifest of video, eta, repeat; the drum and grains from drumpiv.toml; Omega measured
+    (the fake measurement returns the truth's) and each condition labelled by it."""
+    import _batch_fake as F
+
+    from drumpiv.campaign import batch as B
+
+    man = F.write_campaign(tmp_path)
+    table = pd.read_csv(man)
+    table = table[table["omega_rpm"] == 2.0].drop(columns=["omega_rpm"])  # one speed per eta
+    table.to_csv(man, index=False)
+    setup = _write(tmp_path / SETUP_NAME, f"[drum]\ninner_diameter_m = {2 * F.R_M}\n"
+                   f"[grains]\ndiameter_m = {F.D_M}\n[model]\nk = 3.0\n")
+    camp = B.load_campaign(man, None)
+    assert camp.setup_path == setup
+    st = camp.settings[0]
+    assert st.drum_diameter_m == 2 * F.R_M and st.grain_diameter_m == F.D_M
+    assert st.omega_rad_s is None and st.sources["grain_diameter_m"] == str(setup)
+    assert camp.k_imposed is None  # the set-up's k is analyze's: a batch fits its own
+    res, _ = B.run_batch(man, tmp_path / "out", measure=F.fake_measure, figures=False)
+    assert sorted(res.results["omega_rpm"]) == [2.0, 2.0]
+    assert (res.results["n_repeats"] == 3).all()
+    # a manifest's omega_rpm over the set-up's, the config's grain diameter over the file's
+    st = B.run_settings({"omega_rpm": 5.0}, {"grain_diameter_m": 0.01},
+                        B.setup_fields(read_setup(setup)))
+    assert st.omega_rad_s == pytest.approx(5 * RPM) and st.grain_diameter_m == 0.01
+    assert st.sources["omega_rad_s"] == "manifest" and st.sources["grain_diameter_m"] == "config"

@@ -85,9 +85,11 @@ __all__ = [
     "plan_campaign",
 ]
 
-REQUIRED_COLUMNS = ("video", "eta", "omega_rpm", "repeat")
-OPTIONAL_COLUMNS = ("calibration", "drum_diameter_m", "grain_diameter_m", "notes", "theta_deg",
-                    "images")
+REQUIRED_COLUMNS = ("video", "eta", "repeat")
+# omega_rpm: the drum speed as labelled; blank or absent, the speed measured on each video
+# (issue #20), which is checked against the label when there is one
+OPTIONAL_COLUMNS = ("omega_rpm", "calibration", "drum_diameter_m", "grain_diameter_m", "notes",
+                    "theta_deg", "images")
 RESULT_COLUMNS = (
     "eta", "omega_rpm", "n_repeats", "theta_deg", "theta_std_deg", "H_m", "k", "xi", "z_s_m",
     "lambda_m", "z0_m", "lambda_over_H", "z0_over_H", "rmse_m_s", "regime",
@@ -96,7 +98,7 @@ RESULT_COLUMNS = (
 # Settings that change what a video measures. The others (the fit's k, xi and z range, the worker
 # count, the regime filter) act after the measurement, so changing them re-uses the cache.
 _NOT_MEASUREMENT = frozenset(
-    {"k", "xi", "jobs", "fit_z_min_h", "fit_z_max_h", "include_non_rolling"}
+    {"k", "xi", "jobs", "fit_z_min_h", "fit_z_max_h", "include_non_rolling", "sources"}
 )
 # The dry run's time model: per video a fixed cost (opening, drum, rotation sampling) plus the
 # pairs x pixels at a speed per worker. Before the cache has any record, the speed measured on
@@ -165,6 +167,8 @@ def read_manifest(path: str | os.PathLike, *, check_files: bool = True) -> pd.Da
         raise InputError(f"{path}: " + "; ".join(problems))
     base = path.resolve().parent
     table = table.copy()
+    if "omega_rpm" not in table.columns:
+        table["omega_rpm"] = np.nan  # measured on each video
     table.insert(0, "line", np.arange(2, len(table) + 2))  # line 1 is the header
     table["video_given"] = table["video"]
     raw_table = table.copy()
@@ -186,13 +190,14 @@ def read_manifest(path: str | os.PathLike, *, check_files: bool = True) -> pd.Da
             )
     table["repeat"] = [str(r).strip() if not _blank(r) else r for r in table["repeat"]]
     key = table[["eta", "omega_rpm", "repeat"]].astype(str)
-    dup = key.duplicated(keep=False) & table["eta"].notna() & table["omega_rpm"].notna()
+    dup = key.duplicated(keep=False) & table["eta"].notna()
     for _, grp in table[dup].groupby(["eta", "omega_rpm", "repeat"], sort=False):
         lines = ", ".join(str(x) for x in grp["line"])
         r = grp.iloc[0]
         problems.append(
             f"lines {lines}: duplicate condition eta={r['eta']:g}, omega_rpm={r['omega_rpm']:g}, "
-            f"repeat={r['repeat']}"
+            f"repeat={r['repeat']}" + ("" if np.isfinite(r["omega_rpm"]) else
+                                       " (no omega_rpm: one speed per eta)")
         )
 
     def _resolve(v):
@@ -275,21 +280,48 @@ def read_batch_config(path: str | os.PathLike | None) -> dict:
     return cfg
 
 
-def run_settings(row: dict, config: dict) -> AnalyzeSettings:
-    """The settings of one manifest row: the config, overridden by the row's own columns.
+def run_settings(row: dict, config: dict, setup: dict | None = None, *,
+                 config_name: str = "config", setup_name: str = "set-up file") -> AnalyzeSettings:
+    """The settings of one manifest row: the set-up file's (``setup``, AnalyzeSettings fields,
+    :func:`setup_fields`), the config over them, the row's own columns over both.
 
-    The batch parallelises over videos, so each video is measured by one worker (``jobs=1``).
+    The drum speed is the row's ``omega_rpm``, else the set-up file's, else none (measured on
+    the video). Without a grain diameter anywhere, it is estimated from the video. The batch
+    parallelises over videos, so each video is measured by one worker (``jobs=1``).
+    ``settings.sources`` says where each value came from.
     """
+    setup = dict(setup or {})
+    omega = setup.pop("omega_rad_s", None)
     kw = {k: v for k, v in config.items() if k not in ("jobs", "piv_import")}
+    sources = {k: setup_name for k in setup}
+    sources.update({k: config_name for k in kw})
+    kw = {**setup, **kw}
+    if "piv" in setup and "piv" in config:  # key by key, the config's over the file's
+        kw["piv"] = {**setup["piv"], **config["piv"]}
     for col in ("calibration", "drum_diameter_m", "grain_diameter_m"):
         v = row.get(col)
         if not _blank(v):
             kw[col] = v
-    kw["omega_rad_s"] = rpm_to_rad_s(float(row["omega_rpm"]))
+            sources[col] = "manifest"
+    if not _blank(row.get("omega_rpm")):
+        kw["omega_rad_s"] = rpm_to_rad_s(float(row["omega_rpm"]))
+        sources["omega_rad_s"] = "manifest"
+    elif omega is not None:
+        kw["omega_rad_s"] = omega
+        sources["omega_rad_s"] = setup_name
     kw["jobs"] = 1
-    if "grain_diameter_m" not in kw:
-        raise InputError("no grain diameter: give grain_diameter_m in the config or the manifest")
-    return AnalyzeSettings(**kw)
+    return AnalyzeSettings(**kw, sources=sources)
+
+
+def setup_fields(setup: dict) -> dict:
+    """A set-up file's options (:func:`drumpiv.campaign.setup.read_setup`) as AnalyzeSettings
+    fields for a batch. Its ``k`` is left out: a batch fits k over the campaign, unless the
+    config or ``--k`` imposes one."""
+    from drumpiv.campaign.setup import settings_fields
+
+    out = settings_fields(setup)
+    out.pop("k", None)
+    return out
 
 
 @dataclass
@@ -301,6 +333,7 @@ class Campaign:
     config: dict
     settings: list[AnalyzeSettings]
     options: list[dict] = field(default_factory=list)  # per row: PIV-import options, or {}
+    setup_path: Path | None = None  # the set-up file read (drumpiv.toml), if any
 
     @property
     def k_imposed(self) -> float | None:
@@ -309,23 +342,38 @@ class Campaign:
 
 def load_campaign(
     manifest: str | os.PathLike, config: str | os.PathLike | dict | None = None,
-    *, check_files: bool = True,
+    *, check_files: bool = True, setup: str | os.PathLike | None = None,
+    use_setup: bool = True,
 ) -> Campaign:
-    """Read the manifest and the config and check every row's settings, all before any work.
+    """Read the manifest, the set-up file and the config and check every row's settings, all
+    before any work.
+
+    The set-up file is ``setup``, else the ``drumpiv.toml`` found for the manifest (its folder
+    or a parent, then the current folder; :func:`drumpiv.campaign.setup.find_setup`), unless
+    ``use_setup`` is False.
 
     Raises
     ------
     InputError
         Every problem of the manifest, or every row whose settings are refused, listed at once.
     """
+    from drumpiv.campaign.setup import find_setup, read_setup
+
     cfg = config if isinstance(config, dict) else read_batch_config(config)
     table = read_manifest(manifest, check_files=check_files)
     from drumpiv.pipeline import vectors as piv_import
 
+    setup_path = Path(setup) if setup is not None else (
+        find_setup([manifest]) if use_setup else None)
+    base = setup_fields(read_setup(setup_path)) if setup_path is not None else {}
+    if "xi" in base and "xi" not in cfg:
+        cfg = {**cfg, "xi": base["xi"]}  # the campaign's xi (the fit reads the config's)
+    cfg_name = str(config) if config is not None and not isinstance(config, dict) else "config"
     problems, settings, options = [], [], []
     for row in table.to_dict("records"):
         try:
-            settings.append(run_settings(row, cfg))
+            settings.append(run_settings(row, cfg, base, config_name=cfg_name,
+                                         setup_name=str(setup_path)))
         except (InputError, TypeError) as exc:
             problems.append(f"line {row['line']} ({row['video_given']}): {exc}")
         opt = {}
@@ -345,7 +393,7 @@ def load_campaign(
             f"{manifest}: the manifest cannot be run ({len(problems)} problem(s)):\n  - "
             + "\n  - ".join(problems)
         )
-    return Campaign(Path(manifest), table, cfg, settings, options)
+    return Campaign(Path(manifest), table, cfg, settings, options, setup_path)
 
 
 # --------------------------------------------------------------------------------------------
@@ -957,16 +1005,22 @@ def aggregate(
             row["status"] = "excluded"
             row["message"] = why
         else:
-            groups.setdefault((rec.eta, rec.omega_rpm), []).append(rec.index)
+            label = rec.omega_rpm if np.isfinite(rec.omega_rpm) else _MEASURED
+            groups.setdefault((rec.eta, label), []).append(rec.index)
         run_rows.append(row)
 
     by_index = {r.index: r for r in records}
+    groups = _label_measured(groups, by_index)
     conditions, cond_settings = {}, {}
     for key, idx in sorted(groups.items()):
         st0 = campaign.settings[idx[0]]
+        if st0.omega_rad_s is None:  # the speed measured on the repeats, as analyze uses it
+            st0 = replace(st0, omega_rad_s=rpm_to_rad_s(key[1]))
+        if st0.grain_diameter_m is None:  # estimated on the first repeat
+            st0 = replace(st0, grain_diameter_m=_grain_of(by_index[idx[0]].result, st0))
         videos = [by_index[i].video for i in idx]
         try:
-            d_set = {campaign.settings[i].grain_diameter_m for i in idx}
+            d_set = {_grain_of(by_index[i].result, campaign.settings[i]) for i in idx}
             if len(d_set) > 1:
                 raise InputError(f"repeats of {_cond_label(*key)} give different grain diameters "
                                  f"{sorted(d_set)}")
@@ -1042,6 +1096,30 @@ def aggregate(
         timings={"aggregate_s": time.perf_counter() - t0, "weighted": weighted},
         config=dict(campaign.config),
     )
+
+
+_MEASURED = "measured"
+
+
+def _grain_of(result, settings: AnalyzeSettings) -> float:
+    """The grain diameter a video was measured with: its own record (an estimate when the
+    settings gave none), or the settings' (a result cached before it was recorded)."""
+    d = getattr(result, "grain_diameter_m", float("nan"))
+    return float(d) if d is not None and np.isfinite(d) else settings.grain_diameter_m
+
+
+def _label_measured(groups: dict, by_index: dict) -> dict:
+    """Conditions whose rows give no ``omega_rpm``, labelled by the speed measured on their
+    repeats (their mean, rpm, to 4 significant digits): one speed per eta."""
+    from drumpiv.units import rad_s_to_rpm
+
+    out = {}
+    for (eta, label), idx in groups.items():
+        if label == _MEASURED:
+            om = [by_index[i].result.omega_rad_s for i in idx]
+            label = float(f"{rad_s_to_rpm(float(np.mean(om))):.4g}")
+        out.setdefault((eta, label), []).extend(idx)
+    return out
 
 
 def results_table(conditions: dict, fits: dict) -> pd.DataFrame:
@@ -1212,6 +1290,7 @@ def run_batch(
     figures: bool = True,
     k_grid=None,
     weighted: bool = False,
+    setup: str | os.PathLike | None = None,
 ) -> tuple[BatchResult, dict]:
     """The whole batch: check, measure (cached), aggregate, write.
 
@@ -1239,6 +1318,9 @@ def run_batch(
         k values of the global fit's residual curve.
     weighted : bool
         Weighted fits (see :func:`aggregate`).
+    setup : path-like, optional
+        The set-up file (default: the ``drumpiv.toml`` found for the manifest; see
+        :func:`load_campaign`).
 
     Returns
     -------
@@ -1252,7 +1334,7 @@ def run_batch(
         (``failed.csv`` and ``runs.csv`` are still written to say why).
     """
     t0 = time.perf_counter()
-    campaign = load_campaign(manifest, config)
+    campaign = load_campaign(manifest, config, setup=setup)
     cache = RunCache(Path(out_dir) / "cache")
     records = measure_campaign(campaign, cache, executor=executor, measure=measure,
                                progress=progress)
@@ -1303,6 +1385,7 @@ def plan_campaign(
     config: str | os.PathLike | dict | None = None,
     n_workers: int = 1,
     measure: Callable | None = None,
+    setup: str | os.PathLike | None = None,
 ) -> tuple[pd.DataFrame, dict]:
     """What a batch would run and how long it should take; nothing is measured or written.
 
@@ -1336,7 +1419,7 @@ def plan_campaign(
     from drumpiv.pipeline import vectors as piv_import
 
     measure = measure or measure_run
-    campaign = load_campaign(manifest, config)
+    campaign = load_campaign(manifest, config, setup=setup)
     out = Path(out_dir) / "cache"
     cache = RunCache(out) if out.exists() else None
     speed, source = (cache.speed() if cache else

@@ -27,6 +27,7 @@ __all__ = [
     "find_setup",
     "merge_options",
     "read_setup",
+    "settings_fields",
     "write_setup",
 ]
 
@@ -176,6 +177,24 @@ def merge_options(given: dict, setup: dict | None, defaults: dict, *,
 #: others map one to one and are never in a set-up file).
 _FIELD_OF = {"drum_diameter": "drum_diameter_m", "grain_diameter": "grain_diameter_m",
              "omega_rpm": "omega_rad_s"}
+def settings_fields(options: dict) -> dict:
+    """Options in the command line's names and units (:func:`read_setup`'s) as
+    :class:`~drumpiv.pipeline.settings.AnalyzeSettings` fields: ``omega_rpm`` to
+    ``omega_rad_s``, the diameters to ``*_m``, paths to strings; None values dropped."""
+    from drumpiv.units import rpm_to_rad_s
+
+    out = {}
+    for name, value in options.items():
+        if value is None:
+            continue
+        if name == "omega_rpm":
+            value = rpm_to_rad_s(value)
+        elif name in ("calibration", "mask"):
+            value = str(value)
+        out[_FIELD_OF.get(name, name)] = value
+    return out
+
+
 #: What an analyze option is when neither the command line nor the file gives it.
 ANALYZE_DEFAULTS = {"k": 1.0, "xi": 2.0, "rotation": "auto", "slice_width_d": 6.0, "bin_d": 0.5,
                     "mode": "pairs", "piv": {}}
@@ -206,23 +225,13 @@ def analyze_settings(options: dict, *, videos=(), setup: str | os.PathLike | Non
         The settings, with ``sources`` saying where each came from, and the set-up file used.
     """
     from drumpiv.pipeline.settings import AnalyzeSettings
-    from drumpiv.units import rpm_to_rad_s
 
     path = Path(setup) if setup is not None else (find_setup(videos, cwd=cwd) if use_setup
                                                    else None)
     file_values = read_setup(path) if path is not None else {}
     values, sources = merge_options(options, file_values, ANALYZE_DEFAULTS, setup_path=path)
-    kw, where = {}, {}
-    for name, value in values.items():
-        field = _FIELD_OF.get(name, name)
-        if name == "omega_rpm":
-            value = None if value is None else rpm_to_rad_s(value)
-        elif name in ("calibration", "mask"):
-            value = None if value is None else str(value)
-        kw[field] = value
-        if sources[name] != "default":
-            where[field] = sources[name]
-    kw = {k: v for k, v in kw.items() if v is not None}
+    kw = settings_fields(values)
+    where = {_FIELD_OF.get(n, n): s for n, s in sources.items() if s != "default"}
     defaults = {f.name: f.default for f in dataclasses.fields(AnalyzeSettings)}
     where.update({k: "command line" for k, v in fields.items() if v != defaults.get(k)})
     return AnalyzeSettings(**kw, **fields, sources=where), path

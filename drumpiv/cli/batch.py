@@ -23,8 +23,8 @@ def _hms(seconds: float) -> str:
 def batch(
     manifest: Path = typer.Argument(
         ...,
-        help="Manifest CSV: video, eta, omega_rpm, repeat "
-        "[, calibration, drum_diameter_m, grain_diameter_m, notes].",
+        help="Manifest CSV: video, eta, repeat [, omega_rpm, calibration, drum_diameter_m, "
+        "grain_diameter_m, notes] (omega_rpm blank or absent: measured on each video).",
     ),
     out: Path = typer.Option(..., "--out", help="Output folder (the cache lives in OUT/cache)."),
     config: Path = typer.Option(
@@ -59,6 +59,10 @@ def batch(
         False, "--dry-run", help="Say what would run and how long it should take; run nothing."
     ),
     no_figures: bool = typer.Option(False, "--no-figures", help="Skip the figures."),
+    setup: Path = typer.Option(
+        None, "--setup", help="Set-up file (default: drumpiv.toml in the manifest's folder or a "
+        "parent, then the current folder); the config and the manifest override it."
+    ),
 ) -> None:
     """Analyse a whole campaign: every video once (cached), repeats combined, k fitted once over all
     conditions, then z_s and lambda per condition.
@@ -81,7 +85,8 @@ def batch(
             import os
 
             n_workers = (os.cpu_count() or 1) if jobs == 0 else max(1, jobs)
-        plan, summary = B.plan_campaign(manifest, out, config=config, n_workers=n_workers)
+        plan, summary = B.plan_campaign(manifest, out, config=config, n_workers=n_workers,
+                                        setup=setup)
         t = Table(title=f"drumpiv batch --dry-run: {summary['n_videos']} video(s)")
         for col in ("video", "eta", "omega_rpm", "repeat", "status", "frames", "pairs", "est."):
             t.add_column(col, justify="left" if col in ("video", "status") else "right")
@@ -89,7 +94,7 @@ def batch(
             t.add_row(
                 Path(r.video).name,
                 f"{r.eta:g}",
-                f"{r.omega_rpm:g}",
+                f"{r.omega_rpm:g}" if r.omega_rpm == r.omega_rpm else "measured",
                 str(r.repeat),
                 r.status + (f" ({r.message})" if r.message else ""),
                 "" if r.n_frames != r.n_frames else f"{int(r.n_frames)}",
@@ -106,7 +111,8 @@ def batch(
         )
         return
 
-    B.load_campaign(manifest, config)  # refuse a bad manifest or config before any worker starts
+    # refuse a bad manifest, set-up or config before any worker starts
+    B.load_campaign(manifest, config, setup=setup)
     ex = make_executor(jobs=jobs, scheduler=scheduler)
     try:
         with Progress(
@@ -138,6 +144,7 @@ def batch(
                 include_non_rolling=include_non_rolling,
                 progress=progress,
                 figures=not no_figures,
+                setup=setup,
                 weighted=weighted,
             )
     finally:
