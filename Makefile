@@ -23,10 +23,8 @@ $(TESTSTAMP): pyproject.toml $(STAMP)
 	touch $(TESTSTAMP)
 
 demo: $(STAMP)
-	$(BIN)/drumpiv analyze sample_data/demo.mp4 --out demo_out \
-		--calibration calibration/sample_demo.toml \
-		--grain-diameter 0.012 --omega-rpm 4
-	@echo "Results in demo_out/ (profile.csv, fit.json, figures/)"
+	$(BIN)/drumpiv analyze sample_data/demo.mp4
+	@echo "Results in sample_data/demo.drumpiv/ (profile.csv, fit.json, figures/)"
 
 test: $(TESTSTAMP)
 	$(BIN)/python -m pytest -m "not slow" -q
@@ -44,4 +42,4 @@ lint: $(TESTSTAMP)
 	$(BIN)/ruff check .
 
 clean:
-	rm -rf $(VENV) demo_out .pytest_cache
+	rm -rf $(VENV) demo_out sample_data/demo.drumpiv .pytest_cache
