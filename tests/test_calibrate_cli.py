@@ -171,7 +171,8 @@ def test_shipped_calibrations_are_valid():
     from pathlib import Path
 
     folder = Path(__file__).resolve().parent.parent / "calibration"
-    files = sorted(folder.glob("*.toml"))
+    # drumpiv.example.toml is a set-up file, not a calibration (tests/test_setup.py reads it)
+    files = sorted(f for f in folder.glob("*.toml") if not f.name.startswith("drumpiv."))
     assert files, "calibration/ ships at least the paper's drum"
     for f in files:
         cal = read_calibration(f)

@@ -302,3 +302,18 @@ def test_batch_reads_the_set_up_and_needs_only_video_eta_repeat(tmp_path):
                         B.setup_fields(read_setup(setup)))
     assert st.omega_rad_s == pytest.approx(5 * RPM) and st.grain_diameter_m == 0.01
     assert st.sources["omega_rad_s"] == "manifest" and st.sources["grain_diameter_m"] == "config"
+
+
+def test_calibrate_takes_the_drum_diameter_from_the_set_up(tmp_path):
+    from drumpiv.camera.calibration import read_calibration
+    from drumpiv.synthetic.synth import write_synth_video
+
+    video = tmp_path / "lab" / "run.mp4"
+    truth = write_synth_video(video, small_synth_params(duration_s=0.5))
+    out = tmp_path / "lab" / "drum.toml"
+    assert main(["calibrate", str(video), "--out", str(out), "--roll-deg", "0"]) == 2  # no drum
+    write_setup(video.parent, drum_diameter_m=truth["drum_diameter_m"],
+                grain_diameter_m=truth["d_m"])
+    assert main(["calibrate", str(video), "--out", str(out), "--roll-deg", "0"]) == 0
+    cal = read_calibration(out)
+    assert cal.drum_diameter_m == truth["drum_diameter_m"]

@@ -24,6 +24,7 @@ from drumpiv.errors import InputError
 __all__ = [
     "SETUP_NAME",
     "analyze_settings",
+    "calibrate_options",
     "find_setup",
     "merge_options",
     "read_setup",
@@ -96,15 +97,15 @@ def _check(value, kind: str, where: str, base: Path):
     return float(value)
 
 
-def read_setup(path: str | os.PathLike) -> dict:
+def read_setup(path: str | os.PathLike, *, check_files: bool = True) -> dict:
     """The options a set-up file gives, checked: ``{option: value}`` in the command line's
     names and units (``drum_diameter``, ``grain_diameter`` in m, ``omega_rpm``, ``k``, ``xi``,
     ``calibration`` and ``mask`` as paths resolved against the file's folder, ``piv`` as the
     ``[piv]`` table ...).
 
     Raises InputError naming the file and the key for an unreadable file, an unknown table or
-    key (a typo must not pass silently), a value of the wrong kind, or a missing file named
-    by ``calibration`` or ``mask``.
+    key (a typo must not pass silently), a value of the wrong kind, or (``check_files``) a
+    missing file named by ``calibration`` or ``mask``.
     """
     from drumpiv.piv.config import normalize_piv_table
 
@@ -139,7 +140,7 @@ def read_setup(path: str | os.PathLike) -> dict:
                 )
             option, kind = keys[key]
             out[option] = _check(value, kind, f"{p}: [{table}] {key}", base)
-    for option in ("calibration", "mask"):
+    for option in ("calibration", "mask") if check_files else ():
         if option in out and not out[option].is_file():
             raise InputError(f"{p}: {option} {out[option]}: no such file")
     return out
@@ -235,6 +236,22 @@ def analyze_settings(options: dict, *, videos=(), setup: str | os.PathLike | Non
     defaults = {f.name: f.default for f in dataclasses.fields(AnalyzeSettings)}
     where.update({k: "command line" for k, v in fields.items() if v != defaults.get(k)})
     return AnalyzeSettings(**kw, **fields, sources=where), path
+
+
+#: The options ``drumpiv calibrate`` takes from a set-up file.
+CALIBRATE_OPTIONS = ("drum_diameter", "grain_diameter", "mask")
+
+
+def calibrate_options(options: dict, *, video, setup: str | os.PathLike | None = None,
+                      cwd: str | os.PathLike | None = None) -> tuple[dict, Path | None]:
+    """``drumpiv calibrate``'s options with the set-up file's beneath them (the drum and grain
+    diameters, the mask); the file's own ``calibration``, likely the one being made, need not
+    exist yet. Returns ``(values, set-up file or None)``."""
+    path = Path(setup) if setup is not None else find_setup([video], cwd=cwd)
+    file_values = read_setup(path, check_files=False) if path is not None else {}
+    file_values = {k: v for k, v in file_values.items() if k in CALIBRATE_OPTIONS}
+    values, _ = merge_options(options, file_values, {}, setup_path=path)
+    return values, path
 
 
 def _toml_value(v) -> str:

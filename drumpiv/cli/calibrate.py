@@ -10,14 +10,15 @@ import typer
 
 from drumpiv import __version__
 from drumpiv.cli._app import app, console
-from drumpiv.errors import UsageError
+from drumpiv.errors import InputError, UsageError
 
 
 @app.command()
 def calibrate(
     video: Path = typer.Argument(..., help="Video file or folder of images of the set-up."),
     drum_diameter: float = typer.Option(
-        ..., "--drum-diameter", help="Inner drum diameter in m (0.28 for the paper's drum)."
+        None, "--drum-diameter", help="Inner drum diameter in m (0.28 for the paper's drum; "
+        "default: the set-up file's)."
     ),
     out: Path = typer.Option(
         ..., "--out", help="Calibration file to write, e.g. calibration/NAME.toml."
@@ -61,8 +62,24 @@ def calibrate(
     mask: Path = typer.Option(
         None, "--mask", help="PNG of the frames' size; non-zero pixels are excluded."
     ),
+    setup: Path = typer.Option(
+        None, "--setup", help="Set-up file (default: drumpiv.toml in the video's folder or a "
+        "parent, then the current folder): the drum and grain diameters and the mask."
+    ),
 ) -> None:
     """Find the drum rim and scale on a video and write a calibration TOML and an overlay PNG."""
+    from drumpiv.campaign.setup import calibrate_options
+
+    try:
+        given, _ = calibrate_options({"drum_diameter": drum_diameter,
+                                      "grain_diameter": grain_diameter, "mask": mask},
+                                     video=video, setup=setup)
+    except InputError as exc:  # a bad set-up file is bad usage, as a bad option
+        raise UsageError(str(exc)) from None
+    drum_diameter, grain_diameter, mask = (given.get("drum_diameter"),
+                                           given.get("grain_diameter"), given.get("mask"))
+    if drum_diameter is None:
+        raise UsageError("missing --drum-diameter (or [drum] inner_diameter_m in drumpiv.toml)")
     from drumpiv.camera.calibration import (
         LEVEL_UNKNOWN,
         WARN_ELLIPSE,
