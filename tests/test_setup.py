@@ -99,13 +99,19 @@ def test_bad_set_up_files_name_the_file_and_the_key(tmp_path, text, names):
 
 def test_precedence_command_line_then_file_then_defaults():
     values, sources = merge_options(
-        {"k": 2.0, "grain_diameter": None, "xi": None, "piv": {"overlap": 0.5}},
-        {"k": 1.0, "grain_diameter": 0.004, "piv": {"windowsizes": [32]}},
+        {"k": 2.0, "grain_diameter": None, "xi": None,
+         "piv": {"median_threshold": 3.0}},
+        {"k": 1.0, "grain_diameter": 0.004,
+         "piv": {"median_threshold": 2.0, "sig2noise_threshold": 1.2}},
         {"k": 1.0, "xi": 2.0, "piv": {}}, setup_path="lab/drumpiv.toml")
     assert values["k"] == 2.0 and sources["k"] == "command line"
     assert values["grain_diameter"] == 0.004 and sources["grain_diameter"] == "lab/drumpiv.toml"
     assert values["xi"] == 2.0 and sources["xi"] == "default"
-    assert values["piv"] == {"windowsizes": [32], "overlap": 0.5}
+    from drumpiv.piv.config import normalize_piv_table
+
+    # the [piv] tables key by key, in drumpiv's names
+    assert values["piv"] == normalize_piv_table({"median_threshold": 3.0,
+                                                 "sig2noise_threshold": 1.2})
 
 
 def test_analyze_settings_records_where_each_value_came_from(tmp_path):

@@ -297,7 +297,9 @@ def run_settings(row: dict, config: dict, setup: dict | None = None, *,
     sources.update({k: config_name for k in kw})
     kw = {**setup, **kw}
     if "piv" in setup and "piv" in config:  # key by key, the config's over the file's
-        kw["piv"] = {**setup["piv"], **config["piv"]}
+        from drumpiv.piv.config import merge_piv_tables
+
+        kw["piv"] = merge_piv_tables(setup["piv"], config["piv"])
     for col in ("calibration", "drum_diameter_m", "grain_diameter_m"):
         v = row.get(col)
         if not _blank(v):

@@ -161,7 +161,11 @@ def merge_options(given: dict, setup: dict | None, defaults: dict, *,
     for name in {*given, *setup, *defaults}:
         g = given.get(name)
         if name == "piv":
-            merged = {**(setup.get("piv") or {}), **(g or {})}
+            from drumpiv.piv.config import merge_piv_tables
+
+            # key by key once both are in drumpiv's names (windowsizes over window_sizes)
+            merged = (merge_piv_tables(setup.get("piv"), g) if setup.get("piv") and g
+                      else (g or setup.get("piv") or {}))
             values[name] = merged
             sources[name] = ("command line" if g else where if setup.get("piv") else "default")
             continue
