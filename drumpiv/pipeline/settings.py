@@ -133,7 +133,9 @@ class AnalyzeSettings:
             problems.append(f"drum diameter must be > 0 m, got {self.drum_diameter_m}")
         if self.drum_diameter_m is None and self.calibration is None:
             problems.append(
-                "give the drum's inner diameter (--drum-diameter) or a calibration file"
+                "give the drum's inner diameter (--drum-diameter) or a calibration file "
+                "(--calibration), or write them once in a set-up file (drumpiv init; "
+                "docs/setup.md)"
             )
         if self.rotation not in ("auto", "cw", "ccw"):
             problems.append(f"rotation must be auto, cw or ccw, got {self.rotation!r}")

@@ -8,14 +8,15 @@ Method
 The bed is a dense packing of grains, each a bright, shaded blob about one grain across. The
 autocorrelation of the bed's grey levels (mean removed, over the bed only: a masked
 autocorrelation, the correlation of the masked image normalised by that of the mask, computed
-with FFTs) falls from 1 at zero lag to its first minimum about one grain radius further and
-rises again to the neighbour peak near one grain diameter, where a packing's neighbours touch:
-its lag is set by the packing, not by how the grains are lit (the central peak's width is).
-:func:`autocorrelation_profile` gives its radial mean; :func:`grain_diameter_from_profile`
-the lag of the neighbour peak scaled by :data:`PEAK_TO_DIAMETER`, calibrated on the
-known-truth videos of the accuracy record. Each frame gives one estimate; the
-result is their median, the uncertainty their spread over the square root of their number
-combined with the constant's own spread over the calibration cases.
+with FFTs: Padfield's normalisation, as scikit-image's ``cross_correlate_masked``, which is
+private to ``skimage.registration``) falls from 1 at zero lag to its first minimum about one
+grain radius further and rises again to the neighbour peak near one grain diameter, where a
+packing's neighbours touch: its lag is set by the packing, not by how the grains are lit (the
+central peak's width is). :func:`autocorrelation_profile` gives its radial mean;
+:func:`grain_diameter_from_profile` the lag of the neighbour peak scaled by
+:data:`PEAK_TO_DIAMETER`, calibrated on the known-truth videos of the accuracy record. Each
+frame gives one estimate; the result is their median, the uncertainty their spread over the
+square root of their number combined with the constant's own spread over the calibration cases.
 """
 
 from __future__ import annotations
@@ -35,9 +36,11 @@ __all__ = [
     "grain_diameter_from_profile",
 ]
 
-#: d / (lag of the autocorrelation's neighbour peak), calibrated on the known-truth videos of
-#: the accuracy record (docs/setup.md, "The grain diameter"), and the relative spread of that
-#: ratio between them.
+#: d / (lag of the autocorrelation's neighbour peak), calibrated on known-truth videos
+#: (docs/setup.md, "The grain diameter"): 0.931 and 0.933 on drumpiv's synthetic drums
+#: with 14 and 27 px grains, 0.944 and 0.937 on filmed DEM runs (11 and 16 px); the
+#: lab-camera scenes, whose grains sit in rows 1.2 d apart, give 0.80 and are not a dense
+#: bed. The spread: the relative uncertainty given to the ratio.
 PEAK_TO_DIAMETER = 0.935
 PEAK_TO_DIAMETER_SPREAD = 0.05
 
