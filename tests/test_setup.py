@@ -323,3 +323,16 @@ def test_calibrate_takes_the_drum_diameter_from_the_set_up(tmp_path):
     assert main(["calibrate", str(video), "--out", str(out), "--roll-deg", "0"]) == 0
     cal = read_calibration(out)
     assert cal.drum_diameter_m == truth["drum_diameter_m"]
+
+
+def test_repeats_at_different_measured_speeds_are_refused(tmp_path):
+    """Two videos given as repeats, filmed at 4 and 10 rpm, no speed typed: not one condition."""
+    from drumpiv.synthetic.synth import write_synth_video
+
+    a, b = tmp_path / "run_1.mp4", tmp_path / "run_2.mp4"
+    truth = write_synth_video(a, small_synth_params(omega_rad_s=4 * RPM))
+    write_synth_video(b, small_synth_params(omega_rad_s=10 * RPM))
+    args = ["analyze", str(a), str(b), "--calibration", truth["calibration"],
+            "--grain-diameter", "0.012", "--jobs", "1", "--no-figures"]
+    assert main(args) == 1
+    assert not (tmp_path / "run.drumpiv" / "run.json").exists()

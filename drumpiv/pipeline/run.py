@@ -125,16 +125,26 @@ def resolve_measured(settings: AnalyzeSettings, runs) -> tuple[AnalyzeSettings, 
     """The condition's settings once its videos are measured, and what was measured.
 
     Omega: the given one, or the mean of the videos' measured ones (its standard error from
-    theirs). The grain diameter: the given one, or the first video's estimate (every video used
-    it). ``measured`` is run.json's record: ``omega_rpm_measured`` and its error (the mean over
+    theirs; refused, InputError, when they differ by more than 3 %: not one condition). The
+    grain diameter: the given one, or the first video's estimate (every video used it).
+    ``measured`` is run.json's record: ``omega_rpm_measured`` and its error (the mean over
     the videos measured), ``omega_source`` (``given`` or ``measured``), each video's
     measurement, and the grain diameter's estimate (or None).
     """
+    from drumpiv.pipeline.unknowns import OMEGA_MISMATCH
     from drumpiv.units import rad_s_to_rpm
 
     speeds = [r.drum_speed for r in runs if r.drum_speed is not None]
     om = float(np.mean([s.omega_rad_s for s in speeds])) if speeds else float("nan")
-    err = (float(np.sqrt(np.sum([s.omega_err_rad_s ** 2 for s in speeds]))) / len(speeds)
+    if settings.omega_rad_s is None and speeds and (
+            max(s.omega_rad_s for s in speeds) - min(s.omega_rad_s for s in speeds)
+            > OMEGA_MISMATCH * om):
+        each = ", ".join(f"{rad_s_to_rpm(r.drum_speed.omega_rad_s):.4g} rpm in {r.path}"
+                         for r in runs if r.drum_speed is not None)
+        raise InputError(f"the repeats turn at different speeds ({each}): not one condition")
+    # the videos' errors are mostly the method's own (SYSTEMATIC_REL, common to the repeats):
+    # their RMS, not divided down by the number of repeats
+    err = (float(np.sqrt(np.mean([s.omega_err_rad_s ** 2 for s in speeds])))
            if speeds else float("nan"))
     measured = {
         "omega_rpm_measured": rad_s_to_rpm(om) if speeds else None,
