@@ -175,7 +175,7 @@ def _stage_timings(runs) -> dict:
     idle workers: the workers' wall time available (``jobs`` x the pass) minus what their chunks
     took.
     """
-    keys = ("open_s", "drum_s", "sampling_s", "pass_s", "decode_s", "repeat_check_s",
+    keys = ("open_s", "drum_s", "sampling_s", "omega_s", "pass_s", "decode_s", "repeat_check_s",
             "surface_s", "strip_s", "correlation_s", "validation_s", "accumulate_s")
     out = {k: float(sum(r.timings.get(k, 0.0) for r in runs)) for k in keys}
     out["transfer_s"] = float(sum(max(0.0, r.timings.get("workers", 1) * r.timings["pass_s"]
