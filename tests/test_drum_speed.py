@@ -113,3 +113,30 @@ def test_a_still_drum_gives_no_speed(tmp_path):
              "d_m": 14.0 * 0.14 / t.radius_px, "rotation": "ccw"}
     speed = _measure(video, truth)
     assert speed is None or speed.omega_rad_s < 1e-3
+
+
+def test_frame_intervals_from_the_slides():
+    assert list(ds.frame_intervals([1.0, 1.02, 2.01, 0.98, 0.0, 1.0])) == [1, 1, 2, 1, 0, 1]
+    assert ds.frame_intervals([1.0, 1.5, 1.0, 1.0]) is None  # ambiguous: timestamps stand
+    assert ds.frame_intervals([0.0, 0.0, 0.0]) is None  # no motion to tell by
+
+
+@pytest.mark.parametrize("kind", ["dropped", "duplicated"])
+def test_omega_across_dropped_or_repeated_frames(tmp_path, kind):
+    """Frames dropped or written twice in a constant-rate file (3 in 90): most long-baseline
+    pairs span one, and their gap is off by a frame interval unless the bed's own motion
+    retimes them (-6 % and +6 % before it did)."""
+    from dataclasses import replace
+
+    from drumpiv.camera.rim import detect_drum
+    from drumpiv.camera.video import mean_image
+    from drumpiv.synthetic.labcam import LabScene, write_lab_video
+
+    scene = replace(LabScene(duration_s=1.5), **{f"{kind}_frames": (20, 45, 70)})
+    video = tmp_path / "lab.mp4"
+    truth = write_lab_video(video, scene)
+    drum = detect_drum(mean_image(open_frames(video), max_span_s=2.0),
+                       drum_diameter_m=truth["drum_diameter_m"])
+    speed = _measure(video, truth, drum)
+    assert speed.n_frames_retimed >= 1
+    assert speed.omega_rad_s == pytest.approx(truth["omega_rad_s"], rel=BAR)

@@ -94,7 +94,36 @@ def measure_drum_speed(source, drum: DrumFrame, *, theta_rad: float, rotation: s
     strips, times = _strips(source, drum, range(0, top + n_pairs), bands, layouts, theta_rad,
                             rotation)
     idx = sorted(strips)
+    retimed = 0
+    if getattr(source, "regular_timing", True):
+        times, retimed = _motion_times(strips, times, idx, bands, layouts, dt_frame)
     pairs = [(idx[k], idx[k + gap + k % n_gaps]) for k in range(n_pairs)]
     omega, _ = ds.drum_speed_from_strips(strips, times, pairs, drum, bands, layouts,
                                          omega_guess_rad_s=omega0)
-    return ds.summarize(omega, gap, bands)
+    speed = ds.summarize(omega, gap, bands)
+    if speed is not None and retimed:
+        from dataclasses import replace
+
+        speed = replace(speed, n_frames_retimed=retimed)
+    return speed
+
+
+def _motion_times(strips, times, idx, bands, layouts, dt_frame):
+    """The frames' times from the bed's own motion, where a constant-rate file's frames were
+    dropped or repeated (:func:`drumpiv.piv.drum_speed.frame_intervals`); else as given.
+    Returns ``(times, n_frames_retimed)``."""
+    from drumpiv.piv import drum_speed as ds
+
+    slides = []
+    for a, b in zip(idx[:-1], idx[1:], strict=True):
+        per_band = [ds.band_slide_px(strips[a][k], strips[b][k], template_cols=lay[1])[0]
+                    for k, lay in enumerate(layouts)]
+        slides.append(float(np.nanmean(per_band)) if np.isfinite(per_band).any()
+                      else float("nan"))
+    n = ds.frame_intervals(slides)
+    if n is None or np.all(n == 1):
+        return times, 0
+    t0 = times[idx[0]]
+    new = {i: t0 + dt_frame * float(k) for i, k in zip(idx, np.concatenate([[0], np.cumsum(n)]),
+                                                       strict=True)}
+    return new, int(np.count_nonzero(n != 1))

@@ -40,6 +40,7 @@ from drumpiv.camera.drum_frame import DrumFrame, drum_coordinates
 
 __all__ = [
     "DrumSpeed",
+    "frame_intervals",
     "bed_bands",
     "bed_strip",
     "band_slide_px",
@@ -88,6 +89,9 @@ class DrumSpeed:
         Frames between the two images of a pair.
     z_bands_m : tuple of float
         Heights above the wall (on Sigma) of the bands' centres.
+    n_frames_retimed : int
+        Frames of a constant-rate file whose motion says the camera dropped or repeated the
+        frame before them (:func:`frame_intervals`); the pairs' times were corrected.
     """
 
     omega_rad_s: float
@@ -95,6 +99,7 @@ class DrumSpeed:
     n_pairs: int
     gap_frames: int
     z_bands_m: tuple
+    n_frames_retimed: int = 0
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -227,6 +232,29 @@ def max_slide_m(drum: DrumFrame, d_m: float, z_band: tuple[float, float]) -> flo
     """The longest slide a band's strip can follow inside the drum."""
     reach = _half_chord_m(drum.radius_m, z_band[0]) - 0.25 * d_m
     return max(0.0, reach - 0.5 * PATCH_LENGTH_D * d_m - 2 * drum.m_per_px)
+
+
+def frame_intervals(slides_px, *, tolerance: float = 0.3) -> np.ndarray | None:
+    """How many nominal frame intervals each consecutive pair of frames spans, from its slide.
+
+    In a constant-rate file a frame the camera dropped makes one pair span two intervals (a
+    slide twice the median) and a frame it repeated none (no slide); a long-baseline pair
+    across either is then off by one interval in ``gap`` (-6 % at 3 drops in 90 frames, with
+    most pairs spanning one). Returns the intervals (0, 1, 2, 3) when every slide is within
+    ``tolerance`` of a whole number of the median slide, else None (the motion is too small or
+    too noisy to tell, and the timestamps stand).
+    """
+    s = np.asarray(slides_px, dtype=float)
+    if len(s) < 3 or not np.isfinite(s).all():
+        return None
+    m = float(np.median(s))
+    if not abs(m) > 0:
+        return None
+    r = s / m
+    n = np.rint(r)
+    if np.any(np.abs(r - n) > tolerance) or np.any(n < 0) or np.any(n > 3):
+        return None
+    return n.astype(int)
 
 
 def baseline_frames(omega_rad_s: float, dt_frame_s: float, *, max_turn_rad: float,
