@@ -114,7 +114,7 @@ def test_the_notebook_views(both):
 
 
 @pytest.mark.parametrize("kw, words", [
-    (dict(drum_diameter=0.28, omega_rpm=4), "missing grain_diameter"),
+    (dict(grain_diameter=D_M, omega_rpm=4), "drum's inner diameter"),
     (dict(OPTS, omega_rmp=4), "unknown option"),
     (dict(OPTS, rotation="sideways"), "rotation"),
 ])
@@ -238,3 +238,21 @@ def test_batch_of_a_two_condition_campaign(tmp_path):
     assert "<table>" in b._repr_html_()
     with pytest.raises(drumpiv.InputError, match="no such file"):
         drumpiv.batch(tmp_path / "nope.csv")
+
+
+def test_analyze_json_is_run_json_and_fit_json_in_one_object(both, video, tmp_path, capsys):
+    """issue #22: `analyze --json` prints one JSON object on stdout and nothing else."""
+    path, _ = video
+    out = tmp_path / "j"
+    code = main(["analyze", str(path), "--out", str(out), "--drum-diameter", "0.28",
+                 "--grain-diameter", str(D_M), "--omega-rpm", "4", "--jobs", "1",
+                 "--no-figures", "--json"])
+    assert code == 0
+    stdout = capsys.readouterr().out
+    assert stdout.count("\n") == 1, stdout
+    got = json.loads(stdout)
+    assert got["fit"] == json.loads((out / "fit.json").read_text())
+    run = json.loads((out / "run.json").read_text())
+    assert {k: got[k] for k in ("settings", "warnings", "outputs")} == {
+        k: run[k] for k in ("settings", "warnings", "outputs")}
+    assert got["out"] == str(out)

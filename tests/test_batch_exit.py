@@ -3,6 +3,8 @@ library versions. The "videos" are the JSON stand-ins of tests/_batch_fake.py.""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import _batch_fake as F
 import pandas as pd
 import pytest
@@ -98,3 +100,26 @@ def test_a_changed_library_version_invalidates_the_cache(tmp_path, monkeypatch):
         monkeypatch.undo()
         monkeypatch.setenv(F.CALLS_DIR_ENV, str(tmp_path / "calls"))
     assert len(list((tmp_path / "calls").iterdir())) == 12 * 7
+
+
+def test_json_prints_the_campaign_as_one_object_even_on_exit_3(tmp_path, monkeypatch, capsys):
+    """issue #22: `batch --json`: one JSON object on stdout (k, results, failed with the
+    reason), nothing else there, the exit code unchanged."""
+    import json
+
+    monkeypatch.setattr(B, "measure_run", F.fake_measure)
+    cfg = tmp_path / "batch.toml"
+    cfg.write_text(CONFIG)
+    (tmp_path / "videos").mkdir()
+    (tmp_path / "videos" / "cut.json").write_text('{"theta_deg": 2')
+    man = F.write_campaign(tmp_path, extra_rows=[
+        {"video": "videos/cut.json", "eta": 0.0, "omega_rpm": 2.0, "repeat": 4}])
+    code = main(["batch", str(man), "--out", str(tmp_path / "out"), "--config", str(cfg),
+                 "--jobs", "1", "--no-figures", "--json"])
+    assert code == 3
+    stdout = capsys.readouterr().out
+    assert stdout.count("\n") == 1, stdout
+    got = json.loads(stdout)
+    assert got["exit_code"] == 3 and got["k"] == 1.0
+    assert len(got["results"]) == len(pd.read_csv(tmp_path / "out" / "results.csv"))
+    assert [Path(f["video"]).name for f in got["failed"]] == ["cut.json"]

@@ -11,20 +11,26 @@ from drumpiv.api._repr import html_summary, text_summary
 from drumpiv.api._warn import emit
 from drumpiv.errors import DrumpivError, InputError
 
-__all__ = ["analyze", "Analysis", "ANALYZE_DEFAULTS", "analyze_settings"]
+__all__ = ["analyze", "Analysis", "ANALYZE_DEFAULTS", "analyze_settings", "run_analysis"]
 
-#: The options of ``analyze`` and their defaults: the command line's long names with
-#: underscores, in its units (m, rpm, degrees, grain diameters), with its defaults.
+#: The options of ``analyze``: the command line's long names with underscores, in its units
+#: (m, rpm, degrees, grain diameters). None: not given -- then the set-up file's value, else
+#: the command's default (k 1, xi 2, rotation "auto", slice_width_d 6, bin_d 0.5, mode
+#: "pairs"; Omega measured on the video, the grain diameter estimated).
 ANALYZE_DEFAULTS = {
     "drum_diameter": None,
     "grain_diameter": None,
     "omega_rpm": None,
     "calibration": None,
-    "k": 1.0,
-    "xi": 2.0,
-    "rotation": "auto",
-    "slice_width_d": 6.0,
-    "bin_d": 0.5,
+    "k": None,
+    "xi": None,
+    "rotation": None,
+    "slice_width_d": None,
+    "bin_d": None,
+    "mask": None,
+    "mode": None,
+    "piv_config": None,
+    "roll_deg": None,
     "pair_gap": 1,
     "pair_stride": 1,
     "start_s": 0.0,
@@ -36,13 +42,14 @@ ANALYZE_DEFAULTS = {
     "no_figures": False,
     "center_px": None,
     "radius_px": None,
-    "roll_deg": None,
-    "piv_config": None,
-    "mask": None,
     "full_field": False,
     "full_field_every": None,
-    "mode": "pairs",
 }
+#: The options a set-up file may give (the others pass through as given).
+_SETUP_OPTIONS = ("grain_diameter", "omega_rpm", "drum_diameter", "calibration", "k", "xi",
+                  "rotation", "slice_width_d", "bin_d", "mask", "mode", "roll_deg")
+_PASS_THROUGH = ("pair_gap", "pair_stride", "start_s", "duration_s", "fps", "allow_truncated",
+                 "jobs", "include_non_rolling", "radius_px")
 
 
 def _pair(value, option: str):
@@ -68,66 +75,61 @@ def _full_field_every(flag: bool, every) -> int:
     return int(every)
 
 
-def analyze_settings(**options):
-    """The :class:`~drumpiv.pipeline.settings.AnalyzeSettings` of ``analyze``'s options.
+def analyze_settings(videos=(), *, setup=None, **options):
+    """The :class:`~drumpiv.pipeline.settings.AnalyzeSettings` of ``analyze``'s options, the
+    set-up file found as the command finds it.
 
     Parameters
     ----------
+    videos : sequence of path-like
+        Where the set-up file ``drumpiv.toml`` is looked for (their folder, its parents, then
+        the current folder; :func:`drumpiv.campaign.setup.find_setup`).
+    setup : path-like, optional
+        The set-up file to use instead.
     **options
-        :data:`ANALYZE_DEFAULTS`' names, in the command line's units (rpm, degrees, m).
+        :data:`ANALYZE_DEFAULTS`' names, in the command line's units.
+
+    Returns
+    -------
+    (AnalyzeSettings, pathlib.Path or None)
+        The settings (``.sources`` says where each value came from) and the set-up file used.
 
     Raises
     ------
     InputError
-        An unknown option, a missing one (``grain_diameter``, ``omega_rpm``) or values that
-        contradict each other; the message names them.
+        An unknown option, or values that contradict each other; the message names them.
     """
-    from drumpiv.pipeline.settings import AnalyzeSettings
+    from drumpiv.campaign.setup import analyze_settings as resolve
     from drumpiv.piv.config import read_piv_config
-    from drumpiv.units import rpm_to_rad_s
 
     unknown = sorted(set(options) - set(ANALYZE_DEFAULTS))
     if unknown:
         raise InputError(f"unknown option(s) {', '.join(unknown)}; analyze takes "
                          + ", ".join(ANALYZE_DEFAULTS))
     o = {**ANALYZE_DEFAULTS, **options}
-    missing = [name for name in ("grain_diameter", "omega_rpm") if o[name] is None]
-    if missing:
-        raise InputError(f"missing {', '.join(missing)}")
-    piv = read_piv_config(o["piv_config"]) if o["piv_config"] else {}
-    return AnalyzeSettings(
-        grain_diameter_m=float(o["grain_diameter"]),
-        omega_rad_s=rpm_to_rad_s(float(o["omega_rpm"])),
-        drum_diameter_m=o["drum_diameter"],
-        calibration=str(o["calibration"]) if o["calibration"] else None,
-        k=o["k"],
-        xi=o["xi"],
-        rotation=o["rotation"],
-        slice_width_d=o["slice_width_d"],
-        bin_d=o["bin_d"],
-        pair_gap=o["pair_gap"],
-        pair_stride=o["pair_stride"],
-        start_s=o["start_s"],
-        duration_s=o["duration_s"],
-        fps=o["fps"],
-        allow_truncated=o["allow_truncated"],
-        jobs=o["jobs"],
-        include_non_rolling=o["include_non_rolling"],
-        piv=piv,
-        center_px=_pair(o["center_px"], "--center-px"),
-        radius_px=o["radius_px"],
-        roll_deg=o["roll_deg"],
-        mask=str(o["mask"]) if o["mask"] else None,
-        full_field_every=_full_field_every(o["full_field"], o["full_field_every"]),
-        mode=o["mode"],
-    )
+    typed = {name: o[name] for name in _SETUP_OPTIONS}
+    typed["piv"] = read_piv_config(o["piv_config"]) if o["piv_config"] else None
+    return resolve(typed, videos=[os.fspath(v) for v in videos], setup=setup,
+                   **{name: o[name] for name in _PASS_THROUGH},
+                   center_px=_pair(o["center_px"], "--center-px"),
+                   full_field_every=_full_field_every(o["full_field"], o["full_field_every"]))
 
 
-def analyze(*videos, out=None, progress: Callable[[str, int, int], None] | None = None,
+def run_analysis(videos, settings, *, progress=None, executor=None, startup_s=None):
+    """:class:`Analysis` of ``videos`` with settings already resolved (the command's path)."""
+    from drumpiv.pipeline.run import analyze as run
+
+    return Analysis(run([os.fspath(v) for v in videos], settings, progress=progress,
+                        executor=executor, startup_s=startup_s))
+
+
+def analyze(*videos, out=None, setup=None, progress: Callable[[str, int, int], None] | None = None,
             executor=None, **options) -> Analysis:
     """Analyse one or several videos of one condition: the surface, v_x(z) in Sigma, the fit.
 
-    The function behind ``drumpiv analyze``, with the same options and defaults.
+    The function behind ``drumpiv analyze``, with the same options and defaults, and the same
+    set-up file (``drumpiv.toml`` in the video's folder or a parent, then the current folder;
+    ``docs/setup.md``).
 
     Parameters
     ----------
@@ -136,17 +138,20 @@ def analyze(*videos, out=None, progress: Callable[[str, int, int], None] | None 
     out : path-like, optional
         Write the command's files there (``profile.csv``, ``fit.json``, ``run.json``,
         ``analysis.nc``, figures). Nothing is written without it (see :meth:`Analysis.write`).
+    setup : path-like, optional
+        The set-up file to use instead of the one found.
     progress : callable, optional
         ``progress(video, pairs_done, pairs_total)``, called as the pass goes.
     executor : concurrent.futures.Executor, optional
         A worker pool to reuse across calls (:func:`drumpiv.pipeline.pool.worker_pool`); by
         default one is started for the call when ``jobs`` is not 1.
     **options
-        The command line's options with underscores, in its units: ``grain_diameter`` (m),
-        ``omega_rpm``, ``drum_diameter`` (m) or ``calibration`` (a TOML of
-        ``drumpiv.calibrate``), ``k`` (1), ``xi`` (2), ``rotation`` ("auto"), ``roll_deg``,
-        ``mask``, ``mode`` ("pairs" or "ensemble"), ``piv_config``, ``jobs`` (0: all cores),
-        ... (:data:`ANALYZE_DEFAULTS` lists them all).
+        The command line's options with underscores, in its units: ``grain_diameter`` (m;
+        estimated from the images when neither given nor in the set-up file), ``omega_rpm``
+        (measured on the video when not given), ``drum_diameter`` (m) or ``calibration`` (a
+        TOML of ``drumpiv.calibrate``), ``k`` (1), ``xi`` (2), ``rotation`` ("auto"),
+        ``roll_deg``, ``mask``, ``mode`` ("pairs" or "ensemble"), ``piv_config``, ``jobs``
+        (0: all cores), ... (:data:`ANALYZE_DEFAULTS` lists them all).
 
     Returns
     -------
@@ -164,35 +169,26 @@ def analyze(*videos, out=None, progress: Callable[[str, int, int], None] | None 
     Examples
     --------
     >>> import drumpiv
-    >>> a = drumpiv.analyze("sample_data/demo.mp4", calibration="calibration/sample_demo.toml",
-    ...                     grain_diameter=0.012, omega_rpm=4)          # doctest: +SKIP
-    >>> a.fit["z0_over_H"], a.profile.head()                           # doctest: +SKIP
+    >>> a = drumpiv.analyze("sample_data/demo.mp4")  # its drumpiv.toml gives d and the drum
+    >>> a.fit["z0_over_H"], a.profile.head()                        # doctest: +SKIP
     """
     from drumpiv.pipeline.pool import worker_pool
-    from drumpiv.pipeline.run import analyze as run_analysis
 
     if not videos:
         raise InputError("give at least one video")
     try:
-        settings = analyze_settings(**options)
-    except DrumpivError as exc:  # a usage error of the command line is bad input here
-        raise InputError(str(exc)) from None
-    paths = [os.fspath(v) for v in videos]
-    try:
+        settings, _ = analyze_settings(videos, setup=setup, **options)
+        figures = not options.get("no_figures", False)
         if executor is None:
             with worker_pool(settings.jobs) as pool:
-                res = run_analysis(paths, settings, progress=progress, executor=pool)
-                result = Analysis(res)
+                result = run_analysis(videos, settings, progress=progress, executor=pool)
                 if out is not None:
-                    result.write(out, figures=not options.get("no_figures", False),
-                                 executor=pool)
+                    result.write(out, figures=figures, executor=pool)
         else:
-            res = run_analysis(paths, settings, progress=progress, executor=executor)
-            result = Analysis(res)
+            result = run_analysis(videos, settings, progress=progress, executor=executor)
             if out is not None:
-                result.write(out, figures=not options.get("no_figures", False),
-                             executor=executor)
-    except DrumpivError as exc:
+                result.write(out, figures=figures, executor=executor)
+    except DrumpivError as exc:  # a usage error of the command line is bad input here
         if isinstance(exc, InputError):
             raise
         raise InputError(str(exc)) from None

@@ -17,8 +17,8 @@ from drumpiv.api._repr import html_summary, text_summary
 from drumpiv.api._warn import emit
 from drumpiv.errors import DrumpivError, InputError
 
-__all__ = ["simulate", "render", "batch", "FolderResult", "Simulation", "Rendering",
-           "BatchRun"]
+__all__ = ["simulate", "render", "batch", "run_campaign", "FolderResult", "Simulation",
+           "Rendering", "BatchRun"]
 
 
 class FolderResult:
@@ -255,6 +255,18 @@ class BatchRun(FolderResult):
         super().__init__(folder, temporary=temporary)
         self.result = batch_result
         self.exit_code = exit_code
+        self.written: dict = {}
+
+    def summary(self) -> dict:
+        """The campaign in one dict (``batch --json``): k, the conditions' results, the runs
+        that failed or were excluded and why, the files written."""
+        r = self.result
+        return {"out": str(self.folder), "exit_code": self.exit_code, "k": r.k,
+                "k_source": r.k_source, "global_fit": self.global_fit,
+                "results": r.results.to_dict(orient="records"),
+                "failed": r.failed.to_dict(orient="records"),
+                "excluded": r.excluded.to_dict(orient="records"),
+                "outputs": sorted(str(k) for k in self.written)}
 
     def _table(self, name):
         import pandas as pd
@@ -287,14 +299,16 @@ class BatchRun(FolderResult):
 
 
 def batch(manifest, *, out=None, jobs=1, scheduler=None, k=None, include_non_rolling=False,
-          no_figures=False, config=None, progress=None) -> BatchRun:
+          no_figures=False, weighted=False, config=None, setup=None,
+          progress=None) -> BatchRun:
     """Analyse a campaign (the function behind ``drumpiv batch``): every video once (cached),
     repeats combined, k fitted once over all conditions, then z_s and lambda per condition.
 
     Parameters
     ----------
     manifest : path-like
-        The campaign's CSV (``video, eta, omega_rpm, repeat`` ...; see ``docs/tutorial.md``).
+        The campaign's CSV (``video, eta, repeat`` [, ``omega_rpm`` ...]; see
+        ``docs/tutorial.md``).
     out : path-like, optional
         The campaign's folder (``results.csv``, ``global_fit.json``, ``failed.csv``, the cache
         and the figures); without it, a temporary one.
@@ -302,10 +316,13 @@ def batch(manifest, *, out=None, jobs=1, scheduler=None, k=None, include_non_rol
         Local worker processes, or a dask.distributed scheduler's address.
     k : float, optional
         Impose k instead of fitting it over the campaign.
-    include_non_rolling, no_figures : bool
+    include_non_rolling, no_figures, weighted : bool
         As the command's flags.
     config : path-like or dict, optional
         Batch-level settings (the batch TOML).
+    setup : path-like, optional
+        The set-up file (default: ``drumpiv.toml`` in the manifest's folder or a parent, then
+        the current folder); the config and the manifest override it.
     progress : callable, optional
         ``progress(record, done, total)`` after each run.
 
@@ -315,28 +332,43 @@ def batch(manifest, *, out=None, jobs=1, scheduler=None, k=None, include_non_rol
         ``.results``, ``.failed`` (DataFrames), ``.global_fit``, ``.exit_code``,
         ``.write(out)``.
     """
+    if not Path(manifest).is_file():
+        raise InputError(f"{manifest}: no such file")
+    try:
+        run = run_campaign(manifest, out=out, jobs=jobs, scheduler=scheduler, k=k,
+                           include_non_rolling=include_non_rolling, no_figures=no_figures,
+                           weighted=weighted, config=config, setup=setup, progress=progress)
+    except DrumpivError as exc:
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(str(exc)) from None
+    failed = run.failed
+    if len(failed):
+        emit([{"code": "runs_failed", "message": f"{len(failed)} run(s) could not be fitted "
+               f"(failed.csv)"}])
+    return run
+
+
+def run_campaign(manifest, *, out=None, jobs=1, scheduler=None, k=None,
+                 include_non_rolling=False, no_figures=False, weighted=False, config=None,
+                 setup=None, progress=None) -> BatchRun:
+    """:func:`batch` without its conversion of usage errors (the command's path: they keep
+    their exit code 2)."""
     from drumpiv.campaign import batch as B
     from drumpiv.campaign.executors import make_executor
 
-    if not Path(manifest).is_file():
-        raise InputError(f"{manifest}: no such file")
     folder, temporary = _folder(out, "drumpiv-batch-")
     try:
+        B.load_campaign(manifest, config, setup=setup)  # a bad manifest before any worker
         with make_executor(jobs=jobs, scheduler=scheduler) as ex:
-            res, _ = B.run_batch(manifest, folder, config=config, executor=ex, k=k,
-                                 include_non_rolling=include_non_rolling, progress=progress,
-                                 figures=not no_figures)
-    except DrumpivError as exc:
-        if temporary:
-            shutil.rmtree(folder, ignore_errors=True)
-        raise InputError(str(exc)) from None
+            res, written = B.run_batch(manifest, folder, config=config, executor=ex, k=k,
+                                       include_non_rolling=include_non_rolling,
+                                       progress=progress, figures=not no_figures,
+                                       setup=setup, weighted=weighted)
     except BaseException:
         if temporary:
             shutil.rmtree(folder, ignore_errors=True)
         raise
     run = BatchRun(folder, res, B.exit_code(res), temporary=temporary)
-    failed = run.failed
-    if len(failed):
-        emit([{"code": "runs_failed", "message": f"{len(failed)} run(s) could not be fitted "
-               f"(failed.csv)"}])
+    run.written = written
     return run

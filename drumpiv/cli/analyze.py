@@ -15,7 +15,7 @@ from rich.progress import (
 )
 from rich.table import Table
 
-from drumpiv.cli._app import app, console, hold
+from drumpiv.cli._app import JSON_HELP, app, console, hold, json_mode, print_json
 from drumpiv.errors import InputError, UsageError
 
 
@@ -115,6 +115,7 @@ def analyze(
         None, "--full-field-every", help="Whole-bed field on every Nth PIV pair (default 10; "
         "implies --full-field)."
     ),
+    as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
 ) -> None:
     """Analyse one or several videos (repeats of one condition): v_x(z) in Sigma and the fit.
 
@@ -123,12 +124,13 @@ def analyze(
     calibration come from the command line, then the set-up file drumpiv.toml, then the
     defaults; Omega is measured on every video.
     """
-    from drumpiv.campaign.setup import analyze_settings
+    from drumpiv.api._analyze import analyze_settings, run_analysis
+
+    json_mode(as_json)
     from drumpiv.cli.calibrate import parse_floats
     from drumpiv.io import output_lock
-    from drumpiv.pipeline.outputs import default_out_dir, write_outputs
+    from drumpiv.pipeline.outputs import default_out_dir
     from drumpiv.pipeline.pool import worker_pool
-    from drumpiv.pipeline.run import analyze as run_analysis
     from drumpiv.pipeline.timing import process_age_s
     from drumpiv.piv.config import (
         calibration_piv_table,
@@ -162,29 +164,18 @@ def analyze(
         raise typer.Exit(0)
     if not videos:
         raise UsageError("missing VIDEOS")
-    center = parse_floats(center_px, 2, "--center-px") if center_px is not None else None
-    typed = {
-        "grain_diameter": grain_diameter, "omega_rpm": omega_rpm,
-        "drum_diameter": drum_diameter, "calibration": calibration, "k": k, "xi": xi,
-        "rotation": rotation, "slice_width_d": slice_width_d, "bin_d": bin_d,
-        "mask": mask, "mode": mode, "piv": piv or None, "roll_deg": roll_deg,
-    }
+    options = dict(
+        grain_diameter=grain_diameter, omega_rpm=omega_rpm, drum_diameter=drum_diameter,
+        calibration=calibration, k=k, xi=xi, rotation=rotation, slice_width_d=slice_width_d,
+        bin_d=bin_d, mask=mask, mode=mode, piv_config=piv_config, roll_deg=roll_deg,
+        pair_gap=pair_gap, pair_stride=pair_stride, start_s=start_s, duration_s=duration_s,
+        fps=fps, allow_truncated=allow_truncated, jobs=jobs,
+        include_non_rolling=include_non_rolling, radius_px=radius_px, full_field=full_field,
+        full_field_every=full_field_every,
+        center_px=parse_floats(center_px, 2, "--center-px") if center_px is not None else None,
+    )
     try:
-        settings, setup_used = analyze_settings(
-            typed, videos=videos, setup=setup,
-            # the rest are never in a set-up file: they pass through as typed
-            pair_gap=pair_gap,
-            pair_stride=pair_stride,
-            start_s=start_s,
-            duration_s=duration_s,
-            fps=fps,
-            allow_truncated=allow_truncated,
-            jobs=jobs,
-            include_non_rolling=include_non_rolling,
-            center_px=center,
-            radius_px=radius_px,
-            full_field_every=_full_field_every(full_field, full_field_every),
-        )
+        settings, setup_used = analyze_settings(videos, setup=setup, **options)
     except InputError as exc:  # options that contradict each other or make no sense: usage
         raise UsageError(str(exc)) from None
     if setup_used is not None:
@@ -215,19 +206,13 @@ def analyze(
             bar.update(t, completed=done, total=total, rate=rate)
 
         with worker_pool(settings.jobs) as pool:  # started now: it warms up while we work
-            result = run_analysis([str(v) for v in videos], settings, progress=progress,
-                                  executor=pool, startup_s=process_age_s())
-            written = write_outputs(result, out, figures=not no_figures, executor=pool)
-    _print_summary(result, out, written)
-
-
-def _full_field_every(flag: bool, every: int | None) -> int:
-    """0 (off), or N: --full-field alone means every 10th pair; --full-field-every N implies it."""
-    if every is None:
-        return 10 if flag else 0
-    if every < 1:
-        raise InputError(f"--full-field-every must be >= 1, got {every}")
-    return every
+            analysis = run_analysis(videos, settings, progress=progress, executor=pool,
+                                    startup_s=process_age_s())
+            written = analysis.write(out, figures=not no_figures, executor=pool)
+    if as_json:
+        print_json({**analysis.run, "fit": analysis.fit, "out": str(out)})
+        return
+    _print_summary(analysis.result, out, written)
 
 
 def _print_summary(result, out, written) -> None:

@@ -9,7 +9,7 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from drumpiv.cli._app import app, console, err_console
+from drumpiv.cli._app import JSON_HELP, app, console, err_console, json_mode, print_json
 
 
 def _hms(seconds: float) -> str:
@@ -63,6 +63,7 @@ def batch(
         None, "--setup", help="Set-up file (default: drumpiv.toml in the manifest's folder or a "
         "parent, then the current folder); the config and the manifest override it."
     ),
+    as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
 ) -> None:
     """Analyse a whole campaign: every video once (cached), repeats combined, k fitted once over all
     conditions, then z_s and lambda per condition.
@@ -76,6 +77,7 @@ def batch(
     from drumpiv.campaign import batch as B
     from drumpiv.campaign.executors import make_executor
 
+    json_mode(as_json)
     if dry_run:
         n_workers = 1
         if scheduler:
@@ -111,46 +113,37 @@ def batch(
         )
         return
 
-    # refuse a bad manifest, set-up or config before any worker starts
-    B.load_campaign(manifest, config, setup=setup)
-    ex = make_executor(jobs=jobs, scheduler=scheduler)
-    try:
-        with Progress(
-            TextColumn("[bold]videos"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("{task.fields[last]}"),
-            TimeElapsedColumn(),
-            console=console,
-        ) as bar:
-            task = bar.add_task("videos", total=None, last="")
+    from drumpiv.api._folders import run_campaign
 
-            def progress(rec, done, total):
-                tag = {
-                    "measured": "[green]measured",
-                    "cached": "[cyan]cached",
-                    "failed": "[red]failed",
-                }.get(rec.status, rec.status)
-                bar.update(
-                    task, completed=done, total=total, last=f"{tag}[/] {Path(rec.video).name}"
-                )
+    with Progress(
+        TextColumn("[bold]videos"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[last]}"),
+        TimeElapsedColumn(),
+        console=console,
+    ) as bar:
+        task = bar.add_task("videos", total=None, last="")
 
-            res, written = B.run_batch(
-                manifest,
-                out,
-                config=config,
-                executor=ex,
-                k=k,
-                include_non_rolling=include_non_rolling,
-                progress=progress,
-                figures=not no_figures,
-                setup=setup,
-                weighted=weighted,
+        def progress(rec, done, total):
+            tag = {
+                "measured": "[green]measured",
+                "cached": "[cyan]cached",
+                "failed": "[red]failed",
+            }.get(rec.status, rec.status)
+            bar.update(
+                task, completed=done, total=total, last=f"{tag}[/] {Path(rec.video).name}"
             )
-    finally:
-        ex.close()
-    _print_summary(res, out, written)
-    code = B.exit_code(res)
+
+        run = run_campaign(manifest, out=out, jobs=jobs, scheduler=scheduler, k=k,
+                           include_non_rolling=include_non_rolling, no_figures=no_figures,
+                           weighted=weighted, config=config, setup=setup,
+                           progress=progress)
+    res, code = run.result, run.exit_code
+    if as_json:
+        print_json(run.summary())
+    else:
+        _print_summary(res, out, run.written)
     if code:
         err_console.print(
             f"[yellow]exit {code}:[/yellow] {len(res.failed)} run(s) failed and "
