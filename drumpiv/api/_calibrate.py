@@ -25,7 +25,7 @@ def _numbers(value, n: int, option: str):
     return out
 
 
-def calibrate(video, *, drum_diameter, out=None, fps=None, rotation="auto",
+def calibrate(video, *, drum_diameter=None, out=None, setup=None, fps=None, rotation="auto",
               grain_diameter=None, slice_width_d=6.0, start_s=0.0, duration_s=None,
               n_frames=100, allow_truncated=False, center_px=None, radius_px=None,
               roll_deg=None, level_line=None, plumb_line=None, max_ellipse=0.03,
@@ -34,8 +34,10 @@ def calibrate(video, *, drum_diameter, out=None, fps=None, rotation="auto",
 
     Parameters are the command's with underscores (``drum_diameter`` in m, ``roll_deg`` in
     degrees; ``center_px``, ``level_line``, ``plumb_line`` as sequences or the command's
-    comma strings). ``out`` (a ``.toml``) writes the calibration and its overlay PNG beside it;
-    nothing is written without it (:meth:`CalibrationResult.write`).
+    comma strings). The drum and grain diameters and the mask come from the set-up file
+    (``drumpiv.toml`` beside the video or above it, or ``setup``) when not given. ``out`` (a
+    ``.toml``) writes the calibration and its overlay PNG beside it; nothing is written without
+    it (:meth:`CalibrationResult.write`).
 
     Returns
     -------
@@ -44,14 +46,26 @@ def calibrate(video, *, drum_diameter, out=None, fps=None, rotation="auto",
         ``.plot(ax)`` (the overlay), ``.write(path)``.
     """
     from drumpiv.camera.calibration import roll_from_level_line, roll_from_plumb_line
+    from drumpiv.campaign.setup import calibrate_options
     from drumpiv.pipeline.calibrate import calibrate_video, calibration_warnings
 
+    given, _ = calibrate_options({"drum_diameter": drum_diameter,
+                                  "grain_diameter": grain_diameter, "mask": mask},
+                                 video=video, setup=setup)
+    drum_diameter, grain_diameter, mask = (given.get("drum_diameter"),
+                                           given.get("grain_diameter"), given.get("mask"))
+    if drum_diameter is None:
+        raise InputError("missing drum_diameter (or [drum] inner_diameter_m in drumpiv.toml)")
     if rotation not in ("auto", "cw", "ccw"):
         raise InputError(f"rotation must be auto, cw or ccw, got {rotation!r}")
     if sum(v is not None for v in (roll_deg, level_line, plumb_line)) > 1:
         raise InputError("give one of roll_deg, level_line, plumb_line")
     if (center_px is None) != (radius_px is None):
         raise InputError("give both center_px and radius_px, or neither")
+    if n_frames < 1:
+        raise InputError("n_frames must be at least 1")
+    if not 0 <= max_ellipse < 0.5:
+        raise InputError(f"max_ellipse must be in [0, 0.5), got {max_ellipse}")
     roll_source = "given" if roll_deg is not None else None
     roll_line = None
     if level_line is not None:
@@ -60,6 +74,8 @@ def calibrate(video, *, drum_diameter, out=None, fps=None, rotation="auto",
     elif plumb_line is not None:
         roll_line = _numbers(plumb_line, 4, "plumb_line")
         roll_deg, roll_source = roll_from_plumb_line(roll_line), "plumb-line"
+    if roll_deg is not None and not abs(roll_deg) <= 45:
+        raise InputError(f"the camera roll must be within +-45 deg, got {roll_deg:g}")
     try:
         run = calibrate_video(video, drum_diameter_m=drum_diameter, fps=fps, rotation=rotation,
                               start_s=start_s, duration_s=duration_s, n_frames=n_frames,
@@ -73,6 +89,7 @@ def calibrate(video, *, drum_diameter, out=None, fps=None, rotation="auto",
         raise InputError(str(exc)) from None
     result = CalibrationResult(run, video=video, slice_width_m=(
         slice_width_d * grain_diameter if grain_diameter else None))
+    result.roll_line, result.roll_source = roll_line, roll_source
     result.warnings = calibration_warnings(run.calibration, roll_line, roll_source)
     if out is not None:
         result.write(out)
@@ -99,6 +116,7 @@ class CalibrationResult:
         self.video = Path(video)
         self.slice_width_m = slice_width_m
         self.warnings: list[dict] = []
+        self.roll_line = self.roll_source = None
 
     @property
     def toml(self) -> str:
@@ -108,7 +126,11 @@ class CalibrationResult:
         return calibration_toml(self.calibration)
 
     def write(self, path) -> dict:
-        """The TOML at ``path`` and its overlay PNG beside it; returns ``{name: path}``."""
+        """The TOML at ``path`` (with a header saying how the rim was found) and its overlay
+        PNG beside it, as ``drumpiv calibrate`` writes them; returns ``{name: path}``."""
+        from datetime import UTC, datetime
+
+        from drumpiv import __version__
         from drumpiv.camera.calibration import write_calibration
         from drumpiv.figures.surface import plot_calibration_overlay
 
@@ -116,12 +138,28 @@ class CalibrationResult:
         if path.suffix.lower() != ".toml":
             raise InputError(f"the calibration file must be a .toml, got {path}")
         png = path.with_suffix(".png")
-        cal = self.calibration
-        plot_calibration_overlay(self.run.sample_frame, cal.drum, self.run.sample_line, png,
-                                 slice_width_m=self.slice_width_m, excluded=self.run.excluded,
-                                 title=f"{self.video.name}: centre ({cal.center_px[0]:.1f}, "
-                                 f"{cal.center_px[1]:.1f}) px, R = {cal.radius_px:.1f} px")
-        write_calibration(path, cal)  # last: analyze reads it
+        cal, run = self.calibration, self.run
+        when = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+        rim_text = (
+            "Rim given by hand (--center-px/--radius-px)."
+            if cal.geometry_source == "given"
+            else f"Rim: {run.rim.support:.0%} of the circumference carries edges, RMS "
+            f"{run.rim.rms_px:.2f} px, axis ratio {cal.axis_ratio:.4f}."
+        )
+        header = (f"Calibration of a drum set-up, written by drumpiv {__version__} calibrate "
+                  f"on {when}.\n{rim_text} Check {png.name} by eye.")
+        # the overlay first: the TOML, which analyze reads, appears only when all succeeded
+        try:
+            plot_calibration_overlay(
+                run.sample_frame, cal.drum, run.sample_line, png,
+                slice_width_m=self.slice_width_m, excluded=run.excluded,
+                title=f"{self.video.name}: centre ({cal.center_px[0]:.1f}, "
+                f"{cal.center_px[1]:.1f}) px, R = {cal.radius_px:.1f} px, "
+                f"{cal.m_per_px * 1e3:.4f} mm/px")
+            write_calibration(path, cal, header=header)
+        except BaseException:
+            png.unlink(missing_ok=True)
+            raise
         return {"overlay": png, "calibration": path}
 
     def plot(self, ax=None):

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import math
-from datetime import UTC, datetime
+import warnings
 from pathlib import Path
 
 import typer
 
-from drumpiv import __version__
+from drumpiv.api._warn import DrumpivWarning
 from drumpiv.cli._app import JSON_HELP, app, console, json_mode, print_json
 from drumpiv.errors import InputError, UsageError
 
@@ -69,8 +69,16 @@ def calibrate(
     as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
 ) -> None:
     """Find the drum rim and scale on a video and write a calibration TOML and an overlay PNG."""
+    from drumpiv.api._calibrate import calibrate as find_calibration
+    from drumpiv.camera.calibration import (
+        LEVEL_UNKNOWN,
+        WARN_ELLIPSE,
+        WARN_LENS_TURN_DEG,
+        lens_turn_of_line_deg,
+    )
     from drumpiv.campaign.setup import calibrate_options
 
+    json_mode(as_json)
     try:
         given, _ = calibrate_options({"drum_diameter": drum_diameter,
                                       "grain_diameter": grain_diameter, "mask": mask},
@@ -81,99 +89,42 @@ def calibrate(
                                            given.get("grain_diameter"), given.get("mask"))
     if drum_diameter is None:
         raise UsageError("missing --drum-diameter (or [drum] inner_diameter_m in drumpiv.toml)")
-    from drumpiv.camera.calibration import (
-        LEVEL_UNKNOWN,
-        WARN_ELLIPSE,
-        WARN_LENS_TURN_DEG,
-        lens_turn_of_line_deg,
-        roll_from_level_line,
-        roll_from_plumb_line,
-        write_calibration,
-    )
-    from drumpiv.figures.surface import plot_calibration_overlay
-    from drumpiv.pipeline.calibrate import calibrate_video, calibration_warnings
-
-    json_mode(as_json)
     if rotation not in ("auto", "cw", "ccw"):
         raise UsageError(f"--rotation must be auto, cw or ccw, got {rotation!r}")
-    if out.suffix.lower() != ".toml":
-        raise UsageError(f"--out must name a .toml file, got {out}")
     if n_frames < 1:
         raise UsageError("--n-frames must be at least 1")
+    if not 0 <= max_ellipse < 0.5:
+        raise UsageError(f"--max-ellipse must be in [0, 0.5), got {max_ellipse}")
+    if roll_deg is not None and not abs(roll_deg) <= 45:
+        raise UsageError(f"the camera roll must be within +-45 deg, got {roll_deg:g}")
+    if out.suffix.lower() != ".toml":
+        raise UsageError(f"--out must name a .toml file, got {out}")
     if sum(v is not None for v in (roll_deg, level_line, plumb_line)) > 1:
         raise UsageError("give one of --roll-deg, --level-line, --plumb-line")
     if (center_px is None) != (radius_px is None):
         raise UsageError("give both --center-px X,Y and --radius-px R, or neither")
-    if not 0 <= max_ellipse < 0.5:
-        raise UsageError(f"--max-ellipse must be in [0, 0.5), got {max_ellipse}")
+    lines = {name: parse_floats(text, 4, opt) for name, text, opt in (
+        ("level_line", level_line, "--level-line"), ("plumb_line", plumb_line, "--plumb-line"))
+        if text is not None}
     center = parse_floats(center_px, 2, "--center-px") if center_px is not None else None
-    roll_source = "given" if roll_deg is not None else None
-    roll_line = None  # the line the roll was read from, if any
-    if level_line is not None:
-        roll_line = parse_floats(level_line, 4, "--level-line")
-        roll_deg = roll_from_level_line(roll_line)
-        roll_source = "level-line"
-    elif plumb_line is not None:
-        roll_line = parse_floats(plumb_line, 4, "--plumb-line")
-        roll_deg = roll_from_plumb_line(roll_line)
-        roll_source = "plumb-line"
-    if roll_deg is not None and not abs(roll_deg) <= 45:
-        raise UsageError(f"the camera roll must be within +-45 deg, got {roll_deg:g}")
-    run = calibrate_video(
-        video,
-        drum_diameter_m=drum_diameter,
-        fps=fps,
-        rotation=rotation,
-        start_s=start_s,
-        duration_s=duration_s,
-        n_frames=n_frames,
-        grain_diameter_m=grain_diameter,
-        allow_truncated=allow_truncated,
-        center_px=center,
-        radius_px=radius_px,
-        roll_deg=roll_deg,
-        roll_source=roll_source,
-        max_ellipse=max_ellipse,
-        mask=mask,
-    )
-    cal = run.calibration
+    options = dict(drum_diameter=drum_diameter, fps=fps, rotation=rotation,
+                   grain_diameter=grain_diameter, slice_width_d=slice_width_d, start_s=start_s,
+                   duration_s=duration_s, n_frames=n_frames, allow_truncated=allow_truncated,
+                   center_px=center, radius_px=radius_px, roll_deg=roll_deg,
+                   max_ellipse=max_ellipse, mask=mask, **lines)
+    with warnings.catch_warnings():  # printed below
+        warnings.simplefilter("ignore", DrumpivWarning)
+        result = find_calibration(video, **options)
+    result.write(out)
+    run, cal, roll_source = result.run, result.calibration, result.roll_source
     png = out.with_suffix(".png")
-    when = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
-    rim_text = (
-        "Rim given by hand (--center-px/--radius-px)."
-        if cal.geometry_source == "given"
-        else f"Rim: {run.rim.support:.0%} of the circumference carries edges, RMS "
-        f"{run.rim.rms_px:.2f} px, axis ratio {cal.axis_ratio:.4f}."
-    )
-    header = (
-        f"Calibration of a drum set-up, written by drumpiv {__version__} calibrate on {when}.\n"
-        f"{rim_text} Check {png.name} by eye."
-    )
-    slice_w = slice_width_d * grain_diameter if grain_diameter else None
-    # the overlay first: the TOML, which analyze reads, appears only when everything succeeded
-    try:
-        plot_calibration_overlay(
-            run.sample_frame,
-            cal.drum,
-            run.sample_line,
-            png,
-            slice_width_m=slice_w,
-            excluded=run.excluded,
-            title=f"{Path(video).name}: centre ({cal.center_px[0]:.1f}, "
-            f"{cal.center_px[1]:.1f}) px, R = {cal.radius_px:.1f} px, "
-            f"{cal.m_per_px * 1e3:.4f} mm/px",
-        )
-        write_calibration(out, cal, header=header)
-    except BaseException:
-        png.unlink(missing_ok=True)
-        raise
     n_ok = int(run.surface["ok"].sum())
     if as_json:
         import tomllib
 
         print_json({"calibration": tomllib.loads(out.read_text()), "outputs": [str(out), str(png)],
                     "surface_frames": [n_ok, len(run.surface)],
-                    "warnings": calibration_warnings(cal, roll_line, roll_source)})
+                    "warnings": result.warnings})
         return
     console.print(f"[bold]{out}[/bold] written (overlay: {png})", soft_wrap=True)
     console.print(
@@ -193,7 +144,8 @@ def calibrate(
         console.print(f"[yellow]{note}[/yellow]" if warn else note, soft_wrap=True)
     if cal.roll_deg is not None:
         console.print(f"  camera roll {cal.roll_deg:+.3f} deg ({cal.roll_source})")
-        turn = lens_turn_of_line_deg(roll_line, cal.image_size) if roll_line else 0.0
+        turn = (lens_turn_of_line_deg(result.roll_line, cal.image_size)
+                if result.roll_line else 0.0)
         if turn > WARN_LENS_TURN_DEG:
             console.print(
                 f"  [yellow]the {roll_source} lies where an uncorrected lens (1 % barrel) would "
