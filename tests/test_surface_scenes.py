@@ -246,8 +246,11 @@ def test_no_rim_image_sequence_through_measure_video(tmp_path):
     assert r.n_pairs == 7 and r.n_pairs_skipped == 0
     assert r.surface["ok"].all()
     assert {"theta_sigma_deg", "H_sigma_m"} <= set(r.surface.columns)
-    # the hand-written calibration has no camera roll: said once, beside the curvature
-    assert sorted(w["code"] for w in r.warnings) == ["level_unknown", "surface_curved"]
+    # the hand-written calibration has no camera roll: said once, beside the curvature; the
+    # frames are one still picture with noise, so the given speed cannot be checked on the
+    # deep bed (issue #20): said too
+    assert sorted(w["code"] for w in r.warnings) == ["level_unknown", "omega_unmeasured",
+                                                     "surface_curved"]
 
 
 def _chord_truth(sc, fraction=0.8, n=4001):
