@@ -257,13 +257,8 @@ class RandomCase:
                             duration_s=self.duration_s)
 
 
-    def key(self) -> str:
-        blob = json.dumps([GENERATOR_VERSION, asdict(self.scene())], sort_keys=True, default=str)
-        return hashlib.sha1(blob.encode()).hexdigest()[:16]
-
-    @property
-    def video_name(self) -> str:
-        return "video.avi" if self.scene().codec == "mjpeg" else "video.mp4"
+    key = Case.key
+    video_name = Case.video_name
 
 
 #: The seeds of the random suite: 30 in ``make test`` (640x360, 1 s), 200 in ``make test-slow``

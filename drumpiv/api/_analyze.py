@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Callable
 from pathlib import Path
 
+from drumpiv.api._parse import numbers
 from drumpiv.api._repr import html_summary, text_summary
 from drumpiv.api._warn import emit
 from drumpiv.errors import DrumpivError, InputError
@@ -50,20 +50,6 @@ _SETUP_OPTIONS = ("grain_diameter", "omega_rpm", "drum_diameter", "calibration",
                   "rotation", "slice_width_d", "bin_d", "mask", "mode", "roll_deg")
 _PASS_THROUGH = ("pair_gap", "pair_stride", "start_s", "duration_s", "fps", "allow_truncated",
                  "jobs", "include_non_rolling", "radius_px")
-
-
-def _pair(value, option: str):
-    """``(x, y)`` from a pair or an ``"X,Y"`` string (the command line's form)."""
-    if value is None:
-        return None
-    parts = value.split(",") if isinstance(value, str) else list(value)
-    try:
-        out = tuple(float(p) for p in parts)
-    except (TypeError, ValueError):
-        out = ()
-    if len(out) != 2 or not all(map(math.isfinite, out)):
-        raise InputError(f"{option} takes two numbers X,Y, got {value!r}")
-    return out
 
 
 def _full_field_every(flag: bool, every) -> int:
@@ -111,7 +97,7 @@ def analyze_settings(videos=(), *, setup=None, **options):
     typed["piv"] = read_piv_config(o["piv_config"]) if o["piv_config"] else None
     return resolve(typed, videos=[os.fspath(v) for v in videos], setup=setup,
                    **{name: o[name] for name in _PASS_THROUGH},
-                   center_px=_pair(o["center_px"], "--center-px"),
+                   center_px=numbers(o["center_px"], 2, "--center-px"),
                    full_field_every=_full_field_every(o["full_field"], o["full_field_every"]))
 
 

@@ -2,27 +2,14 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
+from drumpiv.api._parse import numbers
 from drumpiv.api._repr import html_summary, text_summary
 from drumpiv.api._warn import emit
 from drumpiv.errors import DrumpivError, InputError
 
 __all__ = ["calibrate", "CalibrationResult"]
-
-
-def _numbers(value, n: int, option: str):
-    if value is None:
-        return None
-    parts = value.split(",") if isinstance(value, str) else list(value)
-    try:
-        out = tuple(float(p) for p in parts)
-    except (TypeError, ValueError):
-        out = ()
-    if len(out) != n or not all(map(math.isfinite, out)):
-        raise InputError(f"{option} takes {n} numbers, got {value!r}")
-    return out
 
 
 def calibrate(video, *, drum_diameter=None, out=None, setup=None, fps=None, rotation="auto",
@@ -69,10 +56,10 @@ def calibrate(video, *, drum_diameter=None, out=None, setup=None, fps=None, rota
     roll_source = "given" if roll_deg is not None else None
     roll_line = None
     if level_line is not None:
-        roll_line = _numbers(level_line, 4, "level_line")
+        roll_line = numbers(level_line, 4, "level_line")
         roll_deg, roll_source = roll_from_level_line(roll_line), "level-line"
     elif plumb_line is not None:
-        roll_line = _numbers(plumb_line, 4, "plumb_line")
+        roll_line = numbers(plumb_line, 4, "plumb_line")
         roll_deg, roll_source = roll_from_plumb_line(roll_line), "plumb-line"
     if roll_deg is not None and not abs(roll_deg) <= 45:
         raise InputError(f"the camera roll must be within +-45 deg, got {roll_deg:g}")
@@ -80,7 +67,7 @@ def calibrate(video, *, drum_diameter=None, out=None, setup=None, fps=None, rota
         run = calibrate_video(video, drum_diameter_m=drum_diameter, fps=fps, rotation=rotation,
                               start_s=start_s, duration_s=duration_s, n_frames=n_frames,
                               grain_diameter_m=grain_diameter, allow_truncated=allow_truncated,
-                              center_px=_numbers(center_px, 2, "center_px"),
+                              center_px=numbers(center_px, 2, "center_px"),
                               radius_px=radius_px, roll_deg=roll_deg, roll_source=roll_source,
                               max_ellipse=max_ellipse, mask=mask)
     except DrumpivError as exc:
