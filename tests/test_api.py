@@ -96,9 +96,9 @@ def test_analyze_writes_nothing_unless_asked(both, video, tmp_path):
     assert sorted(p.name for p in path.parent.iterdir()) == before
     written = a.write(tmp_path / "later", figures=False)
     assert {"profile.csv", "fit.json", "run.json", "analysis.nc"} <= set(written)
+    _, cli_out, _ = both
     for name in ("profile.csv", "surface.csv"):  # the same files as the command's, to the byte
-        cli = next(p for p in path.parent.parent.rglob(name) if "cli" in str(p))
-        assert (tmp_path / "later" / name).read_bytes() == cli.read_bytes(), name
+        assert (tmp_path / "later" / name).read_bytes() == (cli_out / name).read_bytes(), name
     assert a.run["outputs"] == json.loads((tmp_path / "later" / "run.json").read_text())["outputs"]
 
 
