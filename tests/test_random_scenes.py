@@ -115,8 +115,8 @@ def _acceptance(rows, summary):
 
 @pytest.mark.xfail(strict=True, reason=(
     "issue #19 open: measured 2026-12-22 on these 30 seeds, 0 within the bars (17 refused, "
-    "mostly 'no free surface found' on front-lit drums with a grey back; 10 silently wrong, "
-    "theta 0.3-1.9 deg or the rim 0.3-0.6 %; 3 warned): bench/robustness.md, 'Random scenes'"))
+    "mostly 'no free surface found' on front-lit drums with a grey back; 11 silently wrong, "
+    "theta 0.3-1.9 deg or the rim 0.3-0.6 %; 2 warned): bench/robustness.md, 'Random scenes'"))
 def test_random_scenes_fast(tmp_path_factory):
     _acceptance(*_run_suite(RANDOM_FAST, tmp_path_factory))
 
