@@ -514,14 +514,15 @@ def test_end_to_end_on_a_tiny_dem_run(tiny_run):
     assert (low["vx_m_s"] < 0).all()
     np.testing.assert_allclose(low["vx_m_s"], low["vx_drum_m_s"], rtol=0.35)
     assert p[p["z_m"] < H]["vx_m_s"].iloc[-1] > 0
-    # a drum of 7 layers has a flowing layer of about two: the model does not explain it (R^2
-    # 0.69 here), and the status must say so rather than "ok" (issue #21)
-    from drumpiv.dem.analysis import fit_quality_problems
-
-    problems = fit_quality_problems(r2=s["vx_fit_r2"], rmse_m_s=s["vx_fit_rmse_m_s"],
-                                    vmax_m_s=s["vx_fit_rmse_m_s"] / s["vx_fit_rmse_over_vmax"],
-                                    at_bound=s["vx_fit_at_bound"])
-    assert s["vx_fit_status"] == ("ok" if not problems else "poor: " + "; ".join(problems))
+    # a drum of 7 layers has a flowing layer of about two: the model does not explain it, and
+    # the status must say so rather than "ok" (issue #21). R^2 recomputed here from the
+    # profile's own columns (measured v_x against the fitted model's), not the fit's report.
+    fitted = p[(p["z_m"] <= H) & np.isfinite(p["vx_m_s"]) & np.isfinite(p["vx_model_m_s"])]
+    res = fitted["vx_m_s"] - fitted["vx_model_m_s"]
+    dev = fitted["vx_m_s"] - fitted["vx_m_s"].mean()
+    r2 = 1.0 - float((res**2).sum() / (dev**2).sum())
+    assert r2 < 0.9, r2
+    assert s["vx_fit_status"].startswith("poor: ") and "R^2" in s["vx_fit_status"]
 
 
 def state_revolutions_of(ds):

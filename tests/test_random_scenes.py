@@ -69,29 +69,27 @@ def _bed_and_back(scene):
 
 
 def test_grains_barely_brighter_than_the_back_are_drawn_so():
-    """Scenes drawn with a low contrast show a bed only a little above the back on the
-    frame itself (measured on the pixels, not read from the parameters); high-contrast ones
-    a lot more. Checked on glare-free, front-lit, grey scenes."""
-    seen = []
-    for seed in range(200):
+    """The bed's brightness above the back, measured on the frame's pixels (not read from the
+    parameters), follows the drawn grain level above the back, down to low contrasts.
+    Checked on glare-free, front-lit, evenly lit grey scenes."""
+    drawn, measured = [], []
+    for seed in range(300):
         sc = random_scene(seed)
-        if sc.glare_items or sc.backlit or sc.colour != "grey" or sc.light_gradient:
+        if (sc.glare_items or sc.backlit or sc.colour != "grey" or sc.light_gradient
+                or sc.vignetting):
             continue
         bed, back = _bed_and_back(sc)
-        seen.append((sc.extra["strengths"]["contrast"], bed - back, sc))
-        if len(seen) >= 8:
-            break
-    assert len(seen) >= 5
-    for _contrast, diff, sc in seen:
+        back_level = float(np.mean(sc.back_rgb))
         lo, hi = sc.grain_levels
-        assert diff > 0, f"seed {sc.seed}: the bed is not brighter than the back"
-        # grains cover ~0.7 of the bed, the rest shows the back; shading darkens by <= 18 %
-        back_level = float(np.mean(sc.back_rgb)) if sc.back_rgb else 0.0
-        assert diff < hi - back_level + 0.05, f"seed {sc.seed}: bed brighter than drawn"
-    low = [d for c, d, _ in seen if c > 0.6]
-    high = [d for c, d, _ in seen if c < 0.3]
-    if low and high:
-        assert max(low) < min(high) + 0.15
+        assert bed - back > 0, f"seed {sc.seed}: the bed is not brighter than the back"
+        # grains cover part of the bed, the rest shows the back; shading only darkens
+        assert bed - back < hi - back_level + 0.05, f"seed {sc.seed}: bed brighter than drawn"
+        drawn.append(0.5 * (lo + hi) - back_level)
+        measured.append(bed - back)
+        if len(drawn) >= 8:
+            break
+    assert len(drawn) >= 5
+    assert np.corrcoef(drawn, measured)[0, 1] > 0.8, list(zip(drawn, measured, strict=True))
 
 
 def _run_suite(cases, tmp_path_factory):
