@@ -7,9 +7,9 @@ from pathlib import Path
 from drumpiv.api._parse import numbers
 from drumpiv.api._repr import html_summary, text_summary
 from drumpiv.api._warn import emit
-from drumpiv.errors import DrumpivError, InputError
+from drumpiv.errors import DrumpivError, InputError, UsageError
 
-__all__ = ["calibrate", "CalibrationResult"]
+__all__ = ["calibrate", "find_calibration", "CalibrationResult"]
 
 
 def calibrate(video, *, drum_diameter=None, out=None, setup=None, fps=None, rotation="auto",
@@ -32,55 +32,81 @@ def calibrate(video, *, drum_diameter=None, out=None, setup=None, fps=None, rota
         ``.calibration`` (the record ``analyze`` reads), ``.toml``, ``.warnings``,
         ``.plot(ax)`` (the overlay), ``.write(path)``.
     """
+    try:
+        result = find_calibration(
+            video, drum_diameter=drum_diameter, setup=setup, fps=fps, rotation=rotation,
+            grain_diameter=grain_diameter, slice_width_d=slice_width_d, start_s=start_s,
+            duration_s=duration_s, n_frames=n_frames, allow_truncated=allow_truncated,
+            center_px=center_px, radius_px=radius_px, roll_deg=roll_deg, level_line=level_line,
+            plumb_line=plumb_line, max_ellipse=max_ellipse, mask=mask)
+    except DrumpivError as exc:  # a usage error of the command line is bad input here
+        if isinstance(exc, InputError) and not isinstance(exc, UsageError):
+            raise
+        raise InputError(str(exc)) from None
+    if out is not None:
+        result.write(out)
+    emit(result.warnings)
+    return result
+
+
+def find_calibration(video, *, drum_diameter=None, setup=None, fps=None, rotation="auto",
+                     grain_diameter=None, slice_width_d=6.0, start_s=0.0, duration_s=None,
+                     n_frames=100, allow_truncated=False, center_px=None, radius_px=None,
+                     roll_deg=None, level_line=None, plumb_line=None, max_ellipse=0.03,
+                     mask=None) -> CalibrationResult:
+    """:func:`calibrate` without writing or warning, and with the options' own errors as
+    :class:`~drumpiv.errors.UsageError` (the command's path: they keep their exit code 2)."""
     from drumpiv.camera.calibration import roll_from_level_line, roll_from_plumb_line
     from drumpiv.campaign.setup import calibrate_options
     from drumpiv.pipeline.calibrate import calibrate_video, calibration_warnings
 
-    given, _ = calibrate_options({"drum_diameter": drum_diameter,
-                                  "grain_diameter": grain_diameter, "mask": mask},
-                                 video=video, setup=setup)
+    try:
+        given, _ = calibrate_options({"drum_diameter": drum_diameter,
+                                      "grain_diameter": grain_diameter, "mask": mask},
+                                     video=video, setup=setup)
+    except InputError as exc:  # a bad set-up file is bad usage, as a bad option
+        raise UsageError(str(exc)) from None
     drum_diameter, grain_diameter, mask = (given.get("drum_diameter"),
                                            given.get("grain_diameter"), given.get("mask"))
+    problems = []
     if drum_diameter is None:
-        raise InputError("missing drum_diameter (or [drum] inner_diameter_m in drumpiv.toml)")
+        problems.append("missing the drum's inner diameter (--drum-diameter, or [drum] "
+                        "inner_diameter_m in drumpiv.toml)")
     if rotation not in ("auto", "cw", "ccw"):
-        raise InputError(f"rotation must be auto, cw or ccw, got {rotation!r}")
+        problems.append(f"rotation must be auto, cw or ccw, got {rotation!r}")
     if sum(v is not None for v in (roll_deg, level_line, plumb_line)) > 1:
-        raise InputError("give one of roll_deg, level_line, plumb_line")
+        problems.append("give one of --roll-deg, --level-line, --plumb-line")
     if (center_px is None) != (radius_px is None):
-        raise InputError("give both center_px and radius_px, or neither")
+        problems.append("give both --center-px X,Y and --radius-px R, or neither")
     if n_frames < 1:
-        raise InputError("n_frames must be at least 1")
+        problems.append("--n-frames must be at least 1")
     if not 0 <= max_ellipse < 0.5:
-        raise InputError(f"max_ellipse must be in [0, 0.5), got {max_ellipse}")
+        problems.append(f"--max-ellipse must be in [0, 0.5), got {max_ellipse}")
+    if problems:
+        raise UsageError("; ".join(problems))
     roll_source = "given" if roll_deg is not None else None
     roll_line = None
-    if level_line is not None:
-        roll_line = numbers(level_line, 4, "level_line")
-        roll_deg, roll_source = roll_from_level_line(roll_line), "level-line"
-    elif plumb_line is not None:
-        roll_line = numbers(plumb_line, 4, "plumb_line")
-        roll_deg, roll_source = roll_from_plumb_line(roll_line), "plumb-line"
-    if roll_deg is not None and not abs(roll_deg) <= 45:
-        raise InputError(f"the camera roll must be within +-45 deg, got {roll_deg:g}")
     try:
-        run = calibrate_video(video, drum_diameter_m=drum_diameter, fps=fps, rotation=rotation,
-                              start_s=start_s, duration_s=duration_s, n_frames=n_frames,
-                              grain_diameter_m=grain_diameter, allow_truncated=allow_truncated,
-                              center_px=numbers(center_px, 2, "center_px"),
-                              radius_px=radius_px, roll_deg=roll_deg, roll_source=roll_source,
-                              max_ellipse=max_ellipse, mask=mask)
-    except DrumpivError as exc:
-        if isinstance(exc, InputError):
-            raise
-        raise InputError(str(exc)) from None
+        if level_line is not None:
+            roll_line = numbers(level_line, 4, "--level-line")
+            roll_deg, roll_source = roll_from_level_line(roll_line), "level-line"
+        elif plumb_line is not None:
+            roll_line = numbers(plumb_line, 4, "--plumb-line")
+            roll_deg, roll_source = roll_from_plumb_line(roll_line), "plumb-line"
+        center = numbers(center_px, 2, "--center-px")
+    except InputError as exc:
+        raise UsageError(str(exc)) from None
+    if roll_deg is not None and not abs(roll_deg) <= 45:
+        raise UsageError(f"the camera roll must be within +-45 deg, got {roll_deg:g}")
+    run = calibrate_video(video, drum_diameter_m=drum_diameter, fps=fps, rotation=rotation,
+                          start_s=start_s, duration_s=duration_s, n_frames=n_frames,
+                          grain_diameter_m=grain_diameter, allow_truncated=allow_truncated,
+                          center_px=center, radius_px=radius_px, roll_deg=roll_deg,
+                          roll_source=roll_source, max_ellipse=max_ellipse, mask=mask)
     result = CalibrationResult(run, video=video, slice_width_m=(
         slice_width_d * grain_diameter if grain_diameter else None))
     result.roll_line, result.roll_source = roll_line, roll_source
     result.warnings = calibration_warnings(run.calibration, roll_line, roll_source)
-    if out is not None:
-        result.write(out)
-    emit(result.warnings)
     return result
 
 

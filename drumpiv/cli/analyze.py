@@ -127,7 +127,6 @@ def analyze(
     from drumpiv.api._analyze import analyze_settings, run_analysis
 
     json_mode(as_json)
-    from drumpiv.cli.calibrate import parse_floats
     from drumpiv.io import output_lock
     from drumpiv.pipeline.outputs import default_out_dir
     from drumpiv.pipeline.pool import worker_pool
@@ -172,7 +171,7 @@ def analyze(
         fps=fps, allow_truncated=allow_truncated, jobs=jobs,
         include_non_rolling=include_non_rolling, radius_px=radius_px, full_field=full_field,
         full_field_every=full_field_every,
-        center_px=parse_floats(center_px, 2, "--center-px") if center_px is not None else None,
+        center_px=center_px,  # "X,Y": parsed (and refused by name) with the other options
     )
     try:
         settings, setup_used = analyze_settings(videos, setup=setup, **options)

@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-import math
-import warnings
 from pathlib import Path
 
 import typer
 
-from drumpiv.api._warn import DrumpivWarning
 from drumpiv.cli._app import JSON_HELP, app, console, json_mode, print_json
-from drumpiv.errors import InputError, UsageError
+from drumpiv.errors import UsageError
 
 
 @app.command()
@@ -69,52 +66,23 @@ def calibrate(
     as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
 ) -> None:
     """Find the drum rim and scale on a video and write a calibration TOML and an overlay PNG."""
-    from drumpiv.api._calibrate import calibrate as find_calibration
+    from drumpiv.api._calibrate import find_calibration
     from drumpiv.camera.calibration import (
         LEVEL_UNKNOWN,
         WARN_ELLIPSE,
         WARN_LENS_TURN_DEG,
         lens_turn_of_line_deg,
     )
-    from drumpiv.campaign.setup import calibrate_options
 
     json_mode(as_json)
-    try:
-        given, _ = calibrate_options({"drum_diameter": drum_diameter,
-                                      "grain_diameter": grain_diameter, "mask": mask},
-                                     video=video, setup=setup)
-    except InputError as exc:  # a bad set-up file is bad usage, as a bad option
-        raise UsageError(str(exc)) from None
-    drum_diameter, grain_diameter, mask = (given.get("drum_diameter"),
-                                           given.get("grain_diameter"), given.get("mask"))
-    if drum_diameter is None:
-        raise UsageError("missing --drum-diameter (or [drum] inner_diameter_m in drumpiv.toml)")
-    if rotation not in ("auto", "cw", "ccw"):
-        raise UsageError(f"--rotation must be auto, cw or ccw, got {rotation!r}")
-    if n_frames < 1:
-        raise UsageError("--n-frames must be at least 1")
-    if not 0 <= max_ellipse < 0.5:
-        raise UsageError(f"--max-ellipse must be in [0, 0.5), got {max_ellipse}")
-    if roll_deg is not None and not abs(roll_deg) <= 45:
-        raise UsageError(f"the camera roll must be within +-45 deg, got {roll_deg:g}")
     if out.suffix.lower() != ".toml":
         raise UsageError(f"--out must name a .toml file, got {out}")
-    if sum(v is not None for v in (roll_deg, level_line, plumb_line)) > 1:
-        raise UsageError("give one of --roll-deg, --level-line, --plumb-line")
-    if (center_px is None) != (radius_px is None):
-        raise UsageError("give both --center-px X,Y and --radius-px R, or neither")
-    lines = {name: parse_floats(text, 4, opt) for name, text, opt in (
-        ("level_line", level_line, "--level-line"), ("plumb_line", plumb_line, "--plumb-line"))
-        if text is not None}
-    center = parse_floats(center_px, 2, "--center-px") if center_px is not None else None
-    options = dict(drum_diameter=drum_diameter, fps=fps, rotation=rotation,
-                   grain_diameter=grain_diameter, slice_width_d=slice_width_d, start_s=start_s,
-                   duration_s=duration_s, n_frames=n_frames, allow_truncated=allow_truncated,
-                   center_px=center, radius_px=radius_px, roll_deg=roll_deg,
-                   max_ellipse=max_ellipse, mask=mask, **lines)
-    with warnings.catch_warnings():  # printed below
-        warnings.simplefilter("ignore", DrumpivWarning)
-        result = find_calibration(video, **options)
+    result = find_calibration(
+        video, drum_diameter=drum_diameter, setup=setup, fps=fps, rotation=rotation,
+        grain_diameter=grain_diameter, slice_width_d=slice_width_d, start_s=start_s,
+        duration_s=duration_s, n_frames=n_frames, allow_truncated=allow_truncated,
+        center_px=center_px, radius_px=radius_px, roll_deg=roll_deg, level_line=level_line,
+        plumb_line=plumb_line, max_ellipse=max_ellipse, mask=mask)
     result.write(out)
     run, cal, roll_source = result.run, result.calibration, result.roll_source
     png = out.with_suffix(".png")
@@ -165,15 +133,3 @@ def calibrate(
             "  [yellow]no free surface found in the sampled frames: rotation left "
             f"'{cal.rotation}'[/yellow]"
         )
-
-
-def parse_floats(text: str, n: int, option: str) -> tuple[float, ...]:
-    """``"1.5,2"`` -> ``(1.5, 2.0)``; a UsageError naming the option otherwise."""
-    parts = [p.strip() for p in str(text).split(",")]
-    try:
-        values = tuple(float(p) for p in parts)
-    except ValueError:
-        values = ()
-    if len(values) != n or not all(map(math.isfinite, values)):
-        raise UsageError(f"{option} takes {n} comma-separated numbers, got {text!r}")
-    return values
