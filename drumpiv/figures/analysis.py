@@ -30,25 +30,14 @@ __all__ = [
 ]
 
 
-def plot_profile(
-    z_m,
-    vx_m_s,
-    vx_err_m_s,
-    *,
-    H_m,
-    omega_rad_s,
-    R_m,
-    model_z_m=None,
-    model_vx_m_s=None,
-    fit_label="model",
-    title="",
-    path,
-) -> Path:
-    """v_x(z) with error bars, the model and the solid-body line; z/H up, v_x across."""
+def plot_profile(z_m, vx_m_s, vx_err_m_s, *, path, **kwargs) -> Path:
+    """v_x(z) with error bars, the model and the solid-body line; z/H up, v_x across.
+
+    The keywords are :func:`draw_profile`'s (``H_m``, ``omega_rad_s``, ``R_m`` and the optional
+    model line, its label, the title); the PNG is written at ``path``.
+    """
     fig, ax = new_figure(figsize=(5.0, 5.2))
-    draw_profile(ax, z_m, vx_m_s, vx_err_m_s, H_m=H_m, omega_rad_s=omega_rad_s, R_m=R_m,
-                 model_z_m=model_z_m, model_vx_m_s=model_vx_m_s, fit_label=fit_label,
-                 title=title)
+    draw_profile(ax, z_m, vx_m_s, vx_err_m_s, **kwargs)
     return save_figure(fig, path)
 
 
@@ -66,7 +55,8 @@ def draw_profile(
     fit_label="model",
     title="",
 ):
-    """:func:`plot_profile`'s drawing on the given matplotlib axes (a notebook's); returns them."""
+    """v_x(z) with error bars, the model and the solid-body line on the given matplotlib axes
+    (a notebook's, or :func:`plot_profile`'s); returns them."""
     z = np.asarray(z_m)
     zz = np.linspace(0, H_m, 200)
     ax.plot(
