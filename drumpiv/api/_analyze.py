@@ -252,24 +252,14 @@ class Analysis:
     def plot(self, ax=None):
         """v_x(z) with its error bars, the fitted model and the solid-body line, on ``ax``
         (the current axes of pyplot when None); returns the axes."""
-        import numpy as np
-
         from drumpiv.figures.analysis import draw_profile
+        from drumpiv.pipeline.figure_plan import profile_figure
 
         if ax is None:
             import matplotlib.pyplot as plt
 
             ax = plt.gca()
-        cond, fit = self.result.condition, self.result.fit
-        prof = cond.profile
-        zz = np.linspace(0, cond.H_fit_m, 300)
-        d = fit.to_dict()
-        label = (f"model: $z_0/H$={d['z0_over_H']:.2f}, $\\lambda/H$={d['lambda_over_H']:.2f}"
-                 f" (k={d['k']:g}, $\\xi$={d['xi']:g})")
-        return draw_profile(ax, prof.z_m, prof.vx_m_s, prof.vx_sem_m_s, H_m=cond.H_fit_m,
-                            omega_rad_s=self.result.settings.omega_rad_s, R_m=cond.R_m,
-                            model_z_m=zz, model_vx_m_s=fit.predict(zz), fit_label=label,
-                            title=f"$\\theta$ = {cond.theta_deg:.1f}°, {len(cond.runs)} run(s)")
+        return draw_profile(ax, **profile_figure(self.result))
 
     def _summary_rows(self) -> list[tuple[str, str]]:
         f = self.fit

@@ -220,19 +220,13 @@ class FitRun:
 
     def plot(self, ax=None):
         """The fitted profile with the model and the drum's line on ``ax``; returns the axes."""
-        import numpy as np
-
-        from drumpiv.figures.analysis import draw_profile
+        from drumpiv.figures.analysis import draw_profile, profile_fit_figure
 
         if ax is None:
             import matplotlib.pyplot as plt
 
             ax = plt.gca()
-        r = self.result
-        zz = np.linspace(0.0, r.H_m, 300)
-        return draw_profile(ax, r.z_m, r.vx_m_s, r.sem_m_s, H_m=r.H_m, omega_rad_s=r.omega_rad_s,
-                            R_m=r.R_m, model_z_m=zz, model_vx_m_s=r.predict(zz),
-                            fit_label=f"model (k={r.k:.3g}, $\\xi$={r.xi:.3g})")
+        return draw_profile(ax, **profile_fit_figure(self.result))
 
     def __repr__(self) -> str:
         f = self.fit

@@ -24,6 +24,7 @@ __all__ = [
     "plot_profile",
     "draw_profile",
     "plot_profile_fit",
+    "profile_fit_figure",
     "plot_frame_overlay",
     "plot_vector_field",
     "plot_profile_bands",
@@ -110,15 +111,20 @@ def plot_profile_fit(fit, path, *, title: str = "") -> Path:
     -------
     pathlib.Path
     """
+    return plot_profile(**profile_fit_figure(fit), title=title, path=path)
+
+
+def profile_fit_figure(fit) -> dict:
+    """The keyword arguments of :func:`draw_profile` for a
+    :class:`drumpiv.model.fit.ProfileFit`: its points, its model line and its legend."""
     zz = np.linspace(0.0, fit.H_m, 300)
     label = (f"model: $z_0/H$={fit.z0_over_H:.2f}, $\\lambda/H$={fit.lambda_over_H:.2f}"
              f" (k={fit.k:.3g}, $\\xi$={fit.xi:.3g})")
     if fit.quality != "ok":
         label += f"\nquality: {fit.quality}"
-    return plot_profile(
-        fit.z_m, fit.vx_m_s, fit.sem_m_s, H_m=fit.H_m, omega_rad_s=fit.omega_rad_s, R_m=fit.R_m,
-        model_z_m=zz, model_vx_m_s=fit.predict(zz), fit_label=label, title=title, path=path,
-    )
+    return dict(z_m=fit.z_m, vx_m_s=fit.vx_m_s, vx_err_m_s=fit.sem_m_s, H_m=fit.H_m,
+                omega_rad_s=fit.omega_rad_s, R_m=fit.R_m, model_z_m=zz,
+                model_vx_m_s=fit.predict(zz), fit_label=label)
 
 
 def _to_image(drum, x_s, z, theta, rotation):

@@ -29,6 +29,28 @@ def submit_figures(res, fig_dir, executor) -> dict:
             for name, (fn, kw) in figure_jobs(res, fig_dir).items()}
 
 
+def model_label(res) -> str:
+    """The legend of the fitted model's line: z0/H, lambda/H and the fixed k, xi."""
+    fitd = res.fit.to_dict()
+    return (f"model: $z_0/H$={fitd['z0_over_H']:.2f}, $\\lambda/H$={fitd['lambda_over_H']:.2f}"
+            f" (k={res.settings.k:g}, $\\xi$={res.settings.xi:g})")
+
+
+def profile_figure(res) -> dict:
+    """The keyword arguments of :func:`drumpiv.figures.analysis.draw_profile` for an
+    ``analyze`` result: the combined profile, the model to H_Sigma, the solid-body line."""
+    cond, s = res.condition, res.settings
+    prof = cond.profile
+    zz = np.linspace(0, cond.H_fit_m, 300)
+    return dict(
+        z_m=prof.z_m, vx_m_s=prof.vx_m_s, vx_err_m_s=prof.vx_sem_m_s, H_m=cond.H_fit_m,
+        omega_rad_s=s.omega_rad_s, R_m=cond.R_m, model_z_m=zz,
+        model_vx_m_s=res.fit.predict(zz), fit_label=model_label(res),
+        title=(f"$\\theta$ = {cond.theta_deg:.1f}°, $H_\\Sigma$ = {cond.H_fit_m:.3g} m, "
+               f"{len(cond.runs)} run(s)"),
+    )
+
+
 def figure_jobs(res, fig_dir) -> dict:
     """The figures of a result as ``{name: (function name, keyword arguments)}``."""
     import pandas as pd
@@ -38,28 +60,10 @@ def figure_jobs(res, fig_dir) -> dict:
     s = res.settings
     prof = cond.profile
     zz = np.linspace(0, cond.H_fit_m, 300)
-    fitd = res.fit.to_dict()
-    label = (
-        f"model: $z_0/H$={fitd['z0_over_H']:.2f}, $\\lambda/H$={fitd['lambda_over_H']:.2f}"
-        f" (k={s.k:g}, $\\xi$={s.xi:g})"
-    )
+    label = model_label(res)
     jobs = {}
-    jobs["figures/profile.png"] = ("plot_profile", dict(
-        z_m=prof.z_m,
-        vx_m_s=prof.vx_m_s,
-        vx_err_m_s=prof.vx_sem_m_s,
-        H_m=cond.H_fit_m,
-        omega_rad_s=s.omega_rad_s,
-        R_m=cond.R_m,
-        model_z_m=zz,
-        model_vx_m_s=res.fit.predict(zz),
-        fit_label=label,
-        title=(
-            f"$\\theta$ = {cond.theta_deg:.1f}°, $H_\\Sigma$ = {cond.H_fit_m:.3g} m, "
-            f"{len(cond.runs)} run(s)"
-        ),
-        path=fig_dir / "profile.png",
-    ))
+    jobs["figures/profile.png"] = ("plot_profile", dict(**profile_figure(res),
+                                                        path=fig_dir / "profile.png"))
     series = pd.concat([r.surface for r in cond.runs], ignore_index=True)
     jobs["figures/theta.png"] = ("plot_theta", dict(series=series, path=fig_dir / "theta.png"))
     # pair mode keeps one pair's vectors; ensemble mode has no per-pair field, only the frame
