@@ -95,7 +95,8 @@ def test_every_module_belongs_to_a_stage():
     assert not unknown, f"modules outside the stages of RANK (add them, or move them): {unknown}"
 
 
-def test_imports_run_down_the_stages(graph):
+def _upward(graph) -> list[str]:
+    """The imports of ``graph`` that go up or sideways between stages."""
     wrong = []
     for src, targets in graph.items():
         s = _stage(src)
@@ -103,12 +104,11 @@ def test_imports_run_down_the_stages(graph):
             u = _stage(t)
             if u != s and not RANK[u] < RANK[s]:
                 wrong.append(f"{src} -> {t}")
-    assert not wrong, "imports that go up or sideways between stages:\n" + "\n".join(sorted(wrong))
+    return sorted(wrong)
 
 
-def test_no_import_cycles(graph):
-    """No cycle between modules, function-level imports included (the figures/plan cycle of
-    issue #23 was one of those)."""
+def _cycles(graph) -> list[list[str]]:
+    """The import cycles of ``graph`` (depth-first; each cycle found once per entry)."""
     state: dict[str, int] = {}
     cycles = []
 
@@ -128,6 +128,18 @@ def test_no_import_cycles(graph):
     for n in sorted(graph):
         if not state.get(n):
             visit(n, [])
+    return cycles
+
+
+def test_imports_run_down_the_stages(graph):
+    wrong = _upward(graph)
+    assert not wrong, "imports that go up or sideways between stages:\n" + "\n".join(wrong)
+
+
+def test_no_import_cycles(graph):
+    """No cycle between modules, function-level imports included (the figures/plan cycle of
+    issue #23 was one of those)."""
+    cycles = _cycles(graph)
     assert not cycles, "import cycles:\n" + "\n".join(" -> ".join(c) for c in cycles)
 
 
@@ -170,7 +182,8 @@ def test_help_is_cheap(argv):
 
 
 def test_the_layering_check_can_fail(tmp_path):
-    """The checks above on a drawn graph: an upward import and a cycle are both reported."""
+    """The checks above on drawn graphs: a function-level upward import is read and reported,
+    and so is the old figures/plan cycle."""
     mods = {"drumpiv.camera.video": None, "drumpiv.pipeline.run": None}
     p = tmp_path / "drumpiv" / "camera"
     p.mkdir(parents=True)
@@ -178,4 +191,9 @@ def test_the_layering_check_can_fail(tmp_path):
     f.write_text("def f():\n    from drumpiv.pipeline.run import analyze\n")
     got = _imports(f, "drumpiv.camera.video", mods)
     assert got == {"drumpiv.pipeline.run"}
-    assert not RANK[_stage("drumpiv.pipeline.run")] < RANK[_stage("drumpiv.camera.video")]
+    assert _upward({"drumpiv.camera.video": got, "drumpiv.pipeline.run": set()}) == [
+        "drumpiv.camera.video -> drumpiv.pipeline.run"]
+    old = {"drumpiv.figures.analysis": {"drumpiv.figures.plan"},
+           "drumpiv.figures.plan": {"drumpiv.figures.analysis"}}
+    assert _cycles(old) == [["drumpiv.figures.analysis", "drumpiv.figures.plan",
+                             "drumpiv.figures.analysis"]]
