@@ -581,13 +581,12 @@ def _check_states(ds):
 
 
 def fit_phi_piecewise(z_m, phi, *, z_min_m=None, z_max_m=None, weights=None) -> dict:
-    """z_s, phi_s, z_c, phi_c from a continuous piecewise-linear fit of phi(z).
+    """z_s, phi_s, z_c, phi_c of phi(z) by the paper's three zones, as a dict.
 
-    The fitted shape is the paper's Fig. fig_3: phi = phi_s for z < z_s, linear from phi_s to
-    phi_c between z_s and z_c (eq:phi_generic), then a second, free linear piece up to the top
-    (the dilute layer at the surface, where phi "diverges"), all continuous. Every pair of
-    breakpoints among the layer centres is tried and the three values solved by linear least
-    squares, so the global minimum is found.
+    The fit is :func:`drumpiv.model.fit.fit_packing_fraction` (Fig. fig_3, eq:phi_generic):
+    phi = phi_s below z_s, a linear decline from z_s to z_c, the divergence above z_c (a
+    steeper line as far as it fits, then layers left out), and the wall's layers left out at
+    the bottom.
 
     Parameters
     ----------
@@ -601,49 +600,33 @@ def fit_phi_piecewise(z_m, phi, *, z_min_m=None, z_max_m=None, weights=None) -> 
     Returns
     -------
     dict
-        ``z_s_m, phi_s, z_c_m, phi_c, phi_bar, rms`` (phi_bar: mean of the measured phi between
-        z_s and z_c); NaN when fewer than 5 layers are usable.
+        ``z_s_m, phi_s, z_c_m, phi_c, phi_bar, rms`` (phi_bar: weighted mean of the measured
+        phi between z_s and z_c) and ``packing`` (the :class:`~drumpiv.model.fit.PackingFit`);
+        NaN (and ``packing`` None) when fewer than 6 layers are usable or no declining zone
+        is found.
     """
+    from drumpiv.model.fit import fit_packing_fraction  # noqa: PLC0415  (scipy: lazy)
+
     z = np.asarray(z_m, dtype=float)
     p = np.asarray(phi, dtype=float)
     w = np.ones_like(z) if weights is None else np.asarray(weights, dtype=float)
-    ok = np.isfinite(z) & np.isfinite(p) & (w > 0)
-    if z_min_m is not None:
-        ok &= z >= z_min_m
-    if z_max_m is not None:
-        ok &= z <= z_max_m
-    z, p, w = z[ok], p[ok], w[ok]
+    ok = np.isfinite(z) & np.isfinite(p) & np.isfinite(w) & (w > 0)
     nan = {"z_s_m": np.nan, "phi_s": np.nan, "z_c_m": np.nan, "phi_c": np.nan,
-           "phi_bar": np.nan, "rms": np.nan}
-    if len(z) < 5:
+           "phi_bar": np.nan, "rms": np.nan, "packing": None}
+    try:
+        pf = fit_packing_fraction(z[ok], p[ok], z_min_m=z_min_m, z_max_m=z_max_m,
+                                  weights=w[ok])
+    except InputError:
         return nan
-    order = np.argsort(z)
-    z, p, w = z[order], p[order], w[order]
-    sw = np.sqrt(w)
-    z_top = z[-1]
-    best = (np.inf, None)
-    for i in range(1, len(z) - 2):
-        zs = z[i]
-        for j in range(i + 1, len(z) - 1):
-            zc = z[j]
-            b1 = np.where(z <= zs, 1.0, np.clip((zc - z) / (zc - zs), 0.0, 1.0))
-            b2 = np.where(z <= zc, np.clip((z - zs) / (zc - zs), 0.0, 1.0),
-                          np.clip((z_top - z) / (z_top - zc), 0.0, 1.0))
-            b3 = np.clip((z - zc) / (z_top - zc), 0.0, 1.0)
-            A = np.column_stack([b1, b2, b3]) * sw[:, None]
-            coef, *_ = np.linalg.lstsq(A, p * sw, rcond=None)
-            res = float(np.sum((A @ coef - p * sw) ** 2))
-            if res < best[0]:
-                best = (res, (zs, zc, coef))
-    res, (zs, zc, coef) = best
-    liquid = (z >= zs) & (z <= zc)
+    liquid = ok & (z >= pf.z_s_m) & (z <= pf.z_c_m)
     return {
-        "z_s_m": float(zs),
-        "phi_s": float(coef[0]),
-        "z_c_m": float(zc),
-        "phi_c": float(coef[1]),
-        "phi_bar": float(np.average(p[liquid], weights=w[liquid])),
-        "rms": float(np.sqrt(res / np.sum(w))),
+        "z_s_m": pf.z_s_m,
+        "phi_s": pf.phi_s,
+        "z_c_m": pf.z_c_m,
+        "phi_c": pf.phi_c,
+        "phi_bar": float(np.average(p[liquid], weights=w[liquid])) if liquid.any() else np.nan,
+        "rms": pf.rmse,
+        "packing": pf,
     }
 
 
@@ -1147,6 +1130,10 @@ def analyze_states(
         "z_s_m": phi_fit["z_s_m"],
         "z_c_m": phi_fit["z_c_m"],
         "phi_fit_source": phi_fit["source"],
+        # the layers the phi fit left to the wall and to the divergence (not modelled)
+        "phi_fit_z_top_m": _packing_attr(phi_fit, "z_top_m"),
+        "phi_fit_n_top_excluded": _packing_attr(phi_fit, "n_top_excluded"),
+        "phi_fit_n_wall_excluded": _packing_attr(phi_fit, "n_wall_excluded"),
         "H_m": H,
         "H_std_m": float(np.std(series["H_m"].to_numpy()[mask])),
         "R_m": R,
@@ -1207,27 +1194,20 @@ def _grain_density(ds, areas):
     raise InputError("the states need density_kg_m2 or mass_kg for the stress model")
 
 
+def _packing_attr(phi_fit, name):
+    pf = phi_fit.get("packing")
+    return getattr(pf, name) if pf is not None else np.nan
+
+
 def _phi_fit(prof, *, z_min_m, z_max_m):
-    """z_s, phi_s, ... through drumpiv.model.fit.fit_packing_fraction, else the local fit."""
-    sel = (prof["z_m"] >= z_min_m) & (prof["z_m"] <= z_max_m) & np.isfinite(prof["phi"])
-    try:
-        from drumpiv.model.fit import fit_packing_fraction  # noqa: PLC0415
-    except ImportError:
-        fit_packing_fraction = None
-    if fit_packing_fraction is not None and sel.sum() >= 5:
-        try:
-            pf = fit_packing_fraction(prof["z_m"][sel].to_numpy(), prof["phi"][sel].to_numpy())
-            z_s, z_c = float(pf.z_s_m), float(pf.z_c_m)
-            liquid = sel & (prof["z_m"] >= z_s) & (prof["z_m"] <= z_c)
-            return {"z_s_m": z_s, "phi_s": float(pf.phi_s), "z_c_m": z_c,
-                    "phi_c": float(pf.phi_c),
-                    "phi_bar": float(prof["phi"][liquid].mean()) if liquid.any() else np.nan,
-                    "source": "drumpiv.model.fit.fit_packing_fraction", "packing": pf}
-        except Exception:  # fall back to the local fit rather than lose the analysis
-            pass
+    """z_s, phi_s, ... of the profile by the three-zone fit, weighted by the grains per layer.
+
+    The weights matter: the top layers hold few grains (their phi is noisy), and unweighted
+    they weighed as much as the deep ones.
+    """
     out = fit_phi_piecewise(prof["z_m"], prof["phi"], z_min_m=z_min_m, z_max_m=z_max_m,
                             weights=prof["n"])
-    out["source"] = "drumpiv.dem.analysis.fit_phi_piecewise"
+    out["source"] = "drumpiv.model.fit.fit_packing_fraction (three zones, weighted by n)"
     return out
 
 

@@ -951,9 +951,33 @@ def fit_global_k(
 
 @dataclass
 class PackingFit:
-    """Piecewise-linear phi(z): phi_s below z_s, a line to phi_c at z_c, a steeper line above.
+    """The three zones of phi(z) (Fig. fig_3, eq:phi_generic), from :func:`fit_packing_fraction`.
 
-    ``slope_top_per_m`` is the slope above z_c (the collisional layer, where phi "diverges").
+    phi = phi_s below z_s (the solid bed), a line from phi_s at z_s to phi_c at z_c (the liquid
+    zone), and above z_c the collisional layer where phi "diverges": a steeper line up to
+    ``z_top_m`` (``slope_top_per_m``), then layers left to the divergence and not modelled.
+    Layers below ``z_wall_m`` (phi lowered by the wall, 1-2 d) are not modelled either.
+
+    Attributes
+    ----------
+    phi_s, phi_c : float
+        Packing fraction of the solid bed and at z_c.
+    z_s_m, z_c_m : float
+        The break points: start of the linear decline, start of the divergence (m).
+    slope_liquid_per_m, slope_top_per_m : float
+        Slopes dphi/dz between z_s and z_c and above z_c (1/m).
+    rmse : float
+        RMS residual of the modelled layers (unweighted).
+    n_points : int
+        Layers in the fitted range.
+    z_wall_m, z_top_m : float
+        Lowest and highest modelled layers; the layers below and above are the wall's and the
+        divergence's.
+    n_wall_excluded, n_top_excluded : int
+        How many layers were left to the wall and to the divergence.
+    sigma_phi : float
+        Noise of phi at unit weight used to price a layer left out (see the Notes of
+        :func:`fit_packing_fraction`).
     """
 
     phi_s: float
@@ -964,9 +988,14 @@ class PackingFit:
     slope_top_per_m: float
     rmse: float
     n_points: int
+    z_wall_m: float = float("nan")
+    z_top_m: float = float("nan")
+    n_wall_excluded: int = 0
+    n_top_excluded: int = 0
+    sigma_phi: float = float("nan")
 
     def predict(self, z_m):
-        """phi(z) of the three-segment fit."""
+        """phi(z) of the three modelled pieces (meaningful between z_wall_m and z_top_m)."""
         z = np.asarray(z_m, float)
         return _packing_basis(z, self.z_s_m, self.z_c_m) @ np.array(
             [self.phi_s, self.slope_liquid_per_m, self.slope_top_per_m])
@@ -985,16 +1014,105 @@ def _packing_basis(z, z_s, z_c):
     ])
 
 
-def fit_packing_fraction(z_m, phi, *, z_min_m=None, z_max_m=None) -> PackingFit:
-    """Find z_s, z_c, phi_s and phi_c from a packing-fraction profile by a piecewise-linear fit.
+def _robust_sigma(r):
+    r = np.asarray(r, float)
+    if r.size == 0:
+        return 0.0
+    return float(1.4826 * np.median(np.abs(r - np.median(r))))
+
+
+# A layer left to the wall or to the divergence costs this much chi2 (a 3-sigma residual): a
+# layer the pieces fit within 3 sigma is kept, one they miss by more is the wall's or the top's.
+PACKING_EXCLUSION_CHI2 = 9.0
+
+
+def _solve_sym3(G, h):
+    """Solve many symmetric 3x3 systems G c = h at once (closed form; G[..., 6] = the upper
+    triangle g00, g01, g02, g11, g12, g22). Far faster than a batched LAPACK call for 3x3."""
+    a, b, c, d, e, f = (G[..., k] for k in range(6))
+    A0, A1, A2 = d * f - e * e, c * e - b * f, b * e - c * d
+    B1, B2, C2 = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * A0 + b * A1 + c * A2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / det
+        h0, h1, h2 = h[..., 0], h[..., 1], h[..., 2]
+        return np.stack([(A0 * h0 + A1 * h1 + A2 * h2) * inv,
+                         (A1 * h0 + B1 * h1 + B2 * h2) * inv,
+                         (A2 * h0 + B2 * h1 + C2 * h2) * inv], axis=-1)
+
+
+_SYM3 = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
+def _packing_grid(x, p, w, sigma, n_wall_max, n_top_max, penalty):
+    """Exhaustive search of (wall cut, z_s, z_c, top cut) for the three-zone phi(z).
+
+    Break points at the layer centres ``x`` (sorted, scaled to [0, 1]); for each z_s the
+    weighted normal equations of every (z_c, window) come from prefix sums over the layers,
+    so the whole search is a few array operations per z_s. Returns ``(cost, (a, b, i, j,
+    coef))``: the layers ``x[a:b]`` are modelled, ``z_s = x[i]``, ``z_c = x[j]``.
+    """
+    n = x.size
+    A = np.arange(0, n_wall_max + 1)
+    Bc = np.arange(n - n_top_max, n + 1)
+    q = np.concatenate([[0.0], np.cumsum(w * p * p)])
+    q_win = q[Bc][None, :] - q[A][:, None]
+    n_out = A[:, None] + (n - Bc)[None, :]
+    best = (np.inf, None)
+    # the divergence is the thin top of the bed (the paper's Fig. fig_3): z_c is among the top
+    # n_top_max layers, else a free steeper line takes over a decline that steepens
+    j_min = n - n_top_max - 1
+    for i in range(1, n - 1):
+        j = np.arange(max(i + 1, j_min), n)
+        if j.size == 0:
+            continue
+        xs, xc = x[i], x[j]
+        B = (np.ones((j.size, n)), np.clip(x[None, :] - xs, 0.0, (xc - xs)[:, None]),
+             np.maximum(x[None, :] - xc[:, None], 0.0))
+        # a tiny ridge keeps the system solvable when the top piece holds no layer
+        G = np.stack([np.cumsum(w * B[u] * B[v], axis=1) + (1e-10 if u == v else 0.0)
+                      for u, v in _SYM3], axis=-1)
+        h = np.stack([np.cumsum(w * p * B[u], axis=1) for u in range(3)], axis=-1)
+        G = np.concatenate([np.zeros((j.size, 1, 6)), G], axis=1)
+        h = np.concatenate([np.zeros((j.size, 1, 3)), h], axis=1)
+        Gw = G[:, Bc][:, None] - G[:, A][:, :, None]  # (nj, nA, nB, 6)
+        hw = h[:, Bc][:, None] - h[:, A][:, :, None]
+        coef = _solve_sym3(Gw, hw)
+        sse = q_win[None] - np.einsum("...i,...i->...", coef, hw)
+        cost = sse / sigma**2 + penalty * n_out[None]
+        # the solid piece holds >= 2 modelled layers (a <= i - 1), z_c lies inside the window
+        # (j < b), and phi declines in the liquid zone
+        bad = (A[None, :, None] > i - 1) | (j[:, None, None] >= Bc[None, None, :])
+        bad |= ~(coef[..., 1] < 0.0)
+        # above z_c phi falls at least as fast as in the liquid zone (where that piece holds
+        # two layers or more: with fewer its slope is not measured)
+        bad |= ((Bc[None, None, :] - j[:, None, None] - 1) >= 2) & (coef[..., 2] > coef[..., 1])
+        cost = np.where(bad | ~np.isfinite(cost), np.inf, cost)
+        k = np.unravel_index(int(np.argmin(cost)), cost.shape)
+        if cost[k] < best[0]:
+            best = (float(cost[k]), (int(A[k[1]]), int(Bc[k[2]]), i, int(j[k[0]]), coef[k]))
+    return best
+
+
+def fit_packing_fraction(z_m, phi, *, z_min_m=None, z_max_m=None, weights=None,
+                         max_wall_fraction=0.15, max_top_fraction=0.35,
+                         exclusion_chi2=PACKING_EXCLUSION_CHI2) -> PackingFit:
+    """Find z_s, z_c, phi_s and phi_c of a packing-fraction profile (the paper's three zones).
 
     Parameters
     ----------
     z_m, phi : array_like
-        Heights above the wall (m) and packing fractions.
+        Heights above the wall (m) and packing fractions (one value per layer).
     z_min_m, z_max_m : float, optional
-        Fit range; exclude the one or two grain layers at the wall, where phi also departs
-        from phi_s.
+        Fit range (e.g. above the wall's highest point across Sigma, below H).
+    weights : array_like, optional
+        Per-layer weights, e.g. the number of grains averaged (the variance of a layer's phi
+        goes as 1/n: the dilute top layers hold few grains).
+    max_wall_fraction, max_top_fraction : float
+        At most these fractions of the layers may be left to the wall, and be above z_c (the
+        divergence: its steeper line and the layers left out).
+    exclusion_chi2 : float
+        chi2 price of a layer left out (default 9: a 3-sigma miss).
 
     Returns
     -------
@@ -1003,68 +1121,85 @@ def fit_packing_fraction(z_m, phi, *, z_min_m=None, z_max_m=None) -> PackingFit:
     Notes
     -----
     Model of Fig. fig_3 / eq:phi_generic: phi = phi_s for z <= z_s, linear down to phi_c at
-    z_c, then a second (steeper) line for the collisional layer. For given breakpoints the
-    model is linear in (phi_s, slopes): an exhaustive search over breakpoint pairs on the data
-    grid is followed by a bounded least-squares refinement of all five parameters.
+    z_c, and above z_c the collisional layer where phi "diverges". The divergence is not a
+    straight line (phi falls from ~0.8 to ~0 over a few layers, bending), so it is modelled by
+    a steeper line only as far as that line fits, and the layers above are left out; so are
+    the wall's layers at the bottom. Each layer left out costs ``exclusion_chi2`` against the
+    chi2 of the modelled ones (noise ``sigma_phi`` from the second differences of the deep
+    layers, then from the fit's residuals), so a layer is modelled when the pieces fit it
+    within about 3 sigma. Without this, a least-squares fit of three lines over the whole
+    range spends its break points on the bends of the divergence (whose misfit, on a drop of
+    ~0.8, dwarfs that of a decline of ~0.05) and puts z_s near the top.
+
+    The search is exhaustive over (wall cut, z_s, z_c, top cut) on the layer centres, then
+    z_s, z_c and the three values are refined by bounded least squares with the cuts kept.
     """
     z = _as_1d("z", z_m)
     ph = _as_1d("phi", phi)
     if z.shape != ph.shape:
         raise InputError(f"z and phi have different lengths ({z.size} and {ph.size})")
+    w = np.ones_like(z) if weights is None else _as_1d("weights", weights)
+    if w.shape != z.shape:
+        raise InputError("weights must have the same length as z")
     if not (np.all(np.isfinite(z)) and np.all(np.isfinite(ph))):
         raise InputError("the packing-fraction profile contains NaN or inf")
-    sel = np.ones(z.size, bool)
+    sel = np.isfinite(w) & (w > 0)
     if z_min_m is not None:
         sel &= z >= z_min_m
     if z_max_m is not None:
         sel &= z <= z_max_m
-    z, ph = z[sel], ph[sel]
+    z, ph, w = z[sel], ph[sel], w[sel]
     if z.size < MIN_POINTS:
         raise InputError(f"too few points in the packing-fraction profile: {z.size}")
     o = np.argsort(z)
-    z, ph = z[o], ph[o]
-    cand = np.unique(np.concatenate([z, 0.5 * (z[1:] + z[:-1])]))
-    if cand.size > 80:  # a coarse search is enough: the refinement below moves the breaks freely
-        cand = np.unique(np.quantile(cand, np.linspace(0.0, 1.0, 80)))
-    best = (np.inf, None)
-    ridge = 1e-12 * np.eye(3)  # keeps the 3x3 normal equations solvable when a piece is empty
-    for i, zs in enumerate(cand[:-1]):
-        zc = cand[i + 1:]
-        # basis of every (zs, zc) pair at once: shape (n_zc, n_points, 3)
-        B = np.stack([
-            np.ones((zc.size, z.size)),
-            np.clip(z[None, :] - zs, 0.0, (zc - zs)[:, None]),
-            np.maximum(z[None, :] - zc[:, None], 0.0),
-        ], axis=-1)
-        BtB = np.einsum("mni,mnj->mij", B, B) + ridge
-        coef = np.linalg.solve(BtB, np.einsum("mni,n->mi", B, ph)[..., None])[..., 0]
-        sse = np.sum((np.einsum("mni,mi->mn", B, coef) - ph[None, :]) ** 2, axis=1)
-        j = int(np.argmin(sse))
-        if sse[j] < best[0] - 1e-15:
-            best = (float(sse[j]), (zs, zc[j], *coef[j]))
-    zs0, zc0, phs0, s10, s20 = best[1]
-    zlo, zhi = z[0], z[-1]
-
-    def resid(x):
-        zs, dzc, phs, s1, s2 = x
-        return _packing_basis(z, zs, zs + dzc) @ np.array([phs, s1, s2]) - ph
-
+    z, ph, w = z[o], ph[o], w[o] / np.median(w[o])
+    zlo, zhi = float(z[0]), float(z[-1])
     span = zhi - zlo
-    x0 = np.array([zs0, max(zc0 - zs0, 1e-6 * span), phs0, s10, s20])
-    lo = np.array([zlo, 1e-6 * span, -np.inf, -np.inf, -np.inf])
-    hi = np.array([zhi, span, np.inf, np.inf, np.inf])
-    r = optimize.least_squares(resid, np.clip(x0, lo, hi), bounds=(lo, hi),
-                               x_scale=[span, span, 0.1, 0.1 / span, 0.1 / span])
-    if 2 * r.cost > best[0]:
-        x = x0
-    else:
-        x = r.x
-    zs, dzc, phs, s1, s2 = x
-    zc = min(zs + dzc, zhi)
-    rmse = float(np.sqrt(np.mean(resid(x) ** 2)))
-    return PackingFit(phi_s=float(phs), phi_c=float(phs + s1 * (zc - zs)), z_s_m=float(zs),
-                      z_c_m=float(zc), slope_liquid_per_m=float(s1), slope_top_per_m=float(s2),
-                      rmse=rmse, n_points=int(z.size))
+    x = (z - zlo) / span
+    n = z.size
+    n_wall_max = int(max_wall_fraction * n)
+    n_top_max = int(max_top_fraction * n)
+    # noise at unit weight, first from the second differences of the lower part (the bed and
+    # the decline: a piecewise line has d2 = 0 but at its breaks; var(d2) = 6 sigma^2)
+    low = slice(n_wall_max, max(n_wall_max + 5, int(0.7 * n)))
+    d2 = np.diff(ph[low] * np.sqrt(w[low]), 2)
+    sigma = max(_robust_sigma(d2) / math.sqrt(6.0), 1e-4)
+    for _ in range(3):
+        cost, (a, b, i, j, coef) = _packing_grid(x, ph, w, sigma, n_wall_max, n_top_max,
+                                                 exclusion_chi2)
+        if not np.isfinite(cost):
+            raise InputError("no declining liquid zone found in the packing-fraction profile")
+        r = (_packing_basis(x[a:b], x[i], x[j]) @ coef - ph[a:b]) * np.sqrt(w[a:b])
+        # the fit's own residuals say the noise (systematic wiggles included); re-price the
+        # layers left out when that differs much from the first estimate
+        s_new = max(_robust_sigma(r) * math.sqrt(r.size / max(r.size - 5, 1)), 1e-4)
+        if abs(s_new / sigma - 1.0) < 0.25:
+            break
+        sigma = s_new
+    xa, xb = x[a:b], ph[a:b]
+    sw = np.sqrt(w[a:b])
+
+    def resid(v):
+        xs, dxc, phs, s1, s2 = v
+        return (_packing_basis(xa, xs, xs + dxc) @ np.array([phs, s1, s2]) - xb) * sw
+
+    v0 = np.array([x[i], x[j] - x[i], *coef])
+    lo = np.array([xa[0], 1e-6, -np.inf, -np.inf, -np.inf])
+    hi = np.array([xa[-1], 1.0, np.inf, np.inf, np.inf])
+    r = optimize.least_squares(resid, np.clip(v0, lo, hi), bounds=(lo, hi),
+                               x_scale=[0.05, 0.05, 0.01, 0.01, 0.1])
+    v = r.x if (r.success and 2 * r.cost <= float(np.sum(resid(v0) ** 2))
+                and r.x[0] + r.x[1] <= xa[-1] and r.x[3] < 0) else v0
+    xs, dxc, phs, s1, s2 = v
+    xc = min(xs + dxc, float(xa[-1]))
+    res = _packing_basis(xa, xs, xc) @ np.array([phs, s1, s2]) - xb
+    return PackingFit(
+        phi_s=float(phs), phi_c=float(phs + s1 * (xc - xs)), z_s_m=float(zlo + xs * span),
+        z_c_m=float(zlo + xc * span), slope_liquid_per_m=float(s1 / span),
+        slope_top_per_m=float(s2 / span), rmse=float(np.sqrt(np.mean(res**2))),
+        n_points=int(n), z_wall_m=float(z[a]), z_top_m=float(z[b - 1]),
+        n_wall_excluded=int(a), n_top_excluded=int(n - b), sigma_phi=float(sigma),
+    )
 
 
 @dataclass
