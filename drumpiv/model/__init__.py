@@ -33,6 +33,8 @@ __getattr__, __dir__, __all__ = _lazy.attach(
             "fit_global_k",
             "fit_packing_fraction",
             "fit_dem_mode",
+            "fit_global_k_dem",
+            "DemRunData",
         ],
     },
 )

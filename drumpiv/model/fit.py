@@ -7,6 +7,8 @@
   curve chi2(k) and a profile-likelihood (F-test) confidence interval.
 * :func:`fit_dem_mode` and :func:`fit_packing_fraction` - Section III: z_s from phi(z), then
   xi and lambda from the velocity profile and the fluidity relation F(phi(z)) ~ f(z) together.
+* :func:`fit_global_k_dem` - Section III's k: one k over many DEM runs, each with z_s from
+  phi(z) and its own xi (or xi fixed) and lambda, with a confidence interval.
 * :func:`fit_profile_free` - all four parameters (k, xi, z_s, lambda) free.
 * :func:`compare_models` - the same profile fitted by classic alternatives, with AIC and BIC.
 
@@ -44,6 +46,9 @@ __all__ = [
     "fit_global_k",
     "fit_packing_fraction",
     "fit_dem_mode",
+    "DemRunData",
+    "DemGlobalKFit",
+    "fit_global_k_dem",
     "compare_models",
 ]
 
@@ -1247,11 +1252,68 @@ class DemFit:
         return out
 
 
+class _DemProblem:
+    """The residuals of the Section III fit of one run, z_s fixed: eq:shear_rate and eq:Fphi.
+
+    ``resid(xi, lambda, k)`` stacks (v_model - v)/sigma_v (eq:shear_rate integrated) and
+    (F(phi(z)) - f(z))/sigma_f (eq:Fphi against eq:orig_f, z_0 = z_s + lambda, l =
+    lambda/(xi sqrt 8)).
+    """
+
+    def __init__(self, z_m, vx_m_s, phi, *, z_s_m, theta_rad, H_m, R_m, d_m, omega_rad_s,
+                 sem_m_s=None, packing=None, phi_s=None, velocity_sigma_m_s=None,
+                 fluidity_sigma=0.02, z_min_m=None, z_max_m=None, g_m_s2=model.G_M_S2):
+        self.geo = dict(theta_rad=theta_rad, H_m=H_m, R_m=R_m, d_m=d_m,
+                        omega_rad_s=omega_rad_s)
+        c = validate_profile(z_m, vx_m_s, sem_m_s=sem_m_s, z_min_m=z_min_m, z_max_m=z_max_m,
+                             **self.geo)
+        ph_all = _as_1d("phi", phi)
+        if ph_all.shape != np.asarray(z_m).shape:
+            raise InputError("phi must have the same length as z")
+        ph = ph_all[c.keep]
+        if not np.all(np.isfinite(ph)):
+            raise InputError("phi contains NaN or inf in the fitted range")
+        if z_s_m is None or not 0.0 <= z_s_m <= H_m:
+            raise InputError(f"z_s must lie within [0, H]; got {z_s_m}")
+        if packing is None:
+            packing = fit_packing_fraction(c.z, ph)
+        self.c, self.ph, self.packing, self.z_s = c, ph, packing, float(z_s_m)
+        self.phi_s_given = phi_s is not None
+        self.phs = packing.phi_s if phi_s is None else float(phi_s)
+        vr = c.v - model.drum_velocity(c.z, omega_rad_s, R_m)
+        if c.sem is not None:
+            self.sig_v = c.sem
+        else:
+            sv = velocity_sigma_m_s if velocity_sigma_m_s is not None else 0.01 * float(np.ptp(vr))
+            self.sig_v = np.full_like(c.v, max(sv, 1e-300))
+        self.sig_f = float(fluidity_sigma)
+        self.g = g_m_s2
+        self.lam_min = d_m / 10.0
+        self.lam_max = max(H_m - z_s_m, 2 * self.lam_min) * 2.0
+
+    def phi0_of(self, lam):
+        # phi_0 = phi(z_0) on the liquid line of eq:phi_generic
+        if not self.phi_s_given:
+            return self.packing.phi_at(self.z_s + lam)
+        return self.phs + self.packing.slope_liquid_per_m * lam
+
+    def resid(self, xi, lam, k):
+        v = model.velocity_profile(self.c.z, **self.geo, k=k, xi=xi, z_s_m=self.z_s,
+                                   lambda_m=lam, g_m_s2=self.g)
+        phi0 = self.phi0_of(lam)
+        den = self.phs - phi0
+        if abs(den) < 1e-9:
+            den = math.copysign(1e-9, den if den != 0 else 1.0)
+        F = 0.5 * (1.0 - np.tanh(xi * (phi0 - self.ph) / den))  # eq:Fphi
+        f = model.fluidity(self.c.z, z0_m=self.z_s + lam, l_m=model.l_from(lam, xi))
+        return np.concatenate([(v - self.c.v) / self.sig_v, (F - f) / self.sig_f])
+
+
 def fit_dem_mode(
-    z_m, vx_m_s, phi, *, z_s_m, theta_rad, H_m, R_m, d_m, omega_rad_s, k=None, sem_m_s=None,
-    packing: PackingFit | None = None, phi_s=None, velocity_sigma_m_s=None, fluidity_sigma=0.02,
-    xi_bounds=(0.5, 8.0), k_bounds=(0.05, 200.0), z_min_m=None, z_max_m=None,
-    g_m_s2=model.G_M_S2,
+    z_m, vx_m_s, phi, *, z_s_m, theta_rad, H_m, R_m, d_m, omega_rad_s, k=None, xi=None,
+    sem_m_s=None, packing: PackingFit | None = None, phi_s=None, velocity_sigma_m_s=None,
+    fluidity_sigma=0.02, xi_bounds=(0.5, 8.0), k_bounds=(0.05, 200.0), z_min_m=None,
+    z_max_m=None, g_m_s2=model.G_M_S2,
 ) -> DemFit:
     """Section III fit: z_s fixed from phi(z); xi and lambda from v_x(z) and F(phi(z)) ~ f(z).
 
@@ -1264,8 +1326,11 @@ def fit_dem_mode(
     theta_rad, H_m, R_m, d_m, omega_rad_s : float
         Geometry and drum speed.
     k : float, optional
-        The batch k (k = 10 in the paper's 2D simulations). None fits k too (with z_s fixed,
-        (lambda, xi, k) are identifiable from one profile, if loosely).
+        The batch k (k = 10 in the paper's 2D simulations; :func:`fit_global_k_dem` finds it
+        over several runs). None fits k too (with z_s fixed, (lambda, xi, k) are
+        identifiable from one profile, if loosely).
+    xi : float, optional
+        Fix xi (the paper finds xi = 2 for all its runs); None fits it.
     sem_m_s : array_like, optional
         Standard errors of vx.
     packing : PackingFit, optional
@@ -1294,55 +1359,41 @@ def fit_dem_mode(
     collisional layer); the velocity term carries most of the information on xi (it fixes
     z_0 and lambda/xi, hence lambda = z_0 - z_s and xi).
     """
-    geo = dict(theta_rad=theta_rad, H_m=H_m, R_m=R_m, d_m=d_m, omega_rad_s=omega_rad_s)
-    c = validate_profile(z_m, vx_m_s, sem_m_s=sem_m_s, z_min_m=z_min_m, z_max_m=z_max_m, **geo)
-    ph_all = _as_1d("phi", phi)
-    if ph_all.shape != np.asarray(z_m).shape:
-        raise InputError("phi must have the same length as z")
-    ph = ph_all[c.keep]
-    if not np.all(np.isfinite(ph)):
-        raise InputError("phi contains NaN or inf in the fitted range")
-    if z_s_m is None or not 0.0 <= z_s_m <= H_m:
-        raise InputError(f"z_s must lie within [0, H]; got {z_s_m}")
-    if packing is None:
-        packing = fit_packing_fraction(c.z, ph)
-    phs = packing.phi_s if phi_s is None else float(phi_s)
-    vr = c.v - model.drum_velocity(c.z, omega_rad_s, R_m)
-    if c.sem is not None:
-        sig_v = c.sem
-    else:
-        s = velocity_sigma_m_s if velocity_sigma_m_s is not None else 0.01 * float(np.ptp(vr))
-        sig_v = np.full_like(c.v, max(s, 1e-300))
-    lam_min = d_m / 10.0
-    lam_max = max(H_m - z_s_m, 2 * lam_min) * 2.0
-    fit_k = k is None
-    lo = np.array([xi_bounds[0], lam_min] + ([k_bounds[0]] if fit_k else []))
-    hi = np.array([xi_bounds[1], lam_max] + ([k_bounds[1]] if fit_k else []))
+    prob = _DemProblem(z_m, vx_m_s, phi, z_s_m=z_s_m, theta_rad=theta_rad, H_m=H_m, R_m=R_m,
+                       d_m=d_m, omega_rad_s=omega_rad_s, sem_m_s=sem_m_s, packing=packing,
+                       phi_s=phi_s, velocity_sigma_m_s=velocity_sigma_m_s,
+                       fluidity_sigma=fluidity_sigma, z_min_m=z_min_m, z_max_m=z_max_m,
+                       g_m_s2=g_m_s2)
+    c, geo = prob.c, prob.geo
+    fit_k, fit_xi = k is None, xi is None
+    # the free parameters, in order: xi (unless fixed), lambda, k (unless given)
+    names = (["xi"] if fit_xi else []) + ["lambda_m"] + (["k"] if fit_k else [])
+    lo = np.array(([xi_bounds[0]] if fit_xi else []) + [prob.lam_min]
+                  + ([k_bounds[0]] if fit_k else []))
+    hi = np.array(([xi_bounds[1]] if fit_xi else []) + [prob.lam_max]
+                  + ([k_bounds[1]] if fit_k else []))
 
-    def phi0_of(lam):
-        return packing.phi_at(z_s_m + lam) if phi_s is None else (
-            phs + packing.slope_liquid_per_m * lam)
+    def unpack(x):
+        x = list(x)
+        xi_v = x.pop(0) if fit_xi else float(xi)
+        lam = x.pop(0)
+        return xi_v, lam, (x.pop(0) if fit_k else float(k))
 
     def resid(x):
-        xi, lam = x[0], x[1]
-        kk = x[2] if fit_k else k
-        v = model.velocity_profile(c.z, **geo, k=kk, xi=xi, z_s_m=z_s_m, lambda_m=lam,
-                                   g_m_s2=g_m_s2)
-        phi0 = phi0_of(lam)
-        den = phs - phi0
-        if abs(den) < 1e-9:
-            den = math.copysign(1e-9, den if den != 0 else 1.0)
-        F = 0.5 * (1.0 - np.tanh(xi * (phi0 - ph) / den))
-        f = model.fluidity(c.z, z0_m=z_s_m + lam, l_m=model.l_from(lam, xi))
-        return np.concatenate([(v - c.v) / sig_v, (F - f) / fluidity_sigma])
+        return prob.resid(*unpack(x))
 
-    starts = [[xi0, lf * (H_m - z_s_m) + lam_min] for xi0 in (1.5, 2.0, 3.0, 4.5)
+    span = H_m - z_s_m
+    starts = [[xi0, lf * span + prob.lam_min] for xi0 in (1.5, 2.0, 3.0, 4.5)
               for lf in (0.05, 0.15, 0.4)]
+    if not fit_xi:
+        starts = [[lf * span + prob.lam_min] for lf in (0.05, 0.15, 0.4)]
     if fit_k:
         # a velocity-only start: (lambda, xi, k) with z_s fixed, as in fit_profile_free
         free = fit_profile_free(c.z, c.v, **geo, sem_m_s=c.sem, z_s_m=z_s_m, k_bounds=k_bounds,
-                                xi_bounds=xi_bounds, g_m_s2=g_m_s2)
-        starts = [[free.xi, free.lambda_m, free.k]] + [s_ + [free.k] for s_ in starts[::3]]
+                                xi_bounds=xi_bounds, xi0=2.0 if fit_xi else float(xi),
+                                g_m_s2=g_m_s2)
+        first = ([free.xi] if fit_xi else []) + [free.lambda_m, free.k]
+        starts = [first] + [s_ + [free.k] for s_ in starts[::3 if fit_xi else 1]]
     best = None
     for x0 in starts:
         x0 = np.clip(x0, lo + 1e-6 * (hi - lo), hi - 1e-6 * (hi - lo))
@@ -1350,29 +1401,225 @@ def fit_dem_mode(
                                    xtol=1e-10, ftol=1e-12)
         if best is None or r.cost < best.cost:
             best = r
-    xi, lam = best.x[0], best.x[1]
-    k_val = float(best.x[2]) if fit_k else float(k)
+    return _dem_fit_result(prob, best, unpack, names, lo, hi, fit_k=fit_k)
+
+
+def _dem_fit_result(prob, best, unpack, names, lo, hi, *, fit_k):
+    """The DemFit of a solved _DemProblem (errors from the Jacobian; the velocity fit object)."""
+    c, geo, g = prob.c, prob.geo, prob.g
+    xi, lam, k_val = (float(v) for v in unpack(best.x))
     cov, _ = _covariance(best.jac, best.cost, best.fun.size, best.x.size)
-    err = np.sqrt(np.clip(np.diag(cov), 0, None))
-    v = model.velocity_profile(c.z, **geo, k=k_val, xi=xi, z_s_m=z_s_m, lambda_m=lam,
-                               g_m_s2=g_m_s2)
+    err = dict(zip(names, np.sqrt(np.clip(np.diag(cov), 0, None)), strict=True))
+    v = model.velocity_profile(c.z, **geo, k=k_val, xi=xi, z_s_m=prob.z_s, lambda_m=lam,
+                               g_m_s2=g)
     rmse, r2, _, _ = _stats(c, v, best.x.size)
     n = c.z.size
-    rmse_f = float(np.sqrt(np.mean((best.fun[n:] * fluidity_sigma) ** 2)))
-    prob = _ProfileProblem(c, **geo, k=k_val, xi=xi, g_m_s2=g_m_s2)
-    lo_v, hi_v, _ = _bounds(H_m, d_m, None)
-    x_v = np.clip(np.array([z_s_m, lam]), lo_v, hi_v)
-    res_v = optimize.OptimizeResult(x=x_v, cost=0.5 * float(np.sum(prob.fun(x_v) ** 2)))
-    vfit = _build_fit(c, prob, res_v, multiple=False, lo=lo_v, hi=hi_v, **geo, g_m_s2=g_m_s2)
-    d = model.derived_quantities(z_s_m=z_s_m, lambda_m=lam, xi=xi, H_m=H_m)
-    names = ["xi", "lambda_m"] + (["k"] if fit_k else [])
+    rmse_f = float(np.sqrt(np.mean((best.fun[n:] * prob.sig_f) ** 2)))
+    vprob = _ProfileProblem(c, **geo, k=k_val, xi=xi, g_m_s2=g)
+    lo_v, hi_v, _ = _bounds(geo["H_m"], geo["d_m"], None)
+    x_v = np.clip(np.array([prob.z_s, lam]), lo_v, hi_v)
+    res_v = optimize.OptimizeResult(x=x_v, cost=0.5 * float(np.sum(vprob.fun(x_v) ** 2)))
+    vfit = _build_fit(c, vprob, res_v, multiple=False, lo=lo_v, hi=hi_v, **geo, g_m_s2=g)
+    d = model.derived_quantities(z_s_m=prob.z_s, lambda_m=lam, xi=xi, H_m=geo["H_m"])
     return DemFit(
-        xi=float(xi), lambda_m=float(lam), z_s_m=float(z_s_m), z0_m=d["z0_m"], l_m=d["l_m"],
+        xi=xi, lambda_m=lam, z_s_m=prob.z_s, z0_m=d["z0_m"], l_m=d["l_m"],
         lambda_over_H=d["lambda_over_H"], z0_over_H=d["z0_over_H"], k=k_val,
-        xi_err=float(err[0]), lambda_err_m=float(err[1]),
-        k_err=float(err[2]) if fit_k else None, k_fitted=fit_k, phi_s=float(phs),
-        phi_0=float(phi0_of(lam)), rmse_m_s=rmse, rmse_fluidity=rmse_f, r2=r2, n_points=n,
-        at_bound_params=_at_bound(best.x, lo, hi, names), velocity_fit=vfit, packing=packing,
+        xi_err=float(err.get("xi", 0.0)), lambda_err_m=float(err["lambda_m"]),
+        k_err=float(err["k"]) if fit_k else None, k_fitted=fit_k, phi_s=float(prob.phs),
+        phi_0=float(prob.phi0_of(lam)), rmse_m_s=rmse, rmse_fluidity=rmse_f, r2=r2, n_points=n,
+        at_bound_params=_at_bound(best.x, lo, hi, names), velocity_fit=vfit,
+        packing=prob.packing,
+    )
+
+
+@dataclass
+class DemRunData:
+    """One DEM run for :func:`fit_global_k_dem`: its profiles in Sigma, z_s and geometry (SI)."""
+
+    z_m: np.ndarray
+    vx_m_s: np.ndarray
+    phi: np.ndarray
+    z_s_m: float
+    theta_rad: float
+    H_m: float
+    R_m: float
+    d_m: float
+    omega_rad_s: float
+    sem_m_s: np.ndarray | None = None
+    packing: PackingFit | None = None
+    label: str = ""
+
+
+@dataclass
+class DemGlobalKFit:
+    """Result of :func:`fit_global_k_dem`: one k over DEM runs, each with its own xi, lambda.
+
+    ``k_ci`` is the interval where chi2(k) <= chi2_min (1 + F(conf; 1, N - P)/(N - P)) (the
+    profile-likelihood F-test of :class:`GlobalKFit`); an end at the edge of ``k_grid`` means
+    the data do not bound k on that side (``ci_open``). ``xi_fixed`` is the fixed xi, or None
+    when xi was fitted per run.
+    """
+
+    k: float
+    k_ci: list[float]
+    confidence: float
+    ci_open: list[bool]
+    chi2_min: float
+    chi2_threshold: float
+    n_points: int
+    n_params: int
+    k_grid: np.ndarray
+    chi2_curve: np.ndarray
+    well_constrained: bool
+    xi_fixed: float | None
+    fits: list[DemFit]
+    labels: list[str]
+    notes: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        """JSON-ready dictionary."""
+        return {
+            "k": self.k, "k_ci": self.k_ci, "confidence": self.confidence,
+            "ci_open": self.ci_open, "chi2_min": self.chi2_min,
+            "chi2_threshold": self.chi2_threshold, "n_points": self.n_points,
+            "n_params": self.n_params, "well_constrained": self.well_constrained,
+            "xi_fixed": self.xi_fixed, "notes": self.notes,
+            "curve": {"k": self.k_grid.tolist(), "chi2": self.chi2_curve.tolist()},
+            "runs": [dict(label=lab, **f.to_dict())
+                     for lab, f in zip(self.labels, self.fits, strict=True)],
+        }
+
+
+def fit_global_k_dem(
+    runs: Sequence[DemRunData], *, xi=None, k_grid=None, confidence=0.95, fluidity_sigma=0.02,
+    xi_bounds=(0.5, 8.0), g_m_s2=model.G_M_S2,
+) -> DemGlobalKFit:
+    """One k over several DEM runs, as the paper's Section III: k first, then xi and lambda.
+
+    Parameters
+    ----------
+    runs : sequence of DemRunData
+        The runs (each with its z_s from phi(z), its geometry and drum speed).
+    xi : float, optional
+        Fix xi in every run (the paper finds xi = 2); None fits xi per run.
+    k_grid : array_like, optional
+        k values of the residual curve (default 31 log-spaced in [0.3, 300]); the minimum is
+        then refined between grid points.
+    confidence : float
+        Confidence level of the interval on k.
+    fluidity_sigma, xi_bounds, g_m_s2
+        As in :func:`fit_dem_mode`.
+
+    Returns
+    -------
+    DemGlobalKFit
+        ``k``, ``k_ci``, the residual curve and each run's :class:`DemFit` at that k.
+
+    Notes
+    -----
+    chi2(k) = sum over runs of min over (xi, lambda) (or lambda, xi fixed) of the residuals
+    of :func:`fit_dem_mode` with z_s fixed: eq:shear_rate on v_x(z) and eq:Fphi against
+    eq:orig_f on the fluidity ("fitting the universal constant k by minimizing the sum of
+    residuals for all the fits", then xi and lambda per run). z_0 = z_s + lambda follows.
+    The interval is the F-test on the summed chi2 with N the residuals (velocity and
+    fluidity) and P = (2 or 1) n_runs + 1 parameters; it takes the residual scales (the
+    velocity standard errors, ``fluidity_sigma``) as comparable across runs.
+    """
+    if len(runs) == 0:
+        raise InputError("fit_global_k_dem needs at least one run")
+    probs = []
+    for r in runs:
+        try:
+            probs.append(_DemProblem(r.z_m, r.vx_m_s, r.phi, z_s_m=r.z_s_m, theta_rad=r.theta_rad,
+                                     H_m=r.H_m, R_m=r.R_m, d_m=r.d_m, omega_rad_s=r.omega_rad_s,
+                                     sem_m_s=r.sem_m_s, packing=r.packing,
+                                     fluidity_sigma=fluidity_sigma, g_m_s2=g_m_s2))
+        except InputError as exc:
+            raise InputError(f"run {r.label or '?'}: {exc}") from None
+    grid = np.geomspace(0.3, 300.0, 31) if k_grid is None else np.sort(np.asarray(k_grid, float))
+    if grid.size < 3 or np.any(grid <= 0):
+        raise InputError("k_grid needs at least three positive values")
+    fit_xi = xi is None
+    names = (["xi"] if fit_xi else []) + ["lambda_m"]
+    bounds = [(np.array(([xi_bounds[0]] if fit_xi else []) + [p.lam_min]),
+               np.array(([xi_bounds[1]] if fit_xi else []) + [p.lam_max])) for p in probs]
+
+    def unpack_for(k):
+        def unpack(x):
+            return (x[0], x[1], k) if fit_xi else (float(xi), x[0], k)
+        return unpack
+
+    sweep: list[dict[float, np.ndarray]] = [{} for _ in probs]
+
+    def solve(i, k, record=False):
+        p, (lo, hi) = probs[i], bounds[i]
+        span = p.geo["H_m"] - p.z_s
+        base = [lf * span + p.lam_min for lf in (0.05, 0.15, 0.4)]
+        starts = [[2.0, b] for b in base] if fit_xi else [[b] for b in base]
+        if sweep[i]:
+            # warm start from the nearest solution of the sweep; only the sweep (in a fixed
+            # order) records, so chi2(k) stays a function of k for the root finders
+            near = min(sweep[i], key=lambda kk: abs(math.log(kk / k)))
+            starts.append(sweep[i][near])
+        unpack = unpack_for(k)
+        best = None
+        for x0 in starts:
+            x0 = np.clip(x0, lo + 1e-6 * (hi - lo), hi - 1e-6 * (hi - lo))
+            r = optimize.least_squares(lambda x: p.resid(*unpack(x)), x0, bounds=(lo, hi),
+                                       x_scale=hi - lo, xtol=1e-10, ftol=1e-12)
+            if best is None or r.cost < best.cost:
+                best = r
+        if record:
+            sweep[i][float(k)] = best.x
+        return best
+
+    def total(k, record=False):
+        return float(sum(2.0 * solve(i, k, record).cost for i in range(len(probs))))
+
+    curve = np.array([total(k, record=True) for k in grid])
+    i_min = int(np.argmin(curve))
+    if 0 < i_min < grid.size - 1:
+        r = optimize.minimize_scalar(lambda lk: total(math.exp(lk)),
+                                     bounds=(math.log(grid[i_min - 1]), math.log(grid[i_min + 1])),
+                                     method="bounded", options={"xatol": 1e-4})
+        k_best, chi2_min = math.exp(r.x), float(r.fun)
+        if curve[i_min] < chi2_min:
+            k_best, chi2_min = float(grid[i_min]), float(curve[i_min])
+    else:
+        k_best, chi2_min = float(grid[i_min]), float(curve[i_min])
+    N = sum(2 * p.c.z.size for p in probs)
+    P = len(names) * len(probs) + 1
+    dof = max(N - P, 1)
+    thr = chi2_min * (1.0 + stats.f.ppf(confidence, 1, dof) / dof)
+
+    def crossing(a, b):
+        return math.exp(optimize.brentq(lambda lk: total(math.exp(lk)) - thr, math.log(a),
+                                        math.log(b), xtol=1e-4))
+
+    above = curve > thr
+    left = np.flatnonzero(above & (grid < k_best))
+    right = np.flatnonzero(above & (grid > k_best))
+    k_lo, open_lo = (crossing(grid[left[-1]], k_best), False) if left.size else (grid[0], True)
+    k_hi, open_hi = (crossing(k_best, grid[right[0]]), False) if right.size else (grid[-1], True)
+    notes = []
+    if open_lo or open_hi:
+        side = " and ".join(s for s, o in (("lower", open_lo), ("upper", open_hi)) if o)
+        notes.append("the residual curve does not rise above the threshold within k_grid on the "
+                     f"{side} side: these runs do not bound k there")
+    if i_min in (0, grid.size - 1):
+        notes.append("the minimum lies at the edge of k_grid; widen k_grid")
+    well = (not open_lo) and (not open_hi) and (k_hi / k_lo < 2.0)
+    fits = []
+    for i, p in enumerate(probs):
+        best = solve(i, k_best)
+        lo, hi = bounds[i]
+        fits.append(_dem_fit_result(p, best, unpack_for(k_best), names, lo, hi, fit_k=False))
+    return DemGlobalKFit(
+        k=float(k_best), k_ci=[float(k_lo), float(k_hi)], confidence=confidence,
+        ci_open=[open_lo, open_hi], chi2_min=chi2_min, chi2_threshold=float(thr), n_points=N,
+        n_params=P, k_grid=grid, chi2_curve=curve, well_constrained=bool(well),
+        xi_fixed=None if fit_xi else float(xi), fits=fits, labels=[r.label for r in runs],
+        notes=notes,
     )
 
 
