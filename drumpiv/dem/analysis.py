@@ -916,11 +916,30 @@ class DemAnalysis:
 FIT_MIN_R2 = 0.98
 #: ... its RMSE at most this fraction of max|v_x| (the design's profile bar) ...
 FIT_MAX_RMSE_FRAC = 0.05
+#: ... no run of FIT_MAX_RUN_LAYERS consecutive layers or more where the model line leaves the
+#: data by more than FIT_RUN_DEV_FRAC of max|v_x| (a good R^2 can hide a model that misses
+#: the flowing layer's shape) ...
+FIT_RUN_DEV_FRAC = 0.1
+FIT_MAX_RUN_LAYERS = 3
 # ... and no parameter at a bound of its search (a bound is where the optimiser stopped, not
 # where the data put it).
 
 
-def fit_quality_problems(*, r2, rmse_m_s, vmax_m_s, at_bound) -> list[str]:
+def _longest_run(flags):
+    """(length, start, stop) of the longest run of True in ``flags`` (stop inclusive)."""
+    best, start = (0, -1, -1), None
+    for i, f in enumerate(list(flags) + [False]):
+        if f and start is None:
+            start = i
+        elif not f and start is not None:
+            if i - start > best[0]:
+                best = (i - start, start, i - 1)
+            start = None
+    return best
+
+
+def fit_quality_problems(*, r2, rmse_m_s, vmax_m_s, at_bound, residuals_m_s=None, z_m=None,
+                         H_m=None) -> list[str]:
     """Why a fit does not explain its profile, in words (empty when it does).
 
     Parameters
@@ -931,6 +950,12 @@ def fit_quality_problems(*, r2, rmse_m_s, vmax_m_s, at_bound) -> list[str]:
         RMS residual and the largest measured |v_x| over the fitted range, m/s.
     at_bound : list of str
         Parameters that ended at a bound of the search.
+    residuals_m_s, z_m : array_like, optional
+        model - data on the fitted layers (sorted by z) and their heights: a run of at least
+        ``FIT_MAX_RUN_LAYERS`` consecutive layers with |model - data| > ``FIT_RUN_DEV_FRAC``
+        max|v_x| is a model line that leaves the data.
+    H_m : float, optional
+        Bed height, to say where (z/H) the line leaves the data.
     """
     out = []
     if r2 is None or not np.isfinite(r2) or r2 < FIT_MIN_R2:
@@ -939,13 +964,24 @@ def fit_quality_problems(*, r2, rmse_m_s, vmax_m_s, at_bound) -> list[str]:
     if rmse_m_s is not None and vmax_m_s > 0 and rmse_m_s > FIT_MAX_RMSE_FRAC * vmax_m_s:
         out.append(f"RMSE {100 * rmse_m_s / vmax_m_s:.1f} % of max|v_x| "
                    f"> {100 * FIT_MAX_RMSE_FRAC:g} %")
+    if residuals_m_s is not None and vmax_m_s > 0:
+        res = np.asarray(residuals_m_s, dtype=float)
+        n_run, i0, i1 = _longest_run(np.abs(res) > FIT_RUN_DEV_FRAC * vmax_m_s)
+        if n_run >= FIT_MAX_RUN_LAYERS:
+            where = ""
+            if z_m is not None:
+                z = np.asarray(z_m, dtype=float)
+                scale, unit = (H_m, " H") if H_m else (1.0, " m")
+                where = f" (z = {z[i0] / scale:.3g}-{z[i1] / scale:.3g}{unit})"
+            out.append(f"the model leaves the data over {n_run} consecutive layers{where} by "
+                       f"more than {100 * FIT_RUN_DEV_FRAC:g} % of max|v_x|")
     if at_bound:
         out.append(f"at a bound of the search: {', '.join(at_bound)}")
     return out
 
 
 def fit_velocity_dem_mode(profiles: pd.DataFrame, *, z_s_m, theta_rad, H_m, R_m, d_m,
-                          omega_rad_s, k=None, g_m_s2=9.81, packing=None):
+                          omega_rad_s, k=None, xi=None, g_m_s2=9.81, packing=None):
     """The DEM-mode fit of Section III on a DEM profile, through drumpiv.model.fit.fit_dem_mode.
 
     z_s is fixed (from phi(z)); xi and lambda are fitted together on v_x(z) (eq:shear_rate)
@@ -960,7 +996,10 @@ def fit_velocity_dem_mode(profiles: pd.DataFrame, *, z_s_m, theta_rad, H_m, R_m,
         z_s from phi(z), the mean angle, geometry and drum speed.
     k : float, optional
         The model's k. None fits it too (one run pins k only loosely; the paper fits k = 10
-        over all its simulations at once: pass that k here).
+        over all its simulations at once: pass that k here, e.g. from
+        :func:`drumpiv.model.fit.fit_global_k_dem`).
+    xi : float, optional
+        Fix xi (the paper's xi = 2); None fits it with lambda.
     packing : drumpiv.model.fit.PackingFit, optional
         The piecewise fit of phi(z) that gave z_s (phi_s and phi_0 are read from it).
 
@@ -968,7 +1007,8 @@ def fit_velocity_dem_mode(profiles: pd.DataFrame, *, z_s_m, theta_rad, H_m, R_m,
     -------
     summary : dict
         ``vx_fit_status`` ("ok"; "poor: ..." naming each test of :func:`fit_quality_problems`
-        that failed; or why no fit was made) and the fit's ``vx_fit_*`` values (k, xi,
+        that failed: R^2, RMSE, a run of layers where the model leaves the data, a parameter
+        at a bound; or why no fit was made) and the fit's ``vx_fit_*`` values (k, xi,
         lambda_m, z0_m, l_m, lambda_over_H, z0_over_H, rmse_m_s, rmse_fluidity, ...).
     columns : dict of arrays
         ``vx_model_m_s`` (eq:shear_rate integrated, NaN above H), ``f_model`` (eq:orig_f) and
@@ -991,14 +1031,19 @@ def fit_velocity_dem_mode(profiles: pd.DataFrame, *, z_s_m, theta_rad, H_m, R_m,
                 sem_m_s=None if sem is None else sem[sel])
     z, v, ph = z_all[sel], p["vx_m_s"].to_numpy()[sel], p["phi"].to_numpy()[sel]
     try:
-        best = fit_dem_mode(z, v, ph, k=None if k is None else float(k), packing=packing,
-                            **args)
+        best = fit_dem_mode(z, v, ph, k=None if k is None else float(k),
+                            xi=None if xi is None else float(xi), packing=packing, **args)
     except Exception as exc:  # a failed fit must not lose the measured profiles
         return {"vx_fit_status": f"failed: {exc}"}, {}
     d = best.to_dict()
     vmax = float(np.max(np.abs(v))) if len(v) else float("nan")
+    order = np.argsort(z)
+    vfit = model.velocity_profile(
+        z[order], theta_rad=theta_rad, H_m=H_m, R_m=R_m, d_m=d_m, omega_rad_s=omega_rad_s,
+        k=best.k, xi=best.xi, z_s_m=best.z_s_m, lambda_m=best.lambda_m, g_m_s2=g_m_s2)
     problems = fit_quality_problems(r2=d.get("r2"), rmse_m_s=d.get("rmse_m_s"), vmax_m_s=vmax,
-                                    at_bound=d.get("at_bound_params") or [])
+                                    at_bound=d.get("at_bound_params") or [],
+                                    residuals_m_s=vfit - v[order], z_m=z[order], H_m=H_m)
     out = {"vx_fit_status": "ok" if not problems else "poor: " + "; ".join(problems),
            "vx_fit_k_source": "given" if k is not None else "fitted",
            "vx_fit_rmse_over_vmax": d.get("rmse_m_s", np.nan) / vmax if vmax > 0 else np.nan,
