@@ -127,9 +127,19 @@ def compare_old_new(rounds: int = 5) -> None:
                     assert_same(new, old, "")
                 except AssertionError:
                     n_diff += 1
-            cpu = {"old": [], "new": []}
+            # the detector against the still background (issue #19), as the pass runs it when
+            # the sampled frames chose it: the background of 25 frames spread over the video
+            from drumpiv.surface.background import detect_moving_surface, still_background
+
+            bg = still_background(frames[:: max(1, len(frames) // 25)], drum, **kw)
+
+            def moving(f, drum, **kw):
+                return detect_moving_surface(f, drum, bg, **kw)
+
+            cpu = {"old": [], "new": [], "motion": []}
             for _ in range(rounds):
-                for name, fn in (("old", ref.detect_surface), ("new", detect_surface)):
+                for name, fn in (("old", ref.detect_surface), ("new", detect_surface),
+                                 ("motion", moving)):
                     c0 = time.process_time()
                     for f in frames:
                         fn(f, drum, **kw)
@@ -141,7 +151,8 @@ def compare_old_new(rounds: int = 5) -> None:
                 f"{label} ({w}x{h}, R = {drum.radius_px:.0f} px, d = {d_m / drum.m_per_px:.1f} px, "
                 f"{len(frames)} frames x {rounds} rounds): CPU ms/frame old {best['old']:.3f} "
                 f"(mean {mean['old']:.3f}), new {best['new']:.3f} (mean {mean['new']:.3f}), "
-                f"new/old {best['new'] / best['old']:.2f}; frames that differ: {n_diff}",
+                f"new/old {best['new'] / best['old']:.2f}; frames that differ: {n_diff}; "
+                f"against the still background {best['motion']:.3f} (mean {mean['motion']:.3f})",
                 flush=True,
             )
     print(f"load average: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")

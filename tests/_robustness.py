@@ -73,10 +73,10 @@ ACCEPT = {
     "rim_ribs": (),
     "light_gradient": (),
     "vignetting": (),
-    "glare": ("glare", "low_texture", "few_surfaces"),
+    "glare": ("glare", "low_texture", "few_surfaces", "surface_disagrees", "surface_from_motion"),
     "flicker": ("flicker",),
     "backlit": (),
-    "colour": ("low_texture", "colour_converted"),
+    "colour": ("low_texture", "colour_converted", "surface_from_motion"),
     "motion_blur": ("motion_blur", "low_texture"),
     "h264": ("compression", "low_texture"),
     "mjpeg": ("compression", "low_texture"),
@@ -97,7 +97,7 @@ ACCEPT["bad_day"] = tuple(sorted({c for v in ACCEPT.values() for c in v}))
 _GEOMETRY = ("level_unknown", "rim_ellipse", "surface_curved", "lens_distortion")
 _RIM = ("rim_not_found", "rim_ellipse", "rim_uncertain", "lens_distortion")
 BAR_CAUSES = {
-    "theta": _GEOMETRY + ("few_surfaces", "glare"),
+    "theta": _GEOMETRY + ("few_surfaces", "glare", "surface_disagrees", "surface_from_motion"),
     "rim": _RIM,
     "profile": tuple(sorted({c for v in ACCEPT.values() for c in v} - {"level_unknown"})),
 }

@@ -45,6 +45,9 @@ class _ChunkTask:
     ensemble: object = None  # _EnsemblePass (--mode ensemble), or None
     # drumpiv.camera.damage.StillReference: frames the decoder mangled are found and set aside
     still_ref: object = None
+    # drumpiv.surface.background.StillBackground when the video's surface is found against
+    # what does not move (the detector choice of the sampled frames), else None
+    background: object = None
 
 
 @dataclass
@@ -146,6 +149,10 @@ def _chunk_frames(task: _ChunkTask) -> tuple[int, int]:
     return lo, min(task.stop_pair - 1 + task.pair_gap, task.last_frame)
 
 
+def _moving(detect_moving_surface, background, frame, drum, **kw):
+    return detect_moving_surface(frame, drum, background, **kw)
+
+
 def _chunk_pairs(task: _ChunkTask, ring, excluded, stage: dict, rows: list, counts: dict):
     """Walk a chunk's frames: the surface of each, and every complete pair that can be measured.
 
@@ -160,6 +167,14 @@ def _chunk_pairs(task: _ChunkTask, ring, excluded, stage: dict, rows: list, coun
     """
     from drumpiv.surface.detect import detect_surface
     from drumpiv.surface.series import series_row
+
+    detect = detect_surface
+    if task.background is not None:
+        from functools import partial
+
+        from drumpiv.surface.background import detect_moving_surface
+
+        detect = partial(_moving, detect_moving_surface, task.background)
 
     repeats: set[int] = set()  # frames that repeat the frame before them
     corrupt = counts.setdefault("corrupt_frames", [])
@@ -182,8 +197,8 @@ def _chunk_pairs(task: _ChunkTask, ring, excluded, stage: dict, rows: list, coun
             repeats.add(idx)
         prev = frame
         t2 = time.thread_time()
-        surf = None if damaged else detect_surface(frame, task.drum, grain_diameter_m=task.d_m,
-                                                   mask=excluded)
+        surf = None if damaged else detect(frame, task.drum, grain_diameter_m=task.d_m,
+                                           mask=excluded)
         stage["repeat_check_s"] += t2 - t1
         stage["surface_s"] += time.thread_time() - t2
         if idx < task.report_stop and not damaged:

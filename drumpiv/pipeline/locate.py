@@ -149,34 +149,59 @@ def _sample_indices(source, settings: AnalyzeSettings, n_samples: int = 25,
 def _sample_surfaces(source, drum: DrumFrame, settings: AnalyzeSettings, at: range, *,
                      frames=None, executor=None):
     """The free surface on the frames ``at`` near the start of the selection (before the main
-    pass), and the fixed glare those frames show (:func:`drumpiv.surface.glare.static_glare`, or
-    None).
+    pass), the detector the video is measured with, and the fixed glare those frames show
+    (:func:`drumpiv.surface.glare.static_glare`, or None).
 
     ``frames``: those frames already decoded (by the mean image); otherwise they are decoded
     in one forward sweep (seeking a compressed video costs a decode from the previous key
     frame, ~50 ms at 720p; a skipped frame about 1 ms). The glare is excluded as the user's
-    ``--mask`` is, from these surfaces and from the main pass. With an ``executor`` the
-    surfaces are found on its workers. Returns ``(surfaces, glare)``.
+    ``--mask`` is, from these surfaces and from the main pass. Each frame's surface is found
+    by brightness and against the frames' still background
+    (:mod:`drumpiv.surface.background`); :func:`drumpiv.surface.choice.choose_detector`
+    picks the method. With an ``executor`` the surfaces are found on its workers. Returns
+    ``(choice, glare)``: ``choice.lines`` are the sampled surfaces by the chosen method.
     """
+    from drumpiv.surface.choice import choose_detector
+    from drumpiv.surface.detect import why_no_surface
+
     if frames is None:
         frames = [frame for _, frame in source.iter_range(at.start, at.stop, at.step)]
     glare = _glare_mask(frames, drum, settings)
     excluded = _union_excluded(_read_excluded(settings.mask, source.shape), glare)
+    d_m = settings.grain_diameter_m
     if executor is None:
-        surfaces = _surfaces_of(frames, drum, settings.grain_diameter_m, excluded)
+        surfaces = _surfaces_of(frames, drum, d_m, excluded)
+        background, moving = _moving_surfaces_of(frames, drum, d_m, excluded)
     else:  # the surface detector's compiled kernels stay out of this process (~120 MB)
         half = (len(frames) + 1) // 2
-        parts = [executor.submit(_surfaces_of, part, drum, settings.grain_diameter_m, excluded)
+        parts = [executor.submit(_surfaces_of, part, drum, d_m, excluded)
                  for part in (frames[:half], frames[half:]) if part]
+        moving_part = executor.submit(_moving_surfaces_of, frames, drum, d_m, excluded)
         surfaces = [srf for f in parts for srf in f.result()]
-    return surfaces, glare
+        background, moving = moving_part.result()
+    why = ""
+    if not any(s.ok for s in surfaces):
+        why = why_no_surface(surfaces, grain_px=d_m * drum.px_per_m, hint=False)
+    return choose_detector(surfaces, moving, background, why_bright=why), glare
 
 
 def _surfaces_of(frames, drum: DrumFrame, d_m: float, excluded) -> list:
-    """The free surface of each frame (a task for a worker)."""
+    """The free surface of each frame by brightness (a task for a worker)."""
     from drumpiv.surface.detect import detect_surface
 
     return [detect_surface(f, drum, grain_diameter_m=d_m, mask=excluded) for f in frames]
+
+
+def _moving_surfaces_of(frames, drum: DrumFrame, d_m: float, excluded):
+    """The frames' still background and each frame's surface against it (a task for a
+    worker); ``(None, None)`` when too few frames make a background."""
+    from drumpiv.surface.background import detect_moving_surface, still_background
+
+    background = still_background(frames, drum, grain_diameter_m=d_m, mask=excluded)
+    if background is None:
+        return None, None
+    return background, [detect_moving_surface(f, drum, background, grain_diameter_m=d_m,
+                                              mask=excluded) for f in frames]
 
 
 def _glare_mask(frames, drum: DrumFrame, settings: AnalyzeSettings):

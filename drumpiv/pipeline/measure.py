@@ -181,9 +181,10 @@ def measure_video(
     drum = loc.drum
     decoded = [kept[i] for i in sample_at if i in kept]
     settings, grain = _resolve_grain(source, drum, settings, sample_at, decoded)
-    samples, glare = _sample_surfaces(source, drum, settings, sample_at,
-                                      frames=decoded if len(decoded) == len(sample_at) else None,
-                                      executor=executor)
+    detector, glare = _sample_surfaces(source, drum, settings, sample_at,
+                                       frames=decoded if len(decoded) == len(sample_at) else None,
+                                       executor=executor)
+    samples = detector.lines
     still_ref = _still_reference(source, sample_at, decoded,
                                  (settings.grain_diameter_m or 0.0) * drum.px_per_m)
     del decoded, kept
@@ -198,6 +199,7 @@ def measure_video(
             f"{drum.center_px[0]:.0f}, {drum.center_px[1]:.0f} px, radius "
             f"{drum.radius_px:.0f} px). Why: "
             + why_no_surface(samples, grain_px=settings.grain_diameter_m * drum.px_per_m)
+            + _motion_words(detector)
         )
     rotation, rotation_source = _rotation_sense(source, samples, settings, loc.rotation)
     given_omega = settings.omega_rad_s
@@ -260,6 +262,7 @@ def measure_video(
                 full_field=ff_task,
                 omega_rad_s=settings.omega_rad_s,
                 still_ref=still_ref,
+                background=detector.background,
             )
         )
     results: list[_ChunkResult] = []
@@ -362,14 +365,26 @@ def measure_video(
         },
         full_field=full,
         warnings=[dict(w) for w in loc.warnings] + frame_warnings + surface_warnings(surface, d_m)
-        + glare_warning(glare, drum)[0] + _unknowns_warnings(settings, given_omega, speed, grain),
+        + glare_warning(glare, drum)[0] + list(detector.warnings)
+        + _unknowns_warnings(settings, given_omega, speed, grain),
         frames_info={**_frames_info(source, results, n_excluded), **corrupt_info,
-                     "glare": glare_warning(glare, drum)[1]},
+                     "glare": glare_warning(glare, drum)[1],
+                     "surface_detector": {"method": detector.method, **detector.numbers}},
         drum_speed=speed,
         grain_size=grain,
         omega_rad_s=settings.omega_rad_s,
         grain_diameter_m=d_m,
     )
+
+
+def _motion_words(detector) -> str:
+    """What the detection against the still background found, for the refusal."""
+    n = detector.numbers
+    if "motion_ok" not in n:
+        return ""
+    return (f" Against what does not move (the frames' still background) no surface either "
+            f"({n['motion_ok']} of {n['n_sampled']} frames): is the drum turning, and do the "
+            "sampled frames span at least a second of it?")
 
 
 def _where(source: str) -> str:

@@ -10,23 +10,29 @@ glass to exclude.
 :mod:`.series`     a video -> the per-frame table (:func:`surface_series`), :func:`rotation_sense`
 :mod:`.regime`     theta(t) -> rolling, slumping, cataracting, unsteady (:func:`classify_regime`)
 :mod:`.glare`      fixed bright regions on the glass (:func:`static_glare`)
+:mod:`.background` what does not move, and the surface found against it
+                   (:func:`still_background`, :func:`detect_moving_surface`)
+:mod:`.choice`     brightness or what moves, for a whole video (:func:`choose_detector`)
 :mod:`.grain_size` the grain diameter from the bed texture (:func:`estimate_grain_diameter`)
 :mod:`._kernels`   the detector's numba kernels (private)
 =================  ===================================================================
 
-A new surface criterion goes in :mod:`.detect` (see ``docs/architecture.md``).
+A new surface criterion goes in :mod:`.detect` (see ``docs/architecture.md``); a new way of
+telling the bed from the rest, beside :mod:`.background`, with its place in :mod:`.choice`.
 """
 
 import lazy_loader as _lazy
 
 __getattr__, __dir__, __all__ = _lazy.attach(
     __name__,
-    submodules=["detect", "glare", "grain_size", "regime", "series"],
+    submodules=["background", "choice", "detect", "glare", "grain_size", "regime", "series"],
     submod_attrs={
         "detect": ["SurfaceLine", "detect_surface", "chord_px"],
         "series": ["surface_series", "rotation_sense"],
         "regime": ["RegimeVerdict", "classify_regime", "REGIMES"],
         "glare": ["static_glare"],
+        "background": ["StillBackground", "still_background", "detect_moving_surface"],
+        "choice": ["DetectorChoice", "choose_detector"],
         "grain_size": ["GrainSize", "estimate_grain_diameter"],
     },
 )

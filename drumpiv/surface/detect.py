@@ -256,6 +256,18 @@ def _fit_kernels():
     return None if nb is None else (nb.robust_line, nb.upper_line, nb.tukey)
 
 
+def _working_image(img: np.ndarray, plan: _Plan) -> np.ndarray:
+    """The drum's crop, halved ``plan.n_halvings`` times (``INTER_AREA``), as float32."""
+    crop = img[plan.y0 : plan.y1, plan.x0 : plan.x1]
+    if crop.dtype not in (np.uint8, np.uint16, np.float32):
+        crop = crop.astype(np.float32)
+    small = crop
+    for _ in range(plan.n_halvings):
+        hh, ww = small.shape
+        small = cv2.resize(small, (ww // 2, hh // 2), interpolation=cv2.INTER_AREA)
+    return small.astype(np.float32)
+
+
 def _otsu(values: np.ndarray, n_bins: int = 128, lo=None, hi=None) -> float:
     """Otsu's threshold of a 1-D float array (between-class variance maximum).
 
@@ -666,6 +678,8 @@ def detect_surface(
     envelope_quantile: float | None = _ENVELOPE_Q,
     sigma_window_d: float = 3.0,
     mask: np.ndarray | None = None,
+    background=None,
+    refine_brightness: bool = True,
 ) -> SurfaceLine:
     """The free-surface line of one frame, and the local surface at Sigma.
 
@@ -718,6 +732,17 @@ def detect_surface(
         pixels, grown by the smoothing's reach, are neither bed nor empty drum: they are left
         out of the threshold, of the bed and of the line's check, and a column whose interface
         would lie on them gives no point.
+    background : drumpiv.surface.background.StillBackground, optional
+        What does not move in this video (the back, glare, reflections, the drum's marks),
+        from frames sampled across it (:func:`drumpiv.surface.background.still_background`).
+        It is taken out of the frame (after the frame's gain is divided out) before the bed
+        is told from the rest, so that only what moves is left: the bed is then brighter than
+        everything else whatever the light, and ``bed`` is ignored.
+    refine_brightness : bool
+        With a ``background``: the interface is then found in the frame's own brightness,
+        within what moves grown by :data:`MOVED_GROW_D` grain diameters, where the bed's and
+        the back's levels there differ by more than :data:`MIN_LEVEL_STEP` of the bed's
+        (``bed_agreement`` is still measured on what moves). False: on what moves alone.
 
     Returns
     -------
@@ -748,14 +773,10 @@ def detect_surface(
     R = drum.radius_px
     grain_px = 0.05 * R if grain_diameter_m is None else grain_diameter_m / drum.m_per_px
     plan = _plan(drum, img.shape, int(work_px), float(grain_px), float(rim_margin))
-    crop = img[plan.y0 : plan.y1, plan.x0 : plan.x1]
-    if crop.dtype not in (np.uint8, np.uint16, np.float32):
-        crop = crop.astype(np.float32)
-    small = crop
-    for _ in range(plan.n_halvings):
-        hh, ww = small.shape
-        small = cv2.resize(small, (ww // 2, hh // 2), interpolation=cv2.INTER_AREA)
-    small = cv2.GaussianBlur(small.astype(np.float32), (0, 0), plan.blur_w)
+    small = cv2.GaussianBlur(_working_image(img, plan), (0, 0), plan.blur_w)
+    raw = None
+    if background is not None:  # what does not move taken out: only the moving bed is left
+        raw, small = small, background.subtract(small, plan.interior)
     excl = None if mask is None else _excluded_work(mask, plan, img.shape)
     use = slice(None) if excl is None else ~excl.ravel()[plan.interior_idx]
     inside = small.ravel()[plan.interior_idx[use]]
@@ -771,6 +792,8 @@ def detect_surface(
     interior = plan.interior if excl is None else plan.interior & ~excl
     if bed not in ("auto", "bright", "dark"):
         raise ValueError(f"bed must be auto, bright or dark, got {bed!r}")
+    if background is not None:
+        bed = "bright"
     dark = bed == "dark" or (
         bed == "auto"
         and len(bottom_idx)
@@ -793,6 +816,15 @@ def detect_surface(
         area[0] = 0
         keep = area >= min(plan.min_area_w, area.max())
         bed_mask = keep[labels]
+    moved = None
+    if raw is not None and refine_brightness:
+        # What moves says where the bed is; the frame's own brightness, where it tells the
+        # bed from the back, says where its edge is (the subtraction's merged bed is a
+        # smoothed one). Glare and marks above the surface stay out: they do not move.
+        ref = _brightness_inside_motion(raw, bed_mask, interior, background, plan, grain_px)
+        if ref is not None:
+            moved = (small, thr)  # the line's check stays on what moves
+            small, thr, bed_mask = ref
 
     # -- 3. first line: top-most bed pixel of each image column, in the drum frame ----------
     if (nb := _load_nb() if USE_NUMBA else None) is not None:
@@ -896,7 +928,12 @@ def detect_surface(
 
     # does the line explain the picture? bright bed below it, empty drum above it
     kernels = _kernels() if USE_NUMBA else None
-    if kernels is not None:  # one pass; thr in float32, as numpy compares the float32 image
+    if moved is not None:  # moving below the line, still above it
+        sub, thr_sub = moved
+        below = plan.interior_X[use] * n_line[0] + plan.interior_Y[use] * n_line[1] < -c_fit
+        agreement = np.count_nonzero(below == (sub.ravel()[plan.interior_idx[use]] > thr_sub)
+                                     ) / below.size
+    elif kernels is not None:  # one pass; thr in float32, as numpy compares the float32 image
         X_in, Y_in = plan.interior_X[use], plan.interior_Y[use]
         n_agree = kernels[3](X_in, Y_in, float(n_line[0]), float(n_line[1]), float(c_fit),
                              inside, np.float32(thr))
@@ -929,7 +966,8 @@ def detect_surface(
 
 
 def why_no_surface(lines, *, grain_px: float, min_agreement: float = 0.85,
-                   min_columns: int = 12, max_residual_d: float = 1.5) -> str:
+                   min_columns: int = 12, max_residual_d: float = 1.5,
+                   hint: bool = True) -> str:
     """Why none of ``lines`` was trusted, from the detector's own tests, in words.
 
     Each :class:`SurfaceLine` that is not ``ok`` failed at least one of :func:`detect_surface`'s
@@ -945,6 +983,8 @@ def why_no_surface(lines, *, grain_px: float, min_agreement: float = 0.85,
         Grain diameter, pixels (the roughness test's scale).
     min_agreement, min_columns, max_residual_d : float
         The tests' thresholds, as given to :func:`detect_surface`.
+    hint : bool
+        Add what to try (False: the measured causes alone, for a message of its own).
     """
     lines = list(lines)
     n = len(lines)
@@ -979,10 +1019,41 @@ def why_no_surface(lines, *, grain_px: float, min_agreement: float = 0.85,
         if steep.any():
             parts.append(f"a line steeper than 80 deg in {int(steep.sum())} of {n} frames")
     text = "; ".join(parts) or "every frame failed the detector's tests"
-    hint = (" The detector tells the bed from the back by brightness: a bed agreement near 0.5 "
+    if not hint:
+        return text
+    advice = (" The detector tells the bed from the back by brightness: a bed agreement near 0.5 "
             "means the two are not told apart (a grey or lit back, grains barely brighter "
             "than it, glare or flicker); give glare a --mask, or light the drum from behind.")
-    return text + "." + hint
+    return text + "." + advice
+
+
+#: What moves is grown by this many grain diameters before the brightness looks for the edge
+#: in it: the top grains may move less than the rest (z0 near the surface).
+MOVED_GROW_D = 0.75
+#: The bed's brightness and the back's must differ by this fraction of the bed's (the
+#: frame's gain divided out) for the brightness to place the edge.
+MIN_LEVEL_STEP = 0.05
+
+
+def _brightness_inside_motion(raw, moving, interior, background, plan, grain_px):
+    """The frame's brightness, threshold and bed mask inside what moves (None: it does not
+    tell the bed from the back). ``raw`` is the smoothed working image, ``moving`` the bed
+    found on what moves."""
+    f = 2**plan.n_halvings
+    r = max(1, int(round(MOVED_GROW_D * grain_px / f)))
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    member = cv2.dilate(moving.astype(np.uint8), kernel).view(bool) & interior
+    empty = interior & ~member & ~background.never_bed
+    if np.count_nonzero(moving) < 16 or np.count_nonzero(empty) < 16:
+        return None
+    bed_lv = float(np.median(raw[moving]))
+    back_lv = float(np.median(raw[empty]))
+    if not abs(bed_lv - back_lv) > MIN_LEVEL_STEP * max(abs(bed_lv), abs(back_lv), 1e-9):
+        return None
+    if bed_lv < back_lv:  # dark grains (a back-lit drum): flip, the rest is the same
+        raw, bed_lv, back_lv = -raw, -bed_lv, -back_lv
+    thr = 0.5 * (bed_lv + back_lv)
+    return raw, thr, member & (raw > thr)
 
 
 def _excluded_work(mask: np.ndarray, plan: _Plan, shape) -> np.ndarray:

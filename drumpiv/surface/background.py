@@ -1,0 +1,217 @@
+"""What does not move in a video: the still background the bed is found against.
+
+Takes frames sampled across one video and the drum (:class:`~drumpiv.camera.drum_frame.DrumFrame`);
+gives a :class:`StillBackground`, the darkest and brightest each pixel of the drum was over
+those frames, with the frames' gain divided out. :func:`~drumpiv.surface.detect.detect_surface`
+takes it (``background=``) and looks for the bed in what is left of a frame once the background
+is taken out.
+
+In a turning drum the bed moves and the rest does not: the glass, the back, glare and
+reflections, a label, the drum's marks. Over frames seconds apart every pixel of the bed sees
+grains and the gaps between them pass, while a still pixel keeps its value, whatever that value
+is. What a frame holds above a pixel's darkest value (``x - lo``; for a back-lit drum, whose
+grains are the dark ones, below its brightest, ``hi - x``) is then the grains of that frame and
+nothing else: zero, up to the noise, on anything still however bright (a glare spot brighter
+than the grains, a grey back as bright as them, a light ramp, vignetting), and the grains'
+contrast against the gaps on the bed. Which of the two is the bed's side: the grains are the bright
+side when the part of the drum that moves most is brighter than the part that moves least.
+
+Three things are taken care of:
+
+* **flicker** -- each frame is divided by its own gain (the median of the drum interior): an
+  LED's flicker or an exposure change scales the whole frame, the glare with it;
+* **saturation** -- a pixel saturated in any sampled frame does not scale with the light
+  (the gain division would make it move) and is never bed;
+* **noise** -- the extremes are taken on the detector's smoothed working image (0.2 grain
+  diameters), where the sensor's and the codec's noise is a fraction of the grains' contrast.
+
+What it cannot see is a grain that does not move: where the zero-velocity depth z0 lies within
+a grain of the surface, the top grains may stay put over the sampled frames, and the bed's edge
+is then found below them. ``pipeline.surface_method`` compares the two detections and keeps the
+brightness where they agree in angle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from drumpiv.camera.drum_frame import DrumFrame
+from drumpiv.surface.detect import _excluded_work, _plan, _working_image, detect_surface
+
+__all__ = ["StillBackground", "still_background", "detect_moving_surface"]
+
+#: Smoothing (grain diameters) that merges the grains left by the subtraction into one bed.
+MERGE_D = 0.3
+#: A pixel this close to its type's largest value is saturated.
+_SATURATED = 0.98
+
+
+@dataclass(frozen=True, eq=False)
+class StillBackground:
+    """The extremes of each working pixel over frames sampled across a video.
+
+    Attributes
+    ----------
+    lo, hi : (h_w, w_w) float32 arrays
+        Darkest and brightest value of each pixel of the detector's smoothed working image,
+        over the sampled frames, each frame divided by its gain.
+    never_bed : (h_w, w_w) bool array
+        Pixels saturated in some sampled frame.
+    bright_bed : bool
+        The grains are the bright side (``x - lo`` is the bed); False for silhouettes
+        (``hi - x``).
+    n_frames : int
+        Frames the extremes were taken over.
+    key : tuple
+        The working grid's parameters (the drum, the frame size, the grain size in pixels,
+        ``work_px``, ``rim_margin``); a frame on another grid is refused.
+    """
+
+    lo: np.ndarray
+    hi: np.ndarray
+    never_bed: np.ndarray
+    n_frames: int
+    key: tuple
+    bright_bed: bool = True
+    merge_px: float = 0.0
+
+    def subtract(self, small: np.ndarray, interior: np.ndarray) -> np.ndarray:
+        """What moves in a smoothed working image: what it holds beyond the still background.
+
+        ``small`` is the detector's smoothed working image of one frame, ``interior`` the
+        drum's inside on that grid (its median is the frame's gain).
+        """
+        if small.shape != self.lo.shape:
+            raise ValueError(f"frame grid {small.shape} is not the background's {self.lo.shape}")
+        x = small * np.float32(1.0 / _gain(small, interior))
+        out = x - self.lo if self.bright_bed else self.hi - x
+        np.maximum(out, 0.0, out=out)  # a frame outside the sampled range: no more than its edge
+        out[self.never_bed] = 0.0
+        # what is left is the grains without the gaps between them (a gap is a pixel's
+        # darkest): merged into one bed at the grain scale
+        return cv2.GaussianBlur(out, (0, 0), self.merge_px) if self.merge_px > 0 else out
+
+    def moving_contrast(self, interior: np.ndarray) -> float:
+        """Median range ``hi - lo`` of the lowest fifth of the interior (always bed) over the
+        median range of the highest fifth (above the bed unless the drum is full)."""
+        rng = (self.hi - self.lo)[interior]
+        if rng.size < 10:
+            return float("nan")
+        q20, q80 = np.percentile(rng, [20, 80])
+        return float(q80 / max(q20, 1e-9))
+
+
+def _gain(small: np.ndarray, interior: np.ndarray) -> float:
+    vals = small[interior]
+    return max(float(np.median(vals)), 1e-6) if vals.size else 1.0
+
+
+def _saturation(dtype) -> float:
+    if dtype == np.uint8:
+        return _SATURATED * 255
+    if dtype == np.uint16:
+        return _SATURATED * 65535
+    return np.inf  # float frames have no known ceiling
+
+
+def still_background(
+    frames,
+    drum: DrumFrame,
+    *,
+    grain_diameter_m: float | None = None,
+    mask: np.ndarray | None = None,
+    work_px: int = 120,
+    rim_margin: float = 0.02,
+    min_frames: int = 5,
+) -> StillBackground | None:
+    """The still background of a video, from frames sampled across it.
+
+    Parameters
+    ----------
+    frames : sequence of (h, w) arrays
+        Grey frames spread over the video, far enough apart that the bed moves by a grain or
+        more between the first and the last (the frames ``analyze`` samples before its pass).
+    drum : DrumFrame
+        The drum (sets the working grid, as in :func:`~drumpiv.surface.detect.detect_surface`).
+    grain_diameter_m : float, optional
+        Grain size, as given to the detector. Default 5 % of the drum radius.
+    mask : (h, w) bool array, optional
+        Excluded pixels; they take no part in the frames' gains.
+    work_px, rim_margin : optional
+        As given to :func:`~drumpiv.surface.detect.detect_surface`: the same working grid.
+    min_frames : int
+        Fewer frames give None.
+
+    Returns
+    -------
+    StillBackground or None
+    """
+    frames = [np.asarray(f) for f in frames]
+    if len(frames) < min_frames or frames[0].ndim != 2:
+        return None
+    shape = frames[0].shape
+    R = drum.radius_px
+    grain_px = 0.05 * R if grain_diameter_m is None else grain_diameter_m / drum.m_per_px
+    plan = _plan(drum, shape, int(work_px), float(grain_px), float(rim_margin))
+    interior = plan.interior
+    if mask is not None:
+        interior = interior & ~_excluded_work(mask, plan, shape)
+    sat_level = _saturation(frames[0].dtype)
+    never = np.zeros(plan.interior.shape, bool)
+    xs = []
+    for f in frames:
+        work = _working_image(f, plan)
+        if np.isfinite(sat_level):
+            never |= work >= sat_level
+        small = cv2.GaussianBlur(work, (0, 0), plan.blur_w)
+        xs.append(small * np.float32(1.0 / _gain(small, interior)))
+    stack = np.stack(xs)
+    lo, hi = stack.min(axis=0), stack.max(axis=0)
+    if never.any():  # the smoothing spreads a saturated core's edge into its neighbours
+        r = max(1, int(np.ceil(2.0 * plan.blur_w)))
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        never = cv2.dilate(never.astype(np.uint8), kernel).astype(bool)
+    key = (drum, tuple(shape), float(grain_px), int(work_px), float(rim_margin))
+    merge = MERGE_D * grain_px / 2**plan.n_halvings
+    # Which side the grains are: the bed (where the drum moves most) brighter than the still
+    # part (where it moves least: the empty drum, mostly the back) for lit grains, darker for
+    # silhouettes. Medians, so that glare on a part of the back does not count.
+    rng = (hi - lo)[interior]
+    bright = True
+    if rng.size >= 10:
+        q33, q67 = np.percentile(rng, [33, 67])
+        moving = interior & (hi - lo >= q67)
+        still = interior & (hi - lo <= q33) & ~never
+        if moving.any() and still.any():
+            bright = bool(np.median(stack[:, moving]) >= np.median(stack[:, still]))
+    return StillBackground(lo, hi, never, len(frames), key, bright, merge)
+
+
+#: The frame's brightness places the edge only where it agrees in angle with what moves alone
+#: (degrees): a glare halo that the brightness takes for bed tilts its line.
+REFINE_TOL_DEG = 0.5
+
+
+def detect_moving_surface(frame, drum: DrumFrame, background: StillBackground, **kw):
+    """The free surface of one frame found against the video's still background.
+
+    Two detections (:func:`~drumpiv.surface.detect.detect_surface` with ``background``): on
+    what moves alone, and with the frame's brightness placing the edge inside what moves. The
+    second is kept when both are ``ok`` and agree in angle within :data:`REFINE_TOL_DEG`
+    (it is sharper: the grains' own edge, and the top grains that move little); otherwise the
+    first. ``kw`` are passed to the detector.
+
+    Returns
+    -------
+    SurfaceLine
+    """
+    alone = detect_surface(frame, drum, background=background, refine_brightness=False, **kw)
+    if not alone.ok:
+        return alone
+    sharp = detect_surface(frame, drum, background=background, refine_brightness=True, **kw)
+    if sharp.ok and abs(sharp.theta_rad - alone.theta_rad) <= np.radians(REFINE_TOL_DEG):
+        return sharp
+    return alone

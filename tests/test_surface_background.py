@@ -1,0 +1,164 @@
+"""The bed found by what moves (drumpiv.surface.background, drumpiv.surface.choice).
+
+The scenes are drawn by drumpiv.synthetic.labcam (its own grains, light, glare and flicker, and
+its own truth: the chord of the tops of the top grains), apart from the detector.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from drumpiv.camera.drum_frame import DrumFrame
+from drumpiv.surface.background import detect_moving_surface, still_background
+from drumpiv.surface.choice import DISAGREE_DEG, choose_detector
+from drumpiv.surface.detect import SurfaceLine, detect_surface
+from drumpiv.synthetic.labcam import LabCamera, LabScene, lab_truth, write_lab_video
+
+#: Issue #19's front-lit drum on a bad day: a grey back, grains barely brighter than it, a
+#: soft glare spot and a reflection stripe on the glass above the bed, LED flicker.
+BAD_LIGHT = dict(
+    width_px=640, height_px=360, back_rgb=(0.35, 0.35, 0.35), grain_levels=(0.42, 0.62),
+    glare_items=(("spot", -0.25, -0.35, 0.08, 1.0), ("stripe", 0.3, -0.5, 20.0, 0.01, 0.4, 1.0)),
+    flicker=0.08, seed=5,
+)
+
+
+def _frames(scene: LabScene, n: int = 25, every_s: float = 0.1):
+    cam = LabCamera(scene)
+    truth = lab_truth(scene, cam)
+    drum = DrumFrame(tuple(truth["center_px"]), truth["radius_px"], truth["m_per_px"])
+    return [cam.frame(k * every_s, k) for k in range(n)], drum, truth
+
+
+@pytest.fixture(scope="module")
+def bad_light():
+    return _frames(LabScene(duration_s=3.0, **BAD_LIGHT))
+
+
+def _medians(lines):
+    ok = [ln for ln in lines if ln.ok]
+    return (len(ok), float(np.median([ln.theta_deg for ln in ok])),
+            float(np.median([ln.H_sigma_m for ln in ok])))
+
+
+def test_bad_light_surface_from_what_moves(bad_light):
+    frames, drum, truth = bad_light
+    d = truth["d_m"]
+    bright = [detect_surface(f, drum, grain_diameter_m=d) for f in frames]
+    bg = still_background(frames, drum, grain_diameter_m=d)
+    moving = [detect_moving_surface(f, drum, bg, grain_diameter_m=d) for f in frames]
+    n_ok, theta, H = _medians(moving)
+    assert n_ok >= 0.8 * len(frames)
+    # design.md's bars: theta within 0.3 deg; H_Sigma to a few per cent of H
+    assert abs(theta - truth["theta_deg"]) <= 0.3
+    assert abs(H - truth["H_sigma_m"]) <= 0.03 * truth["H_sigma_m"]
+    assert bg.bright_bed  # lit grains, not silhouettes
+    choice = choose_detector(bright, moving, bg)
+    if sum(ln.ok for ln in bright) < len(frames) / 2:  # the brightness is blind here
+        assert choice.method == "motion"
+        assert [w["code"] for w in choice.warnings] == ["surface_from_motion"]
+        assert choice.background is bg
+
+
+def test_backlit_silhouettes_are_the_bed():
+    frames, drum, truth = _frames(LabScene(duration_s=3.0, backlit=True, flicker=0.05, seed=3))
+    bg = still_background(frames, drum, grain_diameter_m=truth["d_m"])
+    assert not bg.bright_bed
+    moving = [detect_moving_surface(f, drum, bg, grain_diameter_m=truth["d_m"]) for f in frames]
+    n_ok, theta, H = _medians(moving)
+    assert n_ok >= 0.8 * len(frames)
+    assert abs(theta - truth["theta_deg"]) <= 0.3
+    assert abs(H - truth["H_sigma_m"]) <= 0.03 * truth["H_sigma_m"]
+
+
+def test_still_frames_under_flicker_hold_no_bed(bad_light):
+    """A drum that does not turn: the same frame under a flickering light has no moving bed."""
+    frames, drum, truth = bad_light
+    rng = np.random.default_rng(0)
+    still = [np.clip(frames[0] * (1 + 0.1 * rng.uniform(-1, 1)), 0, 255).astype(np.uint8)
+             for _ in range(12)]
+    bg = still_background(still, drum, grain_diameter_m=truth["d_m"])
+    lines = [detect_moving_surface(f, drum, bg, grain_diameter_m=truth["d_m"]) for f in still]
+    assert not any(ln.ok for ln in lines)
+    choice = choose_detector([detect_surface(f, drum, grain_diameter_m=truth["d_m"])
+                              for f in still], lines, bg)
+    assert choice.method == "brightness"
+
+
+def test_saturated_glare_is_never_bed(bad_light):
+    """A saturated core does not scale with the light: the gain division would make it move."""
+    frames, drum, truth = bad_light
+    cx, cy = (int(round(v)) for v in truth["center_px"])
+    r = int(0.5 * truth["radius_px"])
+    hot = []
+    for f in frames[:10]:
+        g = f.copy()
+        g[cy - r - 6 : cy - r + 6, cx - 6 : cx + 6] = 255
+        hot.append(g)
+    bg = still_background(hot, drum, grain_diameter_m=truth["d_m"])
+    from drumpiv.surface.detect import _plan
+
+    plan = _plan(drum, hot[0].shape, 120, truth["d_m"] / drum.m_per_px, 0.02)
+    f = 2**plan.n_halvings
+    i, j = (cy - r - plan.y0) // f, (cx - plan.x0) // f
+    assert bg.never_bed[i, j]
+    assert not bg.never_bed[(cy + r // 2 - plan.y0) // f, (cx - plan.x0) // f]
+
+
+def _line(theta_deg: float, ok: bool = True) -> SurfaceLine:
+    return SurfaceLine(math.radians(theta_deg), True, 0.01, 0.1, ok, 50, 0.5)
+
+
+def test_choose_detector_rules():
+    n = 10
+    bright = [_line(30.0 + 0.05 * k) for k in range(n)]
+    agree = [_line(30.3 + 0.05 * k) for k in range(n)]
+    far = [_line(30.0 + 2 * DISAGREE_DEG + 0.01 * k) for k in range(n)]
+    none = [_line(float("nan"), ok=False) for _ in range(n)]
+    bg = object()
+    assert choose_detector(bright, None, None).method == "brightness"
+    c = choose_detector(bright, agree, bg)  # agreeing: the brightness, silently
+    assert (c.method, c.warnings, c.background) == ("brightness", (), None)
+    c = choose_detector(none, agree, bg)  # blind brightness: what moves, said
+    assert c.method == "motion" and c.background is bg
+    assert c.warnings[0]["code"] == "surface_from_motion"
+    c = choose_detector(bright, far, bg)  # both, apart: what moves, and a warning
+    assert c.warnings[0]["code"] == "surface_disagrees"
+    assert c.method == "motion"
+    assert f"{2 * DISAGREE_DEG + 0.045:.1f} deg" in c.warnings[0]["message"]
+    fewer = far[:4] + none[4:]  # ... unless what moves has a surface in fewer frames
+    c = choose_detector(bright, fewer, bg)
+    assert c.method == "brightness"
+    c = choose_detector(bright, none, bg)  # nothing moves: the brightness
+    assert c.method == "brightness" and c.warnings == ()
+
+
+def test_analyze_measures_the_bad_light_drum(tmp_path):
+    """The whole command on the bad-light drum: the surface from what moves, and said so."""
+    from drumpiv.cli import app
+    from typer.testing import CliRunner
+
+    scene = LabScene(duration_s=2.0, **BAD_LIGHT)
+    video = tmp_path / "video.mp4"
+    truth = write_lab_video(video, scene)
+    out = tmp_path / "out"
+    args = ["analyze", str(video), "--center-px", "{:.2f},{:.2f}".format(*truth["center_px"]),
+            "--radius-px", f"{truth['radius_px']:.2f}", "--drum-diameter", "0.28",
+            "--grain-diameter", f"{truth['d_m']:.5f}", "--omega-rpm", f"{truth['omega_rpm']}",
+            "--roll-deg", "0", "--out", str(out), "--no-figures", "--jobs", "1"]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    run = json.loads((out / "run.json").read_text())
+    codes = [w["code"] for w in run["warnings"]]
+    assert run["inputs"][0]["surface_detector"]["method"] == "motion", codes
+    assert "surface_from_motion" in codes
+    import pandas as pd
+
+    srf = pd.read_csv(out / "surface.csv")
+    ok = srf[srf["ok"]]
+    assert len(ok) >= 0.8 * len(srf)
+    assert abs(ok["theta_deg"].median() - truth["theta_deg"]) <= 0.3
