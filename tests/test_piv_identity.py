@@ -40,7 +40,7 @@ CLOSE = ("u_px", "v_px", "s2n")
 @pytest.fixture(params=[True, False], ids=["numba", "numpy"], autouse=True)
 def path(request, monkeypatch):
     """Every test on both paths of the validation."""
-    monkeypatch.setattr(drumpiv.piv.strip, "USE_NUMBA", request.param, raising=False)
+    monkeypatch.setattr(drumpiv.piv.strip, "USE_NUMBA", request.param)
     return request.param
 
 

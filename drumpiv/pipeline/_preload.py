@@ -1,10 +1,11 @@
 """Imported once by the worker pool's fork server (:data:`drumpiv.pipeline.pool.WORKER_MODULES`).
 
-It runs the free-surface detector on a small drawn drum, so that its numba kernels are loaded
-from their cache (or compiled, the first time on a machine) in the fork server, before any
-worker exists: every worker forks with them ready instead of paying ~0.45 s on its first frame,
-in the middle of the pass. OpenCV runs single-threaded here (below): a fork server with
-OpenCV's thread pool started would fork workers that deadlock.
+It runs the free-surface detector on a small drawn drum and the PIV's validation kernels on a
+small grid, so that their numba kernels are loaded from their cache (or compiled, the first time
+on a machine) in the fork server, before any worker exists: every worker forks with them ready
+instead of paying ~0.45 s on its first frame, in the middle of the pass. OpenCV runs
+single-threaded here (below): a fork server with OpenCV's thread pool started would fork workers
+that deadlock.
 """
 
 from __future__ import annotations
@@ -33,7 +34,27 @@ def warm_surface_kernels() -> bool:
     return bool(line.ok)
 
 
+def warm_piv_kernels() -> bool:
+    """The PIV's compiled validation, replacement and node extrapolation
+    (:mod:`drumpiv.piv._kernels`) once each on a 4 x 3 grid, with the argument types
+    :mod:`drumpiv.piv.strip` gives them (one compilation each). False without numba."""
+    from drumpiv.piv import strip
+
+    nb = strip._load_nb()
+    if nb is None:  # pragma: no cover - numba is a dependency
+        return False
+    rng = np.random.default_rng(0)
+    u, v = rng.normal(size=(2, 4, 3))
+    in_bed = np.ones((4, 3), bool)
+    bad = nb.validate(u, v, np.full((4, 3), 2.0), in_bed, 8.0, 1.05, 0.1, 2.0, 1, True)
+    nb.replace_localmean(np.stack([u, v]), bad | (u > 1.0), 4, 1e-3)
+    yc, xc = np.arange(4.0), np.arange(3.0)
+    nb.to_nodes(u, np.repeat(yc[:, None], 3, 1), np.repeat(xc[None, :], 4, 0), yc, xc, in_bed)
+    return True
+
+
 # OpenCV with its own thread pool in the fork server would hand the workers that pool's locks,
 # held: a forked child deadlocks at its first OpenCV call. One thread: no pool is started.
 cv2.setNumThreads(1)
 warm_surface_kernels()
+warm_piv_kernels()

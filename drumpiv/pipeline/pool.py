@@ -47,7 +47,8 @@ def release_freed_memory() -> None:
 #: figures 0.6 -> 0.25 s), where each worker importing it for its figure paid it again.
 WORKER_MODULES = ["drumpiv.pipeline._pairs", "drumpiv.pipeline._ensemble",
                   "drumpiv.pipeline.figure_plan", "drumpiv.piv.strip", "openpiv.pyprocess",
-                  "drumpiv.surface.detect", "drumpiv.surface._kernels", "drumpiv.piv.profile",
+                  "drumpiv.surface.detect", "drumpiv.surface._kernels", "drumpiv.piv._kernels",
+                  "drumpiv.piv.profile",
                   "drumpiv.piv.ensemble", "drumpiv.pipeline._preload", "drumpiv.figures.analysis"]
 
 

@@ -12,6 +12,7 @@ profile per bin of z, and, across a video, the ensemble correlation and the whol
 :mod:`.full_field`    the whole-bed field every Nth pair (``--full-field``)
 :mod:`.drum_speed`    Omega from the deep bed, which turns with the drum
 :mod:`._correlation`  correlation kernels (private)
+:mod:`._kernels`      the validation's numba kernels (private)
 :mod:`._shear_pair`   a sheared grain texture for the PIV tests (private)
 ====================  =================================================================
 """

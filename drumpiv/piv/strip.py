@@ -30,6 +30,7 @@ Method (details and the measurements behind each choice: ``docs/piv.md``):
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -70,6 +71,31 @@ __all__ = [
 #: binned, a 27 px grain keeps 13 px of texture and measured the same profiles; 16 px grains
 #: (8 px binned) lost accuracy on the DEM films.
 FIRST_PASS_BIN_MIN_GRAIN_PX = 24.0
+
+
+# -- compiled kernels (numba, a dependency already) --------------------------------------------
+# A pass's grid is small (~10 x 3 nodes in the first pass of a 720p strip, ~25 x 2 in the last):
+# the numpy path of the validation, the outlier replacement and the predictor's extrapolation
+# to the nodes costs its ~200 whole-array calls per pass (~1 us each), not their arithmetic.
+# drumpiv/piv/_kernels.py does them in loops that give the numpy path's numbers to the bit (how:
+# that module's docstring); tests/test_piv_identity.py runs both paths against the frozen copy
+# of the PIV. Imported on the first pair, not with this module (numba takes ~0.3 s to import).
+USE_NUMBA = True  # False: the numpy path (the same results; for tests and where numba fails)
+
+
+@functools.lru_cache(maxsize=1)
+def _load_nb():
+    """The compiled kernels (:mod:`drumpiv.piv._kernels`), or None without numba."""
+    try:
+        from drumpiv.piv import _kernels
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return None
+    return _kernels
+
+
+def _nb():
+    """The kernels when :data:`USE_NUMBA` is on and numba imports, else None."""
+    return _load_nb() if USE_NUMBA else None
 
 
 def _pair(v) -> tuple[int, int]:
@@ -427,6 +453,12 @@ def _to_nodes(f, ycen, xcen, yc, xc, ok):
     its node; the predictor grid needs node values, so those are extrapolated linearly from the
     neighbour on the centroid's side (the bed side). Only for the predictor, never reported.
     """
+    if (nb := _nb()) is not None:
+        return nb.to_nodes(
+            np.ascontiguousarray(f, dtype=float), np.ascontiguousarray(ycen, dtype=float),
+            np.ascontiguousarray(xcen, dtype=float), np.ascontiguousarray(yc, dtype=float),
+            np.ascontiguousarray(xc, dtype=float), np.ascontiguousarray(ok, dtype=bool),
+        )
     out = f.copy()
     for axis, cen, node in ((0, ycen, yc[:, None]), (1, xcen, xc[None, :])):
         off = np.broadcast_to(node, cen.shape) - cen
@@ -641,6 +673,13 @@ def _validate(u, v, s2n, in_bed, bound, settings, detrend_rows=False):
     ``v_z`` grow linearly along a row (``Ω x_s``), which fails the edge columns (measured: 60 %
     of the vectors rejected on a synthetic drum at 60 fps).
     """
+    if (nb := _nb()) is not None:
+        return nb.validate(
+            np.ascontiguousarray(u, dtype=float), np.ascontiguousarray(v, dtype=float),
+            np.ascontiguousarray(s2n, dtype=float), np.ascontiguousarray(in_bed, dtype=bool),
+            float(bound), float(settings.sig2noise_threshold), float(settings.median_epsilon_px),
+            float(settings.median_threshold), int(settings.median_size), bool(detrend_rows),
+        )
     bad = in_bed & ~(np.isfinite(u) & np.isfinite(v))
     with np.errstate(invalid="ignore"):  # openpiv.validation.sig2noise_val, without its import
         bad |= in_bed & (s2n < settings.sig2noise_threshold)
@@ -667,6 +706,11 @@ def _replace_localmean(f, flags, max_iter, tol=1e-3):
     operations, each component stopping on its own tolerance test): the flagged values are set
     to NaN, then every NaN replaced by the mean of its finite 3x3 neighbours, ``max_iter``
     sweeps or until the mean squared change is below ``tol``."""
+    if (nb := _nb()) is not None:
+        return nb.replace_localmean(
+            np.ascontiguousarray(f, dtype=float), np.ascontiguousarray(flags, dtype=bool),
+            int(max_iter), float(tol),
+        )
     f = np.array(f, dtype=float)
     f[:, flags] = np.nan
     nan = np.isnan(f)
