@@ -35,8 +35,8 @@ def warm_surface_kernels() -> bool:
 
 
 def warm_piv_kernels() -> bool:
-    """The PIV's compiled validation, replacement and node extrapolation
-    (:mod:`drumpiv.piv._kernels`) once each on a 4 x 3 grid, with the argument types
+    """The PIV's compiled validation, replacement, node extrapolation and centroids
+    (:mod:`drumpiv.piv._kernels`) once each on a small grid, with the argument types
     :mod:`drumpiv.piv.strip` gives them (one compilation each). False without numba."""
     from drumpiv.piv import strip
 
@@ -50,6 +50,10 @@ def warm_piv_kernels() -> bool:
     nb.replace_localmean(np.stack([u, v]), bad | (u > 1.0), 4, 1e-3)
     yc, xc = np.arange(4.0), np.arange(3.0)
     nb.to_nodes(u, np.repeat(yc[:, None], 3, 1), np.repeat(xc[None, :], 4, 0), yc, xc, in_bed)
+    mask = np.ones((8, 8), np.uint8)
+    mask[:3] = 0
+    tops = np.array([0, 4], np.int64)
+    nb.centroids(mask, np.array([[4, 4], [16, 16]], np.int64), tops, tops, 4, 4)
     return True
 
 

@@ -3,9 +3,10 @@
 The grids these loops run on are small (a strip's pass is ~10 x 3 or ~25 x 2 nodes): there the
 numpy path's cost is its ~200 whole-array calls per pass, not their arithmetic, so the
 outlier test, the outlier replacement and the centroid-to-node extrapolation of the predictor
-are loops here. Imported by :mod:`drumpiv.piv.strip` on first use, not with it (numba takes
-~0.3 s to import); module-level functions, so that ``cache=True`` keeps their machine code
-between runs.
+are loops here, and so are the centroids of the windows the mask cuts (a sum over each such
+window's pixels, where numpy pays a strided view and two reductions per pass). Imported by
+:mod:`drumpiv.piv.strip` on first use, not with it (numba takes ~0.3 s to import);
+module-level functions, so that ``cache=True`` keeps their machine code between runs.
 
 Every function gives what the numpy code it replaces gives, to the bit:
 
@@ -299,3 +300,34 @@ def to_nodes(f, ycen, xcen, yc, xc, ok):  # pragma: no cover
                     g = (prev[pi, pj] - prev[i, j]) / (nbc - cen)
                     out[i, j] = prev[i, j] + g * off
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def centroids(mask, cnt, tops, lefts, h, w):  # pragma: no cover
+    """:func:`drumpiv.piv.strip._centroids`: the centroid ``(y, x)`` of each window's valid
+    pixels (its centre when wholly valid, 0 when empty), from exact integer sums."""
+    nr, nc = cnt.shape
+    ycen = np.empty((nr, nc))
+    xcen = np.empty((nr, nc))
+    for r in range(nr):
+        t = tops[r]
+        for c in range(nc):
+            lft = lefts[c]
+            n = cnt[r, c]
+            if n == 0:
+                ycen[r, c] = 0.0
+                xcen[r, c] = 0.0
+            elif n == h * w:
+                ycen[r, c] = t + (h - 1) / 2.0
+                xcen[r, c] = lft + (w - 1) / 2.0
+            else:
+                sy = np.int64(0)
+                sx = np.int64(0)
+                for i in range(h):
+                    for j in range(w):
+                        m = np.int64(mask[t + i, lft + j])  # 0/1: the numpy path's sums
+                        sy += i * m
+                        sx += j * m
+                ycen[r, c] = (t * n + sy) / n
+                xcen[r, c] = (lft * n + sx) / n
+    return ycen, xcen

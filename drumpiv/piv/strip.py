@@ -446,6 +446,24 @@ def _cubic_weights(nodes: np.ndarray, query: np.ndarray) -> np.ndarray:
     return W
 
 
+def _pixel_weights(nodes: np.ndarray, n: int) -> np.ndarray:
+    """``_cubic_weights(nodes, np.arange(n))``, read-only, kept for the next pair.
+
+    The deformation's weights depend only on the previous pass's node positions and the strip's
+    size, which the pairs of a video share (the first row of windows is at a fixed offset from
+    the strip's top; only the number of rows follows the bed height), while building them costs
+    as much as the deformation's two matrix products and half its remaps.
+    """
+    return _pixel_weights_cached(np.ascontiguousarray(nodes, dtype=float).tobytes(), int(n))
+
+
+@functools.lru_cache(maxsize=16)
+def _pixel_weights_cached(nodes_bytes: bytes, n: int) -> np.ndarray:
+    W = _cubic_weights(np.frombuffer(nodes_bytes, dtype=float), np.arange(n))
+    W.flags.writeable = False
+    return W
+
+
 def _to_nodes(f, ycen, xcen, yc, xc, ok):
     """Values measured at window centroids -> values at the grid nodes.
 
@@ -770,8 +788,8 @@ def _deform(a, b, ma, mb, yc, xc, up, vp, settings):
     """Images (and masks) deformed by the predictor field, as openpiv.windef does."""
     ny, nx = a.shape
     # separable cubic interpolation of the node field to every pixel: two small matrix products
-    wy = _cubic_weights(yc, np.arange(ny))
-    wx = _cubic_weights(xc, np.arange(nx)).T
+    wy = _pixel_weights(yc, ny)
+    wx = _pixel_weights(xc, nx).T
     ut = (wy @ up @ wx).astype(np.float32)
     vt = (wy @ vp @ wx).astype(np.float32)
     gx = np.arange(nx, dtype=np.float32)[None, :]
@@ -800,6 +818,12 @@ def _centroids(mask, ii, tops, lefts, h, w):
     """Centroid ``(y, x)`` of each window's valid pixels (the window's centre when it is wholly
     valid, 0 when it has none). Exact integer sums: only the windows the mask cuts are summed."""
     cnt = _window_sums(ii, tops, lefts, h, w)
+    if (nb := _nb()) is not None:
+        return nb.centroids(
+            np.ascontiguousarray(mask, dtype=np.uint8), np.ascontiguousarray(cnt, dtype=np.int64),
+            np.ascontiguousarray(tops, dtype=np.int64), np.ascontiguousarray(lefts, dtype=np.int64),
+            int(h), int(w),
+        )
     shape = cnt.shape
     ycen = np.broadcast_to(tops[:, None] + (h - 1) / 2.0, shape).astype(float)
     xcen = np.broadcast_to(lefts[None, :] + (w - 1) / 2.0, shape).astype(float)
