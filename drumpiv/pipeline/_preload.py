@@ -35,7 +35,8 @@ def warm_surface_kernels() -> bool:
 
 
 def warm_piv_kernels() -> bool:
-    """The PIV's compiled validation, replacement, node extrapolation and centroids
+    """The PIV's compiled validation, replacement, node extrapolation, centroids and peak
+    search
     (:mod:`drumpiv.piv._kernels`) once each on a small grid, with the argument types
     :mod:`drumpiv.piv.strip` gives them (one compilation each). False without numba."""
     from drumpiv.piv import strip
@@ -54,6 +55,7 @@ def warm_piv_kernels() -> bool:
     mask[:3] = 0
     tops = np.array([0, 4], np.int64)
     nb.centroids(mask, np.array([[4, 4], [16, 16]], np.int64), tops, tops, 4, 4)
+    nb.peak_search(rng.random((2, 9, 9), dtype=np.float32), 4, 4, 2, 2, 1)  # float32 maps
     return True
 
 

@@ -281,6 +281,7 @@ def peak_subpixel(
     radius: tuple[int, int],
     method: str = "gaussian",
     s2n_width: int = 2,
+    kernels=None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sub-pixel peak of stacked correlation maps, searched within ``radius`` of ``centre``.
 
@@ -298,6 +299,9 @@ def peak_subpixel(
         falls back to the parabola where a neighbour is <= 0 (as OpenPIV does).
     s2n_width : int
         Half size of the square around the first peak excluded when looking for the second.
+    kernels : module, optional
+        :mod:`drumpiv.piv._kernels` (what ``drumpiv.piv.strip`` passes when its ``USE_NUMBA``
+        is on): the peaks' search is its loop, the same numbers. None: numpy.
 
     Returns
     -------
@@ -313,20 +317,36 @@ def peak_subpixel(
     cy, cx = centre
     ry = int(min(radius[0], cy - 1, big_h - 2 - cy))
     rx = int(min(radius[1], cx - 1, big_w - 2 - cx))
-    sub = corr[:, cy - ry : cy + ry + 1, cx - rx : cx + rx + 1]
-    sh, sw = sub.shape[1:]
-    flat = sub.reshape(n, -1)
-    k = np.argmax(flat, axis=1)
-    pi, pj = np.divmod(k, sw)
-    idx = np.arange(n)
-    c0 = flat[idx, k]
-    # indices in the full map, so the neighbours exist even on the searched region's edge
-    gi = pi + cy - ry
-    gj = pj + cx - rx
-    cu = corr[idx, gi - 1, gj]
-    cd = corr[idx, gi + 1, gj]
-    cl = corr[idx, gi, gj - 1]
-    cr = corr[idx, gi, gj + 1]
+    sh, sw = 2 * ry + 1, 2 * rx + 1
+    if kernels is not None:
+        # one loop per map instead of ~20 whole-array calls (a copy of the region, a mask of
+        # the square around the first peak, two reductions); comparisons only, so exact
+        pi, pj, c0, cu, cd, cl, cr, c1 = kernels.peak_search(
+            np.ascontiguousarray(corr), int(cy), int(cx), ry, rx, int(s2n_width)
+        )
+    else:
+        sub = corr[:, cy - ry : cy + ry + 1, cx - rx : cx + rx + 1]
+        flat = sub.reshape(n, -1)
+        k = np.argmax(flat, axis=1)
+        pi, pj = np.divmod(k, sw)
+        idx = np.arange(n)
+        c0 = flat[idx, k]
+        # indices in the full map, so the neighbours exist even on the searched region's edge
+        gi = pi + cy - ry
+        gj = pj + cx - rx
+        cu = corr[idx, gi - 1, gj]
+        cd = corr[idx, gi + 1, gj]
+        cl = corr[idx, gi, gj - 1]
+        cr = corr[idx, gi, gj + 1]
+        # second peak: outside a (2 width + 1)^2 square around the first one
+        masked = sub.copy()
+        yy = np.arange(sh)[None, :, None]
+        xx = np.arange(sw)[None, None, :]
+        near = (np.abs(yy - pi[:, None, None]) <= s2n_width) & (
+            np.abs(xx - pj[:, None, None]) <= s2n_width
+        )
+        masked[near] = -np.inf
+        c1 = masked.reshape(n, -1).max(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         if method == "centroid":
             sy = (cd - cu) / (cu + c0 + cd)
@@ -352,15 +372,6 @@ def peak_subpixel(
     on_edge = (pi == 0) | (pi == sh - 1) | (pj == 0) | (pj == sw - 1)
     dy = np.where(on_edge, np.nan, dy)
     dx = np.where(on_edge, np.nan, dx)
-    # second peak: outside a (2 width + 1)^2 square around the first one
-    masked = sub.copy()
-    yy = np.arange(sh)[None, :, None]
-    xx = np.arange(sw)[None, None, :]
-    near = (np.abs(yy - pi[:, None, None]) <= s2n_width) & (
-        np.abs(xx - pj[:, None, None]) <= s2n_width
-    )
-    masked[near] = -np.inf
-    c1 = masked.reshape(n, -1).max(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         s2n = np.where(c1 > 0, c0 / c1, np.inf)
     s2n = np.where(c0 > 0, s2n, 0.0)

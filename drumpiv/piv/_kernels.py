@@ -331,3 +331,58 @@ def centroids(mask, cnt, tops, lefts, h, w):  # pragma: no cover
                 ycen[r, c] = (t * n + sy) / n
                 xcen[r, c] = (lft * n + sx) / n
     return ycen, xcen
+
+
+@numba.njit(cache=True, nogil=True)
+def peak_search(corr, cy, cx, ry, rx, s2n_width):  # pragma: no cover
+    """The discrete part of :func:`drumpiv.piv._correlation.peak_subpixel` for maps ``(n, H,
+    W)``: per map, the first maximum ``(pi, pj)`` of the region ``cy - ry .. cy + ry`` x
+    ``cx - rx .. cx + rx`` (a NaN counts as the maximum, as ``np.argmax``), its value and its
+    four neighbours in the full map, and the largest value of the region outside the square of
+    half size ``s2n_width`` around it (-inf if none; NaN if a NaN is there, as ``np.max``)."""
+    n = corr.shape[0]
+    sh, sw = 2 * ry + 1, 2 * rx + 1
+    pi = np.empty(n, np.int64)
+    pj = np.empty(n, np.int64)
+    c0 = np.empty(n, corr.dtype)
+    cu = np.empty(n, corr.dtype)
+    cd = np.empty(n, corr.dtype)
+    cl = np.empty(n, corr.dtype)
+    cr = np.empty(n, corr.dtype)
+    c1 = np.empty(n, corr.dtype)
+    for q in range(n):
+        y0, x0 = cy - ry, cx - rx
+        best = corr[q, y0, x0]
+        bi, bj = 0, 0
+        if not np.isnan(best):
+            for i in range(sh):
+                for j in range(sw):
+                    x = corr[q, y0 + i, x0 + j]
+                    if np.isnan(x):
+                        best, bi, bj = x, i, j
+                        break
+                    if x > best:
+                        best, bi, bj = x, i, j
+                if np.isnan(best):
+                    break
+        pi[q], pj[q], c0[q] = bi, bj, best
+        gi, gj = bi + y0, bj + x0
+        cu[q] = corr[q, gi - 1, gj]
+        cd[q] = corr[q, gi + 1, gj]
+        cl[q] = corr[q, gi, gj - 1]
+        cr[q] = corr[q, gi, gj + 1]
+        second = -np.inf
+        for i in range(sh):
+            for j in range(sw):
+                if abs(i - bi) <= s2n_width and abs(j - bj) <= s2n_width:
+                    continue
+                x = corr[q, y0 + i, x0 + j]
+                if np.isnan(x):
+                    second = x
+                    break
+                if x > second:
+                    second = x
+            if np.isnan(second):
+                break
+        c1[q] = second
+    return pi, pj, c0, cu, cd, cl, cr, c1

@@ -577,7 +577,8 @@ def _correlate_pass(a, b, ma, mb, ii_a, tops, lefts, h, w, predictor, settings, 
     else:
         ncc, full, fft = np.zeros_like(in_bed), np.zeros_like(in_bed), in_bed
     peak = dict(
-        radius=(ry, rx), method=settings.subpixel_method, s2n_width=settings.sig2noise_width
+        radius=(ry, rx), method=settings.subpixel_method, s2n_width=settings.sig2noise_width,
+        kernels=_nb(),
     )
     maps = []  # (selection, NCC maps)
     if full.any():
@@ -887,7 +888,7 @@ def _binned_first_pass(a, b, mask, ii, tops, lefts, h, w, settings, bound, f):
     rx = min(wb // 2 - 1, int(np.ceil(bound / f)) + 1)
     dy, dx, sn = _correlation.peak_subpixel(
         corr, (hb // 2, wb // 2), radius=(ry, rx), method=settings.subpixel_method,
-        s2n_width=settings.sig2noise_width,
+        s2n_width=settings.sig2noise_width, kernels=_nb(),
     )
     u[ti, lj], v[ti, lj], s2n[ti, lj] = f * dx, f * dy, sn
     return u, v, s2n, frac, in_bed
