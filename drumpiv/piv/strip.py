@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 import scipy.fft as sfft
-from numpy.lib.stride_tricks import sliding_window_view
+from numpy.lib.stride_tricks import as_strided, sliding_window_view
 
 from drumpiv.camera.drum_frame import (
     DrumFrame,
@@ -401,6 +401,14 @@ def _window_sums(ii: np.ndarray, tops: np.ndarray, lefts: np.ndarray, h: int, w:
     return ii[t + h, lft + w] - ii[t, lft + w] - ii[t + h, lft] + ii[t, lft]
 
 
+def _window_view(img: np.ndarray, h: int, w: int) -> np.ndarray:
+    """``sliding_window_view(img, (h, w))`` of a 2-D array, read-only: the same view without
+    its argument checks, which cost three times the view (~10 us, nine times a pair)."""
+    ny, nx = img.shape
+    return as_strided(img, shape=(ny - h + 1, nx - w + 1, h, w), strides=img.strides * 2,
+                      writeable=False)
+
+
 def _interp_grid(yc, xc, f, yq, xq, *, cubic: bool = True) -> np.ndarray:
     """Interpolate a field given on a regular grid (node centres ``yc`` x ``xc``) at the query
     points ``(yq, xq)`` (arrays of one shape), constant beyond the outermost nodes.
@@ -565,7 +573,7 @@ def _correlate_pass(a, b, ma, mb, ii_a, tops, lefts, h, w, predictor, settings, 
         rx = min(w // 2 - 1, settings.search_radius_px)
     def pick(img, sel):  # the windows of img where sel, in row-major order (as img[sel])
         ti, lj = np.nonzero(sel)
-        return sliding_window_view(img, (h, w))[tops[ti], lefts[lj]]
+        return _window_view(img, h, w)[tops[ti], lefts[lj]]
 
     cut = in_bed & (n_valid < h * w)
     if predictor is None and settings.first_pass_correlation == "fft":
@@ -834,7 +842,7 @@ def _centroids(mask, ii, tops, lefts, h, w):
     if cut.any():
         ti, lj = np.nonzero(cut)
         t, lft = tops[ti].astype(np.int64), lefts[lj].astype(np.int64)
-        mw = sliding_window_view(mask, (h, w))[t, lft]
+        mw = _window_view(mask, h, w)[t, lft]
         n = cnt[ti, lj].astype(np.int64)
         sy = t * n + mw.sum(axis=2, dtype=np.int64) @ np.arange(h, dtype=np.int64)
         sx = lft * n + mw.sum(axis=1, dtype=np.int64) @ np.arange(w, dtype=np.int64)
@@ -874,8 +882,8 @@ def _binned_first_pass(a, b, mask, ii, tops, lefts, h, w, settings, bound, f):
     ti, lj = np.nonzero(in_bed)
     tb, lb = (tops[ti] - oy) // f, (lefts[lj] - ox) // f
     view = (hb, wb)
-    wins = np.stack([sliding_window_view(binned(x), view)[tb, lb] for x in (a, b)])
-    wm = sliding_window_view(mb, view)[tb, lb]
+    wins = np.stack([_window_view(binned(x), hb, wb)[tb, lb] for x in (a, b)])
+    wm = _window_view(mb, hb, wb)[tb, lb]
     nm = np.maximum(wm.sum(axis=(1, 2)), 1e-6)[:, None, None]
     # valid (weighted) mean removed, masked pixels then zero, divided by the valid std
     z = (wins - (wins * wm).sum(axis=(2, 3), keepdims=True) / nm) * wm
