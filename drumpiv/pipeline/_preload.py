@@ -35,10 +35,10 @@ def warm_surface_kernels() -> bool:
 
 
 def warm_piv_kernels() -> bool:
-    """The PIV's compiled validation, replacement, node extrapolation, centroids and peak
-    search
-    (:mod:`drumpiv.piv._kernels`) once each on a small grid, with the argument types
-    :mod:`drumpiv.piv.strip` gives them (one compilation each). False without numba."""
+    """The PIV's compiled kernels (:mod:`drumpiv.piv._kernels`: validation, replacement,
+    node extrapolation, centroids, peak search, rectangle sums) once each on a small grid,
+    with the argument types :mod:`drumpiv.piv.strip` gives them (one compilation each). False
+    without numba."""
     from drumpiv.piv import strip
 
     nb = strip._load_nb()
@@ -56,6 +56,8 @@ def warm_piv_kernels() -> bool:
     tops = np.array([0, 4], np.int64)
     nb.centroids(mask, np.array([[4, 4], [16, 16]], np.int64), tops, tops, 4, 4)
     nb.peak_search(rng.random((2, 9, 9), dtype=np.float32), 4, 4, 2, 2, 1)  # float32 maps
+    one = np.array([1], np.int64)
+    nb.rect_sums(rng.random((6, 6)), one, one, one - 1, one + 1, one - 1, one + 1)
     return True
 
 

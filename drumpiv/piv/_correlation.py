@@ -181,11 +181,14 @@ def integral_images(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return s, sq
 
 
-def _gather_rects(iis, tops, lefts, y0, y1, x0, x1):
+def _gather_rects(iis, tops, lefts, y0, y1, x0, x1, kernels=None):
     """Sums over the rectangles ``[top + y0, top + y1) x [left + x0, left + x1)`` of each
     integral image of ``iis`` (of one shape), for every window ``k`` and every (y-range,
     x-range) pair: a list of ``(n, len(y0), len(x0))``. One flat gather of all the corners per
-    image, then four slices."""
+    image, then four slices (``kernels``: :mod:`drumpiv.piv._kernels`' loop, the same sums)."""
+    if kernels is not None:
+        idx = [np.ascontiguousarray(x, dtype=np.int64) for x in (tops, lefts, y0, y1, x0, x1)]
+        return [kernels.rect_sums(np.ascontiguousarray(ii, dtype=np.float64), *idx) for ii in iis]
     ny, nx = len(y0), len(x0)
     ys = tops[:, None, None] + np.concatenate([y0, y1])[None, :, None]
     xs = lefts[:, None, None] + np.concatenate([x0, x1])[None, None, :]
@@ -206,6 +209,7 @@ def full_ncc(
     integrals_a: tuple[np.ndarray, np.ndarray],
     integrals_b: tuple[np.ndarray, np.ndarray],
     max_shift: tuple[int, int],
+    kernels=None,
 ) -> np.ndarray:
     """Normalised cross-correlation of stacked windows with no masked pixel.
 
@@ -223,6 +227,9 @@ def full_ncc(
         From :func:`integral_images`.
     max_shift : (int, int)
         As :func:`masked_ncc`.
+    kernels : module, optional
+        :mod:`drumpiv.piv._kernels` (as :func:`peak_subpixel`): the rectangle sums are its
+        loop, the same numbers. None: numpy.
 
     Returns
     -------
@@ -244,8 +251,8 @@ def full_ncc(
     n_ov = ((ya1 - ya0)[:, None] * (xa1 - xa0)[None, :]).astype(np.float64)[None]
     ra = (ya0, ya1, xa0, xa1)
     rb = (ya0 + sy, ya1 + sy, xa0 + sx, xa1 + sx)
-    s_a, s_a2 = _gather_rects(integrals_a, tops, lefts, *ra)
-    s_b, s_b2 = _gather_rects(integrals_b, tops, lefts, *rb)
+    s_a, s_a2 = _gather_rects(integrals_a, tops, lefts, *ra, kernels=kernels)
+    s_b, s_b2 = _gather_rects(integrals_b, tops, lefts, *rb, kernels=kernels)
     # window means (the zero-shift overlap is the whole window) for a well-conditioned
     # float32 FFT
     mu_a = s_a[:, ry + 1, rx + 1] / (h * w)

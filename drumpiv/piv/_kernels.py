@@ -386,3 +386,20 @@ def peak_search(corr, cy, cx, ry, rx, s2n_width):  # pragma: no cover
                 break
         c1[q] = second
     return pi, pj, c0, cu, cd, cl, cr, c1
+
+
+@numba.njit(cache=True, nogil=True)
+def rect_sums(ii, tops, lefts, y0, y1, x0, x1):  # pragma: no cover
+    """:func:`drumpiv.piv._correlation._gather_rects` for one integral image: the sums over
+    ``[top + y0, top + y1) x [left + x0, left + x1)``, ``(n, len(y0), len(x0))``, from the four
+    corners in numpy's order, ``((c11 - c01) - c10) + c00``."""
+    n, ny, nx = tops.shape[0], y0.shape[0], x0.shape[0]
+    out = np.empty((n, ny, nx))
+    for k in range(n):
+        t, lft = tops[k], lefts[k]
+        for i in range(ny):
+            r0, r1 = t + y0[i], t + y1[i]
+            for j in range(nx):
+                c0, c1 = lft + x0[j], lft + x1[j]
+                out[k, i, j] = ((ii[r1, c1] - ii[r0, c1]) - ii[r1, c0]) + ii[r0, c0]
+    return out

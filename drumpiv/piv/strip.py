@@ -599,6 +599,7 @@ def _correlate_pass(a, b, ma, mb, ii_a, tops, lefts, h, w, predictor, settings, 
             integrals_a=_correlation.integral_images(a),
             integrals_b=_correlation.integral_images(b),
             max_shift=(ry, rx),
+            kernels=_nb(),
         )
         maps.append((full, corr))
     if fft.any():
