@@ -9,6 +9,9 @@ went well.
 
 from __future__ import annotations
 
+import platform
+import subprocess
+import sys
 import threading
 import types
 
@@ -51,3 +54,50 @@ def test_the_warm_up_still_starts_the_workers():
                                                             ex._processes.values()}
     finally:
         ex.shutdown(cancel_futures=True)
+
+
+_FAULTS = """
+import resource
+import numpy as np
+from drumpiv.piv import _correlation
+
+# the last pass's correlation of a 720p strip: 30 windows of 24 x 96 px, shifts up to 4 px
+rng = np.random.default_rng(0)
+img_a, img_b = rng.random((2, 292, 225), dtype=np.float32) * 200
+tops, lefts = (np.arange(30) % 20) * 12, (np.arange(30) % 2) * 96 + 10
+kw = dict(tops=tops, lefts=lefts, integrals_a=_correlation.integral_images(img_a),
+          integrals_b=_correlation.integral_images(img_b), max_shift=(4, 4))
+wa, wb = (np.stack([x[t:t + 24, l:l + 96] for t, l in zip(tops, lefts)]) for x in (img_a, img_b))
+for _ in range(3):
+    _correlation.full_ncc(wa, wb, **kw)
+r0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(20):
+    _correlation.full_ncc(wa, wb, **kw)
+faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - r0) / 20
+"""
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc's malloc parameters")
+def test_the_workers_keep_their_freed_heap_between_pairs():
+    """A worker does not fault the same pages in again on every pair.
+
+    The fork server imports ``_preload``, which sets glibc's trim and mmap thresholds
+    (``keep_freed_heap``), and its workers inherit them. Under the default ones, the
+    correlation's few MB of buffers, freed at the end of a pair, are given back to the system
+    and faulted in again on the next: ~500 minor page faults per call of this correlation
+    alone, and ~700 a pair on the 720p strip of the benchmark's drum, a quarter of its CPU.
+    (Whether the default faults depends on all that a pair allocates: pipelines of other
+    sizes may not; this call alone does.)"""
+    # in a worker of the pool (eval and a string: nothing of this test module to unpickle)
+    ex = pool.process_pool(1)
+    try:
+        kept = ex.submit(eval, f"(lambda g: (exec({_FAULTS!r}, g), g['faults'])[1])({{}})"
+                         ).result(timeout=300)
+    finally:
+        ex.shutdown(cancel_futures=True)
+    # and in a plain interpreter, with glibc's defaults
+    out = subprocess.run([sys.executable, "-c", _FAULTS + "print(faults)"], capture_output=True,
+                         text=True, timeout=300, check=True)
+    default = float(out.stdout.split()[-1])
+    assert kept < 5, (kept, default)
+    assert default > 100, (kept, default)  # what the setting is for

@@ -3,7 +3,9 @@
 It runs the free-surface detector on a small drawn drum and the PIV's validation kernels on a
 small grid, so that their numba kernels are loaded from their cache (or compiled, the first time
 on a machine) in the fork server, before any worker exists: every worker forks with them ready
-instead of paying ~0.45 s on its first frame, in the middle of the pass. OpenCV runs
+instead of paying ~0.45 s on its first frame, in the middle of the pass. It also sets the
+malloc thresholds the workers inherit (:func:`keep_freed_heap`: no page faults of the same
+buffers on every pair). OpenCV runs
 single-threaded here (below): a fork server with OpenCV's thread pool started would fork workers
 that deadlock.
 """
@@ -32,6 +34,39 @@ def warm_surface_kernels() -> bool:
     frame[bed] = np.kron(texture, np.ones((4, 4), np.uint8))[:ny, :nx][bed]
     line = detect_surface(frame, DrumFrame((160.0, 120.0), r, 1e-3), grain_diameter_m=4e-3)
     return bool(line.ok)
+
+
+#: Freed heap a worker keeps for its next allocation, and the size from which an allocation is
+#: mapped on its own (glibc's ``M_TRIM_THRESHOLD`` and ``M_MMAP_THRESHOLD``;
+#: :func:`keep_freed_heap`).
+WORKER_HEAP_KEEP_BYTES = 8 << 20
+
+
+def keep_freed_heap(nbytes: int = WORKER_HEAP_KEEP_BYTES) -> bool:
+    """Let glibc's malloc keep up to ``nbytes`` of freed heap, and map on their own only the
+    allocations larger than that. False where there is no ``mallopt`` (not glibc).
+
+    A pair's PIV allocates and frees the same few MB every pair (the correlation's zero-padded
+    FFT buffers and their spectra, ~0.8 MB each at 720p). Under glibc's default, adaptive,
+    thresholds the freed top of the heap is given back to the system as soon as it exceeds
+    twice the largest block freed, so the next pair faults the same pages in again: measured on
+    a 720p strip, ~2 ms of a pair's 7 ms of CPU went to those page faults, half the cost of the
+    correlation. Set in the fork server, it holds in every worker forked from it (the malloc
+    parameters are process memory); the main process keeps the default, as it gives its large
+    temporaries back on purpose (:func:`drumpiv.pipeline.pool.release_freed_memory`).
+    """
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # pragma: no cover - not glibc
+        return False
+    m_trim_threshold, m_mmap_threshold = -1, -3  # <malloc.h>
+    # both set: setting either one turns glibc's adaptive thresholds off
+    return bool(mallopt(m_mmap_threshold, int(nbytes))) and bool(
+        mallopt(m_trim_threshold, int(nbytes)))
 
 
 def warm_piv_kernels() -> bool:
@@ -66,3 +101,4 @@ def warm_piv_kernels() -> bool:
 cv2.setNumThreads(1)
 warm_surface_kernels()
 warm_piv_kernels()
+keep_freed_heap()
