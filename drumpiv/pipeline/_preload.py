@@ -5,9 +5,8 @@ small grid, so that their numba kernels are loaded from their cache (or compiled
 on a machine) in the fork server, before any worker exists: every worker forks with them ready
 instead of paying ~0.45 s on its first frame, in the middle of the pass. It also sets the
 malloc thresholds the workers inherit (:func:`keep_freed_heap`: no page faults of the same
-buffers on every pair). OpenCV runs
-single-threaded here (below): a fork server with OpenCV's thread pool started would fork workers
-that deadlock.
+buffers on every pair). OpenCV runs single-threaded here (below): a fork server with OpenCV's
+thread pool started would fork workers that deadlock.
 """
 
 from __future__ import annotations
