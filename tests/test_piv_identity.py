@@ -4,14 +4,15 @@
 ``drumpiv/piv/strip.py`` and ``drumpiv/piv/_correlation.py`` as they were before that work. On
 frame pairs of several kinds (shear flows of both senses, a local surface, the user's mask, float
 frames, a drum cut by the frame's edge, large grains, three passes, every correlation kind, a
-predictor in place of the first pass, a 720p-like strip, and the whole-frame ``piv_pair`` with and
-without a mask), every field of the last pass must come out the same: window positions,
-flags and counts exactly, displacements and signal-to-noise to 1e-9 px (only the order of a
-floating-point sum may change, in the outlier replacement, whose numbers numpy itself does not
-fix across CPUs: ``tests/test_piv_strip.py::_sweep_rounding``). The cases are chosen so that
-they hold windows cut by the mask and rejected vectors (asserted). Both paths of the
-validation are held to it: the compiled kernels (numba) and the numpy one
-(``drumpiv.piv.strip.USE_NUMBA = False``).
+5 x 5 median test, the other peak estimators and deformation, a predictor in place of the first
+pass, a 720p-like strip, and the whole-frame ``piv_pair`` with and without a mask), every field
+of the last pass must come out the same: window positions, flags and counts exactly,
+displacements and signal-to-noise to 1e-9 px. They came out bit-identical in every case (also
+with ``NPY_DISABLE_CPU_FEATURES`` cutting numpy to its baseline); the tolerance is for a CPU
+where numpy sums the outlier replacement's neighbours in another order, which numpy itself does
+not fix (``tests/test_piv_strip.py::_sweep_rounding``). The cases hold windows cut by the mask
+and rejected vectors (asserted). Both paths are held to it: the compiled kernels (numba) and
+the numpy one (``drumpiv.piv.strip.USE_NUMBA = False``).
 """
 
 from __future__ import annotations
@@ -87,6 +88,11 @@ def _strip_case(case):
         st = piv.PIVSettings(replace_kernel_size=2, median_threshold=1.2)
     elif case == "strict":  # many rejected vectors, many replaced in the predictor
         st = piv.PIVSettings(median_threshold=0.8, sig2noise_threshold=1.3)
+    elif case == "wide_median":  # a 5 x 5 neighbourhood, other estimators and deformation
+        st = piv.PIVSettings(median_size=2, median_threshold=1.5, subpixel_method="parabolic",
+                             deformation_method="second image", interpolation="cubic")
+    elif case == "centroid_peak":
+        st = piv.PIVSettings(subpixel_method="centroid", sig2noise_width=1)
     strip = piv.extract_strip(a, b, settings=st, **kw)
     predictor = None
     if case == "predictor":
@@ -118,7 +124,7 @@ def _multipass_of(mod, strip, predictor):
 
 STRIP_CASES = ["cw", "ccw", "fast", "H_sigma", "excluded", "float", "cut_by_frame",
                "large_grains", "three_passes", "masked", "fft", "same_first_pass",
-               "openpiv_replacement", "strict", "predictor"]
+               "openpiv_replacement", "strict", "wide_median", "centroid_peak", "predictor"]
 
 
 @pytest.mark.parametrize("case", STRIP_CASES)
