@@ -85,7 +85,7 @@ def test_the_workers_keep_their_freed_heap_between_pairs():
     (``keep_freed_heap``), and its workers inherit them. Under the default ones, the
     correlation's few MB of buffers, freed at the end of a pair, are given back to the system
     and faulted in again on the next: ~500 minor page faults per call of this correlation
-    alone, and ~700 a pair on the 720p strip of the benchmark's drum, a quarter of its CPU.
+    alone, and ~700 a pair on the 720p strip of the benchmark's drum, a large part of its CPU.
     (Whether the default faults depends on all that a pair allocates: pipelines of other
     sizes may not; this call alone does.)"""
     # in a worker of the pool (eval and a string: nothing of this test module to unpickle)
