@@ -30,6 +30,7 @@ Method (details and the measurements behind each choice: ``docs/piv.md``):
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -37,7 +38,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 import scipy.fft as sfft
-from numpy.lib.stride_tricks import sliding_window_view
+from numpy.lib.stride_tricks import as_strided, sliding_window_view
 
 from drumpiv.camera.drum_frame import (
     DrumFrame,
@@ -70,6 +71,31 @@ __all__ = [
 #: binned, a 27 px grain keeps 13 px of texture and measured the same profiles; 16 px grains
 #: (8 px binned) lost accuracy on the DEM films.
 FIRST_PASS_BIN_MIN_GRAIN_PX = 24.0
+
+
+# -- compiled kernels (numba, a dependency already) --------------------------------------------
+# A pass's grid is small (~10 x 3 nodes in the first pass of a 720p strip, ~25 x 2 in the last):
+# the numpy path of the validation, the outlier replacement and the predictor's extrapolation
+# to the nodes costs its ~200 whole-array calls per pass (~1 us each), not their arithmetic.
+# drumpiv/piv/_kernels.py does them in loops that give the numpy path's numbers to the bit (how:
+# that module's docstring); tests/test_piv_identity.py runs both paths against the frozen copy
+# of the PIV. Imported on the first pair, not with this module (numba takes ~0.3 s to import).
+USE_NUMBA = True  # False: the numpy path (the same results; for tests and where numba fails)
+
+
+@functools.lru_cache(maxsize=1)
+def _load_nb():
+    """The compiled kernels (:mod:`drumpiv.piv._kernels`), or None without numba."""
+    try:
+        from drumpiv.piv import _kernels
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return None
+    return _kernels
+
+
+def _nb():
+    """The kernels when :data:`USE_NUMBA` is on and numba imports, else None."""
+    return _load_nb() if USE_NUMBA else None
 
 
 def _pair(v) -> tuple[int, int]:
@@ -375,6 +401,14 @@ def _window_sums(ii: np.ndarray, tops: np.ndarray, lefts: np.ndarray, h: int, w:
     return ii[t + h, lft + w] - ii[t, lft + w] - ii[t + h, lft] + ii[t, lft]
 
 
+def _window_view(img: np.ndarray, h: int, w: int) -> np.ndarray:
+    """``sliding_window_view(img, (h, w))`` of a 2-D array, read-only: the same view without
+    its argument checks, which cost three times the view (~10 us, nine times a pair)."""
+    ny, nx = img.shape
+    return as_strided(img, shape=(ny - h + 1, nx - w + 1, h, w), strides=img.strides * 2,
+                      writeable=False)
+
+
 def _interp_grid(yc, xc, f, yq, xq, *, cubic: bool = True) -> np.ndarray:
     """Interpolate a field given on a regular grid (node centres ``yc`` x ``xc``) at the query
     points ``(yq, xq)`` (arrays of one shape), constant beyond the outermost nodes.
@@ -420,6 +454,24 @@ def _cubic_weights(nodes: np.ndarray, query: np.ndarray) -> np.ndarray:
     return W
 
 
+def _pixel_weights(nodes: np.ndarray, n: int) -> np.ndarray:
+    """``_cubic_weights(nodes, np.arange(n))``, read-only, kept for the next pair.
+
+    The deformation's weights depend only on the previous pass's node positions and the strip's
+    size, which the pairs of a video share (the first row of windows is at a fixed offset from
+    the strip's top; only the number of rows follows the bed height), while building them costs
+    as much as the deformation's two matrix products and half its remaps.
+    """
+    return _pixel_weights_cached(np.ascontiguousarray(nodes, dtype=float).tobytes(), int(n))
+
+
+@functools.lru_cache(maxsize=16)
+def _pixel_weights_cached(nodes_bytes: bytes, n: int) -> np.ndarray:
+    W = _cubic_weights(np.frombuffer(nodes_bytes, dtype=float), np.arange(n))
+    W.flags.writeable = False
+    return W
+
+
 def _to_nodes(f, ycen, xcen, yc, xc, ok):
     """Values measured at window centroids -> values at the grid nodes.
 
@@ -427,6 +479,12 @@ def _to_nodes(f, ycen, xcen, yc, xc, ok):
     its node; the predictor grid needs node values, so those are extrapolated linearly from the
     neighbour on the centroid's side (the bed side). Only for the predictor, never reported.
     """
+    if (nb := _nb()) is not None:
+        return nb.to_nodes(
+            np.ascontiguousarray(f, dtype=float), np.ascontiguousarray(ycen, dtype=float),
+            np.ascontiguousarray(xcen, dtype=float), np.ascontiguousarray(yc, dtype=float),
+            np.ascontiguousarray(xc, dtype=float), np.ascontiguousarray(ok, dtype=bool),
+        )
     out = f.copy()
     for axis, cen, node in ((0, ycen, yc[:, None]), (1, xcen, xc[None, :])):
         off = np.broadcast_to(node, cen.shape) - cen
@@ -515,7 +573,7 @@ def _correlate_pass(a, b, ma, mb, ii_a, tops, lefts, h, w, predictor, settings, 
         rx = min(w // 2 - 1, settings.search_radius_px)
     def pick(img, sel):  # the windows of img where sel, in row-major order (as img[sel])
         ti, lj = np.nonzero(sel)
-        return sliding_window_view(img, (h, w))[tops[ti], lefts[lj]]
+        return _window_view(img, h, w)[tops[ti], lefts[lj]]
 
     cut = in_bed & (n_valid < h * w)
     if predictor is None and settings.first_pass_correlation == "fft":
@@ -527,7 +585,8 @@ def _correlate_pass(a, b, ma, mb, ii_a, tops, lefts, h, w, predictor, settings, 
     else:
         ncc, full, fft = np.zeros_like(in_bed), np.zeros_like(in_bed), in_bed
     peak = dict(
-        radius=(ry, rx), method=settings.subpixel_method, s2n_width=settings.sig2noise_width
+        radius=(ry, rx), method=settings.subpixel_method, s2n_width=settings.sig2noise_width,
+        kernels=_nb(),
     )
     maps = []  # (selection, NCC maps)
     if full.any():
@@ -540,6 +599,7 @@ def _correlate_pass(a, b, ma, mb, ii_a, tops, lefts, h, w, predictor, settings, 
             integrals_a=_correlation.integral_images(a),
             integrals_b=_correlation.integral_images(b),
             max_shift=(ry, rx),
+            kernels=_nb(),
         )
         maps.append((full, corr))
     if fft.any():
@@ -641,6 +701,13 @@ def _validate(u, v, s2n, in_bed, bound, settings, detrend_rows=False):
     ``v_z`` grow linearly along a row (``Ω x_s``), which fails the edge columns (measured: 60 %
     of the vectors rejected on a synthetic drum at 60 fps).
     """
+    if (nb := _nb()) is not None:
+        return nb.validate(
+            np.ascontiguousarray(u, dtype=float), np.ascontiguousarray(v, dtype=float),
+            np.ascontiguousarray(s2n, dtype=float), np.ascontiguousarray(in_bed, dtype=bool),
+            float(bound), float(settings.sig2noise_threshold), float(settings.median_epsilon_px),
+            float(settings.median_threshold), int(settings.median_size), bool(detrend_rows),
+        )
     bad = in_bed & ~(np.isfinite(u) & np.isfinite(v))
     with np.errstate(invalid="ignore"):  # openpiv.validation.sig2noise_val, without its import
         bad |= in_bed & (s2n < settings.sig2noise_threshold)
@@ -667,6 +734,11 @@ def _replace_localmean(f, flags, max_iter, tol=1e-3):
     operations, each component stopping on its own tolerance test): the flagged values are set
     to NaN, then every NaN replaced by the mean of its finite 3x3 neighbours, ``max_iter``
     sweeps or until the mean squared change is below ``tol``."""
+    if (nb := _nb()) is not None:
+        return nb.replace_localmean(
+            np.ascontiguousarray(f, dtype=float), np.ascontiguousarray(flags, dtype=bool),
+            int(max_iter), float(tol),
+        )
     f = np.array(f, dtype=float)
     f[:, flags] = np.nan
     nan = np.isnan(f)
@@ -726,8 +798,8 @@ def _deform(a, b, ma, mb, yc, xc, up, vp, settings):
     """Images (and masks) deformed by the predictor field, as openpiv.windef does."""
     ny, nx = a.shape
     # separable cubic interpolation of the node field to every pixel: two small matrix products
-    wy = _cubic_weights(yc, np.arange(ny))
-    wx = _cubic_weights(xc, np.arange(nx)).T
+    wy = _pixel_weights(yc, ny)
+    wx = _pixel_weights(xc, nx).T
     ut = (wy @ up @ wx).astype(np.float32)
     vt = (wy @ vp @ wx).astype(np.float32)
     gx = np.arange(nx, dtype=np.float32)[None, :]
@@ -756,6 +828,12 @@ def _centroids(mask, ii, tops, lefts, h, w):
     """Centroid ``(y, x)`` of each window's valid pixels (the window's centre when it is wholly
     valid, 0 when it has none). Exact integer sums: only the windows the mask cuts are summed."""
     cnt = _window_sums(ii, tops, lefts, h, w)
+    if (nb := _nb()) is not None:
+        return nb.centroids(
+            np.ascontiguousarray(mask, dtype=np.uint8), np.ascontiguousarray(cnt, dtype=np.int64),
+            np.ascontiguousarray(tops, dtype=np.int64), np.ascontiguousarray(lefts, dtype=np.int64),
+            int(h), int(w),
+        )
     shape = cnt.shape
     ycen = np.broadcast_to(tops[:, None] + (h - 1) / 2.0, shape).astype(float)
     xcen = np.broadcast_to(lefts[None, :] + (w - 1) / 2.0, shape).astype(float)
@@ -765,7 +843,7 @@ def _centroids(mask, ii, tops, lefts, h, w):
     if cut.any():
         ti, lj = np.nonzero(cut)
         t, lft = tops[ti].astype(np.int64), lefts[lj].astype(np.int64)
-        mw = sliding_window_view(mask, (h, w))[t, lft]
+        mw = _window_view(mask, h, w)[t, lft]
         n = cnt[ti, lj].astype(np.int64)
         sy = t * n + mw.sum(axis=2, dtype=np.int64) @ np.arange(h, dtype=np.int64)
         sx = lft * n + mw.sum(axis=1, dtype=np.int64) @ np.arange(w, dtype=np.int64)
@@ -805,8 +883,8 @@ def _binned_first_pass(a, b, mask, ii, tops, lefts, h, w, settings, bound, f):
     ti, lj = np.nonzero(in_bed)
     tb, lb = (tops[ti] - oy) // f, (lefts[lj] - ox) // f
     view = (hb, wb)
-    wins = np.stack([sliding_window_view(binned(x), view)[tb, lb] for x in (a, b)])
-    wm = sliding_window_view(mb, view)[tb, lb]
+    wins = np.stack([_window_view(binned(x), hb, wb)[tb, lb] for x in (a, b)])
+    wm = _window_view(mb, hb, wb)[tb, lb]
     nm = np.maximum(wm.sum(axis=(1, 2)), 1e-6)[:, None, None]
     # valid (weighted) mean removed, masked pixels then zero, divided by the valid std
     z = (wins - (wins * wm).sum(axis=(2, 3), keepdims=True) / nm) * wm
@@ -819,7 +897,7 @@ def _binned_first_pass(a, b, mask, ii, tops, lefts, h, w, settings, bound, f):
     rx = min(wb // 2 - 1, int(np.ceil(bound / f)) + 1)
     dy, dx, sn = _correlation.peak_subpixel(
         corr, (hb // 2, wb // 2), radius=(ry, rx), method=settings.subpixel_method,
-        s2n_width=settings.sig2noise_width,
+        s2n_width=settings.sig2noise_width, kernels=_nb(),
     )
     u[ti, lj], v[ti, lj], s2n[ti, lj] = f * dx, f * dy, sn
     return u, v, s2n, frac, in_bed
