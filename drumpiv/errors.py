@@ -22,3 +22,15 @@ class UsageError(DrumpivError):
     """The command was called wrongly (incompatible options, a command not built yet)."""
 
     exit_code = 2
+
+
+class NotRollingError(InputError):
+    """A video is not in the rolling regime: the profile and the fit are refused.
+
+    ``runs`` holds what was measured (the per-video results), so that the caller can still
+    write the surface series: the regime gate is for the model, not for the surface.
+    """
+
+    def __init__(self, message: str, runs=()):
+        super().__init__(message)
+        self.runs = list(runs)

@@ -101,6 +101,33 @@ def _assert_no_result(out):
     assert not (out / "run.json").exists()
 
 
+def test_not_rolling_refuses_the_profile_but_keeps_the_surface(video, tmp_path, monkeypatch,
+                                                               capsys):
+    """The regime gate is for the model: a run refused as not rolling still writes the surface
+    of every frame (issue #19), and no profile or fit."""
+    from dataclasses import replace
+
+    import drumpiv.surface.regime as regime
+
+    real = regime.classify_regime
+
+    def slumping(*a, **kw):
+        return replace(real(*a, **kw), regime="slumping", reason="drawn for the test")
+
+    monkeypatch.setattr(regime, "classify_regime", slumping)
+    path, truth = video
+    out = tmp_path / "out"
+    assert main(_args([path], out, "--jobs", "1")) == 1
+    err = capsys.readouterr().err
+    assert "not in the rolling regime" in err and "surface.csv" in err
+    _assert_no_result(out)
+    srf = pd.read_csv(out / "surface.csv")
+    assert len(srf) == truth["n_frames"] and srf["ok"].all()
+    assert abs(srf["theta_deg"].median() - truth["theta_deg"]) < 0.3
+    rec = json.loads((out / "regime.json").read_text())
+    assert rec["videos"][0]["regime"]["regime"] == "slumping"
+
+
 def test_missing_video_is_exit_1(tmp_path):
     out = tmp_path / "out"
     assert main(_args([tmp_path / "nope.mp4"], out)) == 1

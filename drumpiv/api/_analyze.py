@@ -9,7 +9,7 @@ from pathlib import Path
 from drumpiv.api._parse import numbers
 from drumpiv.api._repr import html_summary, text_summary
 from drumpiv.api._warn import emit
-from drumpiv.errors import DrumpivError, InputError
+from drumpiv.errors import DrumpivError, InputError, NotRollingError
 
 __all__ = ["analyze", "Analysis", "ANALYZE_DEFAULTS", "analyze_settings", "run_analysis"]
 
@@ -101,6 +101,14 @@ def analyze_settings(videos=(), *, setup=None, **options):
                    full_field_every=_full_field_every(o["full_field"], o["full_field_every"]))
 
 
+def keep_surface_series(exc, out) -> str:
+    """Write the surface series of a run refused as not rolling (``exc``: its
+    :class:`~drumpiv.errors.NotRollingError`) to ``out``; returns the surface file's path."""
+    from drumpiv.pipeline.outputs import write_surface_only
+
+    return str(write_surface_only(exc.runs, out)["surface.csv"])
+
+
 def run_analysis(videos, settings, *, progress=None, executor=None, startup_s=None):
     """:class:`Analysis` of ``videos`` with settings already resolved (the command's path)."""
     from drumpiv.pipeline.run import analyze as run
@@ -174,6 +182,11 @@ def analyze(*videos, out=None, setup=None, progress: Callable[[str, int, int], N
             result = run_analysis(videos, settings, progress=progress, executor=executor)
             if out is not None:
                 result.write(out, figures=figures, executor=executor)
+    except NotRollingError as exc:  # the gate is for the model, not for the surface
+        if out is None:
+            raise
+        raise NotRollingError(f"{exc}; the surface of every frame is in "
+                              f"{keep_surface_series(exc, out)}", exc.runs) from None
     except DrumpivError as exc:  # a usage error of the command line is bad input here
         if isinstance(exc, InputError):
             raise

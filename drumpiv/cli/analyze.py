@@ -16,7 +16,7 @@ from rich.progress import (
 from rich.table import Table
 
 from drumpiv.cli._app import JSON_HELP, app, console, hold, json_mode, print_json
-from drumpiv.errors import InputError, UsageError
+from drumpiv.errors import InputError, NotRollingError, UsageError
 
 
 @app.command()
@@ -124,7 +124,7 @@ def analyze(
     calibration come from the command line, then the set-up file drumpiv.toml, then the
     defaults; Omega is measured on every video.
     """
-    from drumpiv.api._analyze import analyze_settings, run_analysis
+    from drumpiv.api._analyze import analyze_settings, keep_surface_series, run_analysis
 
     json_mode(as_json)
     from drumpiv.io import output_lock
@@ -205,8 +205,12 @@ def analyze(
             bar.update(t, completed=done, total=total, rate=rate)
 
         with worker_pool(settings.jobs) as pool:  # started now: it warms up while we work
-            analysis = run_analysis(videos, settings, progress=progress, executor=pool,
-                                    startup_s=process_age_s())
+            try:
+                analysis = run_analysis(videos, settings, progress=progress, executor=pool,
+                                        startup_s=process_age_s())
+            except NotRollingError as exc:  # the gate is for the model, not for the surface
+                raise NotRollingError(f"{exc}; the surface of every frame is in "
+                                      f"{keep_surface_series(exc, out)}") from None
             written = analysis.write(out, figures=not no_figures, executor=pool)
     if as_json:
         print_json({**analysis.run, "fit": analysis.fit, "out": str(out)})

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drumpiv.errors import InputError
+from drumpiv.errors import InputError, NotRollingError
 from drumpiv.pipeline.measure import VideoResult
 from drumpiv.pipeline.settings import AnalyzeSettings
 
@@ -119,9 +119,10 @@ def combine_runs(runs: Sequence[VideoResult], settings: AnalyzeSettings) -> Cond
     ]
     if non_rolling and not settings.include_non_rolling:
         msg = ", ".join(f"{p}: {g}" for p, g in non_rolling)
-        raise InputError(
+        raise NotRollingError(
             f"not in the rolling regime ({msg}); the model describes rolling flows only "
-            "(--include-non-rolling to analyse anyway)"
+            "(--include-non-rolling to analyse anyway)",
+            runs,
         )
     thetas = np.array([r.surface.loc[r.surface["ok"], "theta_deg"].mean() for r in runs])
     Hs = np.array([r.surface.loc[r.surface["ok"], "H_m"].mean() for r in runs])

@@ -85,7 +85,7 @@ def _bands_table(cond: ConditionResult) -> pd.DataFrame | None:
         if not r.ensemble or "bands" not in r.ensemble:
             continue
         t = pd.DataFrame(r.ensemble["bands"])
-        if len(cond.runs) > 1:
+        if len(runs) > 1:
             t["repeat"] = i
             t["video"] = Path(r.path).name
         parts.append(t)
@@ -99,12 +99,16 @@ def _ensemble_summary(r: VideoResult) -> dict:
 
 
 def _surface_table(cond: ConditionResult) -> pd.DataFrame:
+    return _surface_table_of(cond.runs)
+
+
+def _surface_table_of(runs) -> pd.DataFrame:
     parts = []
-    for i, r in enumerate(cond.runs):
+    for i, r in enumerate(runs):
         cols = ["frame", "time_s", "theta_deg", "H_m", "ok"]
         cols += [c for c in ("theta_sigma_deg", "H_sigma_m") if c in r.surface]
         s = r.surface[cols].copy()
-        if len(cond.runs) > 1:
+        if len(runs) > 1:
             s["repeat"] = i
             s["video"] = Path(r.path).name
         parts.append(s)
@@ -292,6 +296,21 @@ def run_record(res: AnalyzeResult, *, outputs=(), timings_extra: dict | None = N
         "outputs": list(outputs),
         **measured_record(res),
     }
+
+
+def write_surface_only(runs, out: str | os.PathLike) -> dict[str, Path]:
+    """The surface series of runs whose profile was refused (not rolling): ``surface.csv``
+    (every frame, as :func:`write_outputs` writes it) and ``regime.json`` (each video's
+    regime verdict and warnings). Returns the files written."""
+    from drumpiv.io import write_csv, write_json
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    written = {"surface.csv": write_csv(out / "surface.csv", _surface_table_of(runs))}
+    verdicts = [{"video": r.path, "regime": asdict(r.regime), "warnings": r.warnings}
+                for r in runs]
+    written["regime.json"] = write_json(out / "regime.json", {"videos": verdicts})
+    return written
 
 
 def write_outputs(

@@ -198,10 +198,12 @@ REFINE_TOL_DEG = 0.5
 def detect_moving_surface(frame, drum: DrumFrame, background: StillBackground, **kw):
     """The free surface of one frame found against the video's still background.
 
-    Two detections (:func:`~drumpiv.surface.detect.detect_surface` with ``background``): on
-    what moves alone, and with the frame's brightness placing the edge inside what moves. The
-    second is kept when both are ``ok`` and agree in angle within :data:`REFINE_TOL_DEG`
-    (it is sharper: the grains' own edge, and the top grains that move little); otherwise the
+    First on what moves alone (:func:`~drumpiv.surface.detect.detect_surface` with
+    ``background``, ``refine_brightness=False``): where the bed is, blind to anything still.
+    Then the sharper detections are tried in turn and the first that is ``ok`` and agrees with
+    it in angle within :data:`REFINE_TOL_DEG` is kept: the frame's brightness alone (the plain
+    detector: to a fraction of a pixel, where nothing still misleads it), then the brightness
+    inside what moves (the grains' own edge, and top grains that move little). Otherwise the
     first. ``kw`` are passed to the detector.
 
     Returns
@@ -211,7 +213,9 @@ def detect_moving_surface(frame, drum: DrumFrame, background: StillBackground, *
     alone = detect_surface(frame, drum, background=background, refine_brightness=False, **kw)
     if not alone.ok:
         return alone
-    sharp = detect_surface(frame, drum, background=background, refine_brightness=True, **kw)
-    if sharp.ok and abs(sharp.theta_rad - alone.theta_rad) <= np.radians(REFINE_TOL_DEG):
-        return sharp
+    tol = np.radians(REFINE_TOL_DEG)
+    for sharp_kw in ({}, {"background": background, "refine_brightness": True}):
+        sharp = detect_surface(frame, drum, **sharp_kw, **kw)
+        if sharp.ok and abs(sharp.theta_rad - alone.theta_rad) <= tol:
+            return sharp
     return alone

@@ -464,6 +464,31 @@ def _roughness(
     return rms, float(np.partition(rk, k_env)[k_env] - top.mean())
 
 
+def _curve_agreement(s_pts, r_pts, s_px, r_px, is_bed, deg: int = 3) -> float:
+    """Fraction of the drum where "bed" and "below the interface's smooth curve" agree.
+
+    ``s_pts, r_pts``: the interface points (position along the line, distance below it);
+    ``s_px, r_px``: the same coordinates of the interior pixels, ``is_bed`` their bed test. The
+    curve is the Tukey-reweighted cubic of :func:`_roughness`, held constant beyond the
+    points' ends (the chord ends curl against the wall; extrapolating a cubic there would not).
+    """
+    n_min = 2 * (deg + 1)
+    if len(s_pts) < n_min:
+        return 0.0
+    xm, xs = float(_sum(s_pts) / len(s_pts)), float(s_pts.max() - s_pts.min()) or 1.0
+    xn = (s_pts - xm) / xs
+    V = _vander(xn, deg + 1)
+    w = None
+    for _ in range(3):
+        p = _polyfit(xn, r_pts, deg, w, V)
+        w = _tukey(r_pts - _polyval3(p, xn))
+        if np.count_nonzero(w) < n_min:
+            return 0.0
+    sp = (np.clip(s_px, s_pts.min(), s_pts.max()) - xm) / xs
+    below = r_px > _polyval3(p, sp)
+    return float(np.count_nonzero(below == is_bed) / max(len(is_bed), 1))
+
+
 def _upper_line(x: np.ndarray, y: np.ndarray, w: np.ndarray, keep: float, a, b, n_iter: int = 2):
     """Refit ``y = a + b x`` on the upper part of the interface (image ``y`` down).
 
@@ -928,11 +953,12 @@ def detect_surface(
 
     # does the line explain the picture? bright bed below it, empty drum above it
     kernels = _kernels() if USE_NUMBA else None
+    check_vals, check_thr = inside, thr  # what the bed check compares: bed above thr
     if moved is not None:  # moving below the line, still above it
         sub, thr_sub = moved
+        check_vals, check_thr = sub.ravel()[plan.interior_idx[use]], thr_sub
         below = plan.interior_X[use] * n_line[0] + plan.interior_Y[use] * n_line[1] < -c_fit
-        agreement = np.count_nonzero(below == (sub.ravel()[plan.interior_idx[use]] > thr_sub)
-                                     ) / below.size
+        agreement = np.count_nonzero(below == (check_vals > thr_sub)) / below.size
     elif kernels is not None:  # one pass; thr in float32, as numpy compares the float32 image
         X_in, Y_in = plan.interior_X[use], plan.interior_Y[use]
         n_agree = kernels[3](X_in, Y_in, float(n_line[0]), float(n_line[1]), float(c_fit),
@@ -941,8 +967,20 @@ def detect_surface(
     else:
         below = plan.interior_X[use] * n_line[0] + plan.interior_Y[use] * n_line[1] < -c_fit
         agreement = np.count_nonzero(below == (inside > thr)) / below.size
+    shape_agrees = agreement >= min_agreement
+    if not shape_agrees and n_inl >= 8:
+        # A cascading or S-shaped surface leaves bed above its chord and drum below it: the
+        # check is then made against the smooth interface (the cubic of the roughness),
+        # which is what a person draws. ``bed_agreement`` stays the line's.
+        X_in, Y_in = plan.interior_X[use], plan.interior_Y[use]
+        u_p = (X_in - F[0]) * t[0] + (Y_in - F[1]) * t[1]
+        w_p = -((X_in - F[0]) * n[0] + (Y_in - F[1]) * n[1])
+        curve_agree = _curve_agreement(
+            s_all[central], res, (u_p + b * (w_p - a)) / norm, (w_p - (a + b * u_p)) / norm,
+            check_vals > check_thr)
+        shape_agrees = curve_agree >= min_agreement
     ok = bool(
-        agreement >= min_agreement
+        shape_agrees
         and n_inl >= min_columns
         and rough <= max(max_residual_d * grain_px, 1.0)
         and theta < math.radians(80.0)
