@@ -201,6 +201,9 @@ def test_simulate_and_render_give_the_commands_results_in_a_temporary_folder(tmp
     assert s.temporary and (s.folder / "dem.nc").is_file()
     cli_summary = json.loads((ref / "summary.json").read_text())
     for key in ("n_grains", "n_steps", "dt_s", "theta_deg", "phi_s", "H_m"):
+        if cli_summary[key] is None:  # NaN in summary.json (a 10 r drum: no three-zone phi)
+            assert s.summary[key] is None or math.isnan(s.summary[key]), key
+            continue
         assert s.summary[key] == pytest.approx(cli_summary[key], rel=1e-12), key
     pd.testing.assert_frame_equal(s.profiles, pd.read_csv(ref / "profiles.csv"))
     with s.states() as ds:

@@ -298,3 +298,42 @@ def test_s_shaped_surface_chord_angle(bed):
         errs.append(line.theta_deg - _chord_truth(sc))
     errs = np.array(errs)
     assert abs(errs.mean()) <= 0.3, errs
+
+
+def test_steep_cascading_surface_is_found_in_every_frame():
+    """Issue #19 part 2: a steep (57 deg chord), strongly bowed surface, as the GranuDrum
+    digital twin shows at 30 rpm (400x400 px, bright bed on black, no rim). Its chord leaves
+    bed above and drum below it (the line's bed agreement falls under 0.85), yet a person draws
+    the surface in every frame: the detector checks it against the smooth interface."""
+    from drumpiv.synthetic.labcam import LabCamera, LabScene, lab_truth
+
+    d = 0.28 * 0.025
+    sc = LabScene(width_px=400, height_px=400, radius_frac=0.5, duration_s=1.0, theta_deg=60.0,
+                  h_over_r=1.0, omega_rpm=10, grain_diameter_m=d, curve_bow_m=8 * d,
+                  curve_s_m=3 * d, rim="none", fps=100, seed=2)
+    cam = LabCamera(sc)
+    truth = lab_truth(sc, cam)
+    drum = DrumFrame(tuple(truth["center_px"]), truth["radius_px"], truth["m_per_px"])
+    lines = [detect_surface(cam.frame(k * 0.05, k), drum, grain_diameter_m=d) for k in range(12)]
+    assert all(ln.ok for ln in lines)
+    assert np.median([ln.bed_agreement for ln in lines]) < 0.85  # the chord alone would drop them
+    H = np.array([ln.H_sigma_m for ln in lines])
+    assert np.all(np.abs(H - truth["H_sigma_m"]) < 0.03 * truth["H_sigma_m"])
+    rows = [series_row(k, k / sc.fps, ln) for k, ln in enumerate(lines)]
+    codes = [w["code"] for w in surface_warnings(series_frame(rows), d)]
+    assert "surface_curved" in codes  # the summary flags the shape
+
+
+def test_fine_powder_keeps_the_local_surface():
+    """Issue #19: a powder finer than a pixel (the real GranuDrum image, 0.15 mm) must not
+    lose theta_Sigma and H_Sigma: the window around Sigma does not shrink below 0.1 R."""
+    from drumpiv.synthetic.synth import drum_frame
+
+    frame, truth = drum_frame((480, 640), theta_deg=30, rotation="ccw", h_over_r=0.9,
+                              grain_diameter_px=2.5, seed=1)
+    drum = DrumFrame(truth.center_px, truth.radius_px, 1e-3)
+    for given_px in (2.5, 0.5):  # the grains as drawn, and a powder's true size
+        line = detect_surface(frame, drum, grain_diameter_m=given_px * 1e-3)
+        assert line.ok and line.n_sigma >= 20
+        assert abs(line.theta_sigma_deg - 30.0) < 1.0
+        assert abs(line.H_sigma_m / 1e-3 - truth.H_px) < 1.0

@@ -751,7 +751,9 @@ def detect_surface(
         bottom of the drum.
     sigma_window_d : float
         Half-width, in grain diameters along the surface, of the window around Sigma's axis
-        whose interface points give ``theta_sigma`` and ``H_sigma``.
+        whose interface points give ``theta_sigma`` and ``H_sigma`` (at least
+        :data:`MIN_SIGMA_WINDOW_STEPS` working pixels and :data:`MIN_SIGMA_WINDOW_R` R: a
+        powder finer than a pixel).
     mask : (h, w) bool array, optional
         True where the image is excluded (glare, a bolt, a label: :mod:`drumpiv.camera.mask`). Those
         pixels, grown by the smoothing's reach, are neither bed nor empty drum: they are left
@@ -941,7 +943,9 @@ def detect_surface(
     theta_sigma = H_sigma = math.nan
     n_sigma = 0
     loc = _local_at_sigma(
-        s_all, res_all, s_sigma, sigma_window_d * grain_px, upper_fraction, max(min_columns // 2, 6)
+        s_all, res_all, s_sigma, max(sigma_window_d * grain_px, MIN_SIGMA_WINDOW_STEPS * f,
+                                    MIN_SIGMA_WINDOW_R * R),
+        upper_fraction, max(min_columns // 2, 6)
     )
     if loc is not None:
         alpha, beta, n_sigma = loc
@@ -1064,6 +1068,13 @@ def why_no_surface(lines, *, grain_px: float, min_agreement: float = 0.85,
             "than it, glare or flicker); give glare a --mask, or light the drum from behind.")
     return text + "." + advice
 
+
+#: The window around Sigma's axis is at least this many strip steps wide on each side (working
+#: pixels): with a powder finer than a pixel, 3 d would hold too few interface points, and the
+#: local surface would be lost where the chord is found (the real GranuDrum image, 0.15 mm).
+MIN_SIGMA_WINDOW_STEPS = 6
+#: ... and at least this fraction of R: a powder's local angle from a few pixels is noise.
+MIN_SIGMA_WINDOW_R = 0.1
 
 #: What moves is grown by this many grain diameters before the brightness looks for the edge
 #: in it: the top grains may move less than the rest (z0 near the surface).
