@@ -288,3 +288,61 @@ def test_resume_after_a_kill_that_left_the_states_file_unreadable(tmp_path):
             np.testing.assert_array_equal(F[k][-n:], C[k])
         with read_states(resumed.states_path) as ds:
             assert ("states_lost_before_s" in ds.attrs) == (case == "nothing")
+
+
+# --- the filling, checkpointed (issue 21) ------------------------------------------------
+
+
+@pytest.mark.parametrize("method", ["rain", "layers"])
+def test_a_filling_stopped_at_a_checkpoint_resumes_bit_for_bit(method, tmp_path):
+    """A run stopped while filling resumes from the fill's checkpoint: the same deposit and
+    the same rotation, bit for bit, as the run made in one go."""
+    # crosses in a small drum: "rain" needs several batches (a stop between two of them)
+    cfg = DemConfig(eta=0.9, fill_method=method, **{**TINY, "duration_s": 0.05})
+    full = run_drum(cfg, tmp_path / "full")
+    fill_calls = {"n": 0}
+
+    def stop_in_the_filling(phase, info):
+        if phase == "filling":
+            fill_calls["n"] += 1
+            if fill_calls["n"] == 4:
+                raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_drum(cfg, tmp_path / "cut", progress=stop_in_the_filling, checkpoint_every_s=0.0)
+    arrays, meta = read_checkpoint(tmp_path / "cut" / "checkpoint.npz")
+    assert meta["phase"] == "fill" and meta["fill_stage"] != "done"
+    assert not (tmp_path / "cut" / "dem.nc").exists()  # nothing turned yet
+    seen = []
+    resumed = run_drum(cfg, tmp_path / "cut", resume=True,
+                       progress=lambda phase, info: seen.append((phase, info)))
+    assert resumed.resumed
+    assert resumed.n_fill_steps == full.n_fill_steps and resumed.n_steps == full.n_steps
+    assert resumed.n_grains == full.n_grains
+    F, C = _arrays(full.states_path), _arrays(resumed.states_path)
+    for k in F:
+        np.testing.assert_array_equal(F[k], C[k])
+    fill_info = [i for p, i in seen if p == "filling"]
+    assert fill_info and {"stage", "n_placed", "n_total", "wall_s"} <= set(fill_info[-1])
+    rot_info = [i for p, i in seen if p == "rotating"][-1]
+    assert {"particle_steps_per_s", "eta_s", "revolutions_total"} <= set(rot_info)
+
+
+def test_the_fill_in_steps_is_the_fill_in_one_go():
+    """fill_drum is fill_steps run through; a state restored between two chunks goes on to
+    the same deposit (what the run's checkpoint relies on)."""
+    cfg = DemConfig(eta=0.5, **TINY)
+    one = dem.fill_drum(cfg, n_chunks=1)
+    gen = dem.fill_steps(cfg, n_chunks=1)
+    for _ in range(3):
+        sysm, fs = next(gen)
+    arrays = {**sysm.state_arrays(), **fs.arrays()}
+    meta = fs.meta()
+    fs2 = dem.FillState.from_checkpoint(arrays, meta)
+    sys2 = dem.DemSystem.from_state_arrays(
+        {k: v for k, v in arrays.items() if not k.startswith("fill_")})
+    for sysm2, fs2 in dem.fill_steps(cfg, state=fs2, system=sys2):
+        pass
+    assert fs2.stage == "done"
+    for k in ("x", "y", "angle", "vx", "w"):
+        np.testing.assert_array_equal(getattr(sysm2, k), getattr(one, k))

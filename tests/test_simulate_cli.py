@@ -171,3 +171,42 @@ def test_a_killed_dask_worker_has_its_run_resumed_from_the_checkpoint(tmp_path):
             xr.open_dataset(run_dir / "dem.nc", engine="h5netcdf") as b:
         for k in ("x_m", "vx_m_s", "time_s"):
             np.testing.assert_array_equal(a[k].values, b[k].values)
+
+
+def test_off_a_terminal_the_progress_is_plain_lines(tmp_path, capsys):
+    """stdout captured (not a terminal): no bar, but lines a log can be read by, for the
+    filling and for the rotation (issue 21: a log got nothing for 15 minutes)."""
+    out = tmp_path / "run"
+    assert main(["simulate", "--eta", "0", "--omega-rpm", "10", "--out", str(out),
+                 "--drum-radius-grains", "8", "--revolutions", "0.1", "--seed", "3",
+                 "--no-analysis", "--progress-every-s", "0"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    fill = [ln for ln in lines if ln.startswith("fill ")]
+    rot = [ln for ln in lines if ln.startswith("rotation ")]
+    assert fill and rot, lines
+    import re
+
+    assert re.match(r"fill \d+ % \(\d+ of \d+ grains placed, \w+", fill[0]), fill[0]
+    assert re.match(r"rotation [\d.]+ of 0\.1 rev, [\d.e+]+ particle-steps/s, ETA \d+ s, ",
+                    rot[-1]), rot[-1]
+    assert not any("━" in ln for ln in lines)  # no bar drawn into the log
+
+
+def test_log_progress_lines_are_spaced_in_time():
+    from drumpiv.cli.simulate import LogProgress
+
+    printed, now = [], [0.0]
+    log = LogProgress(printed.append, every_s=10.0, clock=lambda: now[0])
+    for t in range(0, 35):
+        now[0] = float(t)
+        log.update(0, phase="filling", info={"fraction": t / 100, "stage": "fall",
+                                             "n_placed": 4120, "n_total": 11800,
+                                             "wall_s": 72.0})
+    assert len(printed) == 4  # t = 0, 10, 20, 30
+    assert printed[0] == ("fill 0 % (4 120 of 11 800 grains placed, falling; t = 0.00 s "
+                          "simulated), 1 min 12 s")
+    log.update(0, phase="rotating", info={"revolutions": 1.25, "revolutions_total": 3.0,
+                                          "particle_steps_per_s": 1.9e7, "eta_s": 370.0,
+                                          "wall_s": 4000.0})
+    assert printed[-1] == ("rotation 1.25 of 3 rev, 1.9e+07 particle-steps/s, ETA 6 min 10 s, "
+                           "1 h 06 min")

@@ -128,7 +128,8 @@ class Simulation(FolderResult):
 def simulate(*, eta, omega_rpm, out=None, drum_radius_grains=40.0, revolutions=1.0, seed=0,
              fill=0.5, rotation="cw", save_fps=60.0, grain_radius_m=2e-3, restitution=0.3,
              steps_per_period=50.0, dt_s=None, duration_s=None, checkpoint_every_s=60.0,
-             resume=False, no_analysis=False, threads=None, progress=None) -> Simulation:
+             resume=False, no_analysis=False, threads=None, progress=None,
+             fill_method="rain") -> Simulation:
     """Run the 2D DEM rotating drum (the function behind ``drumpiv simulate``, one run).
 
     Parameters are the command's, with underscores and its defaults (``omega_rpm`` in rpm,
@@ -152,7 +153,7 @@ def simulate(*, eta, omega_rpm, out=None, drum_radius_grains=40.0, revolutions=1
                     drum_radius_grains=drum_radius_grains, r_mean_m=grain_radius_m, fill=fill,
                     revolutions=revolutions, duration_s=duration_s, restitution=restitution,
                     steps_per_period=steps_per_period, dt_s=dt_s, save_every_s=1.0 / save_fps,
-                    seed=seed)
+                    seed=seed, fill_method=fill_method)
     validate_config(cfg)
     folder, temporary = _folder(out, "drumpiv-simulate-")
     try:

@@ -25,6 +25,86 @@ def _floats(text: str, what: str) -> list[float]:
     return vals
 
 
+def _duration(seconds: float) -> str:
+    """``1 h 02 min``, ``6 min 12 s``, ``41 s``: a wall time for a log line."""
+    s = int(round(max(seconds, 0.0)))
+    if s >= 3600:
+        return f"{s // 3600} h {s % 3600 // 60:02d} min"
+    if s >= 60:
+        return f"{s // 60} min {s % 60:02d} s"
+    return f"{s} s"
+
+
+def _grains(n: int) -> str:
+    return f"{n:,}".replace(",", " ")
+
+
+class LogProgress:
+    """Progress as plain lines, for a log (stdout not a terminal, where a bar shows nothing).
+
+    A line at most every ``every_s`` seconds of wall time, and when the phase changes::
+
+        fill 35 % (4 120 of 11 800 grains placed, falling), 1 min 12 s
+        rotation 1.25 of 3 rev, 1.9e7 particle-steps/s, ETA 6 min 10 s
+
+    Same interface as the bar (a context manager with ``add_task`` and ``update``), so the
+    command drives either.
+    """
+
+    def __init__(self, print_line, every_s: float = 30.0, clock=None):
+        import time
+
+        self._print = print_line
+        self.every_s = float(every_s)
+        self._clock = clock or time.monotonic
+        self._last = -float("inf")
+        self._phase = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def add_task(self, *args, **kwargs):
+        return 0
+
+    def update(self, task, *, phase: str, info: dict | None = None, **fields) -> None:
+        info = info or {}
+        now = self._clock()
+        done = info.get("fraction", 0.0) >= 1.0 and phase == "rotating"
+        if phase == self._phase and now - self._last < self.every_s and not done:
+            return
+        self._phase, self._last = phase, now
+        self._print(self.line(phase, info))
+
+    @staticmethod
+    def line(phase: str, info: dict) -> str:
+        """The text of one progress line."""
+        wall = _duration(info.get("wall_s", 0.0))
+        if phase == "filling":
+            stage = {"place": "placing", "fall": "falling", "settle": "settling",
+                     "trim": "trimming to the fill level", "resettle": "settling again",
+                     "done": "settled"}.get(info.get("stage"), info.get("stage", ""))
+            pct = 100.0 * info.get("fraction", 0.0)
+            n_tot = info.get("n_total")
+            grains = (f"{_grains(info.get('n_placed', 0))} of {_grains(n_tot)} grains placed, "
+                      if n_tot else "")
+            return (f"fill {pct:.0f} % ({grains}{stage}; t = "
+                    f"{info.get('fill_time_s', 0.0):.2f} s simulated), {wall}")
+        rev, tot = info.get("revolutions", 0.0) or 0.0, info.get("revolutions_total")
+        if tot is not None and tot == tot and tot != float("inf"):
+            where = f"rotation {rev:.2f} of {tot:.3g} rev"
+        else:
+            where = (f"rotation t = {info.get('time_s', 0.0):.3g} of "
+                     f"{info.get('duration_s', float('nan')):.3g} s")
+        rate = info.get("particle_steps_per_s")
+        rate_txt = f", {rate:.2g} particle-steps/s" if rate else ""
+        eta = info.get("eta_s")
+        eta_txt = f", ETA {_duration(eta)}" if eta is not None else ""
+        return f"{where}{rate_txt}{eta_txt}, {wall}"
+
+
 def _progress_bar():
     return Progress(
         TextColumn("[bold]{task.fields[phase]}"),
@@ -64,6 +144,11 @@ def simulate(
     threads: int = typer.Option(
         None, "--threads", help="Threads of the DEM kernels per run (default: the cores). A "
         "run is bit-for-bit reproducible for a given count; --resume keeps the checkpoint's."),
+    fill_method: str = typer.Option(
+        "rain", "--fill-method", help="rain (batches from a loose lattice) or layers (every "
+        "grain placed at once in layers from the bottom, a short fall: faster for crosses)."),
+    progress_every_s: float = typer.Option(
+        30.0, "--progress-every-s", help="Off a terminal: wall seconds between progress lines."),
     scheduler: str = typer.Option(
         None, "--scheduler", help="dask.distributed scheduler ADDRESS: the --shape-sweep runs "
         "go to its workers (shared disk), each resuming from its checkpoint."),
@@ -90,7 +175,7 @@ def simulate(
                   drum_radius_grains=drum_radius_grains, r_mean_m=grain_radius_m, fill=fill,
                   revolutions=revolutions, duration_s=duration_s, restitution=restitution,
                   steps_per_period=steps_per_period, dt_s=dt_s, save_every_s=1.0 / save_fps,
-                  seed=seed)
+                  seed=seed, fill_method=fill_method)
         for e in etas for w in rpms
     ]
     for c in cfgs:  # refuse impossible parameters before anything runs: a usage error (exit 2)
@@ -116,12 +201,20 @@ def simulate(
         console.print(f"{len(table)} runs; summaries in {out / 'sweep.csv'}")
         return
 
-    with _progress_bar() as bar:
+    # a bar on a terminal; off one (a log, a pipe) the bar shows nothing until the end, so
+    # plain lines every --progress-every-s instead
+    on_terminal = console.is_terminal
+    with (_progress_bar() if on_terminal
+          else LogProgress(lambda text: console.print(text, markup=False, highlight=False),
+                           every_s=progress_every_s)) as bar:
         task = bar.add_task("dem", total=1.0, phase="filling", t=0.0, rev=0.0)
 
         def progress(phase, info):
-            bar.update(task, completed=info.get("fraction", 0.0), phase=phase,
-                       t=info.get("time_s", 0.0), rev=info.get("revolutions", 0.0) or 0.0)
+            if on_terminal:
+                bar.update(task, completed=info.get("fraction", 0.0), phase=phase,
+                           t=info.get("time_s", 0.0), rev=info.get("revolutions", 0.0) or 0.0)
+            else:
+                bar.update(task, phase=phase, info=info)
 
         if shape_sweep:
             table = simulate_sweep(cfgs, out, progress=progress,
@@ -138,7 +231,7 @@ def simulate(
                               steps_per_period=steps_per_period, dt_s=dt_s,
                               duration_s=duration_s, checkpoint_every_s=checkpoint_every_s,
                               resume=resume, no_analysis=no_analysis, threads=threads,
-                              progress=progress).summary
+                              fill_method=fill_method, progress=progress).summary
     console.print(
         f"{summary['n_grains']} grains, {summary['n_steps']} steps of {summary['dt_s']:.3g} s "
         f"in {summary['wall_s']:.1f} s ({summary['particle_steps_per_s']:.3g} particle-steps/s); "

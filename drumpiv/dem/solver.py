@@ -49,6 +49,9 @@ __all__ = [
     "stable_time_step",
     "resolved_parameters",
     "fill_drum",
+    "fill_steps",
+    "FillState",
+    "FILL_METHODS",
     "run_drum",
     "signed_omega",
     "default_chunks",
@@ -96,6 +99,7 @@ class DemConfig:
     seed: int = 0
     settle_ke_ratio: float = 1e-4
     max_settle_s: float = 1.5
+    fill_method: str = "rain"
 
     @property
     def R_m(self) -> float:
@@ -260,6 +264,8 @@ def validate_config(cfg: DemConfig) -> None:
         raise InputError("friction coefficients must be >= 0")
     if cfg.r_mean_m <= 0 or cfg.density_disk_kg_m2 <= 0 or cfg.g_m_s2 < 0:
         raise InputError("grain radius and density must be > 0 and gravity >= 0")
+    if cfg.fill_method not in FILL_METHODS:
+        raise InputError(f"fill method must be one of {FILL_METHODS}, got {cfg.fill_method!r}")
     if cfg.save_every_s <= 0:
         raise InputError(f"save interval must be > 0, got {cfg.save_every_s}")
     if cfg.omega_rad_s == 0 and cfg.duration_s is None:
@@ -613,85 +619,227 @@ def _free_sites(sysm_xy, sysm_r, R, r_new_max, rng, spacing):
     return X[order], Y[order]
 
 
+#: how the drum is filled (``DemConfig.fill_method``): "rain" batches of grains from a loose
+#: lattice of circumscribed circles; "layers" every grain placed at once without overlap of
+#: its true shape, layer by layer from the bottom (:mod:`drumpiv.dem._deposit`)
+FILL_METHODS = ("rain", "layers")
+#: simulated seconds per step of the filling: its settling is checked, its progress reported
+#: and its checkpoints written between these, so they are the same with or without a stop
+FILL_CHUNK_S = 0.05
+
+
+@dataclass
+class FillState:
+    """Where a filling stands, beyond its :class:`DemSystem`: what a checkpoint needs.
+
+    ``stage`` goes "place" → "fall" (→ "place" … while grains are left) → "settle" →
+    "trim" → "resettle" → "done". ``radii`` and ``angles`` are the grains drawn at the
+    start (placed in that order); ``rng_state`` is the JSON of the random generator's state,
+    so a resumed filling draws the same sites.
+    """
+
+    stage: str
+    n_total: int
+    radii: np.ndarray
+    angles: np.ndarray
+    rng_state: str
+    placed: int = 0
+    no_room: int = 0
+    steps_left: int = 0
+    t_end_s: float = 0.0
+    n_rounds: int = 0
+
+    def meta(self) -> dict:
+        return {"fill_stage": self.stage, "fill_n_total": self.n_total,
+                "fill_rng_state": self.rng_state, "fill_placed": self.placed,
+                "fill_no_room": self.no_room, "fill_steps_left": self.steps_left,
+                "fill_t_end_s": self.t_end_s, "fill_n_rounds": self.n_rounds}
+
+    def arrays(self) -> dict:
+        return {"fill_radii": self.radii, "fill_angles": self.angles}
+
+    @classmethod
+    def from_checkpoint(cls, arrays: dict, meta: dict) -> FillState:
+        return cls(stage=str(meta["fill_stage"]), n_total=int(meta["fill_n_total"]),
+                   radii=np.array(arrays["fill_radii"]), angles=np.array(arrays["fill_angles"]),
+                   rng_state=str(meta["fill_rng_state"]), placed=int(meta["fill_placed"]),
+                   no_room=int(meta["fill_no_room"]), steps_left=int(meta["fill_steps_left"]),
+                   t_end_s=float(meta["fill_t_end_s"]), n_rounds=int(meta["fill_n_rounds"]))
+
+    def fraction(self) -> float:
+        """A rough share of the filling done (placing and falling count 60 %, settling 40 %)."""
+        base = {"place": 0.0, "fall": 0.0, "settle": 0.6, "trim": 0.9, "resettle": 0.9,
+                "done": 1.0}[self.stage]
+        if self.stage in ("place", "fall"):
+            return 0.6 * self.placed / max(self.n_total, 1)
+        return base
+
+
 def fill_drum(cfg: DemConfig, progress: Callable[[str, float], None] | None = None,
               n_chunks: int | None = None) -> DemSystem:
     """Deposit randomly oriented grains into the still drum up to ``cfg.fill``.
 
-    Grains rain in batches from loose random sites (a jittered lattice clear of the grains
-    already in), fall and settle with the drum at rest until the kinetic energy per grain
-    is below ``settle_ke_ratio · m g d``; the deposit is made ~8 % too large and the grains
-    above the fill level (a flat bed of area ``fill · π R²``) are then removed and the rest
-    settled again.
+    Two ways (``cfg.fill_method``), then the same settling and trim:
+
+    * ``"rain"``: grains rain in batches from loose random sites (a jittered lattice of
+      circumscribed circles, clear of the grains already in) and fall for ``√(4R/g)``.
+      A lattice holds 0.165 grains per r̄²; a settled bed of η = 0.9 crosses 0.586, so
+      crosses need many batches, each a fall across the whole drum.
+    * ``"layers"``: every grain is placed at once without overlap of its true shape (random
+      sequential placement in layers from the wall up, :mod:`drumpiv.dem._deposit`) and
+      falls the short way to its place (``√(2 h / g)``, h the deposit's height); what does
+      not fit (η ≈ 0.5 at 150 r) goes in a second round on the fallen bed.
+
+    The deposit is made ~8 % too large; it settles until the kinetic energy per grain is
+    below ``settle_ke_ratio · m g d`` (or ``max_settle_s``), the grains above the fill level
+    (a flat bed of area ``fill · π R²``) are removed and the rest settled again.
 
     ``n_chunks`` fixes the parallel chunks of the force kernel (default: the threads,
-    :func:`default_chunks`); the deposit depends on it at rounding level only.
+    :func:`default_chunks`); the deposit depends on it at rounding level only. For a
+    filling that can be checkpointed and resumed, see :func:`fill_steps`.
 
     Returns
     -------
     DemSystem
         Settled, with ``omega_wall = 0``; ``n_steps`` counts every step of the filling.
     """
+    sysm = None
+    for sysm, fs in fill_steps(cfg, n_chunks=n_chunks):
+        if progress is not None and fs.stage in ("fall", "done") and fs.steps_left == 0:
+            progress("filling" if fs.stage != "done" else "settled",
+                     1.0 if fs.stage == "done" else fs.placed / fs.n_total)
+    return sysm
+
+
+def fill_steps(cfg: DemConfig, *, n_chunks: int | None = None, state: FillState | None = None,
+               system: DemSystem | None = None):
+    """The filling of :func:`fill_drum` one chunk (``FILL_CHUNK_S``) at a time.
+
+    Yields ``(system, state)`` after every chunk of steps, the last time with
+    ``state.stage == "done"``; between two yields the caller may checkpoint
+    (``system.state_arrays()``, ``state.arrays()``, ``state.meta()``). Given the ``state``
+    and ``system`` of such a checkpoint it goes on bit for bit.
+    """
+    import json
+
     validate_config(cfg)
-    rng = np.random.default_rng(cfg.seed)
     R = cfg.R_m
     kn, dt, _ = resolved_parameters(cfg)
     rho = grain_density(cfg.eta, cfg.r_mean_m, cfg.density_disk_kg_m2)
-    n_total = int(round(1.08 * cfg.fill * math.pi * R**2
-                        * number_density_estimate(cfg.eta, cfg.r_mean_m)))
-    radii = polydisperse_radii(n_total, cfg.r_mean_m, rng, cfg.size_spread)
-    angles = rng.uniform(0.0, 2.0 * math.pi, n_total)
     r_max = (1.0 + cfg.size_spread) * cfg.r_mean_m
     spacing = 2.05 * r_max
     law = {"restitution": cfg.restitution, "mu_gg": cfg.mu_gg, "mu_gw": cfg.mu_gw,
            "g": cfg.g_m_s2, "kt_over_kn": cfg.kt_over_kn, "gt_over_gn": cfg.gt_over_gn,
            "omega_wall": 0.0}
     skin = cfg.skin_over_r * cfg.r_mean_m
-    placed = 0
-    no_room = 0
-    sysm = None
-    fall_s = math.sqrt(4.0 * R / max(cfg.g_m_s2, 1e-9))
-    n_fall = max(1, int(fall_s / dt))
+    g = max(cfg.g_m_s2, 1e-9)
+    n_fall_rain = max(1, int(math.sqrt(4.0 * R / g) / dt))
     m_ref = cfg.density_disk_kg_m2 * math.pi * cfg.r_mean_m**2
     ke_ref = m_ref * cfg.g_m_s2 * cfg.d_m
-    while placed < n_total:
-        xy = None if sysm is None else (sysm.x, sysm.y)
-        X, Y = _free_sites(xy, None if sysm is None else sysm.radius, R, r_max, rng, spacing)
-        k = min(X.size, n_total - placed)
-        if k == 0:
-            if sysm is None:
-                raise InputError("no room to place grains in the drum")
-            no_room += 1
-            if no_room > 2:  # the drum is full to the top: the deposit is what fits
-                break
-            sysm.advance(n_fall)  # let the bed compact and make room
-            continue
-        no_room = 0
-        sl = slice(placed, placed + k)
-        vx0 = rng.normal(0.0, 0.01, k) * math.sqrt(cfg.g_m_s2 * cfg.d_m)
-        if sysm is None:
-            sysm = DemSystem.create(X[:k], Y[:k], angles[sl], radii[sl], eta=cfg.eta, R_m=R,
-                                    kn=kn, dt=dt, density_kg_m2=rho, vx=vx0, skin=skin,
-                                    n_chunks=n_chunks or 0, **law)
-        else:
-            _append_grains(sysm, X[:k], Y[:k], angles[sl], radii[sl], vx0)
-        placed += k
-        sysm.advance(n_fall)
-        if progress is not None:
-            progress("filling", placed / n_total)
-    _settle(sysm, ke_ref, cfg.settle_ke_ratio, cfg.max_settle_s)
-    # trim to the fill level: grains whose centre is above the flat surface go
-    y_surf = -R + bed_depth(cfg.fill, R)
-    keep = sysm.y <= y_surf
-    if np.count_nonzero(keep) < 20:
-        raise InputError("the deposit holds fewer than 20 grains below the fill level")
-    steps, rebuilds = sysm.n_steps, sysm.n_rebuilds
-    sysm.remove(keep)
-    sysm.n_steps, sysm.n_rebuilds = steps, rebuilds
-    _settle(sysm, ke_ref, cfg.settle_ke_ratio, 0.5 * cfg.max_settle_s)
-    if progress is not None:
-        progress("settled", 1.0)
-    return sysm
+    chunk = max(1, int(FILL_CHUNK_S / dt))
+    if state is None:
+        rng = np.random.default_rng(cfg.seed)
+        n_total = int(round(1.08 * cfg.fill * math.pi * R**2
+                            * number_density_estimate(cfg.eta, cfg.r_mean_m)))
+        radii = polydisperse_radii(n_total, cfg.r_mean_m, rng, cfg.size_spread)
+        angles = rng.uniform(0.0, 2.0 * math.pi, n_total)
+        state = FillState(stage="place", n_total=n_total, radii=radii, angles=angles,
+                          rng_state="")
+        sysm = None
+    else:
+        rng = np.random.default_rng()
+        rng.bit_generator.state = json.loads(state.rng_state)
+        sysm = system
+    fs = state
 
+    def keep_rng():
+        fs.rng_state = json.dumps(rng.bit_generator.state)
+
+    keep_rng()
+    while fs.stage != "done":
+        if fs.stage == "place":
+            n_left = fs.n_total - fs.placed
+            if cfg.fill_method == "layers":
+                from drumpiv.dem._deposit import place_in_layers
+
+                sl = slice(fs.placed, fs.n_total)
+                old = None if sysm is None else (sysm.x, sysm.y, sysm.radius, sysm.angle)
+                X, Y = place_in_layers(R, fs.radii[sl], fs.angles[sl], cfg.eta, rng,
+                                       existing=old)
+                ok = np.isfinite(X)
+                k = int(np.argmin(ok)) if not ok.all() else ok.size  # in order: a prefix
+                X, Y = X[:k], Y[:k]
+            else:
+                xy = None if sysm is None else (sysm.x, sysm.y)
+                X, Y = _free_sites(xy, None if sysm is None else sysm.radius, R, r_max, rng,
+                                   spacing)
+                k = min(X.size, n_left)
+            if k == 0:
+                if sysm is None:
+                    raise InputError("no room to place grains in the drum")
+                fs.no_room += 1
+                if fs.no_room > 2:  # the drum is full to the top: the deposit is what fits
+                    fs.stage = "settle"
+                    fs.t_end_s = sysm.time_s + cfg.max_settle_s
+                else:  # let the bed compact and make room
+                    fs.stage, fs.steps_left = "fall", n_fall_rain
+                keep_rng()
+                continue
+            fs.no_room = 0
+            sl = slice(fs.placed, fs.placed + k)
+            vx0 = rng.normal(0.0, 0.01, k) * math.sqrt(cfg.g_m_s2 * cfg.d_m)
+            if sysm is None:
+                sysm = DemSystem.create(X[:k], Y[:k], fs.angles[sl], fs.radii[sl], eta=cfg.eta,
+                                        R_m=R, kn=kn, dt=dt, density_kg_m2=rho, vx=vx0,
+                                        skin=skin, n_chunks=n_chunks or 0, **law)
+            else:
+                _append_grains(sysm, X[:k], Y[:k], fs.angles[sl], fs.radii[sl], vx0)
+            fs.placed += k
+            fs.n_rounds += 1
+            if cfg.fill_method == "layers":
+                # the highest new grain falls at most to the wall: the time of that fall,
+                # with a margin for the grains it lands on to give way
+                h = float(np.max(Y[:k])) + R
+                fs.steps_left = max(1, int(1.5 * math.sqrt(2.0 * h / g) / dt))
+            else:
+                fs.steps_left = n_fall_rain
+            fs.stage = "fall"
+            keep_rng()
+        elif fs.stage == "fall":
+            m = min(chunk, fs.steps_left)
+            sysm.advance(m)
+            fs.steps_left -= m
+            if fs.steps_left == 0:
+                bad = sysm.check_sane()
+                if bad:
+                    raise DemBlowUp(f"the deposit blew up while falling: {bad}")
+                if fs.placed < fs.n_total:
+                    fs.stage = "place"
+                else:
+                    fs.stage = "settle"
+                    fs.t_end_s = sysm.time_s + cfg.max_settle_s
+            yield sysm, fs
+        elif fs.stage in ("settle", "resettle"):
+            sysm.advance(chunk)
+            bad = sysm.check_sane()
+            if bad:
+                raise DemBlowUp(f"the deposit blew up while settling: {bad}")
+            if (sysm.kinetic_energy() / sysm.n < cfg.settle_ke_ratio * ke_ref
+                    or sysm.time_s >= fs.t_end_s):
+                fs.stage = "trim" if fs.stage == "settle" else "done"
+            yield sysm, fs
+        elif fs.stage == "trim":
+            # trim to the fill level: grains whose centre is above the flat surface go
+            y_surf = -R + bed_depth(cfg.fill, R)
+            keep = sysm.y <= y_surf
+            if np.count_nonzero(keep) < 20:
+                raise InputError("the deposit holds fewer than 20 grains below the fill level")
+            steps, rebuilds = sysm.n_steps, sysm.n_rebuilds
+            sysm.remove(keep)
+            sysm.n_steps, sysm.n_rebuilds = steps, rebuilds
+            fs.stage = "resettle"
+            fs.t_end_s = sysm.time_s + 0.5 * cfg.max_settle_s
+    yield sysm, fs
 
 def _append_grains(sysm: DemSystem, X, Y, angles, radii, vx0) -> None:
     unit = cross_shape(sysm.eta, 1.0)
@@ -714,18 +862,6 @@ def _append_grains(sysm: DemSystem, X, Y, angles, radii, vx0) -> None:
     A["npairs"][0] = npn
     A["whist"][: old["whist"].shape[0]] = old["whist"]
     sysm.rebuild()
-
-
-def _settle(sysm: DemSystem, ke_ref: float, ratio: float, max_s: float) -> None:
-    chunk = max(1, int(0.05 / sysm.dt))
-    t_end = sysm.time_s + max_s
-    while sysm.time_s < t_end:
-        sysm.advance(chunk)
-        bad = sysm.check_sane()
-        if bad:
-            raise DemBlowUp(f"the deposit blew up while settling: {bad}")
-        if sysm.kinetic_energy() / sysm.n < ratio * ke_ref:
-            break
 
 
 # A minimal free-surface angle (the full analysis is drumpiv.dem.analysis)
@@ -847,6 +983,45 @@ def _grains(sysm: DemSystem) -> dict:
             "M_yx": M[:, 2], "M_yy": M[:, 3], "n_contacts": sysm.n_contacts}
 
 
+def _checkpointed_fill(cfg, ck_path, ck, *, n_chunks, progress, checkpoint_every_s):
+    """:func:`fill_steps` with a checkpoint every ``checkpoint_every_s`` of wall time.
+
+    ``ck`` is a fill checkpoint ``(arrays, meta)`` to go on from, or None. Returns the settled
+    system and the wall time the filling took in earlier sessions. The checkpoints fall
+    between the filling's chunks, which are the same with or without them, so a resumed
+    filling is bit for bit the one run in one go.
+    """
+    from drumpiv.dem import states as st
+
+    t0 = time.perf_counter()
+    if ck is None:
+        gen = fill_steps(cfg, n_chunks=n_chunks)
+        wall_before = 0.0
+    else:
+        arrays, meta = ck
+        fs0 = FillState.from_checkpoint(arrays, meta)
+        sys0 = None if "x" not in arrays else DemSystem.from_state_arrays(
+            {k: v for k, v in arrays.items() if not k.startswith("fill_")})
+        gen = fill_steps(cfg, state=fs0, system=sys0)
+        wall_before = float(meta["fill_wall_s"])
+    last_ck = time.perf_counter()
+    sysm = None
+    for sysm, fs in gen:
+        now = time.perf_counter()
+        if progress is not None:
+            progress("filling", {"fraction": fs.fraction(), "time_s": 0.0, "revolutions": 0.0,
+                                 "stage": fs.stage, "n_placed": fs.placed,
+                                 "n_total": fs.n_total, "n_grains": sysm.n,
+                                 "fill_time_s": sysm.time_s,
+                                 "wall_s": wall_before + now - t0})
+        if fs.stage != "done" and now - last_ck > checkpoint_every_s:
+            st.write_checkpoint(ck_path, {**sysm.state_arrays(), **fs.arrays()},
+                                {"config": _config_json(cfg), "phase": "fill", **fs.meta(),
+                                 "fill_wall_s": wall_before + now - t0})
+            last_ck = time.perf_counter()
+    return sysm, wall_before
+
+
 def run_drum(
     cfg: DemConfig,
     out_dir,
@@ -866,13 +1041,18 @@ def run_drum(
         refused before anything runs.
     out_dir : path
         Receives ``dem.nc`` (states every ``cfg.save_every_s``, see :mod:`drumpiv.dem.states`)
-        and ``checkpoint.npz`` (every ``checkpoint_every_s`` of wall time and at the end).
+        and ``checkpoint.npz`` (every ``checkpoint_every_s`` of wall time, during the filling
+        as during the rotation, and at the end).
     progress : callable, optional
         ``progress(phase, info)`` with ``phase`` "filling" or "rotating" and ``info`` holding
-        ``fraction, time_s, revolutions, n_grains``.
+        ``fraction, time_s, revolutions, n_grains, wall_s``; while filling also ``stage,
+        n_placed, n_total, fill_time_s``; while rotating also ``revolutions_total,
+        duration_s, particle_steps_per_s, eta_s`` (the wall time left, from this session's
+        pace).
     resume : bool
-        Continue from ``checkpoint.npz`` if present (bit-for-bit the uninterrupted run); the
-        configuration must be the same.
+        Continue from ``checkpoint.npz`` if present, whether written during the filling or
+        the rotation (bit-for-bit the uninterrupted run); the configuration must be the
+        same.
     threads : int, optional
         Threads of the kernels (default: numba's, the cores). A new run cuts its force sums
         into that many chunks and is bit-for-bit reproducible for it; a resumed run keeps
@@ -923,7 +1103,13 @@ def _run_drum(cfg, out_dir, *, progress, checkpoint_every_s, resume, threads, in
     t0 = time.perf_counter()
     resumed = False
     bak_path = out / STATES_BACKUP_FILE
-    if resume and ck_path.exists() and (nc_path.exists() or bak_path.exists()):
+    ck = st.read_checkpoint(ck_path) if resume and ck_path.exists() else None
+    if ck is not None and ck[1].get("config") != _config_json(cfg):
+        raise InputError(
+            f"cannot resume: {ck_path} was written by a different configuration "
+            "(same eta, omega, seed, drum... are needed); remove it or drop --resume")
+    in_fill = ck is not None and ck[1].get("phase") == "fill"
+    if ck is not None and not in_fill and (nc_path.exists() or bak_path.exists()):
         states_ok = nc_path.exists() and _states_readable(nc_path)
         if not states_ok and bak_path.exists() and _states_readable(bak_path):
             # killed while appending (a lost worker): the copy made at the checkpoint
@@ -931,11 +1117,7 @@ def _run_drum(cfg, out_dir, *, progress, checkpoint_every_s, resume, threads, in
 
             shutil.copyfile(bak_path, nc_path)
             states_ok = True
-        arrays, meta = st.read_checkpoint(ck_path)
-        if meta.get("config") != _config_json(cfg):
-            raise InputError(
-                f"cannot resume: {ck_path} was written by a different configuration "
-                "(same eta, omega, seed, drum... are needed); remove it or drop --resume")
+        arrays, meta = ck
         sysm = DemSystem.from_state_arrays(arrays)
         block0 = int(meta["block"])
         n_fill = int(meta["n_fill_steps"])
@@ -960,14 +1142,16 @@ def _run_drum(cfg, out_dir, *, progress, checkpoint_every_s, resume, threads, in
             attrs["states_lost_before_s"] = lost_s
             writer = st.StateWriter(nc_path, _static(sysm), attrs)
         resumed = True
+        rotation_resumed = True
     else:
-        def fill_progress(phase, frac):
-            if progress is not None:
-                progress("filling", {"fraction": frac, "time_s": 0.0, "revolutions": 0.0})
-
+        rotation_resumed = False
         if initial is None:
-            sysm = fill_drum(cfg, fill_progress, n_chunks=threads or n_threads)
+            sysm, fill_wall_before = _checkpointed_fill(
+                cfg, ck_path, ck if in_fill else None, n_chunks=threads or n_threads,
+                progress=progress, checkpoint_every_s=checkpoint_every_s)
+            resumed = in_fill
         else:
+            fill_wall_before = 0.0
             arrays = initial.state_arrays()
             arrays["s_n_chunks"] = np.asarray(threads or n_threads)
             sysm = DemSystem.from_state_arrays(arrays)
@@ -975,8 +1159,8 @@ def _run_drum(cfg, out_dir, *, progress, checkpoint_every_s, resume, threads, in
         sysm.time_s = 0.0
         n_fill = sysm.n_steps
         block0 = 0
-        wall_before = 0.0
-        fill_wall = time.perf_counter() - t0
+        fill_wall = fill_wall_before + time.perf_counter() - t0
+        wall_before = fill_wall_before  # the wall time of earlier sessions of the filling
         rot_wall_before = 0.0
         rot_steps_before = 0
         writer = st.StateWriter(nc_path, _static(sysm), run_attrs(cfg, sysm, kn, dt))
@@ -1004,7 +1188,7 @@ def _run_drum(cfg, out_dir, *, progress, checkpoint_every_s, resume, threads, in
         writer = st.StateWriter(nc_path, _static(sysm), {}, resume_at=n_saved)
         st.write_checkpoint(ck_path, sysm.state_arrays(), meta(block))
 
-    if not resumed:
+    if not rotation_resumed:
         checkpoint(0)
     last_ck = time.perf_counter()
     omega_s = signed_omega(cfg.omega_rad_s, cfg.rotation)
@@ -1024,8 +1208,16 @@ def _run_drum(cfg, out_dir, *, progress, checkpoint_every_s, resume, threads, in
                           {"wall_fx_N": wf[0], "wall_fy_N": wf[1], "wall_torque_N_m": wf[2],
                            "kinetic_energy_J": sysm.kinetic_energy()})
             if progress is not None:
-                progress("rotating", {"fraction": (b + 1) / n_blocks, "time_s": t_state,
-                                      "revolutions": t_state / period, "n_grains": sysm.n})
+                now = time.perf_counter()
+                rot_wall = rot_wall_before + now - t_rot
+                rot_steps = rot_steps_before + (b + 1 - block0) * n_save * sysm.n
+                progress("rotating", {
+                    "fraction": (b + 1) / n_blocks, "time_s": t_state,
+                    "revolutions": t_state / period, "n_grains": sysm.n,
+                    "revolutions_total": cfg.rotation_time_s() / period,
+                    "duration_s": cfg.rotation_time_s(), "wall_s": wall_before + now - t0,
+                    "particle_steps_per_s": rot_steps / rot_wall if rot_wall > 0 else 0.0,
+                    "eta_s": (now - t_rot) / (b + 1 - block0) * (n_blocks - b - 1)})
             if time.perf_counter() - last_ck > checkpoint_every_s:
                 checkpoint(b + 1)
                 last_ck = time.perf_counter()
