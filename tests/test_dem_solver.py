@@ -119,6 +119,22 @@ def test_resume_continues_bit_for_bit(tmp_path):
                  resume=True)
 
 
+def test_a_checkpoint_from_before_the_fill_method_still_resumes():
+    """Checkpoints written before DemConfig had ``fill_method`` were filled by rain: they
+    resume (the six 150 r runs may have been started by older code)."""
+    import json
+
+    from drumpiv.dem.solver import _config_json, _same_config
+
+    cfg = DemConfig(eta=0.0, **TINY)
+    old = json.loads(_config_json(cfg))
+    old.pop("fill_method")
+    assert _same_config(json.dumps(old, sort_keys=True), cfg)
+    other = DemConfig(eta=0.0, **{**TINY, "fill_method": "layers"})
+    assert not _same_config(json.dumps(old, sort_keys=True), other)
+    assert not _same_config(None, cfg)
+
+
 def test_a_blow_up_stops_with_a_message_and_keeps_the_last_good_checkpoint(tmp_path,
                                                                            monkeypatch):
     cfg = DemConfig(eta=0.0, **TINY)

@@ -942,6 +942,26 @@ class RunInfo:
     n_chunks: int = 1
 
 
+#: Fields added to DemConfig since checkpoints were first written, with the value a
+#: checkpoint without them was run with: such a checkpoint still resumes.
+_ADDED_FIELDS = {"fill_method": "rain"}
+
+
+def _same_config(saved: str | None, cfg: DemConfig) -> bool:
+    """Whether a checkpoint's stored configuration is ``cfg`` (fields added later compare at
+    the value the older code used)."""
+    import json
+
+    if saved is None:
+        return False
+    if saved == _config_json(cfg):
+        return True
+    old = json.loads(saved)
+    for name, value in _ADDED_FIELDS.items():
+        old.setdefault(name, value)
+    return json.dumps(old, sort_keys=True) == _config_json(cfg)
+
+
 def _config_json(cfg: DemConfig) -> str:
     """The configuration as the checkpoint stores it; float fields given as ints (a drum of
     ``8`` grain radii from Python, ``8.0`` from the command line) compare equal."""
@@ -1104,7 +1124,7 @@ def _run_drum(cfg, out_dir, *, progress, checkpoint_every_s, resume, threads, in
     resumed = False
     bak_path = out / STATES_BACKUP_FILE
     ck = st.read_checkpoint(ck_path) if resume and ck_path.exists() else None
-    if ck is not None and ck[1].get("config") != _config_json(cfg):
+    if ck is not None and not _same_config(ck[1].get("config"), cfg):
         raise InputError(
             f"cannot resume: {ck_path} was written by a different configuration "
             "(same eta, omega, seed, drum... are needed); remove it or drop --resume")
