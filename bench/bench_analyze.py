@@ -22,8 +22,14 @@ from the video; ``--jobs 2``, figures included) in a child process, and the benc
   the processes: what the machine really gives), sampled from ``/proc`` every 50 ms;
 * the same for ``--mode ensemble`` (the issue #15 bar: >= 10x the pair mode's throughput);
 * OpenPIV's ``windef`` (64/32/16 px, 50 % overlap, 3 passes, full frame, one core) on pairs of
-  the same 720p video in this process, and the ratio of the command's throughput to windef's
-  on the same two cores (the bar: >= 130x).
+  the same videos in this process, one per resolution, and two ratios: **one process**
+  (windef's CPU time per pair over the command's wall time per pair: issue #24's definition,
+  bars >= 130x at 720p and >= 185x at 1080p) and **windef on the jobs' cores** (windef's rate
+  times the cores, ideal scaling: the README's older definition, half the first on 2 cores);
+* with ``--old-tree DIR`` the same command from another source tree (a worktree of the old
+  main) on the same video right after, so old and new are measured in one run;
+* the 1-min load average before and after every run: the bench waits (up to 2 min) for the
+  machine to fall idle (``--wait-idle``, 0.5) and marks a run that starts above it LOADED.
 """
 
 from __future__ import annotations
@@ -45,11 +51,14 @@ VIDEOS = [
     ("720p_10s", 1280, 720, 10.0),
     ("720p_20s", 1280, 720, 20.0),
     ("720p_60s", 1280, 720, 60.0),
+    ("1080p_2s", 1920, 1080, 2.0),
     ("1080p_10s", 1920, 1080, 10.0),
     ("1080p_20s", 1920, 1080, 20.0),
     ("1080p_60s", 1920, 1080, 60.0),
 ]
 QUICK = {"720p_2s", "720p_10s", "720p_20s"}
+#: The record of issue #24: 2, 20 and 60 s at 720p and 1080p.
+RECORD = ("720p_2s", "720p_20s", "720p_60s", "1080p_2s", "1080p_20s", "1080p_60s")
 
 
 def make_video(folder: Path, name: str, width: int, height: int, seconds: float) -> Path:
@@ -120,24 +129,34 @@ class MemorySampler:
         self._thread.join()
 
 
-def run_analyze(video: Path, out: Path, *, jobs: int, mode: str) -> dict:
-    """``drumpiv analyze`` on ``video`` in a child process: wall time, memory, run.json."""
+def run_analyze(video: Path, out: Path, *, jobs: int, mode: str, tree: Path | None = None) -> dict:
+    """``drumpiv analyze`` on ``video`` in a child process: wall time, memory, run.json, and
+    the load average just before and just after. ``tree``: run the code of that source tree
+    (its folder holding ``drumpiv/``, put first on ``PYTHONPATH``) instead of this one."""
     cmd = [sys.executable, "-m", "drumpiv.cli", "analyze", str(video), "--out", str(out),
            "--drum-diameter", "0.28", "--grain-diameter", "0.014", "--omega-rpm", "4",
            "--jobs", str(jobs), "--mode", mode, "-q"]
+    env = dict(os.environ)
+    if tree is not None:
+        env["PYTHONPATH"] = str(Path(tree).resolve())
+    load_before = os.getloadavg()[0]
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env)
     mem = MemorySampler(proc.pid)
     stdout, stderr = proc.communicate()
     wall = time.perf_counter() - t0
     mem.stop()
+    load_after = os.getloadavg()[0]
     if proc.returncode != 0:
         raise SystemExit(f"analyze failed ({proc.returncode}):\n{stderr[-3000:]}")
     run = json.loads((out / "run.json").read_text())
     pairs = run["timings"]["pairs"]
     return {"command": " ".join(cmd[1:]), "wall_s": wall, "pairs": pairs,
             "pairs_per_s": pairs / wall, "peak_rss_mb": mem.peak_rss_kb / 1024,
-            "peak_pss_mb": mem.peak_pss_kb / 1024, "timings": run["timings"]}
+            "peak_pss_mb": mem.peak_pss_kb / 1024, "timings": run["timings"],
+            "load_before": load_before, "load_after": load_after,
+            "code": "this tree" if tree is None else str(tree)}
 
 
 def windef_cpu_s_per_pair(video: Path, n_pairs: int) -> float:
@@ -179,6 +198,12 @@ def main() -> None:
     ap.add_argument("--no-ensemble", action="store_true")
     ap.add_argument("--json", type=Path, default=None, help="write every number here")
     ap.add_argument("--draw-only", action="store_true", help="draw the videos, then stop")
+    ap.add_argument("--old-tree", type=Path, default=None,
+                    help="also run the code of this source tree (e.g. a worktree of the old "
+                         "main) on each video, right after this tree's run")
+    ap.add_argument("--wait-idle", type=float, default=0.5,
+                    help="before each run wait (up to 2 min) for the 1-min load to fall "
+                         "below this; a run that starts above it is marked LOADED")
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     wd = args.workdir
@@ -191,34 +216,62 @@ def main() -> None:
         return
     print(f"machine: {os.cpu_count()} cores, load (1 min) {os.getloadavg()[0]:.2f}", flush=True)
     rows = []
+    trees = [None] + ([args.old_tree] if args.old_tree else [])
+    # one run of each tree first, not recorded: numba's caches compiled, the files in the
+    # page cache, for old and new alike
+    shortest = min(videos, key=lambda v: v[3] * v[1])[0]
+    for tree in trees:
+        run_analyze(paths[shortest], wd / "out_warmup", jobs=args.jobs, mode="pairs", tree=tree)
     for name, _, _, sec in videos:
         for mode in ("pairs",) + (() if args.no_ensemble else ("ensemble",)):
-            r = run_analyze(paths[name], wd / f"out_{name}_{mode}", jobs=args.jobs, mode=mode)
-            r.update(name=name, mode=mode, seconds=sec)
-            rows.append(r)
-            print(f"{name} {mode:8s}: {r['pairs']} pairs, command {r['wall_s']:.2f} s = "
-                  f"{r['pairs_per_s']:.0f} pairs/s ({r['pairs_per_s'] / 60:.2f}x real time); "
-                  f"peak RSS {r['peak_rss_mb']:.0f} MB (largest process), PSS total "
-                  f"{r['peak_pss_mb']:.0f} MB; load {os.getloadavg()[0]:.1f}", flush=True)
-            print(f"    {_stages(r['timings'])}", flush=True)
-    base = next((p for n, p in paths.items() if n.startswith("720p")), None)
-    windef = windef_cpu_s_per_pair(base, args.windef_pairs) if base else float("nan")
-    windef_rate = args.jobs / windef
-    print(f"openpiv windef 64/32/16, 50 % overlap, full frame of {base.name}: "
-          f"{windef * 1e3:.0f} ms CPU/pair = {windef_rate:.2f} pairs/s on {args.jobs} cores "
-          "(ideal scaling)")
+            for tree in trees:
+                _wait_idle(args.wait_idle)
+                tag = "new" if tree is None else "old"
+                r = run_analyze(paths[name], wd / f"out_{name}_{mode}_{tag}", jobs=args.jobs,
+                                mode=mode, tree=tree)
+                r.update(name=name, mode=mode, seconds=sec, tag=tag,
+                         loaded=r["load_before"] > args.wait_idle)
+                rows.append(r)
+                print(f"{name} {mode:8s} {tag}: {r['pairs']} pairs, command {r['wall_s']:.2f} s"
+                      f" = {r['pairs_per_s']:.1f} pairs/s; peak RSS {r['peak_rss_mb']:.0f} MB "
+                      f"(largest process), PSS total {r['peak_pss_mb']:.0f} MB; load "
+                      f"{r['load_before']:.2f} -> {r['load_after']:.2f}"
+                      + (" LOADED: not a figure" if r["loaded"] else ""), flush=True)
+                print(f"    {_stages(r['timings'])}", flush=True)
+    # windef on the same frames of each resolution, one process (the issue's definition)
+    windef = {}
+    for res in sorted({n.split("_")[0] for n in paths}):
+        base = next(p for n, p in paths.items() if n.startswith(res + "_"))
+        _wait_idle(args.wait_idle)
+        load = os.getloadavg()[0]
+        windef[res] = windef_cpu_s_per_pair(base, args.windef_pairs)
+        print(f"openpiv windef 64/32/16, 50 % overlap, full frame of {base.name}: "
+              f"{windef[res] * 1e3:.0f} ms CPU/pair, one process (load {load:.2f})")
     for r in rows:
-        r["ratio_to_windef"] = r["pairs_per_s"] / windef_rate
-        ens = next((e for e in rows if e["name"] == r["name"] and e["mode"] == "ensemble"), None)
+        w = windef[r["name"].split("_")[0]]
+        # one process: windef's time per pair over the command's wall time per pair
+        r["ratio_one_process"] = w * r["pairs_per_s"]
+        # two cores: windef given all the jobs' cores, scaling ideally (the README's older one)
+        r["ratio_to_windef"] = r["pairs_per_s"] / (args.jobs / w)
+        ens = next((e for e in rows if e["name"] == r["name"] and e["mode"] == "ensemble"
+                    and e["tag"] == r["tag"]), None)
         if r["mode"] == "pairs" and ens:
             r["ensemble_speedup"] = ens["pairs_per_s"] / r["pairs_per_s"]
-        print(f"  {r['name']} {r['mode']:8s}: {r['ratio_to_windef']:.0f}x windef"
+        print(f"  {r['name']} {r['mode']:8s} {r['tag']}: {r['ratio_one_process']:.0f}x windef "
+              f"(one process), {r['ratio_to_windef']:.0f}x (windef on {args.jobs} cores)"
               + (f"; ensemble {r['ensemble_speedup']:.2f}x pairs" if "ensemble_speedup" in r
                  else ""))
     print(f"load (1 min) at the end {os.getloadavg()[0]:.2f}")
     if args.json:
         args.json.write_text(json.dumps({"windef_cpu_s_per_pair": windef, "rows": rows},
                                         indent=1, default=str))
+
+
+def _wait_idle(limit: float, max_wait_s: float = 120.0) -> None:
+    """Wait until the 1-min load average falls below ``limit`` (or ``max_wait_s`` passes)."""
+    t0 = time.perf_counter()
+    while os.getloadavg()[0] >= limit and time.perf_counter() - t0 < max_wait_s:
+        time.sleep(5.0)
 
 
 if __name__ == "__main__":

@@ -369,3 +369,43 @@ def test_ring_with_a_dark_moat_on_the_bed_side_is_not_an_ellipse(tmp_path):
     assert fit.axis_ratio == 1.0
     assert math.hypot(fit.center_px[0] - cx, fit.center_px[1] - cy) < 0.003 * r
     assert abs(fit.radius_px - r) < 0.003 * r
+
+
+@pytest.mark.parametrize("rib_height_m", [0.001, 0.002])
+def test_ribs_turning_with_the_drum_hide_no_wall_on_the_extreme_image(rib_height_m):
+    """Issue #19 part 5: teeth on the wall blur into a ring of their own in the mean image,
+    which puts the wall part way up them (-0.3 % of R for 1 mm, -0.6 % for 2 mm); on the
+    per-pixel minimum their gaps have passed every pixel and the wall is at their base."""
+    from drumpiv.camera.rim import detect_drum, wall_behind_ribs
+    from drumpiv.synthetic.labcam import LabCamera, LabScene, lab_truth
+
+    sc = LabScene(width_px=640, height_px=360, duration_s=2.0, rim="ribs",
+                  rib_height_m=rib_height_m, seed=4)
+    cam = LabCamera(sc)
+    truth = lab_truth(sc, cam)
+    frames = np.stack([cam.frame(0.08 * k, k).astype(np.float32) for k in range(25)])
+    mean = frames.mean(axis=0)
+    ext = {"min": frames.min(axis=0), "max": frames.max(axis=0)}
+    plain = detect_drum(mean, drum_diameter_m=0.28)
+    r_true = truth["radius_px"]
+    assert plain.radius_px < r_true * (1 - 0.0015)  # the failure this fixes
+    drum, found = wall_behind_ribs(plain, mean, ext, drum_diameter_m=0.28)
+    assert found
+    assert abs(drum.radius_px - r_true) < 0.001 * r_true
+    assert math.dist(drum.center_px, truth["center_px"]) < 0.001 * r_true
+
+
+def test_a_wall_without_ribs_is_left_as_the_mean_image_found_it():
+    from drumpiv.camera.rim import detect_drum, wall_behind_ribs
+    from drumpiv.synthetic.labcam import LabCamera, LabScene
+
+    sc = LabScene(width_px=640, height_px=360, duration_s=2.0, rim="bright", seed=4)
+    cam = LabCamera(sc)
+    frames = np.stack([cam.frame(0.08 * k, k).astype(np.float32) for k in range(25)])
+    mean = frames.mean(axis=0)
+    plain = detect_drum(mean, drum_diameter_m=0.28)
+    drum, found = wall_behind_ribs(plain, mean, {"min": frames.min(axis=0),
+                                                 "max": frames.max(axis=0)},
+                                   drum_diameter_m=0.28)
+    assert not found and drum == plain
+    assert wall_behind_ribs(plain, mean, None, drum_diameter_m=0.28) == (plain, False)

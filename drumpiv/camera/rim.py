@@ -8,6 +8,8 @@ optionally, a user's mask; gives a :class:`RimFit` and a
   hypotheses on the polar unwrap (lit, dark, thin, moat-like rims; the bed's edge against the
   wall told apart from the wall itself), a robust circle and, for a tilted camera, an ellipse.
 * :func:`detect_drum` -- the rim plus the scale from the given drum diameter.
+* :func:`wall_behind_ribs` -- the wall found again on the extreme image where ribs turning
+  with the drum vanish (in the mean image they blur into a ring of their own).
 
 A new rim style is a new ray classification in :func:`_ray_classes` / :func:`_choose_wall`
 (see ``docs/architecture.md``), checked by ``tests/test_rim.py`` on drawn rims of every style.
@@ -28,6 +30,7 @@ __all__ = [
     "RimFit",
     "find_rim",
     "detect_drum",
+    "wall_behind_ribs",
 ]
 
 def _normalise(img: np.ndarray, clip: bool = True) -> np.ndarray:
@@ -980,3 +983,77 @@ def detect_drum(
         axis_ratio=rim.axis_ratio,
         ellipse_angle_deg=rim.ellipse_angle_deg,
     )
+
+
+#: The wall found on the extreme image replaces the mean image's when it lies between these
+#: fractions of R further out (ribs only ever hide the wall behind them: a wall found inside
+#: is the mean image's or noise), with its centre within :data:`RIBS_CENTRE_TOL` R.
+RIBS_GAIN = (0.001, 0.02)
+RIBS_CENTRE_TOL = 0.003
+
+
+def _ring_levels(img: np.ndarray, drum: DrumFrame) -> tuple[float, float]:
+    """Median level just inside the wall (0.90-0.96 R) and just outside it (1.02-1.06 R)."""
+    cx, cy = drum.center_px
+    R = drum.radius_px
+    ang = np.linspace(0.0, 2.0 * np.pi, 720, endpoint=False)
+
+    def level(a, b):
+        rr = np.linspace(a, b, 5)[:, None] * R
+        x = np.clip(np.rint(cx + rr * np.cos(ang)).astype(int), 0, img.shape[1] - 1)
+        y = np.clip(np.rint(cy + rr * np.sin(ang)).astype(int), 0, img.shape[0] - 1)
+        return float(np.median(img[y, x]))
+
+    return level(0.90, 0.96), level(1.02, 1.06)
+
+
+def wall_behind_ribs(
+    drum: DrumFrame,
+    mean_image: np.ndarray,
+    extremes: dict | None,
+    *,
+    drum_diameter_m: float,
+) -> tuple[DrumFrame, bool]:
+    """The drum's wall behind ribs (teeth, lifters) that turn with the drum.
+
+    In the mean image the ribs blur into a ring of intermediate level between their tips and
+    their base, and the wall's step is found part way up them (-0.3 % of R for 1 mm teeth in
+    a 280 mm drum, -0.6 % for 2 mm). Over the span of the mean image every gap between two
+    ribs passes every pixel of that ring: on the extreme image on the interior's side (the
+    per-pixel minimum when the ring outside the wall is brighter than the interior, else the
+    maximum; :func:`drumpiv.camera.video.mean_image`'s ``extremes``) the ribs vanish, and so
+    does the bed, and the wall is a plain step at the ribs' base.
+
+    Parameters
+    ----------
+    drum : DrumFrame
+        The rim found on the mean image (:func:`detect_drum`).
+    mean_image : 2-D array
+    extremes : dict or None
+        ``{"min", "max"}`` images of the same frames; None returns ``drum`` unchanged.
+    drum_diameter_m : float
+        The drum's inner diameter (the wall's, at the ribs' base).
+
+    Returns
+    -------
+    (DrumFrame, bool)
+        The rim, and whether it was found behind ribs (it lies :data:`RIBS_GAIN` further out
+        than the mean image's with its centre in place: otherwise ``drum`` is kept, and a drum
+        without ribs is unchanged).
+    """
+    if not extremes or "min" not in extremes:
+        return drum, False
+    inner, ring = _ring_levels(np.asarray(mean_image), drum)
+    ext = extremes["min"] if ring > inner else extremes["max"]
+    R = drum.radius_px
+    lo, hi = RIBS_GAIN
+    try:
+        behind = detect_drum(ext, drum_diameter_m=drum_diameter_m,
+                             min_radius_px=(1.0 - 0.03) * R, max_radius_px=(1.0 + 0.05) * R)
+    except InputError:
+        return drum, False
+    shift = math.hypot(behind.center_px[0] - drum.center_px[0],
+                       behind.center_px[1] - drum.center_px[1])
+    if not (lo * R < behind.radius_px - R <= hi * R and shift <= RIBS_CENTRE_TOL * R):
+        return drum, False
+    return behind, True

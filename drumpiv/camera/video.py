@@ -1033,6 +1033,7 @@ def mean_image(
     max_span_s: float | None = 10.0,
     threads: int = 1,
     keep: dict | None = None,
+    extremes: dict | None = None,
 ) -> np.ndarray:
     """Time average of ``n_frames`` frames spread evenly over the selection (float32).
 
@@ -1059,28 +1060,41 @@ def mean_image(
         Filled with ``{index: frame}`` for the frames among those decoded that are wanted
         elsewhere: ``keep["wanted"]`` (a set of absolute indices) says which. This saves a
         second decode of the frames the analysis samples before its pass.
+    extremes : dict, optional
+        Filled with ``"min"`` and ``"max"``: the darkest and brightest value of each pixel
+        over every :data:`EXTREMES_EVERY`-th frame averaged (float32). Ribs on the wall turn
+        with the drum: in the mean image they blur into a ring of their own, in the extreme
+        image on the interior's side they vanish (:func:`drumpiv.camera.rim.wall_behind_ribs`).
     """
     picked = mean_image_frames(source, n_frames, max_span_s)
     n_parts = min(max(MEAN_PARTS, math.ceil(len(picked) / 256)), len(picked))
     bounds = np.linspace(0, len(picked), n_parts + 1).round().astype(int)
     parts = [picked[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
     wanted = frozenset(keep.get("wanted", ())) if keep is not None else frozenset()
+    ext = extremes is not None
     if threads <= 1:
-        sums = [_frame_sum(source, p, wanted) for p in parts]
+        sums = [_frame_sum(source, p, wanted, ext) for p in parts]
     else:
         import copy
         from concurrent.futures import ThreadPoolExecutor
 
         with ThreadPoolExecutor(max_workers=int(threads)) as pool:
             # each part its own decoder: a copy of the source opens its own (see __getstate__)
-            sums = list(pool.map(lambda p: _frame_sum(copy.deepcopy(source), p, wanted), parts))
+            sums = list(pool.map(lambda p: _frame_sum(copy.deepcopy(source), p, wanted, ext),
+                                 parts))
     acc = np.zeros(source.shape, dtype=np.float64)
     count = 0
-    for part_sum, part_count, kept in sums:  # float32 parts: exact below 256 uint16 frames
+    for part_sum, part_count, kept, lo_hi in sums:  # float32 parts: exact below 256 frames
         acc += part_sum
         count += part_count
         if keep is not None:
             keep.update(kept)
+        if ext and lo_hi is not None:
+            if "min" in extremes:
+                np.minimum(extremes["min"], lo_hi[0], out=extremes["min"])
+                np.maximum(extremes["max"], lo_hi[1], out=extremes["max"])
+            else:
+                extremes["min"], extremes["max"] = lo_hi
     if count == 0:
         raise InputError(f"{source.path}: no frame could be read to build the mean image")
     return (acc / count).astype(np.float32)
@@ -1091,9 +1105,15 @@ def mean_image(
 MEAN_PARTS = 4
 
 
-def _frame_sum(source: FrameSource, frames: range, wanted=frozenset()):
-    """Sum (float64) and number of the frames ``frames`` (absolute indices, one stride), and
-    ``{index: frame}`` of those in ``wanted``.
+#: The extremes of :func:`mean_image` are taken over every this-many-th frame averaged: the
+#: ribs' gaps pass every pixel many times over the span, and a min/max costs a pass per frame.
+EXTREMES_EVERY = 4
+
+
+def _frame_sum(source: FrameSource, frames: range, wanted=frozenset(), extremes=False):
+    """Sum (float64) and number of the frames ``frames`` (absolute indices, one stride),
+    ``{index: frame}`` of those in ``wanted``, and (with ``extremes``) the per-pixel min and
+    max over every :data:`EXTREMES_EVERY`-th of them (else None).
 
     The sum is float32 (half the memory of four parts of a 1080p frame): integers up to 2^24
     are exact in it, so up to 256 frames of 16 bits sum without rounding (a part holds 25).
@@ -1103,13 +1123,20 @@ def _frame_sum(source: FrameSource, frames: range, wanted=frozenset()):
     acc = np.zeros(source.shape, dtype=np.float32)
     count = 0
     kept = {}
-    for i, frame in source.iter_range(frames.start, frames.stop, frames.step):
+    lo = hi = None
+    for k, (i, frame) in enumerate(source.iter_range(frames.start, frames.stop, frames.step)):
         acc += frame
         count += 1
         if i in wanted:
             kept[i] = frame
+        if extremes and k % EXTREMES_EVERY == 0:
+            if lo is None:
+                lo, hi = frame.astype(np.float32), frame.astype(np.float32)
+            else:
+                np.minimum(lo, frame, out=lo)
+                np.maximum(hi, frame, out=hi)
     source.close()
-    return acc, count, kept
+    return acc, count, kept, (None if lo is None else (lo, hi))
 
 
 def mean_image_frames(source: FrameSource, n_frames: int = 100,
