@@ -167,6 +167,26 @@ def test_mean_image_blurs_moving_content(tmp_path):
     np.testing.assert_allclose(m, np.mean(frames, axis=0), atol=1e-3)
 
 
+def test_mean_image_one_sweep_equals_threads(mp4, monkeypatch):
+    """One thread decodes the parts in one forward sweep (no seek): the same image and kept
+    frames as the parts decoded on threads, each seeking to its own."""
+    from drumpiv.camera import video
+
+    seeks = []
+    real_seek = video.FrameSource._seek
+    monkeypatch.setattr(video.FrameSource, "_seek",
+                        lambda self, cap, i: (seeks.append(i), real_seek(self, cap, i))[1])
+    src = open_frames(mp4)
+    keep1, keep2 = {"wanted": {0, 5, 13}}, {"wanted": {0, 5, 13}}
+    one = mean_image(src, n_frames=20, threads=1, keep=keep1)
+    assert seeks == [] and src._cap is None  # one sweep from frame 0, released after it
+    two = mean_image(src, n_frames=20, threads=2, keep=keep2)
+    np.testing.assert_array_equal(one, two)
+    assert keep1.keys() == keep2.keys() == {"wanted", 0, 5, 13}
+    for i in (0, 5, 13):
+        np.testing.assert_array_equal(keep1[i], keep2[i])
+
+
 def test_truncated_avi_is_caught_too(tmp_path):
     full = write_video(tmp_path / "full.avi", _frames(20), fps=25.0, fourcc="MJPG")
     cut = tmp_path / "cut.avi"

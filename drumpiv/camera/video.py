@@ -1052,9 +1052,13 @@ def mean_image(
         enough for the grains to blur out.
     threads : int
         Decode the span in :data:`MEAN_PARTS` parts on this many threads, each with its own
-        decoder seeking to its part (OpenCV releases the GIL while it decodes): the decoding is
-        what costs, and it is sequential within a part. The parts are the same however many
-        threads decode them, and summed in the same order, so the image is too.
+        decoder seeking to its part (OpenCV releases the GIL while it decodes). The parts are
+        the same however many threads decode them, and summed in the same order, so the image
+        is too. One thread (the default) decodes them with one decoder in one forward sweep,
+        seeking nowhere: a seek decodes again from the key frame before the part (OpenCV's
+        FFmpeg decoder already spreads one stream's decoding over the cores), so on a short
+        span the parts on threads decoded up to 2.5 times the frames (measured: 100 frames of
+        a 720p H.264 file, 2.8 s of CPU on 2 threads, 1.3 s in one sweep).
     keep : dict, optional
         Filled with ``{index: frame}`` for the frames among those decoded that are wanted
         elsewhere: ``keep["wanted"]`` (a set of absolute indices) says which. This saves a
@@ -1066,7 +1070,10 @@ def mean_image(
     parts = [picked[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
     wanted = frozenset(keep.get("wanted", ())) if keep is not None else frozenset()
     if threads <= 1:
-        sums = [_frame_sum(source, p, wanted) for p in parts]
+        try:  # one decoder, forward: each part starts where the one before it ended
+            sums = [_frame_sum(source, p, wanted, close=False) for p in parts]
+        finally:
+            source.close()
     else:
         import copy
         from concurrent.futures import ThreadPoolExecutor
@@ -1091,9 +1098,10 @@ def mean_image(
 MEAN_PARTS = 4
 
 
-def _frame_sum(source: FrameSource, frames: range, wanted=frozenset()):
+def _frame_sum(source: FrameSource, frames: range, wanted=frozenset(), *, close: bool = True):
     """Sum (float64) and number of the frames ``frames`` (absolute indices, one stride), and
-    ``{index: frame}`` of those in ``wanted``.
+    ``{index: frame}`` of those in ``wanted``; the decoder is released after them unless
+    ``close`` is False (the next part follows on it).
 
     The sum is float32 (half the memory of four parts of a 1080p frame): integers up to 2^24
     are exact in it, so up to 256 frames of 16 bits sum without rounding (a part holds 25).
@@ -1108,7 +1116,8 @@ def _frame_sum(source: FrameSource, frames: range, wanted=frozenset()):
         count += 1
         if i in wanted:
             kept[i] = frame
-    source.close()
+    if close:
+        source.close()
     return acc, count, kept
 
 

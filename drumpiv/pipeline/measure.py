@@ -175,7 +175,7 @@ def measure_video(
     t_open = time.perf_counter()
     sample_at = _sample_indices(source, settings)
     kept = {"wanted": set(sample_at)}
-    loc = locate_drum(source, settings, threads=_n_jobs(settings.jobs), keep=kept)
+    loc = locate_drum(source, settings, keep=kept)  # one forward sweep: see mean_image
     release_freed_memory()  # the rim search's images (~150 MB at 1080p) before the ring's
     t_drum = time.perf_counter()
     drum = loc.drum
