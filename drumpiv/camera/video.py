@@ -1057,8 +1057,8 @@ def mean_image(
         is too. One thread (the default) decodes them with one decoder in one forward sweep,
         seeking nowhere: a seek decodes again from the key frame before the part (OpenCV's
         FFmpeg decoder already spreads one stream's decoding over the cores), so on a short
-        span the parts on threads decoded up to 2.5 times the frames (measured: 100 frames of
-        a 720p H.264 file, 2.8 s of CPU on 2 threads, 1.3 s in one sweep).
+        span the parts on threads decoded up to 2.5 times the frames (100 consecutive frames
+        in four parts, one key frame at the start: 250 frames decoded).
     keep : dict, optional
         Filled with ``{index: frame}`` for the frames among those decoded that are wanted
         elsewhere: ``keep["wanted"]`` (a set of absolute indices) says which. This saves a

@@ -50,7 +50,8 @@ def locate_drum(
     Detection runs on the mean of a few frames spread over the analysed range, where the moving
     grains blur out and the rim stays. ``settings.roll_deg`` overrides the calibration's roll;
     an unknown roll (and a rim ellipse beyond 1 %) is reported in ``warnings``. The frames of
-    the mean image are decoded on ``threads`` threads; ``keep`` is passed to
+    the mean image are decoded on ``threads`` threads (1, as ``analyze`` does: one forward
+    sweep, see :func:`~drumpiv.camera.video.mean_image`); ``keep`` is passed to
     :func:`drumpiv.camera.video.mean_image` (frames wanted later, kept when it decodes them).
     """
     from dataclasses import replace
