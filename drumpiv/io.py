@@ -15,12 +15,14 @@ import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from drumpiv.errors import InputError
+
+if TYPE_CHECKING:  # pandas only for the annotation: the workers' figures need io, not pandas
+    import pandas as pd
 
 try:  # POSIX advisory locks; on other systems the output lock is a no-op
     import fcntl

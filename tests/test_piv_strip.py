@@ -259,3 +259,26 @@ def test_the_binned_first_pass_takes_any_window_size(windows):
     assert f.valid.mean() > 0.85
     both = f.valid & g.valid
     assert np.median(np.abs(f.vx_m_s - g.vx_m_s)[both]) / M_PER_PX < 0.02  # px/pair
+
+
+@pytest.mark.parametrize("settings", [
+    piv.PIVSettings(),  # 20 px grains: the first pass at full resolution, by FFT
+    piv.PIVSettings(first_pass_bin=2),  # binned: no OpenPIV
+    piv.PIVSettings(window_sizes=((17, 63), (9, 31)), overlaps=((8, 31), (4, 15)),
+                    first_pass_bin=2),
+    piv.PIVSettings(window_sizes=((12, 24), (8, 16)), overlaps=((6, 12), (4, 8)),
+                    first_pass_bin=2),  # too small to bin: full resolution
+    piv.PIVSettings(first_pass_bin=2, correlation="fft"),
+    piv.PIVSettings(first_pass_correlation="same"),
+], ids=["default", "binned", "binned-odd", "too-small-to-bin", "fft-later", "ncc-first"])
+def test_uses_circular_fft_says_when_openpiv_correlates(settings, monkeypatch):
+    """The pool's workers import OpenPIV's correlation (openpiv.pyprocess, with scipy.signal)
+    only for the videos whose pass uses it: the prediction must never say no where it does."""
+    calls = []
+    real = piv._correlation.circular_correlation
+    monkeypatch.setattr(piv._correlation, "circular_correlation",
+                        lambda *a, **k: (calls.append(1), real(*a, **k))[1])
+    H_px = 0.9 * R_PX
+    a, b, theta = _shear(3, "cw", H_px)
+    piv.measure_slice(a, b, **_kwargs(theta, "cw", H_px), settings=settings)
+    assert bool(calls) == piv.uses_circular_fft(settings, DRUM, D_PX * M_PER_PX)

@@ -101,3 +101,43 @@ def test_the_workers_keep_their_freed_heap_between_pairs():
     default = float(out.stdout.split()[-1])
     assert kept < 5, (kept, default)
     assert default > 100, (kept, default)  # what the setting is for
+
+
+_WORKER_MODULES = """
+import json
+import probe_loaded
+from drumpiv.pipeline import pool
+
+names = ["openpiv.pyprocess", "scipy.signal", "scipy.stats", "pandas", "xarray", "dask",
+         "drumpiv.piv.strip", "drumpiv.figures.analysis", "numba"]
+ex = pool.process_pool(2)
+try:
+    before = ex.submit(probe_loaded.loaded, names).result(timeout=300)
+    done = [f.result(timeout=300) for f in pool.import_on_workers(ex, pool.FFT_MODULES, 2)]
+    after = ex.submit(probe_loaded.loaded, names).result(timeout=300)
+finally:
+    ex.shutdown()
+print(json.dumps([before, after, done]))
+"""
+
+
+def test_the_workers_import_only_what_the_default_pass_uses(tmp_path):
+    """The fork server imports the pass's and the figures' modules, and none of what the
+    default pass never uses (OpenPIV's correlation and its scipy.signal, pandas, the output
+    stage's xarray): a worker has them only once :func:`pool.import_on_workers` asks."""
+    import json
+    import os
+
+    (tmp_path / "probe_loaded.py").write_text(
+        "import os, sys\n\ndef loaded(names):\n"
+        "    return os.getpid(), [n for n in names if n in sys.modules]\n")
+    env = {**os.environ,
+           "PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path])}
+    out = subprocess.run([sys.executable, "-c", _WORKER_MODULES], capture_output=True,
+                         text=True, timeout=600, env=env, check=True)
+    (_, before), (pid, after), done = json.loads(out.stdout.strip().splitlines()[-1])
+    assert set(before) == {"drumpiv.piv.strip", "drumpiv.figures.analysis", "numba"}
+    assert len(done) == 2
+    if pid in done:  # that worker ran an import task (both may have gone to one worker)
+        assert {"openpiv.pyprocess", "scipy.signal"} <= set(after)
+    assert not {"pandas", "xarray", "dask"} & set(after)

@@ -11,12 +11,16 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import pandas as pd
 
 from drumpiv.camera.drum_frame import DrumFrame, drum_coordinates
 from drumpiv.figures.base import new_figure, save_figure
 from drumpiv.surface.detect import SurfaceLine
+
+if TYPE_CHECKING:  # a worker drawing a figure needs no pandas
+    import pandas as pd
 
 __all__ = ["plot_theta", "plot_calibration_overlay"]
 
@@ -26,7 +30,7 @@ def plot_theta(series: pd.DataFrame, path, *, title: str = "", regime=None) -> P
 
     Parameters
     ----------
-    series : DataFrame
+    series : DataFrame or mapping of arrays
         Columns ``time_s, theta_deg, ok`` (:func:`drumpiv.surface.series.surface_series`); several
         runs concatenated are fine (each keeps its own times).
     path : path-like
@@ -40,9 +44,9 @@ def plot_theta(series: pd.DataFrame, path, *, title: str = "", regime=None) -> P
     -------
     pathlib.Path
     """
-    ok = series["ok"].to_numpy(bool) & np.isfinite(series["theta_deg"].to_numpy(float))
-    t = series["time_s"].to_numpy(float)
-    th = series["theta_deg"].to_numpy(float)
+    ok = np.asarray(series["ok"], bool) & np.isfinite(np.asarray(series["theta_deg"], float))
+    t = np.asarray(series["time_s"], float)
+    th = np.asarray(series["theta_deg"], float)
     fig, (ax, axh) = new_figure(
         1, 2, figsize=(7.2, 3.2), sharey=True, gridspec_kw={"width_ratios": [4, 1], "wspace": 0.04}
     )

@@ -65,6 +65,8 @@ def figure_jobs(res, fig_dir) -> dict:
     jobs["figures/profile.png"] = ("plot_profile", dict(**profile_figure(res),
                                                         path=fig_dir / "profile.png"))
     series = pd.concat([r.surface for r in cond.runs], ignore_index=True)
+    # its columns as arrays: unpickling a DataFrame would import pandas in the worker
+    series = {k: series[k].to_numpy() for k in ("time_s", "theta_deg", "ok")}
     jobs["figures/theta.png"] = ("plot_theta", dict(series=series, path=fig_dir / "theta.png"))
     # pair mode keeps one pair's vectors; ensemble mode has no per-pair field, only the frame
     run = next((r for r in cond.runs if r.sample_frame is not None), None)

@@ -35,7 +35,14 @@ from drumpiv.pipeline.locate import (
     glare_warning,
     locate_drum,
 )
-from drumpiv.pipeline.pool import _n_jobs, _run_pass, chunk_pairs, release_freed_memory
+from drumpiv.pipeline.pool import (
+    FFT_MODULES,
+    _n_jobs,
+    _run_pass,
+    chunk_pairs,
+    import_on_workers,
+    release_freed_memory,
+)
 from drumpiv.pipeline.settings import AnalyzeSettings
 
 __all__ = [
@@ -185,6 +192,9 @@ def measure_video(
                                        frames=decoded if len(decoded) == len(sample_at) else None,
                                        executor=executor)
     samples = detector.lines
+    if executor is not None and _uses_circular_fft(settings, drum):
+        # the workers import OpenPIV's correlation now, while this process goes on
+        import_on_workers(executor, FFT_MODULES, _n_jobs(settings.jobs))
     still_ref = _still_reference(source, sample_at, decoded,
                                  (settings.grain_diameter_m or 0.0) * drum.px_per_m)
     del decoded, kept
@@ -375,6 +385,16 @@ def measure_video(
         omega_rad_s=settings.omega_rad_s,
         grain_diameter_m=d_m,
     )
+
+
+def _uses_circular_fft(settings: AnalyzeSettings, drum) -> bool:
+    """Whether this video's pass may correlate with OpenPIV's circular FFT
+    (:func:`drumpiv.piv.strip.uses_circular_fft`; the whole-bed field always may)."""
+    if settings.full_field_every:
+        return True
+    from drumpiv.piv.strip import uses_circular_fft
+
+    return uses_circular_fft(settings.piv_settings(), drum, settings.grain_diameter_m)
 
 
 def _motion_words(detector) -> str:

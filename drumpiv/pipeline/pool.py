@@ -45,14 +45,21 @@ def release_freed_memory() -> None:
 #: figures' (matplotlib) among them: imported there once, their pages are shared by the workers
 #: (measured: peak RSS of the largest process 364 -> 327 MB at 720p, PSS of all 767 -> 650 MB,
 #: figures 0.6 -> 0.25 s), where each worker importing it for its figure paid it again.
+#: Not OpenPIV's ``openpiv.pyprocess`` (:data:`FFT_MODULES`): the default pass never uses it.
 WORKER_MODULES = ["drumpiv.pipeline._pairs", "drumpiv.pipeline._ensemble",
-                  "drumpiv.pipeline.figure_plan", "drumpiv.piv.strip", "openpiv.pyprocess",
+                  "drumpiv.pipeline.figure_plan", "drumpiv.piv.strip",
                   "drumpiv.surface.detect", "drumpiv.surface._kernels", "drumpiv.piv._kernels",
                   "drumpiv.piv.profile",
                   "drumpiv.piv.ensemble", "drumpiv.pipeline._preload", "drumpiv.figures.analysis"]
+#: What a pass that correlates with OpenPIV's circular FFT imports besides
+#: (:func:`drumpiv.piv.strip.uses_circular_fft`: an unbinned first pass, small grains or
+#: ``correlation="fft"``; the whole-bed field): ``openpiv.pyprocess`` and with it
+#: scipy.signal and scipy.stats, the largest import of the fork server. Whether a video needs
+#: it is known once its drum is found, after the pool has started: :func:`import_on_workers`.
+FFT_MODULES = ["openpiv.pyprocess"]
 
 
-def process_pool(max_workers: int) -> ProcessPoolExecutor:
+def process_pool(max_workers: int, modules=()) -> ProcessPoolExecutor:
     """A process pool whose workers fork from a clean fork server, started at once.
 
     Forking a process that has already decoded video with OpenCV deadlocks the child at its
@@ -61,12 +68,14 @@ def process_pool(max_workers: int) -> ProcessPoolExecutor:
     that has imported :data:`WORKER_MODULES` once and never decoded anything: the import is
     paid once per session, not once per worker, and forking a worker then takes milliseconds.
     Every worker is started here (:func:`_warm`), so that it starts while this process finds
-    the drum, not when the first chunk waits for it.
+    the drum, not when the first chunk waits for it. ``modules``: imported there too (e.g.
+    :data:`FFT_MODULES`), where already known to be needed; the fork server is the
+    interpreter's one, so its imports are those of the first pool that started it.
     """
     import multiprocessing
 
     ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(WORKER_MODULES)
+    ctx.set_forkserver_preload(WORKER_MODULES + [m for m in modules if m not in WORKER_MODULES])
     ex = ProcessPoolExecutor(max_workers=max_workers, mp_context=ctx)
     # One spawn per submit without an idle worker: start them all. A start waits for the fork
     # server to finish its imports, so it is done on a thread while this process goes on.
@@ -110,6 +119,27 @@ def worker_pool(jobs: int):
 def _warm() -> int:
     """A no-op task: its only purpose is to make the pool start a worker."""
     return os.getpid()
+
+
+def _import_modules(names) -> int:
+    """A task: import ``names`` in this worker (see :func:`import_on_workers`)."""
+    import importlib
+
+    for name in names:
+        importlib.import_module(name)
+    return os.getpid()
+
+
+def import_on_workers(executor, names, n: int) -> list:
+    """Submit ``n`` tasks that import ``names`` (their futures): the modules a video turned out
+    to need beyond the fork server's, imported by the workers while this process goes on,
+    instead of in the middle of their first chunk. Submitted after the tasks already queued,
+    they run as the workers free up; a worker that gets none imports the modules when it
+    first uses them, with the same results; a module a worker has already costs it nothing.
+    Nothing is submitted without an executor."""
+    if executor is None or not names:
+        return []
+    return [executor.submit(_import_modules, tuple(names)) for _ in range(max(int(n), 1))]
 
 
 #: Frame pairs per chunk of the pass, at most (fixed: serial and parallel runs measure the same

@@ -1102,6 +1102,24 @@ def _strip_px(settings: PIVSettings, drum: DrumFrame, d_m: float):
     return scale, settings, drum
 
 
+def uses_circular_fft(settings: PIVSettings, drum: DrumFrame, d_m: float) -> bool:
+    """Whether :func:`measure_strip` on this drum and grain may correlate with OpenPIV's
+    circular FFT (:func:`drumpiv.piv._correlation.circular_correlation`, whose
+    ``openpiv.pyprocess`` takes scipy.signal with it): with ``correlation="fft"``, or an FFT
+    first pass at full resolution. False only where it certainly does not: the first pass
+    binned (grains of at least :data:`FIRST_PASS_BIN_MIN_GRAIN_PX` strip pixels, the
+    default) and the later passes by NCC. The whole-bed field always may (its first pass is
+    not binned)."""
+    if settings.correlation == "fft":
+        return True
+    if settings.first_pass_correlation != "fft":
+        return False
+    _, s, _ = _strip_px(settings, drum, d_m)
+    h, w = s.window_sizes[0]
+    f = s.first_pass_bin or 1
+    return not (f > 1 and min(h, w) >= 8 * f)  # the binned first pass of _multipass
+
+
 #: Strip scales below which the image is area-averaged before the warp (grains above
 #: ``strip_grain_px / AREA_PRESAMPLE_BELOW`` = 37 px by default).
 AREA_PRESAMPLE_BELOW = 0.75

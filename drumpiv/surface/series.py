@@ -8,11 +8,14 @@ columns and their units in :data:`SERIES_COLUMNS` and :data:`SERIES_UNITS`) and 
 
 from __future__ import annotations
 
-import pandas as pd
+from typing import TYPE_CHECKING
 
 from drumpiv.camera.drum_frame import DrumFrame, rotation_from_rise
 from drumpiv.errors import InputError
 from drumpiv.surface.detect import SurfaceLine, detect_surface
+
+if TYPE_CHECKING:  # pandas where a table is made: a worker's rows (series_row) need none
+    import pandas as pd
 
 __all__ = [
     "surface_series",
@@ -105,6 +108,8 @@ def series_row(index: int, time_s: float, line: SurfaceLine) -> tuple:
 
 def series_frame(rows) -> pd.DataFrame:
     """The surface-series table from rows made by :func:`series_row`, with units in attrs."""
+    import pandas as pd
+
     df = pd.DataFrame(list(rows), columns=list(SERIES_COLUMNS))
     df = df.astype({"frame": "int64", "ok": "bool", "rises_to_the_right": "bool"})
     df.attrs["units"] = dict(SERIES_UNITS)
