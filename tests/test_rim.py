@@ -333,8 +333,10 @@ def test_jpeg_ringing_in_front_of_the_wall_is_not_ribs(seed):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="not fixed yet: turning ribs average into a half-level band R-h..R; the halfway "
-    "crossing of the whole step lies mid-band (-h/2), the base is the band's outer step",
+    reason="find_rim on the mean image alone: turning ribs average into a half-level band "
+    "R-h..R and the halfway crossing of the whole step lies mid-band (-h/2). The commands "
+    "find the wall again on the extreme image, where the ribs vanish (wall_behind_ribs: "
+    "test_ribs_turning_with_the_drum_hide_no_wall_on_the_extreme_image)",
 )
 @pytest.mark.parametrize("tooth_px", [2.16])
 def test_turning_ribs_rim_at_their_base(tooth_px):

@@ -36,6 +36,22 @@ class CalibrationRun:
     excluded: object = None  # the user's mask (bool image, True = excluded), or None
 
 
+def _behind_ribs(rim, img, ext, drum_diameter_m):
+    """``rim`` moved to the wall behind ribs that turn with the drum, when it has any
+    (:func:`drumpiv.camera.rim.wall_behind_ribs`)."""
+    from dataclasses import replace
+
+    from drumpiv.camera.rim import wall_behind_ribs
+
+    base = DrumFrame(rim.center_px, rim.radius_px, drum_diameter_m / (2 * rim.radius_px),
+                     axis_ratio=rim.axis_ratio, ellipse_angle_deg=rim.ellipse_angle_deg)
+    behind, found = wall_behind_ribs(base, img, ext, drum_diameter_m=drum_diameter_m)
+    if not found:
+        return rim
+    return replace(rim, center_px=behind.center_px, radius_px=behind.radius_px,
+                   axis_ratio=behind.axis_ratio, ellipse_angle_deg=behind.ellipse_angle_deg)
+
+
 def calibrate_video(
     path: str | os.PathLike,
     *,
@@ -118,15 +134,18 @@ def calibrate_video(
         rim = given_rim(center_px, radius_px, src.shape)
         geometry_source = "given"
     else:
-        img = mean_image(src, n_frames=n_frames)
+        ext = {}
+        img = mean_image(src, n_frames=n_frames, extremes=ext)
         if excluded is not None:
             from drumpiv.camera.mask import fill_excluded
 
             img = fill_excluded(img, excluded)  # a glare edge must not pass for the rim
+            ext = {k: fill_excluded(v, excluded) for k, v in ext.items()}
         try:
             rim = find_rim(img)
         except InputError as exc:
             raise InputError(f"{src.path}: {exc}") from None
+        rim = _behind_ribs(rim, img, ext, drum_diameter_m)
         check_ellipse(rim.axis_ratio, max_ellipse, str(src.path))
         geometry_source = "detected"
     drum = DrumFrame(

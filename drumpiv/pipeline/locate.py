@@ -57,7 +57,7 @@ def locate_drum(
     from dataclasses import replace
 
     from drumpiv.camera import calibration as calib
-    from drumpiv.camera.rim import detect_drum
+    from drumpiv.camera.rim import detect_drum, wall_behind_ribs
     from drumpiv.camera.video import mean_image
 
     roll = settings.roll_deg
@@ -81,13 +81,19 @@ def locate_drum(
         drum = DrumFrame(rim.center_px, rim.radius_px, mpp)
         rot, where, nominal = None, "given", 0.5 * settings.drum_diameter_m
     else:
-        img = mean_image(source, max_span_s=mean_span_s(settings), threads=threads, keep=keep)
+        ext = {}
+        img = mean_image(source, max_span_s=mean_span_s(settings), threads=threads, keep=keep,
+                         extremes=ext)
         release_freed_memory()  # the decoder threads' buffers, before the rim search's
         if settings.mask:  # glare edges under the mask must not pass for the rim
             from drumpiv.camera.mask import fill_excluded, read_mask
 
-            img = fill_excluded(img, read_mask(settings.mask, img.shape))
+            excl = read_mask(settings.mask, img.shape)
+            img = fill_excluded(img, excl)
+            ext = {k: fill_excluded(v, excl) for k, v in ext.items()}
         drum = detect_drum(img, drum_diameter_m=settings.drum_diameter_m)
+        drum, _ = wall_behind_ribs(drum, img, ext, drum_diameter_m=settings.drum_diameter_m)
+        del ext
         calib.check_ellipse(drum.axis_ratio, settings.max_ellipse, str(source.path))
         rot, where, nominal = None, "detected", 0.5 * settings.drum_diameter_m
     warnings = []
