@@ -149,31 +149,70 @@ def test_a_model_line_that_leaves_the_data_is_flagged():
     assert bad["vx_fit_status"].startswith("poor: "), bad["vx_fit_status"]
 
 
-@pytest.mark.parametrize("xi", [None, 2.0])
-def test_one_k_over_several_runs(xi):
-    """Three runs (z_s, lambda, Omega, theta differ), k = 10 drawn: one k found, its interval
-    holds the truth, each run's lambda recovered.
+CASES = [dict(zs_H=0.35, lam_H=0.25, omega_rad_s=0.6, theta_rad=math.radians(22)),
+         dict(zs_H=0.5, lam_H=0.3, omega_rad_s=1.05, theta_rad=math.radians(26)),
+         dict(zs_H=0.6, lam_H=0.2, omega_rad_s=0.8, theta_rad=math.radians(30))]
+K_GRID = np.geomspace(2.0, 50.0, 9)
 
-    The velocity residuals lead here (fluidity_sigma = 1000): the drawn phi(z) has the wall's
-    layers and a divergence where F(phi(z)) = f(z) (eq:Fphi = eq:orig_f) does not hold, and
-    with the default weight of that term (0.02) k comes out at 8.6 (xi free) and 9.1 (xi = 2),
-    intervals excluding 10 -- checked below as a bias that stays within 20 %."""
-    cases = [dict(zs_H=0.35, lam_H=0.25, omega_rad_s=0.6, theta_rad=math.radians(22)),
-             dict(zs_H=0.5, lam_H=0.3, omega_rad_s=1.05, theta_rad=math.radians(26)),
-             dict(zs_H=0.6, lam_H=0.2, omega_rad_s=0.8, theta_rad=math.radians(30))]
+
+def three_runs():
+    """Three runs (z_s, lambda, Omega, theta differ), k = 10 and xi = 2 drawn, each with the
+    wall's layers and a divergence in phi(z)."""
     runs = []
-    for i, c in enumerate(cases):
+    for i, c in enumerate(CASES):
         prof, geo = dem_profile(zs_H=c["zs_H"], lam_H=c["lam_H"], seed=10 + i, noise=0.003,
                                 omega_rad_s=c["omega_rad_s"], theta_rad=c["theta_rad"])
         runs.append(F.DemRunData(z_m=prof["z_m"].to_numpy(), vx_m_s=prof["vx_m_s"].to_numpy(),
                                  phi=prof["phi"].to_numpy(), z_s_m=c["zs_H"] * H,
                                  label=f"run{i}", **geo))
-    grid = np.geomspace(2.0, 50.0, 9)
-    gk = F.fit_global_k_dem(runs, xi=xi, k_grid=grid, fluidity_sigma=1000.0)
-    assert gk.k == pytest.approx(10.0, rel=0.03), gk.k
+    return runs
+
+
+@pytest.mark.parametrize("xi", [None, 2.0])
+def test_one_k_over_several_runs(xi):
+    """One k found with the default weights, its interval holds the truth, each run's xi,
+    lambda and z0 recovered.
+
+    The fluidity residuals (eq:Fphi against eq:orig_f) are taken on z_s <= z <= z_c only,
+    scaled by the noise of phi carried through eq:Fphi. Measured (this draw): k = 10.00
+    [9.90, 10.10] (xi fitted), 9.99 [9.91, 10.08] (xi = 2). On every layer (wall, divergence,
+    flat bed) at a fixed scale 0.02 it was 8.55 [8.11, 9.02] and 9.05 [8.65, 9.47]; on the
+    liquid zone at the fixed scale 9.56 [9.31, 9.80] and 9.80 [9.58, 10.00]."""
+    runs = three_runs()
+    gk = F.fit_global_k_dem(runs, xi=xi, k_grid=K_GRID)
+    assert gk.k == pytest.approx(10.0, rel=0.02), gk.k
     assert gk.k_ci[0] <= 10.0 <= gk.k_ci[1], gk.k_ci
-    for c, f in zip(cases, gk.fits, strict=True):
-        assert f.lambda_over_H == pytest.approx(c["lam_H"], rel=0.1)
+    assert gk.k_ci[1] / gk.k_ci[0] < 1.1 and gk.well_constrained
+    for c, f in zip(CASES, gk.fits, strict=True):
+        assert f.lambda_over_H == pytest.approx(c["lam_H"], rel=0.05)
+        assert f.z0_over_H == pytest.approx(c["zs_H"] + c["lam_H"], abs=0.01)
+        assert f.xi == pytest.approx(2.0, abs=0.1)
+        assert f.fluidity_zone == "liquid"
+        # the layers between the packing fit's z_s and z_c, not the wall's nor the top's
+        pk = f.packing
+        assert 0 < f.n_fluidity < len(Z) - pk.n_wall_excluded - pk.n_top_excluded
     assert gk.to_dict()["runs"][0]["label"] == "run0"
-    joint = F.fit_global_k_dem(runs, xi=xi, k_grid=grid)
-    assert joint.k == pytest.approx(10.0, rel=0.2), joint.k
+    # the velocity residuals alone say the same k
+    vel = F.fit_global_k_dem(runs, xi=xi, k_grid=K_GRID, fluidity_sigma=1000.0)
+    assert vel.k == pytest.approx(10.0, rel=0.01), vel.k
+    assert vel.k_ci[0] <= 10.0 <= vel.k_ci[1], vel.k_ci
+
+
+def test_fluidity_on_every_layer_biases_k():
+    """The old default (fluidity residuals on every layer, fixed scale) kept as an option: it
+    misses k = 10 by ~15 % with xi fitted, its interval excluding the truth."""
+    gk = F.fit_global_k_dem(three_runs(), k_grid=K_GRID, fluidity_zone="all", phi_noise=False)
+    assert 8.0 < gk.k < 9.2 and gk.k_ci[1] < 10.0, (gk.k, gk.k_ci)
+
+
+def test_fluidity_layers_are_the_packing_fits_zones():
+    phi, n = draw_phi(0.45, 0.9, top="shoulder", noise=0.002, seed=3)
+    pk = F.fit_packing_fraction(Z, phi, z_max_m=H, weights=n)
+    liq = F.fluidity_layers(Z, pk)
+    assert np.all((Z[liq] >= pk.z_s_m - 1e-9) & (Z[liq] <= pk.z_c_m + 1e-9))
+    assert liq.sum() == np.sum((Z >= pk.z_s_m - 1e-9) & (Z <= pk.z_c_m + 1e-9))
+    mod = F.fluidity_layers(Z, pk, "modelled")
+    assert mod.sum() == len(Z) - pk.n_wall_excluded - pk.n_top_excluded
+    assert F.fluidity_layers(Z, pk, "all").all()
+    with pytest.raises(F.InputError):
+        F.fluidity_layers(Z, pk, "bed")

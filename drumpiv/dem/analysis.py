@@ -985,7 +985,8 @@ def fit_velocity_dem_mode(profiles: pd.DataFrame, *, z_s_m, theta_rad, H_m, R_m,
     """The DEM-mode fit of Section III on a DEM profile, through drumpiv.model.fit.fit_dem_mode.
 
     z_s is fixed (from phi(z)); xi and lambda are fitted together on v_x(z) (eq:shear_rate)
-    and on the fluidity, F(phi(z)) ~ f(z) (eq:Fphi against eq:orig_f).
+    and on the fluidity, F(phi(z)) ~ f(z) (eq:Fphi against eq:orig_f), the latter on the
+    liquid zone z_s <= z <= z_c of the three-zone phi fit only (fit_dem_mode's default).
 
     Parameters
     ----------

@@ -1209,7 +1209,11 @@ def fit_packing_fraction(z_m, phi, *, z_min_m=None, z_max_m=None, weights=None,
 
 @dataclass
 class DemFit:
-    """Result of :func:`fit_dem_mode`: xi and lambda (and k if asked) with z_s fixed from phi(z)."""
+    """Result of :func:`fit_dem_mode`: xi and lambda (and k if asked) with z_s fixed from phi(z).
+
+    ``rmse_fluidity`` is the RMS of F(phi(z)) - f(z) over the ``n_fluidity`` layers of
+    ``fluidity_zone`` (see :func:`fluidity_layers`).
+    """
 
     xi: float
     lambda_m: float
@@ -1232,6 +1236,8 @@ class DemFit:
     at_bound_params: list[str]
     velocity_fit: ProfileFit = field(repr=False)
     packing: PackingFit | None = None
+    n_fluidity: int = 0
+    fluidity_zone: str = "liquid"
 
     def predict(self, z_m):
         """The fitted model's v_x at heights ``z_m`` (m/s)."""
@@ -1252,17 +1258,68 @@ class DemFit:
         return out
 
 
+FLUIDITY_ZONES = ("liquid", "modelled", "all")
+
+
+def fluidity_layers(z_m, packing: PackingFit, zone: str = "liquid") -> np.ndarray:
+    """Which layers carry the fluidity residual F(phi(z)) - f(z) (eq:Fphi against eq:orig_f).
+
+    Parameters
+    ----------
+    z_m : array_like
+        Layer heights (m).
+    packing : PackingFit
+        The three-zone fit of phi(z) (Fig. fig_3, eq:phi_generic).
+    zone : {"liquid", "modelled", "all"}
+        ``"liquid"`` (default): z_s <= z <= z_c of the packing fit (within its modelled range
+        z_wall..z_top), the zone where phi declines linearly, eq:phi_generic holds and so
+        F(phi(z)) = f(z) (eq:Fphi is eq:orig_f with eq:phi_generic substituted). ``"modelled"``:
+        z_wall <= z <= z_top, also the flat bed (phi = phi_s, where F(phi_s) = f(z_s) while
+        f(z) keeps rising towards 1) and the steeper line above z_c. ``"all"``: every layer,
+        the wall's and the divergence's included (the behaviour before this option).
+
+    Returns
+    -------
+    numpy.ndarray of bool
+        The mask over ``z_m``.
+
+    Notes
+    -----
+    Eq:Fphi is derived by substituting eq:phi_generic (the liquid line) into eq:orig_f, so the
+    identity F(phi(z)) = f(z) is the paper's only where phi follows that line. On the wall's
+    layers (phi lowered, 1-2 d), in the divergence above z_c (phi falls to ~0, F -> 0 long
+    before f does) and in the flat bed the residual measures the departure of phi from the
+    line, not the fluidity; applied there at the default weight it biased the batch k of three
+    drawn runs (k = 10) to 8.55 (xi fitted) and 9.05 (xi = 2), intervals excluding 10.
+    """
+    z = np.asarray(z_m, float)
+    if zone == "all":
+        return np.ones(z.shape, bool)
+    if zone not in FLUIDITY_ZONES:
+        raise InputError(f"fluidity_zone must be one of {FLUIDITY_ZONES}; got {zone!r}")
+    lo, hi = packing.z_wall_m, packing.z_top_m
+    lo = -np.inf if not np.isfinite(lo) else lo
+    hi = np.inf if not np.isfinite(hi) else hi
+    if zone == "liquid":
+        lo, hi = max(lo, packing.z_s_m), min(hi, packing.z_c_m)
+    # the break points sit on layer centres: a rounding slack keeps those layers in
+    tol = 1e-9 * (1.0 + float(np.max(np.abs(z)))) if z.size else 0.0
+    return (z >= lo - tol) & (z <= hi + tol)
+
+
 class _DemProblem:
     """The residuals of the Section III fit of one run, z_s fixed: eq:shear_rate and eq:Fphi.
 
-    ``resid(xi, lambda, k)`` stacks (v_model - v)/sigma_v (eq:shear_rate integrated) and
-    (F(phi(z)) - f(z))/sigma_f (eq:Fphi against eq:orig_f, z_0 = z_s + lambda, l =
-    lambda/(xi sqrt 8)).
+    ``resid(xi, lambda, k)`` stacks (v_model - v)/sigma_v (eq:shear_rate integrated) on every
+    layer and (F(phi(z)) - f(z))/sigma_f (eq:Fphi against eq:orig_f, z_0 = z_s + lambda, l =
+    lambda/(xi sqrt 8)) on the layers of ``fluidity_zone`` (``self.fl``), see
+    :func:`fluidity_layers`.
     """
 
     def __init__(self, z_m, vx_m_s, phi, *, z_s_m, theta_rad, H_m, R_m, d_m, omega_rad_s,
                  sem_m_s=None, packing=None, phi_s=None, velocity_sigma_m_s=None,
-                 fluidity_sigma=0.02, z_min_m=None, z_max_m=None, g_m_s2=model.G_M_S2):
+                 fluidity_sigma=0.02, fluidity_zone="liquid", phi_noise=True, z_min_m=None,
+                 z_max_m=None, g_m_s2=model.G_M_S2):
         self.geo = dict(theta_rad=theta_rad, H_m=H_m, R_m=R_m, d_m=d_m,
                         omega_rad_s=omega_rad_s)
         c = validate_profile(z_m, vx_m_s, sem_m_s=sem_m_s, z_min_m=z_min_m, z_max_m=z_max_m,
@@ -1278,6 +1335,8 @@ class _DemProblem:
         if packing is None:
             packing = fit_packing_fraction(c.z, ph)
         self.c, self.ph, self.packing, self.z_s = c, ph, packing, float(z_s_m)
+        self.fl = fluidity_layers(c.z, packing, fluidity_zone)
+        self.fluidity_zone = fluidity_zone
         self.phi_s_given = phi_s is not None
         self.phs = packing.phi_s if phi_s is None else float(phi_s)
         vr = c.v - model.drum_velocity(c.z, omega_rad_s, R_m)
@@ -1287,6 +1346,10 @@ class _DemProblem:
             sv = velocity_sigma_m_s if velocity_sigma_m_s is not None else 0.01 * float(np.ptp(vr))
             self.sig_v = np.full_like(c.v, max(sv, 1e-300))
         self.sig_f = float(fluidity_sigma)
+        # noise of one layer's phi (the packing fit's, at its median weight), carried through
+        # eq:Fphi into the scale of the fluidity residual (see fluidity_diff)
+        sp = packing.sigma_phi
+        self.sig_phi = float(sp) if phi_noise and np.isfinite(sp) and sp > 0 else 0.0
         self.g = g_m_s2
         self.lam_min = d_m / 10.0
         self.lam_max = max(H_m - z_s_m, 2 * self.lam_min) * 2.0
@@ -1300,20 +1363,36 @@ class _DemProblem:
     def resid(self, xi, lam, k):
         v = model.velocity_profile(self.c.z, **self.geo, k=k, xi=xi, z_s_m=self.z_s,
                                    lambda_m=lam, g_m_s2=self.g)
+        dF, sig = self.fluidity_diff(xi, lam)
+        return np.concatenate([(v - self.c.v) / self.sig_v, dF / sig])
+
+    def fluidity_diff(self, xi, lam):
+        """F(phi(z)) - f(z) on the fluidity layers, and its scale per layer.
+
+        The scale is sqrt(sigma_f^2 + (dF/dphi sigma_phi)^2). With phi_0 read from the liquid
+        line, F(phi(z)) - f(z) ~ dF/dphi (phi(z) - line(z)) there: the noise of phi, amplified
+        by dF/dphi = xi sech^2(.) / (2 (phi_s - phi_0)). At a fixed sigma_f that noise term
+        shrinks as xi/lambda does, and pulled lambda up and k down (k = 9.56 [9.31, 9.80] on
+        the three drawn runs of tests/test_dem_zs.py, k = 10 drawn); scaled by its own noise
+        it no longer favours any (xi, lambda).
+        """
         phi0 = self.phi0_of(lam)
         den = self.phs - phi0
         if abs(den) < 1e-9:
             den = math.copysign(1e-9, den if den != 0 else 1.0)
-        F = 0.5 * (1.0 - np.tanh(xi * (phi0 - self.ph) / den))  # eq:Fphi
-        f = model.fluidity(self.c.z, z0_m=self.z_s + lam, l_m=model.l_from(lam, xi))
-        return np.concatenate([(v - self.c.v) / self.sig_v, (F - f) / self.sig_f])
+        u = np.tanh(xi * (phi0 - self.ph[self.fl]) / den)
+        F = 0.5 * (1.0 - u)  # eq:Fphi
+        f = model.fluidity(self.c.z[self.fl], z0_m=self.z_s + lam,
+                           l_m=model.l_from(lam, xi))  # eq:orig_f
+        dF_dphi = 0.5 * (1.0 - u**2) * xi / abs(den)
+        return F - f, np.sqrt(self.sig_f**2 + (dF_dphi * self.sig_phi) ** 2)
 
 
 def fit_dem_mode(
     z_m, vx_m_s, phi, *, z_s_m, theta_rad, H_m, R_m, d_m, omega_rad_s, k=None, xi=None,
     sem_m_s=None, packing: PackingFit | None = None, phi_s=None, velocity_sigma_m_s=None,
-    fluidity_sigma=0.02, xi_bounds=(0.5, 8.0), k_bounds=(0.05, 200.0), z_min_m=None,
-    z_max_m=None, g_m_s2=model.G_M_S2,
+    fluidity_sigma=0.02, fluidity_zone="liquid", phi_noise=True, xi_bounds=(0.5, 8.0),
+    k_bounds=(0.05, 200.0), z_min_m=None, z_max_m=None, g_m_s2=model.G_M_S2,
 ) -> DemFit:
     """Section III fit: z_s fixed from phi(z); xi and lambda from v_x(z) and F(phi(z)) ~ f(z).
 
@@ -1342,7 +1421,16 @@ def fit_dem_mode(
         Scale of the velocity residuals when ``sem_m_s`` is not given (default 1 % of the
         range of the relative velocity).
     fluidity_sigma : float
-        Scale of the fluidity residuals F(phi(z)) - f(z).
+        Floor of the scale of the fluidity residuals F(phi(z)) - f(z) (eq:Fphi against
+        eq:orig_f).
+    fluidity_zone : {"liquid", "modelled", "all"}
+        Layers that carry the fluidity residuals (:func:`fluidity_layers`). Default
+        ``"liquid"``: z_s <= z <= z_c of the three-zone phi fit, where eq:phi_generic holds and
+        eq:Fphi is the paper's; not the wall's layers, the divergence above z_c or the flat
+        bed.
+    phi_noise : bool
+        Add the noise of phi carried through eq:Fphi, dF/dphi ``packing.sigma_phi``, in
+        quadrature to ``fluidity_sigma`` (default True). False is the fixed scale of before.
     xi_bounds, k_bounds : tuple of float
         Bounds of xi and k.
 
@@ -1352,18 +1440,23 @@ def fit_dem_mode(
 
     Notes
     -----
-    Residuals: (v_model - v)/sigma_v (eq:shear_rate integrated) stacked with
-    (F(phi(z)) - f(z))/sigma_f (eq:Fphi against eq:orig_f with z_0 = z_s + lambda and
-    l = lambda/(xi sqrt 8)). Where phi is exactly linear F(phi(z)) = f(z) for any xi, so the
-    fluidity term is informative only where phi departs from the line (the solid bed and the
-    collisional layer); the velocity term carries most of the information on xi (it fixes
-    z_0 and lambda/xi, hence lambda = z_0 - z_s and xi).
+    Residuals: (v_model - v)/sigma_v (eq:shear_rate integrated) on every layer, stacked with
+    (F(phi(z)) - f(z))/sigma_F (eq:Fphi against eq:orig_f with z_0 = z_s + lambda and
+    l = lambda/(xi sqrt 8)) on the layers of ``fluidity_zone``, sigma_F^2 = fluidity_sigma^2
+    + (dF/dphi sigma_phi)^2. Eq:Fphi is eq:orig_f with eq:phi_generic substituted, so it is
+    the paper's only between z_s and z_c; there, with phi_0 read from the same liquid line,
+    F(phi(z)) = f(z) for any (xi, lambda) up to the noise of phi: the fluidity term checks
+    the fit (``rmse_fluidity``) more than it pins it, and the velocity term carries most of
+    the information on xi (it fixes z_0 and lambda/xi, hence lambda = z_0 - z_s and xi).
+    Outside that zone F(phi(z)) - f(z) measures how phi leaves the line (the wall's layers,
+    the divergence, the flat bed where F(phi_s) = f(z_s) while f keeps rising), and it
+    biased k (see :func:`fluidity_layers`).
     """
     prob = _DemProblem(z_m, vx_m_s, phi, z_s_m=z_s_m, theta_rad=theta_rad, H_m=H_m, R_m=R_m,
                        d_m=d_m, omega_rad_s=omega_rad_s, sem_m_s=sem_m_s, packing=packing,
                        phi_s=phi_s, velocity_sigma_m_s=velocity_sigma_m_s,
-                       fluidity_sigma=fluidity_sigma, z_min_m=z_min_m, z_max_m=z_max_m,
-                       g_m_s2=g_m_s2)
+                       fluidity_sigma=fluidity_sigma, fluidity_zone=fluidity_zone,
+                       phi_noise=phi_noise, z_min_m=z_min_m, z_max_m=z_max_m, g_m_s2=g_m_s2)
     c, geo = prob.c, prob.geo
     fit_k, fit_xi = k is None, xi is None
     # the free parameters, in order: xi (unless fixed), lambda, k (unless given)
@@ -1414,7 +1507,8 @@ def _dem_fit_result(prob, best, unpack, names, lo, hi, *, fit_k):
                                g_m_s2=g)
     rmse, r2, _, _ = _stats(c, v, best.x.size)
     n = c.z.size
-    rmse_f = float(np.sqrt(np.mean((best.fun[n:] * prob.sig_f) ** 2)))
+    rf = prob.fluidity_diff(xi, lam)[0]
+    rmse_f = float(np.sqrt(np.mean(rf**2))) if rf.size else float("nan")
     vprob = _ProfileProblem(c, **geo, k=k_val, xi=xi, g_m_s2=g)
     lo_v, hi_v, _ = _bounds(geo["H_m"], geo["d_m"], None)
     x_v = np.clip(np.array([prob.z_s, lam]), lo_v, hi_v)
@@ -1428,7 +1522,7 @@ def _dem_fit_result(prob, best, unpack, names, lo, hi, *, fit_k):
         k_err=float(err["k"]) if fit_k else None, k_fitted=fit_k, phi_s=float(prob.phs),
         phi_0=float(prob.phi0_of(lam)), rmse_m_s=rmse, rmse_fluidity=rmse_f, r2=r2, n_points=n,
         at_bound_params=_at_bound(best.x, lo, hi, names), velocity_fit=vfit,
-        packing=prob.packing,
+        packing=prob.packing, n_fluidity=int(rf.size), fluidity_zone=prob.fluidity_zone,
     )
 
 
@@ -1492,7 +1586,7 @@ class DemGlobalKFit:
 
 def fit_global_k_dem(
     runs: Sequence[DemRunData], *, xi=None, k_grid=None, confidence=0.95, fluidity_sigma=0.02,
-    xi_bounds=(0.5, 8.0), g_m_s2=model.G_M_S2,
+    fluidity_zone="liquid", phi_noise=True, xi_bounds=(0.5, 8.0), g_m_s2=model.G_M_S2,
 ) -> DemGlobalKFit:
     """One k over several DEM runs, as the paper's Section III: k first, then xi and lambda.
 
@@ -1507,8 +1601,10 @@ def fit_global_k_dem(
         then refined between grid points.
     confidence : float
         Confidence level of the interval on k.
-    fluidity_sigma, xi_bounds, g_m_s2
-        As in :func:`fit_dem_mode`.
+    fluidity_sigma, fluidity_zone, phi_noise, xi_bounds, g_m_s2
+        As in :func:`fit_dem_mode`: by default the fluidity residuals are taken on
+        z_s <= z <= z_c of each run's three-zone phi fit (eq:phi_generic, where eq:Fphi holds),
+        scaled by the noise of phi carried through eq:Fphi.
 
     Returns
     -------
@@ -1521,9 +1617,15 @@ def fit_global_k_dem(
     of :func:`fit_dem_mode` with z_s fixed: eq:shear_rate on v_x(z) and eq:Fphi against
     eq:orig_f on the fluidity ("fitting the universal constant k by minimizing the sum of
     residuals for all the fits", then xi and lambda per run). z_0 = z_s + lambda follows.
-    The interval is the F-test on the summed chi2 with N the residuals (velocity and
-    fluidity) and P = (2 or 1) n_runs + 1 parameters; it takes the residual scales (the
-    velocity standard errors, ``fluidity_sigma``) as comparable across runs.
+    The interval is the F-test on the summed chi2 with N the residuals (velocity on every
+    layer, fluidity on the ``fluidity_zone`` layers) and P = (2 or 1) n_runs + 1 parameters;
+    it takes the residual scales (the velocity standard errors, the fluidity scale) as
+    comparable across runs.
+
+    On three drawn runs with k = 10 (tests/test_dem_zs.py) this gives k = 10.00
+    [9.90, 10.10] with xi fitted and 9.99 [9.91, 10.08] with xi = 2; with the fluidity on
+    every layer at the fixed scale 0.02 (``fluidity_zone="all", phi_noise=False``, the
+    behaviour before) 8.55 [8.11, 9.02] and 9.05 [8.65, 9.47].
     """
     if len(runs) == 0:
         raise InputError("fit_global_k_dem needs at least one run")
@@ -1533,7 +1635,9 @@ def fit_global_k_dem(
             probs.append(_DemProblem(r.z_m, r.vx_m_s, r.phi, z_s_m=r.z_s_m, theta_rad=r.theta_rad,
                                      H_m=r.H_m, R_m=r.R_m, d_m=r.d_m, omega_rad_s=r.omega_rad_s,
                                      sem_m_s=r.sem_m_s, packing=r.packing,
-                                     fluidity_sigma=fluidity_sigma, g_m_s2=g_m_s2))
+                                     fluidity_sigma=fluidity_sigma,
+                                     fluidity_zone=fluidity_zone, phi_noise=phi_noise,
+                                     g_m_s2=g_m_s2))
         except InputError as exc:
             raise InputError(f"run {r.label or '?'}: {exc}") from None
     grid = np.geomspace(0.3, 300.0, 31) if k_grid is None else np.sort(np.asarray(k_grid, float))
@@ -1587,7 +1691,7 @@ def fit_global_k_dem(
             k_best, chi2_min = float(grid[i_min]), float(curve[i_min])
     else:
         k_best, chi2_min = float(grid[i_min]), float(curve[i_min])
-    N = sum(2 * p.c.z.size for p in probs)
+    N = sum(p.c.z.size + int(p.fl.sum()) for p in probs)
     P = len(names) * len(probs) + 1
     dof = max(N - P, 1)
     thr = chi2_min * (1.0 + stats.f.ppf(confidence, 1, dof) / dof)
