@@ -7,6 +7,16 @@ results (``summary.json``, ``profiles.csv``) to ``OUT/<name>/`` and draws
 ``FIG/paper_*.png``. Unfinished runs (a checkpoint, no summary) are listed with how far they
 got.
 
+The paper's Section III procedure, one k over all runs then xi and lambda per run with z_s
+fixed from phi(z) (eq:shear_rate on v_x and eq:Fphi against eq:orig_f on z_s..z_c), is
+``drumpiv.dem.analysis.fit_sweep_k`` (``drumpiv.model.fit.fit_global_k_dem``): its table,
+k with its interval at xi = 2, xi fitted per run as a check, lambda/H and z0/H per run, goes to
+``OUT/k_fits_dem.csv`` (``set`` = the runs fitted together) and ``k_fits.json["dem"]``. The
+velocity-only ``fit_global_k`` (z_s free) stays in ``k_fits.json["per_run"]`` and
+``["all_e0.3"]``. Only ``summary.json`` and ``profiles.csv`` are read (no ``dem.nc``), so the
+committed runs serve: ``--runs docs/paper_runs --out docs/paper_runs`` (then the committed
+``unfinished.csv`` is kept).
+
 Run: ``PYTHONPATH=. .venv/bin/python bench/paper_reproduction.py --runs /work/dem_runs/paper
 --out docs/paper_runs --figures docs/figures``.
 """
@@ -61,6 +71,33 @@ def _k_dict(fit) -> dict:
             "flatness": float(fit.flatness)}
 
 
+def _dem_k(table, profiles, base, out: Path) -> dict:
+    """One k (xi = 2, and xi free as a check) over the e = 0.3 runs and over all runs, by
+    fit_sweep_k (fit_global_k_dem); writes OUT/k_fits_dem.csv, returns the k's for k_fits.json."""
+    from drumpiv.dem.analysis import fit_sweep_k
+
+    sets = {"all_e0.3": base, "all": list(profiles)}
+    tables, res = [], {}
+    for set_name, names in sets.items():
+        if not names or (set_name == "all" and names == base):
+            continue
+        try:
+            tab, fits = fit_sweep_k([(n, *profiles[n]) for n in names])
+        except Exception as exc:  # noqa: BLE001  a failed fit must not lose the table
+            res[set_name] = {"error": str(exc)}
+            continue
+        tables.append(tab.assign(set=set_name))
+        res[set_name] = {"runs": names, **{
+            key: {"k": f.k, "k_ci": f.k_ci, "ci_open": f.ci_open,
+                  "well_constrained": f.well_constrained, "xi_fixed": f.xi_fixed,
+                  "notes": f.notes} for key, f in fits.items()}}
+    if tables:
+        cols = ["set", "run"]
+        pd.concat(tables).pipe(lambda t: t[cols + [c for c in t if c not in cols]]).to_csv(
+            out / "k_fits_dem.csv", index=False, float_format="%.5g")
+    return res
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", default="/work/dem_runs/paper")
@@ -93,8 +130,10 @@ def main() -> None:
         rows.append(_row(d.name, s))
         (out / d.name).mkdir(exist_ok=True)
         for f in ("summary.json", "profiles.csv"):
-            if (d / f).exists():
-                shutil.copy(d / f, out / d.name / f)
+            src, dst = d / f, out / d.name / f
+            # --runs docs/paper_runs --out docs/paper_runs: the files are already there
+            if src.exists() and not (dst.exists() and dst.samefile(src)):
+                shutil.copy(src, dst)
         if (d / "profiles.csv").exists() and math.isfinite(s.get("H_m", float("nan"))):
             prof = pd.read_csv(d / "profiles.csv")
             profiles[d.name] = (s, prof)
@@ -104,7 +143,8 @@ def main() -> None:
                 print(f"{d.name}: no velocity profile for k ({exc})")
     table = pd.DataFrame(rows)
     table.to_csv(out / "runs.csv", index=False)
-    pd.DataFrame(unfinished).to_csv(out / "unfinished.csv", index=False)
+    if runs.resolve() != out.resolve():  # else the committed list of unfinished runs stays
+        pd.DataFrame(unfinished).to_csv(out / "unfinished.csv", index=False)
     from drumpiv.model.fit import fit_global_k
 
     kfits: dict = {"per_run": {}}
@@ -116,6 +156,7 @@ def main() -> None:
     base = [n for n in pds if (table.set_index("run").loc[n, "restitution"] == 0.3)]
     if base:
         kfits["all_e0.3"] = {"runs": base, **_k_dict(fit_global_k([pds[n] for n in base]))}
+    kfits["dem"] = _dem_k(table, profiles, base, out)
     (out / "k_fits.json").write_text(json.dumps(kfits, indent=1, default=float))
     print(table.to_string(index=False))
     print(json.dumps(kfits, indent=1, default=float))

@@ -216,3 +216,31 @@ def test_fluidity_layers_are_the_packing_fits_zones():
     assert F.fluidity_layers(Z, pk, "all").all()
     with pytest.raises(F.InputError):
         F.fluidity_layers(Z, pk, "bed")
+
+
+def test_fit_sweep_k_table_from_summaries_and_profiles():
+    """The sweep path (summary.json + profiles.csv of each run, as bench/paper_reproduction.py
+    reads them): one k = 10 at xi = 2 with its interval, xi ~ 2 when fitted, lambda/H and z0/H
+    per run, z_s from the run's own phi(z)."""
+    from drumpiv.dem.analysis import fit_sweep_k
+
+    items = []
+    for i, c in enumerate(CASES):
+        prof, geo = dem_profile(zs_H=c["zs_H"], lam_H=c["lam_H"], seed=10 + i, noise=0.003,
+                                omega_rad_s=c["omega_rad_s"], theta_rad=c["theta_rad"])
+        summ = {"H_m": geo["H_m"], "R_m": geo["R_m"], "d_m": geo["d_m"],
+                "omega_rad_s": geo["omega_rad_s"], "theta_deg": math.degrees(geo["theta_rad"]),
+                "r_mean_m": R_GRAIN, "slice_width_r": 40.0}
+        items.append((f"run{i}", summ, prof))
+    tab, fits = fit_sweep_k(items, k_grid=K_GRID)
+    assert list(tab["run"]) == ["run0", "run1", "run2"]
+    assert tab["k"].iloc[0] == pytest.approx(10.0, rel=0.03)
+    assert tab["k_lo"].iloc[0] <= 10.0 <= tab["k_hi"].iloc[0]
+    assert tab["k_xi_free"].iloc[0] == pytest.approx(10.0, rel=0.03)
+    assert np.allclose(tab["xi"], 2.0, atol=0.15)
+    for c, (_, row) in zip(CASES, tab.iterrows(), strict=True):
+        assert row["z_s_over_H"] == pytest.approx(c["zs_H"], abs=0.03)
+        # z0 is what the velocity pins; lambda absorbs the error of z_s
+        assert row["z0_over_H"] == pytest.approx(c["zs_H"] + c["lam_H"], abs=0.02)
+        assert row["lambda_over_H"] == pytest.approx(c["lam_H"], abs=0.04)
+    assert fits["xi_fixed"].xi_fixed == 2.0 and fits["xi_free"].xi_fixed is None

@@ -81,6 +81,8 @@ __all__ = [
     "stress_model_check",
     "fit_velocity_dem_mode",
     "gather_sweep",
+    "dem_run_data",
+    "fit_sweep_k",
     "normalize_profile_columns",
     "read_profiles_csv",
     "LEGACY_COLUMNS",
@@ -1281,3 +1283,98 @@ def gather_sweep(analyses) -> pd.DataFrame:
         df.insert(1 if "eta" in df else 0, "omega_rpm", rad_s_to_rpm(df["omega_rad_s"]))
     keys = [k for k in ("eta", "omega_rad_s") if k in df]
     return df.sort_values(keys).reset_index(drop=True) if keys else df
+
+
+def dem_run_data(summary: dict, profiles: pd.DataFrame, *, label: str = "",
+                 wall_exclusion_d: float = 2.0):
+    """One run's :class:`drumpiv.model.fit.DemRunData` from its ``summary.json`` and profiles.
+
+    The three-zone phi fit is made again from the profiles (weighted by the grains per layer,
+    over the range :func:`analyze_states` uses: above the wall's highest point across Sigma
+    plus ``wall_exclusion_d`` d, up to H), so a summary written before the PackingFit was kept
+    still gives z_s, z_c and the fluidity layers. Needs ``H_m, R_m, d_m, omega_rad_s,
+    theta_deg`` in the summary (``r_mean_m, slice_width_r`` for the wall cut, else d/2 and
+    40) and ``z_m, vx_m_s, phi, n`` (``vx_sem_m_s`` if there) in the profiles.
+    """
+    from drumpiv.model.fit import DemRunData  # noqa: PLC0415  (scipy: lazy)
+
+    s = summary
+    H, R, d = float(s["H_m"]), float(s["R_m"]), float(s["d_m"])
+    p = normalize_profile_columns(profiles)
+    z = p["z_m"].to_numpy(float)
+    sel = (z > 0) & (z <= H) & np.isfinite(p["vx_m_s"].to_numpy(float)) \
+        & np.isfinite(p["phi"].to_numpy(float))
+    sem = p["vx_sem_m_s"].to_numpy(float) if "vx_sem_m_s" in p else None
+    if sem is not None and not np.all(np.isfinite(sem[sel]) & (sem[sel] > 0)):
+        sem = None  # one layer without a standard error: equal weights for all (as the fit)
+    half_w = min(0.5 * float(s.get("slice_width_r", 40.0)) * float(s.get("r_mean_m", d / 2)), R)
+    z_min = min(R - math.sqrt(R * R - half_w * half_w) + wall_exclusion_d * d, 0.3 * H)
+    w = p["n"].to_numpy(float) if "n" in p else None
+    ph = fit_phi_piecewise(z, p["phi"].to_numpy(float), z_min_m=z_min, z_max_m=H, weights=w)
+    if ph["packing"] is None:
+        raise InputError(f"run {label or '?'}: no three-zone phi(z) (no z_s)")
+    return DemRunData(
+        z_m=z[sel], vx_m_s=p["vx_m_s"].to_numpy(float)[sel], phi=p["phi"].to_numpy(float)[sel],
+        z_s_m=float(ph["z_s_m"]), theta_rad=math.radians(float(s["theta_deg"])), H_m=H, R_m=R,
+        d_m=d, omega_rad_s=float(s["omega_rad_s"]),
+        sem_m_s=None if sem is None else sem[sel], packing=ph["packing"], label=label)
+
+
+def fit_sweep_k(runs, *, xi_fixed: float = 2.0, k_grid=None, confidence: float = 0.95):
+    """One k for all the runs of a sweep, the paper's Section III: k first, then xi and lambda.
+
+    Parameters
+    ----------
+    runs : iterable of DemAnalysis or (label, summary, profiles)
+        The runs (a :class:`DemAnalysis`, or a summary dict with its profiles table as read
+        back from ``summary.json`` and ``profiles.csv``).
+    xi_fixed : float
+        The xi of the paper's procedure (2); k is also fitted with xi free per run, to check
+        that the runs give xi near it.
+    k_grid, confidence
+        As in :func:`drumpiv.model.fit.fit_global_k_dem`.
+
+    Returns
+    -------
+    table : pandas.DataFrame
+        One row per run: ``run, k, k_lo, k_hi`` (one k over all runs, xi = ``xi_fixed``),
+        ``lambda_over_H, z0_over_H, z_s_over_H, rmse_m_s, rmse_fluidity, n_fluidity`` at
+        that k and xi, then ``k_xi_free, xi, xi_err, lambda_over_H_xi_free,
+        z0_over_H_xi_free`` from the fit with xi free per run.
+    fits : dict
+        ``{"xi_fixed": DemGlobalKFit, "xi_free": DemGlobalKFit}``.
+
+    Notes
+    -----
+    Through :func:`drumpiv.model.fit.fit_global_k_dem` with its defaults: eq:shear_rate on
+    v_x(z) and eq:Fphi against eq:orig_f on z_s <= z <= z_c of each run's phi(z), z_s fixed
+    from phi(z) (:func:`dem_run_data`).
+    """
+    from drumpiv.model.fit import fit_global_k_dem  # noqa: PLC0415  (scipy: lazy)
+
+    data = []
+    for r in runs:
+        if isinstance(r, DemAnalysis):
+            s = r.summary
+            label = str(s.get("run", f"eta{s.get('eta')}_rpm{rad_s_to_rpm(s['omega_rad_s']):g}"))
+            data.append(dem_run_data(s, r.profiles, label=label))
+        else:
+            label, s, prof = r
+            data.append(dem_run_data(s, prof, label=label))
+    if not data:
+        raise InputError("fit_sweep_k needs at least one run")
+    kw = dict(k_grid=k_grid, confidence=confidence)
+    fixed = fit_global_k_dem(data, xi=xi_fixed, **kw)
+    free = fit_global_k_dem(data, xi=None, **kw)
+    rows = []
+    for dr, f, g in zip(data, fixed.fits, free.fits, strict=True):
+        rows.append({
+            "run": dr.label, "k": fixed.k, "k_lo": fixed.k_ci[0], "k_hi": fixed.k_ci[1],
+            "xi_fixed": xi_fixed, "lambda_over_H": f.lambda_over_H, "z0_over_H": f.z0_over_H,
+            "z_s_over_H": f.z_s_m / dr.H_m, "rmse_m_s": f.rmse_m_s,
+            "rmse_fluidity": f.rmse_fluidity, "n_fluidity": f.n_fluidity,
+            "k_xi_free": free.k, "k_lo_xi_free": free.k_ci[0], "k_hi_xi_free": free.k_ci[1],
+            "xi": g.xi, "xi_err": g.xi_err, "lambda_over_H_xi_free": g.lambda_over_H,
+            "z0_over_H_xi_free": g.z0_over_H,
+        })
+    return pd.DataFrame(rows), {"xi_fixed": fixed, "xi_free": free}
