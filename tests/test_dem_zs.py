@@ -244,3 +244,32 @@ def test_fit_sweep_k_table_from_summaries_and_profiles():
         assert row["z0_over_H"] == pytest.approx(c["zs_H"] + c["lam_H"], abs=0.02)
         assert row["lambda_over_H"] == pytest.approx(c["lam_H"], abs=0.04)
     assert fits["xi_fixed"].xi_fixed == 2.0 and fits["xi_free"].xi_fixed is None
+
+
+def test_a_simulated_sweep_writes_one_k_for_its_runs(tmp_path):
+    """simulate --shape-sweep's folder gets k_fit.csv / k_fit.json from its runs' files (the
+    runs drawn here, k = 10): the paper's one k, where a sweep user looks for it."""
+    import json
+
+    import pandas as pd
+
+    from drumpiv.campaign.simulate import _write_sweep_k
+
+    names = []
+    for i, c in enumerate(CASES):
+        prof, geo = dem_profile(zs_H=c["zs_H"], lam_H=c["lam_H"], seed=10 + i, noise=0.003,
+                                omega_rad_s=c["omega_rad_s"], theta_rad=c["theta_rad"])
+        summ = {"H_m": geo["H_m"], "R_m": geo["R_m"], "d_m": geo["d_m"],
+                "omega_rad_s": geo["omega_rad_s"], "theta_deg": math.degrees(geo["theta_rad"]),
+                "r_mean_m": R_GRAIN, "slice_width_r": 40.0}
+        folder = tmp_path / f"run{i}"
+        folder.mkdir()
+        (folder / "summary.json").write_text(json.dumps(summ))
+        prof.to_csv(folder / "profiles.csv", index=False)
+        names.append(folder.name)
+    _write_sweep_k(tmp_path, names)
+    rec = json.loads((tmp_path / "k_fit.json").read_text())
+    assert "error" not in rec, rec
+    assert rec["k_ci"][0] <= 10.0 <= rec["k_ci"][1] and rec["xi_fixed"] == 2.0
+    tab = pd.read_csv(tmp_path / "k_fit.csv")
+    assert list(tab["run"]) == names

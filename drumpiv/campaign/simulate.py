@@ -139,6 +139,40 @@ def _sweep_task(job: dict):
     return summary, analysis
 
 
+def _write_sweep_k(out, names) -> None:
+    """``k_fit.csv``: one k over the sweep's runs (Section III: k once over all runs, then xi
+    and lambda per run; :func:`drumpiv.dem.analysis.fit_sweep_k`), from each run's
+    ``summary.json`` and ``profiles.csv``. A fit that cannot be made is said in
+    ``k_fit.json`` (``error``), not raised: the sweep's table stays."""
+    import json
+
+    import pandas as pd
+
+    from drumpiv.dem.analysis import fit_sweep_k, read_profiles_csv
+    from drumpiv.io import write_csv, write_json
+
+    runs = []
+    for name in names:
+        folder = out / name
+        if (folder / "summary.json").is_file() and (folder / "profiles.csv").is_file():
+            runs.append((name, json.loads((folder / "summary.json").read_text()),
+                         read_profiles_csv(folder / "profiles.csv")))
+    if len(runs) < 2:
+        return
+    try:
+        table, fits = fit_sweep_k(runs)
+    except (ValueError, RuntimeError, KeyError) as exc:
+        write_json(out / "k_fit.json", {"error": f"{type(exc).__name__}: {exc}",
+                                        "runs": [r[0] for r in runs]})
+        return
+    write_csv(out / "k_fit.csv", pd.DataFrame(table))
+    fx, ff = fits["xi_fixed"], fits["xi_free"]
+    write_json(out / "k_fit.json", {
+        "k": fx.k, "k_ci": list(fx.k_ci), "confidence": fx.confidence, "xi_fixed": fx.xi_fixed,
+        "well_constrained": fx.well_constrained, "k_xi_free": ff.k, "k_ci_xi_free": list(ff.k_ci),
+        "runs": [r[0] for r in runs], "notes": list(fx.notes)})
+
+
 def simulate_sweep(cfgs, out_dir, *, progress=None, checkpoint_every_s: float = 60.0,
                    resume: bool = False, analyze: bool = True, executor=None,
                    threads: int | None = None, on_done=None):
@@ -214,6 +248,8 @@ def simulate_sweep(cfgs, out_dir, *, progress=None, checkpoint_every_s: float = 
         write_csv(out / "sweep.csv", table)
     else:
         table = pd.DataFrame()
+    if analyze and len(rows) >= 2:
+        _write_sweep_k(out, [sweep_folder_name(c) for c, res, err in outcomes if err is None])
     if analyses:
         try:
             from drumpiv.figures.dem import write_sweep_figures
