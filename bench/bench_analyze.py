@@ -28,8 +28,10 @@ from the video; ``--jobs 2``, figures included) in a child process, and the benc
   times the cores, ideal scaling: the README's older definition, half the first on 2 cores);
 * with ``--old-tree DIR`` the same command from another source tree (a worktree of the old
   main) on the same video right after, so old and new are measured in one run;
-* the 1-min load average before and after every run: the bench waits (up to 2 min) for the
-  machine to fall idle (``--wait-idle``, 0.5) and marks a run that starts above it LOADED.
+* the 1-min load average before and after every run, and the CPU busy fraction over the 2 s
+  before it: the bench waits (up to 3 min) for the machine to fall idle (load under
+  ``--wait-idle``, 0.5, or nothing running: the 1-min average keeps the bench's own previous
+  run for minutes) and marks a run that starts on a busy machine LOADED.
 """
 
 from __future__ import annotations
@@ -139,6 +141,7 @@ def run_analyze(video: Path, out: Path, *, jobs: int, mode: str, tree: Path | No
     env = dict(os.environ)
     if tree is not None:
         env["PYTHONPATH"] = str(Path(tree).resolve())
+    busy_before = cpu_busy(2.0)
     load_before = os.getloadavg()[0]
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -156,6 +159,7 @@ def run_analyze(video: Path, out: Path, *, jobs: int, mode: str, tree: Path | No
             "pairs_per_s": pairs / wall, "peak_rss_mb": mem.peak_rss_kb / 1024,
             "peak_pss_mb": mem.peak_pss_kb / 1024, "timings": run["timings"],
             "load_before": load_before, "load_after": load_after,
+            "cpu_busy_before": busy_before,
             "code": "this tree" if tree is None else str(tree)}
 
 
@@ -229,13 +233,17 @@ def main() -> None:
                 tag = "new" if tree is None else "old"
                 r = run_analyze(paths[name], wd / f"out_{name}_{mode}_{tag}", jobs=args.jobs,
                                 mode=mode, tree=tree)
+                # loaded: something else ran just before (the 1-min load alone still holds
+                # the bench's previous run for minutes)
                 r.update(name=name, mode=mode, seconds=sec, tag=tag,
-                         loaded=r["load_before"] > args.wait_idle)
+                         loaded=r["load_before"] > args.wait_idle
+                         and r["cpu_busy_before"] > 0.03)
                 rows.append(r)
                 print(f"{name} {mode:8s} {tag}: {r['pairs']} pairs, command {r['wall_s']:.2f} s"
                       f" = {r['pairs_per_s']:.1f} pairs/s; peak RSS {r['peak_rss_mb']:.0f} MB "
                       f"(largest process), PSS total {r['peak_pss_mb']:.0f} MB; load "
-                      f"{r['load_before']:.2f} -> {r['load_after']:.2f}"
+                      f"{r['load_before']:.2f} -> {r['load_after']:.2f} (CPU busy before "
+                      f"{100 * r['cpu_busy_before']:.0f} %)"
                       + (" LOADED: not a figure" if r["loaded"] else ""), flush=True)
                 print(f"    {_stages(r['timings'])}", flush=True)
     # windef on the same frames of each resolution, one process (the issue's definition)
@@ -267,11 +275,31 @@ def main() -> None:
                                         indent=1, default=str))
 
 
-def _wait_idle(limit: float, max_wait_s: float = 120.0) -> None:
-    """Wait until the 1-min load average falls below ``limit`` (or ``max_wait_s`` passes)."""
+def cpu_busy(window_s: float = 3.0) -> float:
+    """Fraction of the machine's CPU time spent busy over the next ``window_s`` (/proc/stat)."""
+    def read():
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:]]
+        idle = v[3] + v[4]  # idle + iowait
+        return sum(v), idle
+
+    t0, i0 = read()
+    time.sleep(window_s)
+    t1, i1 = read()
+    return 1.0 - (i1 - i0) / max(t1 - t0, 1)
+
+
+def _wait_idle(limit: float, max_wait_s: float = 180.0) -> None:
+    """Wait until the machine is idle: the 1-min load average below ``limit``, or (the bench's
+    own previous run still in that average, which decays over minutes) nothing running, i.e.
+    the CPU busy under 3 % over 3 s after at least 30 s of waiting; at most ``max_wait_s``."""
     t0 = time.perf_counter()
-    while os.getloadavg()[0] >= limit and time.perf_counter() - t0 < max_wait_s:
-        time.sleep(5.0)
+    while time.perf_counter() - t0 < max_wait_s:
+        if os.getloadavg()[0] < limit:
+            return
+        if time.perf_counter() - t0 >= 30.0 and cpu_busy() < 0.03:
+            return
+        time.sleep(2.0)
 
 
 if __name__ == "__main__":

@@ -1063,9 +1063,9 @@ def why_no_surface(lines, *, grain_px: float, min_agreement: float = 0.85,
     text = "; ".join(parts) or "every frame failed the detector's tests"
     if not hint:
         return text
-    advice = (" The detector tells the bed from the back by brightness: a bed agreement near 0.5 "
-            "means the two are not told apart (a grey or lit back, grains barely brighter "
-            "than it, glare or flicker); give glare a --mask, or light the drum from behind.")
+    advice = (" By brightness a bed agreement near 0.5 means the bed and the back are not told "
+              "apart (a grey or lit back, grains barely brighter than it, glare or flicker); "
+              "give glare a --mask, or light the drum from behind.")
     return text + "." + advice
 
 
