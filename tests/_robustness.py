@@ -213,13 +213,8 @@ CACHE_DIR = Path(os.environ.get("DRUMPIV_ROBUSTNESS_DIR",
 #: Cases the analyzer does not yet hold, with the cause as measured (issue #10 stays open on
 #: them). Their tests are strict xfails: a fix makes them pass, and the mark must then go.
 KNOWN_FAILURES = {
-    "rim_ribs-1": "turning ribs average into a half-level band R-h..R in the mean image; the "
-    "halfway crossing of the whole step lands mid-band (-h/2): radius -0.30 %",
-    "rim_ribs-2": "the same with 2 mm teeth: radius -0.58 %",
     "curved-1": "chord theta on an S-shaped surface -0.8 deg from the least-squares chord: the "
     "upper-40 % refit follows the bulges and the Tukey line drops the S's ends",
-    "bad_day": "the level line in the corner is turned 0.36 deg by the 1 % barrel distortion, "
-    "so the roll reads 1.36 deg (true 1.0): theta -0.5 deg; needs a lens correction or a warning",
 }
 FAST_CASES = [c for c in CASES if c.fast]
 

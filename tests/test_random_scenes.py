@@ -112,9 +112,10 @@ def _acceptance(rows, summary):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "issue #19 open: measured 2026-12-22 on these 30 seeds, 0 within the bars (17 refused, "
-    "mostly 'no free surface found' on front-lit drums with a grey back; 11 silently wrong, "
-    "theta 0.3-1.9 deg or the rim 0.3-0.6 %; 2 warned): bench/robustness.md, 'Random scenes'"))
+    "issue #19 open: measured 2026-12-24 on these 30 seeds, 5 within the bars (0 on "
+    "2026-12-22), 9 warned, 13 refused (rim not found, not rolling on 1 s clips, too few "
+    "bins), 3 silently wrong (theta +0.32 and -1.23 deg, a rim -0.34 %): bench/robustness.md, "
+    "'Random scenes'; the bar is 95 %"))
 def test_random_scenes_fast(tmp_path_factory):
     _acceptance(*_run_suite(RANDOM_FAST, tmp_path_factory))
 

@@ -85,7 +85,7 @@ def _bands_table(cond: ConditionResult) -> pd.DataFrame | None:
         if not r.ensemble or "bands" not in r.ensemble:
             continue
         t = pd.DataFrame(r.ensemble["bands"])
-        if len(runs) > 1:
+        if len(cond.runs) > 1:
             t["repeat"] = i
             t["video"] = Path(r.path).name
         parts.append(t)
