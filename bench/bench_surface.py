@@ -133,7 +133,7 @@ def compare_old_new(rounds: int = 5) -> None:
 
             bg = still_background(frames[:: max(1, len(frames) // 25)], drum, **kw)
 
-            def moving(f, drum, **kw):
+            def moving(f, drum, bg=bg, **kw):
                 return detect_moving_surface(f, drum, bg, **kw)
 
             cpu = {"old": [], "new": [], "motion": []}

@@ -357,8 +357,8 @@ def test_the_fill_in_steps_is_the_fill_in_one_go():
     fs2 = dem.FillState.from_checkpoint(arrays, meta)
     sys2 = dem.DemSystem.from_state_arrays(
         {k: v for k, v in arrays.items() if not k.startswith("fill_")})
-    for sysm2, fs2 in dem.fill_steps(cfg, state=fs2, system=sys2):
-        pass
-    assert fs2.stage == "done"
+    for sysm2, fs_end in dem.fill_steps(cfg, state=fs2, system=sys2):  # noqa: B007
+        pass  # run to the end: the last state is the filled drum
+    assert fs_end.stage == "done"
     for k in ("x", "y", "angle", "vx", "w"):
         np.testing.assert_array_equal(getattr(sysm2, k), getattr(one, k))

@@ -139,8 +139,9 @@ def test_choose_detector_rules():
 
 def test_analyze_measures_the_bad_light_drum(tmp_path):
     """The whole command on the bad-light drum: the surface from what moves, and said so."""
-    from drumpiv.cli import app
     from typer.testing import CliRunner
+
+    from drumpiv.cli import app
 
     scene = LabScene(duration_s=2.0, **BAD_LIGHT)
     video = tmp_path / "video.mp4"

@@ -112,8 +112,9 @@ def _place(R, rad, r0, a, th, n_arms, layer_h, max_fail, gap, u, start, px, py, 
         x = (2.0 * u[k] - 1.0) * half_w
         y = y_floor + u[k + 1] * layer_h
         k += 2
-        if x * x + y * y >= (R - gap * rad[i]) ** 2 or _overlaps(x, y, th[i], rad[i], r0[i], a[i], n_arms, px, py, th, rad, r0, a, head,
-                     nxt, box_min, cell, gap):
+        if x * x + y * y >= (R - gap * rad[i]) ** 2 or _overlaps(
+                x, y, th[i], rad[i], r0[i], a[i], n_arms, px, py, th, rad, r0, a, head, nxt,
+                box_min, cell, gap):
             # outside the drum counts as a failure too: a band above the top has no room
             state[3] += 1
             if state[3] >= max_fail:  # this layer is full: the next, half a layer up
@@ -163,7 +164,6 @@ def place_in_layers(R_m, radius_m, angle_rad, eta, rng, *, layer_h_m=None, max_f
     x_m, y_m : arrays
         Centres; a grain that found no room below the top of the drum is NaN.
     """
-    n_new = np.asarray(radius_m).size
     n_old = 0
     if existing is not None:
         ex, ey, er, eth = (np.asarray(v, dtype=float) for v in existing)

@@ -704,7 +704,7 @@ def fill_drum(cfg: DemConfig, progress: Callable[[str, float], None] | None = No
         Settled, with ``omega_wall = 0``; ``n_steps`` counts every step of the filling.
     """
     sysm = None
-    for sysm, fs in fill_steps(cfg, n_chunks=n_chunks):
+    for sysm, fs in fill_steps(cfg, n_chunks=n_chunks):  # noqa: B007  (the last one is it)
         if progress is not None and fs.stage in ("fall", "done") and fs.steps_left == 0:
             progress("filling" if fs.stage != "done" else "settled",
                      1.0 if fs.stage == "done" else fs.placed / fs.n_total)
