@@ -23,72 +23,8 @@ Every function gives what the numpy code it replaces gives, to the bit:
 import numba
 import numpy as np
 
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _block(a, lo, n):  # pragma: no cover
-    """numpy's ``pairwise_sum`` of ``a[lo:lo + n]`` for ``n <= 128`` (8 accumulators)."""
-    if n < 8:
-        res = 0.0
-        for i in range(lo, lo + n):
-            res += a[i]
-        return res
-    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
-    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
-    m = n - n % 8
-    i = 8
-    while i < m:
-        j = lo + i
-        r0 += a[j]
-        r1 += a[j + 1]
-        r2 += a[j + 2]
-        r3 += a[j + 3]
-        r4 += a[j + 4]
-        r5 += a[j + 5]
-        r6 += a[j + 6]
-        r7 += a[j + 7]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        res += a[lo + i]
-        i += 1
-    return res
-
-
-@numba.njit(cache=True, nogil=True)
-def psum(a):  # pragma: no cover
-    """numpy's pairwise sum of a 1-D float64 array (its recursion on an explicit stack: halves,
-    multiples of 8, blocks of at most 128), as ``np.add.reduce`` adds."""
-    n = a.shape[0]
-    if n <= 128:
-        return _block(a, 0, n)
-    s_lo = np.empty(64, np.int64)
-    s_n = np.empty(64, np.int64)
-    s_st = np.empty(64, np.int64)
-    vals = np.empty(64)
-    top, nv = 0, 0
-    s_lo[0], s_n[0], s_st[0] = 0, n, 0
-    while top >= 0:
-        lo, m, st = s_lo[top], s_n[top], s_st[top]
-        if m <= 128:
-            vals[nv] = _block(a, lo, m)
-            nv += 1
-            top -= 1
-            continue
-        n2 = m // 2
-        n2 -= n2 % 8
-        if st == 0:  # the left half first
-            s_st[top] = 1
-            top += 1
-            s_lo[top], s_n[top], s_st[top] = lo, n2, 0
-        elif st == 1:  # then the right half
-            s_st[top] = 2
-            top += 1
-            s_lo[top], s_n[top], s_st[top] = lo + n2, m - n2, 0
-        else:  # left + right
-            vals[nv - 2] = vals[nv - 2] + vals[nv - 1]
-            nv -= 1
-            top -= 1
-    return vals[0]
+# numpy's pairwise sum, to the bit: the surface detector's kernel (one copy of that recursion)
+from drumpiv.surface._kernels import psum
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
