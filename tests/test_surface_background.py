@@ -109,6 +109,31 @@ def test_saturated_glare_is_never_bed(bad_light):
     assert not bg.never_bed[(cy + r // 2 - plan.y0) // f, (cx - plan.x0) // f]
 
 
+def test_grain_highlights_that_saturate_stay_bed():
+    """Shiny grains whose highlights clip at 255 as they pass (drumpiv's own renders do): the
+    bed still moves, so it is bed, and the surface from what moves is the true one. (A rule
+    "saturated in any sampled frame is never bed" lost a third of the bed and put theta at
+    55-67 deg for a true 30.)"""
+    frames, drum, truth = _frames(LabScene(duration_s=3.0, width_px=640, height_px=360,
+                                           grain_levels=(0.6, 0.9), seed=11))
+    # the camera over-exposed 1.8x: the grains' centres clip, the back does not
+    frames = [np.clip(f * 1.8, 0, 255).astype(np.uint8) for f in frames]
+    assert np.mean([np.count_nonzero(f == 255) for f in frames]) > 2000
+    d = truth["d_m"]
+    bg = still_background(frames, drum, grain_diameter_m=d)
+    from drumpiv.surface.detect import _plan
+
+    plan = _plan(drum, frames[0].shape, 120, d / drum.m_per_px, 0.02)
+    below = plan.interior & (plan.Y < -0.6 * truth["radius_px"])  # deep in the bed
+    assert below.any()
+    assert np.count_nonzero(bg.never_bed & below) <= 0.02 * np.count_nonzero(below)
+    moving = [detect_moving_surface(f, drum, bg, grain_diameter_m=d) for f in frames]
+    n_ok, theta, H = _medians(moving)
+    assert n_ok >= 0.8 * len(frames)
+    assert abs(theta - truth["theta_deg"]) <= 0.3
+    assert abs(H - truth["H_sigma_m"]) <= 0.03 * truth["H_sigma_m"]
+
+
 def _line(theta_deg: float, ok: bool = True) -> SurfaceLine:
     return SurfaceLine(math.radians(theta_deg), True, 0.01, 0.1, ok, 50, 0.5)
 

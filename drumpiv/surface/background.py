@@ -20,8 +20,10 @@ Three things are taken care of:
 
 * **flicker** -- each frame is divided by its own gain (the median of the drum interior): an
   LED's flicker or an exposure change scales the whole frame, the glare with it;
-* **saturation** -- a pixel saturated in any sampled frame does not scale with the light
-  (the gain division would make it move) and is never bed;
+* **saturation** -- a still pixel saturated in some sampled frame (glare, a lit back) does
+  not scale with the light (the gain division would make it move) and is never bed; a
+  grain's highlight that saturates a bed pixel now and then does not count, for the gaps
+  that pass that pixel are darker than the light's swing alone makes a still one;
 * **noise** -- the extremes are taken on the detector's smoothed working image (0.2 grain
   diameters), where the sensor's and the codec's noise is a fraction of the grains' contrast.
 
@@ -47,6 +49,10 @@ __all__ = ["StillBackground", "still_background", "detect_moving_surface"]
 MERGE_D = 0.3
 #: A pixel this close to its type's largest value is saturated.
 _SATURATED = 0.98
+#: A pixel saturated in some sampled frame is never bed if it was never darker than this
+#: fraction of what the light's swing (the frames' gains) alone allows a still pixel: the
+#: margin is the codec's noise and the bed's own share of the gains.
+NEVER_DARK = 0.9
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,7 +65,8 @@ class StillBackground:
         Darkest and brightest value of each pixel of the detector's smoothed working image,
         over the sampled frames, each frame divided by its gain.
     never_bed : (h_w, w_w) bool array
-        Pixels saturated in some sampled frame.
+        Pixels saturated in some sampled frame and no darker in any than the light's swing
+        allows (glare, a lit back; :data:`NEVER_DARK`).
     bright_bed : bool
         The grains are the bright side (``x - lo`` is the bed); False for silhouettes
         (``hi - x``).
@@ -160,14 +167,25 @@ def still_background(
     if mask is not None:
         interior = interior & ~_excluded_work(mask, plan, shape)
     sat_level = _saturation(frames[0].dtype)
-    never = np.zeros(plan.interior.shape, bool)
-    xs = []
+    saturated = np.zeros(plan.interior.shape, bool)
+    darkest = np.full(plan.interior.shape, np.inf, np.float32)
+    xs, gains = [], []
     for f in frames:
         work = _working_image(f, plan)
         if np.isfinite(sat_level):
-            never |= work >= sat_level
+            saturated |= work >= sat_level
+            np.minimum(darkest, work, out=darkest)
         small = cv2.GaussianBlur(work, (0, 0), plan.blur_w)
-        xs.append(small * np.float32(1.0 / _gain(small, interior)))
+        gains.append(_gain(small, interior))
+        xs.append(small * np.float32(1.0 / gains[-1]))
+    # Saturated, and never darker than the light's own swing allows: a still pixel (glare, a
+    # lit back) clipped in the brightest frame is at least min/max gain of that in the
+    # darkest. A grain's highlight saturates a bed pixel now and then and the gaps that pass
+    # it are darker than that: such a pixel moves, and is bed (drumpiv's own renders: a
+    # third of the bed was lost when any saturated pixel was never bed).
+    swing = min(gains) / max(gains)
+    never = saturated & (darkest >= NEVER_DARK * swing * sat_level)
+    del darkest
     stack = np.stack(xs)
     lo, hi = stack.min(axis=0), stack.max(axis=0)
     if never.any():  # the smoothing spreads a saturated core's edge into its neighbours
