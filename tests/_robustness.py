@@ -73,7 +73,8 @@ ACCEPT = {
     "rim_ribs": (),
     "light_gradient": (),
     "vignetting": (),
-    "glare": ("glare", "low_texture", "few_surfaces", "surface_disagrees", "surface_from_motion"),
+    "glare": ("glare", "low_texture", "few_surfaces", "surface_disagrees", "surface_from_motion",
+              "surface_outliers"),
     "flicker": ("flicker",),
     "backlit": (),
     "colour": ("low_texture", "colour_converted", "surface_from_motion"),
@@ -97,7 +98,8 @@ ACCEPT["bad_day"] = tuple(sorted({c for v in ACCEPT.values() for c in v}))
 _GEOMETRY = ("level_unknown", "rim_ellipse", "surface_curved", "lens_distortion")
 _RIM = ("rim_not_found", "rim_ellipse", "rim_uncertain", "lens_distortion")
 BAR_CAUSES = {
-    "theta": _GEOMETRY + ("few_surfaces", "glare", "surface_disagrees", "surface_from_motion"),
+    "theta": _GEOMETRY + ("few_surfaces", "glare", "surface_disagrees", "surface_from_motion",
+                          "surface_outliers"),
     "rim": _RIM,
     "profile": tuple(sorted({c for v in ACCEPT.values() for c in v} - {"level_unknown"})),
 }

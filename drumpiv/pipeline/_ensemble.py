@@ -92,6 +92,7 @@ def _run_ensemble_chunk(task: _ChunkTask, ring) -> _ChunkResult:
         None, sample_frame, sample_surface, time.perf_counter() - t0,
         n_pairs_duplicate=counts["duplicate"], stage_s=stage,
         corrupt_frames=counts.get("corrupt_frames", []), n_pairs_corrupt=counts.get("corrupt", 0),
+        theta_outliers=counts.get("theta_outliers", []),
     )
 
 

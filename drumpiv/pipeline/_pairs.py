@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -48,6 +48,9 @@ class _ChunkTask:
     # drumpiv.surface.background.StillBackground when the video's surface is found against
     # what does not move (the detector choice of the sampled frames), else None
     background: object = None
+    # drumpiv.surface.series.ThetaGate from the sampled frames: an ok surface outside it is
+    # set aside as misled (counted in ``n_frames_theta_outlier``), or None
+    theta_gate: object = None
 
 
 @dataclass
@@ -72,6 +75,7 @@ class _ChunkResult:
     stage_s: dict = field(default_factory=dict)  # seconds per stage in this chunk (run.json)
     corrupt_frames: list = field(default_factory=list)  # frames found damaged (file indices)
     n_pairs_corrupt: int = 0  # pairs not measured: one of their frames is damaged
+    theta_outliers: list = field(default_factory=list)  # (frame, theta_deg) set aside
 
 
 def _pair_surface(sa, sb):
@@ -176,6 +180,8 @@ def _chunk_pairs(task: _ChunkTask, ring, excluded, stage: dict, rows: list, coun
 
         detect = partial(_moving, detect_moving_surface, task.background)
 
+    gate = task.theta_gate
+    outliers = counts.setdefault("theta_outliers", [])
     repeats: set[int] = set()  # frames that repeat the frame before them
     corrupt = counts.setdefault("corrupt_frames", [])
     counts.setdefault("corrupt", 0)
@@ -199,6 +205,10 @@ def _chunk_pairs(task: _ChunkTask, ring, excluded, stage: dict, rows: list, coun
         t2 = time.thread_time()
         surf = None if damaged else detect(frame, task.drum, grain_diameter_m=task.d_m,
                                            mask=excluded)
+        if surf is not None and surf.ok and gate is not None and not gate.admits(surf):
+            if idx < task.report_stop:
+                outliers.append((idx, surf.theta_deg))
+            surf = replace(surf, ok=False)
         stage["repeat_check_s"] += t2 - t1
         stage["surface_s"] += time.thread_time() - t2
         if idx < task.report_stop and not damaged:
@@ -307,6 +317,7 @@ def _run_chunk(task: _ChunkTask, ring) -> _ChunkResult:
         n_pairs_duplicate=counts["duplicate"],
         corrupt_frames=counts["corrupt_frames"],
         n_pairs_corrupt=counts["corrupt"],
+        theta_outliers=counts["theta_outliers"],
         n_pairs_fast=n_fast,
         fast_accumulator=acc_fast if n_fast else None,
         motion_ratios=ratios,

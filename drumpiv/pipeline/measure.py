@@ -97,6 +97,23 @@ def surface_warnings(surface: pd.DataFrame, d_m: float) -> list[dict]:
     return out
 
 
+def theta_outlier_warning(outliers, gate, n_frames: int) -> list[dict]:
+    """The ``surface_outliers`` warning: frames whose surface angle left the video's gate
+    (:class:`~drumpiv.surface.series.ThetaGate`) and were set aside, or none."""
+    if not outliers or gate is None:
+        return []
+    th = np.array([t for _, t in outliers])
+    worst = float(th[np.argmax(np.abs(th - gate.theta_ref_deg))])
+    return [{
+        "code": "surface_outliers",
+        "message": f"{len(outliers)} of {n_frames} frames have a surface more than "
+        f"{gate.tol_deg:.1f} deg from the sampled frames' median {gate.theta_ref_deg:.2f} deg "
+        f"(the worst {worst:.1f} deg) and were set aside as frames without one: glare, a "
+        "reflection or a mark at the surface misleads the detector there (surface.csv: "
+        "ok = false; run.json: theta_gate lists them)",
+    }]
+
+
 @dataclass
 class VideoResult:
     """What one video gives: its profile, its surface series, its regime and its numbers."""
@@ -234,6 +251,9 @@ def measure_video(
     n_chunks = max(1, math.ceil(n_pair_starts / chunk_pairs(source, settings.pair_stride)))
     bounds = np.linspace(0, n_pair_starts, n_chunks + 1).round().astype(int)
     piv_settings = settings.piv_settings()
+    from drumpiv.surface.series import theta_gate
+
+    gate = theta_gate(samples)
     ff_task = None
     if settings.full_field_every:
         from drumpiv.piv.full_field import FullFieldTask
@@ -273,6 +293,7 @@ def measure_video(
                 omega_rad_s=settings.omega_rad_s,
                 still_ref=still_ref,
                 background=detector.background,
+                theta_gate=gate,
             )
         )
     results: list[_ChunkResult] = []
@@ -311,6 +332,7 @@ def measure_video(
     corrupt_warnings, corrupt_info = _corrupt_frames_warnings(path, source, results, n_frames)
     frame_warnings, n_excluded = _frame_warnings(source, results, acc, settings)
     frame_warnings = corrupt_warnings + frame_warnings
+    outliers = sorted(o for r in results for o in r.theta_outliers)
     rows = [row for r in results for row in r.surface_rows]
     surface = series_frame(rows)
     n_pairs = sum(r.n_pairs for r in results) - n_excluded
@@ -375,11 +397,16 @@ def measure_video(
         },
         full_field=full,
         warnings=[dict(w) for w in loc.warnings] + frame_warnings + surface_warnings(surface, d_m)
+        + theta_outlier_warning(outliers, gate, len(surface))
         + glare_warning(glare, drum)[0] + list(detector.warnings)
         + _unknowns_warnings(settings, given_omega, speed, grain),
         frames_info={**_frames_info(source, results, n_excluded), **corrupt_info,
                      "glare": glare_warning(glare, drum)[1],
-                     "surface_detector": {"method": detector.method, **detector.numbers}},
+                     "surface_detector": {"method": detector.method, **detector.numbers},
+                     "theta_gate": None if gate is None else {
+                         "theta_ref_deg": gate.theta_ref_deg, "tol_deg": gate.tol_deg,
+                         "n_samples": gate.n_samples, "n_frames_set_aside": len(outliers),
+                         "frames_set_aside": [int(i) for i, _ in outliers]}},
         drum_speed=speed,
         grain_size=grain,
         omega_rad_s=settings.omega_rad_s,

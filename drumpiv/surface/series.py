@@ -20,7 +20,67 @@ if TYPE_CHECKING:  # pandas where a table is made: a worker's rows (series_row) 
 __all__ = [
     "surface_series",
     "rotation_sense",
+    "ThetaGate",
+    "theta_gate",
 ]
+
+
+#: A frame's surface angle this far from the sampled frames' median (degrees) at the least is
+#: an outlier; the gate widens with the samples' own spread (:data:`THETA_GATE_IQR` times
+#: their interquartile range) so that a slumping drum's saw-tooth passes it.
+THETA_GATE_MIN_DEG = 3.0
+THETA_GATE_IQR = 3.0
+
+
+class ThetaGate:
+    """The angles a frame's surface may take: the sampled frames' median, give or take.
+
+    A steady flow's angle moves by a degree or less from frame to frame; a frame whose line
+    lies several degrees off is one the detector was misled in (glare on the surface, a
+    reflection streak taken for bed: the bed check still passes at 0.85 agreement) and a
+    person would not draw that line. Such a frame is set aside like one with no surface.
+    """
+
+    def __init__(self, theta_ref_deg: float, tol_deg: float, n_samples: int):
+        self.theta_ref_deg = float(theta_ref_deg)
+        self.tol_deg = float(tol_deg)
+        self.n_samples = int(n_samples)
+
+    def admits(self, line: SurfaceLine) -> bool:
+        """Whether an ``ok`` line's angle is within the gate (a line not ok is not judged)."""
+        return abs(line.theta_deg - self.theta_ref_deg) <= self.tol_deg
+
+    def __repr__(self) -> str:
+        return (f"ThetaGate({self.theta_ref_deg:.2f} +- {self.tol_deg:.2f} deg, "
+                f"{self.n_samples} samples)")
+
+
+def theta_gate(lines, *, min_tol_deg: float = THETA_GATE_MIN_DEG,
+               iqr_factor: float = THETA_GATE_IQR, min_samples: int = 5) -> ThetaGate | None:
+    """The gate of a video's surface angles from the surfaces of its sampled frames.
+
+    Parameters
+    ----------
+    lines : sequence of SurfaceLine
+        The sampled frames' surfaces (those ``ok`` count).
+    min_tol_deg, iqr_factor : float
+        Half-width: ``max(min_tol_deg, iqr_factor * IQR)`` of the ok angles. The median and
+        the interquartile range are not moved by the few misled frames the gate is for.
+    min_samples : int
+        Fewer ok samples give None (no gate).
+
+    Returns
+    -------
+    ThetaGate or None
+    """
+    import numpy as np
+
+    th = np.array([ln.theta_deg for ln in lines if ln.ok], float)
+    th = th[np.isfinite(th)]
+    if len(th) < min_samples:
+        return None
+    q25, q50, q75 = np.percentile(th, [25, 50, 75])
+    return ThetaGate(q50, max(min_tol_deg, iqr_factor * (q75 - q25)), len(th))
 
 def surface_series(source, drum: DrumFrame, *, frames=None, **detect_kw) -> pd.DataFrame:
     """The surface line of every frame of a source, as a table.
