@@ -1,9 +1,9 @@
-"""Frames whose surface the detector was misled in are set aside (drumpiv.surface.series.theta_gate).
+"""Frames whose surface the detector was misled in are set aside (``surface.series.theta_gate``).
 
-The scene is drawn by drumpiv.synthetic.labcam (its own grains and truth); the test then paints,
-in a few frames, a bright wedge over the empty drum that leans on the bed's upper end (a flash
-reflected in the glass): the brightness detector takes it for bed and tilts its line by degrees
-while the bed check still passes. A person would not draw that line.
+The scenes are drawn by drumpiv.synthetic.labcam (its own grains, glare and truth); one test
+paints a bright wedge over the empty drum that leans on the bed (the brightness detector takes
+it for bed and tilts its line by degrees while the bed check still passes: a person would not
+draw that line).
 """
 
 from __future__ import annotations
@@ -14,7 +14,6 @@ import math
 import cv2
 import numpy as np
 import pytest
-from _videos import write_ffmpeg
 
 from drumpiv.camera.drum_frame import DrumFrame
 from drumpiv.cli import main
