@@ -105,6 +105,66 @@ def _video_frames(folder: Path, **params):
     return [f for _, f in open_frames(truth["video"])], drum, p.d_m
 
 
+def _moving_detector(frames, drum, kw):
+    """The detector against the still background as the pass runs it: the background of 25
+    frames spread over the video, and only the refinements those frames kept."""
+    from drumpiv.surface.background import (
+        detect_moving_surface,
+        moving_surface_and_refinement,
+        refinements_kept,
+        still_background,
+    )
+
+    sampled = frames[:: max(1, len(frames) // 25)]
+    bg = still_background(sampled, drum, **kw)
+    refine = refinements_kept([moving_surface_and_refinement(f, drum, bg, **kw)[1]
+                               for f in sampled])
+
+    def moving(f, drum, bg=bg, **kw):
+        return detect_moving_surface(f, drum, bg, refinements=refine, **kw)
+
+    moving.refinements = refine
+    return moving
+
+
+def bad_light_motion(rounds: int = 5) -> None:
+    """CPU ms per frame of the detection against the still background on a 720p front-lit drum
+    on a bad day (issue #19: a grey back, grains barely brighter, glare, flicker), where
+    ``analyze`` chooses it (the plain brightness finds no surface there)."""
+    from drumpiv.camera.drum_frame import DrumFrame
+    from drumpiv.synthetic.labcam import LabCamera, LabScene, lab_truth
+
+    cv2.setNumThreads(1)
+    scene = LabScene(width_px=1280, height_px=720, duration_s=2.0, back_rgb=(0.35, 0.35, 0.35),
+                     grain_levels=(0.42, 0.62), flicker=0.08, seed=5,
+                     glare_items=(("spot", -0.25, -0.35, 0.08, 1.0),
+                                  ("stripe", 0.3, -0.5, 20.0, 0.01, 0.4, 1.0)))
+    cam = LabCamera(scene)
+    truth = lab_truth(scene, cam)
+    drum = DrumFrame(tuple(truth["center_px"]), truth["radius_px"], truth["m_per_px"])
+    frames = []
+    for k in range(120):
+        f = cam.frame(k / scene.fps, k)
+        frames.append(f if f.ndim == 2 else cv2.cvtColor(f, cv2.COLOR_RGB2GRAY))
+    kw = {"grain_diameter_m": truth["d_m"]}
+    moving = _moving_detector(frames, drum, kw)
+    n_plain = sum(detect_surface(f, drum, **kw).ok for f in frames)
+    lines = [moving(f, drum, **kw) for f in frames]  # also warms the caches
+    cpu = []
+    for _ in range(rounds):
+        c0 = time.process_time()
+        for f in frames:
+            moving(f, drum, **kw)
+        cpu.append(1e3 * (time.process_time() - c0) / len(frames))
+    ok = [ln for ln in lines if ln.ok]
+    err = np.array([ln.theta_deg - truth["theta_deg"] for ln in ok])
+    print(f"bad light 720p (1280x720, {len(frames)} frames x {rounds} rounds): plain brightness "
+          f"ok in {n_plain}; against the still background ok in {len(ok)}, refinements tried "
+          f"{list(moving.refinements)}: CPU ms/frame {min(cpu):.3f} (mean {np.mean(cpu):.3f}); "
+          f"theta error median {np.median(err):+.3f} deg, RMS {np.sqrt(np.mean(err**2)):.3f}",
+          flush=True)
+
+
 def compare_old_new(rounds: int = 5) -> None:
     """CPU ms per frame of the frozen detector and today's, on the same frames (see above)."""
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
@@ -129,12 +189,7 @@ def compare_old_new(rounds: int = 5) -> None:
                     n_diff += 1
             # the detector against the still background (issue #19), as the pass runs it when
             # the sampled frames chose it: the background of 25 frames spread over the video
-            from drumpiv.surface.background import detect_moving_surface, still_background
-
-            bg = still_background(frames[:: max(1, len(frames) // 25)], drum, **kw)
-
-            def moving(f, drum, bg=bg, **kw):
-                return detect_moving_surface(f, drum, bg, **kw)
+            moving = _moving_detector(frames, drum, kw)
 
             cpu = {"old": [], "new": [], "motion": []}
             for _ in range(rounds):
@@ -155,6 +210,7 @@ def compare_old_new(rounds: int = 5) -> None:
                 f"against the still background {best['motion']:.3f} (mean {mean['motion']:.3f})",
                 flush=True,
             )
+    bad_light_motion(rounds)
     print(f"load average: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
 
 

@@ -188,3 +188,34 @@ def test_analyze_measures_the_bad_light_drum(tmp_path):
     ok = srf[srf["ok"]]
     assert len(ok) >= 0.8 * len(srf)
     assert abs(ok["theta_deg"].median() - truth["theta_deg"]) <= 0.3
+
+
+def test_refinements_kept_are_those_the_samples_used():
+    from drumpiv.surface.background import REFINEMENTS, refinements_kept
+
+    assert refinements_kept(["alone"] * 20 + ["inside"] * 5) == ("inside",)
+    assert refinements_kept(["plain"] + ["alone"] * 24) == ()  # 1 in 25: not worth a try
+    assert refinements_kept(["inside", "plain"] * 5) == ("plain", "inside")  # the order kept
+    assert refinements_kept([]) == REFINEMENTS
+
+
+def test_the_pass_tries_only_what_the_samples_kept(bad_light):
+    """On the bad-light drum the plain brightness is blind: the pass does not try it, and every
+    frame gets the line the full sequence of tries gives."""
+    from drumpiv.surface.background import (
+        moving_surface_and_refinement,
+        refinements_kept,
+    )
+
+    frames, drum, truth = bad_light
+    d = truth["d_m"]
+    bg = still_background(frames, drum, grain_diameter_m=d)
+    found = [moving_surface_and_refinement(f, drum, bg, grain_diameter_m=d) for f in frames]
+    refine = refinements_kept([w for _, w in found])
+    assert "plain" not in refine
+    for f, (line, _) in zip(frames, found, strict=True):
+        short = detect_moving_surface(f, drum, bg, grain_diameter_m=d, refinements=refine)
+        assert short == line
+    alone = detect_moving_surface(frames[0], drum, bg, grain_diameter_m=d, refinements=())
+    assert alone == detect_surface(frames[0], drum, grain_diameter_m=d, background=bg,
+                                   refine_brightness=False)

@@ -293,6 +293,7 @@ def measure_video(
                 omega_rad_s=settings.omega_rad_s,
                 still_ref=still_ref,
                 background=detector.background,
+                refinements=detector.refinements,
                 theta_gate=gate,
             )
         )

@@ -43,7 +43,8 @@ import numpy as np
 from drumpiv.camera.drum_frame import DrumFrame
 from drumpiv.surface.detect import _excluded_work, _plan, _working_image, detect_surface
 
-__all__ = ["StillBackground", "still_background", "detect_moving_surface"]
+__all__ = ["StillBackground", "still_background", "detect_moving_surface",
+           "moving_surface_and_refinement", "refinements_kept", "REFINEMENTS"]
 
 #: Smoothing (grain diameters) that merges the grains left by the subtraction into one bed.
 MERGE_D = 0.3
@@ -213,27 +214,67 @@ def still_background(
 REFINE_TOL_DEG = 0.5
 
 
-def detect_moving_surface(frame, drum: DrumFrame, background: StillBackground, **kw):
+#: The sharper detections :func:`detect_moving_surface` tries after what moves alone, in order.
+REFINEMENTS = ("plain", "inside")
+#: A refinement that was kept in fewer than this fraction of a video's sampled frames is not
+#: tried in its pass (:func:`refinements_kept`): each try costs a whole detection.
+MIN_REFINEMENT_SHARE = 0.1
+
+
+def detect_moving_surface(frame, drum: DrumFrame, background: StillBackground, *,
+                          refinements=REFINEMENTS, **kw):
     """The free surface of one frame found against the video's still background.
 
     First on what moves alone (:func:`~drumpiv.surface.detect.detect_surface` with
     ``background``, ``refine_brightness=False``): where the bed is, blind to anything still.
-    Then the sharper detections are tried in turn and the first that is ``ok`` and agrees with
-    it in angle within :data:`REFINE_TOL_DEG` is kept: the frame's brightness alone (the plain
-    detector: to a fraction of a pixel, where nothing still misleads it), then the brightness
-    inside what moves (the grains' own edge, and top grains that move little). Otherwise the
-    first. ``kw`` are passed to the detector.
+    Then the sharper detections of ``refinements`` are tried in turn and the first that is
+    ``ok`` and agrees with it in angle within :data:`REFINE_TOL_DEG` is kept: ``"plain"``, the
+    frame's brightness alone (the plain detector: to a fraction of a pixel, where nothing still
+    misleads it), then ``"inside"``, the brightness inside what moves (the grains' own edge,
+    and top grains that move little). Otherwise the first. ``kw`` are passed to the detector.
 
     Returns
     -------
     SurfaceLine
     """
-    alone = detect_surface(frame, drum, background=background, refine_brightness=False, **kw)
+    return moving_surface_and_refinement(frame, drum, background, refinements=refinements,
+                                         **kw)[0]
+
+
+def moving_surface_and_refinement(frame, drum: DrumFrame, background: StillBackground, *,
+                                  refinements=REFINEMENTS, **kw):
+    """:func:`detect_moving_surface` and which detection it kept: ``(line, which)``, ``which``
+    one of ``"alone"`` (what moves alone, or no surface), ``"plain"``, ``"inside"``."""
+    shared = {}  # the frame's working image and what moves in it, made once for all tries
+    alone = detect_surface(frame, drum, background=background, refine_brightness=False,
+                           _shared=shared, **kw)
     if not alone.ok:
-        return alone
+        return alone, "alone"
     tol = np.radians(REFINE_TOL_DEG)
-    for sharp_kw in ({}, {"background": background, "refine_brightness": True}):
-        sharp = detect_surface(frame, drum, **sharp_kw, **kw)
+    for name in refinements:
+        if name == "plain":
+            sharp = detect_surface(frame, drum, _shared=shared, **kw)
+        elif name == "inside":
+            sharp = detect_surface(frame, drum, background=background, refine_brightness=True,
+                                   _shared=shared, **kw)
+        else:
+            raise ValueError(f"refinements are among {REFINEMENTS}, got {name!r}")
         if sharp.ok and abs(sharp.theta_rad - alone.theta_rad) <= tol:
-            return sharp
-    return alone
+            return sharp, name
+    return alone, "alone"
+
+
+def refinements_kept(kept, *, min_share: float = MIN_REFINEMENT_SHARE) -> tuple[str, ...]:
+    """The refinements worth trying in a video's pass: those kept in at least ``min_share`` of
+    its sampled frames (``kept``: the ``which`` of each,
+    :func:`moving_surface_and_refinement`), in :data:`REFINEMENTS`' order.
+
+    In a video whose surface is found from what moves the plain brightness mostly fails (that
+    is why): trying it on every frame of the pass cost a third of the detector's time for
+    nothing.
+    """
+    kept = list(kept)
+    if not kept:
+        return REFINEMENTS
+    return tuple(r for r in REFINEMENTS
+                 if kept.count(r) > 0 and kept.count(r) >= min_share * len(kept))

@@ -45,6 +45,9 @@ class DetectorChoice:
         ``{"code", "message"}``: ``surface_from_motion``, ``surface_disagrees``.
     numbers : dict
         For ``run.json``: frames with a surface and median angle by each method.
+    refinements : tuple of str
+        For ``"motion"``: the sharper detections the pass tries after what moves alone
+        (:func:`~drumpiv.surface.background.refinements_kept` of the sampled frames).
     """
 
     method: str
@@ -52,6 +55,7 @@ class DetectorChoice:
     background: object = None
     warnings: tuple = ()
     numbers: dict = field(default_factory=dict)
+    refinements: tuple = ()
 
 
 def _summary(lines) -> tuple[int, float]:
@@ -61,7 +65,8 @@ def _summary(lines) -> tuple[int, float]:
     return len(ok), float(np.median(np.degrees([ln.theta_rad for ln in ok])))
 
 
-def choose_detector(bright, moving, background, *, why_bright: str = "") -> DetectorChoice:
+def choose_detector(bright, moving, background, *, why_bright: str = "",
+                    kept=()) -> DetectorChoice:
     """The detector a video is measured with, from its sampled frames found both ways.
 
     Parameters
@@ -74,6 +79,10 @@ def choose_detector(bright, moving, background, *, why_bright: str = "") -> Dete
     why_bright : str
         Why the brightness failed, in words (:func:`~drumpiv.surface.detect.why_no_surface`),
         for the warning when what moves is taken instead.
+    kept : sequence of str, optional
+        Which detection each sampled frame kept against the background
+        (:func:`~drumpiv.surface.background.moving_surface_and_refinement`); sets
+        ``refinements``.
 
     Returns
     -------
@@ -85,7 +94,10 @@ def choose_detector(bright, moving, background, *, why_bright: str = "") -> Dete
     if moving is None or background is None:
         return DetectorChoice("brightness", list(bright), None, (), numbers)
     nm, tm = _summary(moving)
-    numbers.update(motion_ok=nm, motion_theta_deg=tm)
+    from drumpiv.surface.background import refinements_kept
+
+    refine = refinements_kept(kept)
+    numbers.update(motion_ok=nm, motion_theta_deg=tm, motion_refinements=list(refine))
     half = max(1, math.ceil(n / 2))
     if nm < half or (nb >= half and abs(tb - tm) <= DISAGREE_DEG):
         return DetectorChoice("brightness", list(bright), None, (), numbers)
@@ -95,7 +107,8 @@ def choose_detector(bright, moving, background, *, why_bright: str = "") -> Dete
                + f"; the surface was found from what moves instead ({nm} of {n} frames): "
                "where the top grains hardly move it may lie up to a grain low")
         return DetectorChoice("motion", list(moving), background,
-                              ({"code": "surface_from_motion", "message": msg},), numbers)
+                              ({"code": "surface_from_motion", "message": msg},), numbers,
+                              refine)
     # Both found a surface and they disagree: one is misled. What moves is not misled by
     # anything still (glare, marks, a lit back), so it is kept unless it found the surface in
     # fewer frames; either way the warning says by how much theta is uncertain.
@@ -108,5 +121,5 @@ def choose_detector(bright, moving, background, *, why_bright: str = "") -> Dete
               f"the brightness (a surface in more frames: {nb} against {nm})"))
     warn = ({"code": "surface_disagrees", "message": msg},)
     if use_motion:
-        return DetectorChoice("motion", list(moving), background, warn, numbers)
+        return DetectorChoice("motion", list(moving), background, warn, numbers, refine)
     return DetectorChoice("brightness", list(bright), None, warn, numbers)

@@ -705,6 +705,7 @@ def detect_surface(
     mask: np.ndarray | None = None,
     background=None,
     refine_brightness: bool = True,
+    _shared: dict | None = None,
 ) -> SurfaceLine:
     """The free-surface line of one frame, and the local surface at Sigma.
 
@@ -800,10 +801,23 @@ def detect_surface(
     R = drum.radius_px
     grain_px = 0.05 * R if grain_diameter_m is None else grain_diameter_m / drum.m_per_px
     plan = _plan(drum, img.shape, int(work_px), float(grain_px), float(rim_margin))
-    small = cv2.GaussianBlur(_working_image(img, plan), (0, 0), plan.blur_w)
+    # ``_shared``: one frame's detections in a row (surface.background) share its smoothed
+    # working image and what moves in it, the same arrays each would compute (not written to)
+    shared = {} if _shared is None else _shared
+    key = (plan, id(img))
+    if shared.get("key") != key:
+        shared.clear()
+        shared["key"] = key
+    small = shared.get("small")
+    if small is None:
+        small = shared["small"] = cv2.GaussianBlur(_working_image(img, plan), (0, 0),
+                                                   plan.blur_w)
     raw = None
     if background is not None:  # what does not move taken out: only the moving bed is left
-        raw, small = small, background.subtract(small, plan.interior)
+        sub = shared.get(("sub", id(background)))
+        if sub is None:
+            sub = shared[("sub", id(background))] = background.subtract(small, plan.interior)
+        raw, small = small, sub
     excl = None if mask is None else _excluded_work(mask, plan, img.shape)
     use = slice(None) if excl is None else ~excl.ravel()[plan.interior_idx]
     inside = small.ravel()[plan.interior_idx[use]]
