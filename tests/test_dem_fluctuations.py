@@ -1,0 +1,129 @@
+"""The slice fluctuation truth (drumpiv/dem/fluctuations.py) on states drawn with a known std."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from drumpiv.dem.fluctuations import SliceFluctuations
+from drumpiv.errors import InputError
+
+R = 0.1  # drum radius, m
+r = 0.002  # grain radius, m
+D = 2 * r
+HALF_W = 3 * D  # Sigma 6 d wide
+DT = 1 / 60
+
+
+def _acc():
+    return SliceFluctuations(R, HALF_W, "cw", np.arange(0, 20 * D + 1e-12, 0.1 * D),
+                             np.arange(0, 20 * D + 1e-12, 0.5 * D))
+
+
+def _grains(rng, n=600):
+    """Centres drawn uniformly over Sigma widened by a radius, z in [0, 20 d] (theta = 0, cw:
+    e_x = X, z = Y + R), drawn again for every pair: the samples are independent."""
+    xs = rng.uniform(-HALF_W - r, HALF_W + r, n)
+    z = rng.uniform(0, 20 * D, n)
+    return xs, z - R
+
+
+def _add(acc, xs, y, u, v_inst=None):
+    vx = None if v_inst is None else v_inst
+    acc.add_pair(xs, y, xs + u * DT, y, r, 0.0, DT, vx, None if vx is None else 0 * vx)
+
+
+def _middle(df):
+    z = df["z_m"].to_numpy()
+    return df[(z > 3 * D) & (z < 17 * D)]  # away from the ends, where rows lack neighbours
+
+
+def test_per_grain_noise_is_the_texture_std_and_averages_out_of_the_window():
+    rng = np.random.default_rng(1)
+    acc = _acc()
+    sigma = 0.02
+    for _ in range(300):
+        xs, y = _grains(rng)
+        u = 0.1 + rng.normal(0, sigma, xs.size)
+        _add(acc, xs, y, u, v_inst=u + rng.normal(0, sigma, xs.size))
+    rows = _middle(acc.rows())
+    np.testing.assert_allclose(rows["std_texture_m_s"], sigma, rtol=0.08)
+    np.testing.assert_allclose(rows["mean_m_s"], 0.1, atol=0.003)
+    # no mean gradient: what is left is the sampling noise of <u>(z_c) per 0.1 d centre row
+    assert rows["std_shear_m_s"].max() < 0.1 * sigma
+    # the window holds ~12 grains per 0.1 d row: its mean varies ~sigma / sqrt(n_eff)
+    assert (rows["std_window_m_s"] < 0.5 * sigma).all()
+    np.testing.assert_allclose(rows["std_texture_m_s"] ** 2,
+                               rows["std_window_m_s"] ** 2 + rows["std_within_m_s"] ** 2,
+                               rtol=1e-9)
+    bins = _middle(acc.bins())
+    np.testing.assert_allclose(bins["grain_std_disp_m_s"], sigma, rtol=0.1)
+    np.testing.assert_allclose(bins["grain_std_inst_m_s"], sigma * math.sqrt(2), rtol=0.1)
+    np.testing.assert_allclose(bins["std_texture_m_s"], sigma, rtol=0.06)
+
+
+def test_a_common_shift_per_pair_is_the_window_std():
+    rng = np.random.default_rng(2)
+    acc = _acc()
+    s_common, s_grain = 0.03, 0.005
+    for _ in range(400):
+        xs, y = _grains(rng)
+        u = rng.normal(0, s_common) + rng.normal(0, s_grain, xs.size)
+        _add(acc, xs, y, u)
+    bins = _middle(acc.bins())
+    # every row and bin sees the same draws: the temporal std of the window mean is the
+    # common std (within the sampling of 400 draws), the spread within a pair the grains'
+    np.testing.assert_allclose(bins["std_window_m_s"], s_common, rtol=0.12)
+    np.testing.assert_allclose(bins["window_std_centres_m_s"], s_common, rtol=0.12)
+    np.testing.assert_allclose(bins["std_within_m_s"], s_grain, rtol=0.15)
+    total = math.hypot(s_common, s_grain)
+    np.testing.assert_allclose(bins["std_texture_m_s"], total, rtol=0.12)
+
+
+def test_a_mean_shear_spreads_the_texture_by_the_disk_size():
+    # u = gamma z_c, no fluctuation: a row's texture comes from centres up to r away, with
+    # the chord as weight, whose variance about the row is r^2 / 4: std = gamma r / 2
+    rng = np.random.default_rng(3)
+    acc = _acc()
+    gamma = 20.0  # 1/s
+    for _ in range(200):
+        xs, y = _grains(rng)
+        _add(acc, xs, y, gamma * (y + R))
+    rows = _middle(acc.rows())
+    np.testing.assert_allclose(rows["std_texture_m_s"], gamma * r / 2, rtol=0.08)
+    np.testing.assert_allclose(rows["std_shear_m_s"], gamma * r / 2, rtol=0.08)
+    assert rows["std_window_m_s"].max() < 0.25 * gamma * r / 2  # the same in every pair
+
+
+def test_theta_and_rotation_turn_the_frame():
+    # the same grains seen in a tilted ccw frame: moving along that frame's e_x, u is the
+    # speed along it and z the height from the wall on Sigma
+    from drumpiv.camera.drum_frame import drum_coordinates, surface_basis
+
+    rng = np.random.default_rng(4)
+    th = math.radians(25)
+    acc = SliceFluctuations(R, HALF_W, "ccw", np.arange(0, 20 * D + 1e-12, 0.1 * D),
+                            np.arange(0, 20 * D + 1e-12, 0.5 * D))
+    e_x, _ = surface_basis(th, "ccw")
+    for _ in range(100):
+        xs = rng.uniform(-HALF_W - r, HALF_W + r, 600)
+        z = rng.uniform(0, 20 * D, 600)
+        X, Y = drum_coordinates(xs, z, th, "ccw", R)
+        u = 0.2 + rng.normal(0, 0.01, 600)
+        acc.add_pair(X, Y, X + e_x[0] * u * DT, Y + e_x[1] * u * DT, r, th, DT)
+    rows = _middle(acc.rows())
+    np.testing.assert_allclose(rows["mean_m_s"], 0.2, atol=0.002)
+    np.testing.assert_allclose(rows["std_texture_m_s"], 0.01, rtol=0.1)
+
+
+def test_refuses_bad_input():
+    with pytest.raises(InputError):
+        SliceFluctuations(R, HALF_W, "up", [0, 1], [0, 1])
+    with pytest.raises(InputError):
+        SliceFluctuations(R, HALF_W, "cw", [0, 0], [0, 1])
+    with pytest.raises(InputError):
+        _acc().rows()
+    with pytest.raises(InputError):
+        _acc().add_pair([0.0], [0.0], [0.0], [0.0], r, 0.0, 0.0)
