@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import importlib.util
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -127,3 +130,58 @@ def test_refuses_bad_input():
         _acc().rows()
     with pytest.raises(InputError):
         _acc().add_pair([0.0], [0.0], [0.0], [0.0], r, 0.0, 0.0)
+
+
+# --------------------------------------------------------------------------------------------
+# The whole chain (bench/ensemble_vs_dem.py) on a smaller drum: DEM, film, analyze both modes
+
+_BENCH = Path(__file__).resolve().parents[1] / "bench" / "ensemble_vs_dem.py"
+
+
+@pytest.fixture(scope="module")
+def chain(tmp_path_factory):
+    spec = importlib.util.spec_from_file_location("ensemble_vs_dem", _BENCH)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    work = tmp_path_factory.mktemp("ens-dem")
+    out = work / "result.json"
+    # R = 40 r at 15 rpm flows steadily (tests/_accuracy.py); d = 10.6 px as the bench, so the
+    # surface moves < 1.2 d per frame (the ensemble's first-pass search)
+    assert mod.main(["--workdir", str(work), "--out", str(out), "--drum-radius-grains", "40",
+                     "--omega-rpm", "15", "--simulate-s", "4", "--film-start-s", "2",
+                     "--size", "480"]) == 0
+    rec = json.loads(out.read_text())
+    import pandas as pd
+
+    return rec, pd.DataFrame(rec["bins"])
+
+
+@pytest.mark.slow
+def test_pair_std_is_the_window_mean_std_of_the_dem(chain):
+    rec, t = chain
+    sel = (t["z_over_H"] > 0.1) & (t["z_over_H"] < 0.9)
+    ratio = (t["pairs_std_m_s"] / t["window_std_m_s"])[sel].dropna()
+    # measured: median 1.01 here, 1.02 on the 60 r bench
+    assert 0.8 <= ratio.median() <= 1.25, ratio.describe()
+
+
+@pytest.mark.slow
+def test_wide_check_follows_the_texture_std_in_the_flowing_layer(chain):
+    rec, t = chain
+    sel = (t["zone"] != "bed") & (t["z_over_H"] > 0.45) & (t["z_over_H"] < 0.95)
+    ratio = t["ratio_wide_texture"][sel].dropna()
+    # measured: median 1.19 here; 1.15 on the 60 r bench where the standard RMS is capped
+    assert 0.8 <= ratio.median() <= 1.5, ratio.describe()
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason=(
+    "the ensemble RMS fit bounds the PDF's variance by n_taps - 1 = 1 px^2 "
+    "(drumpiv.piv.ensemble._conv_fit): in the flowing layer, where the DEM's texture std is "
+    "1-2.5 px per frame, it reads 1 px (median 0.70 of the truth here, 0.64 on the 60 r "
+    "bench)"))
+def test_ensemble_rms_follows_the_texture_std_in_the_flowing_layer(chain):
+    rec, t = chain
+    sel = (t["zone"] != "bed") & (t["z_over_H"] > 0.45) & (t["z_over_H"] < 0.95)
+    ratio = t["ratio_texture"][sel].dropna()
+    assert 0.8 <= ratio.median() <= 1.25, ratio.describe()
