@@ -419,7 +419,13 @@ def main(argv=None) -> int:
         "summary": s,
         "bins": {c: [v if isinstance(v, str) else float(v) for v in t[c]] for c in t.columns},
     }
-    args.out.write_text(json.dumps(_round(record), indent=1, allow_nan=False) + "\n")
+    rec = _round(record)
+    bins = rec.pop("bins")
+    text = json.dumps(rec, indent=1, allow_nan=False)
+    # one line per column of the per-bin table: the file stays small and readable
+    cols = ",\n".join(f"  {json.dumps(c)}: {json.dumps(v, allow_nan=False)}"
+                       for c, v in bins.items())
+    args.out.write_text(text[:-2] + ',\n "bins": {\n' + cols + "\n }\n}\n")
     pd.set_option("display.width", 220)
     cols = ["z_over_H", "ens_rms_m_s", "texture_std_m_s", "window_std_m_s",
             "grain_std_inst_m_s", "dem_layer_std_m_s", "pairs_std_m_s", "ratio_texture",
