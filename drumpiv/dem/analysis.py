@@ -480,27 +480,45 @@ def surface_series(
     rows = []
     for _, st in _iter_states(ds, np.arange(ds.sizes["time"]), ("x_m", "y_m", "angle_rad")):
         ang = st.get("angle_rad", np.zeros_like(st["y_m"]))
-        line = fit_surface_line(st["x_m"], st["y_m"], R, radius_m=r, r0_m=r0, angle_rad=ang,
-                                sample_spacing_m=spacing, chord_fraction=chord_fraction,
-                                rotation="ccw")
-        rows.append((line.slope, line.intercept_m, line.n_samples))
+        rows.append(_surface_row(st["x_m"], st["y_m"], ang, R_m=R, radius_m=r, r0_m=r0,
+                                 sample_spacing_m=spacing, chord_fraction=chord_fraction))
     rev = state_revolutions(ds)
     slope = np.array([s for s, _, _ in rows])
     rot = _rotation_of(ds, rotation)
     if rot is None:
         late = rev >= min(1.0, rev.max())
         rot = "ccw" if np.mean(slope[late] > 0) >= 0.5 else "cw"
-    lines = [_line_to_surface(s, b, R, rot, n) for s, b, n in rows]
+    return _series_table(np.asarray(ds["time_s"].values, dtype=float), rev, rows, R, rot)
+
+
+def _surface_row(x_m, y_m, angle_rad, *, R_m, radius_m, r0_m, sample_spacing_m,
+                 chord_fraction):
+    """``(slope, intercept_m, n_samples)`` of one state's surface line, fitted as "ccw".
+
+    The sense is applied afterwards (:func:`_series_table`): it may be read from the tilt of
+    all the states, so the per-state fit must not depend on it. Shared by
+    :func:`surface_series` and the run's own analysis (:mod:`drumpiv.dem.online`), which
+    must give the same numbers.
+    """
+    line = fit_surface_line(x_m, y_m, R_m, radius_m=radius_m, r0_m=r0_m, angle_rad=angle_rad,
+                            sample_spacing_m=sample_spacing_m, chord_fraction=chord_fraction,
+                            rotation="ccw")
+    return line.slope, line.intercept_m, line.n_samples
+
+
+def _series_table(time_s, revolutions, rows, R_m, rotation) -> pd.DataFrame:
+    """The :func:`surface_series` table of the per-state ``(slope, intercept_m, n_samples)``."""
+    lines = [_line_to_surface(s, b, R_m, rotation, n) for s, b, n in rows]
     return pd.DataFrame(
         {
-            "time_s": np.asarray(ds["time_s"].values, dtype=float),
-            "revolutions": rev,
+            "time_s": np.asarray(time_s, dtype=float),
+            "revolutions": np.asarray(revolutions, dtype=float),
             "theta_deg": [ln.theta_deg for ln in lines],
             "H_m": [ln.H_m for ln in lines],
             "c_m": [ln.c_m for ln in lines],
-            "slope": slope,
+            "slope": np.array([s for s, _, _ in rows], dtype=float),
             "intercept_m": [ln.intercept_m for ln in lines],
-            "rotation": rot,
+            "rotation": rotation,
         }
     )
 
@@ -632,76 +650,98 @@ def fit_phi_piecewise(z_m, phi, *, z_min_m=None, z_max_m=None, weights=None) -> 
     }
 
 
+#: the per-layer sums of :func:`_accumulate` (see :func:`_accumulate_state`)
+ACCUMULATOR_KEYS = ("V", "Vv", "Mxx", "Mzz", "Mxz", "v", "v2", "n", "n_cell", "nc", "n_nc",
+                    "m", "mvx", "mvz", "mvxx", "mvzz", "mvxz")
+
+
+def _new_accumulator(n_layers):
+    return {k: np.zeros(n_layers) for k in ACCUMULATOR_KEYS}
+
+
 def _accumulate(ds, mask, lines, *, R, half_width, dz, n_layers, areas, radius, mass,
                 clip_margin_m, n_circle):
-    band_margin = 8.0 * float(np.max(radius))
     names = STATE_VARS + ("n_contacts",)
-    acc = {k: np.zeros(n_layers) for k in
-           ("V", "Vv", "Mxx", "Mzz", "Mxz", "v", "v2", "n", "n_cell", "nc", "n_nc",
-            "m", "mvx", "mvz", "mvxx", "mvzz", "mvxz")}
+    acc = _new_accumulator(n_layers)
     per_state = []
     for i, st in _iter_states(ds, np.flatnonzero(mask), names):
-        line = lines[i]
-        X, Y = st["x_m"], st["y_m"]
-        xs, z = surface_coordinates(X, Y, line.theta_rad, line.rotation, R)
-        lay = np.floor(z / dz).astype(int)
-        in_sigma = np.isfinite(xs) & (np.abs(xs) <= half_width) & (lay >= 0) & (lay < n_layers)
-        idx = np.flatnonzero(in_sigma)
-        if len(idx) == 0:
-            per_state.append(np.full(n_layers, np.nan))
-            continue
-        lay_i = lay[idx]
-        vx, vz = velocity_to_surface(st["vx_m_s"][idx], st["vy_m_s"][idx], line.theta_rad,
-                                     line.rotation)
-        n_s = np.bincount(lay_i, minlength=n_layers)
-        v_s = np.bincount(lay_i, weights=vx, minlength=n_layers)
-        acc["v"] += v_s
-        acc["v2"] += np.bincount(lay_i, weights=vx * vx, minlength=n_layers)
-        acc["n"] += n_s
-        with np.errstate(invalid="ignore", divide="ignore"):
-            per_state.append(np.where(n_s > 0, v_s / n_s, np.nan))
-        if "n_contacts" in st:
-            acc["nc"] += np.bincount(lay_i, weights=st["n_contacts"][idx], minlength=n_layers)
-            acc["n_nc"] += n_s
-        # A grain's cell depends on its neighbours only: tessellate a band a few grains wider
-        # than Sigma, not the whole drum (Qhull dominates the cost).
-        finite = np.isfinite(X) & np.isfinite(Y) & (np.abs(xs) <= half_width + band_margin)
-        pts = np.column_stack([X[finite], Y[finite]])
-        sub = np.cumsum(finite) - 1
-        normal = line.normal
-        # The clip line is the surface lifted by the margin, or the tangent above a grain
-        # that sticks out of it, so that no cell is cut inside its own grain.
-        offsets = np.maximum(-line.c_m + clip_margin_m, pts @ normal + radius[finite])
-        cells = clipped_voronoi_areas(
-            pts, R, surface_normal=normal, surface_offset_m=offsets,
-            indices=sub[idx], n_circle=n_circle,
-        )[sub[idx]]
-        has = np.isfinite(cells)
-        if not has.any():
-            continue
-        e_x, e_z = surface_basis(line.theta_rad, line.rotation)
-        Q = np.array([e_x, e_z])
-        if all(k in st for k in ("M_xx", "M_xy", "M_yx", "M_yy")):
-            M = np.stack([[st["M_xx"][idx], st["M_xy"][idx]],
-                          [st["M_yx"][idx], st["M_yy"][idx]]])  # (2, 2, n)
-            Ms = np.einsum("ai,ijn,bj->abn", Q, M, Q)
-        else:
-            Ms = np.zeros((2, 2, len(idx)))
-        lh = lay_i[has]
-        acc["V"] += np.bincount(lh, weights=areas[idx][has], minlength=n_layers)
-        acc["Vv"] += np.bincount(lh, weights=cells[has], minlength=n_layers)
-        acc["n_cell"] += np.bincount(lh, minlength=n_layers)
-        acc["Mxx"] += np.bincount(lh, weights=Ms[0, 0][has], minlength=n_layers)
-        acc["Mzz"] += np.bincount(lh, weights=Ms[1, 1][has], minlength=n_layers)
-        acc["Mxz"] += np.bincount(lh, weights=0.5 * (Ms[0, 1] + Ms[1, 0])[has],
-                                  minlength=n_layers)
-        # momentum sums for the kinetic stress (velocity fluctuations about the layer mean)
-        m = mass[idx][has]
-        ux, uz = vx[has], vz[has]
-        for key, w in (("m", m), ("mvx", m * ux), ("mvz", m * uz), ("mvxx", m * ux * ux),
-                       ("mvzz", m * uz * uz), ("mvxz", m * ux * uz)):
-            acc[key] += np.bincount(lh, weights=w, minlength=n_layers)
+        per_state.append(_accumulate_state(
+            acc, st, lines[i], R=R, half_width=half_width, dz=dz, n_layers=n_layers,
+            areas=areas, radius=radius, mass=mass, clip_margin_m=clip_margin_m,
+            n_circle=n_circle))
     return acc, np.array(per_state).reshape(-1, n_layers)
+
+
+def _accumulate_state(acc, st, line, *, R, half_width, dz, n_layers, areas, radius, mass,
+                      clip_margin_m, n_circle):
+    """Add one averaged state to the per-layer sums ``acc`` (in place) in Sigma.
+
+    ``st`` holds the state's arrays (:data:`STATE_VARS` and ``n_contacts``, float64 of the
+    values as saved), ``line`` its :class:`SurfaceLine`. Returns the state's mean v_x per
+    layer (NaN where it has no grain), for the standard error. The states are added in
+    time order, by :func:`analyze_states` from ``dem.nc`` as by the run itself
+    (:mod:`drumpiv.dem.online`): the same sums in the same order, so the same bits.
+    """
+    band_margin = 8.0 * float(np.max(radius))
+    X, Y = st["x_m"], st["y_m"]
+    xs, z = surface_coordinates(X, Y, line.theta_rad, line.rotation, R)
+    lay = np.floor(z / dz).astype(int)
+    in_sigma = np.isfinite(xs) & (np.abs(xs) <= half_width) & (lay >= 0) & (lay < n_layers)
+    idx = np.flatnonzero(in_sigma)
+    if len(idx) == 0:
+        return np.full(n_layers, np.nan)
+    lay_i = lay[idx]
+    vx, vz = velocity_to_surface(st["vx_m_s"][idx], st["vy_m_s"][idx], line.theta_rad,
+                                 line.rotation)
+    n_s = np.bincount(lay_i, minlength=n_layers)
+    v_s = np.bincount(lay_i, weights=vx, minlength=n_layers)
+    acc["v"] += v_s
+    acc["v2"] += np.bincount(lay_i, weights=vx * vx, minlength=n_layers)
+    acc["n"] += n_s
+    with np.errstate(invalid="ignore", divide="ignore"):
+        row = np.where(n_s > 0, v_s / n_s, np.nan)
+    if "n_contacts" in st:
+        acc["nc"] += np.bincount(lay_i, weights=st["n_contacts"][idx], minlength=n_layers)
+        acc["n_nc"] += n_s
+    # A grain's cell depends on its neighbours only: tessellate a band a few grains wider
+    # than Sigma, not the whole drum (Qhull dominates the cost).
+    finite = np.isfinite(X) & np.isfinite(Y) & (np.abs(xs) <= half_width + band_margin)
+    pts = np.column_stack([X[finite], Y[finite]])
+    sub = np.cumsum(finite) - 1
+    normal = line.normal
+    # The clip line is the surface lifted by the margin, or the tangent above a grain
+    # that sticks out of it, so that no cell is cut inside its own grain.
+    offsets = np.maximum(-line.c_m + clip_margin_m, pts @ normal + radius[finite])
+    cells = clipped_voronoi_areas(
+        pts, R, surface_normal=normal, surface_offset_m=offsets,
+        indices=sub[idx], n_circle=n_circle,
+    )[sub[idx]]
+    has = np.isfinite(cells)
+    if not has.any():
+        return row
+    e_x, e_z = surface_basis(line.theta_rad, line.rotation)
+    Q = np.array([e_x, e_z])
+    if all(k in st for k in ("M_xx", "M_xy", "M_yx", "M_yy")):
+        M = np.stack([[st["M_xx"][idx], st["M_xy"][idx]],
+                      [st["M_yx"][idx], st["M_yy"][idx]]])  # (2, 2, n)
+        Ms = np.einsum("ai,ijn,bj->abn", Q, M, Q)
+    else:
+        Ms = np.zeros((2, 2, len(idx)))
+    lh = lay_i[has]
+    acc["V"] += np.bincount(lh, weights=areas[idx][has], minlength=n_layers)
+    acc["Vv"] += np.bincount(lh, weights=cells[has], minlength=n_layers)
+    acc["n_cell"] += np.bincount(lh, minlength=n_layers)
+    acc["Mxx"] += np.bincount(lh, weights=Ms[0, 0][has], minlength=n_layers)
+    acc["Mzz"] += np.bincount(lh, weights=Ms[1, 1][has], minlength=n_layers)
+    acc["Mxz"] += np.bincount(lh, weights=0.5 * (Ms[0, 1] + Ms[1, 0])[has],
+                              minlength=n_layers)
+    # momentum sums for the kinetic stress (velocity fluctuations about the layer mean)
+    m = mass[idx][has]
+    ux, uz = vx[has], vz[has]
+    for key, w in (("m", m), ("mvx", m * ux), ("mvz", m * uz), ("mvxx", m * ux * ux),
+                   ("mvzz", m * uz * uz), ("mvxz", m * ux * uz)):
+        acc[key] += np.bincount(lh, weights=w, minlength=n_layers)
+    return row
 
 
 def _profiles_table(acc, per_state, dz, n_layers):
@@ -1129,9 +1169,6 @@ def analyze_states(
         raise InputError("slice_width_r and layer_r must be > 0")
     R = float(ds.attrs["R_m"])
     r_mean = _r_mean(ds)
-    d = 2.0 * r_mean
-    g = float(ds.attrs.get("g_m_s2", 9.81))
-    omega = float(ds.attrs.get("omega_rad_s", np.nan))
     series = surface_series(ds, rotation=rotation, sample_spacing_r=sample_spacing_r,
                             chord_fraction=chord_fraction)
     rot = str(series["rotation"].iloc[0])
@@ -1139,7 +1176,7 @@ def analyze_states(
     lines = [_line_to_surface(s, b, R, rot) for s, b in
              zip(series["slope"], series["intercept_m"], strict=True)]
     dz = layer_r * r_mean
-    n_layers = int(np.ceil(2.0 * R / dz)) + 1
+    n_layers = _n_layers(R, dz)
     areas = grain_areas(ds)
     acc, per_state = _accumulate(
         ds, mask, lines, R=R, half_width=0.5 * slice_width_r * r_mean, dz=dz,
@@ -1147,6 +1184,37 @@ def analyze_states(
         clip_margin_m=clip_margin_r * r_mean,
         n_circle=n_circle,
     )
+    return _analysis_of_sums(
+        series, mask, rule, acc, per_state, R_m=R, r_mean_m=r_mean,
+        g_m_s2=float(ds.attrs.get("g_m_s2", 9.81)),
+        omega_rad_s=float(ds.attrs.get("omega_rad_s", np.nan)),
+        eta=float(ds.attrs.get("eta", np.nan)), n_grains=int(ds.sizes.get("grain", 0)),
+        n_states=int(ds.sizes["time"]), rho0_kg_m2=_grain_density(ds, areas),
+        slice_width_r=slice_width_r, layer_r=layer_r, k=k, wall_exclusion_d=wall_exclusion_d,
+        stress_z_range=stress_z_range, fit_velocity=fit_velocity)
+
+
+def _n_layers(R_m, dz_m):
+    """Layers of Sigma: from the wall up through the whole drum (a few above the bed)."""
+    return int(np.ceil(2.0 * R_m / dz_m)) + 1
+
+
+def _analysis_of_sums(series, mask, rule, acc, per_state, *, R_m, r_mean_m, g_m_s2,
+                      omega_rad_s, eta, n_grains, n_states, rho0_kg_m2, slice_width_r,
+                      layer_r, k, wall_exclusion_d, stress_z_range, fit_velocity):
+    """The :class:`DemAnalysis` of the per-state surface ``series`` and the per-layer sums.
+
+    Everything :func:`analyze_states` does after its pass over the states: the profiles, the
+    phi fit, the stress model, the summary, the velocity fit. ``series`` is the
+    :func:`surface_series` table, ``mask`` and ``rule`` its :func:`averaging_mask`, ``acc``
+    and ``per_state`` the sums of :func:`_accumulate` over the masked states. The run's own
+    analysis (:mod:`drumpiv.dem.online`) ends here too, from sums it kept as it went.
+    """
+    R, r_mean, g, omega, rho0 = R_m, r_mean_m, g_m_s2, omega_rad_s, rho0_kg_m2
+    d = 2.0 * r_mean
+    rot = str(series["rotation"].iloc[0])
+    dz = layer_r * r_mean
+    n_layers = _n_layers(R, dz)
     prof = _profiles_table(acc, per_state, dz, n_layers)
     th = series["theta_deg"].to_numpy()[mask]
     theta_rad = math.radians(float(np.mean(th)))
@@ -1160,7 +1228,6 @@ def analyze_states(
     # (never more than 0.3 H: in a drum narrower than Sigma the whole wall is in it)
     z_min = min(wall_rise + wall_exclusion_d * d, 0.3 * H)
     phi_fit = _phi_fit(prof, z_min_m=z_min, z_max_m=H)
-    rho0 = _grain_density(ds, areas)
     model_cols, errors = stress_model_check(prof, theta_rad=theta_rad, H_m=H,
                                             rho0_kg_m2=rho0, d_m=d, g_m_s2=g,
                                             z_range=stress_z_range)
@@ -1188,10 +1255,10 @@ def analyze_states(
         "d_m": d,
         "r_mean_m": r_mean,
         "omega_rad_s": omega,
-        "eta": float(ds.attrs.get("eta", np.nan)),
+        "eta": eta,
         "rotation": rot,
-        "n_grains": int(ds.sizes.get("grain", 0)),
-        "n_states": int(ds.sizes["time"]),
+        "n_grains": n_grains,
+        "n_states": n_states,
         "n_states_averaged": int(mask.sum()),
         "averaging": rule,
         "t_start_s": float(series["time_s"].to_numpy()[mask].min()),
