@@ -20,7 +20,9 @@ attrs
     density_kg_m2, seed, fill, r_mean_m`` and more; every variable has ``attrs["units"]``.
 
 The checkpoint (``checkpoint.npz``) holds the complete solver state and the number of
-states already in ``dem.nc``, so a resumed run continues bit-for-bit.
+states already in ``dem.nc``, so a resumed run continues bit-for-bit; with the run's own
+analysis (:mod:`drumpiv.dem.online`) it also holds that analysis's sums, so the run goes on
+from the checkpoint alone.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from drumpiv.io import atomic_path
 
 __all__ = [
     "StateWriter",
+    "as_saved",
     "read_states",
     "write_checkpoint",
     "read_checkpoint",
@@ -86,6 +89,21 @@ _GRAIN_TIME = ("x_m", "y_m", "angle_rad", "vx_m_s", "vy_m_s", "omega_rad_s",
 _TIME = ("drum_angle_rad", "wall_fx_N", "wall_fy_N", "wall_torque_N_m", "kinetic_energy_J")
 _ATTR_UNITS = {"omega_rad_s": "rad s-1", "R_m": "m", "g_m_s2": "m s-2", "kn_N_m": "N m-1",
                "dt_s": "s", "density_kg_m2": "kg m-2", "r_mean_m": "m"}
+
+
+def as_saved(grains: dict) -> dict:
+    """The per-grain arrays of a state at the precision ``dem.nc`` stores them.
+
+    ``float32`` for the positions, velocities and moment tensors (:data:`_STATE_DTYPE`),
+    ``int32`` for ``n_contacts``. The writer stores exactly these arrays, and the run's own
+    analysis (:mod:`drumpiv.dem.online`) reads them as float64, as the analysis of ``dem.nc``
+    does: one rounding for both, so both give the same numbers.
+    """
+    out = {name: np.asarray(grains[name], dtype=_STATE_DTYPE) for name in _GRAIN_TIME
+           if name in grains}
+    if "n_contacts" in grains:
+        out["n_contacts"] = np.asarray(grains["n_contacts"], dtype=np.int32)
+    return out
 
 
 def _attr_value(v):
@@ -161,12 +179,13 @@ class StateWriter:
         """Add one state: ``grains`` holds the (grain,) arrays, ``extra`` the (time,) scalars."""
         f = self._f
         k = self.n_saved
+        saved = as_saved(grains)  # rounded here, by numpy, not by HDF5: see as_saved
         f.resize_dimension("time", k + 1)
         f.variables["time_s"][k] = time_s
         f.variables["drum_angle_rad"][k] = drum_angle_rad
         for name in _GRAIN_TIME:
-            f.variables[name][k, :] = grains[name]
-        f.variables["n_contacts"][k, :] = grains["n_contacts"]
+            f.variables[name][k, :] = saved[name]
+        f.variables["n_contacts"][k, :] = saved["n_contacts"]
         for name in _TIME[1:]:
             f.variables[name][k] = extra.get(name, np.nan)
         self.n_saved = k + 1
@@ -193,14 +212,20 @@ def read_states(path) -> xr.Dataset:
 
 
 def write_checkpoint(path, arrays: dict, meta: dict) -> Path:
-    """Write the solver state atomically (``np.savez``); ``meta`` values become 0-d arrays."""
+    """Write the solver state atomically, compressed; ``meta`` values become 0-d arrays.
+
+    Compressed (``np.savez_compressed``, lossless: the resume is still bit for bit) because
+    a checkpoint is meant to be committed with the run's results (a run goes on from it on
+    another machine, ``docs/dem.md``): most of it is the pair list's tangential history,
+    zero but for the pairs in contact. :func:`read_checkpoint` reads both forms.
+    """
     path = Path(path)
     data = dict(arrays)
     for k, v in meta.items():
         data[f"meta_{k}"] = np.asarray(v)
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
-            np.savez(fh, **data)
+            np.savez_compressed(fh, **data)
     return path
 
 
