@@ -940,6 +940,12 @@ class RunInfo:
     resumed: bool = False
     n_threads: int = 1
     n_chunks: int = 1
+    #: whether the states went to ``states_path`` (``save_states``); without, the path is ""
+    states_saved: bool = True
+    #: the run's own analysis (:class:`drumpiv.dem.online.OnlineAnalysis`), or None
+    analysis: object | None = None
+    #: wall seconds the online analysis took (left out of ``rotation_wall_s``)
+    analysis_wall_s: float = 0.0
 
 
 #: Fields added to DemConfig since checkpoints were first written, with the value a
@@ -1051,6 +1057,8 @@ def run_drum(
     resume: bool = False,
     threads: int | None = None,
     initial: DemSystem | None = None,
+    save_states: bool = True,
+    online_analysis: bool | dict = False,
 ) -> RunInfo:
     """Fill the drum, turn it for ``cfg.revolutions`` (or ``cfg.duration_s``), save states.
 
@@ -1082,6 +1090,17 @@ def run_drum(
         A settled drum (from :func:`fill_drum` of the same ``cfg``) to turn instead of
         filling one; it is copied, not changed. Benches use it to start several codes or
         thread counts from one deposit.
+    save_states : bool
+        Write the states to ``dem.nc`` (renders need them). Without, the run keeps only its
+        checkpoint (and, with ``online_analysis``, its analysis): a long run whose
+        ``dem.nc`` would be too large to move goes on from ``checkpoint.npz`` alone.
+    online_analysis : bool or dict
+        Analyse each state as it is made (:class:`drumpiv.dem.online.OnlineAnalysis`; a
+        dict gives its settings): the per-state table and the per-layer sums go into every
+        checkpoint, ``states.csv`` is written beside it, and ``RunInfo.analysis`` gives the
+        same :class:`~drumpiv.dem.analysis.DemAnalysis` as the analysis of ``dem.nc``. A
+        resumed run takes the sums up from its checkpoint (or, from a checkpoint without
+        them, from the states of ``dem.nc``).
 
     Returns
     -------
@@ -1101,16 +1120,19 @@ def run_drum(
     threads_before = numba.get_num_threads()
     try:
         return _run_drum(cfg, out_dir, progress=progress, checkpoint_every_s=checkpoint_every_s,
-                         resume=resume, threads=threads, initial=initial)
+                         resume=resume, threads=threads, initial=initial,
+                         save_states=save_states, online_analysis=online_analysis)
     finally:
         numba.set_num_threads(threads_before)
 
 
-def _run_drum(cfg, out_dir, *, progress, checkpoint_every_s, resume, threads, initial):
+def _run_drum(cfg, out_dir, *, progress, checkpoint_every_s, resume, threads, initial,
+              save_states, online_analysis):
     """:func:`run_drum`, on the threads it asks for (the caller restores numba's count)."""
     from pathlib import Path
 
     from drumpiv.dem import states as st
+    from drumpiv.dem.online import STATE_TABLE_FILE, OnlineAnalysis
 
     validate_config(cfg)
     n_threads = use_threads(threads)
@@ -1120,6 +1142,12 @@ def _run_drum(cfg, out_dir, *, progress, checkpoint_every_s, resume, threads, in
     ck_path = out / CHECKPOINT_FILE
     kn, dt, n_save = resolved_parameters(cfg)
     n_blocks = max(1, int(round(cfg.rotation_time_s() / cfg.save_every_s)))
+    omega_s = signed_omega(cfg.omega_rad_s, cfg.rotation)
+    # the time and drum angle of every state the run will make, with the loop's arithmetic:
+    # the online analysis decides its averaging window from them before the first state
+    plan_t = [(b + 1) * cfg.save_every_s for b in range(n_blocks)]
+    plan_angle = [omega_s * t for t in plan_t]
+    settings = online_analysis if isinstance(online_analysis, dict) else None
     t0 = time.perf_counter()
     resumed = False
     bak_path = out / STATES_BACKUP_FILE
@@ -1129,14 +1157,10 @@ def _run_drum(cfg, out_dir, *, progress, checkpoint_every_s, resume, threads, in
             f"cannot resume: {ck_path} was written by a different configuration "
             "(same eta, omega, seed, drum... are needed); remove it or drop --resume")
     in_fill = ck is not None and ck[1].get("phase") == "fill"
-    if ck is not None and not in_fill and (nc_path.exists() or bak_path.exists()):
-        states_ok = nc_path.exists() and _states_readable(nc_path)
-        if not states_ok and bak_path.exists() and _states_readable(bak_path):
-            # killed while appending (a lost worker): the copy made at the checkpoint
-            import shutil
-
-            shutil.copyfile(bak_path, nc_path)
-            states_ok = True
+    online = None
+    if ck is not None and not in_fill:
+        # the rotation goes on from the checkpoint alone: dem.nc, when there is one, is
+        # taken up where the checkpoint left it, and is not needed
         arrays, meta = ck
         sysm = DemSystem.from_state_arrays(arrays)
         block0 = int(meta["block"])
@@ -1145,21 +1169,52 @@ def _run_drum(cfg, out_dir, *, progress, checkpoint_every_s, resume, threads, in
         fill_wall = float(meta["fill_wall_s"])
         rot_wall_before = float(meta["rotation_wall_s"])
         rot_steps_before = int(meta["rotation_particle_steps"])
-        if states_ok:
+        # older checkpoints were all written beside their states
+        written = bool(meta.get("states_written", True))
+        states_ok = False
+        if written and (nc_path.exists() or bak_path.exists()):
+            states_ok = nc_path.exists() and _states_readable(nc_path)
+            if not states_ok and bak_path.exists() and _states_readable(bak_path):
+                # killed while appending (a lost worker): the copy made at the checkpoint
+                import shutil
+
+                shutil.copyfile(bak_path, nc_path)
+                states_ok = True
+        if online_analysis:
+            if OnlineAnalysis.in_checkpoint(arrays, meta):
+                online = OnlineAnalysis.from_checkpoint(arrays, meta, cfg, sysm, plan_t,
+                                                        plan_angle)
+            elif states_ok and int(meta["n_saved"]) == block0:
+                # a checkpoint of a run without its own analysis (older code): its sums
+                # from the states it saved, read before the writer opens the file again
+                online = OnlineAnalysis.for_run(cfg, sysm, plan_t, plan_angle, settings)
+                with st.read_states(nc_path) as ds:
+                    online.replay(ds, block0)
+            else:
+                import warnings
+
+                warnings.warn(f"{ck_path} holds no analysis and the states before it are not "
+                              "all in dem.nc: the run goes on without its own analysis",
+                              stacklevel=3)
+        writer = None
+        if save_states and states_ok:
             writer = st.StateWriter(nc_path, _static(sysm), {},
                                     resume_at=int(meta["n_saved"]))
-        else:
+        elif save_states:
             # no readable states before the checkpoint (a run killed by an older version,
-            # without the copy): the states go on from the checkpoint in a new file; the
-            # averages start at one revolution anyway. The loss is written in the attrs.
-            import warnings
-
-            lost_s = block0 * cfg.save_every_s
-            warnings.warn(f"{nc_path} could not be read: the states before t = {lost_s:.4g} s "
-                          "are lost; continuing from the checkpoint in a new file",
-                          stacklevel=2)
+            # without the copy; a folder brought from a machine without its dem.nc; a run
+            # that went on without states): the states go on from the checkpoint in a new
+            # file. The averages start at one revolution anyway. The loss is in the attrs.
             attrs = run_attrs(cfg, sysm, kn, dt)
-            attrs["states_lost_before_s"] = lost_s
+            if block0 > 0:
+                import warnings
+
+                lost_s = block0 * cfg.save_every_s
+                why = "could not be read" if nc_path.exists() else "is not there"
+                warnings.warn(f"{nc_path} {why}: the states before t = {lost_s:.4g} s are "
+                              "lost; continuing from the checkpoint in a new file",
+                              stacklevel=3)
+                attrs["states_lost_before_s"] = lost_s
             writer = st.StateWriter(nc_path, _static(sysm), attrs)
         resumed = True
         rotation_resumed = True
@@ -1175,7 +1230,7 @@ def _run_drum(cfg, out_dir, *, progress, checkpoint_every_s, resume, threads, in
             arrays = initial.state_arrays()
             arrays["s_n_chunks"] = np.asarray(threads or n_threads)
             sysm = DemSystem.from_state_arrays(arrays)
-        sysm.omega_wall = signed_omega(cfg.omega_rad_s, cfg.rotation)
+        sysm.omega_wall = omega_s
         sysm.time_s = 0.0
         n_fill = sysm.n_steps
         block0 = 0
@@ -1183,35 +1238,56 @@ def _run_drum(cfg, out_dir, *, progress, checkpoint_every_s, resume, threads, in
         wall_before = fill_wall_before  # the wall time of earlier sessions of the filling
         rot_wall_before = 0.0
         rot_steps_before = 0
-        writer = st.StateWriter(nc_path, _static(sysm), run_attrs(cfg, sysm, kn, dt))
+        if save_states:
+            writer = st.StateWriter(nc_path, _static(sysm), run_attrs(cfg, sysm, kn, dt))
+        else:
+            writer = None
+            # states left by an earlier run in this folder are not this run's
+            for stale in (nc_path, bak_path):
+                stale.unlink(missing_ok=True)
+        if online_analysis:
+            online = OnlineAnalysis.for_run(cfg, sysm, plan_t, plan_angle, settings)
     t_rot = time.perf_counter()
+    ana_before = online.wall_s if online is not None else 0.0
+
+    def analysis_wall():  # this session's online analysis, left out of the rotation's time
+        return online.wall_s - ana_before if online is not None else 0.0
 
     def meta(block):
         now = time.perf_counter()
-        return {"config": _config_json(cfg), "block": block, "n_saved": writer.n_saved,
+        return {"config": _config_json(cfg), "block": block,
+                "n_saved": writer.n_saved if writer is not None else 0,
+                "states_written": writer is not None,
                 "n_fill_steps": n_fill, "wall_s": wall_before + now - t0,
                 "fill_wall_s": fill_wall,
-                "rotation_wall_s": rot_wall_before + now - t_rot,
+                "rotation_wall_s": rot_wall_before + now - t_rot - analysis_wall(),
                 "rotation_particle_steps": rot_steps_before
                 + (block - block0) * n_save * sysm.n}
 
     def checkpoint(block):
         nonlocal writer
-        # A copy of the states as they are at this checkpoint, for a process killed while
-        # appending (the HDF5 file can then not be read). Copied closed: a copy of an open
-        # file, even flushed, was unreadable. The copy comes first: if the process dies
-        # between the two, it holds more states than the checkpoint says, and resuming
-        # cuts them.
-        n_saved = writer.n_saved
-        writer.close()
-        _backup_states(nc_path, bak_path)
-        writer = st.StateWriter(nc_path, _static(sysm), {}, resume_at=n_saved)
-        st.write_checkpoint(ck_path, sysm.state_arrays(), meta(block))
+        if writer is not None:
+            # A copy of the states as they are at this checkpoint, for a process killed
+            # while appending (the HDF5 file can then not be read). Copied closed: a copy of
+            # an open file, even flushed, was unreadable. The copy comes first: if the
+            # process dies between the two, it holds more states than the checkpoint says,
+            # and resuming cuts them.
+            n_saved = writer.n_saved
+            writer.close()
+            _backup_states(nc_path, bak_path)
+            writer = st.StateWriter(nc_path, _static(sysm), {}, resume_at=n_saved)
+        arrays, m = sysm.state_arrays(), meta(block)
+        if online is not None:
+            # one file, written atomically: the sums are always those of the solver state
+            arrays.update(online.arrays())
+            m.update(online.meta())
+        st.write_checkpoint(ck_path, arrays, m)
+        if online is not None:
+            online.write_table(out / STATE_TABLE_FILE)
 
     if not rotation_resumed:
         checkpoint(0)
     last_ck = time.perf_counter()
-    omega_s = signed_omega(cfg.omega_rad_s, cfg.rotation)
     period = 2.0 * math.pi / cfg.omega_rad_s if cfg.omega_rad_s > 0 else math.inf
     try:
         for b in range(block0, n_blocks):
@@ -1219,17 +1295,23 @@ def _run_drum(cfg, out_dir, *, progress, checkpoint_every_s, resume, threads, in
             t_state = (b + 1) * cfg.save_every_s
             bad = sysm.check_sane()
             if bad:
+                where = (f"The states before are in {nc_path}; the last" if writer is not None
+                         else "The last")
                 raise DemBlowUp(
-                    f"the run blew up at t = {t_state:.4g} s of rotation: {bad}. The states "
-                    f"before are in {nc_path}; the last good checkpoint is {ck_path} "
-                    "(a smaller time step, --steps-per-period, or a softer contact may help)")
+                    f"the run blew up at t = {t_state:.4g} s of rotation: {bad}. {where} good "
+                    f"checkpoint is {ck_path} (a smaller time step, --steps-per-period, or a "
+                    "softer contact may help)")
             wf = sysm.wall_force
-            writer.append(t_state, omega_s * t_state, _grains(sysm),
-                          {"wall_fx_N": wf[0], "wall_fy_N": wf[1], "wall_torque_N_m": wf[2],
-                           "kinetic_energy_J": sysm.kinetic_energy()})
+            grains = _grains(sysm)
+            extra = {"wall_fx_N": wf[0], "wall_fy_N": wf[1], "wall_torque_N_m": wf[2],
+                     "kinetic_energy_J": sysm.kinetic_energy()}
+            if writer is not None:
+                writer.append(t_state, omega_s * t_state, grains, extra)
+            if online is not None:
+                online.add_state(t_state, omega_s * t_state, grains, extra)
             if progress is not None:
                 now = time.perf_counter()
-                rot_wall = rot_wall_before + now - t_rot
+                rot_wall = rot_wall_before + now - t_rot - analysis_wall()
                 rot_steps = rot_steps_before + (b + 1 - block0) * n_save * sysm.n
                 progress("rotating", {
                     "fraction": (b + 1) / n_blocks, "time_s": t_state,
@@ -1243,13 +1325,15 @@ def _run_drum(cfg, out_dir, *, progress, checkpoint_every_s, resume, threads, in
                 last_ck = time.perf_counter()
         checkpoint(n_blocks)
     finally:
-        writer.close()
+        if writer is not None:
+            writer.close()
     m = meta(n_blocks)
     rot_wall = m["rotation_wall_s"]
     return RunInfo(
         n_grains=sysm.n, n_steps=sysm.n_steps, n_fill_steps=n_fill, n_rebuilds=sysm.n_rebuilds,
-        n_states=writer.n_saved, dt_s=dt, kn_N_m=kn, wall_s=m["wall_s"], fill_wall_s=fill_wall,
-        rotation_wall_s=rot_wall,
+        n_states=writer.n_saved if writer is not None else n_blocks, dt_s=dt, kn_N_m=kn,
+        wall_s=m["wall_s"], fill_wall_s=fill_wall, rotation_wall_s=rot_wall,
         particle_steps_per_s=m["rotation_particle_steps"] / rot_wall if rot_wall > 0 else 0.0,
-        states_path=str(nc_path), resumed=resumed, n_threads=n_threads,
-        n_chunks=sysm.n_chunks)
+        states_path=str(nc_path) if writer is not None else "", resumed=resumed,
+        n_threads=n_threads, n_chunks=sysm.n_chunks, states_saved=writer is not None,
+        analysis=online, analysis_wall_s=online.wall_s if online is not None else 0.0)
