@@ -94,7 +94,11 @@ class Simulation(FolderResult):
         """The saved states (``dem.nc``) as an :class:`xarray.Dataset` (opened lazily)."""
         from drumpiv.dem.states import read_states
 
-        return read_states(self.folder / "dem.nc")
+        path = self.folder / "dem.nc"
+        if not path.exists():
+            raise InputError(f"{self.folder} holds no dem.nc (the run was made without its "
+                             "states: no_states / --no-states)")
+        return read_states(path)
 
     def plot(self, ax=None):
         """v_x(z) in Sigma (and the fitted model when there is one) on ``ax``; returns it."""
@@ -129,12 +133,14 @@ def simulate(*, eta, omega_rpm, out=None, drum_radius_grains=40.0, revolutions=1
              fill=0.5, rotation="cw", save_fps=60.0, grain_radius_m=2e-3, restitution=0.3,
              steps_per_period=50.0, dt_s=None, duration_s=None, checkpoint_every_s=60.0,
              resume=False, no_analysis=False, threads=None, progress=None,
-             fill_method="rain") -> Simulation:
+             fill_method="rain", no_states=False) -> Simulation:
     """Run the 2D DEM rotating drum (the function behind ``drumpiv simulate``, one run).
 
     Parameters are the command's, with underscores and its defaults (``omega_rpm`` in rpm,
     lengths in m). ``out`` keeps the run's folder (``dem.nc``, ``summary.json``,
-    ``profiles.csv``, figures); without it the folder is temporary. ``progress(phase, info)``
+    ``profiles.csv``, figures); without it the folder is temporary. ``no_states`` writes no
+    ``dem.nc``: the analysis is made as the run goes and kept in its checkpoint (a long run
+    goes on from ``checkpoint.npz`` alone, see ``docs/dem.md``). ``progress(phase, info)``
     is called as the run goes. For sweeps over several (eta, Omega), use the command's
     ``--shape-sweep`` or :func:`drumpiv.campaign.simulate.simulate_sweep`.
 
@@ -159,7 +165,8 @@ def simulate(*, eta, omega_rpm, out=None, drum_radius_grains=40.0, revolutions=1
     try:
         summary, _ = simulate_to_folder(cfg, folder, progress=progress,
                                         checkpoint_every_s=checkpoint_every_s, resume=resume,
-                                        analyze=not no_analysis, threads=threads)
+                                        analyze=not no_analysis, threads=threads,
+                                        save_states=not no_states)
     except BaseException:
         if temporary:
             shutil.rmtree(folder, ignore_errors=True)

@@ -1,12 +1,14 @@
 """``drumpiv simulate``: DEM runs into folders, one or a sweep, with their analysis and figures.
 
 Takes a :class:`~drumpiv.dem.solver.DemConfig` (or several) and a folder; gives ``dem.nc`` (the
-states), ``summary.json``, ``profiles.csv`` (phi, v_x, sigma_zz, sigma_xz in Sigma) and the
-figures of :mod:`drumpiv.figures.dem` (:func:`simulate_to_folder`); a sweep runs one folder per
-configuration on an executor (:mod:`drumpiv.campaign.executors`, local or dask.distributed),
-each resuming from its checkpoint, and writes ``sweep.csv`` (:func:`simulate_sweep`). The
-science (solver, states, Section III analysis) is :mod:`drumpiv.dem`; this module only runs
-it and writes what it gives.
+states, unless ``save_states=False``), ``checkpoint.npz`` and ``states.csv`` (the run's own
+analysis as it goes: :mod:`drumpiv.dem.online`), ``summary.json``, ``profiles.csv`` (phi,
+v_x, sigma_zz, sigma_xz in Sigma) and the figures of :mod:`drumpiv.figures.dem`
+(:func:`simulate_to_folder`); a sweep runs one folder per configuration on an executor
+(:mod:`drumpiv.campaign.executors`, local or dask.distributed), each resuming from its
+checkpoint, and writes ``sweep.csv`` (:func:`simulate_sweep`). The science (solver, states,
+Section III analysis) is :mod:`drumpiv.dem`; this module only runs it and writes what it
+gives.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from collections.abc import Callable
 import numpy as np
 
 from drumpiv.dem.solver import DemConfig, quick_theta_deg, run_drum, validate_config
-from drumpiv.errors import DrumpivError
+from drumpiv.errors import DrumpivError, InputError
 from drumpiv.units import rad_s_to_rpm
 
 __all__ = [
@@ -52,13 +54,22 @@ def simulate_to_folder(
     analyze: bool = True,
     figures: bool = True,
     threads: int | None = None,
+    save_states: bool = True,
 ):
     """:func:`run_drum`, then the Section III analysis; writes ``summary.json``, ``profiles.csv``.
 
-    Returns ``(summary dict, analysis or None)``. The analysis is
-    :func:`drumpiv.dem.analysis.analyze_states`; if it cannot analyse the states (e.g. a
-    drum too small for the slice) the summary says why under ``analysis_error`` and
+    Returns ``(summary dict, analysis or None)``. The analysis is made as the run goes
+    (:class:`drumpiv.dem.online.OnlineAnalysis`, kept in the checkpoint: the numbers of
+    :func:`drumpiv.dem.analysis.analyze_states` on ``dem.nc``), so ``save_states=False``
+    (no ``dem.nc``) loses nothing but the renders; a run resumed from a checkpoint without
+    those sums (older code) is analysed from ``dem.nc``. If the states cannot be analysed
+    (e.g. a drum too small for the slice) the summary says why under ``analysis_error`` and
     ``theta_deg`` comes from :func:`quick_theta_deg`.
+
+    Raises
+    ------
+    InputError
+        ``save_states=False`` without ``analyze``: the run would keep nothing.
     """
     from pathlib import Path
 
@@ -66,9 +77,13 @@ def simulate_to_folder(
 
     from drumpiv.io import write_csv, write_json
 
+    if not save_states and not analyze:
+        raise InputError("a run without its states needs its analysis: it would keep "
+                         "nothing but its checkpoint")
     out = Path(out_dir)
     info = run_drum(cfg, out, progress=progress, checkpoint_every_s=checkpoint_every_s,
-                    resume=resume, threads=threads)
+                    resume=resume, threads=threads, save_states=save_states,
+                    online_analysis=analyze)
     summary: dict = {
         "n_grains": info.n_grains, "n_steps": info.n_steps, "n_fill_steps": info.n_fill_steps,
         "n_rebuilds": info.n_rebuilds, "n_states": info.n_states, "dt_s": info.dt_s,
@@ -80,23 +95,33 @@ def simulate_to_folder(
         "omega_rpm": rad_s_to_rpm(cfg.omega_rad_s), "eta": cfg.eta,
         "rotation": cfg.rotation, "revolutions": cfg.revolutions, "seed": cfg.seed,
         "fill": cfg.fill, "resumed": info.resumed, "n_threads": info.n_threads,
-        "force_chunks": info.n_chunks,
+        "force_chunks": info.n_chunks, "states_saved": info.states_saved,
     }
     analysis = None
     profiles = pd.DataFrame(columns=PROFILE_COLUMNS)
     if analyze:
+        online = info.analysis
         try:
-            from drumpiv.dem.analysis import analyze_states
-            from drumpiv.dem.states import read_states
+            if online is not None:
+                analysis = online.result()
+                summary["analysis_from"] = "the run's own sums (checkpoint.npz)"
+                summary["analysis_wall_s"] = info.analysis_wall_s
+            elif info.states_saved:
+                from drumpiv.dem.analysis import analyze_states
+                from drumpiv.dem.states import read_states
 
-            with read_states(info.states_path) as ds:
-                analysis = analyze_states(ds)
+                with read_states(info.states_path) as ds:
+                    analysis = analyze_states(ds)
+                summary["analysis_from"] = "dem.nc"
+            else:
+                raise InputError("the run kept neither its states nor its analysis")
             run_keys = set(summary) - {"theta_deg", "phi_s", "z_s_m", "H_m"}
             summary.update({k: v for k, v in analysis.summary.items() if k not in run_keys})
             profiles = analysis.profiles
         except (DrumpivError, ValueError, ImportError) as exc:
             summary["analysis_error"] = str(exc)
-            summary["theta_deg"] = _fallback_theta(info.states_path, cfg)
+            summary["theta_deg"] = (online.fallback_theta_deg() if online is not None
+                                    else _fallback_theta(info.states_path, cfg))
             summary["theta_method"] = "quick_theta_deg (top grain per column)"
     summary["config"] = cfg.to_dict()
     write_csv(out / "profiles.csv", profiles)
@@ -135,7 +160,7 @@ def _sweep_task(job: dict):
     summary, analysis = simulate_to_folder(
         cfg, job["out_dir"], checkpoint_every_s=job["checkpoint_every_s"],
         resume=job["resume"], analyze=job["analyze"], threads=job["threads"],
-        figures=job["analyze"])
+        figures=job["analyze"], save_states=job.get("save_states", True))
     return summary, analysis
 
 
@@ -175,7 +200,7 @@ def _write_sweep_k(out, names) -> None:
 
 def simulate_sweep(cfgs, out_dir, *, progress=None, checkpoint_every_s: float = 60.0,
                    resume: bool = False, analyze: bool = True, executor=None,
-                   threads: int | None = None, on_done=None):
+                   threads: int | None = None, on_done=None, save_states: bool = True):
     """Several runs (one sub-folder each), ``sweep.csv`` of their summaries, sweep figures.
 
     Every configuration is validated before the first one runs.
@@ -192,6 +217,8 @@ def simulate_sweep(cfgs, out_dir, *, progress=None, checkpoint_every_s: float = 
         Default: one after the other in this process (``resume`` as given).
     threads : int, optional
         Threads per run (see :func:`run_drum`).
+    save_states : bool
+        Write each run's ``dem.nc`` (see :func:`simulate_to_folder`).
     on_done : callable, optional
         ``on_done(folder, summary_or_None, error_or_None)`` as each run ends.
 
@@ -216,7 +243,7 @@ def simulate_sweep(cfgs, out_dir, *, progress=None, checkpoint_every_s: float = 
                 outcomes.append((c, simulate_to_folder(
                     c, out / sweep_folder_name(c), progress=progress,
                     checkpoint_every_s=checkpoint_every_s, resume=resume, analyze=analyze,
-                    threads=threads), None))
+                    threads=threads, save_states=save_states), None))
             except (DrumpivError, ValueError) as exc:
                 outcomes.append((c, None, exc))
             if on_done is not None:
@@ -226,7 +253,8 @@ def simulate_sweep(cfgs, out_dir, *, progress=None, checkpoint_every_s: float = 
         out.mkdir(parents=True, exist_ok=True)
         jobs = [{"config": c.to_dict(), "out_dir": str(out / sweep_folder_name(c)),
                  "checkpoint_every_s": checkpoint_every_s, "resume": True,
-                 "analyze": analyze, "threads": threads} for c in cfgs]
+                 "analyze": analyze, "threads": threads, "save_states": save_states}
+                for c in cfgs]
         outcomes = [None] * len(cfgs)
         for o in executor.map_unordered(_sweep_task, jobs):
             outcomes[o.index] = (cfgs[o.index], o.result, o.error)

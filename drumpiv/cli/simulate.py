@@ -141,6 +141,9 @@ def simulate(
     shape_sweep: bool = typer.Option(
         False, "--shape-sweep", help="Run every (eta, omega) pair; one sub-folder each."),
     no_analysis: bool = typer.Option(False, "--no-analysis", help="Only the states."),
+    no_states: bool = typer.Option(
+        False, "--no-states", help="No dem.nc: the analysis is made as the run goes and kept "
+        "in checkpoint.npz, so a run goes on from its checkpoint alone (no renders)."),
     threads: int = typer.Option(
         None, "--threads", help="Threads of the DEM kernels per run (default: the cores). A "
         "run is bit-for-bit reproducible for a given count; --resume keeps the checkpoint's."),
@@ -153,8 +156,8 @@ def simulate(
         None, "--scheduler", help="dask.distributed scheduler ADDRESS: the --shape-sweep runs "
         "go to its workers (shared disk), each resuming from its checkpoint."),
 ) -> None:
-    """Run the 2D DEM rotating drum (disks to concave crosses): dem.nc, summary.json,
-    profiles.csv."""
+    """Run the 2D DEM rotating drum (disks to concave crosses): dem.nc, checkpoint.npz,
+    states.csv, summary.json, profiles.csv."""
     from drumpiv.api._folders import simulate as run_one
     from drumpiv.campaign.executors import make_executor
     from drumpiv.campaign.simulate import simulate_sweep
@@ -166,6 +169,8 @@ def simulate(
         raise UsageError("several values of --eta or --omega-rpm need --shape-sweep")
     if scheduler is not None and not shape_sweep:
         raise UsageError("--scheduler sends the runs of a --shape-sweep; add --shape-sweep")
+    if no_states and no_analysis:
+        raise UsageError("--no-states with --no-analysis would keep nothing but the checkpoint")
     if threads is not None and threads < 1:
         raise InputError(f"--threads must be >= 1, got {threads}")
     if save_fps <= 0:
@@ -197,7 +202,7 @@ def simulate(
             console.print(f"{len(cfgs)} runs to {scheduler} ({ex.n_workers} worker threads)")
             table = simulate_sweep(cfgs, out, checkpoint_every_s=checkpoint_every_s,
                                    resume=True, analyze=not no_analysis, executor=ex,
-                                   threads=threads, on_done=done)
+                                   threads=threads, on_done=done, save_states=not no_states)
         console.print(f"{len(table)} runs; summaries in {out / 'sweep.csv'}")
         return
 
@@ -219,7 +224,8 @@ def simulate(
         if shape_sweep:
             table = simulate_sweep(cfgs, out, progress=progress,
                                    checkpoint_every_s=checkpoint_every_s, resume=resume,
-                                   analyze=not no_analysis, threads=threads)
+                                   analyze=not no_analysis, threads=threads,
+                                   save_states=not no_states)
             console.print(f"{len(table)} runs; summaries in {out / 'sweep.csv'}")
             return
         with warnings.catch_warnings():  # the summary below says how the fit went
@@ -231,7 +237,8 @@ def simulate(
                               steps_per_period=steps_per_period, dt_s=dt_s,
                               duration_s=duration_s, checkpoint_every_s=checkpoint_every_s,
                               resume=resume, no_analysis=no_analysis, threads=threads,
-                              fill_method=fill_method, progress=progress).summary
+                              fill_method=fill_method, no_states=no_states,
+                              progress=progress).summary
     console.print(
         f"{summary['n_grains']} grains, {summary['n_steps']} steps of {summary['dt_s']:.3g} s "
         f"in {summary['wall_s']:.1f} s ({summary['particle_steps_per_s']:.3g} particle-steps/s); "
