@@ -26,6 +26,21 @@ def test_simulate_writes_states_summary_and_profiles(tmp_path):
     assert list(prof.columns[:5]) == ["z_m", "phi", "vx_m_s", "sigma_zz_N_m", "sigma_xz_N_m"]
 
 
+def test_no_states_keeps_the_checkpoint_and_the_analysis_not_dem_nc(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["simulate", "--eta", "0", "--omega-rpm", "10", "--out", str(out),
+                 "--no-states", *TINY]) == 0
+    assert not (out / "dem.nc").exists()
+    for name in ("summary.json", "profiles.csv", "checkpoint.npz", "states.csv"):
+        assert (out / name).exists(), name
+    s = json.loads((out / "summary.json").read_text())
+    assert s["states_saved"] is False and "analysis_error" not in s
+    assert len(pd.read_csv(out / "states.csv")) == s["n_states"]
+    assert main(["simulate", "--eta", "0", "--omega-rpm", "10", "--out", str(tmp_path / "x"),
+                 "--no-states", "--no-analysis", *TINY]) == 2
+    assert "keep nothing" in capsys.readouterr().err
+
+
 def test_impossible_parameters_are_usage_errors_exit_2_and_write_nothing(tmp_path, capsys):
     for args in (["--eta", "1.0", "--omega-rpm", "5"], ["--eta", "0.2", "--omega-rpm", "-2"],
                  ["--eta", "0.2", "--omega-rpm", "5", "--fill", "0.97"],
