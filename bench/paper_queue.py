@@ -5,19 +5,28 @@ frictions (0.2 grain–grain, 0.9 grain–wall) and size spread (r ∈ [0.8, 1.2
 revolutions (averaged from the first on: two more). Order: the three 10 rpm drums, then the
 2 rpm disks, then the 2 rpm crosses.
 
-Each run is ``drumpiv simulate --resume`` in its own process, into ``RUNS/<name>/``: started
-again after a stop (the machine, a kill, the end of a day), it goes on from its
-``checkpoint.npz`` bit for bit, whether it stopped while filling or turning. A run whose
-``summary.json`` exists is skipped. What a run produced and what it needs to go on are split:
+Each run is ``drumpiv simulate --resume --no-states`` in its own process, run in
+``OUT/<name>/``, the committed folder: without ``dem.nc`` (100+ MB per revolution) the run
+analyses each state as it makes it and keeps the sums in its checkpoint
+(:mod:`drumpiv.dem.online`), so everything a run needs to go on and everything it produced is
+small and in ``OUT/<name>/``:
 
-* ``RUNS/<name>/`` (not committed): ``dem.nc`` (states: ~100 MB per revolution of a 150 r
-  drum at 20 states/s), ``checkpoint.npz`` (every array of the solver, float64, and the pair
-  list with its tangential history: ~2 MB for 9 300 disks, ~10–15 MB for 20 700 crosses,
-  rewritten every checkpoint: too large and too changing for git), the run's log.
-* ``OUT/<name>/`` (committed, a few kB): ``config.json`` (the exact ``DemConfig`` and the
-  command: all a machine needs to start or resume the run with its checkpoint),
-  ``progress.json`` (how far it got), and when done ``summary.json``, ``profiles.csv``,
-  ``figures/``.
+* ``config.json`` (the exact ``DemConfig`` and the command), ``progress.json`` (how far it
+  got; rewritten every ``--poll-s`` while it runs);
+* ``checkpoint.npz`` (the solver state, pair list and tangential history, and the analysis's
+  per-layer sums; compressed, rewritten atomically every ``--checkpoint-every-s``: about
+  2–3 MB for the 9 300 disks, 5–6 MB for the 20 700 crosses, counted from the array shapes in
+  ``docs/dem.md``) and ``states.csv`` (θ, H, the wall force... per state, < 200 kB);
+* when done, ``summary.json``, ``profiles.csv``, ``figures/``.
+
+Started again after a stop (a kill, the end of a session, another machine with a fresh
+clone), the queue finds the checkpoint in ``OUT/<name>/`` and the run goes on from it bit for
+bit, whether it stopped while filling or turning: commit ``OUT/`` before the session ends.
+A run whose ``summary.json`` exists is skipped. ``RUNS/`` keeps the logs only (not
+committed). A run started by older code in ``RUNS/<name>/`` (its ``dem.nc`` beside a
+checkpoint without the sums) goes on there: its sums are taken from ``dem.nc`` when it
+resumes, and its checkpoint, then holding them, is copied to ``OUT/<name>/`` when the
+process ends, from where the next session takes it up.
 
 Run (an idle machine, both cores): ``PYTHONPATH=. .venv/bin/python bench/paper_queue.py
 --runs /work/dem_runs/paper150 --out docs/paper_runs``; ``--dry-run`` prints the plan, the
@@ -53,7 +62,7 @@ class RunSpec:
         return ["--eta", f"{self.eta:g}", "--omega-rpm", f"{self.omega_rpm:g}",
                 "--drum-radius-grains", f"{self.drum_radius_grains:g}",
                 "--revolutions", f"{self.revolutions:g}", "--save-fps", f"{self.save_fps:g}",
-                "--fill-method", self.fill_method, *self.extra]
+                "--fill-method", self.fill_method, "--no-states", *self.extra]
 
 
 #: the issue's order: 10 rpm first (disks, then crosses), then 2 rpm disks, then 2 rpm crosses
@@ -67,6 +76,8 @@ PAPER_RUNS = (
 )
 #: committed beside the config when a run is done
 RESULT_FILES = ("summary.json", "profiles.csv")
+#: what a run needs to go on (with config.json): copied from a run of the older layout
+RESUME_FILES = ("checkpoint.npz", "states.csv")
 
 
 def config_of(spec: RunSpec):
@@ -98,11 +109,20 @@ def cost(spec: RunSpec, rate_disks: float, rate_crosses: float) -> dict:
             "particle_steps": ps, "hours": ps / rate / 3600.0, "rate_assumed": rate}
 
 
+def run_dir(spec: RunSpec, runs: Path, out: Path) -> Path:
+    """Where the run writes: ``OUT/<name>/``, or ``RUNS/<name>/`` for a run started there by
+    older code (a checkpoint there, none in ``OUT/<name>/``) that goes on beside its states."""
+    if (runs / spec.name / "checkpoint.npz").exists() \
+            and not (out / spec.name / "checkpoint.npz").exists():
+        return runs / spec.name
+    return out / spec.name
+
+
 def status(spec: RunSpec, runs: Path, out: Path) -> dict:
     """``done``, ``filling`` / ``turning`` (a checkpoint to resume from), or ``new``."""
     if (out / spec.name / "summary.json").exists() or (runs / spec.name / "summary.json").exists():
         return {"state": "done"}
-    ck = runs / spec.name / "checkpoint.npz"
+    ck = run_dir(spec, runs, out) / "checkpoint.npz"
     if not ck.exists():
         return {"state": "new"}
     from drumpiv.dem.states import read_checkpoint
@@ -117,42 +137,72 @@ def status(spec: RunSpec, runs: Path, out: Path) -> dict:
             "revolutions_asked": cfg["revolutions"], "wall_s": meta["wall_s"]}
 
 
+def _has_sums(checkpoint: Path) -> bool:
+    from drumpiv.dem.online import OnlineAnalysis
+    from drumpiv.dem.states import read_checkpoint
+
+    return OnlineAnalysis.in_checkpoint(*read_checkpoint(checkpoint))
+
+
 def _publish(spec: RunSpec, runs: Path, out: Path, command: list[str]) -> None:
     """The small files of a run into ``OUT/<name>/`` (what git keeps)."""
     dst = out / spec.name
+    src = run_dir(spec, runs, out)
     dst.mkdir(parents=True, exist_ok=True)
     cfg = config_of(spec)
     (dst / "config.json").write_text(json.dumps(
-        {"config": cfg.to_dict(), "command": command, "states_in": str(runs / spec.name)},
+        {"config": cfg.to_dict(), "command": command, "run_dir": str(src)},
         indent=1) + "\n")
     (dst / "progress.json").write_text(json.dumps(status(spec, runs, out), indent=1,
                                                   default=float) + "\n")
-    src = runs / spec.name
+    if src == dst:
+        return
     for f in RESULT_FILES:
         if (src / f).exists():
             shutil.copy(src / f, dst / f)
     if (src / "figures").is_dir():
         shutil.copytree(src / "figures", dst / "figures", dirs_exist_ok=True)
+    # a run of the older layout: once its checkpoint holds the sums it can go on without its
+    # dem.nc, from OUT (the next session picks it up there)
+    if (src / "checkpoint.npz").exists() and _has_sums(src / "checkpoint.npz"):
+        for f in RESUME_FILES:
+            if (src / f).exists():
+                shutil.copy(src / f, dst / f)
 
 
 def command_of(spec: RunSpec, runs: Path, *, python: str, threads: int,
-               checkpoint_every_s: float) -> list[str]:
-    return [python, "-m", "drumpiv", "simulate", "--out", str(runs / spec.name), "--resume",
+               checkpoint_every_s: float, out: Path | None = None) -> list[str]:
+    folder = run_dir(spec, runs, out) if out is not None else runs / spec.name
+    return [python, "-m", "drumpiv", "simulate", "--out", str(folder), "--resume",
             "--threads", str(threads), "--checkpoint-every-s", f"{checkpoint_every_s:g}",
             *spec.args()]
+
+
+def _run(cmd, log_path: Path, on_poll, poll_s: float) -> int:
+    """Run ``cmd`` to ``log_path``; ``on_poll()`` every ``poll_s`` while it runs."""
+    with open(log_path, "a") as fh:
+        proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT)
+        while True:
+            try:
+                return proc.wait(timeout=poll_s)
+            except subprocess.TimeoutExpired:
+                try:
+                    on_poll()
+                except Exception as exc:  # noqa: BLE001  a progress note must not stop a run
+                    print(f"progress.json not updated: {exc}", file=sys.stderr)
 
 
 def run_queue(specs, runs: Path, out: Path, *, python: str = sys.executable, threads: int = 2,
               checkpoint_every_s: float = 300.0, nice: int | None = None,
               dry_run: bool = False, rate_disks: float = 1.5e7, rate_crosses: float = 4e6,
-              log=print) -> list[dict]:
+              poll_s: float = 60.0, log=print) -> list[dict]:
     """Run ``specs`` in order, skipping the done ones; returns one row per run."""
     rows = []
     for spec in specs:
         st = status(spec, runs, out)
         c = cost(spec, rate_disks, rate_crosses)
         cmd = command_of(spec, runs, python=python, threads=threads,
-                         checkpoint_every_s=checkpoint_every_s)
+                         checkpoint_every_s=checkpoint_every_s, out=out)
         if nice is not None:
             cmd = ["nice", "-n", str(nice), *cmd]
         row = {"run": spec.name, **st, **{f"est_{k}": v for k, v in c.items()}}
@@ -170,10 +220,12 @@ def run_queue(specs, runs: Path, out: Path, *, python: str = sys.executable, thr
             log("  would run: " + " ".join(cmd))
             rows.append({**row, "ran": False})
             continue
-        (runs / spec.name).mkdir(parents=True, exist_ok=True)
+        runs.mkdir(parents=True, exist_ok=True)
         _publish(spec, runs, out, cmd)  # config first: the run can be taken up elsewhere
-        with open(runs / f"{spec.name}.log", "a") as fh:
-            rc = subprocess.call(cmd, stdout=fh, stderr=subprocess.STDOUT)
+        rc = _run(cmd, runs / f"{spec.name}.log",
+                  lambda spec=spec: (out / spec.name / "progress.json").write_text(
+                      json.dumps(status(spec, runs, out), indent=1, default=float) + "\n"),
+                  poll_s)
         _publish(spec, runs, out, cmd)
         log(f"{spec.name}: exit {rc}")
         rows.append({**row, "ran": True, "exit": rc})
@@ -187,8 +239,11 @@ def run_queue(specs, runs: Path, out: Path, *, python: str = sys.executable, thr
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", default="/work/dem_runs/paper150",
-                    help="states, checkpoints and logs (not committed)")
-    ap.add_argument("--out", default="docs/paper_runs", help="the committed small files")
+                    help="the logs (not committed), and runs started there by older code")
+    ap.add_argument("--out", default="docs/paper_runs",
+                    help="the committed runs: checkpoints, per-state tables, results")
+    ap.add_argument("--poll-s", type=float, default=60.0,
+                    help="wall seconds between two progress.json while a run runs")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--checkpoint-every-s", type=float, default=300.0)
     ap.add_argument("--nice", type=int, default=None, help="run each simulate under nice -n N")
@@ -203,7 +258,7 @@ def main(argv=None) -> int:
     rows = run_queue(specs, Path(args.runs), Path(args.out), threads=args.threads,
                      checkpoint_every_s=args.checkpoint_every_s, nice=args.nice,
                      dry_run=args.dry_run, rate_disks=args.rate_disks,
-                     rate_crosses=args.rate_crosses)
+                     rate_crosses=args.rate_crosses, poll_s=args.poll_s)
     left = [r for r in rows if r["state"] != "done"]
     print(f"{len(rows) - len(left)} of {len(rows)} done; still to run: "
           f"~{sum(r['est_hours'] for r in left):.1f} h at the assumed rates")
