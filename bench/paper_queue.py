@@ -15,8 +15,9 @@ small and in ``OUT/<name>/``:
   got; rewritten every ``--poll-s`` while it runs);
 * ``checkpoint.npz`` (the solver state, pair list and tangential history, and the analysis's
   per-layer sums; compressed, rewritten atomically every ``--checkpoint-every-s``: about
-  2–3 MB for the 9 300 disks, 5–6 MB for the 20 700 crosses, counted from the array shapes in
-  ``docs/dem.md``) and ``states.csv`` (θ, H, the wall force... per state, < 200 kB);
+  2–2.5 MB for the 9 300 disks, 4.5–6 MB for the 20 700 crosses, counted from the array
+  shapes in ``docs/dem.md``) and ``states.csv`` (θ, H, the wall force... per state, ~110 kB
+  for the 900 states of a 2 rpm run);
 * when done, ``summary.json``, ``profiles.csv``, ``figures/``.
 
 Started again after a stop (a kill, the end of a session, another machine with a fresh
