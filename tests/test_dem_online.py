@@ -185,3 +185,19 @@ def test_a_run_stopped_before_its_window_has_no_online_result(tmp_path):
             online.result()
     assert json.loads(meta["online_settings"])["layer_r"] == 1.5
 
+
+
+def test_the_sums_of_a_checkpoint_are_carried_on_even_when_not_asked_for(tmp_path):
+    """Resumed without ``online_analysis`` (``--no-analysis``), a run whose checkpoint holds
+    the sums keeps them: without its states they could not be made again."""
+    full = run_drum(DISKS, tmp_path / "full", online_analysis=True, threads=1,
+                    save_states=False)
+    cut = tmp_path / "cut"
+    with pytest.raises(KeyboardInterrupt):
+        run_drum(DISKS, cut, progress=_stop_after(62), checkpoint_every_s=0.0, threads=1,
+                 save_states=False, online_analysis=True)
+    resumed = run_drum(DISKS, cut, resume=True, save_states=False)
+    assert resumed.analysis is not None
+    _, meta = read_checkpoint(cut / "checkpoint.npz")
+    assert meta["online_n_done"] == 72
+    _same_analysis(full.analysis.result(), resumed.analysis.result())

@@ -1100,7 +1100,8 @@ def run_drum(
         checkpoint, ``states.csv`` is written beside it, and ``RunInfo.analysis`` gives the
         same :class:`~drumpiv.dem.analysis.DemAnalysis` as the analysis of ``dem.nc``. A
         resumed run takes the sums up from its checkpoint (or, from a checkpoint without
-        them, from the states of ``dem.nc``).
+        them, from the states of ``dem.nc``); a checkpoint's sums are carried on even when
+        not asked for, since without the states they could not be made again.
 
     Returns
     -------
@@ -1180,11 +1181,13 @@ def _run_drum(cfg, out_dir, *, progress, checkpoint_every_s, resume, threads, in
 
                 shutil.copyfile(bak_path, nc_path)
                 states_ok = True
-        if online_analysis:
-            if OnlineAnalysis.in_checkpoint(arrays, meta):
-                online = OnlineAnalysis.from_checkpoint(arrays, meta, cfg, sysm, plan_t,
-                                                        plan_angle)
-            elif states_ok and int(meta["n_saved"]) == block0:
+        if OnlineAnalysis.in_checkpoint(arrays, meta):
+            # carried on even if not asked for: dropped, they could not be made again
+            # without the states (a run without dem.nc would lose its analysis)
+            online = OnlineAnalysis.from_checkpoint(arrays, meta, cfg, sysm, plan_t,
+                                                    plan_angle)
+        elif online_analysis:
+            if states_ok and int(meta["n_saved"]) == block0:
                 # a checkpoint of a run without its own analysis (older code): its sums
                 # from the states it saved, read before the writer opens the file again
                 online = OnlineAnalysis.for_run(cfg, sysm, plan_t, plan_angle, settings)
