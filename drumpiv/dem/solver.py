@@ -1068,9 +1068,10 @@ def run_drum(
         The run; validated first (:func:`validate_config`), so impossible parameters are
         refused before anything runs.
     out_dir : path
-        Receives ``dem.nc`` (states every ``cfg.save_every_s``, see :mod:`drumpiv.dem.states`)
-        and ``checkpoint.npz`` (every ``checkpoint_every_s`` of wall time, during the filling
-        as during the rotation, and at the end).
+        Receives ``dem.nc`` (states every ``cfg.save_every_s``, see :mod:`drumpiv.dem.states`;
+        not with ``save_states=False``), ``checkpoint.npz`` (every ``checkpoint_every_s`` of
+        wall time, during the filling as during the rotation, and at the end) and, with
+        ``online_analysis``, ``states.csv`` (rewritten at every checkpoint).
     progress : callable, optional
         ``progress(phase, info)`` with ``phase`` "filling" or "rotating" and ``info`` holding
         ``fraction, time_s, revolutions, n_grains, wall_s``; while filling also ``stage,
