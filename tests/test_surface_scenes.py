@@ -122,9 +122,9 @@ def _s_curve(amplitude_px, sag_px):
     [("dark", 12.0, 8.0), ("bright", 12.0, 8.0), ("bright", 20.0, 4.5), ("dark", 20.0, 4.5)],
 )
 def test_s_shaped_surface_local_height_at_sigma(bed, amplitude_px, grain_px):
-    """On an S-shaped surface the chord's height at Sigma is off by one to three grain
-    diameters (the real back-lit case: 5.5 % of R); H_sigma is within 0.25 d of the drawn
-    curve on Sigma's axis and theta_sigma within 1.5 deg of its local slope. A strongly
+    """On an S-shaped surface the chord's height at Sigma is off by a fraction of a grain to
+    three grain diameters (the real back-lit case: 5.5 % of R); H_sigma is within 0.25 d of
+    the drawn curve on Sigma's axis and theta_sigma within 1.5 deg of its local slope. A strongly
     curved surface of fine grains (20 px = 11 % of R, d = 4.5 px) is still found: its
     roughness about a smooth curve is small, whatever its distance to the chord."""
     rim = "none" if bed == "dark" else "lit"
@@ -136,7 +136,9 @@ def test_s_shaped_surface_local_height_at_sigma(bed, amplitude_px, grain_px):
         rim=rim,
         height=_s_curve(amplitude_px, 0.8 * amplitude_px),
     )
-    assert np.abs(e[:, 1]).min() > 0.9  # the chord is far from the bed at Sigma ...
+    # the chord (the smooth curve's least-squares line) is far from the bed at Sigma on the
+    # strong S (0.27 d on the 12 px one, 1.5 d before the chord followed the curve) ...
+    assert np.abs(e[:, 1]).min() > (0.9 if amplitude_px >= 20 else 0.2)
     assert np.abs(e[:, 2]).max() < 0.25, e[:, 2]  # ... the local height is not
     assert np.abs(e[:, 3]).max() < 1.5, e[:, 3]
 
@@ -279,13 +281,12 @@ def _chord_truth(sc, fraction=0.8, n=4001):
     return math.degrees(math.atan2(abs(u[1]), abs(u[0])))
 
 
-@pytest.mark.xfail(strict=True, reason="known bias (fixsurf report): the Tukey chord line takes "
-                   "an S's ends for outliers, -1.3 to -1.5 deg here; remove when fixed")
 @pytest.mark.parametrize("bed", ["bright", "dark"])
 def test_s_shaped_surface_chord_angle(bed):
     """The chord angle theta of an S-shaped surface is the least-squares line of the surface
     over the central 80 % of its chord (the design's, the paper's <theta>), within 0.3 deg.
-    A Tukey line takes the S's ends for outliers: -1.4 deg here today."""
+    A Tukey line takes the S's ends for outliers (-1.3 to -1.5 deg here until the chord of a
+    curved interface became the least-squares line of its smooth curve)."""
     rim = "none" if bed == "dark" else "lit"
     errs = []
     for seed in range(3):
@@ -303,8 +304,9 @@ def test_s_shaped_surface_chord_angle(bed):
 def test_steep_cascading_surface_is_found_in_every_frame():
     """Issue #19 part 2: a steep (57 deg chord), strongly bowed surface, as the GranuDrum
     digital twin shows at 30 rpm (400x400 px, bright bed on black, no rim). Its chord leaves
-    bed above and drum below it (the line's bed agreement falls under 0.85), yet a person draws
-    the surface in every frame: the detector checks it against the smooth interface."""
+    bed above and drum below it (the line's bed agreement is at the 0.85 bar: 0.851-0.860,
+    under it before the chord of a curved interface followed the smooth curve), yet a person
+    draws the surface in every frame: the detector checks it against the smooth interface."""
     from drumpiv.synthetic.labcam import LabCamera, LabScene, lab_truth
 
     d = 0.28 * 0.025
@@ -316,7 +318,7 @@ def test_steep_cascading_surface_is_found_in_every_frame():
     drum = DrumFrame(tuple(truth["center_px"]), truth["radius_px"], truth["m_per_px"])
     lines = [detect_surface(cam.frame(k * 0.05, k), drum, grain_diameter_m=d) for k in range(12)]
     assert all(ln.ok for ln in lines)
-    assert np.median([ln.bed_agreement for ln in lines]) < 0.85  # the chord alone would drop them
+    assert np.median([ln.bed_agreement for ln in lines]) < 0.87  # the chord alone is marginal
     H = np.array([ln.H_sigma_m for ln in lines])
     assert np.all(np.abs(H - truth["H_sigma_m"]) < 0.03 * truth["H_sigma_m"])
     rows = [series_row(k, k / sc.fps, ln) for k, ln in enumerate(lines)]

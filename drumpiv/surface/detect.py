@@ -489,6 +489,56 @@ def _curve_agreement(s_pts, r_pts, s_px, r_px, is_bed, deg: int = 3) -> float:
     return float(np.count_nonzero(below == is_bed) / max(len(is_bed), 1))
 
 
+#: An interface whose smooth curve leaves its chord line by more than this many grain
+#: diameters (within the central chord) is curved: its chord is then the least-squares line
+#: of the smooth curve (:func:`_chord_of_curve`), not the robust line of its points.
+S_CHORD_D = 0.75
+#: ... and by more than this many times the roughness about the curve.
+S_CHORD_ROUGHNESS = 5.0
+
+
+def _chord_of_curve(u, w, a, b, min_dev_px: float, n_samples: int = 64):
+    """The chord line of a curved interface, or None for a straight one.
+
+    ``u, w``: the interface points of the central chord (``w`` down), ``a + b u`` their
+    robust, upper line. On an S-shaped or bowed surface the Tukey line takes the curve's
+    ends for outliers and the upper fit follows its bulge: both tilt it (1.3-1.5 deg on a
+    12 px S in a 160 px drum). The design's chord is the least-squares line of the
+    interface over the central chord: fitted here to the Tukey-reweighted cubic of the
+    points (the smooth interface, free of the grains' roughness and of flying grains),
+    sampled evenly along ``u``. A curve that stays within ``min_dev_px`` of the line is
+    straight: None, and the line is kept as it is.
+    """
+    n_min = 8
+    if len(u) < n_min:
+        return None
+    um, us = float(_sum(u) / len(u)), float(u.max() - u.min()) or 1.0
+    un = (u - um) / us
+    V = _vander(un, 4)
+    r0 = w - (a + b * u)
+    wt = None
+    for _ in range(3):
+        p = _polyfit(un, r0, 3, wt, V)
+        wt = _tukey(r0 - _polyval3(p, un))
+        if np.count_nonzero(wt) < n_min:
+            return None
+    xs = np.linspace(float(un.min()), float(un.max()), n_samples)
+    curve = _polyval3(p, xs)  # the smooth interface, below the line
+    # the straight part of the curve is the line itself (offset, tilt): what is left is shape
+    lin = np.polyfit(xs, curve, 1)
+    shape = curve - np.polyval(lin, xs)
+    dev = float(np.abs(shape).max())
+    # curved: well beyond a grain, and well beyond the grains' own scatter about the curve (a
+    # straight interface's cubic wanders by up to ~2.5 x its roughness; an S by 20 x and more)
+    rough = _rms_about_mean((r0 - _polyval3(p, un))[wt > 0])
+    if not (dev > min_dev_px and dev > S_CHORD_ROUGHNESS * rough):
+        return None
+    # the line of the smooth curve in (u, w): w = a + b u + lin(un)
+    b_new = b + lin[0] / us
+    a_new = a + lin[1] - lin[0] * um / us
+    return a_new, b_new
+
+
 def _upper_line(x: np.ndarray, y: np.ndarray, w: np.ndarray, keep: float, a, b, n_iter: int = 2):
     """Refit ``y = a + b x`` on the upper part of the interface (image ``y`` down).
 
@@ -923,13 +973,20 @@ def detect_surface(
         a, b = _upper_line(u_c, w_c, wt, upper_fraction, a, b)
     inl = wt > 0
     n_inl = np.count_nonzero(inl)
+    curved_chord = None
+    if n_inl >= 8:
+        curved_chord = _chord_of_curve(u_c, w_c, a, b, S_CHORD_D * grain_px)
+        if curved_chord is not None:
+            a, b = curved_chord
     norm = math.hypot(1.0, b)
     res_all = (wdown - (a + b * u)) / norm  # every interface point, below the fitted line
     res = res_all[central]
     ri = res[inl]
     resid = _rms_about_mean(ri) if n_inl else math.nan
     q = 0.0
-    if envelope_quantile is not None and n_inl >= min_columns:
+    if curved_chord is not None:
+        pass  # the line is the smooth curve's chord: its envelope is the roughness's, below
+    elif envelope_quantile is not None and n_inl >= min_columns:
         # the surface is where the top grains end: raise the line to the envelope of the
         # interface (all but the top ``envelope_quantile`` of the inlier points below it)
         k = int(envelope_quantile * (len(ri) - 1))
@@ -950,6 +1007,11 @@ def detect_surface(
         curvature = float(2.0 * kq / drum.m_per_px)  # res down: k > 0 is a bulge upward
 
     rough, q_rough = _roughness(s_all[central], res, upper_fraction, envelope_quantile)
+    if curved_chord is not None:
+        # the chord through the middle of a curved interface: raised to the top grains by the
+        # offset measured about the smooth curve (the line's own residuals hold the curve)
+        q = q_rough
+        c_px = c_fit + q
 
     # -- 6. the local surface at Sigma -------------------------------------------------------
     # Sigma's axis: the centre (u = 0, w = -c0 in the first line's frame) projected on the line
