@@ -2,7 +2,10 @@
 
 Two predictor passes over the first :data:`ENSEMBLE_PILOT_PAIRS` pairs, then every pair, each
 pass a chunked run of :func:`_run_ensemble_chunk` on the workers (the pair mode's chunks, ring
-and pool), the accumulators merged in chunk order (:mod:`drumpiv.piv.ensemble`). See
+and pool), the accumulators merged in chunk order (:mod:`drumpiv.piv.ensemble`). The second
+pass also measures the fluctuations' widths, which set the last pass's search and RMS kernel
+(:func:`~drumpiv.piv.ensemble.final_pass_plan`), and every pass gets a strip grid whose
+margins hold its predictor plus its search (:func:`~drumpiv.piv.ensemble.fit_geometry`). See
 ``docs/ensemble.md``.
 """
 
@@ -27,6 +30,9 @@ from drumpiv.pipeline.pool import _run_pass
 #: Pairs from the start of the selection the predictor passes of ensemble mode sum over (the
 #: last pass sums over every pair, with the predictor they give).
 ENSEMBLE_PILOT_PAIRS = 60
+#: Extra pilot passes at most that widen the last pass's search while the RMS fit of the
+#: pilot pairs sits at its bound (``final_pass_plan``).
+ENSEMBLE_PLAN_PASSES = 3
 #: Band height of the ensemble profile, grain diameters (the issue's "row band of 0.1 d").
 ENSEMBLE_BAND_D = 0.1
 
@@ -108,7 +114,13 @@ def _ensemble_passes(tasks, source, samples, drum, settings, frame_range, jobs, 
     """
     from dataclasses import replace
 
-    from drumpiv.piv.ensemble import ensemble_result, ensemble_strip_geometry, first_pass_search
+    from drumpiv.piv.ensemble import (
+        ensemble_result,
+        ensemble_strip_geometry,
+        final_pass_plan,
+        first_pass_search,
+        fit_geometry,
+    )
 
     if not getattr(source, "regular_timing", True):
         raise InputError(
@@ -125,11 +137,12 @@ def _ensemble_passes(tasks, source, samples, drum, settings, frame_range, jobs, 
     pilot_stop = tasks[0].first_pair + ENSEMBLE_PILOT_PAIRS * settings.pair_stride
     pilot = [replace(t, stop_pair=min(t.stop_pair, pilot_stop), keep_sample=False,
                      report_stop=t.first_pair) for t in tasks if t.first_pair < pilot_stop]
-    passes = [("pilot", first_pass_search(geom.d_px), False), ("pilot", (4, 4), False),
-              ("final", (4, 4), True)]
+    # the second pass sums the autocorrelation too: its widths plan the last pass
+    passes = [("pilot", first_pass_search(geom.d_px), False), ("pilot", (4, 4), True)]
     predictor = None
     timings = {}
-    record = {"band_px": band_px, "band_d": ENSEMBLE_BAND_D, "passes": []}
+    record = {"band_px": band_px, "band_d": ENSEMBLE_BAND_D, "passes": [], "d_px": geom.d_px,
+              "geometry_px": [geom.row_pad_px, geom.margin_px]}
     merged = {}
 
     def _merge_final(res):  # in chunk order: memory stays one accumulator, whatever the length
@@ -141,7 +154,8 @@ def _ensemble_passes(tasks, source, samples, drum, settings, frame_range, jobs, 
             res.accumulator = None
         collect(res)
 
-    for k, (kind, search, auto) in enumerate(passes):
+    def _pass(kind, search, auto, predictor, geom):
+        """One pass; for a pilot, its merged accumulator (the last pass's go to collect)."""
         ens = _EnsemblePass(geom, predictor, tuple(search), auto)
         todo = [replace(t, ensemble=ens) for t in (pilot if kind == "pilot" else tasks)]
         got = []
@@ -150,17 +164,51 @@ def _ensemble_passes(tasks, source, samples, drum, settings, frame_range, jobs, 
                          _merge_final if kind == "final" else got.append, _run_ensemble_chunk)
         for key, val in info.items():
             timings[key] = timings.get(key, 0) + val if key.endswith("_s") else val
-        chunks = sorted(got, key=lambda r: r.index) if kind == "pilot" else None
-        if chunks is not None:
-            acc = chunks[0].accumulator
-            for r in chunks[1:]:
-                acc.merge(r.accumulator)
-            n = acc.n_pairs
-            if n == 0:
-                raise InputError(f"{source.path}: no pair for the ensemble predictor")
-            field_k = ensemble_result(acc, band_px, dt_s, fluctuations=False)
-            predictor = field_k.predictor()
-            record["passes"].append({"pass": k + 1, "pairs": int(n), "search_px": list(search)})
+        if kind != "pilot":
+            return None
+        chunks = sorted(got, key=lambda r: r.index)
+        acc = chunks[0].accumulator
+        for r in chunks[1:]:
+            acc.merge(r.accumulator)
+        if acc.n_pairs == 0:
+            raise InputError(f"{source.path}: no pair for the ensemble predictor")
+        return acc
+
+    def _record(acc, geom, **extra):
+        record["passes"].append({"pass": len(record["passes"]) + 1, "pairs": int(acc.n_pairs),
+                                 "search_px": list(acc.search_px),
+                                 "margins_px": [geom.row_pad_px, geom.margin_px], **extra})
+
+    for kind, search, auto in passes[:2]:
+        # the predictor can be faster than the grid first allowed (the top bands pass 1
+        # missed, found by pass 2 up to its search further): margins that hold it
+        geom, predictor = fit_geometry(geom, predictor, search)
+        acc = _pass(kind, search, auto, predictor, geom)
+        field_k = ensemble_result(acc, band_px, dt_s, fluctuations=auto)
+        predictor = field_k.predictor()
+        _record(acc, geom)
+    # the last pass's search and RMS kernel: from pass 2's widths, then, while the pilot
+    # pairs' fit sits at its bound, from a pilot pass with the wider plan (the map bounds
+    # what a pass can see, so a censored field only says "wider")
+    plan = final_pass_plan(field_k, geom.d_px)
+    planned = ((4, 4), (2, 2))
+    for _ in range(ENSEMBLE_PLAN_PASSES):
+        if (plan["search_px"], plan["rms_taps"]) == planned or not any(plan["censored"]):
+            break
+        planned = (plan["search_px"], plan["rms_taps"])
+        g_k, p_k = fit_geometry(geom, predictor, plan["search_px"])
+        acc = _pass("pilot", plan["search_px"], True, p_k, g_k)
+        field_p = ensemble_result(acc, band_px, dt_s, rms_taps=plan["rms_taps"])
+        _record(acc, g_k, rms_taps=list(plan["rms_taps"]), plan_only=True)
+        nxt = final_pass_plan(field_p, geom.d_px)
+        # keep the widest plan seen: the pilot's 60 pairs scatter
+        plan = {**nxt, **{k: tuple(max(a, b) for a, b in zip(nxt[k], plan[k], strict=True))
+                          for k in ("search_px", "rms_taps", "width_var_px2")}}
+    record["plan"] = {"search_px": list(plan["search_px"]), "rms_taps": list(plan["rms_taps"]),
+                      "width_var_px2": [round(v, 4) for v in plan["width_var_px2"]],
+                      "capped": list(plan["capped"])}
+    geom, predictor = fit_geometry(geom, predictor, plan["search_px"])
+    _pass("final", plan["search_px"], True, predictor, geom)
     record["dt_s"] = dt_s
     record["acc"] = merged.get("acc")
     return timings, record
@@ -173,10 +221,48 @@ def _ensemble_finish(record: dict) -> dict:
 
     acc = record.pop("acc")  # the last pass's chunks, merged in order as they came
     t0 = time.perf_counter()
-    field = ensemble_result(acc, record["band_px"], record["dt_s"], fluctuations=True)
+    field = ensemble_result(acc, record["band_px"], record["dt_s"], fluctuations=True,
+                            rms_taps=tuple(record["plan"]["rms_taps"]))
     record["peak_fit_s"] = time.perf_counter() - t0
+    g = acc.geometry
     record["passes"].append({"pass": len(record["passes"]) + 1, "pairs": int(acc.n_pairs),
-                             "search_px": list(acc.search_px)})
+                             "search_px": list(acc.search_px),
+                             "margins_px": [g.row_pad_px, g.margin_px]})
     record["field"] = field
     record["bands"] = field.per_z()
+    record["warnings"] = _censored_warnings(field, record)
     return record
+
+
+def _censored_warnings(field, record: dict) -> list[dict]:
+    """The ``ensemble_rms_censored`` warning: bands whose fluctuation RMS fit sat at its
+    bound (the RMS is NaN there and in the bins that hold them, not a value at the bound)."""
+    from drumpiv.piv.ensemble import RMS_SEARCH_MAX_D, RMS_SEARCH_MAX_PX
+
+    out = []
+    plan = record["plan"]
+    px_m_s = field.m_per_px / field.dt_s
+    for axis, name, cens, bound in (
+        (1, "v_x", field._censored("u"), field.rms_bound_px[1]),
+        (0, "v_z", field._censored("v"), field.rms_bound_px[0]),
+    ):
+        n = int(cens.sum())
+        if n == 0:
+            continue
+        z = field.z_m[cens]
+        why = (f"the last pass searched +-{field.search_px[axis]} px with a kernel bound of "
+               f"{bound:.2g} px per pair ({bound * px_m_s:.3g} m/s)")
+        if plan["capped"][axis]:
+            why += (f", the widest the plan allows (max({RMS_SEARCH_MAX_PX} px, "
+                    f"{RMS_SEARCH_MAX_D:g} d); the pilot pairs asked for a variance of "
+                    f"{plan['width_var_px2'][axis]:.3g} px^2)")
+        out.append({
+            "code": "ensemble_rms_censored",
+            "message": f"the {name} fluctuation RMS of {n} of {int(field.valid.sum())} bands "
+            f"(z = {z.min():.4g}-{z.max():.4g} m) reached the RMS fit's bound: {why}; the "
+            "fluctuation there is at least that, and those bands' RMS and their bins' "
+            f"{'vx' if axis == 1 else 'vz'}_std_m_s are NaN, not measured. A higher frame "
+            "rate (smaller displacements per pair) measures them; --mode pairs gives the std "
+            "of the window vectors",
+        })
+    return out

@@ -400,7 +400,8 @@ def measure_video(
         warnings=[dict(w) for w in loc.warnings] + frame_warnings + surface_warnings(surface, d_m)
         + theta_outlier_warning(outliers, gate, len(surface))
         + glare_warning(glare, drum)[0] + list(detector.warnings)
-        + _unknowns_warnings(settings, given_omega, speed, grain),
+        + _unknowns_warnings(settings, given_omega, speed, grain)
+        + list((ensemble or {}).get("warnings", [])),
         frames_info={**_frames_info(source, results, n_excluded), **corrupt_info,
                      "glare": glare_warning(glare, drum)[1],
                      "surface_detector": {"method": detector.method, **detector.numbers},

@@ -95,7 +95,7 @@ def _bands_table(cond: ConditionResult) -> pd.DataFrame | None:
 def _ensemble_summary(r: VideoResult) -> dict:
     """run.json's record of one video's ensemble passes (the bands are in profile_bands.csv)."""
     e = r.ensemble or {}
-    return {k: v for k, v in e.items() if k not in ("bands", "field")}
+    return {k: v for k, v in e.items() if k not in ("bands", "field", "warnings")}
 
 
 def _surface_table(cond: ConditionResult) -> pd.DataFrame:

@@ -52,6 +52,8 @@ __all__ = [
     "to_profile",
     "FIRST_PASS_SEARCH",
     "first_pass_search",
+    "fit_geometry",
+    "final_pass_plan",
 ]
 
 #: smallest search of a first pass without predictor, (rows, columns) in strip px
@@ -65,6 +67,24 @@ def first_pass_search(d_px: float) -> tuple[int, int]:
     top of the 8 rpm synth drum moves 27 px = 1.0 d per frame, where +-16 px found no band
     above 0.88 H)."""
     return FIRST_PASS_SEARCH[0], max(FIRST_PASS_SEARCH[1], math.ceil(1.2 * d_px))
+
+#: A fitted PDF variance at or above this fraction of its bound (``n_taps - 1`` px^2) is
+#: censored: the map was too small for the fluctuation, the value is a lower bound.
+RMS_BOUND_FRACTION = 0.98
+#: Half size, px, of the map region the RMS fit uses beyond the kernel's reach (the last
+#: pass's +-4 px search with 2 kernel factors: the fit's points are the +-2 px about the
+#: predictor) and its value for fluctuations wider than that (the "wide check" of
+#: docs/ensemble.md: +-10 px, 6 factors).
+RMS_FIT_HALF_PX = (2, 4)
+#: A measured (not censored) variance is planned for with this factor: the last pass, over
+#: every pair, must not find the band at the bound the pilot pairs kept it below.
+RMS_PLAN_MARGIN = 1.25
+#: Largest last-pass search per axis: ``RMS_SEARCH_MAX_D`` grains, and at least
+#: ``RMS_SEARCH_MAX_PX`` strip px (a pass's cost grows with its lags, ``(2 s + 1)^2``: +-16 px
+#: costs ~13x the default +-4 px; on the 60 r DEM film it holds all but the top 0.6 d).
+#: Wider fluctuations are censored (flagged), not measured.
+RMS_SEARCH_MAX_D = 1.0
+RMS_SEARCH_MAX_PX = 16
 
 #: strip px under the surface always left out: the rows a resampling reads across the
 #: surface's (static) edge; measured on the shear pair, the top row then read u ~ 0 (-98 %).
@@ -197,19 +217,9 @@ def ensemble_strip_geometry(
     row_pad = int(math.ceil(max_shift_px[0])) + 1
     margin = int(math.ceil(max_shift_px[1])) + 1
     half_w = 0.5 * slice_width_m / drum_s.m_per_px
-    n_half = int(math.ceil(half_w)) + margin
-    n_cols = 2 * n_half + 1
-    z_top = H_px + row_pad
-    n_rows = int(math.ceil(H_px + 2 * row_pad)) + 1
     interp = cv2.INTER_CUBIC if settings.interpolation == "cubic" else cv2.INTER_LINEAR
     return EnsembleStrip(
-        n_rows=n_rows,
-        n_cols=n_cols,
-        x0_px=float(n_half),
-        z_top_px=float(z_top),
-        half_width_px=float(half_w),
-        margin_px=margin,
-        row_pad_px=row_pad,
+        **_grid(H_px, half_w, margin, row_pad),
         H_max_px=float(H_px),
         scale=float(scale),
         drum=drum_s,
@@ -219,6 +229,68 @@ def ensemble_strip_geometry(
         surface_margin_px=float(max(s_px.surface_margin_px, SURFACE_EDGE_PX)),
         interpolation=interp,
     )
+
+
+def _grid(H_px: float, half_w_px: float, margin_px: int, row_pad_px: int) -> dict:
+    """The strip grid's shape and origin for Sigma's half width, the top ``H_px`` and the
+    margins (the :class:`EnsembleStrip` fields they set)."""
+    n_half = int(math.ceil(half_w_px)) + margin_px
+    return {
+        "n_rows": int(math.ceil(H_px + 2 * row_pad_px)) + 1,
+        "n_cols": 2 * n_half + 1,
+        "x0_px": float(n_half),
+        "z_top_px": float(H_px + row_pad_px),
+        "half_width_px": float(half_w_px),
+        "margin_px": int(margin_px),
+        "row_pad_px": int(row_pad_px),
+    }
+
+
+def fit_geometry(geometry: EnsembleStrip, predictor, search_px):
+    """The grid a pass with this predictor and search needs, and the predictor on its rows.
+
+    A pass reads frame B at ``predictor + search`` beyond Sigma and beyond the bed's rows; the
+    predictor of a pass is the previous pass's field, which can be faster than the margins
+    the grid was first built with (a surface faster than the first pass's search: that pass
+    misses the top bands, the next one finds them up to its own search further). Rather than
+    refuse, the margins grow to hold it; nothing else changes (the rows keep their ``z``, the
+    columns their ``x_s``), so a pass that fits gets ``geometry`` itself back.
+
+    Parameters
+    ----------
+    geometry : EnsembleStrip
+    predictor : RowPredictor or None
+        On ``geometry``'s rows.
+    search_px : (int, int)
+        The pass's search ``(rows, columns)``, strip px.
+
+    Returns
+    -------
+    geometry : EnsembleStrip
+        ``geometry`` itself, or the same grid with larger margins.
+    predictor : RowPredictor or None
+        The predictor on the returned grid's rows (by ``z``; the ends hold their nearest).
+    """
+    g = geometry
+    if predictor is None:
+        u_max = v_max = 0.0
+    else:
+        u_max = float(np.abs(predictor.u_px).max())
+        v_max = float(np.abs(predictor.v_px).max())
+    sy, sx = (int(search_px[0]), int(search_px[1]))
+    # the rules of _check_predictor and EnsembleAccumulator (|pred| + search <= margin)
+    margin = max(g.margin_px, int(math.ceil(u_max + sx)) + 1, int(math.floor(u_max)) + 2)
+    pad = max(g.row_pad_px, int(math.ceil(v_max + sy)) + 1, int(math.floor(v_max)) + 2)
+    if margin == g.margin_px and pad == g.row_pad_px:
+        return g, predictor
+    new = dataclasses.replace(g, **_grid(g.H_max_px, g.half_width_px, margin, pad))
+    if predictor is None:
+        return new, None
+    z_old = g.z_px[::-1]  # increasing
+    z_new = new.z_px
+    u = np.interp(z_new, z_old, np.asarray(predictor.u_px, float)[::-1])
+    v = np.interp(z_new, z_old, np.asarray(predictor.v_px, float)[::-1])
+    return new, RowPredictor(u, v)
 
 
 @dataclass(frozen=True)
@@ -247,7 +319,7 @@ def _check_predictor(pred, geometry) -> RowPredictor:
         raise InputError(
             f"the predictor (|u| <= {np.abs(u).max():.1f}, |v| <= {np.abs(v).max():.1f} px) "
             f"leaves the strip's margins ({geometry.margin_px}, {geometry.row_pad_px} px): "
-            "build the geometry with a larger max_shift_px"
+            "widen the geometry for it (fit_geometry)"
         )
     return RowPredictor(u, v)
 
@@ -639,8 +711,8 @@ class EnsembleAccumulator:
         if sx > lim_u or sy > lim_v:
             raise InputError(
                 f"search ({sy}, {sx}) px plus the predictor leaves the strip's margins "
-                f"({g.row_pad_px}, {g.margin_px}) px: build the geometry with a larger "
-                "max_shift_px"
+                f"({g.row_pad_px}, {g.margin_px}) px: widen the geometry for them "
+                "(fit_geometry)"
             )
         self.search_px = (sy, sx)
         if highpass_px is None:
@@ -876,6 +948,14 @@ class EnsembleField:
     n_rows: int
     cross_width_px: np.ndarray | None = None  # (n, 2) sigma of C along (y, x)
     auto_width_px: np.ndarray | None = None  # (n, 2) sigma of A along (y, x)
+    # the RMS fit's variance at its bound (NaN RMS): the fluctuation is >= rms_bound_px
+    u_rms_censored: np.ndarray | None = None
+    v_rms_censored: np.ndarray | None = None
+    rms_bound_px: tuple = (1.0, 1.0)  # (v, u): sqrt(rms_taps - 1)
+    search_px: tuple = (4, 4)  # (rows, columns) of the pass
+    # (n, 2) (v, u) PDF variance from Gaussian widths, sigma_C^2 - sigma_A^2 - row spread,
+    # px^2: biased high (+40-110 %) but not bounded by the map; what final_pass_plan reads
+    width_var_px2: np.ndarray | None = None
 
     @property
     def z_m(self):
@@ -897,9 +977,14 @@ class EnsembleField:
     def vz_rms_m_s(self):
         return self.v_rms_px * self.m_per_px / self.dt_s
 
+    def _censored(self, which):
+        c = self.u_rms_censored if which == "u" else self.v_rms_censored
+        return np.zeros(len(self.valid), dtype=bool) if c is None else np.asarray(c, bool)
+
     def per_z(self) -> dict:
-        """The fine-band profile: ``z_m, vx_m_s, vz_m_s, vx_rms_m_s, vz_rms_m_s, n_pairs,
-        n_valid_px, peak, valid`` (1-D arrays, bottom of the bed first)."""
+        """The fine-band profile: ``z_m, vx_m_s, vz_m_s, vx_rms_m_s, vz_rms_m_s,
+        vx_rms_censored, vz_rms_censored, n_pairs, n_valid_px, peak, valid`` (1-D arrays,
+        bottom of the bed first; ``*_censored``: the RMS fit at its bound, the RMS NaN)."""
         o = np.argsort(self.z_px)
         return {
             "z_m": self.z_m[o],
@@ -907,6 +992,8 @@ class EnsembleField:
             "vz_m_s": self.vz_m_s[o],
             "vx_rms_m_s": self.vx_rms_m_s[o],
             "vz_rms_m_s": self.vz_rms_m_s[o],
+            "vx_rms_censored": self._censored("u")[o],
+            "vz_rms_censored": self._censored("v")[o],
             "n_pairs": self.n_pairs[o],
             "n_valid_px": self.n_valid_px[o],
             "peak": self.peak[o],
@@ -987,7 +1074,7 @@ def _kernel(mu, var, n=2):
 
 
 def _conv_fit(C, A, pi, pj, sy, sx, n_taps=2):
-    """``(var_y, var_x)`` of the displacement PDF per band.
+    """``(var_y, var_x)`` of the displacement PDF per band, and whether each sits at its bound.
 
     Least squares of the band's cross-correlation map ``C`` on ``alpha (A * k_y k_x)``, where
     ``k_y, k_x`` are discrete kernels with the PDF's exact mean and variance (:func:`_kernel`):
@@ -997,16 +1084,27 @@ def _conv_fit(C, A, pi, pj, sy, sx, n_taps=2):
     20-45 %). Points are those of the map whose model needs only shifts of ``A`` inside it.
     A's zero-shift value (the sensor-noise spike) is replaced first by the Gaussian
     interpolation of its four neighbours when that is lower.
+
+    ``n_taps`` (one value or ``(rows, columns)``): the kernel of an axis is ``n`` 3-tap
+    factors, ``2 n + 1`` taps, whose variance is bounded by ``n - 1`` px^2 (with ``|mean| <=
+    1``, so that the factors stay non-negative); the fit uses the ``2 (s - n) + 1`` points
+    per axis of a map searched +-``s``. Returns ``(var, at_bound)``: ``var`` (n, 2) NaN where
+    the fit failed, ``at_bound`` (n, 2) True where the variance is at its upper bound (the
+    PDF is at least that wide: censored, not measured).
     """
     from scipy.optimize import least_squares
 
     n, Hh, Ww = C.shape
-    r = n_taps
+    ry, rx = (int(n_taps[0]), int(n_taps[1])) if np.ndim(n_taps) else (int(n_taps),) * 2
     out = np.full((n, 2), np.nan)
-    ty = np.arange(r, Hh - r)
-    tx = np.arange(r, Ww - r)
+    at_bound = np.zeros((n, 2), dtype=bool)
+    if ry < 1 or rx < 1:
+        return out, at_bound
+    ty = np.arange(ry, Hh - ry)
+    tx = np.arange(rx, Ww - rx)
     if len(ty) == 0 or len(tx) == 0:
-        return out
+        return out, at_bound
+    lim = np.array([ry - 1.0, rx - 1.0])  # var/r + (mu/r)^2 <= 1 keeps the kernels >= 0
     for i in range(n):
         Ai = A[i].copy()
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -1019,32 +1117,36 @@ def _conv_fit(C, A, pi, pj, sy, sx, n_taps=2):
                 if np.isfinite(est):
                     Ai[sy, sx] = min(c0, est)
         target = C[i][np.ix_(ty, tx)]
-        # every shifted copy of A the model needs, (2r+1, 2r+1, len(ty), len(tx))
-        sh = np.empty((2 * r + 1, 2 * r + 1, len(ty), len(tx)))
-        for a_ in range(2 * r + 1):
-            for b_ in range(2 * r + 1):
-                sh[a_, b_] = Ai[np.ix_(ty - (a_ - r), tx - (b_ - r))]
+        # every shifted copy of A the model needs, (2ry+1, 2rx+1, len(ty), len(tx))
+        sh = np.empty((2 * ry + 1, 2 * rx + 1, len(ty), len(tx)))
+        for a_ in range(2 * ry + 1):
+            for b_ in range(2 * rx + 1):
+                sh[a_, b_] = Ai[np.ix_(ty - (a_ - ry), tx - (b_ - rx))]
 
         def resid(p, sh=sh, target=target):
-            ky = _kernel(p[0], p[2], r)
-            kx = _kernel(p[1], p[3], r)
+            ky = _kernel(p[0], p[2], ry)
+            kx = _kernel(p[1], p[3], rx)
             m = np.einsum("a,b,abij->ij", ky, kx, sh)
             return (p[4] * m - target).ravel()
 
-        lim = float(r)  # var/r + (mu/r)^2 <= 1 keeps the kernels non-negative
         p0 = [pi[i] - sy, pj[i] - sx, 0.1, 0.1, C[i, pi[i], pj[i]] / max(Ai[sy, sx], 1e-9)]
-        p0 = [float(np.clip(p0[0], -0.9, 0.9)), float(np.clip(p0[1], -0.9, 0.9)), 0.1, 0.1,
+        p0 = [float(np.clip(p0[0], -0.9, 0.9)), float(np.clip(p0[1], -0.9, 0.9)),
+              float(min(0.1, 0.5 * lim[0])), float(min(0.1, 0.5 * lim[1])),
               float(np.clip(p0[4], 1e-3, 9))]
+        if lim.min() <= 0:  # one 3-tap factor: no room for a variance on that axis
+            continue
         try:
             res = least_squares(
-                resid, p0, bounds=([-1, -1, 0, 0, 0], [1, 1, lim - 1, lim - 1, 10]),
+                resid, p0, bounds=([-1, -1, 0, 0, 0], [1, 1, lim[0], lim[1], 10]),
                 x_scale=[0.1, 0.1, 0.1, 0.1, 0.1],
             )
         except ValueError:
             continue
         if res.success:
             out[i] = (res.x[2], res.x[3])
-    return out
+            # at the bound: the fit wanted a wider kernel than the map allows
+            at_bound[i] = (res.active_mask[2:4] > 0) | (res.x[2:4] >= RMS_BOUND_FRACTION * lim)
+    return out, at_bound
 
 
 def _log_parabola_top(cm2, cm1, cp1, cp2):
@@ -1075,6 +1177,7 @@ def ensemble_result(
     min_fraction: float = 0.5,
     fluctuations: bool = True,
     fit_half_px: int = 2,
+    rms_taps=2,
 ) -> EnsembleField:
     """Peak and fluctuations of the summed maps per band of ``band_px`` strip rows.
 
@@ -1114,6 +1217,13 @@ def ensemble_result(
         Fit the widths (needs ``acc.auto``).
     fit_half_px : int
         Half size of the width fit's footprint.
+    rms_taps : int or (int, int)
+        3-tap factors of the RMS fit's kernel per axis ``(rows, columns)`` (:func:`_conv_fit`):
+        the PDF's variance is bounded by ``rms_taps - 1`` px^2 and the fit needs
+        ``search > rms_taps``. 2 (default) suits the +-4 px search of a last pass and bounds
+        the RMS at 1 px per pair; :func:`final_pass_plan` chooses both from a previous pass.
+        A band whose variance sits at the bound has NaN RMS and ``u_rms_censored`` /
+        ``v_rms_censored`` True (the fluctuation is at least ``sqrt(rms_taps - 1)`` px).
 
     Returns
     -------
@@ -1172,7 +1282,10 @@ def ensemble_result(
 
     u_rms = np.full(n, np.nan)
     v_rms = np.full(n, np.nan)
-    cw = aw = None
+    u_cens = np.zeros(n, dtype=bool)
+    v_cens = np.zeros(n, dtype=bool)
+    taps = (int(rms_taps[0]), int(rms_taps[1])) if np.ndim(rms_taps) else (int(rms_taps),) * 2
+    cw = aw = width_var = None
     if fluctuations and acc.auto:
         An = ncc(acc.Y, acc.KA, acc.DA, acc.DF)
         Sc = _gauss_cov(Cn, pic, pjc, fit_half_px, exclude_centre=True)
@@ -1180,7 +1293,8 @@ def ensemble_result(
         # the PDF's variances from C = alpha (A * kernel) (Gaussian widths of both peaks
         # were biased +20-45 % on grain textures); Sc keeps C's own fitted covariance for the
         # reported widths' tilt only
-        V = _conv_fit(Cn, An, pic, pjc, sy, sx)
+        V, at_bound = _conv_fit(Cn, An, pic, pjc, sy, sx, n_taps=rms_taps)
+        gauss_var = Sc[:, :2] - Sa[:, :2]  # the biased but unbounded estimate (the plan's)
         Sc = Sc.copy()
         Sc[:, 0] = Sa[:, 0] + V[:, 0]
         Sc[:, 1] = Sa[:, 1] + V[:, 1]
@@ -1190,8 +1304,12 @@ def ensemble_result(
         var_v = _row_spread(rows_w, np.where(valid, dy, np.nan), band)
         su2 = Sc[:, 1] - Sa[:, 1] - var_u
         sv2 = Sc[:, 0] - Sa[:, 0] - var_v
-        u_rms = np.where(valid, np.sqrt(np.clip(su2, 0, None)), np.nan)
-        v_rms = np.where(valid, np.sqrt(np.clip(sv2, 0, None)), np.nan)
+        u_cens = valid & at_bound[:, 1]
+        v_cens = valid & at_bound[:, 0]
+        u_rms = np.where(valid & ~u_cens, np.sqrt(np.clip(su2, 0, None)), np.nan)
+        v_rms = np.where(valid & ~v_cens, np.sqrt(np.clip(sv2, 0, None)), np.nan)
+        width_var = np.where(valid[:, None],
+                             gauss_var - np.stack([var_v, var_u], axis=1), np.nan)
         cw = np.sqrt(np.clip(Sc[:, :2], 0, None))
         aw = np.sqrt(np.clip(Sa[:, :2], 0, None))
     return EnsembleField(
@@ -1211,7 +1329,80 @@ def ensemble_result(
         n_rows=g.n_rows,
         cross_width_px=cw,
         auto_width_px=aw,
+        u_rms_censored=u_cens,
+        v_rms_censored=v_cens,
+        rms_bound_px=(math.sqrt(max(taps[0] - 1, 0)), math.sqrt(max(taps[1] - 1, 0))),
+        search_px=(sy, sx),
+        width_var_px2=width_var,
     )
+
+
+def final_pass_plan(field: EnsembleField, d_px: float, base_search=(4, 4)) -> dict:
+    """The search and RMS kernel per axis a pass needs for the fluctuations ``field`` measured.
+
+    The RMS fit (:func:`_conv_fit`) bounds the PDF's variance by ``n_taps - 1`` px^2 and
+    needs a map of ``+-(n_taps + fit half size)`` px: with the default +-4 px and 2 factors
+    a fluctuation above 1 px per pair reads 1 px. Per axis and valid band, the variance to
+    hold is the measured one times :data:`RMS_PLAN_MARGIN` where the fit was free, and, where
+    it sat at its bound (censored), the larger of twice the bound and the Gaussian-width
+    estimate ``width_var_px2`` (not bounded by the kernel; it read low on wide PDFs
+    measured on a +-4 px map). The widest over the bands (a running median over 5 bands
+    first, so that one band's failed fit does not set the plan) gives
+    ``n_taps = ceil(var) + 1`` (at least 2) and the search ``n_taps`` plus
+    :data:`RMS_FIT_HALF_PX` (2 px for 2 factors, up to 4 for more). Fluctuations within
+    ``1 / RMS_PLAN_MARGIN`` px^2 keep ``base_search`` and 2 factors: the default pass, so the
+    same mean profile. The search is bounded by :data:`RMS_SEARCH_MAX_D` grains (a pass's
+    cost grows with its lags) and :data:`RMS_SEARCH_MAX_PX`; bands still wider are censored
+    by :func:`ensemble_result`.
+
+    A plan made from a censored field is a lower bound: run a pass with it (on a subsample)
+    and plan again until the plan stops growing (``analyze`` does, on its pilot pairs).
+
+    Parameters
+    ----------
+    field : EnsembleField
+        A pass's result with ``fluctuations=True``.
+    d_px : float
+        Grain diameter, strip px.
+    base_search : (int, int)
+        The search when the fluctuations are small (the default last pass's).
+
+    Returns
+    -------
+    dict
+        ``search_px`` (rows, columns), ``rms_taps`` (rows, columns), ``width_var_px2`` (the
+        variances planned for, rows then columns), ``censored`` (per axis: bands of
+        ``field`` at their bound), ``capped`` (per axis: the search hit its bound).
+    """
+    if field.width_var_px2 is None:
+        raise InputError("final_pass_plan needs a field with fluctuations (ensemble_result)")
+    ok = field.valid
+    o = np.argsort(field.z_px[ok])
+    cap = max(max(base_search), RMS_SEARCH_MAX_PX, int(math.ceil(RMS_SEARCH_MAX_D * d_px)))
+    out = {k: [] for k in ("search_px", "rms_taps", "width_var_px2", "censored", "capped")}
+    for axis, rms, cens in ((0, field.v_rms_px, field._censored("v")),
+                            (1, field.u_rms_px, field._censored("u"))):
+        bound2 = field.rms_bound_px[axis] ** 2
+        gauss = np.nan_to_num(field.width_var_px2[:, axis], nan=0.0)
+        need = np.where(cens, np.maximum(2.0 * max(bound2, 0.5), gauss),
+                        RMS_PLAN_MARGIN * np.nan_to_num(rms, nan=0.0) ** 2)
+        w = need[ok][o]
+        if len(w) >= 5:
+            w = np.array([np.median(w[max(0, i - 2): i + 3]) for i in range(len(w))])
+        var = max(float(np.max(w)) if len(w) else 0.0, 0.0)
+        taps = max(2, int(math.ceil(var)) + 1)
+        half = min(RMS_FIT_HALF_PX[1], max(RMS_FIT_HALF_PX[0], taps))
+        search = max(int(base_search[axis]), taps + half)
+        capped = search > cap
+        if capped:
+            search = cap
+            taps = max(2, cap - half)
+        out["search_px"].append(search)
+        out["rms_taps"].append(taps)
+        out["width_var_px2"].append(var)
+        out["censored"].append(int(cens[ok].sum()))
+        out["capped"].append(bool(capped))
+    return {k: tuple(v) for k, v in out.items()}
 
 
 def _row_spread(rows_c, f, band):
@@ -1234,7 +1425,8 @@ def to_profile(field: EnsembleField, z_edges_m):
 
     A bin's ``vx_m_s`` is the mean of the valid bands whose centre falls in it; ``vx_std_m_s``
     is the ensemble fluctuation RMS (the mean of the bands' ``vx_rms_m_s``: the flow's
-    fluctuation, comparable with the pair mode's std of the vectors); ``vx_sem_m_s`` is the
+    fluctuation, comparable with the pair mode's std of the vectors; NaN when a band of the
+    bin is censored, :func:`ensemble_result`'s ``rms_taps``); ``vx_sem_m_s`` is the
     spread of the bands' values over the bin divided by ``sqrt(n_bands)`` (a lower bound: bands
     overlap and share the same pairs); ``n`` is the number of pairs. Band values stay available
     from :meth:`EnsembleField.per_z`.
@@ -1251,6 +1443,7 @@ def to_profile(field: EnsembleField, z_edges_m):
     out = {k: np.full(nb, np.nan) for k in ("vx", "vxs", "vxe", "vz", "vzs", "vze")}
     n = np.zeros(nb, dtype=np.int64)
     nband = np.zeros(nb, dtype=np.int64)
+    n_cens = {"vxs": 0, "vzs": 0}
     for i in range(nb):
         s = ok & (idx == i)
         m = int(s.sum())
@@ -1259,8 +1452,13 @@ def to_profile(field: EnsembleField, z_edges_m):
             continue
         vx, vz = field.vx_m_s[s], field.vz_m_s[s]
         out["vx"][i], out["vz"][i] = vx.mean(), vz.mean()
-        for key, rms in (("vxs", field.vx_rms_m_s[s]), ("vzs", field.vz_rms_m_s[s])):
-            out[key][i] = np.nanmean(rms) if np.isfinite(rms).any() else np.nan
+        for key, rms, cens in (("vxs", field.vx_rms_m_s[s], field._censored("u")[s]),
+                               ("vzs", field.vz_rms_m_s[s], field._censored("v")[s])):
+            # a censored band is the widest of its bin: the others' mean would read low
+            if cens.any():
+                n_cens[key] += 1
+            elif np.isfinite(rms).any():
+                out[key][i] = np.nanmean(rms)
         out["vxe"][i] = vx.std(ddof=1) / math.sqrt(m) if m > 1 else np.nan
         out["vze"][i] = vz.std(ddof=1) / math.sqrt(m) if m > 1 else np.nan
         n[i] = int(field.n_pairs[s].max())
@@ -1279,5 +1477,6 @@ def to_profile(field: EnsembleField, z_edges_m):
         n_vectors_offered=int(len(field.valid)),
         n_vectors_valid=int(field.valid.sum()),
         n_pairs=n_pairs,
-        attrs={"method": "ensemble", "band_px": field.band_px},
+        attrs={"method": "ensemble", "band_px": field.band_px,
+               "vx_rms_censored_bins": n_cens["vxs"], "vz_rms_censored_bins": n_cens["vzs"]},
     )
