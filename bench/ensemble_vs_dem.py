@@ -19,8 +19,10 @@ states say, computed apart from any image or PIV code (``drumpiv.dem.fluctuation
   interval: 40 r wide, 1.5 r layers, instantaneous velocities), interpolated to the bins.
 
 It also estimates the ensemble's noise floor (bins deep in the solid-body part, where the
-texture truth is below 0.25 px per frame) and flags the bins at the RMS fit's ceiling (1 px per
-frame: ``drumpiv.piv.ensemble._conv_fit`` bounds the PDF's variance by ``n_taps - 1`` px^2).
+texture truth is below 0.25 px per frame), reads the RMS fit's bound of the run
+(``drumpiv.piv.ensemble._conv_fit`` bounds the PDF's variance by ``n_taps - 1`` px^2; analyze
+plans ``n_taps`` from the pilot pairs, ``run.json`` ``ensemble[0].plan``) and counts the bins
+whose RMS was censored at it (NaN).
 
 Usage (``nice``, one worker; a few minutes, most of it the DEM)::
 
@@ -50,8 +52,10 @@ HERE = Path(__file__).resolve().parent
 FLOOR_TRUTH_PX = 0.25
 #: ... and above this fraction of H (the rows at the wall are cut by the rim mask).
 FLOOR_Z_MIN_H = 0.05
-#: The ensemble RMS fit's ceiling in px per frame (variance bound n_taps - 1 = 1 px^2).
-RMS_CEILING_PX = 1.0
+#: Bins whose texture truth is above this many px per frame are the "flowing" zone (where the
+#: RMS fit of the +-4 px search, bounded at 1 px per frame, read its bound: from 0.62 H on the
+#: 60 r film).
+FLOWING_TRUTH_PX = 0.9
 
 
 def simulate(workdir: Path, args, reuse: bool) -> Path:
@@ -117,8 +121,6 @@ def ensemble_wide(video: Path, truth: dict, edges: np.ndarray, search_px: int,
     factors (variance bound ``n_taps - 1`` px^2 instead of 1); the surfaces are the truth's
     per-frame lines (``frames_theta_deg``, ``frames_H_m``), not ``detect_surface``'s.
     """
-    from functools import partial
-
     import cv2
 
     from drumpiv.camera.drum_frame import DrumFrame
@@ -145,19 +147,14 @@ def ensemble_wide(video: Path, truth: dict, edges: np.ndarray, search_px: int,
     band = max(1, int(round(0.1 * geom.d_px)))
     dt = 1.0 / truth["fps"]
     pred = None
-    conv_fit = E._conv_fit
-    E._conv_fit = partial(conv_fit, n_taps=n_taps)  # the kernel's reach, for this check only
-    try:
-        for search, last in ((first, False), ((4, 4), False), ((search_px, search_px), True)):
-            acc = E.EnsembleAccumulator(geom, pred, search, auto=last)
-            for k in range(n - 1 if last else min(n - 1, 60)):
-                acc.add(*E.extract_ensemble_strips(
-                    frames[k], frames[k + 1], geom, 0.5 * (th[k] + th[k + 1]),
-                    truth["rotation"], (Hs[k], Hs[k + 1]), predictor=acc.predictor))
-            field = E.ensemble_result(acc, band, dt, fluctuations=last)
-            pred = field.predictor()
-    finally:
-        E._conv_fit = conv_fit
+    for search, last in ((first, False), ((4, 4), False), ((search_px, search_px), True)):
+        acc = E.EnsembleAccumulator(geom, pred, search, auto=last)
+        for k in range(n - 1 if last else min(n - 1, 60)):
+            acc.add(*E.extract_ensemble_strips(
+                frames[k], frames[k + 1], geom, 0.5 * (th[k] + th[k + 1]),
+                truth["rotation"], (Hs[k], Hs[k + 1]), predictor=acc.predictor))
+        field = E.ensemble_result(acc, band, dt, fluctuations=last, rms_taps=n_taps)
+        pred = field.predictor()
     prof = E.to_profile(field, edges)
     return pd.DataFrame({"z_m": prof.z_m, "vx_m_s": prof.vx_m_s, "vx_std_m_s": prof.vx_std_m_s})
 
@@ -194,12 +191,14 @@ def _floor(rms, tex, sel):
 
 
 def compare(ens: pd.DataFrame, bands: pd.DataFrame, pairs: pd.DataFrame, tb: pd.DataFrame,
-            truth: dict, wide: pd.DataFrame | None = None, wide_n_taps: int = 0) -> dict:
-    """Per bin table and summary by zone: ratios, noise floor, ceiling, the wide check.
+            truth: dict, wide: pd.DataFrame | None = None, wide_n_taps: int = 0,
+            rms_bound_px: float = 1.0) -> dict:
+    """Per bin table and summary by zone: ratios, noise floor, censored bins, the wide check.
 
     Zones: ``bed`` (the floor bins: texture truth below ``FLOOR_TRUTH_PX``, above
-    ``FLOOR_Z_MIN_H``), ``capped`` (a band of the bin, ``profile_bands.csv``, at the 1 px
-    ceiling) and ``between`` (the rest).
+    ``FLOOR_Z_MIN_H``), ``flowing`` (texture truth above ``FLOWING_TRUTH_PX``) and
+    ``between`` (the rest). ``censored``: a band of the bin (``profile_bands.csv``) had its
+    RMS fit at the bound (the bin's RMS is NaN).
     """
     H = float(truth["H_m"])
     px_m_s = truth["m_per_px"] * truth["fps"]  # 1 px per frame in m/s
@@ -214,20 +213,23 @@ def compare(ens: pd.DataFrame, bands: pd.DataFrame, pairs: pd.DataFrame, tb: pd.
                     np.nan)
     e = ens["vx_std_m_s"].to_numpy(float)
     tex = tb["std_texture_m_s"].to_numpy(float)
-    ceiling = RMS_CEILING_PX * px_m_s
-    # a bin is capped when any of its bands sits at the ceiling (its mean is then pulled down)
+    ceiling = rms_bound_px * px_m_s
+    # a bin is censored when any of its bands sat at the fit's bound (its RMS is NaN)
     bz = bands["z_m"].to_numpy(float)
-    at_cap = bands["vx_rms_m_s"].to_numpy(float) >= 0.99 * ceiling
+    at_cap = (bands["vx_rms_censored"].to_numpy(bool) if "vx_rms_censored" in bands
+              else bands["vx_rms_m_s"].to_numpy(float) >= 0.99 * ceiling)
     bidx = np.searchsorted(edges, bz, side="right") - 1
     capped = np.zeros(len(z), dtype=bool)
     capped[np.unique(bidx[at_cap & (bidx >= 0) & (bidx < len(z))])] = True
     zH = z / H
-    bed = (tex < FLOOR_TRUTH_PX * px_m_s) & (zH > FLOOR_Z_MIN_H) & np.isfinite(e) & ~capped
-    between = ~bed & ~capped & (zH > FLOOR_Z_MIN_H) & np.isfinite(e) & np.isfinite(tex)
-    zone = np.where(bed, "bed", np.where(capped, "capped", np.where(between, "between", "")))
+    ok = (zH > FLOOR_Z_MIN_H) & np.isfinite(tex)
+    bed = (tex < FLOOR_TRUTH_PX * px_m_s) & ok & np.isfinite(e)
+    flowing = (tex >= FLOWING_TRUTH_PX * px_m_s) & ok
+    between = ok & ~bed & ~flowing
+    zone = np.where(bed, "bed", np.where(flowing, "flowing", np.where(between, "between", "")))
     floor, e_corr = _floor(e, tex, bed)
     table = pd.DataFrame({
-        "z_m": z, "z_over_H": zH, "zone": zone, "ens_rms_m_s": e,
+        "z_m": z, "z_over_H": zH, "zone": zone, "censored": capped, "ens_rms_m_s": e,
         "ens_rms_floor_removed_m_s": e_corr, "pairs_std_m_s": pstd,
         "texture_std_m_s": tex, "window_std_m_s": tb["std_window_m_s"].to_numpy(float),
         "window_std_centres_m_s": tb["window_std_centres_m_s"].to_numpy(float),
@@ -263,14 +265,15 @@ def compare(ens: pd.DataFrame, bands: pd.DataFrame, pairs: pd.DataFrame, tb: pd.
 
     ratios = [c for c in table.columns if c.startswith("ratio_")]
     zones = {}
-    for name, sel in (("bed", bed), ("between", between), ("capped", capped)):
-        zones[name] = {"n_bins": int(sel.sum()),
+    for name, sel in (("bed", bed), ("between", between), ("flowing", flowing)):
+        zones[name] = {"n_bins": int(sel.sum()), "n_censored": int((sel & capped).sum()),
                        "z_over_H": [float(zH[sel].min()), float(zH[sel].max())]
                        if sel.any() else None,
                        # [median, min, max] over the zone's bins
                        **{c: med(c, sel) for c in ratios}}
     summary = {
-        "px_per_frame_m_s": px_m_s, "rms_ceiling_m_s": ceiling, "noise_floor_m_s": floor,
+        "px_per_frame_m_s": px_m_s, "rms_ceiling_m_s": ceiling, "rms_bound_px": rms_bound_px,
+        "n_censored_bins": int(capped.sum()), "noise_floor_m_s": floor,
         "noise_floor_px": floor / px_m_s, "wide_rms_ceiling_m_s": wide_ceiling,
         "wide_noise_floor_m_s": wide_floor, "zones": zones,
         "window_over_texture_std": float(np.nanmedian(table["window_std_m_s"]
@@ -315,8 +318,9 @@ def figure(table: pd.DataFrame, summary: dict, truth: dict, path: Path) -> None:
         ax.axvline(summary["wide_rms_ceiling_m_s"], color="0.6", lw=0.8, ls="-.")
         ax.text(summary["wide_rms_ceiling_m_s"], 0.75, " wide check's\n ceiling", fontsize=7,
                 color="0.4")
-    ax.text(summary["rms_ceiling_m_s"], 0.45, " fit ceiling\n 1 px/frame", fontsize=7,
-            color="0.3", va="bottom")
+    ax.text(summary["rms_ceiling_m_s"], 0.45,
+            f" fit bound\n {summary['rms_bound_px']:.2g} px/frame", fontsize=7, color="0.3",
+            va="bottom")
     ax.axvline(summary["noise_floor_m_s"], color="0.6", lw=0.8, ls=":")
     ax.text(summary["noise_floor_m_s"], 0.9, " noise\n floor", fontsize=7, color="0.4")
     ax.set_xlabel("v_x fluctuation (m/s)")
@@ -344,11 +348,11 @@ def figure(table: pd.DataFrame, summary: dict, truth: dict, path: Path) -> None:
                      label="wide check / texture std")
         ax2.plot(t["ratio_grain_inst"], zh, ":", color="C3", label="ensemble / per-grain std")
     ax2.axvline(1, color="0.5", lw=0.8)
-    capped = summary["zones"]["capped"]["z_over_H"]
-    for y in ([capped[0]] if capped else []):
+    flowing = summary["zones"]["flowing"]["z_over_H"]
+    for y in ([flowing[0]] if flowing else []):
         if y is not None:
             ax2.axhline(y, color="0.4", lw=0.8, ls="-.")
-            ax2.text(0.05, y + 0.01, "capped above", fontsize=7, color="0.3")
+            ax2.text(0.05, y + 0.01, "flowing (truth > 0.9 px) above", fontsize=7, color="0.3")
     ax2.set_xlim(0, 3)
     ax2.set_xlabel("ratio")
     ax2.legend(fontsize=7, loc="lower right")
@@ -402,9 +406,13 @@ def main(argv=None) -> int:
     wide = (ensemble_wide(video, truth, edges, args.wide_search_px, args.wide_n_taps)
             if args.wide_search_px > 0 else None)
     bands = pd.read_csv(video.parent / "analysis-ensemble" / "profile_bands.csv")
-    res = compare(ens, bands, pairs, tb, truth, wide, args.wide_n_taps)
+    run = json.loads((video.parent / "analysis-ensemble" / "run.json").read_text())
+    plan = run["ensemble"][0].get("plan", {"rms_taps": [2, 2]})  # older runs: 2 factors
+    bound = math.sqrt(plan["rms_taps"][1] - 1)  # v_x: the strip's columns
+    res = compare(ens, bands, pairs, tb, truth, wide, args.wide_n_taps, bound)
     s, t = res["summary"], res["table"]
     s["wide_search_px"], s["wide_n_taps"] = args.wide_search_px, args.wide_n_taps
+    s["plan"] = plan
     if args.figure is not None:
         figure(t, s, truth, args.figure)
     setup = {k: v for k, v in vars(args).items()
@@ -429,7 +437,7 @@ def main(argv=None) -> int:
     pd.set_option("display.width", 220)
     cols = ["z_over_H", "ens_rms_m_s", "texture_std_m_s", "window_std_m_s",
             "grain_std_inst_m_s", "dem_layer_std_m_s", "pairs_std_m_s", "ratio_texture",
-            "ratio_window", "zone"] + (["ens_wide_rms_m_s"] if wide is not None else [])
+            "ratio_window", "zone", "censored"] + (["ens_wide_rms_m_s"] if wide is not None else [])
     print(t[cols].round(4).to_string())
     print(json.dumps(_round(s), indent=1))
     print(f"wrote {args.out}" + (f" and {args.figure}" if args.figure else ""), file=sys.stderr)

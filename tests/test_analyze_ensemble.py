@@ -168,3 +168,27 @@ def test_irregular_timestamps_are_refused(video, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "irregular" in err and "--mode pairs" in err
     assert not (out / "run.json").exists() and not (out / "profile.csv").exists()
+
+
+def test_a_surface_faster_than_the_first_search_is_measured(tmp_path, monkeypatch):
+    """The failure class of issue #21's 960 px DEM film on a small synth video (13 fps: the
+    surface moves ~27 px = 1.8 d per frame): pass 1 (+-21 px) misses the top bands, pass 2
+    finds them up to 4 px further, and that predictor plus the last pass's search left the
+    grid's margins ("search (4, 4) px plus the predictor leaves the strip's margins"). Now
+    the last pass's grid holds it."""
+    path = tmp_path / "fast.mp4"
+    write_synth_video(path, _params(fps=13.0, duration_s=2.0))
+    settings = AnalyzeSettings(jobs=1, mode="ensemble", **BASE)
+    res = analyze([path], settings, checksums=False)
+    rec = res.condition.runs[0].ensemble
+    assert rec["passes"][-1]["margins_px"][1] > rec["geometry_px"][1]
+    assert np.isfinite(res.condition.profile.vx_m_s).sum() >= 10
+    # the grid as it was (fixed margins, the +-4 px last pass): the refusal, reproduced
+    import drumpiv.piv.ensemble as E
+
+    monkeypatch.setattr(E, "fit_geometry", lambda g, p, s: (g, p))
+    monkeypatch.setattr(E, "final_pass_plan", lambda f, d, b=(4, 4): {
+        "search_px": (4, 4), "rms_taps": (2, 2), "width_var_px2": (0.0, 0.0),
+        "censored": (0, 0), "capped": (False, False)})
+    with pytest.raises(Exception, match=r"search \(4, 4\) px plus the predictor"):
+        analyze([path], settings, checksums=False)

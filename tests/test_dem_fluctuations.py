@@ -175,13 +175,12 @@ def test_wide_check_follows_the_texture_std_in_the_flowing_layer(chain):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "the ensemble RMS fit bounds the PDF's variance by n_taps - 1 = 1 px^2 "
-    "(drumpiv.piv.ensemble._conv_fit): in the flowing layer, where the DEM's texture std is "
-    "1-2.5 px per frame, it reads 1 px (median 0.70 of the truth here, 0.64 on the 60 r "
-    "bench)"))
 def test_ensemble_rms_follows_the_texture_std_in_the_flowing_layer(chain):
     rec, t = chain
     sel = (t["zone"] != "bed") & (t["z_over_H"] > 0.45) & (t["z_over_H"] < 0.95)
     ratio = t["ratio_texture"][sel].dropna()
+    # the last pass's search and RMS kernel follow the fluctuations (final_pass_plan): before,
+    # the fit's 1 px^2 bound read 0.70 here, 0.64 on the 60 r bench (now 1.21 there)
     assert 0.8 <= ratio.median() <= 1.25, ratio.describe()
+    # a bin at the fit's bound is NaN, never a value at the bound
+    assert (t["censored"].astype(bool) <= t["ens_rms_m_s"].isna()).all()

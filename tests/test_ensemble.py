@@ -308,3 +308,69 @@ def test_fluctuations_against_pair_std_on_a_synth_video(tmp_path):
     assert res.sum() >= 4
     ratio = ep.vx_std_m_s[res] / pp.vx_std_m_s[res]
     assert np.all(np.abs(ratio - 1) <= 0.15), ratio
+
+
+def test_fit_geometry_widens_the_margins_and_keeps_the_grid(geom, uniform_pairs):
+    """A predictor faster than the grid's margins (issue #21: a pass 2 finding the top bands
+    beyond pass 1's search) gets a wider grid whose rows keep their z and columns their x_s."""
+    assert E.fit_geometry(geom, None, (4, 4)) == (geom, None)
+    u = np.full(geom.n_rows, float(geom.margin_px - 2))
+    v = np.linspace(-5.0, 5.0, geom.n_rows)
+    pred = E.RowPredictor(u, v)
+    with pytest.raises(InputError, match="fit_geometry"):
+        E.EnsembleAccumulator(geom, pred, (4, 4))
+    g2, p2 = E.fit_geometry(geom, pred, (4, 4))
+    assert g2.margin_px >= geom.margin_px + 3 and g2.row_pad_px >= 10
+    E.EnsembleAccumulator(g2, p2, (4, 4))  # accepted
+    dr = g2.row_pad_px - geom.row_pad_px
+    dc = g2.margin_px - geom.margin_px
+    np.testing.assert_array_equal(g2.z_px[dr : dr + geom.n_rows], geom.z_px)
+    np.testing.assert_array_equal(g2.x_s_px[dc : dc + geom.n_cols], geom.x_s_px)
+    np.testing.assert_allclose(p2.v_px[dr : dr + geom.n_rows], v)
+    assert np.all(p2.v_px[:dr] == v[0]) and np.all(p2.v_px[dr + geom.n_rows :] == v[-1])
+    # frame A's strip is the same image on the same (z, x_s)
+    a, b = uniform_pairs[0]
+    s1, _, m1, _ = E.extract_ensemble_strips(a, b, geom, THETA, ROT, H * M)
+    s2, _, m2, _ = E.extract_ensemble_strips(a, b, g2, THETA, ROT, H * M)
+    np.testing.assert_array_equal(s2[dr : dr + geom.n_rows, dc : dc + geom.n_cols], s1)
+    np.testing.assert_array_equal(m2[dr : dr + geom.n_rows, dc : dc + geom.n_cols], m1)
+
+
+def test_rms_above_one_px_is_censored_then_measured_with_a_plan(geom):
+    """Per-pair displacements with sigma_u = 1.8 px: the default last pass (+-4 px, 2 kernel
+    factors, variance bound 1 px^2) flags the bands as censored (NaN, not 1 px); the search
+    final_pass_plan chooses from them measures sigma_u within 15 %."""
+    rng = np.random.default_rng(11)
+    du = 2.3 + rng.normal(0, 1.8, 40)
+    dz = 0.4 + rng.normal(0, 0.3, 40)
+    pairs = [_pair(x, y, seed=300 + i) for i, (x, y) in enumerate(zip(du, dz, strict=True))]
+    f, _ = _multipass(geom, pairs, band=40, step=20)
+    ok = f.valid & (f.z_px > 0.15 * H) & (f.z_px < 0.85 * H)
+    assert ok.sum() >= 4
+    assert f.u_rms_censored[ok].all() and np.isnan(f.u_rms_px[ok]).all()
+    assert not f.v_rms_censored[ok].any()
+    prof = E.to_profile(f, np.linspace(0.2 * H * M, 0.8 * H * M, 4))
+    assert np.isnan(prof.vx_std_m_s).all() and np.isfinite(prof.vz_std_m_s).all()
+    assert prof.attrs["vx_rms_censored_bins"] == 3
+    assert np.isfinite(prof.vx_m_s).all()  # the mean is measured
+    plan = E.final_pass_plan(f, geom.d_px)
+    assert plan["censored"][1] > 0 and plan["search_px"][0] == 4  # v: the default
+    pred, g = f.predictor(), geom
+    for _ in range(3):  # as analyze: widen while the fit sits at its bound
+        g, p = E.fit_geometry(g, pred, plan["search_px"])
+        acc = E.EnsembleAccumulator(g, predictor=p, search_px=plan["search_px"])
+        for a, b in pairs:
+            acc.add_frames(a, b, THETA, ROT, H * M)
+        f2 = E.ensemble_result(acc, 40, 1.0, step_px=20, rms_taps=plan["rms_taps"])
+        nxt = E.final_pass_plan(f2, g.d_px)
+        if not any(nxt["censored"]):
+            break
+        plan, pred = nxt, f2.predictor()
+    ok2 = f2.valid & (f2.z_px > 0.15 * H) & (f2.z_px < 0.85 * H)
+    assert ok2.sum() >= 4 and not f2.u_rms_censored[ok2].any()
+    ur, vr = np.median(f2.u_rms_px[ok2]), np.median(f2.v_rms_px[ok2])
+    assert abs(ur / du.std() - 1) < 0.15, (ur, du.std(), plan)
+    assert abs(vr / dz.std() - 1) < 0.15, (vr, dz.std())
+    # the wider search leaves the mean where the default one found it
+    m1 = np.median(f.u_px[ok])
+    assert abs(np.median(f2.u_px[ok2]) - m1) < 0.02

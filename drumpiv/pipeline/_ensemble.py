@@ -237,7 +237,7 @@ def _ensemble_finish(record: dict) -> dict:
 def _censored_warnings(field, record: dict) -> list[dict]:
     """The ``ensemble_rms_censored`` warning: bands whose fluctuation RMS fit sat at its
     bound (the RMS is NaN there and in the bins that hold them, not a value at the bound)."""
-    from drumpiv.piv.ensemble import RMS_SEARCH_MAX_D, RMS_SEARCH_MAX_PX
+    from drumpiv.piv.ensemble import RMS_SEARCH_MAX_PX
 
     out = []
     plan = record["plan"]
@@ -253,9 +253,8 @@ def _censored_warnings(field, record: dict) -> list[dict]:
         why = (f"the last pass searched +-{field.search_px[axis]} px with a kernel bound of "
                f"{bound:.2g} px per pair ({bound * px_m_s:.3g} m/s)")
         if plan["capped"][axis]:
-            why += (f", the widest the plan allows (max({RMS_SEARCH_MAX_PX} px, "
-                    f"{RMS_SEARCH_MAX_D:g} d); the pilot pairs asked for a variance of "
-                    f"{plan['width_var_px2'][axis]:.3g} px^2)")
+            why += (f", the widest the plan allows ({RMS_SEARCH_MAX_PX} px; the pilot pairs "
+                    f"asked for a variance of {plan['width_var_px2'][axis]:.3g} px^2)")
         out.append({
             "code": "ensemble_rms_censored",
             "message": f"the {name} fluctuation RMS of {n} of {int(field.valid.sum())} bands "

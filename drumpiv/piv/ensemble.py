@@ -79,11 +79,10 @@ RMS_FIT_HALF_PX = (2, 4)
 #: A measured (not censored) variance is planned for with this factor: the last pass, over
 #: every pair, must not find the band at the bound the pilot pairs kept it below.
 RMS_PLAN_MARGIN = 1.25
-#: Largest last-pass search per axis: ``RMS_SEARCH_MAX_D`` grains, and at least
-#: ``RMS_SEARCH_MAX_PX`` strip px (a pass's cost grows with its lags, ``(2 s + 1)^2``: +-16 px
-#: costs ~13x the default +-4 px; on the 60 r DEM film it holds all but the top 0.6 d).
-#: Wider fluctuations are censored (flagged), not measured.
-RMS_SEARCH_MAX_D = 1.0
+#: Largest last-pass search per axis, strip px: a pass's cost grows with its lags,
+#: ``(2 s + 1)^2`` (+-16 px on both axes costs ~13x the default +-4 px); it holds a variance
+#: of 11 px^2 (3.3 px per pair; on the 60 r DEM film all but the top 0.6 d). Wider
+#: fluctuations are censored (flagged), not measured.
 RMS_SEARCH_MAX_PX = 16
 
 #: strip px under the surface always left out: the rows a resampling reads across the
@@ -1344,16 +1343,16 @@ def final_pass_plan(field: EnsembleField, d_px: float, base_search=(4, 4)) -> di
     needs a map of ``+-(n_taps + fit half size)`` px: with the default +-4 px and 2 factors
     a fluctuation above 1 px per pair reads 1 px. Per axis and valid band, the variance to
     hold is the measured one times :data:`RMS_PLAN_MARGIN` where the fit was free, and, where
-    it sat at its bound (censored), the larger of twice the bound and the Gaussian-width
-    estimate ``width_var_px2`` (not bounded by the kernel; it read low on wide PDFs
-    measured on a +-4 px map). The widest over the bands (a running median over 5 bands
+    it sat at its bound (censored), the Gaussian-width estimate ``width_var_px2`` (not
+    bounded by the kernel, but noisy: it read low on the DEM's wide PDFs on a +-4 px map,
+    and up to 140 px^2 on a synth video's surface bands) held between twice and four times
+    the bound. The widest over the bands (a running median over 5 bands
     first, so that one band's failed fit does not set the plan) gives
     ``n_taps = ceil(var) + 1`` (at least 2) and the search ``n_taps`` plus
     :data:`RMS_FIT_HALF_PX` (2 px for 2 factors, up to 4 for more). Fluctuations within
     ``1 / RMS_PLAN_MARGIN`` px^2 keep ``base_search`` and 2 factors: the default pass, so the
-    same mean profile. The search is bounded by :data:`RMS_SEARCH_MAX_D` grains (a pass's
-    cost grows with its lags) and :data:`RMS_SEARCH_MAX_PX`; bands still wider are censored
-    by :func:`ensemble_result`.
+    same mean profile. The search is bounded by :data:`RMS_SEARCH_MAX_PX` (a pass's cost
+    grows with its lags); bands still wider are censored by :func:`ensemble_result`.
 
     A plan made from a censored field is a lower bound: run a pass with it (on a subsample)
     and plan again until the plan stops growing (``analyze`` does, on its pilot pairs).
@@ -1378,13 +1377,14 @@ def final_pass_plan(field: EnsembleField, d_px: float, base_search=(4, 4)) -> di
         raise InputError("final_pass_plan needs a field with fluctuations (ensemble_result)")
     ok = field.valid
     o = np.argsort(field.z_px[ok])
-    cap = max(max(base_search), RMS_SEARCH_MAX_PX, int(math.ceil(RMS_SEARCH_MAX_D * d_px)))
+    cap = max(max(base_search), RMS_SEARCH_MAX_PX)
     out = {k: [] for k in ("search_px", "rms_taps", "width_var_px2", "censored", "capped")}
     for axis, rms, cens in ((0, field.v_rms_px, field._censored("v")),
                             (1, field.u_rms_px, field._censored("u"))):
         bound2 = field.rms_bound_px[axis] ** 2
         gauss = np.nan_to_num(field.width_var_px2[:, axis], nan=0.0)
-        need = np.where(cens, np.maximum(2.0 * max(bound2, 0.5), gauss),
+        b2 = max(bound2, 0.5)
+        need = np.where(cens, np.clip(gauss, 2.0 * b2, 4.0 * b2),
                         RMS_PLAN_MARGIN * np.nan_to_num(rms, nan=0.0) ** 2)
         w = need[ok][o]
         if len(w) >= 5:
