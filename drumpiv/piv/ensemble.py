@@ -14,6 +14,7 @@ Order of use (one pass = one sweep over the pairs, or a subsample for the first 
     geom = ensemble_strip_geometry(drum, d_m, slice_width_m, H_max_m)
     pred = None
     for search in (first_pass_search(geom.d_px), (4, 4), (4, 4)):
+        geom, pred = fit_geometry(geom, pred, search)   # margins for predictor + search
         acc = EnsembleAccumulator(geom, predictor=pred, search_px=search)
         for each pair (chunks may use their own accumulators, then ``merge``):
             a, b, ma, mb = extract_ensemble_strips(fa, fb, geom, theta, rotation, H_sigma_m,
@@ -22,6 +23,11 @@ Order of use (one pass = one sweep over the pairs, or a subsample for the first 
         field = ensemble_result(acc, band_px=..., dt_s=dt)
         pred = field.predictor()        # per-row predictor for the next pass
     rows = field.per_z()                # fine bands; to_profile(field, z_edges_m) -> Profile
+
+Fluctuations wider than 1 px per pair need a wider last search and kernel: ``plan =
+final_pass_plan(field, geom.d_px)`` on a pass with the autocorrelation, then the last pass
+with ``plan["search_px"]`` and ``ensemble_result(..., rms_taps=plan["rms_taps"])`` (bands
+still at the fit's bound are censored: NaN RMS, ``u_rms_censored``/``v_rms_censored``).
 
 Details, equations and measurements: ``docs/ensemble.md``.
 """
