@@ -4,6 +4,8 @@ import inspect
 import subprocess
 import sys
 
+import pytest
+
 from drumpiv import __version__
 from drumpiv.cli import main
 
@@ -34,6 +36,34 @@ def test_entry_point_runs_as_a_program():
     )
     assert res.returncode == 0
     assert __version__ in res.stdout
+
+
+_WORKER_SCRIPT = """
+import multiprocessing
+import sys
+from concurrent.futures import ProcessPoolExecutor
+
+from drumpiv.cli import _mark_main_as_package
+
+if __name__ == "__main__":
+    if sys.argv[1] == "mark":
+        _mark_main_as_package()
+    ctx = multiprocessing.get_context("forkserver")
+    with ProcessPoolExecutor(1, mp_context=ctx) as ex:
+        print(ex.submit(eval, "'drumpiv.cli' in __import__('sys').modules").result())
+"""
+
+
+@pytest.mark.parametrize("how, cli_in_worker", [("mark", "False"), ("plain", "True")])
+def test_workers_of_the_console_script_do_not_import_the_cli(tmp_path, how, cli_in_worker):
+    """A script run as the console script is (a file that imports drumpiv.cli): its workers
+    re-run it before their first task unless :func:`_entry` marked it as a package's main."""
+    script = tmp_path / "drumpiv_script.py"
+    script.write_text(_WORKER_SCRIPT)
+    res = subprocess.run([sys.executable, str(script), how], capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.split() == [cli_in_worker]
 
 
 def _plain(text: str) -> str:

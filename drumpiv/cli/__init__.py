@@ -81,4 +81,26 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _entry() -> None:
+    """The ``drumpiv`` console script: :func:`main`, once the script is marked as this
+    package's ``__main__`` (:func:`_mark_main_as_package`)."""
+    _mark_main_as_package()
     sys.exit(main())
+
+
+def _mark_main_as_package() -> None:
+    """Name the running console script ``drumpiv.cli.__main__`` for multiprocessing.
+
+    A worker started by fork server or spawn re-runs the parent's main script before its first
+    task (:func:`multiprocessing.spawn.prepare`), unless the parent's ``__main__`` was a
+    package's ``__main__`` module (as with ``python -m drumpiv.cli``): for the console script
+    that meant ``from drumpiv.cli import _entry`` in every worker of ``analyze``, typer, rich
+    and the nine command modules (~100 modules, 0.05-0.13 s of CPU per worker), which no task
+    uses. The script holds nothing a task needs. Left alone when ``__main__`` already has a
+    module spec (``python -m``) or is not a file (the interpreter's prompt, ``-c``).
+    """
+    from importlib.machinery import ModuleSpec
+
+    main_module = sys.modules.get("__main__")
+    if (main_module is not None and getattr(main_module, "__spec__", None) is None
+            and getattr(main_module, "__file__", None)):
+        main_module.__spec__ = ModuleSpec("drumpiv.cli.__main__", None)
