@@ -46,10 +46,13 @@ def release_freed_memory() -> None:
 #: (measured: peak RSS of the largest process 364 -> 327 MB at 720p, PSS of all 767 -> 650 MB,
 #: figures 0.6 -> 0.25 s), where each worker importing it for its figure paid it again.
 #: Not OpenPIV's ``openpiv.pyprocess`` (:data:`FFT_MODULES`): the default pass never uses it.
+#: ``scipy.ndimage``: the PIV's fill of unknown nodes imports it (in a function, for the
+#: processes that never run the PIV) in the first chunk of every pass; imported here once,
+#: not by each worker (measured: 0.11 s of CPU and 21 modules per worker).
 WORKER_MODULES = ["drumpiv.pipeline._pairs", "drumpiv.pipeline._ensemble",
                   "drumpiv.pipeline.figure_plan", "drumpiv.piv.strip",
                   "drumpiv.surface.detect", "drumpiv.surface._kernels", "drumpiv.piv._kernels",
-                  "drumpiv.piv.profile",
+                  "drumpiv.piv.profile", "scipy.ndimage",
                   "drumpiv.piv.ensemble", "drumpiv.pipeline._preload", "drumpiv.figures.analysis"]
 #: What a pass that correlates with OpenPIV's circular FFT imports besides
 #: (:func:`drumpiv.piv.strip.uses_circular_fft`: an unbinned first pass, small grains or
