@@ -140,3 +140,42 @@ def test_omega_across_dropped_or_repeated_frames(tmp_path, kind):
     speed = _measure(video, truth, drum)
     assert speed.n_frames_retimed >= 1
     assert speed.omega_rad_s == pytest.approx(truth["omega_rad_s"], rel=BAR)
+
+
+def test_each_frame_is_decoded_once_and_the_mean_images_are_reused(tmp_path, monkeypatch):
+    """The measurement decodes each of its frames once (the first estimate's serve the long
+    baseline), none that the mean image handed over, and measures the same Omega."""
+    from drumpiv.camera import video as V
+    from drumpiv.pipeline.drum_speed import frames_to_keep, measure_drum_speed
+    from drumpiv.surface.detect import detect_surface
+    from drumpiv.synthetic.synth import write_synth_video
+
+    video = tmp_path / "run.mp4"
+    truth = write_synth_video(video, small_synth_params(omega_rad_s=4 * RPM, duration_s=1.5))
+    drum = DrumFrame(tuple(truth["center_px"]), truth["radius_px"], truth["m_per_px"])
+    decoded = []
+    iter_range = V.FrameSource.iter_range
+
+    def counted(self, start, stop, step=1):
+        for i, frame in iter_range(self, start, stop, step):
+            decoded.append(i)
+            yield i, frame
+
+    def measure(src, frames=None):
+        line = detect_surface(src.read(0), drum, grain_diameter_m=truth["d_m"])
+        decoded.clear()
+        return measure_drum_speed(src, drum, theta_rad=line.theta_rad,
+                                  rotation=truth["rotation"], H_m=line.H_m, d_m=truth["d_m"],
+                                  frames=frames)
+
+    monkeypatch.setattr(V.FrameSource, "iter_range", counted)
+    alone = measure(open_frames(video))
+    assert alone is not None and len(decoded) == len(set(decoded))
+    src = open_frames(video)
+    keep = {"wanted": set(frames_to_keep(src, V.mean_image_frames(src, max_span_s=2.0)))}
+    V.mean_image(src, max_span_s=2.0, keep=keep)
+    frames = {i: f for i, f in keep.items() if i != "wanted"}
+    assert len(frames) >= 24
+    reused = measure(src, frames)
+    assert reused == alone
+    assert not set(decoded) & set(frames)

@@ -4,7 +4,9 @@ Takes an open frame source, the drum, the surfaces sampled before the pass and t
 diameter; decodes the first frames of the selection (a few for a first estimate, then as many
 as a long baseline needs: ~0.05 rad of drum turn plus :data:`~drumpiv.piv.drum_speed.N_PAIRS`
 frames) and gives a :class:`~drumpiv.piv.drum_speed.DrumSpeed`, or None when the deep bed
-cannot be followed.
+cannot be followed. Each of those frames is decoded once: the ones the mean image of the rim
+search already decoded are handed over (:data:`KEEP_FRAMES`), the first estimate's frames
+are reused by the long baseline, and the rest are decoded in one forward sweep.
 """
 
 from __future__ import annotations
@@ -21,22 +23,64 @@ __all__ = [
 N_FIRST = 4
 #: Different gaps of the long-baseline pairs.
 N_GAPS = 4
+#: The selection's first frames that the mean image's frames hand over to the measurement
+#: when they are consecutive (:func:`frames_to_keep`), at most, and the memory they may take,
+#: MB: 41 frames at 4 rpm and 60 fps, ~84 at 1 rpm; the rest are decoded.
+KEEP_FRAMES = 64
+KEEP_MB = 64.0
 
 
-def _strips(source, drum, positions, bands, layouts, theta_rad, rotation):
+def frames_to_keep(source, decoded: range) -> range:
+    """The frames among ``decoded`` (absolute indices, e.g. the mean image's,
+    :func:`drumpiv.camera.video.mean_image_frames`) worth keeping for
+    :func:`measure_drum_speed`: the selection's first frames when ``decoded`` holds them
+    consecutively (as many as :data:`KEEP_FRAMES` and :data:`KEEP_MB` allow), else none.
+
+    The measurement reads consecutive frames from the start of the selection; a mean image
+    that decodes every frame of its span from there has already decoded them.
+    """
+    sel = source.frame_indices
+    if not len(decoded) or decoded.step != sel.step or decoded.start != sel.start:
+        return range(0)
+    frame_mb = float(np.prod(source.shape)) * np.dtype(source.dtype).itemsize / 2**20
+    n = min(KEEP_FRAMES, int(KEEP_MB / max(frame_mb, 1e-9)), len(decoded))
+    return decoded[:max(n, 0)]
+
+
+def _strips(source, drum, positions, bands, layouts, theta_rad, rotation, decoded,
+            keep=range(0)):
+    """The bed strips and times of the selection's ``positions``.
+
+    ``decoded``: ``{index: frame}`` already decoded; the frames from the first one missing
+    there on are decoded in one forward sweep (a decoder left just before them goes on
+    without a seek), and those of them in ``keep`` (absolute indices) are added to it.
+    """
     from drumpiv.piv.drum_speed import bed_strip
 
+    def _strip(frame):
+        return [bed_strip(frame, drum, theta_rad=theta_rad, rotation=rotation, z_m=zb,
+                          x_s_m=lay[0])
+                for zb, lay in zip(bands, layouts, strict=True)]
+
+    sel = source.frame_indices[positions.start:positions.stop]
     strips, times = {}, {}
-    for idx, frame in source.iter_positions(positions.start, positions.stop):
-        strips[idx] = [bed_strip(frame, drum, theta_rad=theta_rad, rotation=rotation, z_m=zb,
-                                 x_s_m=lay[0])
-                       for zb, lay in zip(bands, layouts, strict=True)]
-        times[idx] = source.time_s(idx)
+    n_have = 0
+    for idx in sel:
+        if idx not in decoded:
+            break
+        strips[idx], times[idx] = _strip(decoded[idx]), source.time_s(idx)
+        n_have += 1
+    rest = sel[n_have:]
+    if len(rest):
+        for idx, frame in source.iter_range(rest.start, rest.stop, rest.step):
+            strips[idx], times[idx] = _strip(frame), source.time_s(idx)
+            if idx in keep:
+                decoded[idx] = frame
     return strips, times
 
 
 def measure_drum_speed(source, drum: DrumFrame, *, theta_rad: float, rotation: str,
-                       H_m: float, d_m: float):
+                       H_m: float, d_m: float, frames: dict | None = None):
     """Omega from the deep bed of the selection's first frames, or None.
 
     Parameters
@@ -47,6 +91,9 @@ def measure_drum_speed(source, drum: DrumFrame, *, theta_rad: float, rotation: s
         The surface line (the sampled surfaces' median angle) and the rotation sense.
     H_m, d_m : float
         Bed height at Sigma and grain diameter, metres.
+    frames : dict, optional
+        ``{absolute index: frame}`` of the selection's first frames already decoded (the mean
+        image's, :func:`frames_to_keep`): not decoded again. Left unchanged.
 
     Returns
     -------
@@ -66,8 +113,11 @@ def measure_drum_speed(source, drum: DrumFrame, *, theta_rad: float, rotation: s
     # first estimate: consecutive frames, each strip as long as the chord allows
     wide = [ds.strip_layout(drum, d_m, zb, ds.max_slide_m(drum, d_m, zb), tolerance=0.0)
             for zb in bands]
+    # the first estimate's frames serve the long baseline again: kept, not decoded twice
+    decoded = dict(frames or {})
+    first_at = source.frame_indices[:N_FIRST + 1]
     strips, times = _strips(source, drum, range(0, N_FIRST + 1), bands, wide, theta_rad,
-                            rotation)
+                            rotation, decoded, keep=first_at)
     idx = sorted(strips)
     consecutive = list(zip(idx[:-1], idx[1:], strict=True))
     first, _ = ds.drum_speed_from_strips(strips, times, consecutive, drum, bands, wide)
@@ -92,7 +142,8 @@ def measure_drum_speed(source, drum: DrumFrame, *, theta_rad: float, rotation: s
     layouts = [ds.strip_layout(drum, d_m, zb, omega0 * top * dt_frame * (R - zc))
                for zb, zc in zip(bands, z_c, strict=True)]
     strips, times = _strips(source, drum, range(0, top + n_pairs), bands, layouts, theta_rad,
-                            rotation)
+                            rotation, decoded)
+    del decoded
     idx = sorted(strips)
     retimed = 0
     if getattr(source, "regular_timing", True):

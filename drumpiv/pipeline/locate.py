@@ -153,6 +153,18 @@ def _sample_indices(source, settings: AnalyzeSettings, n_samples: int = 25,
     return sel[: n_samples * min_step : min_step]
 
 
+def _omega_frames(source, settings: AnalyzeSettings) -> range:
+    """The frames of the mean image that the measurement of Omega reads too, to be kept when
+    the mean image decodes them (:func:`drumpiv.pipeline.drum_speed.frames_to_keep`); none
+    when the rim is not found on the video (no mean image)."""
+    if not rim_from_video(settings):
+        return range(0)
+    from drumpiv.camera.video import mean_image_frames
+    from drumpiv.pipeline.drum_speed import frames_to_keep
+
+    return frames_to_keep(source, mean_image_frames(source, max_span_s=mean_span_s(settings)))
+
+
 def _sample_surfaces(source, drum: DrumFrame, settings: AnalyzeSettings, at: range, *,
                      frames=None, executor=None):
     """The free surface on the frames ``at`` near the start of the selection (before the main

@@ -29,6 +29,7 @@ from drumpiv.pipeline._output_imports import _preload_output_modules
 from drumpiv.pipeline._pairs import _ChunkResult, _ChunkTask
 from drumpiv.pipeline.locate import (
     DrumLocation,
+    _omega_frames,
     _rotation_sense,
     _sample_indices,
     _sample_surfaces,
@@ -198,7 +199,8 @@ def measure_video(
     _read_excluded(settings.mask, source.shape)  # a mask of the wrong size: said at once
     t_open = time.perf_counter()
     sample_at = _sample_indices(source, settings)
-    kept = {"wanted": set(sample_at)}
+    omega_at = _omega_frames(source, settings)  # Omega's frames: decoded once, here
+    kept = {"wanted": set(sample_at) | set(omega_at)}
     loc = locate_drum(source, settings, keep=kept)  # one forward sweep: see mean_image
     release_freed_memory()  # the rim search's images (~150 MB at 1080p) before the ring's
     t_drum = time.perf_counter()
@@ -214,6 +216,7 @@ def measure_video(
         import_on_workers(executor, FFT_MODULES, _n_jobs(settings.jobs))
     still_ref = _still_reference(source, sample_at, decoded,
                                  (settings.grain_diameter_m or 0.0) * drum.px_per_m)
+    omega_frames = {i: kept[i] for i in omega_at if i in kept}
     del decoded, kept
     release_freed_memory()
     t_sample = time.perf_counter()
@@ -230,7 +233,9 @@ def measure_video(
         )
     rotation, rotation_source = _rotation_sense(source, samples, settings, loc.rotation)
     given_omega = settings.omega_rad_s
-    settings, speed, t_omega = _resolve_omega(source, drum, settings, samples, rotation)
+    settings, speed, t_omega = _resolve_omega(source, drum, settings, samples, rotation,
+                                              omega_frames)
+    del omega_frames
     d_m = settings.grain_diameter_m
     if d_m * drum.px_per_m < 3:
         raise InputError(
@@ -457,15 +462,17 @@ def _resolve_grain(source, drum, settings: AnalyzeSettings, sample_at, decoded):
     return replace(settings, grain_diameter_m=est.d_m), est
 
 
-def _resolve_omega(source, drum, settings: AnalyzeSettings, samples, rotation):
+def _resolve_omega(source, drum, settings: AnalyzeSettings, samples, rotation, frames=None):
     """Omega measured on the deep bed (always), and the settings with a drum speed: the given
-    one, or the measured one. Returns ``(settings, speed or None, seconds)``."""
+    one, or the measured one. Returns ``(settings, speed or None, seconds)``. ``frames``: the
+    selection's first frames the mean image decoded (``{index: frame}``), not decoded again."""
     from dataclasses import replace
 
     from drumpiv.pipeline.unknowns import measure_omega
 
     t0 = time.perf_counter()
-    speed = measure_omega(source, drum, samples, rotation, settings.grain_diameter_m)
+    speed = measure_omega(source, drum, samples, rotation, settings.grain_diameter_m,
+                          frames=frames)
     if settings.omega_rad_s is None:
         if speed is None:
             raise InputError(

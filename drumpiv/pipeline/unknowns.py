@@ -66,9 +66,11 @@ def grain_warning(est) -> dict:
     }
 
 
-def measure_omega(source, drum: DrumFrame, samples, rotation: str, d_m: float):
+def measure_omega(source, drum: DrumFrame, samples, rotation: str, d_m: float, *,
+                  frames: dict | None = None):
     """Omega from the deep bed (:func:`drumpiv.pipeline.drum_speed.measure_drum_speed`), on
-    the surface line of the sampled frames (their median angle and height), or None."""
+    the surface line of the sampled frames (their median angle and height), or None.
+    ``frames``: the selection's first frames already decoded (``{index: frame}``)."""
     from drumpiv.pipeline.drum_speed import measure_drum_speed
 
     ok = [s for s in samples if s.ok]
@@ -77,7 +79,7 @@ def measure_omega(source, drum: DrumFrame, samples, rotation: str, d_m: float):
     theta = float(np.median([s.theta_rad for s in ok]))
     H = np.array([s.H_sigma_m if math.isfinite(s.H_sigma_m) else s.H_m for s in ok])
     return measure_drum_speed(source, drum, theta_rad=theta, rotation=rotation,
-                              H_m=float(np.median(H)), d_m=d_m)
+                              H_m=float(np.median(H)), d_m=d_m, frames=frames)
 
 
 def omega_warnings(given_rad_s: float | None, speed, *, source: str = "--omega-rpm") -> list:
