@@ -25,26 +25,41 @@ N_FIRST = 4
 N_GAPS = 4
 #: The selection's first frames that the mean image's frames hand over to the measurement
 #: when they are consecutive (:func:`frames_to_keep`), at most, and the memory they may take,
-#: MB: 41 frames at 4 rpm and 60 fps, ~84 at 1 rpm; the rest are decoded.
+#: MB; with Omega given, only as many as a measurement at 90 % of it would read (41 frames at
+#: 4 rpm and 60 fps: kept through the rim search, each frame adds to the process's peak
+#: memory). The rest, if any, are decoded.
 KEEP_FRAMES = 64
 KEEP_MB = 64.0
 
 
-def frames_to_keep(source, decoded: range) -> range:
+def frames_to_keep(source, decoded: range, omega_rad_s: float | None = None) -> range:
     """The frames among ``decoded`` (absolute indices, e.g. the mean image's,
     :func:`drumpiv.camera.video.mean_image_frames`) worth keeping for
     :func:`measure_drum_speed`: the selection's first frames when ``decoded`` holds them
-    consecutively (as many as :data:`KEEP_FRAMES` and :data:`KEEP_MB` allow), else none.
+    consecutively (:data:`KEEP_FRAMES`, or with the given ``omega_rad_s`` as many as its long
+    baseline reads), else none; none either when they take more than :data:`KEEP_MB`
+    (1080p: 43 frames at 4 rpm, 85 MB).
 
     The measurement reads consecutive frames from the start of the selection; a mean image
     that decodes every frame of its span from there has already decoded them.
     """
+    from drumpiv.piv import drum_speed as ds
+
     sel = source.frame_indices
     if not len(decoded) or decoded.step != sel.step or decoded.start != sel.start:
         return range(0)
+    n = min(KEEP_FRAMES, len(decoded))
+    if omega_rad_s is not None and omega_rad_s > 0:
+        # the long baseline's gap is at most the target turn's (the strips may shorten it)
+        gap = ds.baseline_frames(0.9 * omega_rad_s, sel.step / source.fps,
+                                 max_turn_rad=ds.TARGET_TURN_RAD)
+        n = min(n, gap + N_GAPS + ds.N_PAIRS)
     frame_mb = float(np.prod(source.shape)) * np.dtype(source.dtype).itemsize / 2**20
-    n = min(KEEP_FRAMES, int(KEEP_MB / max(frame_mb, 1e-9)), len(decoded))
-    return decoded[:max(n, 0)]
+    if n * frame_mb > KEEP_MB:
+        # all or nothing: the frames past the kept ones are reached by a seek, which decodes
+        # again from the key frame before them, the kept ones included
+        return range(0)
+    return decoded[:n]
 
 
 def _strips(source, drum, positions, bands, layouts, theta_rad, rotation, decoded,

@@ -162,7 +162,8 @@ def _omega_frames(source, settings: AnalyzeSettings) -> range:
     from drumpiv.camera.video import mean_image_frames
     from drumpiv.pipeline.drum_speed import frames_to_keep
 
-    return frames_to_keep(source, mean_image_frames(source, max_span_s=mean_span_s(settings)))
+    return frames_to_keep(source, mean_image_frames(source, max_span_s=mean_span_s(settings)),
+                          omega_rad_s=settings.omega_rad_s)
 
 
 def _sample_surfaces(source, drum: DrumFrame, settings: AnalyzeSettings, at: range, *,
