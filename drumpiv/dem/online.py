@@ -75,7 +75,7 @@ def _revolutions(drum_angle_rad) -> np.ndarray:
 
 
 def fallback_theta_deg(time_s, theta_quick_deg, omega_rad_s: float) -> float:
-    """Mean quick theta (:func:`~drumpiv.dem.solver.quick_theta_deg`) from one revolution on.
+    """Mean quick theta (:func:`~drumpiv.dem.quick_theta.quick_theta_deg`) from one revolution on.
 
     Or from half the run if it is shorter; the summary's theta when the analysis failed.
     """
@@ -193,7 +193,7 @@ class OnlineAnalysis:
         stops the analysis, not the run: :attr:`error` keeps why, :meth:`result` raises it,
         and the table goes on (time, quick theta, wall force).
         """
-        from drumpiv.dem.solver import quick_theta_deg  # noqa: PLC0415  (solver imports us)
+        from drumpiv.dem.quick_theta import quick_theta_deg  # noqa: PLC0415
 
         t0 = time.perf_counter()
         k = self.n_done

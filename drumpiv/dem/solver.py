@@ -33,6 +33,7 @@ import numpy as np
 
 from drumpiv.camera.drum_frame import ROTATIONS
 from drumpiv.dem import kernels
+from drumpiv.dem.quick_theta import quick_theta_deg
 from drumpiv.dem.shapes import cross_shape, polydisperse_radii
 from drumpiv.errors import DrumpivError, InputError
 from drumpiv.units import rpm_to_rad_s
@@ -865,30 +866,6 @@ def _append_grains(sysm: DemSystem, X, Y, angles, radii, vx0) -> None:
 
 
 # A minimal free-surface angle (the full analysis is drumpiv.dem.analysis)
-
-
-def quick_theta_deg(x_m, y_m, R_m: float, r_mean_m: float, chord_fraction: float = 0.6) -> float:
-    """Free-surface angle (degrees, magnitude) from the top grain centre per column.
-
-    Columns of width ``2 r̄`` over the central ``chord_fraction`` of the chord; a least-squares
-    line through the highest centre of each column. For tests and progress only.
-    """
-    x = np.asarray(x_m, dtype=float)
-    y = np.asarray(y_m, dtype=float)
-    half = chord_fraction * R_m * 0.8
-    edges = np.arange(-half, half + 1e-12, 2.0 * r_mean_m)
-    idx = np.digitize(x, edges) - 1
-    xs, ys = [], []
-    for k in range(edges.size - 1):
-        sel = idx == k
-        if np.any(sel):
-            j = np.argmax(np.where(sel, y, -np.inf))
-            xs.append(x[j])
-            ys.append(y[j])
-    if len(xs) < 3:
-        return float("nan")
-    slope = np.polyfit(xs, ys, 1)[0]
-    return float(np.degrees(np.arctan(abs(slope))))
 
 
 # A whole run: fill, rotate, save states, checkpoint
