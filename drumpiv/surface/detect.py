@@ -512,10 +512,30 @@ def _chord_of_curve(u, w, a, b, min_dev_px: float, n_samples: int = 64):
     n_min = 8
     if len(u) < n_min:
         return None
-    um, us = float(_sum(u) / len(u)), float(u.max() - u.min()) or 1.0
+    r0 = w - (a + b * u)
+    # A cheap look first (most surfaces are straight, and the cubic costs ~0.15 ms): the means
+    # of the residuals in 8 stretches along the chord, less their own line, and the scatter
+    # about those means. A curve that passes both tests below shows at least half of its
+    # deviation in these means, and its scatter within a stretch is about its roughness.
+    lo_u, span = float(u.min()), float(u.max() - u.min()) or 1.0
+    k = np.minimum(((u - lo_u) * (8.0 / span)).astype(np.intp), 7)
+    cnt = np.bincount(k, minlength=8)
+    if np.count_nonzero(cnt) >= 4:
+        has = cnt > 0
+        c = np.maximum(cnt, 1)
+        mean_all = np.bincount(k, weights=r0, minlength=8) / c
+        mid = (np.bincount(k, weights=u, minlength=8) / c)[has]
+        mean = mean_all[has]
+        dm, dr = mid - mid.mean(), mean - mean.mean()
+        slope = float(dm @ dr) / max(float(dm @ dm), 1e-300)
+        dev_b = float(np.abs(dr - slope * dm).max())
+        within = r0 - mean_all[k]
+        rms_in = math.sqrt(float(within @ within) / len(within))
+        if dev_b < 0.5 * min_dev_px or dev_b < 0.5 * S_CHORD_ROUGHNESS * rms_in:
+            return None
+    um, us = float(_sum(u) / len(u)), span
     un = (u - um) / us
     V = _vander(un, 4)
-    r0 = w - (a + b * u)
     wt = None
     for _ in range(3):
         p = _polyfit(un, r0, 3, wt, V)
