@@ -141,3 +141,18 @@ def test_the_workers_import_only_what_the_default_pass_uses(tmp_path):
     if pid in done:  # that worker ran an import task (both may have gone to one worker)
         assert {"openpiv.pyprocess", "scipy.signal"} <= set(after)
     assert not {"pandas", "xarray", "dask"} & set(after)
+
+
+def test_a_script_without_a_main_guard_is_told_so(monkeypatch):
+    """A worker imports the user's script; a top-level drumpiv call there would start a second
+    run (its --out locked by the first, the pool broken). multiprocessing marks that import
+    with ``_inheriting``: drumpiv then refuses, naming the fix."""
+    import multiprocessing
+
+    from drumpiv.errors import UsageError
+    from drumpiv.pipeline.pool import refuse_inside_worker
+
+    refuse_inside_worker()  # the main process: nothing to say
+    monkeypatch.setattr(multiprocessing.current_process(), "_inheriting", True, raising=False)
+    with pytest.raises(UsageError, match='__name__ == "__main__"'):
+        refuse_inside_worker()

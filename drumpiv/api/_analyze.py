@@ -166,8 +166,9 @@ def analyze(*videos, out=None, setup=None, progress: Callable[[str, int, int], N
     >>> a = drumpiv.analyze("sample_data/demo.mp4")  # its drumpiv.toml gives d and the drum
     >>> a.fit["z0_over_H"], a.profile.head()                        # doctest: +SKIP
     """
-    from drumpiv.pipeline.pool import worker_pool
+    from drumpiv.pipeline.pool import refuse_inside_worker, worker_pool
 
+    refuse_inside_worker()
     if not videos:
         raise InputError("give at least one video")
     try:

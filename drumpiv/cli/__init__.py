@@ -69,9 +69,13 @@ def main(argv: list[str] | None = None) -> int:
         if debug:
             raise
         what = escape(str(exc).rstrip("."))
+        hint = ("Re-run with --debug for the traceback, and please report it.")
+        if type(exc).__name__ == "BrokenProcessPool":  # a worker died: say where to look first
+            hint = ("A worker process died: if a message above says drumpiv was started again "
+                    "inside a worker, your script needs `if __name__ == \"__main__\":`; "
+                    "otherwise the machine may be out of memory (try --jobs 1). " + hint)
         err_console.print(  # one line, as every message (see drumpiv.cli._app.LineConsole)
-            f"[bold red]internal error:[/bold red] {type(exc).__name__}: {what}. "
-            "Re-run with --debug for the traceback, and please report it.",
+            f"[bold red]internal error:[/bold red] {type(exc).__name__}: {what}. {hint}",
             highlight=False,
         )
         return 1

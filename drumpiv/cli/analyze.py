@@ -129,7 +129,7 @@ def analyze(
     json_mode(as_json)
     from drumpiv.io import output_lock
     from drumpiv.pipeline.outputs import default_out_dir
-    from drumpiv.pipeline.pool import worker_pool
+    from drumpiv.pipeline.pool import refuse_inside_worker, worker_pool
     from drumpiv.pipeline.timing import process_age_s
     from drumpiv.piv.config import (
         calibration_piv_table,
@@ -181,6 +181,7 @@ def analyze(
         console.print(f"set-up: {setup_used}")
     if out is None:
         out = default_out_dir(videos)
+    refuse_inside_worker()  # a script without a __main__ guard, imported by a worker
     hold(output_lock(out))  # a second run into the same --out refuses now, not after the work
     with Progress(
         TextColumn("[bold]{task.description}"),

@@ -62,6 +62,30 @@ WORKER_MODULES = ["drumpiv.pipeline._pairs", "drumpiv.pipeline._ensemble",
 FFT_MODULES = ["openpiv.pyprocess"]
 
 
+def refuse_inside_worker() -> None:
+    """Raise :class:`~drumpiv.errors.UsageError` when called while a worker process (or the
+    fork server) imports the user's script.
+
+    Every worker imports the main script as ``__mp_main__``; a script that calls drumpiv at
+    its top level then starts a second run there, which finds the first one's lock on its
+    ``--out`` ("being written by another drumpiv run") and breaks the pool
+    (``BrokenProcessPool``): two messages that point away from the cause.
+    """
+    import multiprocessing
+    import sys
+
+    # ``_inheriting``: multiprocessing's own flag while a child imports the main script (its
+    # spawn start method refuses new processes then, with the same advice)
+    if (getattr(multiprocessing.current_process(), "_inheriting", False)
+            or getattr(sys.modules.get("__main__"), "__name__", "") == "__mp_main__"):
+        from drumpiv.errors import UsageError
+
+        raise UsageError(
+            "drumpiv was started again inside one of its own worker processes: your script "
+            "calls it at its top level, and every worker imports the script. Put the call "
+            "under `if __name__ == \"__main__\":`, as for any use of multiprocessing")
+
+
 def process_pool(max_workers: int, modules=()) -> ProcessPoolExecutor:
     """A process pool whose workers fork from a clean fork server, started at once.
 
@@ -77,6 +101,7 @@ def process_pool(max_workers: int, modules=()) -> ProcessPoolExecutor:
     """
     import multiprocessing
 
+    refuse_inside_worker()
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload(WORKER_MODULES + [m for m in modules if m not in WORKER_MODULES])
     ex = ProcessPoolExecutor(max_workers=max_workers, mp_context=ctx)
