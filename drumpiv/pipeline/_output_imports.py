@@ -31,9 +31,13 @@ def _preload_output_modules() -> None:
             try:
                 importlib.import_module(name)
             except Exception:  # noqa: BLE001
-                # not installed (dask), or the interpreter is ending under this daemon thread:
-                # the output stage imports what it needs itself, and raises there if it must
-                # (an exception left to this thread would be reported as unhandled)
+                # not installed (dask): the output stage imports what it needs itself, and
+                # raises there if it must (an exception left to this thread would be reported
+                # as unhandled)
                 pass
 
-    threading.Thread(target=_load, name="drumpiv-preload", daemon=True).start()
+    # Not a daemon: a run that stops early (a refusal, an error) would otherwise end the
+    # interpreter while this thread is inside a C extension's import, and finalisation under
+    # it segfaults (random scene 018: the refusal printed, then exit -11). The interpreter
+    # waits for it instead, at most the imports' second.
+    threading.Thread(target=_load, name="drumpiv-preload", daemon=False).start()
