@@ -29,6 +29,9 @@ checkpoint without the sums) goes on there: its sums are taken from ``dem.nc`` w
 resumes, and its checkpoint, then holding them, is copied to ``OUT/<name>/`` when the
 process ends, from where the next session takes it up.
 
+The size series (:data:`SIZE_RUNS`: disks at 10 rpm, 100 r) runs after the six, or alone with
+``--only disks_R100_rpm10``.
+
 Run (an idle machine, both cores): ``PYTHONPATH=. .venv/bin/python bench/paper_queue.py
 --runs /work/dem_runs/paper150 --out docs/paper_runs``; ``--dry-run`` prints the plan, the
 state of each run and what it would take.
@@ -74,6 +77,11 @@ PAPER_RUNS = (
     RunSpec("eta0_R150_rpm2", 0.0, 2.0, save_fps=10.0),
     RunSpec("eta0.5_R150_rpm2", 0.5, 2.0, save_fps=10.0),
     RunSpec("eta0.9_R150_rpm2", 0.9, 2.0, save_fps=10.0),
+)
+#: the size series of the k-against-drum-size figure (disks, 10 rpm; 30 and 60 r were run by
+#: issue #12's lanes, 150 r is the first of PAPER_RUNS): ~4 000 disks, minutes
+SIZE_RUNS = (
+    RunSpec("disks_R100_rpm10", 0.0, 10.0, drum_radius_grains=100.0),
 )
 #: committed beside the config when a run is done
 RESULT_FILES = ("summary.json", "profiles.csv")
@@ -255,7 +263,8 @@ def main(argv=None) -> int:
     ap.add_argument("--rate-crosses", type=float, default=4e6,
                     help="particle-steps/s assumed for the estimate (crosses)")
     args = ap.parse_args(argv)
-    specs = [s for s in PAPER_RUNS if args.only is None or s.name in args.only.split(",")]
+    specs = [s for s in PAPER_RUNS + SIZE_RUNS
+             if args.only is None or s.name in args.only.split(",")]
     rows = run_queue(specs, Path(args.runs), Path(args.out), threads=args.threads,
                      checkpoint_every_s=args.checkpoint_every_s, nice=args.nice,
                      dry_run=args.dry_run, rate_disks=args.rate_disks,
