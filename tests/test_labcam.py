@@ -335,3 +335,32 @@ def test_an_h264_scene_encodes_to_the_same_file_every_time(tmp_path):
         write_lab_video(path, scene, truth_path=tmp_path / f"t{k}.json")
         digests.add(hashlib.sha1(path.read_bytes()).hexdigest())
     assert len(digests) == 1
+
+
+def test_a_level_line_seen_through_a_tilted_camera_gives_the_camera_roll():
+    """On a tilted camera (rim ellipse) the squeeze turns the level line on screen: its angle is
+    not the camera's roll (random scene 016: 0.22 deg apart, and theta off by as much). Turned
+    back through the measured ellipse, it is; and the drum frame built with that roll maps a
+    level line of the world (two points at one height) back to one height."""
+    from drumpiv.camera.calibration import roll_from_level_line, roll_through_ellipse
+    from drumpiv.camera.drum_frame import DrumFrame
+    from drumpiv.synthetic.labcam import lab_truth, world_to_screen
+
+    for roll, ratio, angle in ((0.0, 0.988, 70.0), (-2.5, 0.985, 20.0), (1.5, 0.99, 135.0)):
+        sc = replace(BASE, roll_deg=roll, axis_ratio=ratio, ellipse_angle_deg=angle,
+                     level_mark=True)
+        t = lab_truth(sc)
+        seen = roll_from_level_line(t["level_line_px"])
+        ell = t["rim_ellipse"]
+        phi = (-ell["angle_deg"]) % 180.0  # the truth's is clockwise on screen, drumpiv's CCW
+        assert abs(seen - roll) > 0.1  # the squeeze turns the line
+        got = roll_through_ellipse(seen, ell["axis_ratio"], phi)
+        assert got == pytest.approx(roll, abs=0.01)
+        drum = DrumFrame(tuple(t["center_px"]), t["radius_px"], 1e-3, roll_deg=got,
+                         axis_ratio=ell["axis_ratio"], ellipse_angle_deg=phi)
+        cx, cy = sc.center_px
+        level = world_to_screen(np.array([[cx - 100.0, cy + 40.0], [cx + 100.0, cy + 40.0]]), sc)
+        X, Y = drum.to_drum(level[:, 0], level[:, 1])
+        assert math.degrees(math.atan2(Y[1] - Y[0], X[1] - X[0])) == pytest.approx(0.0, abs=0.01)
+    with pytest.raises(ValueError):
+        roll_through_ellipse(1.0, 0.99, 0.0, "diagonal")

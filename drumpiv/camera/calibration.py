@@ -41,6 +41,7 @@ __all__ = [
     "FORMAT",
     "roll_from_level_line",
     "roll_from_plumb_line",
+    "roll_through_ellipse",
     "lens_turn_of_line_deg",
     "LEVEL_UNKNOWN",
     "MAX_ELLIPSE",
@@ -86,6 +87,37 @@ def roll_from_plumb_line(points) -> float:
     if dy < 0:
         dx, dy = -dx, -dy
     return math.degrees(math.atan2(-dx, dy))
+
+
+def roll_through_ellipse(line_roll_deg: float, axis_ratio: float, ellipse_angle_deg: float,
+                         line: str = "level") -> float:
+    """The camera roll that shows a level (or plumb) line where it was seen, on a tilted camera.
+
+    A :class:`~drumpiv.camera.drum_frame.DrumFrame` maps the drum frame to the screen by a
+    turn by ``roll_deg`` and then the rim ellipse's squeeze (``axis_ratio`` along the minor
+    axis, ``ellipse_angle_deg`` the major axis, CCW on screen). The squeeze turns every
+    direction but its axes, so a level line seen at ``line_roll_deg``
+    (:func:`roll_from_level_line`) is not turned by that roll: by up to ``(1 - q) / 2`` rad
+    (random scene 016: a rim ratio 0.9888, a level line at +0.21 deg from an unrolled camera,
+    and theta off by -0.22 deg when that angle was taken for the roll). Returned: the roll whose
+    turn followed by the squeeze carries the true horizontal (``line="level"``) or the upward
+    vertical (``line="plumb"``, ``line_roll_deg`` from :func:`roll_from_plumb_line`) onto the
+    line's direction on screen. Equal to ``line_roll_deg`` on a circular rim.
+    """
+    if line not in ("level", "plumb"):
+        raise ValueError(f"line must be level or plumb, got {line!r}")
+    q = float(axis_ratio)
+    if q == 1.0:
+        return float(line_roll_deg)
+    a, phi = math.radians(line_roll_deg), math.radians(ellipse_angle_deg)
+    c, s = math.cos(phi), math.sin(phi)
+    seen = (math.cos(a), math.sin(a)) if line == "level" else (-math.sin(a), math.cos(a))
+    # undo the squeeze: in the ellipse's axes, the minor component is divided by q
+    along, across = c * seen[0] + s * seen[1], (-s * seen[0] + c * seen[1]) / q
+    vx, vy = c * along - s * across, s * along + c * across
+    if line == "level":
+        return math.degrees(math.atan2(vy, vx))
+    return math.degrees(math.atan2(-vx, vy))
 
 
 #: Radial distortion assumed for an uncorrected lens when judging where a level or plumb

@@ -13,7 +13,13 @@ import math
 import os
 from dataclasses import dataclass
 
-from drumpiv.camera.calibration import MAX_ELLIPSE, Calibration, check_ellipse, given_rim
+from drumpiv.camera.calibration import (
+    MAX_ELLIPSE,
+    Calibration,
+    check_ellipse,
+    given_rim,
+    roll_through_ellipse,
+)
 from drumpiv.camera.drum_frame import DrumFrame
 from drumpiv.errors import InputError
 
@@ -95,6 +101,10 @@ def calibrate_video(
     roll_deg, roll_source : optional
         Camera roll (degrees, > 0: horizon turned CCW on screen) and how it was obtained
         (``"given"``, ``"level-line"``, ``"plumb-line"``); None: unknown (a level camera assumed).
+        A roll read from a line is the line's angle on screen: on a rim ellipse it is turned
+        back through the ellipse's squeeze
+        (:func:`~drumpiv.camera.calibration.roll_through_ellipse`) before it is used and
+        recorded; a given roll is used as it is.
     max_ellipse : float
         Largest ``1 - axis_ratio`` of a detected rim accepted (default 3 %).
     mask : path-like, optional
@@ -148,6 +158,10 @@ def calibrate_video(
         rim = _behind_ribs(rim, img, ext, drum_diameter_m)
         check_ellipse(rim.axis_ratio, max_ellipse, str(src.path))
         geometry_source = "detected"
+    if roll_deg is not None and roll_source in ("level-line", "plumb-line"):
+        # the line is seen through the rim's squeeze: the roll that puts it there on screen
+        roll_deg = roll_through_ellipse(roll_deg, rim.axis_ratio, rim.ellipse_angle_deg,
+                                        "level" if roll_source == "level-line" else "plumb")
     drum = DrumFrame(
         rim.center_px,
         rim.radius_px,
