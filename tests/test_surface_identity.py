@@ -77,8 +77,15 @@ CASES = {
 }
 
 
+#: Fields the detector gained after the reference was frozen: what it measures beside the line
+#: (the line itself, every field the reference has, must not change).
+NEW_FIELDS = ("above_px",)
+
+
 def assert_same(new: SurfaceLine, old, where: str) -> None:
     for f in fields(SurfaceLine):
+        if f.name in NEW_FIELDS:
+            continue
         a, b = getattr(new, f.name), getattr(old, f.name)
         if isinstance(b, float):
             same = (math.isnan(a) and math.isnan(b)) or a == b or abs(a - b) <= REL * abs(b)

@@ -78,6 +78,12 @@ class SurfaceLine:
         centre to the chord line), m; equals ``H_m`` on a straight surface.
     n_sigma : int
         Interface points that carried the local fit at Sigma.
+    above_px : float
+        Length along the central chord (pixels) where the interface stands more than
+        :data:`ABOVE_LINE_D` grain diameters above the line and the robust fit left it out:
+        the raised ends of a curved (S-shaped or bowed) surface whose curve stays within a
+        grain row, which the least-squares chord would follow (0 on a straight surface; NaN
+        without a line). :func:`drumpiv.pipeline.measure.surface_warnings` reads it.
     """
 
     theta_rad: float
@@ -93,6 +99,7 @@ class SurfaceLine:
     theta_sigma_rad: float = float("nan")
     H_sigma_m: float = float("nan")
     n_sigma: int = 0
+    above_px: float = float("nan")
 
     @property
     def theta_deg(self) -> float:
@@ -488,6 +495,14 @@ def _curve_agreement(s_pts, r_pts, s_px, r_px, is_bed, deg: int = 3) -> float:
     below = r_px > _polyval3(p, sp)
     return float(np.count_nonzero(below == is_bed) / max(len(is_bed), 1))
 
+
+#: Interface points left out by the robust line that stand more than this many grain
+#: diameters above it are counted in :attr:`SurfaceLine.above_px`. Measured on 12 frames each
+#: with the plain detector: none in any frame of the lab-camera clean, light_gradient-2 and
+#: colour-2 cases nor of random scenes 008, 016, 017 (holes, not bumps); 4-26 px in 11 of 12
+#: frames of random scene 023 (an S of 0.46 d and a bow of 0.75 d under rows 1.12 d apart:
+#: one grain raised at the chord's uphill end, theta -1.2 deg) and in 8 of 12 of scene 020.
+ABOVE_LINE_D = 0.5
 
 #: An interface whose smooth curve leaves its chord line by more than this many grain
 #: diameters (within the central chord) is curved: its chord is then the least-squares line
@@ -1002,6 +1017,8 @@ def detect_surface(
     res_all = (wdown - (a + b * u)) / norm  # every interface point, below the fitted line
     res = res_all[central]
     ri = res[inl]
+    # the bed above the line that the robust fit left out (one pass over the ~100 points)
+    above_px = float(np.count_nonzero((res < -ABOVE_LINE_D * grain_px) & ~inl)) * f
     resid = _rms_about_mean(ri) if n_inl else math.nan
     q = 0.0
     if curved_chord is not None:
@@ -1100,6 +1117,7 @@ def detect_surface(
         theta_sigma_rad=float(theta_sigma),
         H_sigma_m=float(H_sigma * m),
         n_sigma=int(n_sigma),
+        above_px=above_px,
     )
 
 

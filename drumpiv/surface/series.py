@@ -100,8 +100,8 @@ def surface_series(source, drum: DrumFrame, *, frames=None, **detect_kw) -> pd.D
     -------
     pandas.DataFrame
         Columns ``frame, time_s, theta_deg, H_m, ok, c_m, rises_to_the_right, n_inliers,
-        residual_px, curvature_1_m, theta_sigma_deg, H_sigma_m, roughness_px``; one row per
-        frame; units in ``df.attrs["units"]``.
+        residual_px, curvature_1_m, theta_sigma_deg, H_sigma_m, roughness_px, above_px``; one
+        row per frame; units in ``df.attrs["units"]``.
     """
     if frames is not None:
         it = source.iter_range(frames.start, frames.stop, frames.step)
@@ -133,6 +133,7 @@ SERIES_COLUMNS = (
     "theta_sigma_deg",
     "H_sigma_m",
     "roughness_px",
+    "above_px",
 )
 SERIES_UNITS = {
     "time_s": "s",
@@ -144,6 +145,7 @@ SERIES_UNITS = {
     "theta_sigma_deg": "deg",
     "H_sigma_m": "m",
     "roughness_px": "px",
+    "above_px": "px",
 }
 
 
@@ -163,6 +165,7 @@ def series_row(index: int, time_s: float, line: SurfaceLine) -> tuple:
         line.theta_sigma_deg,
         line.H_sigma_m,
         line.roughness_px,
+        line.above_px,
     )
 
 
