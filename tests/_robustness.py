@@ -77,10 +77,10 @@ ACCEPT = {
               "surface_outliers"),
     "flicker": ("flicker",),
     "backlit": (),
-    "colour": ("low_texture", "colour_converted", "surface_from_motion"),
+    "colour": ("low_texture", "colour_converted", "surface_from_motion", "surface_rough"),
     "motion_blur": ("motion_blur", "low_texture"),
-    "h264": ("compression", "low_texture"),
-    "mjpeg": ("compression", "low_texture"),
+    "h264": ("compression", "low_texture", "surface_rough"),
+    "mjpeg": ("compression", "low_texture", "surface_rough"),
     "roll": (),  # the level line is given: theta must be right
     "roll_nolevel": ("level_unknown",),
     "ellipse": ("rim_ellipse",),
@@ -93,13 +93,15 @@ ACCEPT = {
 }
 ACCEPT["bad_day"] = tuple(sorted({c for v in ACCEPT.values() for c in v}))
 # A warning excuses a failing bar only if it names a cause of that bar: theta is moved by the
-# camera's roll and tilt and by the surface's shape; the rim by the rim's look and the lens;
+# camera's roll and tilt, by the surface's shape and by holes in its top row of grains
+# (surface_rough: top grains lost against the back tilt the chord, random scene 017); the rim
+# by the rim's look and the lens;
 # the profile and the fit by anything that moves z, the scale, the time step or the texture.
 _GEOMETRY = ("level_unknown", "rim_ellipse", "surface_curved", "lens_distortion")
 _RIM = ("rim_not_found", "rim_ellipse", "rim_uncertain", "lens_distortion")
 BAR_CAUSES = {
     "theta": _GEOMETRY + ("few_surfaces", "glare", "surface_disagrees", "surface_from_motion",
-                          "surface_outliers"),
+                          "surface_outliers", "surface_rough"),
     "rim": _RIM,
     "profile": tuple(sorted({c for v in ACCEPT.values() for c in v} - {"level_unknown"})),
 }

@@ -16,7 +16,14 @@ import pytest
 from _frames import surface_scene
 
 from drumpiv.camera.drum_frame import DrumFrame
-from drumpiv.pipeline.measure import CURVED_SURFACE_D, FEW_SURFACES_FRACTION, surface_warnings
+from drumpiv.pipeline.measure import (
+    CURVED_SURFACE_D,
+    FEW_SURFACES_FRACTION,
+    RAISED_END_D,
+    RAISED_END_FRACTION,
+    ROUGH_SURFACE_D,
+    surface_warnings,
+)
 from drumpiv.surface.detect import detect_surface
 from drumpiv.surface.series import series_frame, series_row
 
@@ -197,6 +204,30 @@ def test_surface_warnings_thresholds():
     sag["H_sigma_m"] = 0.05 - (CURVED_SURFACE_D + 0.1) * d
     w = surface_warnings(sag, d)
     assert [x["code"] for x in w] == ["surface_curved"] and "below" in w[0]["message"]
+    # surface_rough: the median roughness (px, with the scale) beyond ROUGH_SURFACE_D d
+    m_per_px = 0.1 * d
+    smooth = base.assign(roughness_px=np.full(n, 0.12 * d / m_per_px))
+    assert surface_warnings(smooth, d, m_per_px) == []
+    holes = smooth.copy()
+    holes.loc[: n // 2 + 1, "roughness_px"] = (ROUGH_SURFACE_D + 0.1) * d / m_per_px
+    w = surface_warnings(holes, d, m_per_px)
+    assert [x["code"] for x in w] == ["surface_rough"] and "0.40 d" in w[0]["message"]
+    assert surface_warnings(holes, d) == []  # no scale given: roughness in px is not judged
+    few_holes = smooth.copy()  # a few rough frames do not move the median
+    few_holes.loc[: n // 2 - 2, "roughness_px"] = 0.9 * d / m_per_px
+    assert surface_warnings(few_holes, d, m_per_px) == []
+    # surface_curved from the raised ends: bed above the line over RAISED_END_D in more than
+    # RAISED_END_FRACTION of the frames; it explains the roughness (no surface_rough then)
+    n_raised = int(RAISED_END_FRACTION * n) + 1
+    raised = holes.assign(above_px=0.0)
+    raised.loc[: n_raised - 1, "above_px"] = (RAISED_END_D + 0.1) * d / m_per_px
+    w = surface_warnings(raised, d, m_per_px)
+    assert [x["code"] for x in w] == ["surface_curved"] and "grain row" in w[0]["message"]
+    raised.loc[: n_raised - 1, "above_px"] = (RAISED_END_D - 0.1) * d / m_per_px  # too short
+    assert [x["code"] for x in surface_warnings(raised, d, m_per_px)] == ["surface_rough"]
+    raised.loc[: n_raised - 2, "above_px"] = (RAISED_END_D + 0.1) * d / m_per_px
+    raised.loc[n_raised - 1, "above_px"] = 0.0  # in too few frames
+    assert [x["code"] for x in surface_warnings(raised, d, m_per_px)] == ["surface_rough"]
 
 
 def test_no_rim_image_sequence_through_measure_video(tmp_path):

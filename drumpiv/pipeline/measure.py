@@ -59,14 +59,38 @@ FEW_SURFACES_FRACTION = 0.9
 #: |H_sigma - H_chord| beyond this many grain diameters (mean over the frames): the surface is
 #: curved enough at Sigma for the chord's height to mislead, so z/H uses the local one.
 CURVED_SURFACE_D = 0.5
+#: Median roughness of the interface (its scatter about a smooth curve, ``roughness_px``) over
+#: the ok frames beyond this many grain diameters: the interface has holes a grain deep where
+#: top grains are not told from the back, and they tilt the chord. Measured with the plain
+#: detector on 12 frames: a bed of touching grains shows 0.12 d (lab-camera ``clean``, and the
+#: back-lit random scene 023), random scene 017 (its darkest grains 0.13 above a grey back,
+#: H.264 at 0.6 Mbit/s, noise) 0.53 d median (0.73 d at the 90th percentile) with theta
+#: +0.31 deg: the missing grains of the top row on its downhill half put the points there
+#: 0.5-1 d lower. Not judged on a surface found curved (``surface_curved``): the steps of the
+#: rows round a curve are roughness too (lab-camera curved-2: 0.34 d).
+ROUGH_SURFACE_D = 0.3
+#: A frame whose interface stands above its chord line, left out of the fit, over at least
+#: this many grain diameters (``above_px``: the raised end of a curve within a grain row) ...
+RAISED_END_D = 0.5
+#: ... in more than this fraction of the ok frames: the chord is a curve's, and the robust
+#: line (which follows the middle) tilts from the least-squares chord by the curve's S. Random
+#: scene 023: 7 of 12 frames (theta -1.2 deg), 020: 5 of 12 (+1.3 deg); the lab-camera clean,
+#: light_gradient-2, colour-2, motion_blur-2, roll-2, rim_ribs-2, vfr-2 and curved-2 cases
+#: and random scenes 007, 008, 010, 014, 016, 017, 021, 022: 0 of 12 (curved-2: 1).
+RAISED_END_FRACTION = 0.25
 
 
-def surface_warnings(surface: pd.DataFrame, d_m: float) -> list[dict]:
+def surface_warnings(surface: pd.DataFrame, d_m: float,
+                     m_per_px: float | None = None) -> list[dict]:
     """Warnings about the free surface of one video, each ``{"code", "message"}``.
 
     ``few_surfaces`` when fewer than :data:`FEW_SURFACES_FRACTION` of the frames had an ok
     surface; ``surface_curved`` when the local height at Sigma differs from the chord's by
-    more than :data:`CURVED_SURFACE_D` grain diameters on average.
+    more than :data:`CURVED_SURFACE_D` grain diameters on average, or when more than
+    :data:`RAISED_END_FRACTION` of the frames show the bed above the chord line over
+    :data:`RAISED_END_D` grain diameters (``above_px``); ``surface_rough`` when the interface's
+    median roughness exceeds :data:`ROUGH_SURFACE_D` grain diameters on a surface not found
+    curved. The last two tests need ``m_per_px``, the scale of the ``_px`` columns.
     """
     out = []
     n = len(surface)
@@ -93,6 +117,42 @@ def surface_warnings(surface: pd.DataFrame, d_m: float) -> list[dict]:
                     f"({abs(m) * 1e3:.3g} mm) {'above' if m > 0 else 'below'} the chord line; "
                     "H, z/H and the Sigma mask use the local height H_sigma, theta is the "
                     "chord's",
+                }
+            )
+    curved = any(w["code"] == "surface_curved" for w in out)
+    if m_per_px is not None and "above_px" in surface and ok.any() and not curved:
+        from drumpiv.surface.detect import ABOVE_LINE_D
+
+        above = surface["above_px"].to_numpy(float)[ok] * m_per_px
+        raised = float(np.mean(np.nan_to_num(above) >= RAISED_END_D * d_m))
+        if raised > RAISED_END_FRACTION:
+            out.append(
+                {
+                    "code": "surface_curved",
+                    "message": f"the surface is curved: in {raised:.0%} of the frames the bed "
+                    f"stands more than {ABOVE_LINE_D} d above the chord line over at least "
+                    f"{RAISED_END_D} d of its length (a raised end of an S or a bow within a "
+                    "grain row); the line follows the middle of the surface, and theta may "
+                    "differ from the least-squares chord by a degree",
+                }
+            )
+    # on a curved surface the rows' steps round the curve are roughness too (lab-camera
+    # curved-2: 0.34 d): the holes are judged on surfaces not found curved
+    curved = any(w["code"] == "surface_curved" for w in out)
+    if m_per_px is not None and "roughness_px" in surface and ok.any() and not curved:
+        rough = surface["roughness_px"].to_numpy(float)[ok] * m_per_px
+        rough = rough[np.isfinite(rough)]
+        if len(rough) and float(np.median(rough)) > ROUGH_SURFACE_D * d_m:
+            m = float(np.median(rough)) / d_m
+            out.append(
+                {
+                    "code": "surface_rough",
+                    "message": f"the surface is rough: the interface scatters by {m:.2f} d "
+                    "about a smooth curve (median over the frames; touching grains give about "
+                    f"0.1 d, the bar is {ROUGH_SURFACE_D} d): grains of the top are lost "
+                    "against the back (grains barely brighter than it, compression, noise) "
+                    "and the holes they leave can tilt theta by tenths of a degree; more "
+                    "light on the grains, a darker back or a higher bitrate help",
                 }
             )
     return out
@@ -402,7 +462,8 @@ def measure_video(
             "workers": jobs if parallel else 1,
         },
         full_field=full,
-        warnings=[dict(w) for w in loc.warnings] + frame_warnings + surface_warnings(surface, d_m)
+        warnings=[dict(w) for w in loc.warnings] + frame_warnings
+        + surface_warnings(surface, d_m, drum.m_per_px)
         + theta_outlier_warning(outliers, gate, len(surface))
         + glare_warning(glare, drum)[0] + list(detector.warnings)
         + _unknowns_warnings(settings, given_omega, speed, grain)
