@@ -120,6 +120,7 @@ def test_not_rolling_refuses_the_profile_but_keeps_the_surface(video, tmp_path, 
     assert main(_args([path], out, "--jobs", "1")) == 1
     err = capsys.readouterr().err
     assert "not in the rolling regime" in err and "surface.csv" in err
+    assert "drawn for the test" in err, "the refusal names the measured cause of the verdict"
     _assert_no_result(out)
     srf = pd.read_csv(out / "surface.csv")
     assert len(srf) == truth["n_frames"] and srf["ok"].all()

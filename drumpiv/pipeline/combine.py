@@ -115,10 +115,13 @@ def combine_runs(runs: Sequence[VideoResult], settings: AnalyzeSettings) -> Cond
                 f"{Rb:.4g} m in {r.path}"
             )
     non_rolling = [
-        (r.path, _regime_name(r.regime)) for r in runs if _regime_name(r.regime) != "rolling"
+        (r.path, _regime_name(r.regime), getattr(r.regime, "reason", ""))
+        for r in runs if _regime_name(r.regime) != "rolling"
     ]
     if non_rolling and not settings.include_non_rolling:
-        msg = ", ".join(f"{p}: {g}" for p, g in non_rolling)
+        # the measured cause with the verdict: "unsteady" alone reads as a flow that
+        # fluctuates, when it is as often a surface found in too few frames
+        msg = ", ".join(f"{p}: {g}" + (f", {why}" if why else "") for p, g, why in non_rolling)
         raise NotRollingError(
             f"not in the rolling regime ({msg}); the model describes rolling flows only "
             "(--include-non-rolling to analyse anyway)",
