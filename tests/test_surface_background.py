@@ -155,7 +155,16 @@ def test_choose_detector_rules():
     assert c.warnings[0]["code"] == "surface_disagrees"
     assert c.method == "motion"
     assert f"{2 * DISAGREE_DEG + 0.045:.1f} deg" in c.warnings[0]["message"]
-    fewer = far[:4] + none[4:]  # ... unless what moves has a surface in fewer frames
+    # ... unless what moves jitters from frame to frame more than the brightness does: the
+    # steadier one measures the median better (scatter 0.19 deg against 1.5)
+    jittery = [_line(30.0 + 2 * DISAGREE_DEG + (1.0 if k % 2 else -1.0) * (1 + 0.1 * k))
+               for k in range(n)]
+    c = choose_detector(bright, jittery, bg)
+    assert c.method == "brightness" and c.background is None
+    assert c.warnings[0]["code"] == "surface_disagrees"
+    assert "Kept: the brightness" in c.warnings[0]["message"]
+    assert c.numbers["motion_theta_scatter_deg"] > 5 * c.numbers["brightness_theta_scatter_deg"]
+    fewer = far[:4] + none[4:]  # ... or what moves has a surface in fewer than half the frames
     c = choose_detector(bright, fewer, bg)
     assert c.method == "brightness"
     c = choose_detector(bright, none, bg)  # nothing moves: the brightness

@@ -12,8 +12,10 @@ what moves agrees with it. What moves is taken when the brightness finds no surf
 back, grains barely brighter than it, glare brighter than the bed). When both find one and
 they disagree in angle, a warning says by how much: one of them is misled (glare or a mark at
 the surface misleads the brightness; grains that hardly move at the top mislead the motion)
-and the angle is not known better than that. What moves is kept then, unless it found the
-surface in fewer frames: nothing still misleads it.
+and the angle is not known better than that. The one kept then is the one whose median angle
+the sampled frames measure the better (:func:`theta_scatter_deg`): in a rolling flow the
+surface is steady over them, so a detector's frame-to-frame scatter is its own noise, and
+what moves is kept on a tie (nothing still misleads it).
 """
 
 from __future__ import annotations
@@ -23,7 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["DetectorChoice", "choose_detector", "DISAGREE_DEG"]
+__all__ = ["DetectorChoice", "choose_detector", "theta_scatter_deg", "median_error_deg",
+           "DISAGREE_DEG"]
 
 #: Brightness and motion surfaces further apart in angle than this (degrees, medians over the
 #: sampled frames) are reported as disagreeing.
@@ -63,6 +66,36 @@ def _summary(lines) -> tuple[int, float]:
     if not ok:
         return 0, math.nan
     return len(ok), float(np.median(np.degrees([ln.theta_rad for ln in ok])))
+
+
+def theta_scatter_deg(lines) -> float:
+    """Frame-to-frame scatter of the surface angle over a video's sampled frames, degrees.
+
+    A robust standard deviation (1.4826 times the median absolute deviation from the median)
+    of ``theta`` over the frames with an ``ok`` surface, so that one frame misled by a passing
+    glint does not count more than its share. NaN with fewer than 3 such frames.
+
+    Parameters
+    ----------
+    lines : sequence of SurfaceLine
+
+    Returns
+    -------
+    float
+    """
+    theta_deg = np.degrees([ln.theta_rad for ln in lines if ln.ok])
+    if theta_deg.size < 3:
+        return math.nan
+    return float(1.4826 * np.median(np.abs(theta_deg - np.median(theta_deg))))
+
+
+def median_error_deg(lines) -> float:
+    """How well a video's sampled frames measure the median surface angle, degrees: the
+    scatter (:func:`theta_scatter_deg`) over the square root of the frames with a surface,
+    times 1.2533 (the median's error of a normal sample). NaN with fewer than 3 frames."""
+    n_ok = sum(1 for ln in lines if ln.ok)
+    scatter = theta_scatter_deg(lines)
+    return 1.2533 * scatter / math.sqrt(n_ok) if n_ok >= 3 else math.nan
 
 
 def choose_detector(bright, moving, background, *, why_bright: str = "",
@@ -109,16 +142,27 @@ def choose_detector(bright, moving, background, *, why_bright: str = "",
         return DetectorChoice("motion", list(moving), background,
                               ({"code": "surface_from_motion", "message": msg},), numbers,
                               refine)
-    # Both found a surface and they disagree: one is misled. What moves is not misled by
-    # anything still (glare, marks, a lit back), so it is kept unless it found the surface in
-    # fewer frames; either way the warning says by how much theta is uncertain.
-    use_motion = nm >= nb
+    # Both found a surface and they disagree: one is misled. The surface of a rolling flow is
+    # steady over the sampled frames, so each one's frame-to-frame scatter is its own noise:
+    # the one whose median the frames pin down better is kept (what moves on a tie: nothing
+    # still misleads it). Measured on the random stressor scenes (bench/robustness.md):
+    # 006 (flicker, noise, vignetting) brightness scatter 0.41 deg, motion 4.0 (what moves
+    # alone, 7 px off its line); 008 brightness 0.04, motion 0.25 (its "inside" refinement
+    # lies low on the downhill half); the brightness is the closer in both (+0.36 against
+    # -0.59, -0.15 against +1.14 deg). Either way the warning says by how much theta is
+    # uncertain.
+    sb, sm = theta_scatter_deg(bright), theta_scatter_deg(moving)
+    eb, em = median_error_deg(bright), median_error_deg(moving)
+    numbers.update(brightness_theta_scatter_deg=sb, motion_theta_scatter_deg=sm)
+    use_motion = not eb < em  # NaN (too few frames) on the brightness side: what moves
     msg = (f"the surface found by brightness and the one found from what moves differ by "
            f"{abs(tb - tm):.1f} deg ({tb:.1f} against {tm:.1f} deg, medians of {n} sampled "
            "frames): glare or marks at the surface mislead the first, grains that hardly move "
            "at the top the second; theta is not known better than that. Kept: "
-           + ("what moves (blind to anything still)" if use_motion else
-              f"the brightness (a surface in more frames: {nb} against {nm})"))
+           + ("what moves" if use_motion else "the brightness")
+           + f", the steadier over the frames (scatter {sm if use_motion else sb:.2f} deg "
+           f"in {nm if use_motion else nb} frames against {sb if use_motion else sm:.2f} in "
+           f"{nb if use_motion else nm})")
     warn = ({"code": "surface_disagrees", "message": msg},)
     if use_motion:
         return DetectorChoice("motion", list(moving), background, warn, numbers, refine)
