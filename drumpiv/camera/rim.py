@@ -463,8 +463,11 @@ def _level_between(polar, rho, rho_m, rays, u_a, u_b):
 #: frame.
 _MOAT_MAX = 0.045
 
+#: Fraction of the visible rays on which a concentric step counts as a complete circle.
+COMPLETE_SUPPORT = 0.9
 
-def _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, r_px, tol_u):
+
+def _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, r_px, tol_u, visible=None):
     """The inner wall among the concentric edges: the innermost step where the interior ends.
 
     * Over the empty arc nothing lies inside the wall: its innermost concentric step is the
@@ -472,6 +475,9 @@ def _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, r_px, tol_u):
       keeping off the wall is on bed rays only).
     * Ribs on the wall: tips and base are two concentric steps less than 3 % apart carried by
       *different* rays; the wall is the base.
+    * A step seen on every ray (a complete circle) bounds the wall from inside: partial steps
+      more than 3 % inside it are texture in front of the wall, unless on bed rays alone or
+      ribs (tips and base on complementary rays).
     * No ring (the empty drum as dark as the background): the empty arc has no step of its own
       (or only a frame far out); the wall is where the bed ends, i.e. the concentric step on the
       bed rays beyond which the image looks like the empty drum (grain layers along the wall
@@ -492,6 +498,36 @@ def _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, r_px, tol_u):
         return np.isfinite(lev) and abs(lev - L_e) < 0.25 * abs(L_b - L_e)
 
     have_classes = empty.sum() >= 20 and bed.sum() >= 10
+    if visible is not None:
+        # a step on (nearly) every visible ray is a complete circle: the wall, or a ring's or a
+        # frame's outer edge. A partial step more than 3 % (the ribs' reach) inside the
+        # innermost one is then texture in front of the wall, unless it lies on the bed rays
+        # alone (the bed's end, a moat): the soft slopes of glare spots put steps of either
+        # sign on 43 % of the empty rays at every radius inside the wall (random scene 004:
+        # 0.78 R chosen, radius -30 %), and glare that the level classes took for the empty
+        # arc carried one on all its rays (scene 027: -42 %)
+        n_vis = max(1, int(visible.sum()))
+        complete = [h for h in hyps if h.rays.sum() >= COMPLETE_SUPPORT * n_vis]
+        if complete:
+            u_c = complete[0].u
+
+            def ribs(h):
+                # ribs' tips and base: two steps within 3 % on complementary rays that
+                # together close the circle (two texture steps on ~45 % of the rays each
+                # overlap at random and cover ~70 %)
+                return any(
+                    abs(o.u - h.u) <= 0.03
+                    and (o.rays | h.rays).sum() >= COMPLETE_SUPPORT * n_vis
+                    and (o.rays & h.rays).sum() < 0.6 * min(o.rays.sum(), h.rays.sum())
+                    for o in hyps
+                    if o is not h
+                )
+
+            hyps = [
+                h
+                for h in hyps
+                if h.u >= u_c - 0.03 or (have_classes and sup(h, empty) < 0.1) or ribs(h)
+            ]
     wall = None
     if have_classes:
         on_empty = [h for h in hyps if sup(h, empty) >= 0.3]
@@ -795,7 +831,8 @@ def find_rim(
         visible = np.isfinite(polar[:, np.searchsorted(rho, min(rho_m.max(), rho[-1] - 1))])
         hyps = _hypotheses(edges, n_angles, visible, sigma_u, tol_u)
         empty, bed, L_e, L_b = _ray_classes(polar, rho, rho_m, phi, visible)
-        wall = _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, model.a_px, tol_u)
+        wall = _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, model.a_px, tol_u,
+                            visible)
         seen_on_empty = wall is not None and (wall.rays & empty).sum() >= 0.1 * empty.sum()
         if it == 0 and empty.sum() >= 20 and not seen_on_empty:
             # a concentric step carried by most of the empty arc is a wall there (a ring):
