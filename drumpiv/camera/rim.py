@@ -18,7 +18,7 @@ A new rim style is a new ray classification in :func:`_ray_classes` / :func:`_ch
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -1024,9 +1024,15 @@ def detect_drum(
 
 #: The wall found on the extreme image replaces the mean image's when it lies between these
 #: fractions of R further out (ribs only ever hide the wall behind them: a wall found inside
-#: is the mean image's or noise), with its centre within :data:`RIBS_CENTRE_TOL` R.
-RIBS_GAIN = (0.001, 0.02)
-RIBS_CENTRE_TOL = 0.003
+#: is the mean image's or noise), with its centre within :data:`RIBS_CENTRE_TOL` R. The lower
+#: bound is above the extreme image's own bias on rib-less drums with a dark ring (the wall's
+#: step found 0.12-0.15 % further out on the per-pixel maximum: random scenes 002, 004, 005),
+#: and below the least gain of ribs worth finding (0.8 mm ribs in a 280 mm drum: 0.29 %;
+#: lower ones leave the mean image's rim within 0.2 %).
+RIBS_GAIN = (0.002, 0.02)
+#: The centre may move by up to 0.5 % R: on a tilted camera the mean image's ellipse through
+#: the ribs' band was 0.36 % R off-centre (random scene 000; on the extreme image 0.01 %).
+RIBS_CENTRE_TOL = 0.005
 
 
 def _ring_levels(img: np.ndarray, drum: DrumFrame) -> tuple[float, float]:
@@ -1042,6 +1048,51 @@ def _ring_levels(img: np.ndarray, drum: DrumFrame) -> tuple[float, float]:
         return float(np.median(img[y, x]))
 
     return level(0.90, 0.96), level(1.02, 1.06)
+
+
+def _wall_near(img, drum: DrumFrame, *, falling: bool, band, n_angles: int = 720, seed: int = 0):
+    """The wall found again near a known rim: on each ray the strongest step of the wall's
+    sign within ``band`` (fractions of the rim's radius along the ray), a RANSAC circle (or,
+    for an elliptic rim, an ellipse) through them. Returns a DrumFrame or None.
+
+    A search from scratch on the extreme image (Hough, concentric steps, ray classes) is
+    misled by what is left of the bed there (the per-pixel maximum of a back-lit bed is
+    dotted with dark grains: random scene 029 came out 0.8 % small and 1.5 % off-centre,
+    while its wall's step is plain on every ray).
+    """
+    img01 = _normalise(img)
+    img_s = cv2.GaussianBlur(img01, (0, 0), 0.5)
+    img_u = cv2.GaussianBlur(_normalise(img, clip=False), (0, 0), 0.5)
+    a = drum.radius_px
+    b = a * drum.axis_ratio
+    model = _RimModel(drum.center_px[0], drum.center_px[1], a, b,
+                      math.radians(-drum.ellipse_angle_deg))
+    _, _, phi, _, edges = _ray_edges(img_s, model, n_angles, band[0], band[1], img_levels=img_u)
+    sel = np.nonzero((edges["g"] < 0) if falling else (edges["g"] > 0))[0]
+    if len(sel) < 40:
+        return None
+    # the strongest step of the sign on each ray
+    order = sel[np.lexsort((-np.abs(edges["g"][sel]), edges["ray"][sel]))]
+    first = order[np.r_[True, edges["ray"][order][1:] != edges["ray"][order][:-1]]]
+    x = model.cx + edges["rho"][first] * np.cos(phi[edges["ray"][first]])
+    y = model.cy + edges["rho"][first] * np.sin(phi[edges["ray"][first]])
+    rng = np.random.default_rng(seed)
+    tol = max(0.5, 0.003 * a)
+    if drum.axis_ratio < 1.0:
+        inl = _ransac_ellipse(x, y, tol, rng)
+        ok = inl is not None and inl.sum() >= max(40, 0.5 * len(x))
+        ell = _fit_ellipse(x[inl], y[inl]) if ok else None
+        if ell is None:
+            return None
+        q = ell[3] / ell[2]
+        return replace(drum, center_px=(ell[0], ell[1]), radius_px=ell[2],
+                       axis_ratio=1.0 if q >= ROUND_AXIS_RATIO else float(q),
+                       ellipse_angle_deg=float((-np.degrees(ell[4]) + 90.0) % 180.0 - 90.0))
+    inl = _ransac_circle(x, y, tol, rng)
+    if inl is None or inl.sum() < 0.5 * len(x):
+        return None
+    cx, cy, r, _ = _fit_circle_geometric(x[inl], y[inl], drum.center_px, a)
+    return replace(drum, center_px=(float(cx), float(cy)), radius_px=float(r))
 
 
 def wall_behind_ribs(
@@ -1084,11 +1135,10 @@ def wall_behind_ribs(
     ext = extremes["min"] if ring > inner else extremes["max"]
     R = drum.radius_px
     lo, hi = RIBS_GAIN
-    try:
-        behind = detect_drum(ext, drum_diameter_m=drum_diameter_m,
-                             min_radius_px=(1.0 - 0.03) * R, max_radius_px=(1.0 + 0.05) * R)
-    except InputError:
+    behind = _wall_near(ext, drum, falling=ring < inner, band=(1.0 - 0.01, 1.0 + hi + 0.01))
+    if behind is None:
         return drum, False
+    behind = replace(behind, m_per_px=float(drum_diameter_m) / (2.0 * behind.radius_px))
     shift = math.hypot(behind.center_px[0] - drum.center_px[0],
                        behind.center_px[1] - drum.center_px[1])
     if not (lo * R < behind.radius_px - R <= hi * R and shift <= RIBS_CENTRE_TOL * R):
