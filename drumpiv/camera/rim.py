@@ -612,6 +612,44 @@ def _bed_end_points(polar, rho, edges, bed, L_e, L_b, model, phi, rng):
     return _RimModel(cx, cy, r, r)
 
 
+def _shape_of_complete_step(hyps, edges, model, phi, visible, u_wall, tol_u):
+    """``(axis_ratio, psi_img)`` of the innermost complete concentric step outside the wall,
+    when it is clearly an ellipse (fits better than a circle, ratio below
+    :data:`ROUND_AXIS_RATIO`); None otherwise."""
+    for h in hyps:
+        if h.u <= u_wall + tol_u or h.rays.sum() < COMPLETE_SUPPORT * visible.sum():
+            continue
+        pick = _nearest_per_ray(edges, np.full(len(phi), h.u), tol_u, visible)
+        if len(pick) < 0.5 * len(phi):
+            return None
+        x = model.cx + edges["rho"][pick] * np.cos(phi[edges["ray"][pick]])
+        y = model.cy + edges["rho"][pick] * np.sin(phi[edges["ray"][pick]])
+        ell = _fit_ellipse(x, y)
+        if ell is None:
+            return None
+        circ = _fit_circle_geometric(x, y, (model.cx, model.cy), h.u * model.a_px)
+        res_c = np.hypot(x - circ[0], y - circ[1]) - circ[2]
+        q = ell[3] / ell[2]
+        if 0.8 < q < ROUND_AXIS_RATIO and np.median(np.abs(_ellipse_residuals(x, y, ell))) <= (
+            0.7 * np.median(np.abs(res_c))
+        ):
+            return q, ell[4]
+        return None
+    return None
+
+
+def _fit_circle_in_shape(x, y, q, psi_img, c0, r0):
+    """Centre and major semi-axis of the ellipse of axis ratio ``q`` and direction
+    ``psi_img`` through the points: a circle fit once that shape is undone (rotated to the
+    axes, the minor one stretched by ``1/q``)."""
+    c, s = math.cos(psi_img), math.sin(psi_img)
+    u, v = c * x + s * y, (-s * x + c * y) / q
+    u0, v0 = c * c0[0] + s * c0[1], (-s * c0[0] + c * c0[1]) / q
+    uc, vc, a, _ = _fit_circle_geometric(u, v, (u0, v0), r0)
+    vc = vc * q
+    return float(c * uc - s * vc), float(s * uc + c * vc), float(a)
+
+
 def _nearest_per_ray(edges, ref_u, tol, rays):
     """Per ray in ``rays``: the index of the edge nearest ``ref_u[ray]``, if within ``tol``."""
     d = np.abs(edges["u"] - ref_u[edges["ray"]])
@@ -950,6 +988,17 @@ def find_rim(
         coef, *_ = np.linalg.lstsq(A, res, rcond=None)
         rel_rms = float(np.hypot(coef[0], coef[1])) / model.a_px
     model, rms, xs, ys, wall, visible, circ = fit
+    if model.a_px == model.b_px and wall.rays.sum() < COMPLETE_SUPPORT * visible.sum():
+        # the wall seen on part of the circumference (no ring: where the bed ends) fits a
+        # circle as well as an ellipse; a complete step around it (the ring's outer edge, a
+        # frame) lies in the same plane and has the same shape (random scene 010: q = 0.9925,
+        # the wall's circle the mean of the axes, -0.42 % of the major one)
+        shape = _shape_of_complete_step(hyps, edges, model, phi, visible, wall.u, tol_u)
+        if shape is not None:
+            cx, cy, a = _fit_circle_in_shape(xs, ys, *shape, (model.cx, model.cy), model.a_px)
+            model = _RimModel(cx, cy, a, a * shape[0], shape[1])
+            rms = float(np.sqrt(np.mean(_ellipse_residuals(xs, ys, (cx, cy, a, a * shape[0],
+                                                                    shape[1])) ** 2)))
     ang = np.sort(np.arctan2(ys - model.cy, xs - model.cx))
     gaps = np.diff(np.r_[ang, ang[0] + 2 * np.pi])
     arc_deg = float(np.degrees(2 * np.pi - gaps.max()))
