@@ -73,6 +73,22 @@ def test_ellipse_axis_ratio_and_angle(q, angle):
     assert np.hypot(x - xt, y - yt).max() < 0.6
 
 
+@pytest.mark.parametrize("q,angle,fill_c_px,noise,jpeg_quality", [
+    (0.9925, 87.0, 10.0, 3.0, 50), (0.9925, 20.0, 10.0, 8.0, 40), (0.993, -40.0, 30.0, 5.0, 40)])
+def test_ellipse_of_a_wall_seen_on_the_bed_arc_only(q, angle, fill_c_px, noise, jpeg_quality):
+    """The ring as dark as the empty drum: the wall is seen only where the bed ends, and on
+    that arc under JPEG a circle fits as well as the ellipse (it came out round, 0.4-0.8 % R
+    off-centre, up to +1.5 % in radius); the ring's outer edge around it closes the ellipse."""
+    c, r = (311.5, 173.9), 143.5
+    img = ring_drum(shape=(360, 640), center=c, radius=r, ring_px=12.0,
+                    levels=(20.0, 20.0, 150.0), axis_ratio=q, ellipse_angle_deg=angle,
+                    fill_c_px=fill_c_px, noise=noise, jpeg_quality=jpeg_quality)
+    fit = find_rim(img)
+    assert abs(fit.axis_ratio - q) < 0.001, fit
+    assert abs(fit.radius_px / r - 1) < 0.003, fit  # the major semi-axis
+    assert math.dist(fit.center_px, c) < 0.003 * r, fit
+
+
 def test_no_ring_and_no_bed_on_the_wall_is_refused_naming_the_options():
     """The empty drum as dark as the background and no grains on the wall: nothing to fit."""
     img = ring_drum(center=C, radius=R, style="none", fill_c_px=250.0, glare=True)
@@ -373,16 +389,17 @@ def test_ring_with_a_dark_moat_on_the_bed_side_is_not_an_ellipse(tmp_path):
     assert abs(fit.radius_px - r) < 0.003 * r
 
 
-@pytest.mark.parametrize("rib_height_m", [0.001, 0.002])
-def test_ribs_turning_with_the_drum_hide_no_wall_on_the_extreme_image(rib_height_m):
+@pytest.mark.parametrize("rib_height_m,backlit", [(0.001, False), (0.002, False), (0.002, True)])
+def test_ribs_turning_with_the_drum_hide_no_wall_on_the_extreme_image(rib_height_m, backlit):
     """Issue #19 part 5: teeth on the wall blur into a ring of their own in the mean image,
     which puts the wall part way up them (-0.3 % of R for 1 mm, -0.6 % for 2 mm); on the
-    per-pixel minimum their gaps have passed every pixel and the wall is at their base."""
+    per-pixel minimum their gaps have passed every pixel and the wall is at their base.
+    Back-lit (the per-pixel maximum, dotted with the bed's dark grains) as well."""
     from drumpiv.camera.rim import detect_drum, wall_behind_ribs
     from drumpiv.synthetic.labcam import LabCamera, LabScene, lab_truth
 
     sc = LabScene(width_px=640, height_px=360, duration_s=2.0, rim="ribs",
-                  rib_height_m=rib_height_m, seed=4)
+                  rib_height_m=rib_height_m, seed=4, backlit=backlit)
     cam = LabCamera(sc)
     truth = lab_truth(sc, cam)
     frames = np.stack([cam.frame(0.08 * k, k).astype(np.float32) for k in range(25)])

@@ -383,6 +383,7 @@ class _Hyp:
     u: float
     rays: np.ndarray  # bool per ray: an edge within tolerance of u
     ray_u: np.ndarray | None = None  # per ray, that edge's own u (NaN where none)
+    rising: float = float("nan")  # fraction of its edges that rise outward (sign consistency)
 
 
 def _hypotheses(edges, n_angles, visible, sigma_u, tol_u, min_support=0.08):
@@ -409,7 +410,8 @@ def _hypotheses(edges, n_angles, visible, sigma_u, tol_u, min_support=0.08):
             idx = np.nonzero(near)[0]
             idx = idx[np.argsort(-np.abs(edges["u"][idx] - u0))]  # the nearest written last
             ray_u[edges["ray"][idx]] = edges["u"][idx]
-            out.append(_Hyp(float(np.median(edges["u"][near])), rays, ray_u))
+            rising = float(np.mean(edges["g"][near] > 0))
+            out.append(_Hyp(float(np.median(edges["u"][near])), rays, ray_u, rising))
     return sorted(out, key=lambda h: h.u)
 
 
@@ -465,6 +467,9 @@ _MOAT_MAX = 0.045
 
 #: Fraction of the visible rays on which a concentric step counts as a complete circle.
 COMPLETE_SUPPORT = 0.9
+#: Least fraction of a concentric step's edges of one sign for it to be a step that goes one
+#: way round (the wall's: 93-100 % in the random scenes; texture and glare: 33-67 %).
+ONE_WAY = 0.85
 
 
 def _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, r_px, tol_u, visible=None):
@@ -476,8 +481,9 @@ def _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, r_px, tol_u, vis
     * Ribs on the wall: tips and base are two concentric steps less than 3 % apart carried by
       *different* rays; the wall is the base.
     * A step seen on every ray (a complete circle) bounds the wall from inside: partial steps
-      more than 3 % inside it are texture in front of the wall, unless on bed rays alone or
-      ribs (tips and base on complementary rays).
+      more than 3 % inside it are texture in front of the wall, unless on bed rays alone,
+      going one way round (the same sign on :data:`ONE_WAY` of their edges) or ribs (tips and
+      base on complementary rays).
     * No ring (the empty drum as dark as the background): the empty arc has no step of its own
       (or only a frame far out); the wall is where the bed ends, i.e. the concentric step on the
       bed rays beyond which the image looks like the empty drum (grain layers along the wall
@@ -501,11 +507,13 @@ def _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, r_px, tol_u, vis
     if visible is not None:
         # a step on (nearly) every visible ray is a complete circle: the wall, or a ring's or a
         # frame's outer edge. A partial step more than 3 % (the ribs' reach) inside the
-        # innermost one is then texture in front of the wall, unless it lies on the bed rays
-        # alone (the bed's end, a moat): the soft slopes of glare spots put steps of either
-        # sign on 43 % of the empty rays at every radius inside the wall (random scene 004:
-        # 0.78 R chosen, radius -30 %), and glare that the level classes took for the empty
-        # arc carried one on all its rays (scene 027: -42 %)
+        # innermost one is then a wall only if it goes one way round on all its rays
+        # (interior to ring: a faint dark ring, 93 % falling in random scene 026), is ribs'
+        # tips or base, or lies on the bed rays alone (the bed's end, a moat). The soft slopes
+        # of glare spots put steps of either sign (33-66 % rising) on 43 % of the empty rays at
+        # every radius inside the wall (random scene 004: 0.78 R chosen, radius -30 %), and
+        # glare that the level classes took for the empty arc carried one on all its rays,
+        # 55-66 % rising (scene 027: -42 %)
         n_vis = max(1, int(visible.sum()))
         complete = [h for h in hyps if h.rays.sum() >= COMPLETE_SUPPORT * n_vis]
         if complete:
@@ -513,8 +521,8 @@ def _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, r_px, tol_u, vis
 
             def ribs(h):
                 # ribs' tips and base: two steps within 3 % on complementary rays that
-                # together close the circle (two texture steps on ~45 % of the rays each
-                # overlap at random and cover ~70 %)
+                # together close the circle (their edges on the bed arc go both ways; two
+                # texture steps on ~45 % of the rays each overlap at random, cover ~70 %)
                 return any(
                     abs(o.u - h.u) <= 0.03
                     and (o.rays | h.rays).sum() >= COMPLETE_SUPPORT * n_vis
@@ -526,7 +534,10 @@ def _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, r_px, tol_u, vis
             hyps = [
                 h
                 for h in hyps
-                if h.u >= u_c - 0.03 or (have_classes and sup(h, empty) < 0.1) or ribs(h)
+                if h.u >= u_c - 0.03
+                or (have_classes and sup(h, empty) < 0.1)
+                or abs(h.rising - 0.5) >= ONE_WAY - 0.5
+                or ribs(h)
             ]
     wall = None
     if have_classes:
@@ -559,16 +570,24 @@ def _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, r_px, tol_u, vis
                 polar, rho, rho_m, bed, wall.u - _MOAT_MAX - 0.015, wall.u - _MOAT_MAX
             )
             frame_like = np.isfinite(lev) and abs(lev - L_e) < abs(lev - L_b)
+        # "on the bed rays only": fewer empty rays than texture puts on them anyway (JPEG's
+        # blocks and ringing put a step on 9 % of the empty rays at every radius: the bed's
+        # end at 10.1 % was taken for an empty-arc step, and ringing outside it chosen, +1.5 %)
+        partial = [sup(h, empty) for h in hyps if h.rays.sum() < COMPLETE_SUPPORT * bed.size]
+        off_empty = max(0.1, 2.0 * float(np.median(partial))) if partial else 0.1
         inner = [
             h
             for h in hyps
             if (wall is None or (frame_like and h.u < wall.u - _MOAT_MAX))
             and sup(h, bed) >= 0.3
-            and sup(h, empty) < 0.1
+            and sup(h, empty) < off_empty
             and bed_ends(h)
         ]
         if inner:
-            wall = inner[-1]  # the outermost: grain layers lie inside the bed's end
+            # the outermost well-supported one: grain layers lie inside the bed's end, and
+            # ringing outside it is carried by part of the bed rays only (38 % against 100 %)
+            best = max(sup(h, bed) for h in inner)
+            wall = [h for h in inner if sup(h, bed) >= 0.6 * best][-1]
     if wall is None and have_classes:
         return None  # nothing concentric where the bed ends: the caller looks ray by ray
     if wall is None:
@@ -612,29 +631,41 @@ def _bed_end_points(polar, rho, edges, bed, L_e, L_b, model, phi, rng):
     return _RimModel(cx, cy, r, r)
 
 
-def _shape_of_complete_step(hyps, edges, model, phi, visible, u_wall, tol_u):
-    """``(axis_ratio, psi_img)`` of the innermost complete concentric step outside the wall,
-    when it is clearly an ellipse (fits better than a circle, ratio below
-    :data:`ROUND_AXIS_RATIO`); None otherwise."""
-    for h in hyps:
-        if h.u <= u_wall + tol_u or h.rays.sum() < COMPLETE_SUPPORT * visible.sum():
-            continue
-        pick = _nearest_per_ray(edges, np.full(len(phi), h.u), tol_u, visible)
-        if len(pick) < 0.5 * len(phi):
-            return None
-        x = model.cx + edges["rho"][pick] * np.cos(phi[edges["ray"][pick]])
-        y = model.cy + edges["rho"][pick] * np.sin(phi[edges["ray"][pick]])
-        ell = _fit_ellipse(x, y)
-        if ell is None:
-            return None
-        circ = _fit_circle_geometric(x, y, (model.cx, model.cy), h.u * model.a_px)
-        res_c = np.hypot(x - circ[0], y - circ[1]) - circ[2]
-        q = ell[3] / ell[2]
-        if 0.8 < q < ROUND_AXIS_RATIO and np.median(np.abs(_ellipse_residuals(x, y, ell))) <= (
-            0.7 * np.median(np.abs(res_c))
-        ):
-            return q, ell[4]
+def _shape_of_complete_step(hyps, edges, model, phi, visible, u_wall, tol_u, rng):
+    """``(axis_ratio, psi_img)`` of the best-supported concentric step outside the wall when
+    it closes the circle (an ellipse through 60 % of the visible rays, all round) and
+    is clearly an ellipse (fits better than a circle, ratio below :data:`ROUND_AXIS_RATIO`);
+    None otherwise.
+
+    Its edges are picked within 2 % of R at least, and a RANSAC ellipse keeps those on it:
+    against the wall's circle (1.2 px off-centre on a drawn 0.9925 rim under JPEG at q = 40,
+    the wall seen on the bed arc only) the outer edge strayed beyond 1 % on an arc of 86 deg.
+    """
+    out = [h for h in hyps if h.u > u_wall + tol_u and h.rays.sum() >= 0.5 * visible.sum()]
+    if not out:
         return None
+    h = max(out, key=lambda o: o.rays.sum())
+    pick = _nearest_per_ray(edges, np.full(len(phi), h.u), max(tol_u, 0.02), visible)
+    x = model.cx + edges["rho"][pick] * np.cos(phi[edges["ray"][pick]])
+    y = model.cy + edges["rho"][pick] * np.sin(phi[edges["ray"][pick]])
+    inl = _ransac_ellipse(x, y, max(0.5, 0.003 * model.a_px), rng)
+    if inl is None or inl.sum() < 0.6 * visible.sum():
+        return None
+    x, y = x[inl], y[inl]
+    # it closes the circle: no gap wider than 20 deg between its points
+    t = np.sort(np.arctan2(y - model.cy, x - model.cx))
+    if np.diff(np.r_[t, t[0] + 2 * np.pi]).max() > np.radians(20.0):
+        return None
+    ell = _fit_ellipse(x, y)
+    if ell is None:
+        return None
+    circ = _fit_circle_geometric(x, y, (model.cx, model.cy), h.u * model.a_px)
+    res_c = np.hypot(x - circ[0], y - circ[1]) - circ[2]
+    q = ell[3] / ell[2]
+    if 0.8 < q < ROUND_AXIS_RATIO and np.median(np.abs(_ellipse_residuals(x, y, ell))) <= (
+        0.7 * np.median(np.abs(res_c))
+    ):
+        return q, ell[4]
     return None
 
 
@@ -993,7 +1024,7 @@ def find_rim(
         # circle as well as an ellipse; a complete step around it (the ring's outer edge, a
         # frame) lies in the same plane and has the same shape (random scene 010: q = 0.9925,
         # the wall's circle the mean of the axes, -0.42 % of the major one)
-        shape = _shape_of_complete_step(hyps, edges, model, phi, visible, wall.u, tol_u)
+        shape = _shape_of_complete_step(hyps, edges, model, phi, visible, wall.u, tol_u, rng)
         if shape is not None:
             cx, cy, a = _fit_circle_in_shape(xs, ys, *shape, (model.cx, model.cy), model.a_px)
             model = _RimModel(cx, cy, a, a * shape[0], shape[1])
