@@ -1113,6 +1113,8 @@ RIBS_GAIN = (0.002, 0.02)
 #: The centre may move by up to 0.5 % R: on a tilted camera the mean image's ellipse through
 #: the ribs' band was 0.36 % R off-centre (random scene 000; on the extreme image 0.01 %).
 RIBS_CENTRE_TOL = 0.005
+#: Least motion at the wall (:func:`_motion_at_wall`) for ribs to be looked for behind it.
+RIBS_MOTION = 0.15
 
 
 def _ring_levels(img: np.ndarray, drum: DrumFrame) -> tuple[float, float]:
@@ -1128,6 +1130,38 @@ def _ring_levels(img: np.ndarray, drum: DrumFrame) -> tuple[float, float]:
         return float(np.median(img[y, x]))
 
     return level(0.90, 0.96), level(1.02, 1.06)
+
+
+def _motion_at_wall(extremes: dict, drum: DrumFrame, contrast: float, band_px: float = 2.0,
+                    n_angles: int = 720) -> float:
+    """How much more the image changes over time just inside the wall than beside it, over
+    the wall's contrast (the median over the rays of the excess of the temporal range,
+    max - min, in the ``band_px`` inside the wall over the larger of its values at 0.93-0.95 R
+    and 1.03-1.05 R).
+
+    Ribs turning with the drum come and go at every pixel of that band (random scenes with
+    ribs 0.8-2 mm high: 0.44-0.60); a static wall's band changes no more than the static
+    interior and ring beside it (noise, flicker; rib-less scenes: 0.00-0.02), whereas the
+    extreme image's own bias on a plain wall moves its step 0.12-0.21 % outward (random scenes
+    002, 004, 005, 009), close to what the lowest ribs gain (0.29 %).
+    """
+    rng_img = np.asarray(extremes["max"], np.float32) - np.asarray(extremes["min"], np.float32)
+    phi = np.linspace(0.0, 2.0 * np.pi, n_angles, endpoint=False)
+    a = drum.radius_px
+    r_phi = (_ellipse_radius(phi, a, a * drum.axis_ratio, math.radians(-drum.ellipse_angle_deg))
+             if drum.axis_ratio < 1.0 else np.full(n_angles, a))
+    cx, cy = drum.center_px
+    h, w = rng_img.shape
+
+    def at(r):
+        x = np.clip(np.rint(cx + r * np.cos(phi)).astype(int), 0, w - 1)
+        y = np.clip(np.rint(cy + r * np.sin(phi)).astype(int), 0, h - 1)
+        return rng_img[y, x]
+
+    band = np.max([at(r_phi - d) for d in np.arange(0.0, band_px + 0.01, 0.25)], axis=0)
+    beside = np.maximum(np.median([at(u * r_phi) for u in (0.93, 0.94, 0.95)], axis=0),
+                        np.median([at(u * r_phi) for u in (1.03, 1.04, 1.05)], axis=0))
+    return float(np.median(band - beside)) / max(abs(contrast), 1e-6)
 
 
 def _wall_near(img, drum: DrumFrame, *, falling: bool, band, n_angles: int = 720, seed: int = 0):
@@ -1212,6 +1246,8 @@ def wall_behind_ribs(
     if not extremes or "min" not in extremes:
         return drum, False
     inner, ring = _ring_levels(np.asarray(mean_image), drum)
+    if "max" not in extremes or _motion_at_wall(extremes, drum, ring - inner) < RIBS_MOTION:
+        return drum, False  # nothing turns at the wall
     ext = extremes["min"] if ring > inner else extremes["max"]
     R = drum.radius_px
     lo, hi = RIBS_GAIN
