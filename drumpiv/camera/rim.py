@@ -9,7 +9,8 @@ optionally, a user's mask; gives a :class:`RimFit` and a
   wall told apart from the wall itself), a robust circle and, for a tilted camera, an ellipse.
 * :func:`detect_drum` -- the rim plus the scale from the given drum diameter.
 * :func:`wall_behind_ribs` -- the wall found again on the extreme image where ribs turning
-  with the drum vanish (in the mean image they blur into a ring of their own).
+  with the drum vanish (in the mean image they blur into a ring of their own), in a narrow
+  band around the mean image's rim, when something turns at the wall.
 
 A new rim style is a new ray classification in :func:`_ray_classes` / :func:`_choose_wall`
 (see ``docs/architecture.md``), checked by ``tests/test_rim.py`` on drawn rims of every style.
@@ -1226,6 +1227,10 @@ def wall_behind_ribs(
     maximum; :func:`drumpiv.camera.video.mean_image`'s ``extremes``) the ribs vanish, and so
     does the bed, and the wall is a plain step at the ribs' base.
 
+    Ribs are looked for only where something turns at the wall (:func:`_motion_at_wall` at
+    least :data:`RIBS_MOTION`), and the wall is found again in a narrow band around the mean
+    image's rim (:func:`_wall_near`), not searched for afresh.
+
     Parameters
     ----------
     drum : DrumFrame
@@ -1239,9 +1244,10 @@ def wall_behind_ribs(
     Returns
     -------
     (DrumFrame, bool)
-        The rim, and whether it was found behind ribs (it lies :data:`RIBS_GAIN` further out
-        than the mean image's with its centre in place: otherwise ``drum`` is kept, and a drum
-        without ribs is unchanged).
+        The rim, and whether it was found behind ribs (something turns at the wall, and it
+        lies :data:`RIBS_GAIN` further out than the mean image's with its centre within
+        :data:`RIBS_CENTRE_TOL`: otherwise ``drum`` is kept, and a drum without ribs is
+        unchanged).
     """
     if not extremes or "min" not in extremes:
         return drum, False
