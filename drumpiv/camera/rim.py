@@ -826,13 +826,16 @@ def find_rim(
     3. Concentric edges (the same radius, relative to the current rim model, on many rays) are
        the histogram peaks of those radii; the wall is chosen among them by what it is
        physically (:func:`_choose_wall`: the innermost step of the empty arc, the base of ribs,
-       where the bed ends when the drum has no ring), not by the number of rays.
+       where the bed ends when the drum has no ring), not by the number of rays; a step that
+       closes the circle bounds it from inside (partial steps well inside it, of either sign,
+       are glare and texture).
     4. The wall's edge points (one per ray, near the level of the wall on the empty rays and,
        apart, on the bed rays) are fitted by a geometric circle and an ellipse
        (``cv2.fitEllipseDirect``); the empty arc alone when it pins the rim by itself (grains
        at the wall pull its step inward unevenly). The model is updated and steps 2-4
        repeated from its centre. An ellipse closer than ``ROUND_AXIS_RATIO`` to a circle is
-       reported as the circle.
+       reported as the circle. A wall seen on part of the circumference only takes the shape
+       (axis ratio, direction) of the complete step around it when that is an ellipse.
     5. The rim is refused when the fit's 1-sigma of the centre or the radius (from the
        points' scatter about the fitted rim) exceeds ``max_rel_sigma`` R: a wall seen on too
        short an arc (no ring, the bed touching the wall over 82 deg: sigma 0.11 px at
