@@ -902,8 +902,16 @@ def find_rim(
             img_s, model, n_angles, 0.75, 1.2, img_levels=img_u
         )
         visible = np.isfinite(polar[:, np.searchsorted(rho, min(rho_m.max(), rho[-1] - 1))])
-        hyps = _hypotheses(edges, n_angles, visible, sigma_u, tol_u)
+        every_step = hyps = _hypotheses(edges, n_angles, visible, sigma_u, tol_u)
         empty, bed, L_e, L_b = _ray_classes(polar, rho, rho_m, phi, visible)
+        if fit is not None and empty.sum() >= 20:
+            # the model was fitted to a step seen on the empty arc: looking again refines it
+            # within the first look's tolerance, or moves to where the bed ends (a ring-less
+            # wall inside it: steps on the bed rays alone). Random scene 1004, a barrel-bent
+            # rim: at the second look the wall, at 1.00, was on 83 % of the rays only, and a
+            # glare step at 0.79 of either sign taken for it: radius -53 %
+            hyps = [h for h in hyps
+                    if abs(h.u - 1.0) <= 0.03 or (h.rays & empty).sum() < 0.1 * empty.sum()]
         wall = _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, model.a_px, tol_u,
                             visible)
         seen_on_empty = wall is not None and (wall.rays & empty).sum() >= 0.1 * empty.sum()
@@ -1028,7 +1036,7 @@ def find_rim(
         # circle as well as an ellipse; a complete step around it (the ring's outer edge, a
         # frame) lies in the same plane and has the same shape (random scene 010: q = 0.9925,
         # the wall's circle the mean of the axes, -0.42 % of the major one)
-        shape = _shape_of_complete_step(hyps, edges, model, phi, visible, wall.u, tol_u, rng)
+        shape = _shape_of_complete_step(every_step, edges, model, phi, visible, wall.u, tol_u, rng)
         if shape is not None:
             cx, cy, a = _fit_circle_in_shape(xs, ys, *shape, (model.cx, model.cy), model.a_px)
             model = _RimModel(cx, cy, a, a * shape[0], shape[1])
