@@ -984,10 +984,15 @@ def find_rim(
             yi = model.cy + edges["rho"][sel] * np.sin(phi[edges["ray"][sel]])
             inl = _ransac_ellipse(xi, yi, max(0.75, 0.004 * circ[2]), rng)
             if inl is not None and inl.sum() >= 0.5 * len(sel):
-                # this iteration's rim is then fitted on those points alone
-                x, y, on_empty = xi[inl], yi[inl], np.ones(int(inl.sum()), bool)
-                circ = _fit_circle_geometric(x, y, (model.cx, model.cy), model.a_px)
-                ell = _fit_ellipse(x, y) or ell
+                # this iteration's rim is then fitted on those points alone, unless they lie
+                # well inside the chosen wall: glare taken for the empty arc by the level
+                # classes has inner steps of its own (random scene 1000: 0.93 of the wall),
+                # while a missed ellipse's wall lies at or beyond the blend (a 4 % one: 1.07)
+                c_in = _fit_circle_geometric(xi[inl], yi[inl], (model.cx, model.cy), model.a_px)
+                if c_in[2] >= 0.97 * wall.u * model.a_px:
+                    x, y, on_empty = xi[inl], yi[inl], np.ones(int(inl.sum()), bool)
+                    circ = c_in
+                    ell = _fit_ellipse(x, y) or ell
         if ell is not None:
             # an ellipse only where it fits clearly better than the circle (the algebraic fit
             # bends to a few outliers on a partial arc)
