@@ -9,7 +9,8 @@ optionally, a user's mask; gives a :class:`RimFit` and a
   wall told apart from the wall itself), a robust circle and, for a tilted camera, an ellipse.
 * :func:`detect_drum` -- the rim plus the scale from the given drum diameter.
 * :func:`wall_behind_ribs` -- the wall found again on the extreme image where ribs turning
-  with the drum vanish (in the mean image they blur into a ring of their own).
+  with the drum vanish (in the mean image they blur into a ring of their own), in a narrow
+  band around the mean image's rim, when something turns at the wall.
 
 A new rim style is a new ray classification in :func:`_ray_classes` / :func:`_choose_wall`
 (see ``docs/architecture.md``), checked by ``tests/test_rim.py`` on drawn rims of every style.
@@ -18,7 +19,7 @@ A new rim style is a new ray classification in :func:`_ray_classes` / :func:`_ch
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -383,6 +384,7 @@ class _Hyp:
     u: float
     rays: np.ndarray  # bool per ray: an edge within tolerance of u
     ray_u: np.ndarray | None = None  # per ray, that edge's own u (NaN where none)
+    rising: float = float("nan")  # fraction of its edges that rise outward (sign consistency)
 
 
 def _hypotheses(edges, n_angles, visible, sigma_u, tol_u, min_support=0.08):
@@ -409,7 +411,8 @@ def _hypotheses(edges, n_angles, visible, sigma_u, tol_u, min_support=0.08):
             idx = np.nonzero(near)[0]
             idx = idx[np.argsort(-np.abs(edges["u"][idx] - u0))]  # the nearest written last
             ray_u[edges["ray"][idx]] = edges["u"][idx]
-            out.append(_Hyp(float(np.median(edges["u"][near])), rays, ray_u))
+            rising = float(np.mean(edges["g"][near] > 0))
+            out.append(_Hyp(float(np.median(edges["u"][near])), rays, ray_u, rising))
     return sorted(out, key=lambda h: h.u)
 
 
@@ -463,8 +466,14 @@ def _level_between(polar, rho, rho_m, rays, u_a, u_b):
 #: frame.
 _MOAT_MAX = 0.045
 
+#: Fraction of the visible rays on which a concentric step counts as a complete circle.
+COMPLETE_SUPPORT = 0.9
+#: Least fraction of a concentric step's edges of one sign for it to be a step that goes one
+#: way round (the wall's: 93-100 % in the random scenes; texture and glare: 33-67 %).
+ONE_WAY = 0.85
 
-def _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, r_px, tol_u):
+
+def _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, r_px, tol_u, visible=None):
     """The inner wall among the concentric edges: the innermost step where the interior ends.
 
     * Over the empty arc nothing lies inside the wall: its innermost concentric step is the
@@ -472,6 +481,10 @@ def _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, r_px, tol_u):
       keeping off the wall is on bed rays only).
     * Ribs on the wall: tips and base are two concentric steps less than 3 % apart carried by
       *different* rays; the wall is the base.
+    * A step seen on every ray (a complete circle) bounds the wall from inside: partial steps
+      more than 3 % inside it are texture in front of the wall, unless on bed rays alone,
+      going one way round (the same sign on :data:`ONE_WAY` of their edges) or ribs (tips and
+      base on complementary rays).
     * No ring (the empty drum as dark as the background): the empty arc has no step of its own
       (or only a frame far out); the wall is where the bed ends, i.e. the concentric step on the
       bed rays beyond which the image looks like the empty drum (grain layers along the wall
@@ -492,6 +505,41 @@ def _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, r_px, tol_u):
         return np.isfinite(lev) and abs(lev - L_e) < 0.25 * abs(L_b - L_e)
 
     have_classes = empty.sum() >= 20 and bed.sum() >= 10
+    if visible is not None:
+        # a step on (nearly) every visible ray is a complete circle: the wall, or a ring's or a
+        # frame's outer edge. A partial step more than 3 % (the ribs' reach) inside the
+        # innermost one is then a wall only if it goes one way round on all its rays
+        # (interior to ring: a faint dark ring, 93 % falling in random scene 026), is ribs'
+        # tips or base, or lies on the bed rays alone (the bed's end, a moat). The soft slopes
+        # of glare spots put steps of either sign (33-66 % rising) on 43 % of the empty rays at
+        # every radius inside the wall (random scene 004: 0.78 R chosen, radius -30 %), and
+        # glare that the level classes took for the empty arc carried one on all its rays,
+        # 55-66 % rising (scene 027: -42 %)
+        n_vis = max(1, int(visible.sum()))
+        complete = [h for h in hyps if h.rays.sum() >= COMPLETE_SUPPORT * n_vis]
+        if complete:
+            u_c = complete[0].u
+
+            def ribs(h):
+                # ribs' tips and base: two steps within 3 % on complementary rays that
+                # together close the circle (their edges on the bed arc go both ways; two
+                # texture steps on ~45 % of the rays each overlap at random, cover ~70 %)
+                return any(
+                    abs(o.u - h.u) <= 0.03
+                    and (o.rays | h.rays).sum() >= COMPLETE_SUPPORT * n_vis
+                    and (o.rays & h.rays).sum() < 0.6 * min(o.rays.sum(), h.rays.sum())
+                    for o in hyps
+                    if o is not h
+                )
+
+            hyps = [
+                h
+                for h in hyps
+                if h.u >= u_c - 0.03
+                or (have_classes and sup(h, empty) < 0.1)
+                or abs(h.rising - 0.5) >= ONE_WAY - 0.5
+                or ribs(h)
+            ]
     wall = None
     if have_classes:
         on_empty = [h for h in hyps if sup(h, empty) >= 0.3]
@@ -523,16 +571,24 @@ def _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, r_px, tol_u):
                 polar, rho, rho_m, bed, wall.u - _MOAT_MAX - 0.015, wall.u - _MOAT_MAX
             )
             frame_like = np.isfinite(lev) and abs(lev - L_e) < abs(lev - L_b)
+        # "on the bed rays only": fewer empty rays than texture puts on them anyway (JPEG's
+        # blocks and ringing put a step on 9 % of the empty rays at every radius: the bed's
+        # end at 10.1 % was taken for an empty-arc step, and ringing outside it chosen, +1.5 %)
+        partial = [sup(h, empty) for h in hyps if h.rays.sum() < COMPLETE_SUPPORT * bed.size]
+        off_empty = max(0.1, 2.0 * float(np.median(partial))) if partial else 0.1
         inner = [
             h
             for h in hyps
             if (wall is None or (frame_like and h.u < wall.u - _MOAT_MAX))
             and sup(h, bed) >= 0.3
-            and sup(h, empty) < 0.1
+            and sup(h, empty) < off_empty
             and bed_ends(h)
         ]
         if inner:
-            wall = inner[-1]  # the outermost: grain layers lie inside the bed's end
+            # the outermost well-supported one: grain layers lie inside the bed's end, and
+            # ringing outside it is carried by part of the bed rays only (38 % against 100 %)
+            best = max(sup(h, bed) for h in inner)
+            wall = [h for h in inner if sup(h, bed) >= 0.6 * best][-1]
     if wall is None and have_classes:
         return None  # nothing concentric where the bed ends: the caller looks ray by ray
     if wall is None:
@@ -574,6 +630,56 @@ def _bed_end_points(polar, rho, edges, bed, L_e, L_b, model, phi, rng):
         return None
     cx, cy, r, _ = _fit_circle_geometric(x[inl], y[inl], (model.cx, model.cy), model.a_px)
     return _RimModel(cx, cy, r, r)
+
+
+def _shape_of_complete_step(hyps, edges, model, phi, visible, u_wall, tol_u, rng):
+    """``(axis_ratio, psi_img)`` of the best-supported concentric step outside the wall when
+    it closes the circle (an ellipse through 60 % of the visible rays, all round) and
+    is clearly an ellipse (fits better than a circle, ratio below :data:`ROUND_AXIS_RATIO`);
+    None otherwise.
+
+    Its edges are picked within 2 % of R at least, and a RANSAC ellipse keeps those on it:
+    against the wall's circle (1.2 px off-centre on a drawn 0.9925 rim under JPEG at q = 40,
+    the wall seen on the bed arc only) the outer edge strayed beyond 1 % on an arc of 86 deg.
+    """
+    out = [h for h in hyps if h.u > u_wall + tol_u and h.rays.sum() >= 0.5 * visible.sum()]
+    if not out:
+        return None
+    h = max(out, key=lambda o: o.rays.sum())
+    pick = _nearest_per_ray(edges, np.full(len(phi), h.u), max(tol_u, 0.02), visible)
+    x = model.cx + edges["rho"][pick] * np.cos(phi[edges["ray"][pick]])
+    y = model.cy + edges["rho"][pick] * np.sin(phi[edges["ray"][pick]])
+    inl = _ransac_ellipse(x, y, max(0.5, 0.003 * model.a_px), rng)
+    if inl is None or inl.sum() < 0.6 * visible.sum():
+        return None
+    x, y = x[inl], y[inl]
+    # it closes the circle: no gap wider than 20 deg between its points
+    t = np.sort(np.arctan2(y - model.cy, x - model.cx))
+    if np.diff(np.r_[t, t[0] + 2 * np.pi]).max() > np.radians(20.0):
+        return None
+    ell = _fit_ellipse(x, y)
+    if ell is None:
+        return None
+    circ = _fit_circle_geometric(x, y, (model.cx, model.cy), h.u * model.a_px)
+    res_c = np.hypot(x - circ[0], y - circ[1]) - circ[2]
+    q = ell[3] / ell[2]
+    if 0.8 < q < ROUND_AXIS_RATIO and np.median(np.abs(_ellipse_residuals(x, y, ell))) <= (
+        0.7 * np.median(np.abs(res_c))
+    ):
+        return q, ell[4]
+    return None
+
+
+def _fit_circle_in_shape(x, y, q, psi_img, c0, r0):
+    """Centre and major semi-axis of the ellipse of axis ratio ``q`` and direction
+    ``psi_img`` through the points: a circle fit once that shape is undone (rotated to the
+    axes, the minor one stretched by ``1/q``)."""
+    c, s = math.cos(psi_img), math.sin(psi_img)
+    u, v = c * x + s * y, (-s * x + c * y) / q
+    u0, v0 = c * c0[0] + s * c0[1], (-s * c0[0] + c * c0[1]) / q
+    uc, vc, a, _ = _fit_circle_geometric(u, v, (u0, v0), r0)
+    vc = vc * q
+    return float(c * uc - s * vc), float(s * uc + c * vc), float(a)
 
 
 def _nearest_per_ray(edges, ref_u, tol, rays):
@@ -720,13 +826,16 @@ def find_rim(
     3. Concentric edges (the same radius, relative to the current rim model, on many rays) are
        the histogram peaks of those radii; the wall is chosen among them by what it is
        physically (:func:`_choose_wall`: the innermost step of the empty arc, the base of ribs,
-       where the bed ends when the drum has no ring), not by the number of rays.
+       where the bed ends when the drum has no ring), not by the number of rays; a step that
+       closes the circle bounds it from inside (partial steps well inside it, of either sign,
+       are glare and texture).
     4. The wall's edge points (one per ray, near the level of the wall on the empty rays and,
        apart, on the bed rays) are fitted by a geometric circle and an ellipse
        (``cv2.fitEllipseDirect``); the empty arc alone when it pins the rim by itself (grains
        at the wall pull its step inward unevenly). The model is updated and steps 2-4
        repeated from its centre. An ellipse closer than ``ROUND_AXIS_RATIO`` to a circle is
-       reported as the circle.
+       reported as the circle. A wall seen on part of the circumference only takes the shape
+       (axis ratio, direction) of the complete step around it when that is an ellipse.
     5. The rim is refused when the fit's 1-sigma of the centre or the radius (from the
        points' scatter about the fitted rim) exceeds ``max_rel_sigma`` R: a wall seen on too
        short an arc (no ring, the bed touching the wall over 82 deg: sigma 0.11 px at
@@ -793,9 +902,18 @@ def find_rim(
             img_s, model, n_angles, 0.75, 1.2, img_levels=img_u
         )
         visible = np.isfinite(polar[:, np.searchsorted(rho, min(rho_m.max(), rho[-1] - 1))])
-        hyps = _hypotheses(edges, n_angles, visible, sigma_u, tol_u)
+        every_step = hyps = _hypotheses(edges, n_angles, visible, sigma_u, tol_u)
         empty, bed, L_e, L_b = _ray_classes(polar, rho, rho_m, phi, visible)
-        wall = _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, model.a_px, tol_u)
+        if fit is not None and empty.sum() >= 20:
+            # the model was fitted to a step seen on the empty arc: looking again refines it
+            # within the first look's tolerance, or moves to where the bed ends (a ring-less
+            # wall inside it: steps on the bed rays alone). Random scene 1004, a barrel-bent
+            # rim: at the second look the wall, at 1.00, was on 83 % of the rays only, and a
+            # glare step at 0.79 of either sign taken for it: radius -53 %
+            hyps = [h for h in hyps
+                    if abs(h.u - 1.0) <= 0.03 or (h.rays & empty).sum() < 0.1 * empty.sum()]
+        wall = _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, model.a_px, tol_u,
+                            visible)
         seen_on_empty = wall is not None and (wall.rays & empty).sum() >= 0.1 * empty.sum()
         if it == 0 and empty.sum() >= 20 and not seen_on_empty:
             # a concentric step carried by most of the empty arc is a wall there (a ring):
@@ -866,10 +984,15 @@ def find_rim(
             yi = model.cy + edges["rho"][sel] * np.sin(phi[edges["ray"][sel]])
             inl = _ransac_ellipse(xi, yi, max(0.75, 0.004 * circ[2]), rng)
             if inl is not None and inl.sum() >= 0.5 * len(sel):
-                # this iteration's rim is then fitted on those points alone
-                x, y, on_empty = xi[inl], yi[inl], np.ones(int(inl.sum()), bool)
-                circ = _fit_circle_geometric(x, y, (model.cx, model.cy), model.a_px)
-                ell = _fit_ellipse(x, y) or ell
+                # this iteration's rim is then fitted on those points alone, unless they lie
+                # well inside the chosen wall: glare taken for the empty arc by the level
+                # classes has inner steps of its own (random scene 1000: 0.93 of the wall),
+                # while a missed ellipse's wall lies at or beyond the blend (a 4 % one: 1.07)
+                c_in = _fit_circle_geometric(xi[inl], yi[inl], (model.cx, model.cy), model.a_px)
+                if c_in[2] >= 0.97 * wall.u * model.a_px:
+                    x, y, on_empty = xi[inl], yi[inl], np.ones(int(inl.sum()), bool)
+                    circ = c_in
+                    ell = _fit_ellipse(x, y) or ell
         if ell is not None:
             # an ellipse only where it fits clearly better than the circle (the algebraic fit
             # bends to a few outliers on a partial arc)
@@ -913,6 +1036,17 @@ def find_rim(
         coef, *_ = np.linalg.lstsq(A, res, rcond=None)
         rel_rms = float(np.hypot(coef[0], coef[1])) / model.a_px
     model, rms, xs, ys, wall, visible, circ = fit
+    if model.a_px == model.b_px and wall.rays.sum() < COMPLETE_SUPPORT * visible.sum():
+        # the wall seen on part of the circumference (no ring: where the bed ends) fits a
+        # circle as well as an ellipse; a complete step around it (the ring's outer edge, a
+        # frame) lies in the same plane and has the same shape (random scene 010: q = 0.9925,
+        # the wall's circle the mean of the axes, -0.42 % of the major one)
+        shape = _shape_of_complete_step(every_step, edges, model, phi, visible, wall.u, tol_u, rng)
+        if shape is not None:
+            cx, cy, a = _fit_circle_in_shape(xs, ys, *shape, (model.cx, model.cy), model.a_px)
+            model = _RimModel(cx, cy, a, a * shape[0], shape[1])
+            rms = float(np.sqrt(np.mean(_ellipse_residuals(xs, ys, (cx, cy, a, a * shape[0],
+                                                                    shape[1])) ** 2)))
     ang = np.sort(np.arctan2(ys - model.cy, xs - model.cx))
     gaps = np.diff(np.r_[ang, ang[0] + 2 * np.pi])
     arc_deg = float(np.degrees(2 * np.pi - gaps.max()))
@@ -987,9 +1121,17 @@ def detect_drum(
 
 #: The wall found on the extreme image replaces the mean image's when it lies between these
 #: fractions of R further out (ribs only ever hide the wall behind them: a wall found inside
-#: is the mean image's or noise), with its centre within :data:`RIBS_CENTRE_TOL` R.
-RIBS_GAIN = (0.001, 0.02)
-RIBS_CENTRE_TOL = 0.003
+#: is the mean image's or noise), with its centre within :data:`RIBS_CENTRE_TOL` R. The lower
+#: bound is above the extreme image's own bias on rib-less drums with a dark ring (the wall's
+#: step found 0.12-0.15 % further out on the per-pixel maximum: random scenes 002, 004, 005),
+#: and below the least gain of ribs worth finding (0.8 mm ribs in a 280 mm drum: 0.29 %;
+#: lower ones leave the mean image's rim within 0.2 %).
+RIBS_GAIN = (0.002, 0.02)
+#: The centre may move by up to 0.5 % R: on a tilted camera the mean image's ellipse through
+#: the ribs' band was 0.36 % R off-centre (random scene 000; on the extreme image 0.01 %).
+RIBS_CENTRE_TOL = 0.005
+#: Least motion at the wall (:func:`_motion_at_wall`) for ribs to be looked for behind it.
+RIBS_MOTION = 0.15
 
 
 def _ring_levels(img: np.ndarray, drum: DrumFrame) -> tuple[float, float]:
@@ -1005,6 +1147,83 @@ def _ring_levels(img: np.ndarray, drum: DrumFrame) -> tuple[float, float]:
         return float(np.median(img[y, x]))
 
     return level(0.90, 0.96), level(1.02, 1.06)
+
+
+def _motion_at_wall(extremes: dict, drum: DrumFrame, contrast: float, band_px: float = 2.0,
+                    n_angles: int = 720) -> float:
+    """How much more the image changes over time just inside the wall than beside it, over
+    the wall's contrast (the median over the rays of the excess of the temporal range,
+    max - min, in the ``band_px`` inside the wall over the larger of its values at 0.93-0.95 R
+    and 1.03-1.05 R).
+
+    Ribs turning with the drum come and go at every pixel of that band (random scenes with
+    ribs 0.8-2 mm high: 0.44-0.60); a static wall's band changes no more than the static
+    interior and ring beside it (noise, flicker; rib-less scenes: 0.00-0.02), whereas the
+    extreme image's own bias on a plain wall moves its step 0.12-0.21 % outward (random scenes
+    002, 004, 005, 009), close to what the lowest ribs gain (0.29 %).
+    """
+    rng_img = np.asarray(extremes["max"], np.float32) - np.asarray(extremes["min"], np.float32)
+    phi = np.linspace(0.0, 2.0 * np.pi, n_angles, endpoint=False)
+    a = drum.radius_px
+    r_phi = (_ellipse_radius(phi, a, a * drum.axis_ratio, math.radians(-drum.ellipse_angle_deg))
+             if drum.axis_ratio < 1.0 else np.full(n_angles, a))
+    cx, cy = drum.center_px
+    h, w = rng_img.shape
+
+    def at(r):
+        x = np.clip(np.rint(cx + r * np.cos(phi)).astype(int), 0, w - 1)
+        y = np.clip(np.rint(cy + r * np.sin(phi)).astype(int), 0, h - 1)
+        return rng_img[y, x]
+
+    band = np.max([at(r_phi - d) for d in np.arange(0.0, band_px + 0.01, 0.25)], axis=0)
+    beside = np.maximum(np.median([at(u * r_phi) for u in (0.93, 0.94, 0.95)], axis=0),
+                        np.median([at(u * r_phi) for u in (1.03, 1.04, 1.05)], axis=0))
+    return float(np.median(band - beside)) / max(abs(contrast), 1e-6)
+
+
+def _wall_near(img, drum: DrumFrame, *, falling: bool, band, n_angles: int = 720, seed: int = 0):
+    """The wall found again near a known rim: on each ray the strongest step of the wall's
+    sign within ``band`` (fractions of the rim's radius along the ray), a RANSAC circle (or,
+    for an elliptic rim, an ellipse) through them. Returns a DrumFrame or None.
+
+    A search from scratch on the extreme image (Hough, concentric steps, ray classes) is
+    misled by what is left of the bed there (the per-pixel maximum of a back-lit bed is
+    dotted with dark grains: random scene 029 came out 0.8 % small and 1.5 % off-centre,
+    while its wall's step is plain on every ray).
+    """
+    img01 = _normalise(img)
+    img_s = cv2.GaussianBlur(img01, (0, 0), 0.5)
+    img_u = cv2.GaussianBlur(_normalise(img, clip=False), (0, 0), 0.5)
+    a = drum.radius_px
+    b = a * drum.axis_ratio
+    model = _RimModel(drum.center_px[0], drum.center_px[1], a, b,
+                      math.radians(-drum.ellipse_angle_deg))
+    _, _, phi, _, edges = _ray_edges(img_s, model, n_angles, band[0], band[1], img_levels=img_u)
+    sel = np.nonzero((edges["g"] < 0) if falling else (edges["g"] > 0))[0]
+    if len(sel) < 40:
+        return None
+    # the strongest step of the sign on each ray
+    order = sel[np.lexsort((-np.abs(edges["g"][sel]), edges["ray"][sel]))]
+    first = order[np.r_[True, edges["ray"][order][1:] != edges["ray"][order][:-1]]]
+    x = model.cx + edges["rho"][first] * np.cos(phi[edges["ray"][first]])
+    y = model.cy + edges["rho"][first] * np.sin(phi[edges["ray"][first]])
+    rng = np.random.default_rng(seed)
+    tol = max(0.5, 0.003 * a)
+    if drum.axis_ratio < 1.0:
+        inl = _ransac_ellipse(x, y, tol, rng)
+        ok = inl is not None and inl.sum() >= max(40, 0.5 * len(x))
+        ell = _fit_ellipse(x[inl], y[inl]) if ok else None
+        if ell is None:
+            return None
+        q = ell[3] / ell[2]
+        return replace(drum, center_px=(ell[0], ell[1]), radius_px=ell[2],
+                       axis_ratio=1.0 if q >= ROUND_AXIS_RATIO else float(q),
+                       ellipse_angle_deg=float((-np.degrees(ell[4]) + 90.0) % 180.0 - 90.0))
+    inl = _ransac_circle(x, y, tol, rng)
+    if inl is None or inl.sum() < 0.5 * len(x):
+        return None
+    cx, cy, r, _ = _fit_circle_geometric(x[inl], y[inl], drum.center_px, a)
+    return replace(drum, center_px=(float(cx), float(cy)), radius_px=float(r))
 
 
 def wall_behind_ribs(
@@ -1024,6 +1243,10 @@ def wall_behind_ribs(
     maximum; :func:`drumpiv.camera.video.mean_image`'s ``extremes``) the ribs vanish, and so
     does the bed, and the wall is a plain step at the ribs' base.
 
+    Ribs are looked for only where something turns at the wall (:func:`_motion_at_wall` at
+    least :data:`RIBS_MOTION`), and the wall is found again in a narrow band around the mean
+    image's rim (:func:`_wall_near`), not searched for afresh.
+
     Parameters
     ----------
     drum : DrumFrame
@@ -1037,21 +1260,23 @@ def wall_behind_ribs(
     Returns
     -------
     (DrumFrame, bool)
-        The rim, and whether it was found behind ribs (it lies :data:`RIBS_GAIN` further out
-        than the mean image's with its centre in place: otherwise ``drum`` is kept, and a drum
-        without ribs is unchanged).
+        The rim, and whether it was found behind ribs (something turns at the wall, and it
+        lies :data:`RIBS_GAIN` further out than the mean image's with its centre within
+        :data:`RIBS_CENTRE_TOL`: otherwise ``drum`` is kept, and a drum without ribs is
+        unchanged).
     """
     if not extremes or "min" not in extremes:
         return drum, False
     inner, ring = _ring_levels(np.asarray(mean_image), drum)
+    if "max" not in extremes or _motion_at_wall(extremes, drum, ring - inner) < RIBS_MOTION:
+        return drum, False  # nothing turns at the wall
     ext = extremes["min"] if ring > inner else extremes["max"]
     R = drum.radius_px
     lo, hi = RIBS_GAIN
-    try:
-        behind = detect_drum(ext, drum_diameter_m=drum_diameter_m,
-                             min_radius_px=(1.0 - 0.03) * R, max_radius_px=(1.0 + 0.05) * R)
-    except InputError:
+    behind = _wall_near(ext, drum, falling=ring < inner, band=(1.0 - 0.01, 1.0 + hi + 0.01))
+    if behind is None:
         return drum, False
+    behind = replace(behind, m_per_px=float(drum_diameter_m) / (2.0 * behind.radius_px))
     shift = math.hypot(behind.center_px[0] - drum.center_px[0],
                        behind.center_px[1] - drum.center_px[1])
     if not (lo * R < behind.radius_px - R <= hi * R and shift <= RIBS_CENTRE_TOL * R):
