@@ -13,7 +13,11 @@ import numpy as np
 import pytest
 
 from drumpiv.camera.drum_frame import DrumFrame
-from drumpiv.surface.background import detect_moving_surface, still_background
+from drumpiv.surface.background import (
+    detect_moving_surface,
+    moving_surface_and_refinement,
+    still_background,
+)
 from drumpiv.surface.choice import DISAGREE_DEG, choose_detector
 from drumpiv.surface.detect import SurfaceLine, detect_surface
 from drumpiv.synthetic.labcam import LabCamera, LabScene, lab_truth, write_lab_video
@@ -228,3 +232,32 @@ def test_the_pass_tries_only_what_the_samples_kept(bad_light):
     alone = detect_moving_surface(frames[0], drum, bg, grain_diameter_m=d, refinements=())
     assert alone == detect_surface(frames[0], drum, grain_diameter_m=d, background=bg,
                                    refine_brightness=False)
+
+
+def test_big_slow_grains_found_over_the_span():
+    """Grains of 2.5 cm in a 2.4 rpm drum sampled over 1 s (random scene 011's): the rim moves
+    1.4 grains, the bed near the centre half a grain, so a frame's grains against the darkest
+    values leave holes where no grain has moved off yet, and the brightness is blind (the bad
+    light); the bed's extent over the sampled frames (the range) still holds the bed.
+
+    Not to design.md's 0.3 deg: the extent is the envelope of the top grains over the span
+    (measured here 0.7 deg low); the choice says so in its warning. Held to 1 deg, a fifth of
+    the angle one grain makes over the chord."""
+    scene = LabScene(duration_s=1.0, **{**BAD_LIGHT, "grain_diameter_m": 0.025,
+                                        "omega_rpm": 2.4, "theta_deg": 28.0})
+    frames, drum, truth = _frames(scene, n=15, every_s=1.0 / 15)
+    d = truth["d_m"]
+    bright = [detect_surface(f, drum, grain_diameter_m=d) for f in frames]
+    bg = still_background(frames, drum, grain_diameter_m=d)
+    span = detect_surface(frames[0], drum, background=bg.span(), refine_brightness=False,
+                          grain_diameter_m=d)
+    assert span.ok
+    found = [moving_surface_and_refinement(f, drum, bg, grain_diameter_m=d) for f in frames]
+    moving = [ln for ln, _ in found]
+    n_ok, theta, _ = _medians(moving)
+    assert n_ok == len(frames)
+    chord = 2 * math.sqrt(max(truth["R_m"] ** 2 - (truth["R_m"] - truth["H_m"]) ** 2, 0.0))
+    assert abs(theta - truth["theta_deg"]) <= 0.2 * math.degrees(math.atan(d / chord))
+    choice = choose_detector(bright, moving, bg, kept=[w for _, w in found])
+    assert choice.method == "motion"
+    assert "extent over the sampled frames" in choice.warnings[0]["message"]

@@ -35,7 +35,8 @@ brightness where they agree in angle.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -54,6 +55,11 @@ _SATURATED = 0.98
 #: fraction of what the light's swing (the frames' gains) alone allows a still pixel: the
 #: margin is the codec's noise and the bed's own share of the gains.
 NEVER_DARK = 0.9
+#: The least range (a fraction of the frame's gain) :meth:`StillBackground.span` takes the log of.
+SPAN_FLOOR = 1e-4
+#: The percentile of the range of the working grid (mostly still: the back, the ring, the
+#: glass) that a never-bed pixel is given in :meth:`StillBackground.span`.
+STILL_Q = 5.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,15 +91,19 @@ class StillBackground:
     key: tuple
     bright_bed: bool = True
     merge_px: float = 0.0
+    over_span: bool = False
 
     def subtract(self, small: np.ndarray, interior: np.ndarray) -> np.ndarray:
         """What moves in a smoothed working image: what it holds beyond the still background.
 
         ``small`` is the detector's smoothed working image of one frame, ``interior`` the
-        drum's inside on that grid (its median is the frame's gain).
+        drum's inside on that grid (its median is the frame's gain). For the background
+        :meth:`span` gives, the frame's own values do not count: the log of the range.
         """
         if small.shape != self.lo.shape:
             raise ValueError(f"frame grid {small.shape} is not the background's {self.lo.shape}")
+        if self.over_span:
+            return self._log_range
         x = small * np.float32(1.0 / _gain(small, interior))
         out = x - self.lo if self.bright_bed else self.hi - x
         np.maximum(out, 0.0, out=out)  # a frame outside the sampled range: no more than its edge
@@ -101,6 +111,36 @@ class StillBackground:
         # what is left is the grains without the gaps between them (a gap is a pixel's
         # darkest): merged into one bed at the grain scale
         return cv2.GaussianBlur(out, (0, 0), self.merge_px) if self.merge_px > 0 else out
+
+    def span(self) -> StillBackground:
+        """The same background, whose :meth:`subtract` gives every frame the bed's extent
+        over the sampled frames: the log of each pixel's range ``hi - lo`` (made once).
+
+        Where a frame's grains stand out from the darkest values too little (large grains
+        that move less than a grain over the sampled span: gaps where a grain has not yet
+        moved off its place), the range still holds the whole bed: each of its pixels saw a
+        grain and a gap pass, and a still one only the noise. The log makes the two levels
+        apart whatever their spread (random scene 011: the still pixels' range 0.013-0.027 of
+        the gain, the bed's 0.12-0.64; Otsu's threshold of the range itself, 0.28, split the
+        flowing top from the slow deep bed, that of its log, at 0.06, the bed from the rest).
+        It is one line for the whole span, not each frame's.
+        """
+        return self._span
+
+    @cached_property
+    def _span(self) -> StillBackground:
+        return replace(self, over_span=True)
+
+    @cached_property
+    def _log_range(self) -> np.ndarray:
+        # the floor is far below any noise (the gains are ~1): it only keeps the log finite
+        rng = np.maximum(self.hi - self.lo, np.float32(SPAN_FLOOR))
+        if self.never_bed.any() and not self.never_bed.all():
+            # a saturated still pixel (never bed) moves by the gain division alone: it is given
+            # a still pixel's range (at the floor, Otsu's threshold split it from the rest:
+            # random scene 011, no line)
+            rng[self.never_bed] = np.percentile(rng[~self.never_bed], STILL_Q)
+        return np.log(rng)
 
     def moving_contrast(self, interior: np.ndarray) -> float:
         """Median range ``hi - lo`` of the lowest fifth of the interior (always bed) over the
@@ -226,12 +266,14 @@ def detect_moving_surface(frame, drum: DrumFrame, background: StillBackground, *
     """The free surface of one frame found against the video's still background.
 
     First on what moves alone (:func:`~drumpiv.surface.detect.detect_surface` with
-    ``background``, ``refine_brightness=False``): where the bed is, blind to anything still.
-    Then the sharper detections of ``refinements`` are tried in turn and the first that is
-    ``ok`` and agrees with it in angle within :data:`REFINE_TOL_DEG` is kept: ``"plain"``, the
-    frame's brightness alone (the plain detector: to a fraction of a pixel, where nothing still
-    misleads it), then ``"inside"``, the brightness inside what moves (the grains' own edge,
-    and top grains that move little). Otherwise the first. ``kw`` are passed to the detector.
+    ``background``, ``refine_brightness=False``): where the bed is, blind to anything still;
+    where that finds none, on the bed's extent over the sampled frames
+    (:meth:`StillBackground.span`). Then the sharper detections of ``refinements`` are tried
+    in turn and the first that is ``ok`` and agrees with it in angle within
+    :data:`REFINE_TOL_DEG` is kept: ``"plain"``, the frame's brightness alone (the plain
+    detector: to a fraction of a pixel, where nothing still misleads it), then ``"inside"``,
+    the brightness inside what moves (the grains' own edge, and top grains that move little).
+    Otherwise the first. ``kw`` are passed to the detector.
 
     Returns
     -------
@@ -244,12 +286,23 @@ def detect_moving_surface(frame, drum: DrumFrame, background: StillBackground, *
 def moving_surface_and_refinement(frame, drum: DrumFrame, background: StillBackground, *,
                                   refinements=REFINEMENTS, **kw):
     """:func:`detect_moving_surface` and which detection it kept: ``(line, which)``, ``which``
-    one of ``"alone"`` (what moves alone, or no surface), ``"plain"``, ``"inside"``."""
+    one of ``"alone"`` (what moves alone, or no surface), ``"span"`` (the bed's extent over
+    the sampled frames, :meth:`StillBackground.span`, where what moves in the frame alone
+    found none), ``"plain"``, ``"inside"``."""
     shared = {}  # the frame's working image and what moves in it, made once for all tries
     alone = detect_surface(frame, drum, background=background, refine_brightness=False,
                            _shared=shared, **kw)
+    first = "alone"
     if not alone.ok:
-        return alone, "alone"
+        # The frame's grains against the darkest values leave no bed (grains that move less
+        # than a grain over the span): the bed's extent over the sampled frames instead
+        # (random scenes 011, 015: no surface in any frame by either; over the span theta
+        # 27.5 and 38.2 deg for a true 27.7 and 38.1).
+        span = detect_surface(frame, drum, background=background.span(),
+                              refine_brightness=False, _shared=shared, **kw)
+        if not span.ok:
+            return alone, "alone"
+        alone, first, background = span, "span", background.span()
     tol = np.radians(REFINE_TOL_DEG)
     for name in refinements:
         if name == "plain":
@@ -261,7 +314,7 @@ def moving_surface_and_refinement(frame, drum: DrumFrame, background: StillBackg
             raise ValueError(f"refinements are among {REFINEMENTS}, got {name!r}")
         if sharp.ok and abs(sharp.theta_rad - alone.theta_rad) <= tol:
             return sharp, name
-    return alone, "alone"
+    return alone, first
 
 
 def refinements_kept(kept, *, min_share: float = MIN_REFINEMENT_SHARE) -> tuple[str, ...]:

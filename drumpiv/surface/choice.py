@@ -98,6 +98,17 @@ def median_error_deg(lines) -> float:
     return 1.2533 * scatter / math.sqrt(n_ok) if n_ok >= 3 else math.nan
 
 
+def _span_words(kept, n: int) -> str:
+    """The warning's words for frames whose surface is the bed's extent over the sampled
+    frames (``"span"``, :meth:`~drumpiv.surface.background.StillBackground.span`)."""
+    n_span = list(kept).count("span")
+    if not n_span:
+        return ""
+    return (f"; in {n_span} of the {n} frames the grains moved too little between frames to "
+            "show the bed, and the line is the bed's extent over the sampled frames (one line "
+            "for all of them: a change of the surface over that time is not seen)")
+
+
 def choose_detector(bright, moving, background, *, why_bright: str = "",
                     kept=()) -> DetectorChoice:
     """The detector a video is measured with, from its sampled frames found both ways.
@@ -138,7 +149,8 @@ def choose_detector(bright, moving, background, *, why_bright: str = "",
         msg = (f"the brightness tells the bed from the back in {nb} of {n} sampled frames"
                + (f" ({why_bright})" if why_bright else "")
                + f"; the surface was found from what moves instead ({nm} of {n} frames): "
-               "where the top grains hardly move it may lie up to a grain low")
+               "where the top grains hardly move it may lie up to a grain low"
+               + _span_words(kept, n))
         return DetectorChoice("motion", list(moving), background,
                               ({"code": "surface_from_motion", "message": msg},), numbers,
                               refine)
