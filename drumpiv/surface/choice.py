@@ -167,6 +167,9 @@ def choose_detector(bright, moving, background, *, why_bright: str = "",
     eb, em = median_error_deg(bright), median_error_deg(moving)
     numbers.update(brightness_theta_scatter_deg=sb, motion_theta_scatter_deg=sm)
     use_motion = not eb < em  # NaN (too few frames) on the brightness side: what moves
+    if list(kept).count("span") > 0.5 * max(nm, 1):
+        # the span's line is one line for all frames: its scatter (zero) measures nothing
+        use_motion = False
     msg = (f"the surface found by brightness and the one found from what moves differ by "
            f"{abs(tb - tm):.1f} deg ({tb:.1f} against {tm:.1f} deg, medians of {n} sampled "
            "frames): glare or marks at the surface mislead the first, grains that hardly move "
