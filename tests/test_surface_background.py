@@ -260,4 +260,31 @@ def test_big_slow_grains_found_over_the_span():
     assert abs(theta - truth["theta_deg"]) <= 0.2 * math.degrees(math.atan(d / chord))
     choice = choose_detector(bright, moving, bg, kept=[w for _, w in found])
     assert choice.method == "motion"
-    assert "extent over the sampled frames" in choice.warnings[0]["message"]
+    codes = [w["code"] for w in choice.warnings]
+    assert codes == ["surface_from_motion", "surface_from_span"]
+    n_span = [w for _, w in found].count("span")
+    assert n_span > 0
+    assert f"in {n_span} of {len(frames)} sampled frames" in choice.warnings[1]["message"]
+    assert choice.numbers["motion_span_frames"] == n_span
+
+
+def test_a_curved_span_line_is_no_surface():
+    """The span lines of random scenes 011 (straight: |H_sigma - H| 0.11 d, theta +0.10 deg)
+    and 025 (curved: 0.53 d, theta +3.4 deg) either side of the bar; no grain size, no local
+    height or no line: not taken."""
+    from drumpiv.surface.background import SPAN_STRAIGHT_D, span_is_straight
+    from drumpiv.surface.detect import SurfaceLine
+
+    d = 0.02
+
+    def line(dH_d, ok=True):
+        return SurfaceLine(theta_rad=0.5, rises_to_the_right=True, c_m=0.0, H_m=0.14, ok=ok,
+                           n_inliers=50, residual_px=1.0, H_sigma_m=0.14 + dH_d * d)
+
+    assert span_is_straight(line(0.11), d) and span_is_straight(line(-0.11), d)
+    assert not span_is_straight(line(0.53), d) and not span_is_straight(line(-0.53), d)
+    assert span_is_straight(line(0.99 * SPAN_STRAIGHT_D), d)
+    assert not span_is_straight(line(1.01 * SPAN_STRAIGHT_D), d)
+    assert not span_is_straight(line(0.0), None)
+    assert not span_is_straight(line(0.0, ok=False), d)
+    assert not span_is_straight(line(float("nan")), d)

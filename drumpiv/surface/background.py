@@ -45,7 +45,8 @@ from drumpiv.camera.drum_frame import DrumFrame
 from drumpiv.surface.detect import _excluded_work, _plan, _working_image, detect_surface
 
 __all__ = ["StillBackground", "still_background", "detect_moving_surface",
-           "moving_surface_and_refinement", "refinements_kept", "REFINEMENTS"]
+           "moving_surface_and_refinement", "refinements_kept", "REFINEMENTS",
+           "span_is_straight", "SPAN_STRAIGHT_D"]
 
 #: Smoothing (grain diameters) that merges the grains left by the subtraction into one bed.
 MERGE_D = 0.3
@@ -254,6 +255,32 @@ def still_background(
 REFINE_TOL_DEG = 0.5
 
 
+#: A line of the bed's extent over the sampled frames (:meth:`StillBackground.span`) whose
+#: chord height and local height at Sigma differ by more than this many grain diameters is
+#: curved, and no surface. Measured on the span lines of random scenes 011, 025 and 015
+#: (chord theta err +0.10, +3.4, +0.4 deg): |H_sigma - H| 0.11, 0.53, 0.90 d (the drawn
+#: surfaces: 0, 0.22, 0.41 d). The envelope's curve is not the surface's: the least-squares
+#: chord of its smooth curve (as :func:`~drumpiv.surface.detect._chord_of_curve` takes a curved
+#: interface's) is off by +1.5 deg on 025 and +1.8 deg on 015 (and +4.2 on the straight 011).
+SPAN_STRAIGHT_D = 0.25
+
+
+def span_is_straight(line, grain_diameter_m: float | None) -> bool:
+    """Whether a line found on the bed's extent over the sampled frames may stand for the
+    surface: its chord's height ``H_m`` and its local height at Sigma ``H_sigma_m`` within
+    :data:`SPAN_STRAIGHT_D` grain diameters.
+
+    The extent is the envelope of where grains were over the sample, not one frame's
+    surface: where it is curved its ends or its middle stand apart from the surface by more
+    than a grain, and neither its upper line nor its curve's chord gives the surface's
+    chord (see :data:`SPAN_STRAIGHT_D`). Without a grain diameter or a local height, False.
+    """
+    if not grain_diameter_m or not line.ok:
+        return False
+    dH = abs(line.H_sigma_m - line.H_m)
+    return bool(np.isfinite(dH) and dH <= SPAN_STRAIGHT_D * grain_diameter_m)
+
+
 #: The sharper detections :func:`detect_moving_surface` tries after what moves alone, in order.
 REFINEMENTS = ("plain", "inside")
 #: A refinement that was kept in fewer than this fraction of a video's sampled frames is not
@@ -268,8 +295,10 @@ def detect_moving_surface(frame, drum: DrumFrame, background: StillBackground, *
     First on what moves alone (:func:`~drumpiv.surface.detect.detect_surface` with
     ``background``, ``refine_brightness=False``): where the bed is, blind to anything still;
     where that finds none, on the bed's extent over the sampled frames
-    (:meth:`StillBackground.span`). Then the sharper detections of ``refinements`` are tried
-    in turn and the first that is ``ok`` and agrees with it in angle within
+    (:meth:`StillBackground.span`) where that line is straight (:func:`span_is_straight`;
+    ``kw`` must then give ``grain_diameter_m``). Then the sharper detections of
+    ``refinements`` are tried in turn and the first that is ``ok`` and agrees with it in
+    angle within
     :data:`REFINE_TOL_DEG` is kept: ``"plain"``, the frame's brightness alone (the plain
     detector: to a fraction of a pixel, where nothing still misleads it), then ``"inside"``,
     the brightness inside what moves (the grains' own edge, and top grains that move little).
@@ -300,7 +329,7 @@ def moving_surface_and_refinement(frame, drum: DrumFrame, background: StillBackg
         # 27.5 and 38.2 deg for a true 27.7 and 38.1).
         span = detect_surface(frame, drum, background=background.span(),
                               refine_brightness=False, _shared=shared, **kw)
-        if not span.ok:
+        if not (span.ok and span_is_straight(span, kw.get("grain_diameter_m"))):
             return alone, "alone"
         alone, first, background = span, "span", background.span()
     tol = np.radians(REFINE_TOL_DEG)

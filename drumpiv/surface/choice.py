@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["DetectorChoice", "choose_detector", "theta_scatter_deg", "median_error_deg",
-           "DISAGREE_DEG"]
+           "span_warning", "DISAGREE_DEG"]
 
 #: Brightness and motion surfaces further apart in angle than this (degrees, medians over the
 #: sampled frames) are reported as disagreeing.
@@ -45,7 +45,8 @@ class DetectorChoice:
     background : StillBackground or None
         The still background for ``"motion"`` (the pass detects every frame against it).
     warnings : tuple of dict
-        ``{"code", "message"}``: ``surface_from_motion``, ``surface_disagrees``.
+        ``{"code", "message"}``: ``surface_from_motion``, ``surface_disagrees``,
+        ``surface_from_span`` (:func:`span_warning`).
     numbers : dict
         For ``run.json``: frames with a surface and median angle by each method.
     refinements : tuple of str
@@ -98,15 +99,29 @@ def median_error_deg(lines) -> float:
     return 1.2533 * scatter / math.sqrt(n_ok) if n_ok >= 3 else math.nan
 
 
-def _span_words(kept, n: int) -> str:
-    """The warning's words for frames whose surface is the bed's extent over the sampled
-    frames (``"span"``, :meth:`~drumpiv.surface.background.StillBackground.span`)."""
-    n_span = list(kept).count("span")
+#: How far the envelope of the top grains over the sampled frames lies above the surface,
+#: grain diameters, measured on random scene 011 (its span line: chord H +5.3 mm, H at Sigma
+#: +8.2 mm, grains of 25 mm; theta +0.10 deg): said in the ``surface_from_span`` warning.
+SPAN_HIGH_D = (0.2, 0.3)
+
+
+def span_warning(kept) -> dict | None:
+    """The ``surface_from_span`` warning, or None when no sampled frame's surface is the bed's
+    extent over the sampled frames (``"span"`` in ``kept``,
+    :meth:`~drumpiv.surface.background.StillBackground.span`)."""
+    kept = list(kept)
+    n_span = kept.count("span")
     if not n_span:
-        return ""
-    return (f"; in {n_span} of the {n} frames the grains moved too little between frames to "
-            "show the bed, and the line is the bed's extent over the sampled frames (one line "
-            "for all of them: a change of the surface over that time is not seen)")
+        return None
+    msg = (f"in {n_span} of {len(kept)} sampled frames the grains moved too little between "
+           "frames to show the bed, and the surface is the envelope of the top grains over the "
+           "sampled frames (the bed's extent): one line for all such frames, also in the pass. "
+           "There theta is not measured frame by frame: its scatter is none and the regime "
+           "(rolling, slumping) is not judged from it; a change of the surface over the "
+           "sample is not seen. The envelope lies above the surface (random scene 011: by "
+           f"{SPAN_HIGH_D[0]:.1f} d on the chord, {SPAN_HIGH_D[1]:.1f} d at Sigma), and H, z "
+           "and the profile's z/H with it; a curved envelope is refused")
+    return {"code": "surface_from_span", "message": msg}
 
 
 def choose_detector(bright, moving, background, *, why_bright: str = "",
@@ -141,7 +156,8 @@ def choose_detector(bright, moving, background, *, why_bright: str = "",
     from drumpiv.surface.background import refinements_kept
 
     refine = refinements_kept(kept)
-    numbers.update(motion_ok=nm, motion_theta_deg=tm, motion_refinements=list(refine))
+    numbers.update(motion_ok=nm, motion_theta_deg=tm, motion_refinements=list(refine),
+                   motion_span_frames=list(kept).count("span"))
     half = max(1, math.ceil(n / 2))
     if nm < half or (nb >= half and abs(tb - tm) <= DISAGREE_DEG):
         return DetectorChoice("brightness", list(bright), None, (), numbers)
@@ -149,11 +165,11 @@ def choose_detector(bright, moving, background, *, why_bright: str = "",
         msg = (f"the brightness tells the bed from the back in {nb} of {n} sampled frames"
                + (f" ({why_bright})" if why_bright else "")
                + f"; the surface was found from what moves instead ({nm} of {n} frames): "
-               "where the top grains hardly move it may lie up to a grain low"
-               + _span_words(kept, n))
+               "where the top grains hardly move it may lie up to a grain low")
+        span = span_warning(kept)
         return DetectorChoice("motion", list(moving), background,
-                              ({"code": "surface_from_motion", "message": msg},), numbers,
-                              refine)
+                              ({"code": "surface_from_motion", "message": msg},)
+                              + ((span,) if span else ()), numbers, refine)
     # Both found a surface and they disagree: one is misled. The surface of a rolling flow is
     # steady over the sampled frames, so each one's frame-to-frame scatter is its own noise:
     # the one whose median the frames pin down better is kept (what moves on a tie: nothing
@@ -180,5 +196,7 @@ def choose_detector(bright, moving, background, *, why_bright: str = "",
            f"{nb if use_motion else nm})")
     warn = ({"code": "surface_disagrees", "message": msg},)
     if use_motion:
-        return DetectorChoice("motion", list(moving), background, warn, numbers, refine)
+        span = span_warning(kept)
+        return DetectorChoice("motion", list(moving), background,
+                              warn + ((span,) if span else ()), numbers, refine)
     return DetectorChoice("brightness", list(bright), None, warn, numbers)
