@@ -497,6 +497,16 @@ def _motion_words(detector) -> str:
     n = detector.numbers
     if "motion_ok" not in n:
         return ""
+    curved = n.get("motion_span_curved_frames", 0)
+    if curved:
+        from drumpiv.surface.background import SPAN_STRAIGHT_D
+
+        return (f" Against what does not move (the frames' still background) no surface either "
+                f"({n['motion_ok']} of {n['n_sampled']} frames): the grains move too little "
+                "between frames to show the bed, and the envelope of the top grains over the "
+                f"sampled frames is curved in {curved} of them (its chord's height and its "
+                f"height at Sigma more than {SPAN_STRAIGHT_D} d apart): its chord is not the "
+                "surface's (random scene 025: 3.4 deg off), so it is not taken.")
     return (f" Against what does not move (the frames' still background) no surface either "
             f"({n['motion_ok']} of {n['n_sampled']} frames): is the drum turning, and do the "
             "sampled frames span at least a second of it?")

@@ -317,7 +317,8 @@ def moving_surface_and_refinement(frame, drum: DrumFrame, background: StillBackg
     """:func:`detect_moving_surface` and which detection it kept: ``(line, which)``, ``which``
     one of ``"alone"`` (what moves alone, or no surface), ``"span"`` (the bed's extent over
     the sampled frames, :meth:`StillBackground.span`, where what moves in the frame alone
-    found none), ``"plain"``, ``"inside"``."""
+    found none), ``"span_curved"`` (no surface: that extent's line is curved,
+    :func:`span_is_straight`), ``"plain"``, ``"inside"``."""
     shared = {}  # the frame's working image and what moves in it, made once for all tries
     alone = detect_surface(frame, drum, background=background, refine_brightness=False,
                            _shared=shared, **kw)
@@ -329,8 +330,10 @@ def moving_surface_and_refinement(frame, drum: DrumFrame, background: StillBackg
         # 27.5 and 38.2 deg for a true 27.7 and 38.1).
         span = detect_surface(frame, drum, background=background.span(),
                               refine_brightness=False, _shared=shared, **kw)
-        if not (span.ok and span_is_straight(span, kw.get("grain_diameter_m"))):
+        if not span.ok:
             return alone, "alone"
+        if not span_is_straight(span, kw.get("grain_diameter_m")):
+            return alone, "span_curved"  # no surface; the refusal says why
         alone, first, background = span, "span", background.span()
     tol = np.radians(REFINE_TOL_DEG)
     for name in refinements:

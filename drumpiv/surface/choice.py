@@ -157,7 +157,8 @@ def choose_detector(bright, moving, background, *, why_bright: str = "",
 
     refine = refinements_kept(kept)
     numbers.update(motion_ok=nm, motion_theta_deg=tm, motion_refinements=list(refine),
-                   motion_span_frames=list(kept).count("span"))
+                   motion_span_frames=list(kept).count("span"),
+                   motion_span_curved_frames=list(kept).count("span_curved"))
     half = max(1, math.ceil(n / 2))
     if nm < half or (nb >= half and abs(tb - tm) <= DISAGREE_DEG):
         return DetectorChoice("brightness", list(bright), None, (), numbers)
