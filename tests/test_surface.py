@@ -215,6 +215,54 @@ def test_unsteady_and_cataracting():
     assert curved.regime == "cataracting" and curved.curvature_R == pytest.approx(1.12)
 
 
+def test_a_curved_surface_of_a_slow_drum_is_rolling_and_flagged():
+    """|k| R = 1.1 (an S or a bow) at Froude 0.009 (0.78 rad/s, R = 0.14 m): grains are not
+    thrown at such speeds (cataracting sets in near 0.1), the flow rolls on a curved surface:
+    flagged, not refused."""
+    t = _t()
+    steady = 30.0 + np.random.default_rng(5).normal(0, 0.3, t.size)
+    v = classify_regime(steady, t, curvature_1_m=np.full(t.size, 8.0), R_m=0.14,
+                        omega_rad_s=0.78)
+    assert v.froude < 0.01
+    assert v.regime == "rolling" and v.curved, v
+    assert "curved" in v.reason and "1.12" in v.reason
+
+
+def _resolved_sawtooth(fps, R=0.14, omega=0.05, drop_deg=4.0, drop_s=0.15, n_periods=6):
+    """theta of a slumping drum as physics allows it: the bed rises with the drum at Omega,
+    then avalanches down by ``drop_deg`` over ``drop_s`` (grains accelerate from rest)."""
+    rise_s = math.radians(drop_deg) / omega
+    period = rise_s + drop_s
+    t = np.arange(0.0, n_periods * period, 1.0 / fps)
+    ph = t % period
+    theta = np.where(ph < rise_s, 32.0 + np.degrees(omega * ph),
+                     32.0 + drop_deg * (1.0 - (ph - rise_s) / drop_s))
+    return t, theta, period
+
+
+def test_slumping_needs_drops_grains_can_make():
+    """A saw-tooth whose drops are resolved (4 deg over 0.15 s at 60 fps) is slumping with R
+    and Omega given; the same saw-tooth with each drop in one frame (7 deg: the chord's end
+    moves 17 mm in 1/60 s, free fall from rest 1.4 mm) is the detector's steps, no flow's."""
+    t, theta, period = _resolved_sawtooth(60.0)
+    rng = np.random.default_rng(6)
+    noisy = theta + rng.normal(0, 0.1, t.size)
+    v = classify_regime(noisy, t, R_m=0.14, omega_rad_s=0.05)
+    assert v.regime == "slumping", v
+    assert v.n_jumps == 0 and v.period_s == pytest.approx(period, rel=0.1)
+    # 60 frames of a rolling surface whose detector steps down by 7 deg and creeps back
+    t1 = np.arange(60) / 60.0
+    th = 40.0 + rng.normal(0, 0.2, 60)
+    for k0 in (12, 30, 48):
+        th[k0:k0 + 10] -= 7.0 * (1.0 - np.arange(10) / 10.0)
+    old = classify_regime(th, t1)  # no drum: no test of the grains' speed
+    assert old.regime == "slumping", old
+    v = classify_regime(th, t1, R_m=0.14, omega_rad_s=0.43, H_m=np.full(60, 0.12))
+    assert v.regime == "rolling" and v.n_jumps == 3, v
+    assert v.jump_max_deg == pytest.approx(7.0, abs=1.0)
+    assert "faster than grains can move" in v.reason
+
+
 def test_series_from_a_compressed_mp4_with_time_range(tmp_path):
     """mp4 compression (mp4v) and a time range: absolute frame indices, theta still recovered."""
     from drumpiv.synthetic.drawing import write_frames

@@ -158,6 +158,37 @@ def surface_warnings(surface: pd.DataFrame, d_m: float,
     return out
 
 
+def regime_warnings(regime, surface_warns: list[dict]) -> list[dict]:
+    """``surface_warns`` with what the regime check saw in the surface series added.
+
+    ``surface_jumps`` when ``theta`` changed between frames faster than grains can move
+    (:func:`drumpiv.surface.regime.surface_jumps`: the detector stepped between lines, and
+    the frames on the wrong one move theta's mean); ``surface_curved`` when the surface's
+    curvature is that of an S-shaped or cascading rolling flow (the regime's ``curved``) and
+    the surface tests did not flag it already. Returns a new list.
+    """
+    out = list(surface_warns)
+    n_j = int(getattr(regime, "n_jumps", 0) or 0)
+    if n_j:
+        out.append({
+            "code": "surface_jumps",
+            "message": f"theta changes between consecutive frames {n_j} times by more than "
+            f"grains can move in a frame (up to {regime.jump_max_deg:.1f} deg; the chord's "
+            "end would outrun a grain falling freely): the detector stepped from one line to "
+            "another (glare, marks or grains that hardly move at the surface), and the frames "
+            "on the wrong one move theta's mean; they are kept (surface.csv), theta is not "
+            "known better than the steps",
+        })
+    if getattr(regime, "curved", False) and not any(w["code"] == "surface_curved" for w in out):
+        out.append({
+            "code": "surface_curved",
+            "message": f"the surface is curved: median |curvature| R = {regime.curvature_R:.2f} "
+            f"at a Froude number {regime.froude:.2g}, an S-shaped or cascading rolling surface "
+            "(grains are not thrown at such speeds); theta is the chord's",
+        })
+    return out
+
+
 def theta_outlier_warning(outliers, gate, n_frames: int) -> list[dict]:
     """The ``surface_outliers`` warning: frames whose surface angle left the video's gate
     (:class:`~drumpiv.surface.series.ThetaGate`) and were set aside, or none."""
@@ -415,6 +446,7 @@ def measure_video(
         curvature_1_m=surface["curvature_1_m"].to_numpy(),
         R_m=drum.radius_m,
         omega_rad_s=settings.omega_rad_s,
+        H_m=surface["H_m"].to_numpy(),
     )
     sample = next((r for r in results if r.sample_frame is not None), None)
     if ensemble is None:
@@ -463,7 +495,7 @@ def measure_video(
         },
         full_field=full,
         warnings=[dict(w) for w in loc.warnings] + frame_warnings
-        + surface_warnings(surface, d_m, drum.m_per_px)
+        + regime_warnings(regime, surface_warnings(surface, d_m, drum.m_per_px))
         + theta_outlier_warning(outliers, gate, len(surface))
         + glare_warning(glare, drum)[0] + list(detector.warnings)
         + _unknowns_warnings(settings, given_omega, speed, grain)
