@@ -325,14 +325,27 @@ def classify_regime(
             f"saw-tooth theta(t): autocorrelation peak {peak:.2f} at {period:.3g} s, "
             f"increment skewness {skew:.2f}, amplitude {p2p:.2f} deg",
         )
-    # the spread the flow makes: within the stretches between the detector's jumps
-    spread = _segments_std(x, jumps) if n_jumps else std
     shape = (
         f"; the surface is curved (|k| R = {curv_R:.2f} > {cataract_curvature_R}), S-shaped "
         f"or cascading, at a Froude number {froude:.2g} <= {cataract_froude} where grains are "
         "not thrown"
         if extra["curved"] else ""
     )
+    # the spread the flow makes: within the stretches between the detector's jumps -- unless
+    # they are too short to hold any (random scene 006: 28 jumps in 59 intervals, stretches of
+    # 1-3 frames): then theta(t) is the detector's scatter and tells no regime
+    if len(jumps) and n_jumps > 0.25 * len(jumps):
+        why = (
+            f"theta(t) is the detector's scatter, not the flow's: {n_jumps} of {len(jumps)} "
+            f"changes between frames (up to {jump_max:.1f} deg) are faster than grains can "
+            f"move (std {std:.2f} deg with them)"
+        )
+        if fr_known:
+            return verdict("rolling", f"{why}; the regime is not read from it: at a Froude "
+                           f"number {froude:.2g} <= {cataract_froude} grains are not thrown"
+                           f"{shape}")
+        return verdict("unsteady", f"{why}; the drum speed not given, no regime is told")
+    spread = _segments_std(x, jumps) if n_jumps else std
     if spread > unsteady_std_deg:
         return verdict(
             "unsteady",
