@@ -216,12 +216,9 @@ CACHE_DIR = Path(os.environ.get("DRUMPIV_ROBUSTNESS_DIR",
                                 / "robustness"))
 #: Cases the analyzer does not yet hold, with the cause as measured (issue #10 stays open on
 #: them). Their tests are strict xfails: a fix makes them pass, and the mark must then go.
-KNOWN_FAILURES = {
-    "curved-1": "chord theta on a weak S -0.8 deg from the least-squares chord: the upper-40 % "
-    "refit follows the bulges and the Tukey line drops the S's ends; the chord of a curved "
-    "interface (surface.detect._chord_of_curve) is not taken here because in one frame this S "
-    "is within the grains' roughness (0.05-0.83 d and 0.4-3.9x the roughness about its cubic, "
-    "where straight frames reach 1.2 d and 2.5x)",
+KNOWN_FAILURES: dict[str, str] = {
+    # curved-1 (chord -0.80 deg on a weak S) left this list on 2026-12-25: its raised ends are
+    # now seen in over a quarter of the frames and warned surface_curved, the true cause
 }
 FAST_CASES = [c for c in CASES if c.fast]
 
