@@ -22,7 +22,16 @@ __all__ = [
     "ConditionResult",
     "combine_runs",
     "fit_condition",
+    "fit_warnings",
 ]
+
+# The fit's own 1-sigma errors beyond which z0/H and lambda/H are not measured to the accuracy
+# the design promises (bench/robustness.md: z0/H within 0.03, lambda/H within 20 %). Measured
+# on the 640x360 random scenes (1 s clips): fits within those bars have z0/H errors of
+# 0.003-0.025; the ones 0.13-0.33 off (random 011, 013, 028: 4.5-6 grains deep, two rows of
+# grains in the flowing layer) report 0.063-0.135 themselves.
+Z0_OVER_H_ERR_MAX = 0.03
+LAMBDA_OVER_H_RELERR_MAX = 0.2
 
 def _finite_mean(x) -> float:
     x = np.asarray(x, dtype=float)
@@ -187,3 +196,39 @@ def fit_condition(cond: ConditionResult, settings: AnalyzeSettings):
         sem_m_s=sem,
         repeats=repeats,
     )
+
+
+def fit_warnings(fit) -> list[dict]:
+    """``fit_uncertain`` when the fit's own errors are larger than the accuracy promised.
+
+    The fit's quality flags are not used: its weights are the PIV's standard errors, which miss
+    the systematic error, so nearly every video profile is "poor" by its reduced chi2 (25 to
+    1000 on the random scenes, good fits included). The 1-sigma errors of z0/H and lambda/H,
+    scaled by that reduced chi2, do separate them (see :data:`Z0_OVER_H_ERR_MAX`).
+
+    Parameters
+    ----------
+    fit : drumpiv.model.fit.ProfileFit
+        The condition's fit.
+
+    Returns
+    -------
+    list of dict
+        ``[{"code": "fit_uncertain", "message": ...}]`` or ``[]``.
+    """
+    z0_err = float(fit.z0_over_H_err)
+    lam = abs(float(fit.lambda_over_H))
+    lam_rel = float(fit.lambda_over_H_err) / lam if lam > 0 else math.inf
+    bad = []
+    if not z0_err <= Z0_OVER_H_ERR_MAX:
+        bad.append(f"z0/H = {fit.z0_over_H:.3f} +- {z0_err:.3f} (1 sigma, more than "
+                   f"{Z0_OVER_H_ERR_MAX:g})")
+    if not lam_rel <= LAMBDA_OVER_H_RELERR_MAX:
+        bad.append(f"lambda/H = {fit.lambda_over_H:.3f} +- {100 * lam_rel:.0f} % (1 sigma, more "
+                   f"than {100 * LAMBDA_OVER_H_RELERR_MAX:g} %)")
+    if not bad:
+        return []
+    return [{"code": "fit_uncertain",
+             "message": "the profile does not pin the model: " + "; ".join(bad)
+             + f" (fit quality {fit.quality}); the flowing layer may hold too few grains "
+             "(H = {:.1f} d) or too few bins for z_s and lambda".format(fit.H_m / fit.d_m)}]

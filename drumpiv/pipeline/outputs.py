@@ -23,7 +23,7 @@ import pandas as pd
 
 from drumpiv import __version__
 from drumpiv.errors import InputError
-from drumpiv.pipeline.combine import ConditionResult
+from drumpiv.pipeline.combine import ConditionResult, fit_warnings
 from drumpiv.pipeline.measure import VideoResult
 from drumpiv.pipeline.run import AnalyzeResult
 
@@ -35,8 +35,11 @@ __all__ = [
 ]
 
 def run_warnings(res: AnalyzeResult) -> list[dict]:
-    """Every warning of every video, each ``{"code", "message", "video"}``, in video order."""
-    return [{**w, "video": r.path} for r in res.condition.runs for w in r.warnings]
+    """Every warning of every video, each ``{"code", "message", "video"}``, in video order, then
+    the fit's (``video`` None: the condition's, see
+    :func:`drumpiv.pipeline.combine.fit_warnings`)."""
+    out = [{**w, "video": r.path} for r in res.condition.runs for w in r.warnings]
+    return out + [{**w, "video": None} for w in fit_warnings(res.fit)]
 
 
 def measured_record(res: AnalyzeResult) -> dict:

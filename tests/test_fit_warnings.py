@@ -1,0 +1,38 @@
+"""fit_warnings: a fit whose own errors exceed the promised accuracy says so (fit_uncertain)."""
+
+import math
+
+import numpy as np
+
+from drumpiv.model import equations as model
+from drumpiv.model.fit import fit_profile
+from drumpiv.pipeline.combine import Z0_OVER_H_ERR_MAX, fit_warnings
+
+# random-013 of the fast random suite (tests/_robustness.py RANDOM_FAST[13]): a bed 4.5 grains
+# deep (d = 27 px), its measured profile as analyze fitted it (the 8 bins z <= 0.95 H_Sigma,
+# their standard errors) and the geometry the fit used. Truth z0/H = 0.88, lambda/H = 0.40;
+# this profile fits to z0/H = 1.01, lambda/H = 0.66.
+GEO13 = dict(theta_rad=math.radians(33.906), H_m=0.129084, R_m=0.14, d_m=0.0277784,
+             omega_rad_s=0.905519)
+Z13 = [0.02083, 0.03472, 0.04861, 0.0625, 0.07639, 0.09028, 0.10417, 0.11806]
+V13 = [-0.10923, -0.09809, -0.08192, -0.06291, -0.04507, -0.02245, 0.02233, 0.0394]
+S13 = [0.00049, 0.00082, 0.00061, 0.00105, 0.00044, 0.00093, 0.00065, 0.00054]
+
+
+def test_model_profile_gives_no_warning():
+    # the model itself in 40 bins with 0.1 % of Omega R noise
+    z = np.linspace(0.02, 0.95, 40) * GEO13["H_m"]
+    v = model.velocity_profile(z, **GEO13, k=2.0, xi=2.0, z_s_m=0.48 * GEO13["H_m"],
+                               lambda_m=0.4 * GEO13["H_m"])
+    v = v + np.random.default_rng(0).normal(0.0, 1.3e-4, z.size)
+    fit = fit_profile(z, v, **GEO13, k=2.0, xi=2.0, sem_m_s=np.full(z.size, 1.3e-4))
+    assert fit.z0_over_H_err < 0.1 * Z0_OVER_H_ERR_MAX
+    assert fit_warnings(fit) == []
+
+
+def test_coarse_bed_profile_is_fit_uncertain():
+    fit = fit_profile(Z13, V13, **GEO13, k=2.0, xi=2.0, sem_m_s=S13)
+    assert fit.z0_over_H_err > Z0_OVER_H_ERR_MAX  # 0.065 measured
+    (w,) = fit_warnings(fit)
+    assert w["code"] == "fit_uncertain"
+    assert "z0/H" in w["message"] and "4.6 d" in w["message"]
