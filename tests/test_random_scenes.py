@@ -112,9 +112,10 @@ def _acceptance(rows, summary):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "issue #19 open: measured 2026-12-24 on these 30 seeds, 5 within the bars (0 on "
-    "2026-12-22), 9 warned, 13 refused (rim not found, not rolling on 1 s clips, too few "
-    "bins), 3 silently wrong (theta +0.32 and -1.23 deg, a rim -0.34 %): bench/robustness.md, "
+    "issue #19 open: measured 2026-12-25 on these 30 seeds, 8 within the bars (5 on "
+    "2026-12-24, 0 on 2026-12-22), 20 warned (some with gross errors carried by several codes: "
+    "018 theta -8.6 deg, 019 v_x RMS 45 %), 2 refused (015, 025: a curved envelope where the "
+    "grains move too little between frames), none silently wrong: bench/robustness.md, "
     "'Random scenes'; the bar is 95 %"))
 def test_random_scenes_fast(tmp_path_factory):
     _acceptance(*_run_suite(RANDOM_FAST, tmp_path_factory))
