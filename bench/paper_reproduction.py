@@ -91,6 +91,18 @@ def _dem_k(table, profiles, base, out: Path) -> dict:
             key: {"k": f.k, "k_ci": f.k_ci, "ci_open": f.ci_open,
                   "well_constrained": f.well_constrained, "xi_fixed": f.xi_fixed,
                   "notes": f.notes} for key, f in fits.items()}}
+    # each run alone, by the same procedure: k against the drum's size (the figure)
+    res["alone"] = {}
+    for name in profiles:
+        try:
+            tab, fits = fit_sweep_k([(name, *profiles[name])])
+        except Exception as exc:  # noqa: BLE001
+            res["alone"][name] = {"error": str(exc)}
+            continue
+        tables.append(tab.assign(set=f"alone:{name}"))
+        res["alone"][name] = {key: {"k": f.k, "k_ci": f.k_ci, "ci_open": f.ci_open,
+                                    "well_constrained": f.well_constrained,
+                                    "xi_fixed": f.xi_fixed} for key, f in fits.items()}
     if tables:
         cols = ["set", "run"]
         pd.concat(tables).pipe(lambda t: t[cols + [c for c in t if c not in cols]]).to_csv(
@@ -177,8 +189,10 @@ def _figures(table, profiles, kfits, fig_dir: Path) -> None:
             zh = p["z_m"] / s["H_m"]
             ax[0].plot(p["phi"], zh, ".-", label=name)
             ax[1].plot(p["vx_m_s"] / (s["omega_rad_s"] * s["R_m"]), zh, ".-")
-            ax[2].plot(p["sigma_zz_Pa"], zh, ".-")
-            ax[3].plot(p["sigma_xz_Pa"], zh, ".-")
+            # the stresses of a 2D run are forces per length: older runs named them _Pa
+            unit = "_N_m" if "sigma_zz_N_m" in p else "_Pa"
+            ax[2].plot(p["sigma_zz" + unit], zh, ".-")
+            ax[3].plot(p["sigma_xz" + unit], zh, ".-")
         for a, lab in zip(ax, ("φ", "v_x / (Ω R)", "σ_zz (N/m)", "σ_xz (N/m)"), strict=True):
             a.set_xlabel(lab)
             a.grid(alpha=0.3)
@@ -189,11 +203,15 @@ def _figures(table, profiles, kfits, fig_dir: Path) -> None:
         fig.tight_layout()
         fig.savefig(fig_dir / "paper_profiles.png", dpi=110)
         plt.close(fig)
-    disks = table[(table["eta"] == 0)] if len(table) else table
+    disks = table[(table["eta"] == 0) & (table["omega_rpm"] == 10)] if len(table) else table
+    alone = kfits.get("dem", {}).get("alone", {})
     if len(disks):
         fig, ax = plt.subplots(1, 2, figsize=(10, 4))
         for e, grp in disks.groupby("restitution"):
-            ks = [kfits["per_run"].get(r, {}) for r in grp["run"]]
+            # the paper's procedure on each run alone (xi = 2, z_s from phi), else the
+            # velocity-only fit (z_s free, which trades with k)
+            ks = [alone.get(r, {}).get("xi_fixed") or kfits["per_run"].get(r, {})
+                  for r in grp["run"]]
             k = np.array([d.get("k", np.nan) for d in ks], float)
             lo = np.array([d.get("k_ci", [np.nan, np.nan])[0] for d in ks], float)
             hi = np.array([d.get("k_ci", [np.nan, np.nan])[1] for d in ks], float)
@@ -203,7 +221,7 @@ def _figures(table, profiles, kfits, fig_dir: Path) -> None:
                            label=f"e = {e:g}")
         ax[0].axhline(10, color="k", ls="--", lw=1, label="paper: k = 10")
         ax[0].set_xlabel("drum radius R / r̄")
-        ax[0].set_ylabel("k (ξ = 2 fixed; one run, 95 % interval)")
+        ax[0].set_ylabel("k (ξ = 2, z_s from φ; one run, 95 % interval)")
         ax[0].set_yscale("log")
         ax[0].legend(fontsize=8)
         ax[1].set_xlabel("drum radius R / r̄")
