@@ -231,4 +231,4 @@ def fit_warnings(fit) -> list[dict]:
     return [{"code": "fit_uncertain",
              "message": "the profile does not pin the model: " + "; ".join(bad)
              + f" (fit quality {fit.quality}); the flowing layer may hold too few grains "
-             "(H = {:.1f} d) or too few bins for z_s and lambda".format(fit.H_m / fit.d_m)}]
+             f"(H = {fit.H_m / fit.d_m:.1f} d) or too few bins for z_s and lambda"}]
