@@ -49,6 +49,7 @@ class _ChunkTask:
     # what does not move (the detector choice of the sampled frames), else None
     background: object = None
     refinements: tuple = ()  # what the pass tries after what moves alone (DetectorChoice)
+    reference_theta_rad: float | None = None  # they are checked against too (DetectorChoice)
     # drumpiv.surface.series.ThetaGate from the sampled frames: an ok surface outside it is
     # set aside as misled (counted in ``n_frames_theta_outlier``), or None
     theta_gate: object = None
@@ -154,8 +155,10 @@ def _chunk_frames(task: _ChunkTask) -> tuple[int, int]:
     return lo, min(task.stop_pair - 1 + task.pair_gap, task.last_frame)
 
 
-def _moving(detect_moving_surface, background, refinements, frame, drum, **kw):
-    return detect_moving_surface(frame, drum, background, refinements=refinements, **kw)
+def _moving(detect_moving_surface, background, refinements, reference_theta_rad, frame, drum,
+            **kw):
+    return detect_moving_surface(frame, drum, background, refinements=refinements,
+                                 reference_theta_rad=reference_theta_rad, **kw)
 
 
 def _chunk_pairs(task: _ChunkTask, ring, excluded, stage: dict, rows: list, counts: dict):
@@ -179,7 +182,8 @@ def _chunk_pairs(task: _ChunkTask, ring, excluded, stage: dict, rows: list, coun
 
         from drumpiv.surface.background import detect_moving_surface
 
-        detect = partial(_moving, detect_moving_surface, task.background, task.refinements)
+        detect = partial(_moving, detect_moving_surface, task.background, task.refinements,
+                         task.reference_theta_rad)
 
     gate = task.theta_gate
     outliers = counts.setdefault("theta_outliers", [])

@@ -191,18 +191,19 @@ def _sample_surfaces(source, drum: DrumFrame, settings: AnalyzeSettings, at: ran
     d_m = settings.grain_diameter_m
     if executor is None:
         surfaces = _surfaces_of(frames, drum, d_m, excluded)
-        background, moving, kept = _moving_surfaces_of(frames, drum, d_m, excluded)
+        background, moving, kept, ref = _moving_surfaces_of(frames, drum, d_m, excluded)
     else:  # the surface detector's compiled kernels stay out of this process (~120 MB)
         half = (len(frames) + 1) // 2
         parts = [executor.submit(_surfaces_of, part, drum, d_m, excluded)
                  for part in (frames[:half], frames[half:]) if part]
         moving_part = executor.submit(_moving_surfaces_of, frames, drum, d_m, excluded)
         surfaces = [srf for f in parts for srf in f.result()]
-        background, moving, kept = moving_part.result()
+        background, moving, kept, ref = moving_part.result()
     why = ""
     if not any(s.ok for s in surfaces):
         why = why_no_surface(surfaces, grain_px=d_m * drum.px_per_m, hint=False)
-    return choose_detector(surfaces, moving, background, why_bright=why, kept=kept), glare
+    return choose_detector(surfaces, moving, background, why_bright=why, kept=kept,
+                           reference_theta_rad=ref), glare
 
 
 def _surfaces_of(frames, drum: DrumFrame, d_m: float, excluded) -> list:
@@ -213,17 +214,23 @@ def _surfaces_of(frames, drum: DrumFrame, d_m: float, excluded) -> list:
 
 
 def _moving_surfaces_of(frames, drum: DrumFrame, d_m: float, excluded):
-    """The frames' still background, each frame's surface against it and which refinement
-    each kept (a task for a worker); ``(None, None, ())`` when too few frames make a
-    background."""
-    from drumpiv.surface.background import moving_surface_and_refinement, still_background
+    """The frames' still background, each frame's surface against it, which refinement each
+    kept and the median angle by what moves alone the refinements are checked against (a
+    task for a worker); ``(None, None, (), None)`` when too few frames make a background."""
+    from drumpiv.surface.background import (
+        median_alone_theta_rad,
+        moving_surface_and_refinement,
+        still_background,
+    )
 
     background = still_background(frames, drum, grain_diameter_m=d_m, mask=excluded)
     if background is None:
-        return None, None, ()
+        return None, None, (), None
+    ref = median_alone_theta_rad(frames, drum, background, grain_diameter_m=d_m, mask=excluded)
     found = [moving_surface_and_refinement(f, drum, background, grain_diameter_m=d_m,
-                                           mask=excluded) for f in frames]
-    return background, [line for line, _ in found], tuple(which for _, which in found)
+                                           mask=excluded, reference_theta_rad=ref)
+             for f in frames]
+    return background, [line for line, _ in found], tuple(which for _, which in found), ref
 
 
 def _glare_mask(frames, drum: DrumFrame, settings: AnalyzeSettings):

@@ -390,6 +390,7 @@ def measure_video(
                 still_ref=still_ref,
                 background=detector.background,
                 refinements=detector.refinements,
+                reference_theta_rad=detector.reference_theta_rad,
                 theta_gate=gate,
             )
         )

@@ -45,8 +45,8 @@ from drumpiv.camera.drum_frame import DrumFrame
 from drumpiv.surface.detect import _excluded_work, _plan, _working_image, detect_surface
 
 __all__ = ["StillBackground", "still_background", "detect_moving_surface",
-           "moving_surface_and_refinement", "refinements_kept", "REFINEMENTS",
-           "span_is_straight", "SPAN_STRAIGHT_D"]
+           "moving_surface_and_refinement", "median_alone_theta_rad", "refinements_kept",
+           "REFINEMENTS", "span_is_straight", "SPAN_STRAIGHT_D"]
 
 #: Smoothing (grain diameters) that merges the grains left by the subtraction into one bed.
 MERGE_D = 0.3
@@ -289,7 +289,8 @@ MIN_REFINEMENT_SHARE = 0.1
 
 
 def detect_moving_surface(frame, drum: DrumFrame, background: StillBackground, *,
-                          refinements=REFINEMENTS, **kw):
+                          refinements=REFINEMENTS, reference_theta_rad: float | None = None,
+                          **kw):
     """The free surface of one frame found against the video's still background.
 
     First on what moves alone (:func:`~drumpiv.surface.detect.detect_surface` with
@@ -302,18 +303,24 @@ def detect_moving_surface(frame, drum: DrumFrame, background: StillBackground, *
     :data:`REFINE_TOL_DEG` is kept: ``"plain"``, the frame's brightness alone (the plain
     detector: to a fraction of a pixel, where nothing still misleads it), then ``"inside"``,
     the brightness inside what moves (the grains' own edge, and top grains that move little).
-    Otherwise the first. ``kw`` are passed to the detector.
+    Otherwise the first. With ``reference_theta_rad`` (the median angle of the video's
+    sampled frames by what moves alone, :func:`median_alone_theta_rad`) a refinement is also
+    kept where it agrees with that within the tolerance: what moves alone is the noisy one
+    (random scene 003, motion blur: alone -0.7 to -1.6 deg off in 6 of 15 sampled frames
+    where "inside" was -0.1 to -0.9; kept alone there, theta -0.41 deg). ``kw`` are passed to
+    the detector.
 
     Returns
     -------
     SurfaceLine
     """
     return moving_surface_and_refinement(frame, drum, background, refinements=refinements,
-                                         **kw)[0]
+                                         reference_theta_rad=reference_theta_rad, **kw)[0]
 
 
 def moving_surface_and_refinement(frame, drum: DrumFrame, background: StillBackground, *,
-                                  refinements=REFINEMENTS, **kw):
+                                  refinements=REFINEMENTS,
+                                  reference_theta_rad: float | None = None, **kw):
     """:func:`detect_moving_surface` and which detection it kept: ``(line, which)``, ``which``
     one of ``"alone"`` (what moves alone, or no surface), ``"span"`` (the bed's extent over
     the sampled frames, :meth:`StillBackground.span`, where what moves in the frame alone
@@ -344,9 +351,26 @@ def moving_surface_and_refinement(frame, drum: DrumFrame, background: StillBackg
                                    _shared=shared, **kw)
         else:
             raise ValueError(f"refinements are among {REFINEMENTS}, got {name!r}")
-        if sharp.ok and abs(sharp.theta_rad - alone.theta_rad) <= tol:
+        if sharp.ok and (abs(sharp.theta_rad - alone.theta_rad) <= tol
+                         or (reference_theta_rad is not None
+                             and abs(sharp.theta_rad - reference_theta_rad) <= tol)):
             return sharp, name
     return alone, first
+
+
+def median_alone_theta_rad(frames, drum: DrumFrame, background: StillBackground, *,
+                           min_frames: int = 3, **kw) -> float | None:
+    """The median angle (rad) of the surfaces what moves alone finds on sampled frames.
+
+    The reference a refinement is checked against besides its own frame's line
+    (:func:`moving_surface_and_refinement`): a rolling surface is steady over the samples,
+    and the median is not misled by the frames where what moves alone strays. None with
+    fewer than ``min_frames`` such surfaces. ``kw`` are passed to the detector.
+    """
+    theta = [ln.theta_rad for ln in (
+        detect_surface(f, drum, background=background, refine_brightness=False, **kw)
+        for f in frames) if ln.ok]
+    return float(np.median(theta)) if len(theta) >= min_frames else None
 
 
 def refinements_kept(kept, *, min_share: float = MIN_REFINEMENT_SHARE) -> tuple[str, ...]:

@@ -52,6 +52,10 @@ class DetectorChoice:
     refinements : tuple of str
         For ``"motion"``: the sharper detections the pass tries after what moves alone
         (:func:`~drumpiv.surface.background.refinements_kept` of the sampled frames).
+    reference_theta_rad : float or None
+        For ``"motion"``: the median angle of the sampled frames by what moves alone, that
+        the pass checks a refinement against besides its frame's own line
+        (:func:`~drumpiv.surface.background.median_alone_theta_rad`).
     """
 
     method: str
@@ -60,6 +64,7 @@ class DetectorChoice:
     warnings: tuple = ()
     numbers: dict = field(default_factory=dict)
     refinements: tuple = ()
+    reference_theta_rad: float | None = None
 
 
 def _summary(lines) -> tuple[int, float]:
@@ -125,7 +130,7 @@ def span_warning(kept) -> dict | None:
 
 
 def choose_detector(bright, moving, background, *, why_bright: str = "",
-                    kept=()) -> DetectorChoice:
+                    kept=(), reference_theta_rad: float | None = None) -> DetectorChoice:
     """The detector a video is measured with, from its sampled frames found both ways.
 
     Parameters
@@ -142,6 +147,8 @@ def choose_detector(bright, moving, background, *, why_bright: str = "",
         Which detection each sampled frame kept against the background
         (:func:`~drumpiv.surface.background.moving_surface_and_refinement`); sets
         ``refinements``.
+    reference_theta_rad : float, optional
+        The median angle by what moves alone of the sampled frames: ``reference_theta_rad``.
 
     Returns
     -------
@@ -170,7 +177,8 @@ def choose_detector(bright, moving, background, *, why_bright: str = "",
         span = span_warning(kept)
         return DetectorChoice("motion", list(moving), background,
                               ({"code": "surface_from_motion", "message": msg},)
-                              + ((span,) if span else ()), numbers, refine)
+                              + ((span,) if span else ()), numbers, refine,
+                              reference_theta_rad)
     # Both found a surface and they disagree: one is misled. The surface of a rolling flow is
     # steady over the sampled frames, so each one's frame-to-frame scatter is its own noise:
     # the one whose median the frames pin down better is kept (what moves on a tie: nothing
@@ -199,5 +207,6 @@ def choose_detector(bright, moving, background, *, why_bright: str = "",
     if use_motion:
         span = span_warning(kept)
         return DetectorChoice("motion", list(moving), background,
-                              warn + ((span,) if span else ()), numbers, refine)
+                              warn + ((span,) if span else ()), numbers, refine,
+                              reference_theta_rad)
     return DetectorChoice("brightness", list(bright), None, warn, numbers)
