@@ -296,7 +296,8 @@ def test_fast_pairs_excluded_when_rare_merged_back_when_the_rule():
 
     def results(n_fast):
         return [SimpleNamespace(n_pairs_duplicate=1, n_pairs_fast=n_fast, n_pairs=100,
-                                fast_accumulator=object() if n_fast else None,
+                                fast_accumulator=object() if n_fast else None, n_pairs_still=0,
+                                still_accumulator=None,
                                 motion_ratios=[1.0] * (100 - n_fast) + [2.0] * n_fast)]
 
     acc = Acc()
@@ -307,3 +308,41 @@ def test_fast_pairs_excluded_when_rare_merged_back_when_the_rule():
     warn, excluded = _frame_warnings(src, results(60), acc, st)
     assert excluded == 0 and acc.merged == 1
     assert "omega_mismatch" in {w["code"] for w in warn}
+
+
+def test_still_pairs_excluded_when_rare_merged_back_when_the_rule():
+    """A repeated frame drawn with fresh noise: its pair's bed hardly moves (ratio ~0 at gap 1,
+    ~1/2 at gap 2); a few such pairs are excluded with duplicate_frames, many merged back."""
+    from types import SimpleNamespace
+
+    from drumpiv.pipeline._pairs import _too_still
+    from drumpiv.pipeline.measure import _frame_warnings
+    from drumpiv.pipeline.settings import AnalyzeSettings
+
+    assert _too_still(0.02, 1) and not _too_still(0.9, 1) and not _too_still(float("nan"), 1)
+    assert _too_still(0.7, 2) and not _too_still(0.8, 2)  # halfway to 1/2
+
+    class Acc:
+        merged = 0
+
+        def merge(self, other):
+            self.merged += 1
+
+    src = SimpleNamespace(timing_warnings=lambda: [], colour=None)
+    st = AnalyzeSettings(grain_diameter_m=0.01, omega_rad_s=0.4, drum_diameter_m=0.2)
+
+    def results(n_still):
+        return [SimpleNamespace(n_pairs_duplicate=0, n_pairs_fast=0, n_pairs=100,
+                                fast_accumulator=None, n_pairs_still=n_still,
+                                still_accumulator=object() if n_still else None,
+                                motion_ratios=[1.0] * (100 - n_still) + [0.0] * n_still)]
+
+    acc = Acc()
+    warn, excluded = _frame_warnings(src, results(3), acc, st)
+    assert excluded == 3 and acc.merged == 0
+    assert [w["code"] for w in warn] == ["duplicate_frames"]
+    acc = Acc()
+    warn, excluded = _frame_warnings(src, results(40), acc, st)
+    assert excluded == 0 and acc.merged == 1 and warn == []
+    warn, excluded = _frame_warnings(src, results(0), Acc(), st)
+    assert excluded == 0 and warn == []

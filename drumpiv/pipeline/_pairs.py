@@ -72,6 +72,8 @@ class _ChunkResult:
     n_pairs_duplicate: int = 0  # pairs skipped: a frame of the pair repeats the one before it
     n_pairs_fast: int = 0  # pairs set aside: their bed moves ~(gap+1)/gap x what Omega predicts
     fast_accumulator: object = None  # those pairs' vectors, merged back if they are the rule
+    n_pairs_still: int = 0  # pairs set aside: their bed hardly moves (a repeated frame)
+    still_accumulator: object = None  # those pairs' vectors, merged back if they are the rule
     motion_ratios: list = field(default_factory=list)  # measured / solid-body motion per pair
     stage_s: dict = field(default_factory=dict)  # seconds per stage in this chunk (run.json)
     corrupt_frames: list = field(default_factory=list)  # frames found damaged (file indices)
@@ -138,6 +140,17 @@ def _solid_body_ratio(fld, task: _ChunkTask, c_m: float) -> float:
 def _too_fast(ratio: float, pair_gap: int) -> bool:
     """A pair moving at least halfway to the (gap + 1) / gap of one dropped frame."""
     return bool(np.isfinite(ratio) and ratio > 1.0 + 0.5 / pair_gap)
+
+
+def _too_still(ratio: float, pair_gap: int) -> bool:
+    """A pair moving at most halfway to the (gap - 1) / gap of one repeated frame.
+
+    A camera that repeats a frame (with fresh sensor noise, so :func:`_repeats_previous` does
+    not see it; random scene 028: 3 repeats in 63 frames) gives a pair whose bed near the wall
+    moves ~0 at gap 1 while its neighbours move ~1x what Omega predicts; averaged in, those
+    pairs pull the whole profile towards zero (028: v_x RMS 8.1 % of max|v|, up to +14 %).
+    """
+    return bool(np.isfinite(ratio) and ratio < 1.0 - 0.5 / pair_gap)
 
 
 def _pair_H_sigma(sa, sb) -> float:
@@ -257,7 +270,8 @@ def _run_chunk(task: _ChunkTask, ring) -> _ChunkResult:
         ff = ChunkWriter(task.full_field, task.index)
     acc = ProfileAccumulator(task.z_edges_m, 0.5 * task.slice_width_m)
     acc_fast = ProfileAccumulator(task.z_edges_m, 0.5 * task.slice_width_m)
-    n_fast = 0
+    acc_still = ProfileAccumulator(task.z_edges_m, 0.5 * task.slice_width_m)
+    n_fast = n_still = 0
     ratios = []
     rows = []
     counts = {"duplicate": 0, "skipped": 0}
@@ -288,8 +302,10 @@ def _run_chunk(task: _ChunkTask, ring) -> _ChunkResult:
         t5 = time.thread_time()
         ratios.append(_solid_body_ratio(fld, task, c))
         fast = _too_fast(ratios[-1], task.pair_gap)
+        still = _too_still(ratios[-1], task.pair_gap)
         n_fast += fast
-        (acc_fast if fast else acc).add(fld)
+        n_still += still
+        (acc_fast if fast else acc_still if still else acc).add(fld)
         stage["accumulate_s"] += time.thread_time() - t5
         n_pairs += 1
         n_vec += int(fld.n_total)
@@ -321,6 +337,8 @@ def _run_chunk(task: _ChunkTask, ring) -> _ChunkResult:
         theta_outliers=counts["theta_outliers"],
         n_pairs_fast=n_fast,
         fast_accumulator=acc_fast if n_fast else None,
+        n_pairs_still=n_still,
+        still_accumulator=acc_still if n_still else None,
         motion_ratios=ratios,
         stage_s=stage,
     )

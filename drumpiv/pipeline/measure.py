@@ -603,7 +603,11 @@ def _frame_warnings(source, results, acc, settings: AnalyzeSettings) -> tuple[li
     Pairs whose lower bed moved ~(gap + 1) / gap times what Omega predicts were kept apart:
     a few of them are frames the camera dropped in a constant-rate file, and stay excluded;
     when they are the rule (over 10 % of the pairs) the fault is more likely Omega itself,
-    so they are merged back and the warning says so. Returns ``(warnings, n_excluded)``.
+    so they are merged back and the warning says so. Pairs whose lower bed hardly moved
+    (under (gap - 1/2) / gap of it: a repeated frame drawn with fresh noise, which the
+    bit-level repeat check misses) are kept apart the same way, excluded with
+    ``duplicate_frames`` when they are a few (<= 10 %), merged back otherwise (the lower bed's
+    motion is then not a frame's fault). Returns ``(warnings, n_excluded)``.
     """
     out = list(source.timing_warnings())
     n_dup = sum(r.n_pairs_duplicate for r in results)
@@ -620,8 +624,25 @@ def _frame_warnings(source, results, acc, settings: AnalyzeSettings) -> tuple[li
     n_fast = sum(r.n_pairs_fast for r in results)
     n_measured = sum(r.n_pairs for r in results)
     excluded = 0
+    n_still = sum(r.n_pairs_still for r in results)
+    if n_still and n_still <= 0.1 * n_measured:
+        excluded += n_still
+        out.append(
+            {
+                "code": "duplicate_frames",
+                "message": (
+                    f"{n_still} pair(s) of {n_measured} excluded: the bed near the wall hardly "
+                    f"moved (under {1 - 0.5 / settings.pair_gap:g}x what the drum speed "
+                    "predicts) while the other pairs moved, as when the camera repeated a frame"
+                ),
+            }
+        )
+    elif n_still:  # the rule, not a few repeats: the lower bed's motion is not to be trusted
+        for r in results:
+            if r.still_accumulator is not None:
+                acc.merge(r.still_accumulator)
     if n_fast and n_fast <= 0.1 * n_measured:
-        excluded = n_fast
+        excluded += n_fast
         out.append(
             {
                 "code": "dropped_frames",
@@ -672,10 +693,14 @@ def _frame_warnings(source, results, acc, settings: AnalyzeSettings) -> tuple[li
 def _frames_info(source, results, n_excluded: int) -> dict:
     """What run.json records about the frames: timing, colour mapping, pairs set aside."""
     col = source.colour
+    n_still = sum(r.n_pairs_still for r in results)
+    n_measured = sum(r.n_pairs for r in results)
+    n_still_excluded = n_still if n_still <= 0.1 * n_measured else 0  # as _frame_warnings
     return {
         "kind": source.kind,
         "timing": {k: v for k, v in source.timing.items()},
         "colour": None if col is None else {k: v for k, v in col.items() if k != "matrix"},
         "n_pairs_duplicate": int(sum(r.n_pairs_duplicate for r in results)),
-        "n_pairs_dropped": int(n_excluded),
+        "n_pairs_dropped": int(n_excluded - n_still_excluded),
+        "n_pairs_still": int(n_still),  # the bed hardly moved: a repeated frame
     }
