@@ -31,6 +31,7 @@ except ImportError:  # pragma: no cover - Windows
 
 __all__ = [
     "atomic_path",
+    "write_netcdf",
     "output_lock",
     "OutputBusy",
     "write_json",
@@ -66,6 +67,31 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def write_netcdf(ds, path: str | os.PathLike, encoding: dict | None = None) -> Path:
+    """Write the xarray Dataset ``ds`` to ``path`` (netCDF-4 through h5netcdf), atomically.
+
+    xarray's ``to_netcdf`` asks dask which scheduler is active, and to know whether it is a
+    dask.distributed ``Client`` it imports dask.distributed: 0.18 s of CPU and some 300
+    modules (tornado, msgpack, psutil...) per ``analyze``, taken from the workers. No client
+    can exist in a process that has not imported ``distributed``, so there the write runs with
+    it hidden (xarray's import of it fails, which it takes for "no client": the truth); with
+    ``distributed`` imported (a batch on a dask scheduler) it is the plain ``to_netcdf``.
+    """
+    import sys
+
+    path = Path(path)
+    hide = "distributed" not in sys.modules
+    with atomic_path(path) as tmp:
+        if hide:
+            sys.modules["distributed"] = None  # an import of it now raises ImportError
+        try:
+            ds.to_netcdf(tmp, engine="h5netcdf", encoding=encoding)
+        finally:
+            if hide and sys.modules.get("distributed", 0) is None:
+                del sys.modules["distributed"]
+    return path
 
 
 class OutputBusy(InputError):

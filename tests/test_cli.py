@@ -38,6 +38,43 @@ def test_entry_point_runs_as_a_program():
     assert __version__ in res.stdout
 
 
+_EXIT_SCRIPT = """
+import atexit
+import sys
+import threading
+import time
+
+from drumpiv.cli import _exit
+
+atexit.register(lambda: print("atexit ran", flush=True))
+late = []
+threading.Thread(target=lambda: (time.sleep(0.2), late.append(1))).start()
+print("pending output", end="")  # unflushed, to a pipe: _exit must flush it
+atexit.register(lambda: print(" thread joined" if late else " thread NOT joined", end=""))
+_exit(int(sys.argv[1]))
+"""
+
+
+@pytest.mark.parametrize("code", [0, 1, 130])
+def test_exit_keeps_the_code_flushes_and_runs_the_exit_handlers(code):
+    """The console script ends without the interpreter's teardown (:func:`drumpiv.cli._exit`):
+    the exit code, the buffered output, the ``atexit`` handlers and the running threads must
+    all be as a normal exit leaves them."""
+    res = subprocess.run([sys.executable, "-c", _EXIT_SCRIPT, str(code)], capture_output=True,
+                         text=True, timeout=60)
+    assert res.returncode == code
+    assert res.stdout == "pending output thread joinedatexit ran\n", res.stdout
+
+
+def test_a_refused_run_still_says_why_and_exits_1(tmp_path):
+    """A bad input through the console script: exit 1 and the message on stderr."""
+    res = subprocess.run(
+        [sys.executable, "-m", "drumpiv", "analyze", str(tmp_path / "missing.mp4"),
+         "--drum-diameter", "0.28"], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 1
+    assert "missing.mp4" in res.stderr
+
+
 _WORKER_SCRIPT = """
 import multiprocessing
 import sys

@@ -410,3 +410,14 @@ def test_parameters_the_data_cannot_pin_are_flagged():
             n_unpinned += 1
             assert fit.quality != "ok"
     assert n_unpinned >= 1
+
+
+@pytest.mark.parametrize("dof", [1, 2, 7, 40, 1000])
+@pytest.mark.parametrize("confidence", [0.68, 0.95])
+def test_f_quantile_of_the_k_interval_is_scipy_stats(dof, confidence):
+    """The k interval's threshold uses the F quantile from scipy.special (no scipy.stats
+    import in the fit): it must be scipy.stats's."""
+    from scipy import stats
+
+    assert F._f_ppf(confidence, 1, dof) == pytest.approx(stats.f.ppf(confidence, 1, dof),
+                                                         rel=1e-12)

@@ -158,3 +158,45 @@ def test_problems_names_what_is_missing():
     for piece in ("Conventions", "v: no long_name", "v: units 'm/s'", "w: no units",
                   "settings_json holds JSON"):
         assert piece in found
+
+
+_NO_DASK_SCRIPT = """
+import sys
+import numpy as np
+import xarray as xr
+from drumpiv.io import write_netcdf
+
+ds = xr.Dataset({"v": ("z", np.arange(5.0), {"units": "m s-1"})}, attrs={"title": "t"})
+write_netcdf(ds, sys.argv[1], {"v": {"zlib": True}})
+assert "distributed" not in sys.modules, "distributed imported"  # nor left hidden (None)
+back = xr.open_dataset(sys.argv[1], engine="h5netcdf")
+assert np.array_equal(back["v"].values, np.arange(5.0)) and back["v"].attrs["units"] == "m s-1"
+import distributed  # importable again after the write
+print("ok")
+"""
+
+
+def test_write_netcdf_does_not_import_dask(tmp_path):
+    """xarray's to_netcdf imports dask.distributed to ask whether a dask client is active;
+    drumpiv's writer must not pay that where none can be, and must leave it importable."""
+    import subprocess
+    import sys
+
+    pytest.importorskip("distributed")
+    res = subprocess.run([sys.executable, "-c", _NO_DASK_SCRIPT, str(tmp_path / "a.nc")],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]
+
+
+def test_write_netcdf_with_dask_loaded_and_chunked_data(tmp_path):
+    """With dask.distributed imported (a batch on a dask scheduler) the write is xarray's
+    own; chunked variables are written whole."""
+    da = pytest.importorskip("dask.array")
+    pytest.importorskip("distributed")
+    from drumpiv.io import write_netcdf
+
+    ds = xr.Dataset({"v": ("z", da.arange(6.0, chunks=3))})
+    path = write_netcdf(ds, tmp_path / "b.nc")
+    with xr.open_dataset(path, engine="h5netcdf") as back:
+        assert np.array_equal(back["v"].values, np.arange(6.0))
+    assert not list(tmp_path.glob(".*part"))  # the temporary is gone

@@ -1251,7 +1251,7 @@ def global_fit_dict(res: BatchResult) -> dict:
 def write_batch_outputs(res: BatchResult, out_dir: str | os.PathLike, *,
                         figures: bool = True) -> dict:
     """Write the batch's files in ``out_dir`` (each atomically). Returns name -> path."""
-    from drumpiv.io import atomic_path, write_csv, write_json
+    from drumpiv.io import write_csv, write_json, write_netcdf
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -1266,9 +1266,7 @@ def write_batch_outputs(res: BatchResult, out_dir: str | os.PathLike, *,
         from drumpiv import cf
 
         ds = to_xarray(res)
-        with atomic_path(out / "results.nc") as tmp:
-            ds.to_netcdf(tmp, engine="h5netcdf", encoding=cf.encoding(ds))
-        written["results.nc"] = out / "results.nc"
+        written["results.nc"] = write_netcdf(ds, out / "results.nc", cf.encoding(ds))
     if figures and res.fits:
         from drumpiv.figures import batch as plots_batch
 

@@ -88,7 +88,37 @@ def _entry() -> None:
     """The ``drumpiv`` console script: :func:`main`, once the script is marked as this
     package's ``__main__`` (:func:`_mark_main_as_package`)."""
     _mark_main_as_package()
-    sys.exit(main())
+    _exit(main())
+
+
+def _exit(code: int) -> None:
+    """End the process with ``code`` once everything it wrote is out, without the
+    interpreter's teardown.
+
+    The command has returned: its files are closed and renamed, its pool shut down. What is
+    left are the ``atexit`` handlers (logging's flush, multiprocessing's, a coverage run's),
+    run here, and the interpreter's finalisation: freeing every module of numpy, pandas,
+    xarray, matplotlib and numba one by one, 0.3-0.6 s at the end of every ``analyze``
+    (measured after the last handler on a 720p run), which changes nothing a user sees. The
+    threads still running are waited for first, as the interpreter would (the import thread
+    of the outputs, :mod:`drumpiv.pipeline._output_imports`).
+    """
+    import atexit
+    import os
+    import threading
+
+    try:
+        for thread in threading.enumerate():
+            if thread is not threading.main_thread() and not thread.daemon:
+                thread.join()
+        atexit._run_exitfuncs()
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):  # closed, or a broken pipe: nothing more to say
+                pass
+        os._exit(code if isinstance(code, int) else 1)
 
 
 def _mark_main_as_package() -> None:

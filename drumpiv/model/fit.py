@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
-from scipy import optimize, stats
+from scipy import optimize, special
 
 from drumpiv.errors import InputError
 from drumpiv.model import equations as model
@@ -73,6 +73,16 @@ class _Clean:
     sem: np.ndarray | None
     sigma: np.ndarray  # weights used: sem, or ones
     keep: np.ndarray  # indices of the kept points in the caller's arrays (sorted by z)
+
+
+def _f_ppf(q: float, dfn: int, dfd: int) -> float:
+    """The F distribution's quantile ``q`` (``scipy.stats.f.ppf(q, dfn, dfd)``).
+
+    ``scipy.special.fdtri`` is the same function without ``scipy.stats``, whose import was
+    0.3-0.5 s of CPU in every ``analyze`` (the profile interval was its only use here).
+    """
+    return float(special.fdtri(dfn, dfd, q))
+
 
 
 def _as_1d(name, a):
@@ -906,7 +916,7 @@ def fit_global_k(
     N = sum(kp.c.z.size for kp in kps)
     P = 2 * len(kps) + 1
     dof = max(N - P, 1)
-    thr = chi2_min * (1.0 + stats.f.ppf(confidence, 1, dof) / dof)
+    thr = chi2_min * (1.0 + _f_ppf(confidence, 1, dof) / dof)
 
     def crossing(a, b):
         return math.exp(optimize.brentq(lambda lk: total(math.exp(lk)) - thr, math.log(a),
@@ -1694,7 +1704,7 @@ def fit_global_k_dem(
     N = sum(p.c.z.size + int(p.fl.sum()) for p in probs)
     P = len(names) * len(probs) + 1
     dof = max(N - P, 1)
-    thr = chi2_min * (1.0 + stats.f.ppf(confidence, 1, dof) / dof)
+    thr = chi2_min * (1.0 + _f_ppf(confidence, 1, dof) / dof)
 
     def crossing(a, b):
         return math.exp(optimize.brentq(lambda lk: total(math.exp(lk)) - thr, math.log(a),

@@ -1,16 +1,17 @@
-"""The output stage's heavy imports (xarray, h5netcdf, dask, scipy.stats), started on a thread
-while the workers measure, so that writing the outputs does not wait for them.
+"""The output stage's heavy imports (the fit's scipy.optimize, xarray, h5netcdf), started on a
+thread while the workers measure, so that writing the outputs does not wait for them.
 """
 
 from __future__ import annotations
 
 import threading
 
-#: What the fit (scipy.stats, 0.5 s) and writing
-#: analysis.nc import: over a second, most of it xarray asking whether dask is installed (it
-#: imports dask.array, and dask the distributed scheduler where installed, to know).
-OUTPUT_MODULES = ("drumpiv.model.fit", "xarray", "h5netcdf", "dask.array",
-                  "distributed")
+#: What the fit and writing analysis.nc import (xarray imports dask.array when it makes its
+#: first variable). Not dask.distributed: xarray's ``to_netcdf`` imported it only to ask
+#: whether a dask client is active, 0.18 s of CPU taken from the workers here;
+#: :func:`drumpiv.io.write_netcdf` writes without it. Nor scipy.stats (0.33 s): the fit
+#: takes its one F quantile from scipy.special.
+OUTPUT_MODULES = ("drumpiv.model.fit", "xarray", "h5netcdf", "dask.array")
 
 
 def _preload_output_modules() -> None:

@@ -345,7 +345,7 @@ def _previous_outputs(out: Path) -> list[str]:
 
 
 def _write_outputs(res: AnalyzeResult, out: Path, *, figures: bool, executor=None) -> dict:
-    from drumpiv.io import atomic_path, write_csv, write_json
+    from drumpiv.io import write_csv, write_json, write_netcdf
     from drumpiv.pipeline import figure_plan as plots
 
     out.mkdir(parents=True, exist_ok=True)
@@ -365,9 +365,7 @@ def _write_outputs(res: AnalyzeResult, out: Path, *, figures: bool, executor=Non
     if bands is not None:  # --mode ensemble: the profile in its fine bands
         written["profile_bands.csv"] = write_csv(out / "profile_bands.csv", bands)
     ds = to_xarray(res)
-    with atomic_path(out / "analysis.nc") as tmp:
-        ds.to_netcdf(tmp, engine="h5netcdf", encoding=_netcdf_encoding(ds))
-    written["analysis.nc"] = out / "analysis.nc"
+    written["analysis.nc"] = write_netcdf(ds, out / "analysis.nc", _netcdf_encoding(ds))
     t0 = time.perf_counter()
     t_tables = t0 - t_start
     if drawing is not None:
