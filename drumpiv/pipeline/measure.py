@@ -17,9 +17,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from drumpiv.errors import InputError
 from drumpiv.pipeline._damage import _corrupt_frames_warnings, _still_reference
@@ -45,6 +45,9 @@ from drumpiv.pipeline.pool import (
     release_freed_memory,
 )
 from drumpiv.pipeline.settings import AnalyzeSettings
+
+if TYPE_CHECKING:  # only annotations here: pandas is imported where a table is made
+    import pandas as pd
 
 __all__ = [
     "VideoResult",

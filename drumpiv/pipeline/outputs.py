@@ -17,15 +17,19 @@ import shutil
 import time
 from dataclasses import asdict
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from drumpiv import __version__
 from drumpiv.errors import InputError
 from drumpiv.pipeline.combine import ConditionResult, fit_warnings
 from drumpiv.pipeline.measure import VideoResult
 from drumpiv.pipeline.run import AnalyzeResult
+
+if TYPE_CHECKING:  # pandas in the functions: the CLI imports this module at its start, and
+    # pandas (0.2-0.3 s of CPU) is then imported on the outputs' thread during the pass
+    import pandas as pd
 
 __all__ = [
     "write_outputs",
@@ -83,6 +87,8 @@ def _fit_json(res: AnalyzeResult) -> dict:
 def _bands_table(cond: ConditionResult) -> pd.DataFrame | None:
     """The ensemble profile in its fine bands (every repeat, ``repeat`` column for several), or
     None in pair mode."""
+    import pandas as pd
+
     parts = []
     for i, r in enumerate(cond.runs):
         if not r.ensemble or "bands" not in r.ensemble:
@@ -106,6 +112,8 @@ def _surface_table(cond: ConditionResult) -> pd.DataFrame:
 
 
 def _surface_table_of(runs) -> pd.DataFrame:
+    import pandas as pd
+
     parts = []
     for i, r in enumerate(runs):
         cols = ["frame", "time_s", "theta_deg", "H_m", "ok"]
