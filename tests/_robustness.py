@@ -84,7 +84,7 @@ ACCEPT = {
     "roll": (),  # the level line is given: theta must be right
     "roll_nolevel": ("level_unknown",),
     "ellipse": ("rim_ellipse",),
-    "barrel": ("lens_distortion", "rim_ellipse", "rim_uncertain"),
+    "barrel": ("level_line_lens", "rim_ellipse", "rim_uncertain"),
     "dropped": ("dropped_frames", *_TIMING),
     "duplicated": ("duplicate_frames", *_TIMING),
     "vfr": _TIMING,
@@ -94,11 +94,11 @@ ACCEPT = {
 ACCEPT["bad_day"] = tuple(sorted({c for v in ACCEPT.values() for c in v}))
 # A warning excuses a failing bar only if it names a cause of that bar: theta is moved by the
 # camera's roll and tilt, by the surface's shape and by holes in its top row of grains
-# (surface_rough: top grains lost against the back tilt the chord, random scene 017); the rim
-# by the rim's look and the lens;
+# (surface_rough: top grains lost against the back tilt the chord, random scene 017) and by
+# a level line read through an unknown lens (level_line_lens); the rim by the rim's look;
 # the profile and the fit by anything that moves z, the scale, the time step or the texture.
-_GEOMETRY = ("level_unknown", "rim_ellipse", "surface_curved", "lens_distortion")
-_RIM = ("rim_not_found", "rim_ellipse", "rim_uncertain", "lens_distortion")
+_GEOMETRY = ("level_unknown", "rim_ellipse", "surface_curved", "level_line_lens")
+_RIM = ("rim_not_found", "rim_ellipse", "rim_uncertain")
 BAR_CAUSES = {
     "theta": _GEOMETRY + ("few_surfaces", "glare", "surface_disagrees", "surface_from_motion",
                           "surface_outliers", "surface_rough"),
@@ -314,7 +314,11 @@ def commands(case: Case, video: Path, truth: dict, workdir: Path, jobs: int = 1)
     calib = ["calibrate", str(video), "--drum-diameter", repr(truth["drum_diameter_m"]),
              "--out", str(cal)]
     if case.level_line:
-        calib += ["--level-line", ",".join(f"{v:.2f}" for v in truth["level_line_px"])]
+        # a lab that draws a level line for 0.3 deg has calibrated its lens (a checkerboard):
+        # both are inputs it has; without the coefficient a corner bar is turned by the lens
+        # (random-004: +0.26 deg of roll and theta at 0.71 % barrel), and warned level_line_lens
+        calib += ["--level-line", ",".join(f"{v:.2f}" for v in truth["level_line_px"]),
+                  "--lens-k", repr(float(truth.get("barrel", 0.0)))]
     analyze = ["analyze", str(video), "--calibration", str(cal), "--grain-diameter",
                repr(truth["d_m"]), "--omega-rpm", repr(truth["omega_rpm"]), "--k",
                repr(truth["k"]), "--out", str(Path(workdir) / "out"), "--no-figures",
@@ -406,8 +410,10 @@ def score(case: Case, res: dict) -> dict:
         s["rim_radius_relerr"] = float(cal["radius_px"] / r_t - 1)
         # recorded, not held to a bar: what calibrate says of the camera
         s["cal_roll_deg"] = cal.get("roll_deg")
-        if s["cal_roll_deg"] is not None:
-            s["roll_err_deg"] = float(s["cal_roll_deg"]) - truth["roll_deg"]
+        if s["cal_roll_deg"] is not None:  # against the camera's roll (truth's roll_deg is
+            # the level line's angle on screen, turned by the lens and the rim's squeeze)
+            roll_t = truth.get("scene", {}).get("roll_deg", truth["roll_deg"])
+            s["roll_err_deg"] = float(s["cal_roll_deg"]) - roll_t
         ratio = cal.get("rim_axis_ratio", cal.get("axis_ratio"))
         if ratio is not None:
             s["cal_axis_ratio"] = float(ratio)

@@ -216,3 +216,37 @@ def test_calibrate_json_is_one_object_with_the_toml_and_the_warnings(video, tmp_
     assert got["calibration"] == tomllib.loads(out.read_text())
     assert got["outputs"] == [str(out), str(out.with_suffix(".png"))]
     assert [w["code"] for w in got["warnings"]] == ["level_unknown"]  # no roll given
+
+
+def test_a_corner_level_line_is_read_through_the_lens_or_warned(video, tmp_path, capsys):
+    """--lens-k: a level bar drawn in the top-left corner of the 320x240 frames, as a 1 %
+    barrel shows a bar tilted 1.0 deg (labcam's convention), gives the roll 1.0 deg to
+    0.01 deg and is stored with the coefficient; without it the line's angle on screen is the
+    roll, warned level_line_lens (calibrate's JSON and run-time check alike)."""
+    import json
+    import math
+
+    from drumpiv.camera.calibration import lens_warning
+    from drumpiv.synthetic.labcam import LabScene, world_to_screen
+
+    scene = LabScene(width_px=320, height_px=240, roll_deg=1.0, barrel=0.01)
+    bar = world_to_screen(np.array([[15.0, 15.0], [75.0, 15.0]]), scene).ravel()
+    line = ",".join(f"{v:.4f}" for v in bar)
+    seen = math.degrees(math.atan2(-(bar[3] - bar[1]), bar[2] - bar[0]))
+    assert seen - 1.0 > 0.2  # the lens's turn, what is read without the coefficient
+    base = ["calibrate", str(video), "--drum-diameter", "0.28", "--level-line", line, "--json"]
+    out = tmp_path / "lens.toml"
+    assert main(base + ["--out", str(out), "--lens-k", "0.01"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    cal = read_calibration(out)
+    assert cal.roll_deg == pytest.approx(1.0, abs=0.01)
+    assert cal.lens_k == 0.01 and cal.roll_line_px == pytest.approx(tuple(bar), abs=1e-3)
+    assert "level_line_lens" not in [w["code"] for w in got["warnings"]]
+    plain = tmp_path / "plain.toml"
+    assert main(base + ["--out", str(plain)]) == 0
+    got = json.loads(capsys.readouterr().out)
+    cal = read_calibration(plain)
+    assert cal.roll_deg == pytest.approx(seen, abs=0.01) and cal.lens_k is None
+    assert "level_line_lens" in [w["code"] for w in got["warnings"]]
+    assert lens_warning(cal)["code"] == "level_line_lens"  # what analyze repeats
+    assert main(base + ["--out", str(tmp_path / "x.toml"), "--lens-k", "0.5"]) == 2

@@ -320,6 +320,54 @@ def test_lens_turn_of_a_corner_level_line_is_the_bad_day_roll_error():
     assert lens_turn_of_line_deg(bar_mid, (1280, 720)) < 0.01
 
 
+@pytest.mark.parametrize("corner", ["top-left", "top-right", "bottom-right"])
+@pytest.mark.parametrize("barrel", [0.007, -0.006])
+def test_a_level_or_plumb_line_read_through_the_lens_gives_the_camera_roll(corner, barrel):
+    """With the lens's coefficient known (labcam's own barrel convention), a level bar and a
+    plumb line in any corner give the camera's roll (1.5 deg drawn) to 0.01 deg, where read
+    off the screen they are turned by the signed amount lens_turn_of_line_deg predicts
+    (opposite signs for the level and the plumb line, and with the corner)."""
+    from drumpiv.camera.calibration import (
+        lens_turn_of_line_deg,
+        roll_from_level_line,
+        roll_from_line,
+        roll_from_plumb_line,
+    )
+    from drumpiv.synthetic.labcam import LabScene, world_to_screen
+
+    scene = LabScene(width_px=640, height_px=360, roll_deg=1.5, barrel=barrel)
+    size = (640, 360)
+    x = {"top-left": 40.0, "top-right": 560.0, "bottom-right": 560.0}[corner]
+    y = {"top-left": 30.0, "top-right": 30.0, "bottom-right": 330.0}[corner]
+    level = world_to_screen(np.array([[x - 25, y], [x + 25, y]]), scene).ravel()
+    plumb = world_to_screen(np.array([[x, y + 25], [x, y - 25]]), scene).ravel()
+    for pts, kind, plain in ((level, "level", roll_from_level_line),
+                             (plumb, "plumb", roll_from_plumb_line)):
+        seen = plain(pts)
+        turn = lens_turn_of_line_deg(pts, size, k=barrel, line=kind)
+        assert abs(turn) > 0.15, (kind, turn)
+        assert abs((seen - 1.5) - turn) < 0.03, (kind, seen, turn)
+        assert abs(roll_from_line(pts, kind, size, barrel) - 1.5) < 0.01, kind
+        assert roll_from_line(pts, kind) == plain(pts)  # no coefficient: read as seen
+
+
+def test_the_lens_warning_fires_off_the_middle_only_without_a_coefficient():
+    """level_line_lens: a corner level line read without the lens's coefficient is warned,
+    with the turn per 1 % of barrel; the same line with a coefficient (even 0) or a line on the
+    image's middle row is not."""
+    from drumpiv.camera.calibration import Calibration, lens_warning
+
+    base = Calibration(center_px=(320.0, 180.0), radius_px=150.0, m_per_px=0.28 / 300,
+                       drum_diameter_m=0.28, fps=60.0, image_size=(640, 360), roll_deg=1.0,
+                       roll_source="level-line", roll_line_px=(18.7, 34.4, 64.1, 31.8))
+    w = lens_warning(base)
+    assert w is not None and w["code"] == "level_line_lens"
+    assert "+0.35 deg" in w["message"] and "--lens-k" in w["message"]
+    assert lens_warning(replace(base, lens_k=0.0)) is None
+    assert lens_warning(replace(base, roll_line_px=(100.0, 180.5, 540.0, 178.0))) is None
+    assert lens_warning(replace(base, roll_source="given", roll_line_px=None)) is None
+
+
 def test_an_h264_scene_encodes_to_the_same_file_every_time(tmp_path):
     """The lab-camera videos are reproducible: x264 on one thread (issue #22; with frame threads
     and a bitrate, each encode of the bad_day scene was another file)."""

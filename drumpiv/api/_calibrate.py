@@ -16,15 +16,16 @@ def calibrate(video, *, drum_diameter=None, out=None, setup=None, fps=None, rota
               grain_diameter=None, slice_width_d=6.0, start_s=0.0, duration_s=None,
               n_frames=100, allow_truncated=False, center_px=None, radius_px=None,
               roll_deg=None, level_line=None, plumb_line=None, max_ellipse=0.03,
-              mask=None) -> CalibrationResult:
+              mask=None, lens_k=None) -> CalibrationResult:
     """Find the drum rim and scale on a video (the function behind ``drumpiv calibrate``).
 
     Parameters are the command's with underscores (``drum_diameter`` in m, ``roll_deg`` in
     degrees; ``center_px``, ``level_line``, ``plumb_line`` as sequences or the command's
-    comma strings). The drum and grain diameters and the mask come from the set-up file
-    (``drumpiv.toml`` beside the video or above it, or ``setup``) when not given. ``out`` (a
-    ``.toml``) writes the calibration and its overlay PNG beside it; nothing is written without
-    it (:meth:`CalibrationResult.write`).
+    comma strings; ``lens_k`` the lens's radial coefficient, > 0 barrel, see
+    :func:`~drumpiv.camera.calibration.undistort_points`). The drum and grain diameters and
+    the mask come from the set-up file (``drumpiv.toml`` beside the video or above it, or
+    ``setup``) when not given. ``out`` (a ``.toml``) writes the calibration and its overlay
+    PNG beside it; nothing is written without it (:meth:`CalibrationResult.write`).
 
     Returns
     -------
@@ -38,7 +39,7 @@ def calibrate(video, *, drum_diameter=None, out=None, setup=None, fps=None, rota
             grain_diameter=grain_diameter, slice_width_d=slice_width_d, start_s=start_s,
             duration_s=duration_s, n_frames=n_frames, allow_truncated=allow_truncated,
             center_px=center_px, radius_px=radius_px, roll_deg=roll_deg, level_line=level_line,
-            plumb_line=plumb_line, max_ellipse=max_ellipse, mask=mask)
+            plumb_line=plumb_line, max_ellipse=max_ellipse, mask=mask, lens_k=lens_k)
     except DrumpivError as exc:  # a usage error of the command line is bad input here
         if isinstance(exc, InputError) and not isinstance(exc, UsageError):
             raise
@@ -53,10 +54,14 @@ def find_calibration(video, *, drum_diameter=None, setup=None, fps=None, rotatio
                      grain_diameter=None, slice_width_d=6.0, start_s=0.0, duration_s=None,
                      n_frames=100, allow_truncated=False, center_px=None, radius_px=None,
                      roll_deg=None, level_line=None, plumb_line=None, max_ellipse=0.03,
-                     mask=None) -> CalibrationResult:
+                     mask=None, lens_k=None) -> CalibrationResult:
     """:func:`calibrate` without writing or warning, and with the options' own errors as
     :class:`~drumpiv.errors.UsageError` (the command's path: they keep their exit code 2)."""
-    from drumpiv.camera.calibration import roll_from_level_line, roll_from_plumb_line
+    from drumpiv.camera.calibration import (
+        MAX_LENS_K,
+        roll_from_level_line,
+        roll_from_plumb_line,
+    )
     from drumpiv.campaign.setup import calibrate_options
     from drumpiv.pipeline.calibrate import calibrate_video, calibration_warnings
 
@@ -82,6 +87,8 @@ def find_calibration(video, *, drum_diameter=None, setup=None, fps=None, rotatio
         problems.append("--n-frames must be at least 1")
     if not 0 <= max_ellipse < 0.5:
         problems.append(f"--max-ellipse must be in [0, 0.5), got {max_ellipse}")
+    if lens_k is not None and not abs(lens_k) <= MAX_LENS_K:
+        problems.append(f"--lens-k must be within +-{MAX_LENS_K} (> 0: barrel), got {lens_k}")
     if problems:
         raise UsageError("; ".join(problems))
     roll_source = "given" if roll_deg is not None else None
@@ -102,11 +109,12 @@ def find_calibration(video, *, drum_diameter=None, setup=None, fps=None, rotatio
                           start_s=start_s, duration_s=duration_s, n_frames=n_frames,
                           grain_diameter_m=grain_diameter, allow_truncated=allow_truncated,
                           center_px=center, radius_px=radius_px, roll_deg=roll_deg,
-                          roll_source=roll_source, max_ellipse=max_ellipse, mask=mask)
+                          roll_source=roll_source, max_ellipse=max_ellipse, mask=mask,
+                          roll_line_px=roll_line, lens_k=lens_k)
     result = CalibrationResult(run, video=video, slice_width_m=(
         slice_width_d * grain_diameter if grain_diameter else None))
     result.roll_line, result.roll_source = roll_line, roll_source
-    result.warnings = calibration_warnings(run.calibration, roll_line, roll_source)
+    result.warnings = calibration_warnings(run.calibration)
     return result
 
 
@@ -120,7 +128,7 @@ class CalibrationResult:
     run : drumpiv.pipeline.calibrate.CalibrationRun
         The rim fit, the per-frame surface table, the frame drawn on the overlay.
     warnings : list of dict
-        ``{"code", "message"}``: ``level_unknown``, ``rim_ellipse``, ``lens_distortion`` ...
+        ``{"code", "message"}``: ``level_unknown``, ``rim_ellipse``, ``level_line_lens`` ...
     """
 
     def __init__(self, run, *, video, slice_width_m=None):

@@ -43,6 +43,9 @@ __all__ = [
     "roll_from_plumb_line",
     "roll_through_ellipse",
     "lens_turn_of_line_deg",
+    "lens_warning",
+    "roll_from_line",
+    "undistort_points",
     "LEVEL_UNKNOWN",
     "MAX_ELLIPSE",
 ]
@@ -121,28 +124,117 @@ def roll_through_ellipse(line_roll_deg: float, axis_ratio: float, ellipse_angle_
 
 
 #: Radial distortion assumed for an uncorrected lens when judging where a level or plumb
-#: line may be measured: ``rho -> rho (1 + k rho^2)``, ``rho`` over the half diagonal.
+#: line may be measured: ``rho -> rho (1 + k rho^2)``, ``rho`` over the half diagonal (the
+#: convention of :func:`undistort_points`); 1 % is a plain webcam or zoom lens at its wide end.
 LENS_BARREL_K = 0.01
-#: A roll line whose possible turn by that lens exceeds this (deg) gets a warning.
+#: A roll line whose possible turn by that lens exceeds this (deg) gets a warning
+#: (``level_line_lens``) unless the lens coefficient is given.
 WARN_LENS_TURN_DEG = 0.1
+#: Largest |lens_k| accepted (a fisheye is outside the one-coefficient model).
+MAX_LENS_K = 0.2
 
 
-def lens_turn_of_line_deg(points, image_size, k: float = LENS_BARREL_K) -> float:
-    """How far (deg) a radial lens distortion ``k`` turns a short line at ``points``.
-
-    A barrel (or pincushion) distortion about the image centre turns a horizontal or
-    vertical segment at ``(x, y)`` from the centre by ``2 k x y / r_n^2`` rad (``r_n``: the
-    half diagonal); zero on the image's middle row and column, largest in the corners. The
-    roll measured from a level line in a corner is off by that much, and theta with it
-    (bad_day: a level bar in the top-left corner of a 1280x720 frame, 1 % barrel: 0.36 deg;
-    the drum itself, about the image centre, is hardly turned). ``image_size``: (w, h).
-    """
-    x1, y1, x2, y2 = (float(v) for v in points)
+def _lens_centre_and_norm(image_size) -> tuple[float, float, float]:
     w, h = (float(v) for v in image_size)
-    x = (x1 + x2) / 2 - (w - 1) / 2
-    y = (y1 + y2) / 2 - (h - 1) / 2
-    rn2 = (w / 2) ** 2 + (h / 2) ** 2
-    return abs(math.degrees(2.0 * k * x * y / rn2))
+    return (w - 1) / 2, (h - 1) / 2, math.hypot(w / 2, h / 2)
+
+
+def undistort_points(points_xy, image_size, lens_k: float):
+    """Where a distortion-free camera would show image points seen through a radial lens.
+
+    The one-coefficient model about the image centre ``c = ((w - 1) / 2, (h - 1) / 2)``: the
+    pixel at ``rho`` from ``c`` (``rho`` over the half diagonal ``hypot(w / 2, h / 2)``) shows
+    what the ideal camera shows at ``rho (1 + lens_k rho^2)``; ``lens_k > 0`` is a barrel
+    (the corners squeezed in), ``< 0`` a pincushion. It is the lab camera's ``barrel``
+    (:mod:`drumpiv.synthetic.labcam`). OpenCV's ``k1`` maps the other way (ideal to seen) and
+    over the focal length ``f``: to first order ``lens_k = -k1 (r_n / f)^2`` with
+    ``r_n = hypot(w / 2, h / 2)``.
+
+    Parameters
+    ----------
+    points_xy : array-like, (..., 2) or a flat sequence of x, y pairs
+        Image points ``(x, y)`` in pixels (``y`` down).
+    image_size : (int, int)
+        ``(width, height)`` of the frames.
+    lens_k : float
+        The radial coefficient.
+
+    Returns
+    -------
+    list of float
+        The points, flat, in the order given.
+    """
+    xs = [float(v) for v in (points_xy.ravel() if hasattr(points_xy, "ravel") else points_xy)]
+    if len(xs) % 2:
+        raise ValueError("points_xy must hold x, y pairs")
+    cx, cy, rn = _lens_centre_and_norm(image_size)
+    out = []
+    for x, y in zip(xs[0::2], xs[1::2], strict=True):
+        dx, dy = x - cx, y - cy
+        g = 1.0 + float(lens_k) * (dx * dx + dy * dy) / (rn * rn)
+        out += [cx + dx * g, cy + dy * g]
+    return out
+
+
+def lens_turn_of_line_deg(points, image_size, k: float = LENS_BARREL_K,
+                          line: str = "level") -> float:
+    """How far (deg, signed) a radial lens ``k`` turns the roll read off a short line.
+
+    A barrel (or pincushion) distortion about the image centre turns a horizontal segment at
+    ``(x, y)`` from the centre (``y`` down) by ``+2 k x y / r_n^2`` rad in the sense of
+    :func:`roll_from_level_line` and a vertical one by ``-2 k x y / r_n^2`` in that of
+    :func:`roll_from_plumb_line` (``r_n``: the half diagonal; the convention of
+    :func:`undistort_points`); zero on the image's middle row and column, largest in the
+    corners. The roll read from the line is off by that much, and theta with it (bad_day: a
+    level bar in the top-left corner of a 1280x720 frame, 1 % barrel: +0.36 deg; the drum
+    itself, about the image centre, is hardly turned). ``image_size``: (w, h).
+    """
+    if line not in ("level", "plumb"):
+        raise ValueError(f"line must be level or plumb, got {line!r}")
+    x1, y1, x2, y2 = (float(v) for v in points)
+    cx, cy, rn = _lens_centre_and_norm(image_size)
+    x, y = (x1 + x2) / 2 - cx, (y1 + y2) / 2 - cy
+    turn = math.degrees(2.0 * k * x * y / rn**2)
+    return turn if line == "level" else -turn
+
+
+def roll_from_line(points, line: str, image_size=None, lens_k: float | None = None) -> float:
+    """The roll (deg) a level or plumb line gives, through the lens when its ``lens_k`` is known.
+
+    The line's end points are taken back to where a distortion-free camera shows them
+    (:func:`undistort_points`) before the angle is read, which removes the lens's turn of the
+    line exactly in the one-coefficient model (random scene 004: a level bar in the top-left
+    corner, 0.71 % barrel, read +0.26 deg off the camera's roll without it).
+    """
+    if line not in ("level", "plumb"):
+        raise ValueError(f"line must be level or plumb, got {line!r}")
+    pts = [float(v) for v in points]
+    if lens_k:
+        pts = undistort_points(pts, image_size, lens_k)
+    return roll_from_level_line(pts) if line == "level" else roll_from_plumb_line(pts)
+
+
+def lens_warning(cal) -> dict | None:
+    """The ``level_line_lens`` warning of a calibration, or None.
+
+    Raised when the roll was read from a level or plumb line, no lens coefficient was given,
+    and the line lies where a plausible lens (:data:`LENS_BARREL_K`) would turn it by more
+    than :data:`WARN_LENS_TURN_DEG` (a line on the image's middle row or column is safe).
+    """
+    if cal.roll_source not in ("level-line", "plumb-line") or cal.roll_line_px is None:
+        return None
+    if cal.lens_k is not None:
+        return None
+    line = "level" if cal.roll_source == "level-line" else "plumb"
+    turn = lens_turn_of_line_deg(cal.roll_line_px, cal.image_size, k=LENS_BARREL_K, line=line)
+    if abs(turn) <= WARN_LENS_TURN_DEG:
+        return None
+    per_percent = turn / (100 * LENS_BARREL_K)
+    what = cal.roll_source.replace("-", " ")
+    return {"code": "level_line_lens", "message": (
+        f"the {what} lies off the image's middle row and column, where a lens turns "
+        f"it: {per_percent:+.2f} deg of roll (and of theta) per 1 % of barrel; give the lens's "
+        "coefficient (calibrate --lens-k) or draw the line near the middle row or column")}
 
 
 FORMAT = "drumpiv-calibration-2"
@@ -188,6 +280,11 @@ class Calibration:
         The rim ellipse (minor/major; major axis CCW on screen from +x), 1.0/0.0 for a circle.
     geometry_source : str
         ``"detected"`` (rim detection) or ``"given"`` (``--center-px``/``--radius-px``).
+    roll_line_px : (float, float, float, float) or None
+        The level or plumb line the roll was read from, as given (screen pixels).
+    lens_k : float or None
+        The lens's radial coefficient given to calibrate (:func:`undistort_points`), with
+        which the roll line was read; None: not given.
     """
 
     center_px: tuple[float, float]
@@ -205,6 +302,8 @@ class Calibration:
     axis_ratio: float = 1.0
     ellipse_angle_deg: float = 0.0
     geometry_source: str = "detected"
+    roll_line_px: tuple[float, float, float, float] | None = None
+    lens_k: float | None = None
 
     @property
     def roll_known(self) -> bool:
@@ -264,6 +363,8 @@ _KNOWN = set(_REQUIRED) | {
     "axis_ratio",
     "ellipse_angle_deg",
     "geometry_source",
+    "roll_line_px",
+    "lens_k",
 }
 _ROLL_SOURCES = ("given", "level-line", "plumb-line")
 _GEOMETRY_SOURCES = ("detected", "given")
@@ -354,6 +455,21 @@ def validate_calibration(data: dict, where: str = "calibration") -> Calibration:
     geo = data.get("geometry_source", "detected")
     if geo not in _GEOMETRY_SOURCES:
         raise InputError(f"{where}: key 'geometry_source' must be detected or given, got {geo!r}")
+    line = data.get("roll_line_px")
+    if line is not None and (
+        not isinstance(line, list) or len(line) != 4
+        or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in line)
+        or not all(math.isfinite(v) for v in line)
+    ):
+        raise InputError(f"{where}: key 'roll_line_px' must be [x1, y1, x2, y2], got {line!r}")
+    lens_k = data.get("lens_k")
+    if lens_k is not None and (
+        isinstance(lens_k, bool) or not isinstance(lens_k, int | float)
+        or not abs(lens_k) <= MAX_LENS_K
+    ):
+        raise InputError(
+            f"{where}: key 'lens_k' must be a number in [-{MAX_LENS_K}, {MAX_LENS_K}], "
+            f"got {lens_k!r}")
     notes = dict(data.get("notes", {})) if isinstance(data.get("notes", {}), dict) else {}
     unknown = sorted(set(data) - _KNOWN)
     if unknown:
@@ -377,6 +493,8 @@ def validate_calibration(data: dict, where: str = "calibration") -> Calibration:
         axis_ratio=float(q),
         ellipse_angle_deg=float(e_ang),
         geometry_source=geo,
+        roll_line_px=None if line is None else tuple(float(v) for v in line),
+        lens_k=None if lens_k is None else float(lens_k),
     )
 
 
@@ -436,6 +554,11 @@ def calibration_toml(cal: Calibration, header: str | None = None) -> str:
     if cal.roll_deg is not None:
         rows.append(("roll_deg", float(cal.roll_deg), "camera roll, > 0: horizon turned CCW"))
         rows.append(("roll_source", cal.roll_source or "given", "given | level-line | plumb-line"))
+        if cal.roll_line_px is not None:
+            rows.append(("roll_line_px", [float(v) for v in cal.roll_line_px],
+                         "the line the roll was read from, x1 y1 x2 y2"))
+    if cal.lens_k is not None:
+        rows.append(("lens_k", float(cal.lens_k), "lens radial coefficient (> 0: barrel)"))
     if cal.theta_deg is not None:
         rows.append(("theta_deg", float(cal.theta_deg), "mean surface angle seen (info only)"))
     if cal.source is not None:

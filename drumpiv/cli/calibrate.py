@@ -53,6 +53,12 @@ def calibrate(
     plumb_line: str = typer.Option(
         None, "--plumb-line", help="X1,Y1,X2,Y2: two image points of a plumb line (gives roll)."
     ),
+    lens_k: float = typer.Option(
+        None, "--lens-k", help="The lens's radial coefficient k (> 0: barrel): the pixel at rho "
+        "from the image centre, over the half diagonal, shows the ideal image at "
+        "rho (1 + k rho^2); the level or plumb line is read through it (OpenCV's k1 and focal "
+        "f in px: k = -k1 (r_n / f)^2, r_n the half diagonal)."
+    ),
     max_ellipse: float = typer.Option(
         0.03, "--max-ellipse", help="Largest 1 - minor/major of the rim accepted (0.03 = 3 %)."
     ),
@@ -67,12 +73,7 @@ def calibrate(
 ) -> None:
     """Find the drum rim and scale on a video and write a calibration TOML and an overlay PNG."""
     from drumpiv.api._calibrate import find_calibration
-    from drumpiv.camera.calibration import (
-        LEVEL_UNKNOWN,
-        WARN_ELLIPSE,
-        WARN_LENS_TURN_DEG,
-        lens_turn_of_line_deg,
-    )
+    from drumpiv.camera.calibration import LEVEL_UNKNOWN, WARN_ELLIPSE
 
     json_mode(as_json)
     if out.suffix.lower() != ".toml":
@@ -82,9 +83,9 @@ def calibrate(
         grain_diameter=grain_diameter, slice_width_d=slice_width_d, start_s=start_s,
         duration_s=duration_s, n_frames=n_frames, allow_truncated=allow_truncated,
         center_px=center_px, radius_px=radius_px, roll_deg=roll_deg, level_line=level_line,
-        plumb_line=plumb_line, max_ellipse=max_ellipse, mask=mask)
+        plumb_line=plumb_line, max_ellipse=max_ellipse, mask=mask, lens_k=lens_k)
     result.write(out)
-    run, cal, roll_source = result.run, result.calibration, result.roll_source
+    run, cal = result.run, result.calibration
     png = out.with_suffix(".png")
     n_ok = int(run.surface["ok"].sum())
     if as_json:
@@ -111,16 +112,11 @@ def calibrate(
         warn = 1 - cal.axis_ratio > WARN_ELLIPSE
         console.print(f"[yellow]{note}[/yellow]" if warn else note, soft_wrap=True)
     if cal.roll_deg is not None:
-        console.print(f"  camera roll {cal.roll_deg:+.3f} deg ({cal.roll_source})")
-        turn = (lens_turn_of_line_deg(result.roll_line, cal.image_size)
-                if result.roll_line else 0.0)
-        if turn > WARN_LENS_TURN_DEG:
-            console.print(
-                f"  [yellow]the {roll_source} lies where an uncorrected lens (1 % barrel) would "
-                f"turn it by up to {turn:.2f} deg, and theta with it: measure it near the "
-                "image's middle row or column[/yellow]",
-                soft_wrap=True,
-            )
+        lens = "" if cal.lens_k is None else f", through the lens k = {cal.lens_k:g}"
+        console.print(f"  camera roll {cal.roll_deg:+.3f} deg ({cal.roll_source}{lens})")
+        for w in result.warnings:
+            if w["code"] == "level_line_lens":
+                console.print(f"  [yellow]{w['message']}[/yellow]", soft_wrap=True)
     else:
         console.print(f"  [yellow]no camera roll given: {LEVEL_UNKNOWN}[/yellow]", soft_wrap=True)
     if cal.theta_deg is not None:

@@ -15,9 +15,11 @@ from dataclasses import dataclass
 
 from drumpiv.camera.calibration import (
     MAX_ELLIPSE,
+    MAX_LENS_K,
     Calibration,
     check_ellipse,
     given_rim,
+    roll_from_line,
     roll_through_ellipse,
 )
 from drumpiv.camera.drum_frame import DrumFrame
@@ -75,6 +77,8 @@ def calibrate_video(
     roll_source: str | None = None,
     max_ellipse: float = MAX_ELLIPSE,
     mask: str | os.PathLike | None = None,
+    roll_line_px: tuple[float, float, float, float] | None = None,
+    lens_k: float | None = None,
 ) -> CalibrationRun:
     """Calibrate a camera set-up from one of its videos (what ``drumpiv calibrate`` runs).
 
@@ -105,6 +109,15 @@ def calibrate_video(
         back through the ellipse's squeeze
         (:func:`~drumpiv.camera.calibration.roll_through_ellipse`) before it is used and
         recorded; a given roll is used as it is.
+    roll_line_px : (x1, y1, x2, y2), optional
+        The level or plumb line ``roll_deg`` was read from (``roll_source`` says which):
+        recorded, and read again through the lens when ``lens_k`` is given.
+    lens_k : float, optional
+        The lens's radial coefficient (:func:`~drumpiv.camera.calibration.undistort_points`:
+        the pixel at ``rho`` shows the ideal image at ``rho (1 + lens_k rho^2)``, ``rho`` over
+        the half diagonal; > 0 barrel). The roll line is read where a distortion-free camera
+        would show it: a line in a corner is turned by the lens by ``2 k x y / r_n^2`` rad
+        (random scene 004, 0.71 % barrel: +0.26 deg of roll and theta). Recorded.
     max_ellipse : float
         Largest ``1 - axis_ratio`` of a detected rim accepted (default 3 %).
     mask : path-like, optional
@@ -158,6 +171,12 @@ def calibrate_video(
         rim = _behind_ribs(rim, img, ext, drum_diameter_m)
         check_ellipse(rim.axis_ratio, max_ellipse, str(src.path))
         geometry_source = "detected"
+    line_kind = {"level-line": "level", "plumb-line": "plumb"}.get(roll_source)
+    if lens_k is not None and not abs(lens_k) <= MAX_LENS_K:
+        raise InputError(f"--lens-k must be within +-{MAX_LENS_K}, got {lens_k:g}")
+    if roll_line_px is not None and line_kind is not None:
+        # taken back through the lens (when known) before its angle is read
+        roll_deg = roll_from_line(roll_line_px, line_kind, (src.shape[1], src.shape[0]), lens_k)
     if roll_deg is not None and roll_source in ("level-line", "plumb-line"):
         # the line is seen through the rim's squeeze: the roll that puts it there on screen
         roll_deg = roll_through_ellipse(roll_deg, rim.axis_ratio, rim.ellipse_angle_deg,
@@ -202,28 +221,22 @@ def calibrate_video(
         axis_ratio=float(rim.axis_ratio),
         ellipse_angle_deg=float(rim.ellipse_angle_deg),
         geometry_source=geometry_source,
+        roll_line_px=None if roll_line_px is None or line_kind is None else tuple(
+            float(v) for v in roll_line_px),
+        lens_k=None if lens_k is None else float(lens_k),
     )
     return CalibrationRun(cal, rim, series, sample, line, found, excluded)
 
 
-def calibration_warnings(cal, roll_line=None, roll_source=None) -> list[dict]:
+def calibration_warnings(cal) -> list[dict]:
     """The warnings a calibration carries, with their codes (what ``calibrate`` prints).
 
-    Parameters
-    ----------
-    cal : Calibration
-        The record.
-    roll_line : sequence of 4 floats, optional
-        The level or plumb line the roll was read from (its lens turn is checked).
-    roll_source : str, optional
-        ``"level-line"`` or ``"plumb-line"`` (named in the message).
+    ``cal`` (a :class:`~drumpiv.camera.calibration.Calibration`) holds the roll line and the
+    lens coefficient when given: a line off the image's middle row and column read without
+    the coefficient is warned ``level_line_lens``
+    (:func:`~drumpiv.camera.calibration.lens_warning`); ``analyze`` repeats it.
     """
-    from drumpiv.camera.calibration import (
-        LEVEL_UNKNOWN,
-        WARN_ELLIPSE,
-        WARN_LENS_TURN_DEG,
-        lens_turn_of_line_deg,
-    )
+    from drumpiv.camera.calibration import LEVEL_UNKNOWN, WARN_ELLIPSE, lens_warning
 
     out = []
     if cal.geometry_source != "given" and 1 - cal.axis_ratio > WARN_ELLIPSE:
@@ -231,11 +244,8 @@ def calibration_warnings(cal, roll_line=None, roll_source=None) -> list[dict]:
                     f"{cal.axis_ratio:.4f}, major axis at {cal.ellipse_angle_deg:.1f} deg"})
     if cal.roll_deg is None:
         out.append({"code": "level_unknown", "message": LEVEL_UNKNOWN})
-    elif roll_line:
-        turn = lens_turn_of_line_deg(roll_line, cal.image_size)
-        if turn > WARN_LENS_TURN_DEG:
-            out.append({"code": "lens_distortion", "message": f"the {roll_source} lies where an "
-                        f"uncorrected lens (1 % barrel) would turn it by up to {turn:.2f} deg"})
+    elif (lens := lens_warning(cal)) is not None:
+        out.append(lens)
     if cal.theta_deg is None:
         out.append({"code": "few_surfaces", "message": "no free surface found in the sampled "
                     f"frames: rotation left '{cal.rotation}'"})

@@ -34,7 +34,7 @@ class DrumLocation:
     source: str  # "calibration:<file>" or "detected"
     nominal_radius_m: float  # half the drum diameter the user or the calibration gave
     rotation: str | None = None  # from the calibration, when it says
-    warnings: tuple = ()  # {"code", "message"} dicts: level_unknown, rim_ellipse
+    warnings: tuple = ()  # {"code", "message"} dicts: level_unknown, rim_ellipse, level_line_lens
 
 
 def rim_from_video(settings: AnalyzeSettings) -> bool:
@@ -61,6 +61,7 @@ def locate_drum(
     from drumpiv.camera.video import mean_image
 
     roll = settings.roll_deg
+    lens_warnings = []
     if settings.calibration:
         cal = calib.read_calibration(settings.calibration)
         drum = cal.drum
@@ -74,7 +75,10 @@ def locate_drum(
                 )
         rot = cal.rotation if cal.rotation in ("cw", "ccw") else None
         where, nominal = f"calibration:{settings.calibration}", 0.5 * cal.drum_diameter_m
-        roll = cal.roll_deg if roll is None else roll
+        if roll is None:
+            roll = cal.roll_deg
+            lens = calib.lens_warning(cal)  # the calibration's roll line, read without the lens
+            lens_warnings = [] if lens is None else [lens]
     elif settings.center_px is not None:
         rim = calib.given_rim(settings.center_px, settings.radius_px, source.shape)
         mpp = settings.drum_diameter_m / (2 * rim.radius_px)
@@ -96,7 +100,7 @@ def locate_drum(
         del ext
         calib.check_ellipse(drum.axis_ratio, settings.max_ellipse, str(source.path))
         rot, where, nominal = None, "detected", 0.5 * settings.drum_diameter_m
-    warnings = []
+    warnings = list(lens_warnings)
     if roll is None:
         warnings.append({"code": "level_unknown", "message": calib.LEVEL_UNKNOWN})
     else:
