@@ -192,13 +192,16 @@ def test_calibrate_detected_level_line_and_given(folder, tmp_path, capsys):
     # a level line: roll stored with its source, no "assumed level"
     assert main(base + ["--level-line", "100,300,500,279"]) == 0
     text = capsys.readouterr().out
-    assert "assumed level" not in text and "uncorrected lens" not in text
+    assert "assumed level" not in text and "a lens turns it" not in text
     cal = read_calibration(out)
     assert cal.roll_source == "level-line"
     assert cal.roll_deg == pytest.approx(math.degrees(math.atan2(21, 400)))
     # a level line in the frame's corner: a 1 % barrel would turn it by ~0.3 deg, said
     assert main(base + ["--level-line", "10,20,200,15"]) == 0
-    assert "uncorrected lens" in capsys.readouterr().out
+    assert "a lens turns it" in capsys.readouterr().out
+    # ... and not when the lens's coefficient is given (the line is read through it)
+    assert main(base + ["--level-line", "10,20,200,15", "--lens-k", "0"]) == 0
+    assert "a lens turns it" not in capsys.readouterr().out
     # geometry by hand: no detection, written into the same file
     assert main(base + ["--center-px", "320,240", "--radius-px", "200", "--roll-deg", "-0.5"]) == 0
     cal = read_calibration(out)
