@@ -73,6 +73,39 @@ def test_a_worker_process_reads_the_shared_slots_in_place(video):
     assert got == int(ref[5].astype(np.int64).sum())
 
 
+def _shared_in_worker(ref_handle, index):
+    import os
+
+    got = ref_handle.shared()
+    return (os.getpid(), id(got), float(got["levels"].sum()), got["name"],
+            int(np.asarray(ref_handle.frame(index), dtype=np.int64).sum()))
+
+
+def test_the_pass_values_are_shared_once_beside_the_slots(video):
+    """Values every chunk needs go once into the ring's block: a worker reads them (unpickled
+    once per pass, the same object for every later chunk) beside the frames, and the handle
+    that goes with each chunk stays small."""
+    import pickle
+
+    path, _ = video
+    ref = _reference(path)
+    src = open_frames(path)
+    levels = np.arange(200_000, dtype=np.float32)  # 0.8 MB: what must not travel per chunk
+    ctx = multiprocessing.get_context("forkserver")
+    with FrameRing(src, 0, len(src), n_slots=8, shared=True,
+                   shared_values={"levels": levels, "name": "still"}) as ring, \
+            cf.ProcessPoolExecutor(1, mp_context=ctx) as ex:
+        ring.wait_for(6)
+        assert len(pickle.dumps(ring.ref())) < 1000
+        a = ex.submit(_shared_in_worker, ring.ref(), 5).result()
+        b = ex.submit(_shared_in_worker, ring.ref(), 6).result()
+        assert ring.shared()["name"] == "still"
+    assert a[0] == b[0] and a[1] == b[1]  # one worker, one unpickled copy for both chunks
+    assert a[2] == float(levels.sum()) and a[3] == "still"
+    assert a[4] == int(ref[5].astype(np.int64).sum())  # the frames are untouched by them
+    assert b[4] == int(ref[6].astype(np.int64).sum())
+
+
 class _BrokenSource:
     """A source whose decoder fails after ``good`` frames (as a file cut mid-stream does)."""
 

@@ -25,6 +25,8 @@ __all__ = ["FrameRing", "RingRef"]
 
 #: shared-memory blocks this process has attached, by name (a worker attaches once per pass)
 _ATTACHED: dict = {}
+#: the pass's shared values unpickled in this process, by block name (once per pass)
+_SHARED: dict = {}
 
 
 def _attach(name: str):
@@ -45,6 +47,7 @@ def _attach(name: str):
             resource_tracker.register = register
         for old in [n for n in _ATTACHED if n != name]:  # an earlier pass's block
             _ATTACHED.pop(old).close()
+            _SHARED.pop(old, None)
         _ATTACHED[name] = shm
     return shm
 
@@ -57,6 +60,22 @@ class RingRef:
     shape: tuple[int, int]
     dtype: str
     n_slots: int
+    shared_len: int = 0  # bytes of the pickled shared values after the slots (0: none)
+
+    def shared(self) -> dict:
+        """The values every chunk of the pass shares (:class:`FrameRing`'s ``shared``),
+        unpickled once in this process."""
+        if not self.shared_len:
+            return {}
+        got = _SHARED.get(self.name)
+        if got is None:
+            import pickle
+
+            shm = _attach(self.name)
+            start = self.n_slots * int(np.prod(self.shape)) * np.dtype(self.dtype).itemsize
+            got = pickle.loads(shm.buf[start:start + self.shared_len])
+            _SHARED[self.name] = got
+        return got
 
     def frame(self, index: int) -> np.ndarray:
         """A read-only view of frame ``index`` (valid while its chunk runs)."""
@@ -80,6 +99,11 @@ class FrameRing:
         Number of frame slots (the memory: ``n_slots`` frames).
     shared : bool
         Put the slots in shared memory, for worker processes (:meth:`ref`).
+    shared_values : dict, optional
+        Values every chunk of the pass needs (the still reference, the glare mask...), put
+        once after the slots with ``shared``: a worker reads them once per pass
+        (:meth:`RingRef.shared`) instead of with every chunk. At 720p the damage check's
+        reference alone was 1.07 MB pickled, sent and unpickled with each of 100 chunks.
 
     Notes
     -----
@@ -89,21 +113,31 @@ class FrameRing:
     frame; :attr:`n_decoded` tells how far the decoder got.
     """
 
-    def __init__(self, source, start: int, stop: int, n_slots: int, *, shared: bool):
+    def __init__(self, source, start: int, stop: int, n_slots: int, *, shared: bool,
+                 shared_values: dict | None = None):
         self.shape = tuple(source.shape)
         self.dtype = np.dtype(source.dtype)
         self.n_slots = int(n_slots)
         self.start, self.stop = int(start), int(stop)
         nbytes = self.n_slots * int(np.prod(self.shape)) * self.dtype.itemsize
         self._shm = None
+        self._shared_len = 0
         if shared:
+            import pickle
             from multiprocessing import shared_memory
 
-            self._shm = shared_memory.SharedMemory(create=True, size=max(nbytes, 1))
+            blob = (pickle.dumps(shared_values, protocol=pickle.HIGHEST_PROTOCOL)
+                    if shared_values else b"")
+            self._shm = shared_memory.SharedMemory(create=True,
+                                                   size=max(nbytes + len(blob), 1))
             buf = self._shm.buf
+            if blob:
+                buf[nbytes:nbytes + len(blob)] = blob
+                self._shared_len = len(blob)
         else:
             buf = bytearray(max(nbytes, 1))
         self._slots = np.ndarray((self.n_slots, *self.shape), dtype=self.dtype, buffer=buf)
+        self._shared = dict(shared_values or {})
         self._cond = threading.Condition()
         self._next = self.start  # the next frame the decoder writes
         self._low = self.start  # frames below this are no longer read
@@ -183,7 +217,12 @@ class FrameRing:
         """The handle a worker process reads frames through (shared rings only)."""
         if self._shm is None:
             raise ValueError("this ring is not in shared memory")
-        return RingRef(self._shm.name, self.shape, self.dtype.str, self.n_slots)
+        return RingRef(self._shm.name, self.shape, self.dtype.str, self.n_slots,
+                       self._shared_len)
+
+    def shared(self) -> dict:
+        """The pass's shared values (as :meth:`RingRef.shared` gives them in a worker)."""
+        return self._shared
 
     def close(self) -> None:
         """Stop the decoder and free the slots (the shared block is unlinked)."""

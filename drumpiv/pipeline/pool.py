@@ -188,6 +188,31 @@ def chunk_pairs(source, pair_stride: int = 1) -> int:
     return int(max(4, min(CHUNK_PAIRS, per_chunk)))
 
 
+#: Fields of a chunk task that are the same object in every chunk of a pass and may be large
+#: (the damage check's still reference, 1.07 MB pickled at 720p; the glare mask, a full frame;
+#: the still background of the motion detector; the ensemble's predictor): sent to the workers
+#: once per pass through the frame ring (:func:`_shared_fields`), not with every chunk.
+SHARED_TASK_FIELDS = ("still_ref", "auto_excluded", "background", "ensemble")
+
+
+def _shared_fields(tasks) -> dict:
+    """The :data:`SHARED_TASK_FIELDS` that every task holds as the same object (not None)."""
+    out = {}
+    for name in SHARED_TASK_FIELDS:
+        first = getattr(tasks[0], name, None)
+        if first is not None and all(getattr(t, name, None) is first for t in tasks):
+            out[name] = first
+    return out
+
+
+def _run_with_shared(runner, task, ref):
+    """A task for a worker: ``runner(task, ref)`` with the pass's shared fields put back."""
+    from dataclasses import replace
+
+    fields = ref.shared()
+    return runner(replace(task, **fields) if fields else task, ref)
+
+
 def _run_pass(tasks, source, start, stop, jobs, executor, parallel, collect,
               runner=None) -> dict:
     """Run the chunks over frames decoded once into a :class:`~drumpiv.camera.frame_ring.FrameRing`.
@@ -223,7 +248,9 @@ def _run_pass(tasks, source, start, stop, jobs, executor, parallel, collect,
                                                       else [stop])
         ring.release(min(later))
 
-    ring = FrameRing(source, start, stop, n_slots, shared=parallel)
+    shared = _shared_fields(tasks) if parallel and tasks else {}
+    blank = dict.fromkeys(shared)
+    ring = FrameRing(source, start, stop, n_slots, shared=parallel, shared_values=shared)
     try:
         for i, t in enumerate(tasks):
             lo, hi = spans[i]
@@ -238,7 +265,8 @@ def _run_pass(tasks, source, start, stop, jobs, executor, parallel, collect,
                             report_stop=min(t.report_stop, hi + 1))
                 spans[i] = (lo, hi)
             if parallel:
-                pending.append((i, ex.submit(runner, t, ring.ref())))
+                sent = replace(t, **blank) if blank else t
+                pending.append((i, ex.submit(_run_with_shared, runner, sent, ring.ref())))
             else:
                 pending.append((i, runner(t, ring)))
             while len(pending) > (max_inflight - 1 if parallel else 0):
