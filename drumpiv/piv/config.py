@@ -128,6 +128,8 @@ _RANGES = {
     "wall_margin_px": (0.0, None, True),
     "strip_margin_px": (0, None, True),
     "strip_grain_px": (8.0, None, True),
+    "high_pass_d": (0.0, None, False),
+    "intensity_cap_std": (0.0, None, False),
 }
 
 

@@ -47,7 +47,7 @@ from drumpiv.camera.drum_frame import (
     velocity_to_surface,
 )
 from drumpiv.errors import InputError
-from drumpiv.piv import _correlation
+from drumpiv.piv import _correlation, prefilter
 
 __all__ = [
     "PIVSettings",
@@ -195,6 +195,20 @@ class PIVSettings:
         grains lose their texture (16 px DEM films: profile RMS 4.5 -> 6.4 % of max|v| binned).
         Only with ``first_pass_correlation="fft"`` and where the binned windows keep at least
         8 px; ``piv_pair`` and the whole-bed field always use 1.
+    high_pass_d : float or None
+        Sigma's strips minus their Gaussian blur of this standard deviation, in grain
+        diameters, before the correlation (:func:`drumpiv.piv.prefilter.high_pass`, OpenPIV's
+        ``preprocess.high_pass`` normalised over the bed). None (the default): off. It removes
+        light that varies slowly against a grain (gradients, vignetting, wide glare) but not
+        the glare of the random suite, whose spots (3-18 px) and streaks (1-3 px) are at or
+        below the grain scale: at 1 d the eight glare-on-Sigma scenes moved by under 1 % of
+        max|v| (001 10.1 -> 9.9 %, 011 7.9 -> 7.2 %), the passing ones unchanged (docs/piv.md).
+    intensity_cap_std : float or None
+        Sigma's strips capped at ``median + n std`` of the bed before the correlation
+        (PIVlab's intensity capping, :func:`drumpiv.piv.prefilter.cap_intensity`). None (the
+        default): off. At 2: v_x RMS 001 10.1 -> 7.2 %, 012 14.8 -> 13.3 %, 024 9.3 -> 7.8 %,
+        027 4.4 -> 3.5 % of max|v|, the passing scenes within 0.8 % of their RMS; no failing
+        scene crossed its bars, and not every lab case was measured with it (docs/piv.md).
     """
 
     window_sizes: tuple | None = None
@@ -226,6 +240,8 @@ class PIVSettings:
     strip_margin_px: int = 16
     strip_grain_px: float | None = 28.0
     first_pass_bin: int | None = None
+    high_pass_d: float | None = None
+    intensity_cap_std: float | None = None
 
     def __post_init__(self):
         if (self.window_sizes is None) != (self.overlaps is None):
@@ -259,6 +275,10 @@ class PIVSettings:
             raise ValueError("mask_threshold must be in (0, 1]")
         if self.first_pass_bin not in (None, 1, 2, 3, 4):
             raise ValueError("first_pass_bin must be 1, 2, 3 or 4 (or unset: by grain size)")
+        if self.high_pass_d is not None and not self.high_pass_d > 0:
+            raise ValueError("high_pass_d must be positive (grain diameters), or None")
+        if self.intensity_cap_std is not None and not self.intensity_cap_std > 0:
+            raise ValueError("intensity_cap_std must be positive, or None")
         if self.strip_grain_px is not None and not self.strip_grain_px >= 8.0:
             raise ValueError("strip_grain_px must be at least 8 px, or None")
         _correlation.resolve_backend(self.backend)
@@ -1408,6 +1428,8 @@ class StripPair:
         Time between the two frames.
     scale : float
         Strip pixels per image pixel (:func:`strip_scale`; 1 at 720p).
+    grain_px : float
+        Grain diameter in strip pixels (the pre-filters' scale, ``high_pass_d``).
     """
 
     a: np.ndarray
@@ -1423,6 +1445,7 @@ class StripPair:
     m_per_px: float
     dt_s: float
     scale: float = 1.0
+    grain_px: float = float("nan")
 
     @property
     def nbytes(self) -> int:
@@ -1478,6 +1501,7 @@ def extract_strip(
         a=sa, b=sb, mask=mask, settings=settings, layouts=layouts, x0_px=float(x0),
         z_top_px=float(z_top), H_px=float(H_px), half_w_px=float(half_w), bound_px=float(bound),
         m_per_px=float(m_per_px), dt_s=float(dt_s), scale=float(scale),
+        grain_px=float(d_m / m_per_px),
     )
 
 
@@ -1545,8 +1569,7 @@ def measure_strip(
     SliceField
         As :func:`measure_slice` (``measure_slice(...) == measure_strip(extract_strip(...))``).
     """
-    sa = strip.a.astype(np.float32, copy=False)
-    sb = strip.b.astype(np.float32, copy=False)
+    sa, sb = _prefiltered(strip)
     fld = _multipass(
         sa, sb, strip.mask, strip.settings, strip.layouts, strip.bound_px, detrend_rows=True,
         first_bin=strip.settings.first_pass_bin or 1,
@@ -1558,6 +1581,20 @@ def measure_strip(
     return _slice_field(
         fld, keep, x_s_px[keep], z_px[keep], fld.u_px[keep] * m / dt, -fld.v_px[keep] * m / dt, m
     )
+
+
+def _prefiltered(strip: StripPair):
+    """The strips as float32, capped and high-passed as the settings ask (:mod:`.prefilter`)."""
+    s = strip.settings
+    out = []
+    for img in (strip.a, strip.b):
+        img = img.astype(np.float32, copy=False)
+        if s.intensity_cap_std is not None:
+            img = prefilter.cap_intensity(img, strip.mask, s.intensity_cap_std)
+        if s.high_pass_d is not None:
+            img = prefilter.high_pass(img, strip.mask, s.high_pass_d * strip.grain_px)
+        out.append(img)
+    return out
 
 
 def _strip_geometry(settings, H_px, half_w):
