@@ -573,7 +573,7 @@ def _resolve_omega(source, drum, settings: AnalyzeSettings, samples, rotation, f
     selection's first frames the mean image decoded (``{index: frame}``), not decoded again."""
     from dataclasses import replace
 
-    from drumpiv.pipeline.unknowns import measure_omega
+    from drumpiv.pipeline.unknowns import bed_still_message, measure_omega
 
     t0 = time.perf_counter()
     speed = measure_omega(source, drum, samples, rotation, settings.grain_diameter_m,
@@ -586,6 +586,11 @@ def _resolve_omega(source, drum, settings: AnalyzeSettings, samples, rotation, f
                 "the manifest)"
             )
         settings = replace(settings, omega_rad_s=speed.omega_rad_s)
+    else:
+        still = bed_still_message(settings.omega_rad_s, speed,
+                                  source=settings.sources.get("omega_rad_s", "the settings"))
+        if still is not None:
+            raise InputError(f"{source.path}: {still}")
     return settings, speed, time.perf_counter() - t0
 
 

@@ -25,10 +25,15 @@ __all__ = [
     "grain_warning",
     "measure_omega",
     "omega_warnings",
+    "bed_still_message",
 ]
 
 #: A given Omega further than this (relative) from the measured one warns ``omega_mismatch``.
 OMEGA_MISMATCH = 0.03
+#: A deep bed measured turning under this fraction of the given Omega (by more than
+#: :data:`BED_STILL_SIGMAS` of its own uncertainty) is refused as not seen moving.
+BED_STILL = 0.2
+BED_STILL_SIGMAS = 3.0
 #: Frames the grain diameter is estimated on.
 N_GRAIN_FRAMES = 8
 
@@ -80,6 +85,35 @@ def measure_omega(source, drum: DrumFrame, samples, rotation: str, d_m: float, *
     H = np.array([s.H_sigma_m if math.isfinite(s.H_sigma_m) else s.H_m for s in ok])
     return measure_drum_speed(source, drum, theta_rad=theta, rotation=rotation,
                               H_m=float(np.median(H)), d_m=d_m, frames=frames)
+
+
+def bed_still_message(given_rad_s: float | None, speed, *, source: str = "--omega-rpm"
+                      ) -> str | None:
+    """Why the video is refused when its deep bed is measured still while the drum turns.
+
+    The deep bed near the wall turns with the drum: when its measured speed, plus
+    :data:`BED_STILL_SIGMAS` times its uncertainty, is under :data:`BED_STILL` of the given
+    one, the PIV did not see the grains move. Either the drum does not turn at the given speed
+    (a wrong ``--omega-rpm`` by 5x or more, or a still drum), or every window correlates a
+    pattern that does not move (glare or a reflection on the glass over the bed, a periodic
+    packing blurred by the exposure): the profile and the fit would be those of the glass,
+    not of the flow (random scene 019: 0.0096 +- 0.027 rpm measured for 3.38 rpm given, then
+    v_x RMS 45 % of max|v| and z0/H +1.07). None when it moved, or when nothing was given
+    or measured.
+    """
+    if given_rad_s is None or speed is None or not given_rad_s > 0:
+        return None
+    m, e = abs(speed.omega_rad_s), speed.omega_err_rad_s
+    if not (math.isfinite(m) and math.isfinite(e)):
+        return None
+    if m + BED_STILL_SIGMAS * e >= BED_STILL * given_rad_s:
+        return None
+    return (f"the deep bed near the wall was measured turning at {rad_s_to_rpm(m):.3g} ± "
+            f"{rad_s_to_rpm(e):.2g} rpm for the {rad_s_to_rpm(given_rad_s):.4g} rpm given "
+            f"({source}): the PIV does not see the grains move (bed_still). Check the drum "
+            "speed and the frame rate; if they are right, a pattern that does not move (glare "
+            "or a reflection on the glass over the bed) dominates the correlation: mask it "
+            "(--mask) or move the light")
 
 
 def omega_warnings(given_rad_s: float | None, speed, *, source: str = "--omega-rpm") -> list:
