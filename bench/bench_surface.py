@@ -110,6 +110,7 @@ def _moving_detector(frames, drum, kw):
     frames spread over the video, and only the refinements those frames kept."""
     from drumpiv.surface.background import (
         detect_moving_surface,
+        median_alone_theta_rad,
         moving_surface_and_refinement,
         refinements_kept,
         still_background,
@@ -119,9 +120,12 @@ def _moving_detector(frames, drum, kw):
     bg = still_background(sampled, drum, **kw)
     refine = refinements_kept([moving_surface_and_refinement(f, drum, bg, **kw)[1]
                                for f in sampled])
+    # the pass checks each refinement against the sampled frames' median too (choice.py)
+    reference = median_alone_theta_rad(sampled, drum, bg, **kw)
 
     def moving(f, drum, bg=bg, **kw):
-        return detect_moving_surface(f, drum, bg, refinements=refine, **kw)
+        return detect_moving_surface(f, drum, bg, refinements=refine,
+                                     reference_theta_rad=reference, **kw)
 
     moving.refinements = refine
     return moving
