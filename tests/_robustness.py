@@ -52,9 +52,9 @@ from _accuracy import (
 )
 
 from drumpiv.synthetic.labcam import (
-    GENERATOR_VERSION,
     RANDOM_STRESSORS,
     LabScene,
+    drawing_version,
     random_scene,
     stressor_scene,
     write_lab_video,
@@ -144,7 +144,10 @@ class Case:
 
     def key(self) -> str:
         """A hash of the scene: a cached video is reused only if it shows this scene."""
-        blob = json.dumps([GENERATOR_VERSION, asdict(self.scene())], sort_keys=True, default=str)
+        sc = self.scene()
+        # [GENERATOR_VERSION, scene] for a flat surface (its key as before the curved drawing
+        # had its own version), [GENERATOR_VERSION, CURVED_DRAWING_VERSION, scene] for a curved
+        blob = json.dumps([*drawing_version(sc), asdict(sc)], sort_keys=True, default=str)
         return hashlib.sha1(blob.encode()).hexdigest()[:16]
 
     @property

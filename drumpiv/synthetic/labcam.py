@@ -32,11 +32,17 @@ Scene and flow
   paper's model profile (:func:`model_profile`), wrapping round at the chord ends (where the row
   meets the wall). The truth on Sigma is therefore exact: ``v_x(0) = -Omega R``, the solid-body
   line ``-Omega (R - z)`` deep down and the flowing layer at the top.
-* The tops of the largest grains of the top row touch the surface ``z = H``. Under a curved
-  surface a row shows where the surface, rounded to the nearest row, reaches it. A curved
+* The tops of the largest grains of the top row touch the surface ``z = H``. A curved
   (S-shaped) surface is ``zeta_surface(s) = H_sigma + bow (s/s_e)^2 + s_shape (s/s_e)^3``: its
   tangent at Sigma is the rows' direction (so ``theta_sigma``, ``H_sigma`` are exact), and the
   chord angle is the line fitted over the central 80 % of the chord (:func:`chord_line`).
+  Under it the rows follow the curve: each is lifted along ``e_z`` by its share of the
+  surface's rise above ``H_sigma`` (all of it for the top row, whose largest grains then touch
+  the curve everywhere; tapering linearly to none at the wall's bottom), so the bed shows the
+  surface the truth describes. (Rows of whole steps, drawn where the curve rounded to the
+  nearest row reached them, showed a staircase whose chord was up to 2.2 deg off the curve's:
+  the curves rise only 0.6-3 d at the ends, rows are 1.12 d apart.) The rise and its slope
+  vanish on Sigma, so there the rows and ``v_x(z)`` are those of the flat surface.
 """
 
 from __future__ import annotations
@@ -67,11 +73,15 @@ __all__ = [
     "ffmpeg_exe",
     "RANDOM_STRESSORS",
     "random_scene",
+    "drawing_version",
 ]
 
 G_M_S2 = 9.81
 #: Bumped whenever the drawing changes, so cached videos of an older drawing are remade.
 GENERATOR_VERSION = 4  # 4: H.264 encoded on one thread (reproducible files)
+#: Bumped when only the drawing of curved surfaces changes: it is part of the drawing's version
+#: for curved scenes only (:func:`drawing_version`), so flat scenes' cached videos stay valid.
+CURVED_DRAWING_VERSION = 1  # 1: the rows follow the curve (were whole-row steps round it)
 RIM_STYLES = ("bright", "dark", "none", "ribs")
 COLOUR_MODES = ("grey", "several", "isoluminant")
 CODECS = ("h264", "mjpeg")
@@ -325,6 +335,14 @@ def model_profile(z_m, *, theta_rad, H_m, R_m, d_m, omega_rad_s, k, xi, z_s_m, l
 # --------------------------------------------------------------------------------------------
 # geometry helpers (own code; the analyzer's geometry module is not used)
 
+def drawing_version(scene: LabScene) -> list[int]:
+    """The versions of the drawing that show ``scene``: a cached video is valid only if drawn
+    with these (``[GENERATOR_VERSION]``, and ``CURVED_DRAWING_VERSION`` for a curved one)."""
+    if scene.curve_bow_m or scene.curve_s_m:
+        return [GENERATOR_VERSION, CURVED_DRAWING_VERSION]
+    return [GENERATOR_VERSION]
+
+
 def _basis(theta_rad: float, rotation: str) -> tuple[np.ndarray, np.ndarray]:
     c, s = math.cos(theta_rad), math.sin(theta_rad)
     if rotation == "ccw":
@@ -338,6 +356,42 @@ def _surface_zeta(s_m, scene: LabScene):
     s_e = math.sqrt(max(scene.R_m**2 - (scene.H_sigma_m - scene.R_m) ** 2, 1e-12))
     u = s / s_e
     return scene.H_sigma_m + scene.curve_bow_m * u**2 + scene.curve_s_m * u**3
+
+
+def _row_lift(s_px, zeta_px, first_px, px_per_m, scene: LabScene):
+    """How far a row of height ``zeta_px`` on Sigma is lifted at ``s_px`` (px, along e_z).
+
+    The top row (``first_px``, its largest grains touching z = H on Sigma) is lifted by the
+    surface's whole rise above H there, so its grains touch the curve; the lift tapers
+    linearly with depth to none at the wall's bottom, so a row's spacing from the next changes
+    by ``rise * pitch / first`` only (rows 1.12 d apart: a rise of 2.7 d over a 12 d bed moves
+    them 0.25 d) and the lower bed barely leaves its straight rows. The rise and its slope are
+    zero on Sigma: there the rows, ``H_sigma`` and ``v_x(z)`` are those of a flat surface.
+    """
+    rise = (_surface_zeta(np.asarray(s_px) / px_per_m, scene) - scene.H_sigma_m) * px_per_m
+    w = np.clip(np.asarray(zeta_px) / first_px, 0.0, 1.0)
+    return w * rise
+
+
+def _row_ends_px(zeta_px, first_px, px_per_m, R_px, scene: LabScene) -> tuple[float, float]:
+    """Where the lifted row of height ``zeta_px`` meets the wall: its (lowest, highest) ``s``,
+    px (the root of ``|P(s)| = R`` on either side of Sigma, bisected to 1e-9 px)."""
+    def outside(s):
+        z = zeta_px + _row_lift(s, zeta_px, first_px, px_per_m, scene)
+        return math.hypot(s, z - R_px) - R_px
+
+    if outside(0.0) >= 0:
+        return 0.0, 0.0
+    ends = []
+    for sign in (-1.0, 1.0):
+        a, b = 0.0, sign * R_px
+        while outside(b) < 0:  # a lifted row can reach beyond R from the axis
+            b *= 1.5
+        for _ in range(80):
+            c = (a + b) / 2
+            a, b = (c, b) if outside(c) < 0 else (a, c)
+        ends.append((a + b) / 2)
+    return ends[0], ends[1]
 
 
 def _tls_line(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -483,9 +537,18 @@ class LabCamera:
         n_up = int(math.ceil(max(zeta_top - H, 0.0) / pitch_z)) + 1
         zetas = first + pitch_z * np.arange(n_up, -int(first / pitch_z) - 1, -1)
         zetas = zetas[(zetas > 0.15 * pitch_z) & (zetas < 2 * R)]
-        s0, zeta, r, row_len = [], [], [], []
+        # Under a curved surface the rows follow the curve: a row of height ``zr`` on Sigma is
+        # lifted at ``s`` by its share of the surface's rise there (:func:`_row_lift`), so the
+        # top row's largest grains touch the curve everywhere; the rows above it never show.
+        self.row_first = first
+        curved = bool(sc.curve_bow_m or sc.curve_s_m)
+        s0, zeta, r, row_len, row_mid = [], [], [], [], []
         for zr in zetas:
             half = math.sqrt(max(R**2 - (zr - R) ** 2, 0.0))
+            mid = 0.0
+            if curved:  # the lifted row meets the wall elsewhere: its own ends
+                lo, hi = _row_ends_px(zr, first, self.ppm, R, sc)
+                half, mid = (hi - lo) / 2, (hi + lo) / 2
             L = 2 * half + dmax  # the period: one grain more than the chord holds
             if half < dmax:
                 continue
@@ -508,11 +571,13 @@ class LabCamera:
                 zeta.append(zr)
                 r.append(di / 2)
                 row_len.append(L)
+                row_mid.append(mid)
                 pos += di + gap
         self.g_s0 = np.asarray(s0)
         self.g_zeta = np.asarray(zeta)
         self.g_r = np.asarray(r)
         self.g_L = np.asarray(row_len)
+        self.g_mid = np.asarray(row_mid)
         n = len(self.g_r)
         prof = model_profile(self.g_zeta / self.ppm, **self.model_kwargs())
         self.g_v = prof * self.ppm  # px/s along e_x
@@ -560,23 +625,31 @@ class LabCamera:
             val, spot = g * val, g * spot
         return np.clip(val, 0, 1), np.clip(spot, 0, 1)
 
-    def _grain_positions(self, t_s):
-        s = np.mod(self.g_s0 + self.g_v * t_s + self.g_L / 2, self.g_L) - self.g_L / 2
+    def _grain_sz(self, t_s):
+        """The grains shown at ``t_s``: (index, ``s``, ``zeta``) in px, the surface frame.
+
+        Each grain slides along its row at ``v_x`` of the row's height on Sigma and wraps round
+        at the row's ends (where it meets the wall).
+        """
+        m, L = self.g_mid, self.g_L
+        s = np.mod(self.g_s0 + self.g_v * t_s - m + L / 2, L) - L / 2 + m
         n = len(s)
         # each grain and its periodic images one period either side: a row nearly tangent to
         # the wall (near the bottom) shows a grain over a long stretch beyond the chord end
         idx = np.tile(np.arange(n), 3)
-        s_all = np.concatenate([s, s - self.g_L, s + self.g_L])
-        zeta = self.g_zeta[idx]
+        s_all = np.concatenate([s, s - L, s + L])
+        zr = self.g_zeta[idx]
         r = self.g_r[idx]
-        # A row shows where the surface, rounded to the nearest row, reaches its top: the top
-        # row under a flat surface touches it everywhere, the one above never shows, and
-        # under a curved surface the bed's top steps round the curve, neither above nor
-        # below it on average. The disk must also reach inside the wall.
-        top = _surface_zeta(s_all / self.ppm, self.scene) * self.ppm
-        vis = ((zeta + self.row_top <= top + self.row_pitch / 2 + 1e-9)
+        zeta = zr + _row_lift(s_all, zr, self.row_first, self.ppm, self.scene)
+        # Only the rows up to the one under z = H show: the top row touches the surface
+        # (lifted onto the curve where it is curved), the ones above it never show. The disk
+        # must also reach inside the wall.
+        vis = ((zr <= self.row_first + self.row_pitch / 2)
                & (np.hypot(s_all, zeta - self.R) < self.R + r))
-        idx, s_all, zeta = idx[vis], s_all[vis], zeta[vis]
+        return idx[vis], s_all[vis], zeta[vis]
+
+    def _grain_positions(self, t_s):
+        idx, s_all, zeta = self._grain_sz(t_s)
         X = s_all * self.ex[0] + (zeta - self.R) * self.ez[0]
         Y = s_all * self.ex[1] + (zeta - self.R) * self.ez[1]
         return idx, self.cx + X, self.cy - Y
@@ -972,6 +1045,7 @@ def lab_truth(scene: LabScene, cam: LabCamera | None = None) -> dict:
     kw = cam.model_kwargs()
     H = kw["H_m"]
     chord = chord_line(scene)
+    curved = bool(scene.curve_bow_m or scene.curve_s_m)
     z = np.linspace(0.0, H, 121)
     v = model_profile(z, **kw)
     # the rim as recorded: the inner wall's circle through the camera (roll, tilt, lens)
@@ -999,7 +1073,7 @@ def lab_truth(scene: LabScene, cam: LabCamera | None = None) -> dict:
         "stressor": scene.stressor,
         "strength": scene.strength,
         "theta_deg": chord["theta_deg"],
-        "H_m": chord["H_m"] if (scene.curve_bow_m or scene.curve_s_m) else H,
+        "H_m": chord["H_m"] if curved else H,
         "theta_sigma_deg": scene.theta_deg,
         "H_sigma_m": H,
         "R_m": scene.R_m,
@@ -1038,7 +1112,10 @@ def lab_truth(scene: LabScene, cam: LabCamera | None = None) -> dict:
         "profile_z_m": [float(x) for x in z],
         "profile_vx_m_s": [float(x) for x in v],
         "chord": chord,
-        "surface_definition": "tops of the largest top-row grains touch z = H (Sigma)",
+        "surface_definition": ("tops of the largest top-row grains touch the curve "
+                               "zeta_surface(s) (the rows follow it; z = H on Sigma); theta_deg "
+                               "is its chord" if curved else
+                               "tops of the largest top-row grains touch z = H (Sigma)"),
         "max_speed_px_per_frame": vmax_px_frame,
         "d_px": scene.grain_diameter_m * px_per_m,
         "n_grains": int(len(cam.g_r)),
