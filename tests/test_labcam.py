@@ -269,6 +269,45 @@ def test_curved_surface_is_drawn_and_its_chord_is_the_central_fit(rotation):
     assert abs(slope) < 1e-4 and icpt == pytest.approx(-c, abs=1e-5)
 
 
+def _drawn_top_tilt_deg(sc, times):
+    """The tilt (deg) of the drawn bed's top against the surface curve, both fitted by straight
+    lines over the central 80 % of the curve's columns: the top-most bed pixel per column,
+    mean over the frames at ``times``."""
+    cam = LabCamera(sc)
+    cx, cy = sc.center_px
+    x_c, y_c, _, _ = _surface_px(sc, np.linspace(-0.2, 0.2, 8001))
+    inside = np.hypot(x_c - cx, y_c - cy) < sc.radius_px
+    x_c, y_c = x_c[inside], y_c[inside]
+    pad = 0.1 * (x_c.max() - x_c.min())
+    cols = np.arange(int(x_c.min() + pad), int(x_c.max() - pad))
+    order = np.argsort(x_c)
+    k_curve = np.polyfit(cols, np.interp(cols, x_c[order], y_c[order]), 1)[0]
+    tilts = []
+    for t in times:
+        img = _grey(cam.frame(t, 0)).astype(float)
+        bed = (img > 60) & (np.hypot(cam.xx - cx, cam.yy - cy) < sc.radius_px - 1.5)
+        tops = np.array([np.flatnonzero(bed[:, j])[0] - 0.5 for j in cols])
+        tilts.append(math.degrees(math.atan(np.polyfit(cols, tops, 1)[0]) - math.atan(k_curve)))
+    return float(np.mean(tilts))
+
+
+@pytest.mark.parametrize("rotation", ["ccw", "cw"])
+@pytest.mark.parametrize("shape", ["curved-2", "shallow"])
+def test_curved_surface_drawn_chord_is_the_truths(rotation, shape):
+    """The bed's drawn top has the chord the truth gives it (within the suite's theta bar of
+    0.3 deg, against the same measure on the flat surface): rows drawn in whole steps round a
+    curve that rises only 0.6-3 d at the ends showed a staircase tilted 0.5-0.8 deg here."""
+    d = BASE.grain_diameter_m
+    base = replace(BASE, rotation=rotation, edge_blur_px=0.0)
+    if shape == "curved-2":
+        sc = replace(stressor_scene(BASE, "curved", 2), rotation=rotation, edge_blur_px=0.0)
+    else:  # random scene 012's curve and fill: the staircase's chord was 2.2 deg off there
+        sc = replace(base, curve_bow_m=1.1 * d, curve_s_m=0.25 * d, h_over_r=0.69)
+    times = [0.0, 0.5, 1.0, 1.5]
+    flat = _drawn_top_tilt_deg(replace(sc, curve_bow_m=0.0, curve_s_m=0.0), times)
+    assert abs(_drawn_top_tilt_deg(sc, times) - flat) < 0.3
+
+
 def test_written_timestamps_read_back(tmp_path):
     vfr = stressor_scene(BASE, "vfr", 2)
     t = write_lab_video(tmp_path / "vfr" / "video.mp4", vfr)
