@@ -128,15 +128,34 @@ def test_random_scenes_slow(tmp_path_factory):
 
 
 def test_a_refusal_for_no_surface_names_the_measured_cause(tmp_path):
-    """A front-lit drum with a grey back (seed 3): if no surface is found, the refusal says the
-    drum was found and which of the detector's tests failed by how much (issue #19, part 3),
-    not "is the drum detected right?"."""
-    case = RANDOM_FAST[3]
-    res = run_case(case, tmp_path)
-    msg = " ".join(((res["analyze"] or {}).get("stderr") or "").split())
-    if "no free surface" not in msg:
-        pytest.skip(f"seed 3 is not refused for want of a surface any more: "
-                    f"{describe(score(case, res))}")
+    """A drum with no bed in it (its rim and its back only, drawn here): the refusal says the
+    drum was found and which of the detectors' tests failed by how much (issue #19, part 3),
+    not "is the drum detected right?". (Random seed 3, the grey-backed drum this test used
+    until 2026-12-25, is now measured: no scene of the suite is refused for want of a surface.)
+    """
+    import subprocess
+    import sys
+
+    import cv2
+    from _videos import write_ffmpeg
+
+    rng = np.random.default_rng(0)
+    frames = []
+    for _ in range(40):
+        img = np.full((360, 640), 30, np.uint8)
+        cv2.circle(img, (320, 180), 160, 200, 10)  # the rim
+        cv2.circle(img, (320, 180), 150, 90, -1)  # the back of an empty drum
+        frames.append(np.clip(img + rng.normal(0, 3, img.shape), 0, 255).astype(np.uint8))
+    video = tmp_path / "empty.mp4"
+    write_ffmpeg(video, frames, fps=30.0, codec="libx264", bitrate="8M")
+    res = subprocess.run(
+        [sys.executable, "-m", "drumpiv", "analyze", str(video), "--drum-diameter", "0.28",
+         "--grain-diameter", "0.01", "--omega-rpm", "4", "--out", str(tmp_path / "out"),
+         "--no-figures"], capture_output=True, text=True, timeout=300)
+    msg = " ".join(res.stderr.split())
+    assert res.returncode == 1, msg
+    assert "no free surface" in msg
     assert "is the drum detected right" not in msg
     assert "the drum is in place" in msg and "Why: " in msg
-    assert "needed" in msg or "allowed" in msg or "no bed edge" in msg, msg
+    assert "bed agreement" in msg and "needed" in msg, msg
+    assert "what does not move" in msg, msg  # the motion detector's own verdict is said too
