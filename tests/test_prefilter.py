@@ -78,3 +78,43 @@ def test_bed_measured_still_for_a_turning_drum_is_refused():
     assert bed_still_message(0.6124, moving) is None
     assert bed_still_message(None, still) is None
     assert bed_still_message(given, None) is None
+
+
+def _grains(shape, grain_px, seed):
+    """A bed of bright grains on a dark back (0..~200 grey levels, uint8 range)."""
+    t = _texture(shape, grain_px, seed)
+    return np.clip(60 + 400 * t, 0, 200).astype(np.float32)
+
+
+def test_static_light_recovers_a_spot_over_a_moving_bed_and_leaves_a_still_bed():
+    h, w, d = 120, 200, 14.0
+    yy, xx = np.mgrid[:h, :w]
+    spot = 50.0 * np.exp(-((xx - 60) ** 2 + (yy - 60) ** 2) / (2 * 5.0**2))  # glare, 5 px
+    still = xx >= 130  # right part: grains that do not move (the zero-velocity depth)
+    still_bed = _grains((h, w), d, seed=99)
+    frames = []
+    for t in range(25):  # the bed on the left is fresh grains in every sampled frame
+        bed = np.where(still, still_bed, _grains((h, w), d, seed=t))
+        frames.append(np.clip(bed + spot, 0, 255).astype(np.uint8))
+    interior = np.ones((h, w), bool)
+    est = prefilter.static_light(frames, interior, d)
+    assert est is not None and est.dtype == np.uint8
+    core = np.hypot(xx - 60, yy - 60) < 3
+    # the spot is found to within 20 % over the moving bed
+    assert abs(float(est[core].mean()) - float(spot[core].mean())) < 0.2 * spot[core].mean()
+    # the still grains' texture is not taken for static light (their minimum is their texture:
+    # up to 200 grey levels; weighted away by their temporal deviation, noise-free here)
+    assert est[still & (xx > 140)].max() <= 1
+    # away from the spot the moving bed's estimate is the back's level
+    far = ~still & (np.hypot(xx - 60, yy - 60) > 20) & (xx < 115)
+    assert np.median(est[far]) <= 1 and est[far].mean() < 5  # (p95 20: few grains passed)
+    # removing it: the frame minus the estimate, saturated at zero, same dtype
+    out = prefilter.remove_static(frames[0], est)
+    assert out.dtype == np.uint8 and out[core].mean() < frames[0][core].mean() - 30
+    assert prefilter.remove_static(frames[0], None) is frames[0]
+
+
+def test_static_light_needs_frames():
+    f = np.zeros((32, 32), np.uint8)
+    assert prefilter.static_light([f] * 4, np.ones((32, 32), bool), 8.0) is None
+    assert PIVSettings().static_light is False

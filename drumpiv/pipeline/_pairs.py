@@ -53,6 +53,9 @@ class _ChunkTask:
     # drumpiv.surface.series.ThetaGate from the sampled frames: an ok surface outside it is
     # set aside as misled (counted in ``n_frames_theta_outlier``), or None
     theta_gate: object = None
+    # drumpiv.piv.prefilter.static_light of the sampled frames (the static_light setting),
+    # subtracted from both frames of each pair before the strips; or None
+    static_light: np.ndarray | None = None
 
 
 @dataclass
@@ -260,6 +263,7 @@ def _run_chunk(task: _ChunkTask, ring) -> _ChunkResult:
     """
     import cv2
 
+    from drumpiv.piv.prefilter import remove_static
     from drumpiv.piv.profile import ProfileAccumulator
     from drumpiv.piv.strip import extract_strip, measure_strip
 
@@ -288,8 +292,8 @@ def _run_chunk(task: _ChunkTask, ring) -> _ChunkResult:
         theta, c = _pair_surface(sa, sb)
         t4 = time.thread_time()
         strip = extract_strip(
-            frame_a,
-            frame_b,
+            remove_static(frame_a, task.static_light),
+            remove_static(frame_b, task.static_light),
             drum=task.drum,
             theta_rad=theta,
             rotation=task.rotation,

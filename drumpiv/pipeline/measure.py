@@ -308,6 +308,7 @@ def measure_video(
     if executor is not None and _uses_circular_fft(settings, drum):
         # the workers import OpenPIV's correlation now, while this process goes on
         import_on_workers(executor, FFT_MODULES, _n_jobs(settings.jobs))
+    static = _static_light(source, drum, settings, sample_at, decoded, glare)
     still_ref = _still_reference(source, sample_at, decoded,
                                  (settings.grain_diameter_m or 0.0) * drum.px_per_m)
     omega_frames = {i: kept[i] for i in omega_at if i in kept}
@@ -395,6 +396,7 @@ def measure_video(
                 refinements=detector.refinements,
                 reference_theta_rad=detector.reference_theta_rad,
                 theta_gate=gate,
+                static_light=static,
             )
         )
     results: list[_ChunkResult] = []
@@ -568,6 +570,29 @@ def _resolve_grain(source, drum, settings: AnalyzeSettings, sample_at, decoded):
     est = estimate_grain_diameter_of(source, drum, sample_at, frames=frames,
                                      mask=_read_excluded(settings.mask, source.shape))
     return replace(settings, grain_diameter_m=est.d_m), est
+
+
+def _static_light(source, drum, settings, at: range, decoded: list, glare):
+    """The static light subtracted from the pairs (``static_light`` PIV setting), or None.
+
+    From the sampled frames (decoded again only if the rim's sweep did not keep them all);
+    the glare already excluded is left out (it is masked, not measured).
+    """
+    if not settings.piv_settings().static_light:
+        return None
+    from drumpiv.piv.prefilter import static_light
+
+    frames = decoded if len(decoded) == len(at) else [
+        f for _, f in source.iter_range(at.start, at.stop, at.step)]
+    if not frames or np.asarray(frames[0]).ndim != 2:
+        return None
+    h, w = np.asarray(frames[0]).shape
+    jj, ii = np.meshgrid(np.arange(w), np.arange(h))
+    X, Y = drum.to_drum(jj, ii)
+    interior = np.hypot(X, Y) / drum.m_per_px < 0.98 * drum.radius_px
+    if glare is not None:
+        interior &= ~glare
+    return static_light(frames, interior, (settings.grain_diameter_m or 0.0) * drum.px_per_m)
 
 
 def _resolve_omega(source, drum, settings: AnalyzeSettings, samples, rotation, frames=None):

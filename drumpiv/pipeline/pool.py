@@ -192,7 +192,7 @@ def chunk_pairs(source, pair_stride: int = 1) -> int:
 #: (the damage check's still reference, 1.07 MB pickled at 720p; the glare mask, a full frame;
 #: the still background of the motion detector; the ensemble's predictor): sent to the workers
 #: once per pass through the frame ring (:func:`_shared_fields`), not with every chunk.
-SHARED_TASK_FIELDS = ("still_ref", "auto_excluded", "background", "ensemble")
+SHARED_TASK_FIELDS = ("still_ref", "auto_excluded", "background", "ensemble", "static_light")
 
 
 def _shared_fields(tasks) -> dict:

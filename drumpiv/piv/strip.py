@@ -209,6 +209,10 @@ class PIVSettings:
         default): off. At 2: v_x RMS 001 10.1 -> 7.2 %, 012 14.8 -> 13.3 %, 024 9.3 -> 7.8 %,
         027 4.4 -> 3.5 % of max|v|, the passing scenes within 0.8 % of their RMS; no failing
         scene crossed its bars, and not every lab case was measured with it (docs/piv.md).
+    static_light : bool
+        Subtract from each frame of a pair the static light over the moving bed, estimated
+        on the frames sampled before the pass (:func:`drumpiv.piv.prefilter.static_light`;
+        ``analyze`` does it, not :func:`measure_strip`). Off by default (docs/piv.md).
     """
 
     window_sizes: tuple | None = None
@@ -242,6 +246,7 @@ class PIVSettings:
     first_pass_bin: int | None = None
     high_pass_d: float | None = None
     intensity_cap_std: float | None = None
+    static_light: bool = False
 
     def __post_init__(self):
         if (self.window_sizes is None) != (self.overlaps is None):
