@@ -909,9 +909,13 @@ def find_rim(
             # within the first look's tolerance, or moves to where the bed ends (a ring-less
             # wall inside it: steps on the bed rays alone). Random scene 1004, a barrel-bent
             # rim: at the second look the wall, at 1.00, was on 83 % of the rays only, and a
-            # glare step at 0.79 of either sign taken for it: radius -53 %
+            # glare step at 0.79 of either sign taken for it: radius -53 %. A complete step
+            # inside it is kept too: the inner wall of a ring whose outer edge the first look
+            # took (the 1080p lab case: the wall at 0.921, on 100 % of the empty rays, the
+            # ring's outer edge at 1.00; dropped, radius +8.6 %); 1004's glare covered 32 %
             hyps = [h for h in hyps
-                    if abs(h.u - 1.0) <= 0.03 or (h.rays & empty).sum() < 0.1 * empty.sum()]
+                    if abs(h.u - 1.0) <= 0.03 or (h.rays & empty).sum() < 0.1 * empty.sum()
+                    or (h.u < 1.0 and (h.rays & empty).sum() >= COMPLETE_SUPPORT * empty.sum())]
         wall = _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, model.a_px, tol_u,
                             visible)
         seen_on_empty = wall is not None and (wall.rays & empty).sum() >= 0.1 * empty.sum()
