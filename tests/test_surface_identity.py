@@ -8,7 +8,9 @@ out the same, on frames of several kinds: the synthetic 720p drum of the analyze
 senses, fill below and above half), a 1080p one, and lab-camera stressors (a light ramp, fixed
 glare with its automatic mask, a rolled camera, a rim ellipse, a back-lit dark bed). Integers and
 flags exactly; floats to 1e-9 relative, as only the order of a floating-point sum may change.
-Any other difference is a change of the detector, not a refactoring, and fails here. Both paths
+Any other difference is a change of the detector, not a refactoring, and fails here. The edge
+level per grain of issue #19 (``edge_fraction``, a change of the detector on purpose) is turned
+off here: the rest must still be what it was. Both paths
 of the detector are held to it: the compiled column scans and fits (numba) and the numpy one
 (``drumpiv.surface.detect.USE_NUMBA = False``).
 """
@@ -100,7 +102,7 @@ def test_same_as_before(name):
     n_ok = 0
     for i, frame in enumerate(frames):
         old = ref.detect_surface(frame, drum, grain_diameter_m=d_m, mask=excl)
-        new = detect_surface(frame, drum, grain_diameter_m=d_m, mask=excl)
+        new = detect_surface(frame, drum, grain_diameter_m=d_m, mask=excl, edge_fraction=None)
         assert_same(new, old, f"{name} frame {i}")
         n_ok += old.ok
     assert n_ok >= len(frames) // 2  # the frames hold a surface: the comparison means something
@@ -127,7 +129,7 @@ def test_same_as_before_options():
         for kw in variants:
             for img in (frame, frame.astype(np.uint16) * 257, frame.astype(np.float64)):
                 old = ref.detect_surface(img, drum, **kw)
-                new = detect_surface(img, drum, **kw)
+                new = detect_surface(img, drum, edge_fraction=None, **kw)
                 assert_same(new, old, f"frame {i} {img.dtype} {kw.keys()}")
 
 
@@ -139,7 +141,7 @@ def test_same_as_before_rolled_synth():
         d = replace(drum, roll_deg=roll, axis_ratio=q, ellipse_angle_deg=20.0)
         for i, frame in enumerate(frames):
             old = ref.detect_surface(frame, d, grain_diameter_m=d_m)
-            new = detect_surface(frame, d, grain_diameter_m=d_m)
+            new = detect_surface(frame, d, grain_diameter_m=d_m, edge_fraction=None)
             assert_same(new, old, f"roll {roll} q {q} frame {i}")
 
 

@@ -35,6 +35,8 @@ __all__ = [
 ]
 
 _BLUR_D = 0.2  # smoothing (Gaussian sigma) that merges grains into a bed, in diameters
+# the half-way level of a smoothed step lies on the step whatever its height (_edge_threshold)
+EDGE_FRACTION = 0.5
 _ENVELOPE_Q = 0.05  # the surface line leaves this fraction of the interface above it
 _MIN_GRAIN_W = 4.0  # halve the frame no further than grains this many pixels wide
 
@@ -620,6 +622,77 @@ def _threshold_from_sums(ne, nb, se, sb, thr, grain_px, step):
     return (e + rho * (b - e)).astype(np.float32)
 
 
+def _edge_threshold(img_s, member, top, ok, ne, se, thr_u, k, grain_px, step, edge_fraction):
+    """A threshold per strip column at ``edge_fraction`` of the way from the empty drum's level
+    to the peak of that column's own top grain.
+
+    Grains differ in brightness (labcam draws each one's level from the scene's range, as real
+    beads do): one threshold, even one following the light (:func:`_local_threshold`), crosses a
+    dim grain's smoothed edge lower than a bright one's, and where the top row's dim grains
+    happen to gather at one end of the chord the line tilts. A large-grain video holds only a
+    chord or so of top-row grains over a second, so this does not average out: random 028,
+    20 px grains, a steady +0.41 deg; 010 -0.49, 022 +0.16. The half-way level of a smoothed
+    step is at the step whatever its height, so at 0.5 each grain's edge is found where it is:
+    028 -0.06, 010 -0.08, 022 -0.01 (32 frames each, against labcam's line); 008 -0.15 -> -0.27,
+    029 +0.23 -> +0.17; the interface comes 0.07-0.1 d lower (the envelope offset follows).
+
+    The threshold is only ever raised from ``thr_u`` (a grain under it is not bed here either):
+    ``top`` and ``ok`` are the columns' first bed rows under ``thr_u``, the peak is the highest
+    smoothed level of the ``k`` bed-member rows from there. ``ne`` and ``se`` are the columns'
+    empty-drum pixel counts and sums, smoothed along the surface over ~8 grains as in
+    :func:`_threshold_from_sums`. None if no column has an empty-drum level.
+    """
+    if ne.sum() == 0:
+        return None
+    m = max(3, int(round(8.0 * grain_px / step)) | 1)
+    m = min(m, (len(se) - 1) | 1)  # "same" is as long as the longer of the two (a short chord)
+    kern = np.ones(m)
+    cse, cne = np.convolve(se, kern, "same"), np.convolve(ne, kern, "same")
+    empty = np.where(cne > 0, cse / np.maximum(cne, 1), se.sum() / ne.sum())
+    n_rows, n_cols = img_s.shape
+    rows = np.minimum(top[None, :] + np.arange(k)[:, None], n_rows - 1)
+    cols = np.arange(n_cols)[None, :]
+    peak = np.where(member[rows, cols], img_s[rows, cols], -np.inf).max(axis=0)
+    edge = empty + edge_fraction * (peak - empty)
+    # _threshold_from_sums's thr_u is longer than the strip where its kernel is (a short
+    # chord: np.convolve's "same"); the scans read its first n_cols values
+    thr_u = thr_u[:n_cols]
+    return np.where(ok & np.isfinite(peak), np.maximum(edge, thr_u), thr_u).astype(np.float32)
+
+
+def _crossing(img_s, top, ok, thr_u, v0, step_v):
+    """Height (strip ``v``) per column where the smoothed level crosses ``thr_u`` above the
+    first bed row ``top``; NaN where the column has no interface point (``ok`` False)."""
+    cols = np.nonzero(ok)[0]
+    out = np.full(img_s.shape[1], np.nan)
+    if len(cols):
+        t = top[cols]
+        above, at = img_s[t - 1, cols], img_s[t, cols]
+        frac = np.clip((at - thr_u[cols]) / np.maximum(at - above, 1e-9), 0.0, 1.0)
+        out[cols] = v0 - step_v * (t - frac)
+    return out
+
+
+def _edge_points(u, v0, step_v, img_s, at_threshold, at_edge):
+    """The interface points at each grain's own edge (:func:`_edge_threshold`), brought to the
+    threshold's level.
+
+    The edges give the shape (the slope: grains of any brightness alike), the threshold's
+    points the level: the envelope offset that puts the line on the top grains was set on
+    those, and the half-way edge lies ~0.1 d lower (synthetic drum, 8 px grains: H -1.2 px
+    uncorrected). The shift is the median over the columns both found.
+    ``at_threshold`` and ``at_edge`` are ``(top, ok, thr_u)`` of the two scans.
+    """
+    v_thr = _crossing(img_s, *at_threshold, v0, step_v)
+    v_edge = _crossing(img_s, *at_edge, v0, step_v)
+    both = np.isfinite(v_thr) & np.isfinite(v_edge)
+    keep = np.isfinite(v_edge)
+    if not both.any():
+        return u[np.isfinite(v_thr)], v_thr[np.isfinite(v_thr)]
+    shift = float(np.median(v_thr[both] - v_edge[both]))
+    return u[keep], v_edge[keep] + shift
+
+
 def _local_threshold(img_s, bed, inner, top, thr, grain_px, step, step_v):
     """A threshold per strip column that follows the lighting along the surface.
 
@@ -654,7 +727,8 @@ def _local_threshold(img_s, bed, inner, top, thr, grain_px, step, step_v):
 
 
 def _strip_interface(
-    small, bed_mask, plan, thr, F, t, n, half, band, step, step_v, grain_px, excl=None
+    small, bed_mask, plan, thr, F, t, n, half, band, step, step_v, grain_px, excl=None,
+    edge_fraction=None,
 ):
     """Interface points sampled along the normals of a first line, in that line's frame.
 
@@ -702,6 +776,13 @@ def _strip_interface(
         if thr_u is None:
             thr_u = np.full(n_cols, thr, dtype=np.float32)
         top, ok = rescan(img_s, state, thr_u)
+        if edge_fraction is not None:
+            thr_e = _edge_threshold(img_s, (state & 2) != 0, top, ok, ne, se, thr_u, k,
+                                    grain_px, step, edge_fraction)
+            if thr_e is not None:
+                top_e, ok_e = rescan(img_s, state, thr_e)
+                return _edge_points(u, v[0], step_v, img_s, (top, ok, thr_u),
+                                    (top_e, ok_e, thr_e))
         cols = np.nonzero(ok)[0]
         top = top[ok]
         if len(cols) == 0:
@@ -726,7 +807,7 @@ def _strip_interface(
     # bed: above the threshold and part of a kept bed region (not a lone grain)
     member = (bed_s > 0.25) & inner
     bed = (img_s > thr) & member
-    top = np.argmax(bed, axis=0)
+    top = top0 = np.argmax(bed, axis=0)
     thr_u = _local_threshold(img_s, bed, inner, top, thr, grain_px, step, step_v)
     if thr_u is not None:
         bed = (img_s > thr_u[None, :]) & member
@@ -734,11 +815,26 @@ def _strip_interface(
     else:
         thr_u = np.full(n_cols, thr, dtype=np.float32)
     cols = np.arange(n_cols)
-    has = bed[top, cols]  # argmax is 0 in a column without bed: bed.any(axis=0), cheaper
-    # the pixel above the interface must be empty drum (not the band's edge, not the wall)
-    ok = has & (top > 0)
-    top_c = np.maximum(top, 1)
-    ok &= inner[top_c - 1, cols] & inner[top_c, cols]
+
+    def usable(bed, top):
+        has = bed[top, cols]  # argmax is 0 in a column without bed: bed.any(axis=0), cheaper
+        # the pixel above the interface must be empty drum (not the band's edge, not the wall)
+        ok = has & (top > 0)
+        top_c = np.maximum(top, 1)
+        return ok & inner[top_c - 1, cols] & inner[top_c, cols]
+
+    ok = usable(bed, top)
+    if edge_fraction is not None:
+        k = max(2, int(round(3.0 * grain_px / step_v)))
+        above = inner & (np.arange(img_s.shape[0])[:, None] < top0[None, :]) & (img_s <= thr)
+        thr_e = _edge_threshold(img_s, member, top, ok, above.sum(axis=0).astype(float),
+                                (img_s * above).sum(axis=0), thr_u, k, grain_px, step,
+                                edge_fraction)
+        if thr_e is not None:
+            bed = (img_s > thr_e[None, :]) & member
+            top_e = np.argmax(bed, axis=0)
+            return _edge_points(u, v[0], step_v, img_s, (top, ok, thr_u),
+                                (top_e, usable(bed, top_e), thr_e))
     cols, top = cols[ok], top[ok]
     if len(cols) == 0:
         return np.empty(0), np.empty(0)
@@ -790,6 +886,7 @@ def detect_surface(
     mask: np.ndarray | None = None,
     background=None,
     refine_brightness: bool = True,
+    edge_fraction: float | None = EDGE_FRACTION,
     _shared: dict | None = None,
 ) -> SurfaceLine:
     """The free-surface line of one frame, and the local surface at Sigma.
@@ -856,6 +953,11 @@ def detect_surface(
         within what moves grown by :data:`MOVED_GROW_D` grain diameters, where the bed's and
         the back's levels there differ by more than :data:`MIN_LEVEL_STEP` of the bed's
         (``bed_agreement`` is still measured on what moves). False: on what moves alone.
+    edge_fraction : float or None
+        Each top grain's edge is where the smoothed level crosses this fraction of the way
+        from the empty drum's level to that grain's own peak (never below the threshold that
+        found it): grains of unequal brightness then give the same edge
+        (:func:`_edge_threshold`). None: the threshold alone (before issue #19).
 
     Returns
     -------
@@ -988,7 +1090,8 @@ def detect_surface(
     # first line tilted by the column sampling of a steep surface
     band = max(0.25 * R, 4.0 * grain_px)
     u, v = _strip_interface(
-        small, bed_mask, plan, thr, F, t, n, half, band, float(f), 0.5 * f, grain_px, excl
+        small, bed_mask, plan, thr, F, t, n, half, band, float(f), 0.5 * f, grain_px, excl,
+        edge_fraction,
     )
     if len(u) < min_columns:
         return SurfaceLine(**_NO_LINE)
