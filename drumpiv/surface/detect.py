@@ -35,8 +35,13 @@ __all__ = [
 ]
 
 _BLUR_D = 0.2  # smoothing (Gaussian sigma) that merges grains into a bed, in diameters
-# the half-way level of a smoothed step lies on the step whatever its height (_edge_threshold)
-EDGE_FRACTION = 0.5
+# Each grain's edge at this fraction from the empty drum to its own peak (_edge_threshold); the
+# half-way level of a smoothed step lies on the step whatever its height. Off (None) for now:
+# at 0.5 theta improves on the random scenes (028 +0.38 -> -0.04, 010 -0.46 -> -0.06, 017 and 021
+# pass) but the profile fit moves on the clean lab case (z0/H -0.005 -> -0.040, fit_uncertain:
+# FAIL) and on random 008 (+0.026 -> +0.036): the edge points also carry H_sigma and the
+# roughness offset, which should stay on the threshold's points (work left, issue #19).
+EDGE_FRACTION = None
 _ENVELOPE_Q = 0.05  # the surface line leaves this fraction of the interface above it
 _MIN_GRAIN_W = 4.0  # halve the frame no further than grains this many pixels wide
 
