@@ -379,3 +379,40 @@ def test_why_no_surface_names_the_failed_tests_and_their_measures():
     assert "no bed edge was found across the drum in 1 of 2 frames" in msg
     assert "columns" not in why_no_surface([line(n_inliers=30)], grain_px=20.0)
     assert "5 interface columns" in why_no_surface([line(n_inliers=5)], grain_px=20.0)
+
+
+def _labcam_thetas(scene, n_frames, **kw):
+    """Per-frame theta error (deg) of the detector on ``n_frames`` of a labcam scene, against
+    labcam's own chord, on the drum and glare mask its truth gives (as the analysis would)."""
+    from drumpiv.surface.glare import static_glare
+    from drumpiv.synthetic.labcam import LabCamera, lab_truth
+
+    cam = LabCamera(scene)
+    tr = lab_truth(scene, cam)
+    frames = [np.asarray(cam.frame(i / scene.fps, i)) for i in range(0, 4 * n_frames, 4)]
+    frames = [f if f.ndim == 2 else f.mean(axis=2).astype(np.uint8) for f in frames]
+    el = tr["rim_ellipse"]
+    drum = DrumFrame(tuple(tr["center_px"]), tr["radius_px"], tr["m_per_px"],
+                     roll_deg=tr["roll_deg"], axis_ratio=el["axis_ratio"],
+                     ellipse_angle_deg=el["angle_deg"])
+    excl = static_glare(frames, drum, tr["d_px"])
+    lines = [detect_surface(f, drum, grain_diameter_m=tr["d_m"], mask=excl, **kw)
+             for f in frames]
+    return np.array([ln.theta_deg - tr["theta_deg"] for ln in lines if ln.ok])
+
+
+@pytest.mark.parametrize("seed", [10, 28])
+def test_grains_of_unequal_brightness_do_not_tilt_the_line(seed):
+    """Random scenes 010 and 028 (labcam: 13-20 px grains of levels drawn over 0.4-0.85 on a
+    grey back, 1 s): their top row's dimmer grains stay gathered at one end, and one
+    threshold crosses a dim grain's edge lower, which tilts the line (15 frames over the
+    second, median against labcam's chord: 010 -0.45 deg, 028 +0.28). Each grain's own edge
+    (``edge_fraction``) gives the chord's slope; the bench's bar on theta is 0.3 deg."""
+    from drumpiv.synthetic.labcam import random_scene
+
+    scene = random_scene(seed)
+    err = _labcam_thetas(scene, 15)
+    assert len(err) >= 10
+    assert abs(np.median(err)) <= 0.3
+    if seed == 10:  # the case is about it: the threshold alone tilts the line past the bar
+        assert abs(np.median(_labcam_thetas(scene, 15, edge_fraction=None))) > 0.3

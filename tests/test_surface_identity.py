@@ -9,8 +9,11 @@ senses, fill below and above half), a 1080p one, and lab-camera stressors (a lig
 glare with its automatic mask, a rolled camera, a rim ellipse, a back-lit dark bed). Integers and
 flags exactly; floats to 1e-9 relative, as only the order of a floating-point sum may change.
 Any other difference is a change of the detector, not a refactoring, and fails here. The edge
-level per grain of issue #19 (``edge_fraction``, a change of the detector on purpose) is turned
-off here: the rest must still be what it was. Both paths
+level per grain of issue #19 (``edge_fraction``, on by default, a change of the detector on
+purpose) gives the chord's slope alone: turned off, every field must be what it was; left on
+(the default), every field but the slope's own (``theta_rad``, and the bed check made along the
+line: ``bed_agreement``, ``ok``) must be what it was, the levels (``H``, ``c``, ``H_sigma``,
+``theta_sigma``, the roughness) included. Both paths
 of the detector are held to it: the compiled column scans and fits (numba) and the numpy one
 (``drumpiv.surface.detect.USE_NUMBA = False``).
 """
@@ -106,6 +109,32 @@ def test_same_as_before(name):
         assert_same(new, old, f"{name} frame {i}")
         n_ok += old.ok
     assert n_ok >= len(frames) // 2  # the frames hold a surface: the comparison means something
+
+
+#: Fields that follow the chord's slope, which the edge level per grain (issue #19) sets.
+SLOPE_FIELDS = ("theta_rad", "bed_agreement", "ok")
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_same_levels_as_before_with_the_edges(name):
+    """The default detector (each grain's edge for the slope) keeps every level of before, and
+    the rise's sense. Its slope is another measure, of its own per-frame noise (synthetic
+    720p and 1080p drums: up to 0.58 deg from before's on a frame, sd about the truth 0.69 ->
+    0.71, 0.77 -> 0.81, 0.57 -> 0.64 deg over 40 frames): the mean over the frames, what the
+    analysis reports, stays within the bench's bar (0.3 deg) of before's; the slope against
+    the truth is test_surface's."""
+    frames, drum, d_m, excl = CASES[name]()
+    old_th, new_th = [], []
+    for i, frame in enumerate(frames):
+        old = ref.detect_surface(frame, drum, grain_diameter_m=d_m, mask=excl)
+        new = detect_surface(frame, drum, grain_diameter_m=d_m, mask=excl)
+        assert_same(replace(new, **{f: getattr(old, f) for f in SLOPE_FIELDS}), old,
+                    f"{name} frame {i}")
+        if old.ok and new.ok:
+            old_th.append(math.degrees(old.theta_rad))
+            new_th.append(new.theta_deg)
+    assert len(new_th) >= len(frames) // 2  # the frames hold a surface for both
+    assert abs(np.mean(new_th) - np.mean(old_th)) <= 0.3
 
 
 def test_same_as_before_options():

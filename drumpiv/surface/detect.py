@@ -36,12 +36,9 @@ __all__ = [
 
 _BLUR_D = 0.2  # smoothing (Gaussian sigma) that merges grains into a bed, in diameters
 # Each grain's edge at this fraction from the empty drum to its own peak (_edge_threshold); the
-# half-way level of a smoothed step lies on the step whatever its height. Off (None) for now:
-# at 0.5 theta improves on the random scenes (028 +0.38 -> -0.04, 010 -0.46 -> -0.06, 017 and 021
-# pass) but the profile fit moves on the clean lab case (z0/H -0.005 -> -0.040, fit_uncertain:
-# FAIL) and on random 008 (+0.026 -> +0.036): the edge points also carry H_sigma and the
-# roughness offset, which should stay on the threshold's points (work left, issue #19).
-EDGE_FRACTION = None
+# half-way level of a smoothed step lies on the step whatever its height. It gives the chord's
+# slope alone (theta); every level stays the threshold's (see detect_surface, step 6).
+EDGE_FRACTION = 0.5
 _ENVELOPE_Q = 0.05  # the surface line leaves this fraction of the interface above it
 _MIN_GRAIN_W = 4.0  # halve the frame no further than grains this many pixels wide
 
@@ -678,24 +675,12 @@ def _crossing(img_s, top, ok, thr_u, v0, step_v):
     return out
 
 
-def _edge_points(u, v0, step_v, img_s, at_threshold, at_edge):
-    """The interface points at each grain's own edge (:func:`_edge_threshold`), brought to the
-    threshold's level.
-
-    The edges give the shape (the slope: grains of any brightness alike), the threshold's
-    points the level: the envelope offset that puts the line on the top grains was set on
-    those, and the half-way edge lies ~0.1 d lower (synthetic drum, 8 px grains: H -1.2 px
-    uncorrected). The shift is the median over the columns both found.
-    ``at_threshold`` and ``at_edge`` are ``(top, ok, thr_u)`` of the two scans.
-    """
-    v_thr = _crossing(img_s, *at_threshold, v0, step_v)
-    v_edge = _crossing(img_s, *at_edge, v0, step_v)
-    both = np.isfinite(v_thr) & np.isfinite(v_edge)
-    keep = np.isfinite(v_edge)
-    if not both.any():
-        return u[np.isfinite(v_thr)], v_thr[np.isfinite(v_thr)]
-    shift = float(np.median(v_thr[both] - v_edge[both]))
-    return u[keep], v_edge[keep] + shift
+def _points(u, v0, step_v, img_s, top, ok, thr_u):
+    """The interface points ``(u, v)`` of one scan (:func:`_crossing`), columns without one
+    left out."""
+    v = _crossing(img_s, top, ok, thr_u, v0, step_v)
+    keep = np.isfinite(v)
+    return u[keep], v[keep]
 
 
 def _local_threshold(img_s, bed, inner, top, thr, grain_px, step, step_v):
@@ -746,7 +731,9 @@ def _strip_interface(
 
     ``step`` and ``step_v`` are the sampling steps along and across the line (drum-frame
     pixels); the threshold follows the lighting along the surface (:func:`_local_threshold`).
-    Returns ``(u, v)`` arrays, drum-frame pixels.
+    Returns ``(u, v, edges)``: the threshold's interface points (drum-frame pixels), and
+    ``edges``, the points ``(u, v)`` at each top grain's own edge (:func:`_edge_threshold`),
+    or None (``edge_fraction`` None, or no empty-drum level).
     """
     n_cols = int(2 * half / step) + 1
     n_rows = int(2 * band / step_v) + 1
@@ -781,21 +768,13 @@ def _strip_interface(
         if thr_u is None:
             thr_u = np.full(n_cols, thr, dtype=np.float32)
         top, ok = rescan(img_s, state, thr_u)
+        edges = None
         if edge_fraction is not None:
             thr_e = _edge_threshold(img_s, (state & 2) != 0, top, ok, ne, se, thr_u, k,
                                     grain_px, step, edge_fraction)
             if thr_e is not None:
-                top_e, ok_e = rescan(img_s, state, thr_e)
-                return _edge_points(u, v[0], step_v, img_s, (top, ok, thr_u),
-                                    (top_e, ok_e, thr_e))
-        cols = np.nonzero(ok)[0]
-        top = top[ok]
-        if len(cols) == 0:
-            return np.empty(0), np.empty(0)
-        above = img_s[top - 1, cols]
-        at = img_s[top, cols]
-        frac = np.clip((at - thr_u[cols]) / np.maximum(at - above, 1e-9), 0.0, 1.0)
-        return u[cols], v[0] - step_v * (top - frac)
+                edges = _points(u, v[0], step_v, img_s, *rescan(img_s, state, thr_e), thr_e)
+        return (*_points(u, v[0], step_v, img_s, top, ok, thr_u), edges)
     # interior of the drum on the strip (analytic: the rim band is never bed nor empty)
     # (the same operations as (F0 + u t0 + v n0)**2 + (F1 + u t1 + v n1)**2, in place)
     rx = (v * n[0])[:, None] + (F[0] + u * t[0])
@@ -829,6 +808,7 @@ def _strip_interface(
         return ok & inner[top_c - 1, cols] & inner[top_c, cols]
 
     ok = usable(bed, top)
+    edges = None
     if edge_fraction is not None:
         k = max(2, int(round(3.0 * grain_px / step_v)))
         above = inner & (np.arange(img_s.shape[0])[:, None] < top0[None, :]) & (img_s <= thr)
@@ -836,17 +816,54 @@ def _strip_interface(
                                 (img_s * above).sum(axis=0), thr_u, k, grain_px, step,
                                 edge_fraction)
         if thr_e is not None:
-            bed = (img_s > thr_e[None, :]) & member
-            top_e = np.argmax(bed, axis=0)
-            return _edge_points(u, v[0], step_v, img_s, (top, ok, thr_u),
-                                (top_e, usable(bed, top_e), thr_e))
-    cols, top = cols[ok], top[ok]
-    if len(cols) == 0:
-        return np.empty(0), np.empty(0)
-    above = img_s[top - 1, cols]
-    at = img_s[top, cols]
-    frac = np.clip((at - thr_u[cols]) / np.maximum(at - above, 1e-9), 0.0, 1.0)
-    return u[cols], v[0] - step_v * (top - frac)
+            bed_e = (img_s > thr_e[None, :]) & member
+            top_e = np.argmax(bed_e, axis=0)
+            edges = _points(u, v[0], step_v, img_s, top_e, usable(bed_e, top_e), thr_e)
+    return (*_points(u, v[0], step_v, img_s, top, ok, thr_u), edges)
+
+
+def _chord_fit(u_c, w_c, upper_fraction, grain_px):
+    """The chord line ``w = a + b u`` of the central interface points (``w`` down).
+
+    The robust line, refitted on its upper part, or, on a curved interface, the least-squares
+    line of the smooth curve (:func:`_chord_of_curve`). Returns ``(a, b, weights,
+    curved_chord)``, ``curved_chord`` None for a straight interface; None if no line.
+    """
+    fit = _robust_line(u_c, w_c)
+    if fit is None:
+        return None
+    a, b, wt = fit
+    if upper_fraction < 1.0:
+        a, b = _upper_line(u_c, w_c, wt, upper_fraction, a, b)
+    curved_chord = None
+    if np.count_nonzero(wt > 0) >= 8:
+        curved_chord = _chord_of_curve(u_c, w_c, a, b, S_CHORD_D * grain_px)
+        if curved_chord is not None:
+            a, b = curved_chord
+    return a, b, wt, curved_chord
+
+
+def _edge_slope(edges, half_chord, upper_fraction, grain_px, min_columns):
+    """The chord's slope (down per unit ``u``) fitted, as the threshold's, on the edge points
+    ``edges = (u, v)`` of :func:`_strip_interface`; None without them or with too few."""
+    if edges is None:
+        return None
+    u_e, v_e = edges
+    central = np.abs(u_e) <= half_chord
+    if np.count_nonzero(central) < min_columns:
+        return None
+    fit = _chord_fit(u_e[central], -v_e[central], upper_fraction, grain_px)
+    if fit is None or np.count_nonzero(fit[2] > 0) < min_columns:
+        return None
+    return fit[1]
+
+
+def _turned(t, n, b):
+    """The direction ``e``, up-normal ``n_line`` and angle (rad, from the horizontal) of a
+    line of slope ``b`` (down per unit along ``t``) in the first line's frame ``(t, n)``."""
+    norm = math.hypot(1.0, b)
+    e = (t - b * n) / norm
+    return e, (n + b * t) / norm, math.atan2(abs(e[1]), abs(e[0]))
 
 
 def _local_at_sigma(s_pos, res, s_sigma, window, upper_fraction, min_points):
@@ -1094,7 +1111,7 @@ def detect_surface(
     # the band holds an S-shaped surface (the real case: 5.5 % of R off the chord) and a
     # first line tilted by the column sampling of a steep surface
     band = max(0.25 * R, 4.0 * grain_px)
-    u, v = _strip_interface(
+    u, v, edges = _strip_interface(
         small, bed_mask, plan, thr, F, t, n, half, band, float(f), 0.5 * f, grain_px, excl,
         edge_fraction,
     )
@@ -1104,23 +1121,17 @@ def detect_surface(
 
     # -- 5. the chord line, in the first line's frame ---------------------------------------
     # the chord is the line's, wall to wall (R, not the interior's radius): its central part
-    central = np.abs(u) <= chord_fraction * math.sqrt(max(R * R - c0 * c0, 0.0))
+    half_chord = chord_fraction * math.sqrt(max(R * R - c0 * c0, 0.0))
+    central = np.abs(u) <= half_chord
     if np.count_nonzero(central) < min_columns:
         return SurfaceLine(**_NO_LINE)
     u_c, w_c = u[central], wdown[central]
-    fit = _robust_line(u_c, w_c)
+    fit = _chord_fit(u_c, w_c, upper_fraction, grain_px)
     if fit is None:
         return SurfaceLine(**_NO_LINE)
-    a, b, wt = fit
-    if upper_fraction < 1.0:
-        a, b = _upper_line(u_c, w_c, wt, upper_fraction, a, b)
+    a, b, wt, curved_chord = fit
     inl = wt > 0
     n_inl = np.count_nonzero(inl)
-    curved_chord = None
-    if n_inl >= 8:
-        curved_chord = _chord_of_curve(u_c, w_c, a, b, S_CHORD_D * grain_px)
-        if curved_chord is not None:
-            a, b = curved_chord
     norm = math.hypot(1.0, b)
     res_all = (wdown - (a + b * u)) / norm  # every interface point, below the fitted line
     res = res_all[central]
@@ -1175,6 +1186,14 @@ def detect_surface(
         H_sigma = R - (c_fit + alpha + q_rough)
         d_loc = e - beta * n_line  # the local direction (beta: down per unit along e)
         theta_sigma = math.atan2(abs(d_loc[1]), abs(d_loc[0]))
+
+    # the chord's slope from each top grain's own edge, its distance from the centre (H)
+    # and every level above (the envelope, H_sigma, theta_sigma, the roughness) from the
+    # threshold's points, on which the offsets were set: with the edges' points carrying them
+    # too the clean lab case's fit moved (z0/H -0.005 -> -0.040) and random 008's (+0.036)
+    b_edge = _edge_slope(edges, half_chord, upper_fraction, grain_px, min_columns)
+    if b_edge is not None:
+        e, n_line, theta = _turned(t, n, b_edge)
 
     # does the line explain the picture? bright bed below it, empty drum above it
     kernels = _kernels() if USE_NUMBA else None
