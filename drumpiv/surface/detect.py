@@ -37,7 +37,9 @@ __all__ = [
 _BLUR_D = 0.2  # smoothing (Gaussian sigma) that merges grains into a bed, in diameters
 # Each grain's edge at this fraction from the empty drum to its own peak (_edge_threshold); the
 # half-way level of a smoothed step lies on the step whatever its height. It gives the chord's
-# slope alone (theta); every level stays the threshold's (see detect_surface, step 6).
+# slope alone (theta); every level stays the threshold's (see detect_surface, step 6). What
+# moves alone (a background given, no brightness refinement) uses it too: off there, random
+# 024 went -0.95 -> -0.47 deg but 009 -0.12 -> -0.44 (a pass lost) and 003 -0.04 -> -0.11.
 EDGE_FRACTION = 0.5
 _ENVELOPE_Q = 0.05  # the surface line leaves this fraction of the interface above it
 _MIN_GRAIN_W = 4.0  # halve the frame no further than grains this many pixels wide
