@@ -35,6 +35,12 @@ __all__ = [
 ]
 
 _BLUR_D = 0.2  # smoothing (Gaussian sigma) that merges grains into a bed, in diameters
+# Each grain's edge at this fraction from the empty drum to its own peak (_edge_threshold); the
+# half-way level of a smoothed step lies on the step whatever its height. It gives the chord's
+# slope alone (theta); every level stays the threshold's (see detect_surface, step 6). What
+# moves alone (a background given, no brightness refinement) uses it too: off there, random
+# 024 went -0.95 -> -0.47 deg but 009 -0.12 -> -0.44 (a pass lost) and 003 -0.04 -> -0.11.
+EDGE_FRACTION = 0.5
 _ENVELOPE_Q = 0.05  # the surface line leaves this fraction of the interface above it
 _MIN_GRAIN_W = 4.0  # halve the frame no further than grains this many pixels wide
 
@@ -620,6 +626,69 @@ def _threshold_from_sums(ne, nb, se, sb, thr, grain_px, step):
     return (e + rho * (b - e)).astype(np.float32)
 
 
+def _edge_threshold(img_s, member, top, ok, ne, se, thr_u, k, grain_px, step, edge_fraction):
+    """A threshold per strip column at ``edge_fraction`` of the way from the empty drum's level
+    to the peak of that column's own top grain.
+
+    Grains differ in brightness (labcam draws each one's level from the scene's range, as real
+    beads do): one threshold, even one following the light (:func:`_local_threshold`), crosses a
+    dim grain's smoothed edge lower than a bright one's, and where the top row's dim grains
+    happen to gather at one end of the chord the line tilts. A large-grain video holds only a
+    chord or so of top-row grains over a second, so this does not average out: random 028,
+    20 px grains, a steady +0.41 deg; 010 -0.49, 022 +0.16. The half-way level of a smoothed
+    step is at the step whatever its height, so at 0.5 each grain's edge is found where it is:
+    028 -0.06, 010 -0.08, 022 -0.01 (32 frames each, against labcam's line); 008 -0.15 -> -0.27,
+    029 +0.23 -> +0.17; the interface comes 0.07-0.1 d lower (the envelope offset follows).
+
+    The threshold is only ever raised from ``thr_u`` (a grain under it is not bed here either):
+    ``top`` and ``ok`` are the columns' first bed rows under ``thr_u``, the peak is the highest
+    smoothed level of the ``k`` bed-member rows from there. ``ne`` and ``se`` are the columns'
+    empty-drum pixel counts and sums, smoothed along the surface over ~8 grains as in
+    :func:`_threshold_from_sums`. None if no column has an empty-drum level.
+    """
+    if ne.sum() == 0:
+        return None
+    m = max(3, int(round(8.0 * grain_px / step)) | 1)
+    m = min(m, (len(se) - 1) | 1)  # "same" is as long as the longer of the two (a short chord)
+    kern = np.ones(m)
+    cse, cne = np.convolve(se, kern, "same"), np.convolve(ne, kern, "same")
+    empty = np.where(cne > 0, cse / np.maximum(cne, 1), se.sum() / ne.sum())
+    n_cols = img_s.shape[1]
+    # the highest bed level of rows top .. top + k - 1 (cut at the strip's foot): a k x 1
+    # dilation anchored at its top, read at the top rows (a k x n_cols fancy-index gather
+    # took 0.15 ms of the 720p frame, this 0.02)
+    masked = np.where(member, img_s, np.float32(-np.inf))
+    win = cv2.dilate(masked, np.ones((k, 1), np.uint8), anchor=(0, 0),
+                     borderType=cv2.BORDER_CONSTANT, borderValue=-np.inf)
+    peak = win[top, np.arange(n_cols)]
+    edge = empty + edge_fraction * (peak - empty)
+    # _threshold_from_sums's thr_u is longer than the strip where its kernel is (a short
+    # chord: np.convolve's "same"); the scans read its first n_cols values
+    thr_u = thr_u[:n_cols]
+    return np.where(ok & np.isfinite(peak), np.maximum(edge, thr_u), thr_u).astype(np.float32)
+
+
+def _crossing(img_s, top, ok, thr_u, v0, step_v):
+    """Height (strip ``v``) per column where the smoothed level crosses ``thr_u`` above the
+    first bed row ``top``; NaN where the column has no interface point (``ok`` False)."""
+    cols = np.nonzero(ok)[0]
+    out = np.full(img_s.shape[1], np.nan)
+    if len(cols):
+        t = top[cols]
+        above, at = img_s[t - 1, cols], img_s[t, cols]
+        frac = np.clip((at - thr_u[cols]) / np.maximum(at - above, 1e-9), 0.0, 1.0)
+        out[cols] = v0 - step_v * (t - frac)
+    return out
+
+
+def _points(u, v0, step_v, img_s, top, ok, thr_u):
+    """The interface points ``(u, v)`` of one scan (:func:`_crossing`), columns without one
+    left out."""
+    v = _crossing(img_s, top, ok, thr_u, v0, step_v)
+    keep = np.isfinite(v)
+    return u[keep], v[keep]
+
+
 def _local_threshold(img_s, bed, inner, top, thr, grain_px, step, step_v):
     """A threshold per strip column that follows the lighting along the surface.
 
@@ -654,7 +723,8 @@ def _local_threshold(img_s, bed, inner, top, thr, grain_px, step, step_v):
 
 
 def _strip_interface(
-    small, bed_mask, plan, thr, F, t, n, half, band, step, step_v, grain_px, excl=None
+    small, bed_mask, plan, thr, F, t, n, half, band, step, step_v, grain_px, excl=None,
+    edge_fraction=None,
 ):
     """Interface points sampled along the normals of a first line, in that line's frame.
 
@@ -667,7 +737,9 @@ def _strip_interface(
 
     ``step`` and ``step_v`` are the sampling steps along and across the line (drum-frame
     pixels); the threshold follows the lighting along the surface (:func:`_local_threshold`).
-    Returns ``(u, v)`` arrays, drum-frame pixels.
+    Returns ``(u, v, edges)``: the threshold's interface points (drum-frame pixels), and
+    ``edges``, the points ``(u, v)`` at each top grain's own edge (:func:`_edge_threshold`),
+    or None (``edge_fraction`` None, or no empty-drum level).
     """
     n_cols = int(2 * half / step) + 1
     n_rows = int(2 * band / step_v) + 1
@@ -702,14 +774,13 @@ def _strip_interface(
         if thr_u is None:
             thr_u = np.full(n_cols, thr, dtype=np.float32)
         top, ok = rescan(img_s, state, thr_u)
-        cols = np.nonzero(ok)[0]
-        top = top[ok]
-        if len(cols) == 0:
-            return np.empty(0), np.empty(0)
-        above = img_s[top - 1, cols]
-        at = img_s[top, cols]
-        frac = np.clip((at - thr_u[cols]) / np.maximum(at - above, 1e-9), 0.0, 1.0)
-        return u[cols], v[0] - step_v * (top - frac)
+        edges = None
+        if edge_fraction is not None:
+            thr_e = _edge_threshold(img_s, (state & 2) != 0, top, ok, ne, se, thr_u, k,
+                                    grain_px, step, edge_fraction)
+            if thr_e is not None:
+                edges = _points(u, v[0], step_v, img_s, *rescan(img_s, state, thr_e), thr_e)
+        return (*_points(u, v[0], step_v, img_s, top, ok, thr_u), edges)
     # interior of the drum on the strip (analytic: the rim band is never bed nor empty)
     # (the same operations as (F0 + u t0 + v n0)**2 + (F1 + u t1 + v n1)**2, in place)
     rx = (v * n[0])[:, None] + (F[0] + u * t[0])
@@ -726,7 +797,7 @@ def _strip_interface(
     # bed: above the threshold and part of a kept bed region (not a lone grain)
     member = (bed_s > 0.25) & inner
     bed = (img_s > thr) & member
-    top = np.argmax(bed, axis=0)
+    top = top0 = np.argmax(bed, axis=0)
     thr_u = _local_threshold(img_s, bed, inner, top, thr, grain_px, step, step_v)
     if thr_u is not None:
         bed = (img_s > thr_u[None, :]) & member
@@ -734,18 +805,71 @@ def _strip_interface(
     else:
         thr_u = np.full(n_cols, thr, dtype=np.float32)
     cols = np.arange(n_cols)
-    has = bed[top, cols]  # argmax is 0 in a column without bed: bed.any(axis=0), cheaper
-    # the pixel above the interface must be empty drum (not the band's edge, not the wall)
-    ok = has & (top > 0)
-    top_c = np.maximum(top, 1)
-    ok &= inner[top_c - 1, cols] & inner[top_c, cols]
-    cols, top = cols[ok], top[ok]
-    if len(cols) == 0:
-        return np.empty(0), np.empty(0)
-    above = img_s[top - 1, cols]
-    at = img_s[top, cols]
-    frac = np.clip((at - thr_u[cols]) / np.maximum(at - above, 1e-9), 0.0, 1.0)
-    return u[cols], v[0] - step_v * (top - frac)
+
+    def usable(bed, top):
+        has = bed[top, cols]  # argmax is 0 in a column without bed: bed.any(axis=0), cheaper
+        # the pixel above the interface must be empty drum (not the band's edge, not the wall)
+        ok = has & (top > 0)
+        top_c = np.maximum(top, 1)
+        return ok & inner[top_c - 1, cols] & inner[top_c, cols]
+
+    ok = usable(bed, top)
+    edges = None
+    if edge_fraction is not None:
+        k = max(2, int(round(3.0 * grain_px / step_v)))
+        above = inner & (np.arange(img_s.shape[0])[:, None] < top0[None, :]) & (img_s <= thr)
+        thr_e = _edge_threshold(img_s, member, top, ok, above.sum(axis=0).astype(float),
+                                (img_s * above).sum(axis=0), thr_u, k, grain_px, step,
+                                edge_fraction)
+        if thr_e is not None:
+            bed_e = (img_s > thr_e[None, :]) & member
+            top_e = np.argmax(bed_e, axis=0)
+            edges = _points(u, v[0], step_v, img_s, top_e, usable(bed_e, top_e), thr_e)
+    return (*_points(u, v[0], step_v, img_s, top, ok, thr_u), edges)
+
+
+def _chord_fit(u_c, w_c, upper_fraction, grain_px):
+    """The chord line ``w = a + b u`` of the central interface points (``w`` down).
+
+    The robust line, refitted on its upper part, or, on a curved interface, the least-squares
+    line of the smooth curve (:func:`_chord_of_curve`). Returns ``(a, b, weights,
+    curved_chord)``, ``curved_chord`` None for a straight interface; None if no line.
+    """
+    fit = _robust_line(u_c, w_c)
+    if fit is None:
+        return None
+    a, b, wt = fit
+    if upper_fraction < 1.0:
+        a, b = _upper_line(u_c, w_c, wt, upper_fraction, a, b)
+    curved_chord = None
+    if np.count_nonzero(wt > 0) >= 8:
+        curved_chord = _chord_of_curve(u_c, w_c, a, b, S_CHORD_D * grain_px)
+        if curved_chord is not None:
+            a, b = curved_chord
+    return a, b, wt, curved_chord
+
+
+def _edge_slope(edges, half_chord, upper_fraction, grain_px, min_columns):
+    """The chord's slope (down per unit ``u``) fitted, as the threshold's, on the edge points
+    ``edges = (u, v)`` of :func:`_strip_interface`; None without them or with too few."""
+    if edges is None:
+        return None
+    u_e, v_e = edges
+    central = np.abs(u_e) <= half_chord
+    if np.count_nonzero(central) < min_columns:
+        return None
+    fit = _chord_fit(u_e[central], -v_e[central], upper_fraction, grain_px)
+    if fit is None or np.count_nonzero(fit[2] > 0) < min_columns:
+        return None
+    return fit[1]
+
+
+def _turned(t, n, b):
+    """The direction ``e``, up-normal ``n_line`` and angle (rad, from the horizontal) of a
+    line of slope ``b`` (down per unit along ``t``) in the first line's frame ``(t, n)``."""
+    norm = math.hypot(1.0, b)
+    e = (t - b * n) / norm
+    return e, (n + b * t) / norm, math.atan2(abs(e[1]), abs(e[0]))
 
 
 def _local_at_sigma(s_pos, res, s_sigma, window, upper_fraction, min_points):
@@ -790,6 +914,7 @@ def detect_surface(
     mask: np.ndarray | None = None,
     background=None,
     refine_brightness: bool = True,
+    edge_fraction: float | None = EDGE_FRACTION,
     _shared: dict | None = None,
 ) -> SurfaceLine:
     """The free-surface line of one frame, and the local surface at Sigma.
@@ -856,6 +981,11 @@ def detect_surface(
         within what moves grown by :data:`MOVED_GROW_D` grain diameters, where the bed's and
         the back's levels there differ by more than :data:`MIN_LEVEL_STEP` of the bed's
         (``bed_agreement`` is still measured on what moves). False: on what moves alone.
+    edge_fraction : float or None
+        Each top grain's edge is where the smoothed level crosses this fraction of the way
+        from the empty drum's level to that grain's own peak (never below the threshold that
+        found it): grains of unequal brightness then give the same edge
+        (:func:`_edge_threshold`). None: the threshold alone (before issue #19).
 
     Returns
     -------
@@ -987,8 +1117,9 @@ def detect_surface(
     # the band holds an S-shaped surface (the real case: 5.5 % of R off the chord) and a
     # first line tilted by the column sampling of a steep surface
     band = max(0.25 * R, 4.0 * grain_px)
-    u, v = _strip_interface(
-        small, bed_mask, plan, thr, F, t, n, half, band, float(f), 0.5 * f, grain_px, excl
+    u, v, edges = _strip_interface(
+        small, bed_mask, plan, thr, F, t, n, half, band, float(f), 0.5 * f, grain_px, excl,
+        edge_fraction,
     )
     if len(u) < min_columns:
         return SurfaceLine(**_NO_LINE)
@@ -996,23 +1127,17 @@ def detect_surface(
 
     # -- 5. the chord line, in the first line's frame ---------------------------------------
     # the chord is the line's, wall to wall (R, not the interior's radius): its central part
-    central = np.abs(u) <= chord_fraction * math.sqrt(max(R * R - c0 * c0, 0.0))
+    half_chord = chord_fraction * math.sqrt(max(R * R - c0 * c0, 0.0))
+    central = np.abs(u) <= half_chord
     if np.count_nonzero(central) < min_columns:
         return SurfaceLine(**_NO_LINE)
     u_c, w_c = u[central], wdown[central]
-    fit = _robust_line(u_c, w_c)
+    fit = _chord_fit(u_c, w_c, upper_fraction, grain_px)
     if fit is None:
         return SurfaceLine(**_NO_LINE)
-    a, b, wt = fit
-    if upper_fraction < 1.0:
-        a, b = _upper_line(u_c, w_c, wt, upper_fraction, a, b)
+    a, b, wt, curved_chord = fit
     inl = wt > 0
     n_inl = np.count_nonzero(inl)
-    curved_chord = None
-    if n_inl >= 8:
-        curved_chord = _chord_of_curve(u_c, w_c, a, b, S_CHORD_D * grain_px)
-        if curved_chord is not None:
-            a, b = curved_chord
     norm = math.hypot(1.0, b)
     res_all = (wdown - (a + b * u)) / norm  # every interface point, below the fitted line
     res = res_all[central]
@@ -1067,6 +1192,14 @@ def detect_surface(
         H_sigma = R - (c_fit + alpha + q_rough)
         d_loc = e - beta * n_line  # the local direction (beta: down per unit along e)
         theta_sigma = math.atan2(abs(d_loc[1]), abs(d_loc[0]))
+
+    # the chord's slope from each top grain's own edge, its distance from the centre (H)
+    # and every level above (the envelope, H_sigma, theta_sigma, the roughness) from the
+    # threshold's points, on which the offsets were set: with the edges' points carrying them
+    # too the clean lab case's fit moved (z0/H -0.005 -> -0.040) and random 008's (+0.036)
+    b_edge = _edge_slope(edges, half_chord, upper_fraction, grain_px, min_columns)
+    if b_edge is not None:
+        e, n_line, theta = _turned(t, n, b_edge)
 
     # does the line explain the picture? bright bed below it, empty drum above it
     kernels = _kernels() if USE_NUMBA else None
