@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["DetectorChoice", "choose_detector", "theta_scatter_deg", "median_error_deg",
-           "span_warning", "DISAGREE_DEG"]
+           "span_warning", "band_motion_agreement", "DISAGREE_DEG", "BAND_DECIDES"]
 
 #: Brightness and motion surfaces further apart in angle than this (degrees, medians over the
 #: sampled frames) are reported as disagreeing.
@@ -129,6 +129,76 @@ def span_warning(kept) -> dict | None:
     return {"code": "surface_from_span", "message": msg}
 
 
+#: The band between the two lines decides which one is misled where this fraction of its pixels
+#: (or fewer) sides with one of them (see :func:`band_motion_agreement`); nearer one half it does
+#: not tell, and the steadier line is kept.
+BAND_DECIDES = 0.35
+#: Fewer band pixels than this many grain areas (over all the sampled frames) decide nothing.
+BAND_MIN_GRAINS = 2.0
+
+
+def _plan_of(background):
+    """The detector's working grid of a still background."""
+    from drumpiv.surface.detect import _plan
+
+    drum, shape, grain_px, work_px, rim_margin = background.key
+    return _plan(drum, shape, work_px, grain_px, rim_margin)
+
+
+def _below(line, X, Y, m_per_px):
+    """Whether each drum-frame pixel (X, Y; Y up) lies below ``line``."""
+    s, c = math.sin(line.theta_rad), math.cos(line.theta_rad)
+    nx = -s if line.rises_to_the_right else s  # the line's up-normal
+    return X * nx + Y * c < -line.c_m / m_per_px
+
+
+def band_motion_agreement(bright, moving, background) -> tuple[float, int]:
+    """Which of two disagreeing surfaces the bed's motion bears out, from the band between them.
+
+    In each sampled frame where both lines are ``ok``, the pixels of the drum's inside that one
+    line puts in the bed and the other above it (the band between them; for lines that differ in
+    angle two wedges, one on each side of their crossing) are told moving or still by their
+    range over the sampled frames (the log of ``hi - lo`` of the still background, split by
+    Otsu's threshold over the inside, as :meth:`StillBackground.span` does): the bed moves
+    there (the grains pass, their gaps pass), glare, a reflection or the back do not. The
+    line that puts the moving pixels of the band below it and the still ones above it is the
+    right one; a line tilted by glare takes still, bright pixels for bed.
+
+    Parameters
+    ----------
+    bright, moving : list of SurfaceLine
+        The sampled frames' surfaces by brightness and against the still background.
+    background : StillBackground
+
+    Returns
+    -------
+    (float, int)
+        The fraction of the band's pixels, over those frames, on which the brightness line
+        sides with the motion (1 - that fraction for the line of what moves: in the band the
+        two lines always disagree), and the band's pixels (working grid) it is measured on
+        (NaN, 0 with no band).
+    """
+    from drumpiv.surface.detect import _otsu
+
+    plan = _plan_of(background)
+    drum = background.key[0]
+    inside = plan.interior & ~background.never_bed
+    log_rng = np.log(np.maximum(background.hi - background.lo, 1e-4))[inside]
+    if log_rng.size < 16:
+        return math.nan, 0
+    moves = log_rng > _otsu(log_rng, lo=float(log_rng.min()), hi=float(log_rng.max()))
+    X, Y = plan.X[inside], plan.Y[inside]
+    agree = total = 0
+    for lb, lm in zip(bright, moving, strict=True):
+        if not (lb.ok and lm is not None and lm.ok):
+            continue
+        below_b = _below(lb, X, Y, drum.m_per_px)
+        band = below_b != _below(lm, X, Y, drum.m_per_px)
+        total += int(np.count_nonzero(band))
+        agree += int(np.count_nonzero(band & (below_b == moves)))
+    return (agree / total if total else math.nan), total
+
+
 def choose_detector(bright, moving, background, *, why_bright: str = "",
                     kept=(), reference_theta_rad: float | None = None) -> DetectorChoice:
     """The detector a video is measured with, from its sampled frames found both ways.
@@ -195,14 +265,29 @@ def choose_detector(bright, moving, background, *, why_bright: str = "",
     if list(kept).count("span") > 0.5 * max(nm, 1):
         # the span's line is one line for all frames: its scatter (zero) measures nothing
         use_motion = False
+    # Steadiness is a proxy; the band between the two lines is the evidence: glare taken for
+    # bed is still there, grains the motion missed move (random 005, glare on Sigma: the
+    # brightness +1.09 deg off with scatter 0.10, what moves +0.07 with 0.21; the steadier
+    # was the misled one).
+    band_b, band_px = band_motion_agreement(bright, moving, background)
+    numbers.update(band_brightness_agreement=band_b, band_px=band_px)
+    grain_px = background.key[2]
+    decided = (band_px * 4**_plan_of(background).n_halvings
+               >= BAND_MIN_GRAINS * math.pi / 4 * grain_px**2)
+    why = "the steadier over the frames"
+    if decided and not BAND_DECIDES < band_b < 1.0 - BAND_DECIDES:
+        use_motion = band_b <= BAND_DECIDES
+        share = 1.0 - band_b if use_motion else band_b
+        why = (f"the one the bed's motion bears out between them ({100 * share:.0f} % of the "
+               "band between the two lines moves where it puts the bed and is still where it "
+               "does not)")
+    steadiness = (f" (scatter {sm if use_motion else sb:.2f} deg in {nm if use_motion else nb} "
+                  f"frames against {sb if use_motion else sm:.2f} in {nb if use_motion else nm})")
     msg = (f"the surface found by brightness and the one found from what moves differ by "
            f"{abs(tb - tm):.1f} deg ({tb:.1f} against {tm:.1f} deg, medians of {n} sampled "
            "frames): glare or marks at the surface mislead the first, grains that hardly move "
            "at the top the second; theta is not known better than that. Kept: "
-           + ("what moves" if use_motion else "the brightness")
-           + f", the steadier over the frames (scatter {sm if use_motion else sb:.2f} deg "
-           f"in {nm if use_motion else nb} frames against {sb if use_motion else sm:.2f} in "
-           f"{nb if use_motion else nm})")
+           + ("what moves" if use_motion else "the brightness") + ", " + why + steadiness)
     warn = ({"code": "surface_disagrees", "message": msg},)
     if use_motion:
         span = span_warning(kept)
