@@ -18,7 +18,12 @@ from drumpiv.surface.background import (
     moving_surface_and_refinement,
     still_background,
 )
-from drumpiv.surface.choice import DISAGREE_DEG, choose_detector
+from drumpiv.surface.choice import (
+    BAND_DECIDES,
+    DISAGREE_DEG,
+    band_motion_agreement,
+    choose_detector,
+)
 from drumpiv.surface.detect import SurfaceLine, detect_surface
 from drumpiv.synthetic.labcam import LabCamera, LabScene, lab_truth, write_lab_video
 
@@ -173,6 +178,39 @@ def test_choose_detector_rules():
     assert c.method == "brightness"
     c = choose_detector(bright, none, bg)  # nothing moves: the brightness
     assert c.method == "brightness" and c.warnings == ()
+
+
+def _truth_line(truth, drum, turn_deg: float = 0.0) -> SurfaceLine:
+    """labcam's chord, turned by ``turn_deg`` about its foot on Sigma (same height there)."""
+    c = truth["chord"]["c_m"]
+    rises = next(r for r in (True, False)
+                 if SurfaceLine(0.5, r, c, 0.1, True, 50, 0.5).rotation == truth["rotation"])
+    th = math.radians(truth["chord"]["theta_deg"] + turn_deg)
+    # the foot of the perpendicular from the centre stays on the turned line: c * cos(turn)
+    return SurfaceLine(th, rises, c * math.cos(math.radians(turn_deg)), drum.radius_m - c,
+                       True, 50, 0.5)
+
+
+def test_the_band_between_disagreeing_lines_decides(bad_light):
+    """A line turned 1.5 deg off labcam's chord puts still drum in the bed on one side of
+    their crossing and moving bed above it on the other: the band between the two lines sides
+    with the true line, whichever detector gives it, and the choice keeps that one even where
+    the misled line is the steadier (glare on Sigma, random scene 005)."""
+    frames, drum, truth = bad_light
+    bg = still_background(frames, drum, grain_diameter_m=truth["d_m"])
+    n = len(frames)
+    true = [_truth_line(truth, drum) for _ in range(n)]
+    turned = [_truth_line(truth, drum, 1.5) for _ in range(n)]
+    f_turned, n_px = band_motion_agreement(turned, true, bg)
+    assert n_px > 0 and f_turned <= BAND_DECIDES
+    f_true, _ = band_motion_agreement(true, turned, bg)
+    assert f_true >= 1.0 - BAND_DECIDES
+    jittery = [_truth_line(truth, drum, (0.4 if k % 2 else -0.4)) for k in range(n)]
+    c = choose_detector(turned, jittery, bg)  # the misled brightness steadier: what moves
+    assert c.method == "motion" and c.warnings[0]["code"] == "surface_disagrees"
+    assert "bears out" in c.warnings[0]["message"]
+    c = choose_detector(jittery, turned, bg)  # the misled motion steadier: the brightness
+    assert c.method == "brightness"
 
 
 def test_analyze_measures_the_bad_light_drum(tmp_path):

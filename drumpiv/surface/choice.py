@@ -230,7 +230,7 @@ def choose_detector(bright, moving, background, *, why_bright: str = "",
     if moving is None or background is None:
         return DetectorChoice("brightness", list(bright), None, (), numbers)
     nm, tm = _summary(moving)
-    from drumpiv.surface.background import refinements_kept
+    from drumpiv.surface.background import StillBackground, refinements_kept
 
     refine = refinements_kept(kept)
     numbers.update(motion_ok=nm, motion_theta_deg=tm, motion_refinements=list(refine),
@@ -269,11 +269,12 @@ def choose_detector(bright, moving, background, *, why_bright: str = "",
     # bed is still there, grains the motion missed move (random 005, glare on Sigma: the
     # brightness +1.09 deg off with scatter 0.10, what moves +0.07 with 0.21; the steadier
     # was the misled one).
-    band_b, band_px = band_motion_agreement(bright, moving, background)
-    numbers.update(band_brightness_agreement=band_b, band_px=band_px)
-    grain_px = background.key[2]
-    decided = (band_px * 4**_plan_of(background).n_halvings
-               >= BAND_MIN_GRAINS * math.pi / 4 * grain_px**2)
+    decided = False
+    if isinstance(background, StillBackground):
+        band_b, band_px = band_motion_agreement(bright, moving, background)
+        numbers.update(band_brightness_agreement=band_b, band_px=band_px)
+        decided = (band_px * 4**_plan_of(background).n_halvings
+                   >= BAND_MIN_GRAINS * math.pi / 4 * background.key[2]**2)
     why = "the steadier over the frames"
     if decided and not BAND_DECIDES < band_b < 1.0 - BAND_DECIDES:
         use_motion = band_b <= BAND_DECIDES
