@@ -335,8 +335,12 @@ def moving_surface_and_refinement(frame, drum: DrumFrame, background: StillBackg
         # than a grain over the span): the bed's extent over the sampled frames instead
         # (random scenes 011, 015: no surface in any frame by either; over the span theta
         # 27.5 and 38.2 deg for a true 27.7 and 38.1).
+        # The range's edge by the threshold alone: the log range holds no grains whose own
+        # peak an edge could be taken from (random 024, its 12 span frames of 15: theta
+        # -0.80 deg with the grains' edges, -0.44 by the threshold alone)
         span = detect_surface(frame, drum, background=background.span(),
-                              refine_brightness=False, _shared=shared, **kw)
+                              refine_brightness=False, _shared=shared,
+                              **{**kw, "edge_fraction": None})
         if not span.ok:
             return alone, "alone"
         if not span_is_straight(span, kw.get("grain_diameter_m")):
