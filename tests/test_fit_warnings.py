@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 
 from drumpiv.model import equations as model
 from drumpiv.model.fit import fit_profile
@@ -36,3 +37,20 @@ def test_coarse_bed_profile_is_fit_uncertain():
     (w,) = fit_warnings(fit)
     assert w["code"] == "fit_uncertain"
     assert "z0/H" in w["message"] and "4.6 d" in w["message"]
+
+
+def test_too_few_bins_is_refused_with_its_cause():
+    """A bed a few grains deep at Sigma (random scene 005: H = 3.6 d) leaves fewer bins than
+    the fit needs: the refusal says how deep the bed is and what to try, not only a count."""
+    from drumpiv.errors import InputError
+    from drumpiv.model.fit import MIN_POINTS
+    from drumpiv.pipeline.combine import _enough_bins
+    from drumpiv.pipeline.settings import AnalyzeSettings
+
+    s = AnalyzeSettings(grain_diameter_m=0.01, bin_d=0.5)
+    _enough_bins(MIN_POINTS, 0.036, s)  # enough: nothing said
+    with pytest.raises(InputError) as e:
+        _enough_bins(MIN_POINTS - 1, 0.036, s)
+    msg = str(e.value)
+    assert f"{MIN_POINTS - 1} measured bins" in msg and "3.6 grain diameters" in msg
+    assert "--bin-d" in msg

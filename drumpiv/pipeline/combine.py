@@ -175,6 +175,7 @@ def fit_condition(cond: ConditionResult, settings: AnalyzeSettings):
     keep = np.isfinite(prof.vx_m_s) & (prof.n > 0)
     H = cond.H_fit_m  # z/H with the local height at Sigma (the chord's theta stays the model's)
     keep &= (z >= settings.fit_z_min_h * H) & (z <= settings.fit_z_max_h * H)
+    _enough_bins(int(keep.sum()), H, settings)
     sem = np.asarray(prof.vx_sem_m_s)[keep]
     sem = sem if np.all(np.isfinite(sem) & (sem > 0)) else None
     repeats = None
@@ -196,6 +197,27 @@ def fit_condition(cond: ConditionResult, settings: AnalyzeSettings):
         sem_m_s=sem,
         repeats=repeats,
     )
+
+
+def _enough_bins(n_bins: int, H_m: float, settings: AnalyzeSettings) -> None:
+    """Refuse, naming the cause, a profile with fewer measured bins than the fit needs.
+
+    The fit's own message ("too few points to fit: 5") does not say why: a bed only a few
+    grains deep at Sigma (random scene 005: H = 3.6 d, so 5 bins of 0.5 d with vectors), or a
+    cut of the fit range. It is said here with the numbers and what to try.
+    """
+    from drumpiv.model.fit import MIN_POINTS
+
+    if n_bins >= MIN_POINTS:
+        return
+    d = settings.grain_diameter_m
+    deep = f"{H_m / d:.1f} grain diameters" if d else f"{1e3 * H_m:.1f} mm"
+    raise InputError(
+        f"the profile has {n_bins} measured bins of {settings.bin_d:g} d in the fit range "
+        f"({settings.fit_z_min_h:g}-{settings.fit_z_max_h:g} H) and the fit needs "
+        f"{MIN_POINTS}: the bed is {deep} deep at Sigma. Finer bins (--bin-d 0.25) give more "
+        "points from the same vectors (they are then closer than a window apart, so not "
+        "independent); a deeper fill gives a profile the model can be fitted to")
 
 
 def fit_warnings(fit) -> list[dict]:
