@@ -47,7 +47,7 @@ def test_too_few_bins_is_refused_with_its_cause():
     from drumpiv.pipeline.combine import _enough_bins
     from drumpiv.pipeline.settings import AnalyzeSettings
 
-    s = AnalyzeSettings(grain_diameter_m=0.01, bin_d=0.5)
+    s = AnalyzeSettings(grain_diameter_m=0.01, bin_d=0.5, drum_diameter_m=0.28)
     _enough_bins(MIN_POINTS, 0.036, s)  # enough: nothing said
     with pytest.raises(InputError) as e:
         _enough_bins(MIN_POINTS - 1, 0.036, s)
