@@ -174,11 +174,18 @@ def test_static_glare_is_found_and_excluded_so_the_surface_holds():
     assert glare is not None
     for x, y, _ in _GLARE_BLOBS:
         assert glare[y, x]
-    for f in frames[:4]:
+    # theta's bar (0.3 deg) is the video's, on the median of its frames; a single frame of
+    # 9 px grains scatters by a few tenths about it (the chord's slope from each top grain's
+    # edge, since 2026-12-25: frames -0.37..+0.17 deg here, median -0.03), so each frame is
+    # held to 0.5 deg and their median to the bar
+    err = []
+    for f in frames[:8]:
         line = detect_surface(f, _GLARE_DRUM, grain_diameter_m=9e-3, mask=glare)
         assert line.ok
-        assert abs(line.theta_deg - 30.0) < 0.3
+        err.append(line.theta_deg - 30.0)
+        assert abs(err[-1]) < 0.5
         assert abs(line.c_m / 1e-3 - 20.0) < 0.5
+    assert abs(np.median(err)) < 0.3, err
 
 
 def test_static_glare_leaves_a_moving_bed_and_a_still_video_alone():

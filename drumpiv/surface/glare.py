@@ -57,19 +57,26 @@ def static_glare(
     if x1 - x0 < 8 or y1 - y0 < 8:
         return None
     sig = max(0.7, 0.2 * grain_px)
+    jj, ii = np.meshgrid(np.arange(x0, x1), np.arange(y0, y1))
+    X, Y = drum.to_drum(jj, ii)
+    r_px = np.hypot(X, Y) / drum.m_per_px
+    inside = r_px < 0.98 * R
+    # smoothed over the drum's interior only (a normalised convolution): a bright ring blurred
+    # into the drum is bright and still too, and was taken for glare (random scenes 016 and
+    # 021, drawn without glare: a 7 972 px band at 0.85-0.98 R, the ring's halo over a black
+    # back, with the warning)
+    within = (r_px < R).astype(np.float32)
+    weight = np.maximum(cv2.GaussianBlur(within, (0, 0), sig), 1e-3)
     s1 = np.zeros((y1 - y0, x1 - x0), np.float64)
     s2 = np.zeros_like(s1)
     for f in frames:
         c = f[y0:y1, x0:x1].astype(np.float32)
-        b = cv2.GaussianBlur(c, (0, 0), sig).astype(np.float64)
+        b = (cv2.GaussianBlur(c * within, (0, 0), sig) / weight).astype(np.float64)
         s1 += b
         s2 += b * b
     n = len(frames)
     mean = s1 / n
     std = np.sqrt(np.maximum(s2 / n - mean * mean, 0.0))
-    jj, ii = np.meshgrid(np.arange(x0, x1), np.arange(y0, y1))
-    X, Y = drum.to_drum(jj, ii)
-    inside = np.hypot(X, Y) / drum.m_per_px < 0.98 * R
     vals = mean[inside]
     if vals.size < 64 or not np.ptp(vals) > 0:
         return None
