@@ -232,9 +232,12 @@ class ProfileAccumulator:
         return self.z_edges_m.size - 1
 
     def add(self, field) -> ProfileAccumulator:
-        """Add one pair's vectors (a SliceField: ``x_s_m, z_m, vx_m_s, vz_m_s, valid``)."""
+        """Add one pair's vectors (a SliceField: ``x_s_m, z_m, vx_m_s, vz_m_s, valid``), binned on
+        their grain heights ``z_grain_m`` where the field has them (rigid grains move with their
+        centres; :class:`drumpiv.piv.strip.SliceField`), else on ``z_m``."""
         x = np.asarray(field.x_s_m, dtype=float)
-        z = np.asarray(field.z_m, dtype=float)
+        zg = getattr(field, "z_grain_m", None)
+        z = np.asarray(field.z_m if zg is None else zg, dtype=float)
         vx = np.asarray(field.vx_m_s, dtype=float)
         vz = np.asarray(field.vz_m_s, dtype=float)
         valid = np.asarray(field.valid, dtype=bool)
