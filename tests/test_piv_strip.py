@@ -282,30 +282,3 @@ def test_uses_circular_fft_says_when_openpiv_correlates(settings, monkeypatch):
     a, b, theta = _shear(3, "cw", H_px)
     piv.measure_slice(a, b, **_kwargs(theta, "cw", H_px), settings=settings)
     assert bool(calls) == piv.uses_circular_fft(settings, DRUM, D_PX * M_PER_PX)
-
-
-def test_vectors_under_the_surface_are_placed_at_the_grain_centres_they_show():
-    """A grain's centre lies at least ``d/2`` under the surface, so a window whose pixels reach
-    above ``H - d/2`` tracks grains centred lower: its ``z_grain_m`` is the mean over its pixels
-    of ``min(z, H - d/2)``, worked out here from the window's rows (a window cut only by the
-    surface holds the rows from ``2 z_m - H`` to ``H``); deeper windows keep their centroid."""
-    H_px = 0.9 * R_PX
-    profile = lambda z: shear_profile_px(z, H_px)  # noqa: E731
-    a, b = sheared_drum_pair(drum=DRUM, theta_rad=np.deg2rad(30.0), rotation="cw", H_px=H_px,
-                             d_px=D_PX, profile=profile, seed=2)
-    strip = piv.extract_strip(a, b, drum=DRUM, theta_rad=np.deg2rad(30.0), rotation="cw",
-                              c_m=(R_PX - H_px) * M_PER_PX, d_m=D_PX * M_PER_PX, dt_s=1.0,
-                              slice_width_m=6 * D_PX * M_PER_PX)
-    f = piv.measure_strip(strip)
-    h = strip.settings.window_sizes[-1][0]
-    z, zg = f.z_m / M_PER_PX, f.z_grain_m / M_PER_PX
-    c = H_px - D_PX / 2
-    assert np.any(z > c + 1)  # some windows do reach above the top grains' centres
-    assert np.all(zg <= c + 1e-6)
-    deep = z + h / 2 < c - 1
-    assert deep.any() and np.allclose(zg[deep], z[deep])
-    cut = z + h / 2 > H_px + 1  # windows cut by the surface only (the strip is inside the drum)
-    assert cut.any()
-    lo = 2 * z[cut] - H_px
-    expect = np.where(lo < c, ((c**2 - lo**2) / 2 + (H_px - c) * c) / (H_px - lo), c)
-    np.testing.assert_allclose(zg[cut], expect, atol=0.6)  # rows are whole pixels

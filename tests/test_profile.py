@@ -170,27 +170,3 @@ def test_grids_that_differ_by_empty_bins_on_top_combine_and_trim():
     np.testing.assert_array_equal(t.z_m, comb.z_m[filled[0] : filled[-1] + 1])
     np.testing.assert_array_equal(t.z_edges_m, comb.z_edges_m[filled[0] : filled[-1] + 2])
     assert t.n[0] > 0 and t.n[-1] > 0
-
-
-def test_bins_follow_the_grain_heights_and_sit_at_their_mean():
-    """Vectors with grain heights (``z_grain_m``) are binned on them, and each bin's ``z_m`` is
-    the mean height of its vectors, not its centre (the centre only where it is empty)."""
-    rng = np.random.default_rng(5)
-    edges = bin_edges(H, D)
-    n = 400
-    z_pix = rng.uniform(0.0, H, n)
-    z_grain = np.minimum(z_pix, H - 0.5 * D)  # what a window under the surface shows
-    f = SliceField(np.zeros(n), z_pix, z_grain / H, np.zeros(n), np.ones(n, bool), np.ones(n),
-                   0, n, z_grain_m=z_grain)
-    prof = _serial([f], edges, 0.006).result()
-    idx = np.searchsorted(edges, z_grain, side="right") - 1
-    centres = 0.5 * (edges[1:] + edges[:-1])
-    for i in range(len(edges) - 1):
-        sel = idx == i
-        if sel.any():
-            assert prof.n[i] == sel.sum()
-            assert prof.z_m[i] == pytest.approx(z_grain[sel].mean(), rel=1e-12)
-            # the velocity was drawn as z_grain / H: the bin's mean lies on that line
-            assert prof.vx_m_s[i] == pytest.approx(prof.z_m[i] / H, rel=1e-12)
-        else:
-            assert prof.n[i] == 0 and prof.z_m[i] == centres[i]

@@ -174,13 +174,7 @@ def fit_condition(cond: ConditionResult, settings: AnalyzeSettings):
     z = np.asarray(prof.z_m)
     keep = np.isfinite(prof.vx_m_s) & (prof.n > 0)
     H = cond.H_fit_m  # z/H with the local height at Sigma (the chord's theta stays the model's)
-    # which bins the model covers is decided on the bins' centres, not on their vectors' mean
-    # heights (z): the bin cut by the surface has its vectors low in it (cut windows), and on
-    # random scene 004 its mean moved under 0.95 H, letting the slow top bin (-28 % of v there)
-    # into the fit: z0/H +0.001 -> +0.051
-    e = np.asarray(prof.z_edges_m, dtype=float)
-    centre = 0.5 * (e[:-1] + e[1:])
-    keep &= (centre >= settings.fit_z_min_h * H) & (centre <= settings.fit_z_max_h * H)
+    keep &= (z >= settings.fit_z_min_h * H) & (z <= settings.fit_z_max_h * H)
     _enough_bins(int(keep.sum()), H, settings)
     sem = np.asarray(prof.vx_sem_m_s)[keep]
     sem = sem if np.all(np.isfinite(sem) & (sem > 0)) else None

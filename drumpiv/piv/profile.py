@@ -155,8 +155,7 @@ class Profile:
         )
 
     def to_xarray(self):
-        """xarray Dataset on the coordinate ``z_m`` (each bin's vectors' mean height; the centre of
-        an empty bin), every variable with units."""
+        """xarray Dataset on the coordinate ``z_m`` (bin centres), every variable with units."""
         import xarray as xr
 
         units = {
@@ -216,7 +215,6 @@ class ProfileAccumulator:
         nb = edges.size - 1
         self._vx = _Moments(nb)
         self._vz = _Moments(nb)
-        self._z = _Moments(nb)  # the vectors' own heights: where each bin's mean lies
         self._bx = _Moments(nb)  # statistics of block means
         self._bz = _Moments(nb)
         self._block_sx = np.zeros(nb)
@@ -232,12 +230,9 @@ class ProfileAccumulator:
         return self.z_edges_m.size - 1
 
     def add(self, field) -> ProfileAccumulator:
-        """Add one pair's vectors (a SliceField: ``x_s_m, z_m, vx_m_s, vz_m_s, valid``), binned on
-        their grain heights ``z_grain_m`` where the field has them (rigid grains move with their
-        centres; :class:`drumpiv.piv.strip.SliceField`), else on ``z_m``."""
+        """Add one pair's vectors (a SliceField: ``x_s_m, z_m, vx_m_s, vz_m_s, valid``)."""
         x = np.asarray(field.x_s_m, dtype=float)
-        zg = getattr(field, "z_grain_m", None)
-        z = np.asarray(field.z_m if zg is None else zg, dtype=float)
+        z = np.asarray(field.z_m, dtype=float)
         vx = np.asarray(field.vx_m_s, dtype=float)
         vz = np.asarray(field.vz_m_s, dtype=float)
         valid = np.asarray(field.valid, dtype=bool)
@@ -252,7 +247,6 @@ class ProfileAccumulator:
         i = idx[ok]
         self._vx.add_batch(i, vx[ok], self.n_bins)
         self._vz.add_batch(i, vz[ok], self.n_bins)
-        self._z.add_batch(i, z[ok], self.n_bins)
         self._block_sx += np.bincount(i, vx[ok], minlength=self.n_bins)
         self._block_sz += np.bincount(i, vz[ok], minlength=self.n_bins)
         self._block_n += np.bincount(i, minlength=self.n_bins)
@@ -293,7 +287,6 @@ class ProfileAccumulator:
         for mine, theirs in (
             (self._vx, other._vx),
             (self._vz, other._vz),
-            (self._z, other._z),
             (self._bx, other._bx),
             (self._bz, other._bz),
         ):
@@ -307,10 +300,9 @@ class ProfileAccumulator:
         c = ProfileAccumulator(
             self.z_edges_m, self.slice_half_width_m, block_pairs=self.block_pairs
         )
-        c._vx, c._vz, c._z, c._bx, c._bz = (
+        c._vx, c._vz, c._bx, c._bz = (
             self._vx.copy(),
             self._vz.copy(),
-            self._z.copy(),
             self._bx.copy(),
             self._bz.copy(),
         )
@@ -332,12 +324,8 @@ class ProfileAccumulator:
             sem_x = np.where(nbk > 1, acc._bx.std() / np.sqrt(nbk), np.nan)
             sem_z = np.where(nbk > 1, acc._bz.std() / np.sqrt(nbk), np.nan)
         e = self.z_edges_m
-        # Each bin's mean at its vectors' mean height, not at the bin's centre: the last pass's
-        # windows step 10 px against bins of 12 px (24 px grains), so a bin holds one or two rows
-        # of vectors up to 0.2 d off its centre, and where v_x is steep (3 max|v| / H at 0.75 H,
-        # random scene 004) that alone moved a bin's value by 3 % of max|v|. Empty bins: centre.
         return Profile(
-            z_m=np.where(acc._z.n > 0, acc._z.mean, 0.5 * (e[:-1] + e[1:])),
+            z_m=0.5 * (e[:-1] + e[1:]),
             vx_m_s=acc._vx.mean_or_nan(),
             vx_std_m_s=acc._vx.std(),
             vx_sem_m_s=sem_x,
@@ -405,11 +393,8 @@ def combine_repeats(profiles) -> Profile:
         mz = np.nanmean(vz, axis=0)
         sx = np.where(k > 1, np.nanstd(vx, axis=0, ddof=1), np.nan)
         sz = np.where(k > 1, np.nanstd(vz, axis=0, ddof=1), np.nan)
-        # the repeats' bins at their vectors' mean heights, averaged as the means are
-        zs = np.vstack([np.where(np.isfinite(p.vx_m_s), p.z_m, np.nan) for p in profiles])
-        zm = np.where(k > 0, np.nanmean(zs, axis=0), profiles[0].z_m)
     return Profile(
-        z_m=zm,
+        z_m=profiles[0].z_m.copy(),
         vx_m_s=mx,
         vx_std_m_s=sx,
         vx_sem_m_s=sx / np.sqrt(np.maximum(k, 1)),

@@ -358,12 +358,6 @@ class SliceField:
     1-D arrays of equal length, one entry per interrogation window in Sigma whose window lies
     mostly in the bed. ``valid`` is False for vectors rejected by the validation; ``n_rejected``
     and ``n_total`` count them among the vectors returned.
-
-    ``z_m`` is where the window is: the centroid of its valid pixels. ``z_grain_m`` is the height
-    the vector's velocity belongs to when the bed is made of rigid grains, each moving with its
-    centre: the mean height of the grain centres the window's pixels show
-    (:func:`_grain_centre_height`); it differs from ``z_m`` only within a grain diameter of the
-    surface, and the profile is binned on it. None (vectors imported or made elsewhere): ``z_m``.
     """
 
     x_s_m: np.ndarray
@@ -374,7 +368,6 @@ class SliceField:
     s2n: np.ndarray
     n_rejected: int
     n_total: int
-    z_grain_m: np.ndarray | None = None
 
     @property
     def rejected_fraction(self) -> float:
@@ -1393,7 +1386,7 @@ def _bed_height_px(drum, c_m, H_sigma_m):
     return H_px
 
 
-def _slice_field(fld, keep, x_s_px, z_px, vx, vz, m_per_px, z_grain_px=None):
+def _slice_field(fld, keep, x_s_px, z_px, vx, vz, m_per_px):
     valid = fld.valid[keep]
     return SliceField(
         x_s_m=x_s_px * m_per_px,
@@ -1404,7 +1397,6 @@ def _slice_field(fld, keep, x_s_px, z_px, vx, vz, m_per_px, z_grain_px=None):
         s2n=np.asarray(fld.s2n[keep], dtype=float),
         n_rejected=int((~valid).sum()),
         n_total=int(valid.size),
-        z_grain_m=None if z_grain_px is None else np.asarray(z_grain_px) * m_per_px,
     )
 
 
@@ -1589,57 +1581,11 @@ def measure_strip(
         initial=None if predictor is None else predictor.grid(strip), timings=timings,
     )
     x_s_px, z_px = fld.x_px - strip.x0_px, strip.z_top_px - fld.y_px
-    z_grain_px = z_px - _surface_lift_px(strip)
     keep = fld.in_bed & (np.abs(x_s_px) <= strip.half_w_px + 0.5)
     m, dt = strip.m_per_px, strip.dt_s
     return _slice_field(
-        fld, keep, x_s_px[keep], z_px[keep], fld.u_px[keep] * m / dt, -fld.v_px[keep] * m / dt, m,
-        z_grain_px[keep],
+        fld, keep, x_s_px[keep], z_px[keep], fld.u_px[keep] * m / dt, -fld.v_px[keep] * m / dt, m
     )
-
-
-def _grain_centre_height(z, H, d):
-    """The height of the centre of the grain a pixel at height ``z`` shows, as far as the surface
-    decides it: in a bed of grains of diameter ``d`` whose tops reach ``z = H`` no centre lies
-    above ``H - d/2``, so a pixel above that shows a grain centred at most there (one unit;
-    arrays broadcast). Deeper, grains centred above and below ``z`` show there alike: ``z``.
-
-    Each grain moves with its centre (rigid grains; a DEM's profile is its grains' centres'), so
-    a window's velocity belongs to the mean of this over its pixels, not to their centroid.
-
-    Measured (v_x RMS in % of max|v| over 0.05-0.92 H; with the bins at their vectors' mean
-    height, against the bins' centres at the pixels' centroids): random stressor scenes
-    (tests/_robustness.py RANDOM_FAST) 000 2.48 -> 1.35, 004 5.04 -> 4.73, 008 4.94 -> 3.86,
-    009 4.49 -> 2.91, 013 4.96 -> 3.91, 018 5.35 -> 4.83, 020 6.97 -> 3.43, 011 7.95 -> 8.87
-    (worse); synth ccw-below-30fps 2.69 -> 3.11, cw-below-60fps 0.90 -> 1.14. Two stronger
-    rules were tried and dropped: the top layer's centres at ``H - d/2`` for every pixel in
-    the top ``d`` (labcam's rigid rows: 004 2.39, 024 9.36 -> 1.81, but synth's random bed
-    ccw-below-30fps 5.64, over its 5 % bar), and a random bed's mean ``(z + H - d) / 2`` there
-    (023 3.19 -> 5.05, 008 -> 5.82).
-    """
-    z = np.asarray(z, dtype=float)
-    return np.minimum(z, H - 0.5 * d)
-
-
-def _surface_lift_px(strip: StripPair) -> np.ndarray:
-    """Per last-pass window, how far its pixels' centroid lies above the mean height of the grain
-    centres it shows (:func:`_grain_centre_height` averaged over the window's valid pixels), in
-    strip pixels; zero for windows wholly under ``H - d/2``.
-
-    Why: the windows cut by the surface have their pixels' centroid above every grain centre
-    they track. Random scene 004 (24 px grains and windows, labcam's rigid rows, 58 pairs): the
-    windows at 0.96-0.98 H read 0.97 max|v| (over 0.05-0.92 H) where the model has 1.2-1.3; the
-    top row they show is centred at H - 0.55 d = 0.90 H and moves at 0.93.
-    """
-    (h, w), (tops, lefts) = strip.settings.window_sizes[-1], strip.layouts[-1]
-    d = strip.grain_px
-    if not (np.isfinite(d) and d > 0):
-        return np.zeros((len(tops), len(lefts)))
-    z_rows = strip.z_top_px - np.arange(strip.mask.shape[0], dtype=float)
-    excess = z_rows - _grain_centre_height(z_rows, strip.H_px, d)
-    ii = cv2.integral((strip.mask * excess[:, None]).astype(np.float64), sdepth=cv2.CV_64F)
-    n = _window_sums(_integral(strip.mask), tops, lefts, h, w)
-    return np.where(n > 0, _window_sums(ii, tops, lefts, h, w) / np.maximum(n, 1), 0.0)
 
 
 def _prefiltered(strip: StripPair):
