@@ -192,4 +192,9 @@ def test_the_frozen_copy_is_held_to_the_settings_it_knows():
     """The frozen copy and drumpiv take the same settings (a new setting would need a new
     freeze, not a silent default)."""
     names = {f.name for f in dataclasses.fields(piv.PIVSettings)}
-    assert names == {f.name for f in dataclasses.fields(ref.PIVSettings)}
+    # the strip's pre-filters (drumpiv.piv.prefilter, 2026-12-25) act on the images before
+    # the correlation and are off by default, which is what the identity tests run
+    prefilters = {"high_pass_d": None, "intensity_cap_std": None, "static_light": False}
+    defaults = piv.PIVSettings()
+    assert {k: getattr(defaults, k) for k in prefilters} == prefilters
+    assert names - set(prefilters) == {f.name for f in dataclasses.fields(ref.PIVSettings)}

@@ -319,7 +319,11 @@ def classify_regime(
     edge = (dx * np.sign(skew) > 3.0 * noise) if len(dx) else np.zeros(0, bool)
     edge_sum = float(np.abs(dx[edge]).sum())
     edge_jumped = edge_sum > 0 and float(np.abs(dx[edge & jumps]).sum()) > 0.5 * edge_sum
-    if periodic and abs(skew) > skew_min and big and not edge_jumped:
+    # a skewness stands out of a short series' noise only beyond 3 of its standard errors
+    # (sqrt(6 / n) for n increments of white noise): the 26 frames of a rolling 13 fps synth
+    # video gave -1.00 (0.49 its error) with an autocorrelation peak of 0.43 (0.39 its bound)
+    skewed = abs(skew) > max(skew_min, 3.0 * math.sqrt(6.0 / max(len(dx), 1)))
+    if periodic and skewed and big and not edge_jumped:
         return verdict(
             "slumping",
             f"saw-tooth theta(t): autocorrelation peak {peak:.2f} at {period:.3g} s, "
