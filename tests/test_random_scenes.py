@@ -112,11 +112,11 @@ def _acceptance(rows, summary):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "issue #19 open: measured 2026-12-25 on these 30 seeds, 8 within the bars (5 on "
-    "2026-12-24, 0 on 2026-12-22), 20 warned (some with gross errors carried by several codes: "
-    "018 theta -8.6 deg, 019 v_x RMS 45 %), 2 refused (015, 025: a curved envelope where the "
-    "grains move too little between frames), none silently wrong: bench/robustness.md, "
-    "'Random scenes'; the bar is 95 %"))
+    "issue #19 open: measured 2026-12-25 (evening) on these 30 seeds, 13 within the bars (8 "
+    "that morning, 5 on 2026-12-24, 0 on 2026-12-22), 14 warned, 3 refused (005: too few bins "
+    "for the fit, H = 3.4 d; 019: a deep bed still at the given Omega; 025: a curved envelope "
+    "of grains that hardly move), none silently wrong: bench/robustness.md, 'Random scenes'; "
+    "the bar is 95 %"))
 def test_random_scenes_fast(tmp_path_factory):
     _acceptance(*_run_suite(RANDOM_FAST, tmp_path_factory))
 
