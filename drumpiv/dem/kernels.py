@@ -44,16 +44,19 @@ Integration
 from __future__ import annotations
 
 import math
-import os
-
-# Threads that finish a parallel region first sleep instead of spinning (libgomp reads this
-# when numba first starts its OpenMP pool; set it yourself to override). On a 2-core machine
-# shared with other jobs, spinning starved the thread being waited for: 2 threads ran 1 015
-# disks at 7.6 ms/step (load 14) against 0.12 ms/step passive and 0.78 ms/step on 1 thread.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numpy as np
 from numba import njit, prange
+
+# OpenMP's wait policy is libgomp's own (spin a while, then sleep): a step of ~1 000 grains
+# is 50-80 us with four parallel regions, and threads that sleep at once (PASSIVE, the
+# setting here until 2026-12-25) wait for a wake-up at every one. Measured on this 2-core
+# machine, idle, 1 015 disks on 2 threads: PASSIVE 3.3e6 particle-steps/s (slower than one
+# thread, 1.2e7), libgomp's default 2.0e7, ACTIVE 1.7e7; 1 048 crosses 2.3e6 / 6.1e6 / 4.1e6.
+# On a machine loaded by two other busy processes the default is the slower (disks 2.2e6
+# against 6.3e6 PASSIVE, 1 thread 1.2e7), and ACTIVE far worse (7.6 ms/step at load 14): on a
+# shared machine run on one thread, or set OMP_WAIT_POLICY=PASSIVE yourself (read when
+# numba first starts its OpenMP pool). Long runs are made alone.
 
 __all__ = [
     "damping_ratio",
