@@ -631,6 +631,25 @@ def _unknowns_warnings(settings: AnalyzeSettings, given_omega, speed, grain) -> 
     return out + omega_warnings(given_omega, speed, source=where)
 
 
+#: Pairs set aside by their motion (a repeated or a dropped frame) are excluded when they are
+#: at most this fraction of the measured pairs; more, they are the rule and merged back.
+SET_ASIDE_MAX = 0.1
+
+
+def _set_aside(results, n: int, n_measured: int, attr: str, acc) -> bool:
+    """True when the ``n`` pairs set aside (their vectors in each chunk's ``attr``
+    accumulator) are few enough to be excluded (:data:`SET_ASIDE_MAX`); otherwise their
+    vectors are merged back into ``acc`` (the rule, not a few bad frames) and False."""
+    if n and n <= SET_ASIDE_MAX * n_measured:
+        return True
+    if n:
+        for r in results:
+            part = getattr(r, attr)
+            if part is not None:
+                acc.merge(part)
+    return False
+
+
 def _frame_warnings(source, results, acc, settings: AnalyzeSettings) -> tuple[list, int]:
     """Warnings on the frames themselves (timing, repeats, colour) and the pairs excluded.
 
@@ -659,38 +678,20 @@ def _frame_warnings(source, results, acc, settings: AnalyzeSettings) -> tuple[li
     n_measured = sum(r.n_pairs for r in results)
     excluded = 0
     n_still = sum(r.n_pairs_still for r in results)
-    if n_still and n_still <= 0.1 * n_measured:
-        excluded += n_still
-        out.append(
-            {
-                "code": "duplicate_frames",
-                "message": (
-                    f"{n_still} pair(s) of {n_measured} excluded: the bed near the wall hardly "
-                    f"moved (under {1 - 0.5 / settings.pair_gap:g}x what the drum speed "
-                    "predicts) while the other pairs moved, as when the camera repeated a frame"
-                ),
-            }
-        )
-    elif n_still:  # the rule, not a few repeats: the lower bed's motion is not to be trusted
-        for r in results:
-            if r.still_accumulator is not None:
-                acc.merge(r.still_accumulator)
-    if n_fast and n_fast <= 0.1 * n_measured:
-        excluded += n_fast
-        out.append(
-            {
-                "code": "dropped_frames",
-                "message": (
-                    f"{n_fast} pair(s) of {n_measured} excluded: the bed near the wall moved "
-                    f"~{(settings.pair_gap + 1) / settings.pair_gap:g}x what the drum speed "
-                    "predicts, as when the camera dropped a frame in a constant-rate file"
-                ),
-            }
-        )
-    elif n_fast:
-        for r in results:
-            if r.fast_accumulator is not None:
-                acc.merge(r.fast_accumulator)
+    still_msg = (f"{n_still} pair(s) of {n_measured} excluded: the bed near the wall hardly "
+                 f"moved (under {1 - 0.5 / settings.pair_gap:g}x what the drum speed "
+                 "predicts) while the other pairs moved, as when the camera repeated a frame")
+    fast_msg = (f"{n_fast} pair(s) of {n_measured} excluded: the bed near the wall moved "
+                f"~{(settings.pair_gap + 1) / settings.pair_gap:g}x what the drum speed "
+                "predicts, as when the camera dropped a frame in a constant-rate file")
+    kept_aside = {}
+    for code, n, attr, msg in (("duplicate_frames", n_still, "still_accumulator", still_msg),
+                               ("dropped_frames", n_fast, "fast_accumulator", fast_msg)):
+        kept_aside[code] = _set_aside(results, n, n_measured, attr, acc)
+        if kept_aside[code]:
+            excluded += n
+            out.append({"code": code, "message": msg})
+    if n_fast and not kept_aside["dropped_frames"]:
         ratios = np.array([x for r in results for x in r.motion_ratios], dtype=float)
         med = float(np.nanmedian(ratios)) if np.isfinite(ratios).any() else float("nan")
         out.append(
