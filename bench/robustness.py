@@ -44,6 +44,7 @@ from _robustness import (  # noqa: E402
     RANDOM_SLOW,
     REFUSAL_OK,
     RIM_TOL,
+    describe,
     fmt,
     random_summary,
     run_case,
@@ -153,7 +154,9 @@ def _stamp(t0: float, args) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fast", action="store_true", help="only the fast cases (make test's)")
-    ap.add_argument("--only", nargs="*", help="case names to run (default all)")
+    ap.add_argument("--only", nargs="*",
+                    help="case names to run (default all); with --random and without --merge "
+                         "the scenes are printed and the record files are left as they are")
     ap.add_argument("--jobs", type=int, default=1, help="analyze --jobs (default 1)")
     ap.add_argument("--workdir", type=Path, default=CACHE_DIR)
     ap.add_argument("--reuse", action="store_true", help="keep videos already made")
@@ -167,7 +170,23 @@ def main(argv=None) -> int:
     random_json = args.out.with_name("robustness_random.json")
     if args.random:
         t0 = time.perf_counter()
-        rows = _run_rows(RANDOM_FAST if args.random == "fast" else RANDOM_SLOW, args)
+        scenes = RANDOM_FAST if args.random == "fast" else RANDOM_SLOW
+        if args.only:
+            scenes = [c for c in scenes if c.name in args.only]
+            if not scenes:
+                ap.error(f"--only: none of {args.only} is a scene of --random {args.random}")
+        rows = _run_rows(scenes, args)
+        if args.only and not args.merge:
+            # a few scenes are a check, not the record: print them and leave the files alone
+            for r in rows:
+                print(r["case"], describe(r))
+            return 0
+        if args.merge and random_json.exists():
+            old = {r["case"]: r for r in json.loads(random_json.read_text())["rows"]}
+            old.update({r["case"]: r for r in rows})
+            order = [c.name for c in (RANDOM_FAST if args.random == "fast" else RANDOM_SLOW)]
+            rows = sorted(old.values(), key=lambda r: order.index(r["case"])
+                          if r["case"] in order else len(order))
         note = _stamp(t0, args) + f", `--random {args.random}`."
         random_json.write_text(json.dumps({"note": note, "rows": rows}, indent=1,
                                           default=str) + "\n")
