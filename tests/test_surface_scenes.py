@@ -332,11 +332,6 @@ def test_s_shaped_surface_chord_angle(bed):
     assert abs(errs.mean()) <= 0.3, errs
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "since labcam draws a curved surface's raised ends (2026-12-25: rows follow the curve; "
-    "before, whole-row steps left them half a grain short), this 8 d bow is refused in all 12 "
-    "frames: bed agreement 0.79-0.82 (0.85 needed) and roughness 9-13 px against 7.5 px "
-    "(1.5 d): the detector's strip and cubic do not follow a bow this large; issue #19 part 2"))
 def test_steep_cascading_surface_is_found_in_every_frame():
     """Issue #19 part 2: a steep (57 deg chord), strongly bowed surface, as the GranuDrum
     digital twin shows at 30 rpm (400x400 px, bright bed on black, no rim). Its chord leaves
@@ -360,6 +355,31 @@ def test_steep_cascading_surface_is_found_in_every_frame():
     rows = [series_row(k, k / sc.fps, ln) for k, ln in enumerate(lines)]
     codes = [w["code"] for w in surface_warnings(series_frame(rows), d)]
     assert "surface_curved" in codes  # the summary flags the shape
+
+
+@pytest.mark.parametrize("theta_deg, bow_d, s_d", [(65.0, 8.0, 3.0), (60.0, 2.0, 6.0)],
+                         ids=["steeper-bow", "s-shape"])
+def test_steeper_and_s_shaped_surfaces_are_found_in_every_frame(theta_deg, bow_d, s_d):
+    """Issue #19 part 2: steeper (65 deg on Sigma) with the same 8 d bow, and an S of 6 d (2 d
+    of bow): a surface in every frame, H_Sigma within 3 % of labcam's truth, flagged curved.
+    The chord angle is not asserted: on these it is 1-2 deg off lab_truth's (63.5 against
+    62.2, 51.8 against 53.7 in the frames measured)."""
+    from drumpiv.synthetic.labcam import LabCamera, LabScene, lab_truth
+
+    d = 0.28 * 0.025
+    sc = LabScene(width_px=400, height_px=400, radius_frac=0.5, duration_s=1.0,
+                  theta_deg=theta_deg, h_over_r=1.0, omega_rpm=10, grain_diameter_m=d,
+                  curve_bow_m=bow_d * d, curve_s_m=s_d * d, rim="none", fps=100, seed=2)
+    cam = LabCamera(sc)
+    truth = lab_truth(sc, cam)
+    drum = DrumFrame(tuple(truth["center_px"]), truth["radius_px"], truth["m_per_px"])
+    lines = [detect_surface(cam.frame(k * 0.05, k), drum, grain_diameter_m=d) for k in range(12)]
+    assert all(ln.ok for ln in lines)
+    H = np.array([ln.H_sigma_m for ln in lines])
+    assert np.all(np.abs(H - truth["H_sigma_m"]) < 0.03 * truth["H_sigma_m"])
+    rows = [series_row(k, k / sc.fps, ln) for k, ln in enumerate(lines)]
+    codes = [w["code"] for w in surface_warnings(series_frame(rows), d)]
+    assert "surface_curved" in codes
 
 
 def test_fine_powder_keeps_the_local_surface():

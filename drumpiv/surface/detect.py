@@ -510,6 +510,12 @@ def _curve_agreement(s_pts, r_pts, s_px, r_px, is_bed, deg: int = 3) -> float:
 #: one grain raised at the chord's uphill end, theta -1.2 deg) and in 8 of 12 of scene 020.
 ABOVE_LINE_D = 0.5
 
+#: Interface points within this many grain diameters of the strip band's edge are taken as
+#: cut by it; when more than :data:`BAND_EDGE_SHARE` of them are, the strip is sampled again
+#: in a band twice as wide (a strongly bowed surface: :func:`detect_surface`, step 4).
+BAND_EDGE_D = 0.5
+BAND_EDGE_SHARE = 0.02
+
 #: An interface whose smooth curve leaves its chord line by more than this many grain
 #: diameters (within the central chord) is curved: its chord is then the least-squares line
 #: of the smooth curve (:func:`_chord_of_curve`), not the robust line of its points.
@@ -1050,11 +1056,8 @@ def detect_surface(
         raise ValueError(f"bed must be auto, bright or dark, got {bed!r}")
     if background is not None:
         bed = "bright"
-    dark = bed == "dark" or (
-        bed == "auto"
-        and len(bottom_idx)
-        and np.count_nonzero(small.ravel()[bottom_idx] > thr) / len(bottom_idx) < 0.5
-    )
+    dark = bed == "dark" or (bed == "auto" and len(bottom_idx) and _bottom_is_dark(
+        small.ravel()[bottom_idx], inside, thr))
     if dark:  # a dark bed on a bright drum: flip the intensities, the rest is the same
         small, inside, thr = -small, -inside, -thr
     bed_mask = ((small > thr) & interior).astype(np.uint8)
@@ -1121,6 +1124,17 @@ def detect_surface(
         small, bed_mask, plan, thr, F, t, n, half, band, float(f), 0.5 * f, grain_px, excl,
         edge_fraction,
     )
+    if len(u) and band < plan.r_in_px and np.count_nonzero(
+            np.abs(v) > band - BAND_EDGE_D * grain_px) > BAND_EDGE_SHARE * len(u):
+        # a surface bowed beyond the band (its raised ends 5 d above the first line in the
+        # steep bow of tests/test_surface_scenes.py) is cut at the band's edge and loses its
+        # ends: sampled again in a band twice as wide (only then: a straight surface stays
+        # within a few grains of its first line)
+        band = min(2.0 * band, plan.r_in_px)
+        u, v, edges = _strip_interface(
+            small, bed_mask, plan, thr, F, t, n, half, band, float(f), 0.5 * f, grain_px,
+            excl, edge_fraction,
+        )
     if len(u) < min_columns:
         return SurfaceLine(**_NO_LINE)
     wdown = -v  # distance below the first line: the fit code counts "down" positive
@@ -1225,10 +1239,21 @@ def detect_surface(
         X_in, Y_in = plan.interior_X[use], plan.interior_Y[use]
         u_p = (X_in - F[0]) * t[0] + (Y_in - F[1]) * t[1]
         w_p = -((X_in - F[0]) * n[0] + (Y_in - F[1]) * n[1])
-        curve_agree = _curve_agreement(
-            s_all[central], res, (u_p + b * (w_p - a)) / norm, (w_p - (a + b * u_p)) / norm,
-            check_vals > check_thr)
+        s_px, r_px = (u_p + b * (w_p - a)) / norm, (w_p - (a + b * u_p)) / norm
+        curve_agree = _curve_agreement(s_all[central], res, s_px, r_px, check_vals > check_thr)
         shape_agrees = curve_agree >= min_agreement
+        if not shape_agrees:
+            # A strongly bowed surface (8 d in tests/test_surface_scenes.py's steep bow) is
+            # looser where it rises: 30 % of its bed dark between the grains, against 15 % on
+            # a straight one, and even its true curve agrees at 0.83 only. Judged as a person
+            # sees it: the bed's gaps closed at the grain scale, against the smooth curve of
+            # the whole chord (its raised ends too), by a bar that leaves a wrong line no
+            # more room than min_agreement does on a straight bed.
+            img_c = small if moved is None else moved[0]
+            bed_c = _closed_bed(img_c, check_thr, interior, grain_px / f)
+            curve_agree = _curve_agreement(s_all, res_all, s_px, r_px,
+                                           bed_c.ravel()[plan.interior_idx[use]])
+            shape_agrees = curve_agree >= closed_agreement_bar(min_agreement)
     ok = bool(
         shape_agrees
         and n_inl >= min_columns
@@ -1350,6 +1375,53 @@ def _brightness_inside_motion(raw, moving, interior, background, plan, grain_px)
         raw, bed_lv, back_lv = -raw, -bed_lv, -back_lv
     thr = 0.5 * (bed_lv + back_lv)
     return raw, thr, member & (raw > thr)
+
+
+#: The dark share of a straight bed's pixels between its grains (the smoothed image under
+#: Otsu's threshold: 15 % in labcam's scenes; the true surface agrees at 0.92 there), which
+#: the line's agreement bar ``min_agreement`` absorbs: half of it, over a half-full drum.
+BED_GAPS = 0.15
+#: The gaps between grains are closed by a disc of this radius, grain diameters, before the
+#: smooth curve of a strongly curved surface is checked (:func:`_closed_bed`): the true curve
+#: of labcam's 8 d bow then agrees at 0.98 (0.83 before closing), a straight one at 0.99.
+CLOSE_GAPS_D = 0.5
+
+
+def closed_agreement_bar(min_agreement: float) -> float:
+    """The agreement a closed bed (:func:`_closed_bed`) must reach against the smooth curve.
+
+    ``min_agreement`` on the line's check leaves ``1 - min_agreement`` of the drum to the
+    bed's gaps (:data:`BED_GAPS` of a half-full bed) and to what is wrong; the gaps closed,
+    what is wrong keeps the same share: ``1 - (1 - min_agreement - BED_GAPS / 2)``, 0.925 for
+    0.85.
+    """
+    return min(1.0, min_agreement + 0.5 * BED_GAPS)
+
+
+def _closed_bed(img: np.ndarray, thr: float, interior: np.ndarray, grain_w: float) -> np.ndarray:
+    """The bed (``img > thr`` inside ``interior``) with its gaps between grains closed by a
+    disc of :data:`CLOSE_GAPS_D` grain diameters (``grain_w``: grain diameter, working px)."""
+    r = max(1, int(round(CLOSE_GAPS_D * grain_w)))
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    bed = ((img > thr) & interior).astype(np.uint8)
+    return cv2.morphologyEx(bed, cv2.MORPH_CLOSE, disc).view(bool) & interior
+
+
+def _bottom_is_dark(bottom: np.ndarray, inside: np.ndarray, thr: float) -> bool:
+    """Whether the drum's lowest cap (always bed) is dark: the bed is then the dark part.
+
+    Less than half of the cap above the threshold says so, unless the cap is still brighter
+    than the drum's interior as a whole: a loose bright bed (the raised ends of a strongly
+    bowed surface drawn with its rows fanned out, 30 % of its pixels dark between the grains)
+    leaves about half of its cap under Otsu's threshold (0.49 in frame 1 of
+    tests/test_surface_scenes.py's steep bow, taken for a dark bed before), but its cap is
+    brighter than the interior, where the empty drum lowers the share (0.40 there); a dark
+    bed's cap holds only the light between its grains, less than the interior's empty half.
+    """
+    frac_bottom = np.count_nonzero(bottom > thr) / len(bottom)
+    if frac_bottom >= 0.5:
+        return False
+    return frac_bottom < np.count_nonzero(inside > thr) / max(len(inside), 1)
 
 
 def _excluded_work(mask: np.ndarray, plan: _Plan, shape) -> np.ndarray:
