@@ -477,17 +477,12 @@ def _roughness(
     return rms, float(np.partition(rk, k_env)[k_env] - top.mean())
 
 
-def _curve_agreement(s_pts, r_pts, s_px, r_px, is_bed, deg: int = 3) -> float:
-    """Fraction of the drum where "bed" and "below the interface's smooth curve" agree.
-
-    ``s_pts, r_pts``: the interface points (position along the line, distance below it);
-    ``s_px, r_px``: the same coordinates of the interior pixels, ``is_bed`` their bed test. The
-    curve is the Tukey-reweighted cubic of :func:`_roughness`, held constant beyond the
-    points' ends (the chord ends curl against the wall; extrapolating a cubic there would not).
-    """
+def _smooth_cubic(s_pts, r_pts, deg: int = 3):
+    """The Tukey-reweighted cubic of :func:`_roughness` through ``r_pts(s_pts)``: ``(p, xm,
+    xs)``, evaluated as ``_polyval3(p, (s - xm) / xs)``; None with too few points."""
     n_min = 2 * (deg + 1)
     if len(s_pts) < n_min:
-        return 0.0
+        return None
     xm, xs = float(_sum(s_pts) / len(s_pts)), float(s_pts.max() - s_pts.min()) or 1.0
     xn = (s_pts - xm) / xs
     V = _vander(xn, deg + 1)
@@ -496,10 +491,38 @@ def _curve_agreement(s_pts, r_pts, s_px, r_px, is_bed, deg: int = 3) -> float:
         p = _polyfit(xn, r_pts, deg, w, V)
         w = _tukey(r_pts - _polyval3(p, xn))
         if np.count_nonzero(w) < n_min:
-            return 0.0
+            return None
+    return p, xm, xs
+
+
+def _curve_agreement(s_pts, r_pts, s_px, r_px, is_bed, deg: int = 3) -> float:
+    """Fraction of the drum where "bed" and "below the interface's smooth curve" agree.
+
+    ``s_pts, r_pts``: the interface points (position along the line, distance below it);
+    ``s_px, r_px``: the same coordinates of the interior pixels, ``is_bed`` their bed test. The
+    curve is the Tukey-reweighted cubic of :func:`_roughness`, held constant beyond the
+    points' ends (the chord ends curl against the wall; extrapolating a cubic there would not).
+    """
+    cubic = _smooth_cubic(s_pts, r_pts, deg)
+    if cubic is None:
+        return 0.0
+    p, xm, xs = cubic
     sp = (np.clip(s_px, s_pts.min(), s_pts.max()) - xm) / xs
     below = r_px > _polyval3(p, sp)
     return float(np.count_nonzero(below == is_bed) / max(len(is_bed), 1))
+
+
+def _curve_depth(s_pts, r_pts, n_samples: int = 64) -> float:
+    """How far the smooth curve of the interface (:func:`_smooth_cubic`) leaves its own
+    least-squares line over the points' span, units of ``r_pts`` (0 with too few points)."""
+    cubic = _smooth_cubic(s_pts, r_pts)
+    if cubic is None:
+        return 0.0
+    p, xm, span = cubic
+    lo = (float(s_pts.min()) - xm) / span  # the normalised points span [lo, lo + 1]
+    xs = np.linspace(lo, lo + 1.0, n_samples)
+    curve = _polyval3(p, xs)
+    return float(np.abs(curve - np.polyval(np.polyfit(xs, curve, 1), xs)).max())
 
 
 #: Interface points left out by the robust line that stand more than this many grain
@@ -1242,13 +1265,16 @@ def detect_surface(
         s_px, r_px = (u_p + b * (w_p - a)) / norm, (w_p - (a + b * u_p)) / norm
         curve_agree = _curve_agreement(s_all[central], res, s_px, r_px, check_vals > check_thr)
         shape_agrees = curve_agree >= min_agreement
-        if not shape_agrees:
+        if not shape_agrees and _curve_depth(s_all[central], res) > CLOSED_MIN_DEPTH_D * grain_px:
             # A strongly bowed surface (8 d in tests/test_surface_scenes.py's steep bow) is
             # looser where it rises: 30 % of its bed dark between the grains, against 15 % on
             # a straight one, and even its true curve agrees at 0.83 only. Judged as a person
             # sees it: the bed's gaps closed at the grain scale, against the smooth curve of
             # the whole chord (its raised ends too), by a bar that leaves a wrong line no
-            # more room than min_agreement does on a straight bed.
+            # more room than min_agreement does on a straight bed. Only where the curve is
+            # deep on the drum's scale (CLOSED_MIN_DEPTH_D): the cubic absorbs the line's
+            # tilt, so this check does not test theta, and a mildly curved bed that fails the
+            # raw check is one the brightness does not show.
             img_c = small if moved is None else moved[0]
             bed_c = _closed_bed(img_c, check_thr, interior, grain_px / f)
             curve_agree = _curve_agreement(s_all, res_all, s_px, r_px,
@@ -1385,6 +1411,14 @@ BED_GAPS = 0.15
 #: smooth curve of a strongly curved surface is checked (:func:`_closed_bed`): the true curve
 #: of labcam's 8 d bow then agrees at 0.98 (0.83 before closing), a straight one at 0.99.
 CLOSE_GAPS_D = 0.5
+#: ... and only on a surface curved on the drum's scale: its smooth curve over the central
+#: chord (:func:`_curve_depth`) more than this many grain diameters off its own line. The
+#: loose bed the closed check forgives is that of rows fanned out by a strong bow (labcam's
+#: 8 d bow: 2.6-4.1 d in every frame of tests/test_surface_scenes.py's steep bows); on a mildly
+#: curved surface a bed that fails the raw check is one the brightness does not show (random
+#: scene 018, colour, blur and noise on a 1.55 d bow: 0.2-0.8 d; closed, wrong lines agreed at
+#: 0.95, 5-10 deg off in 7 of 60 frames, the run's theta -1.52 -> -2.81 deg).
+CLOSED_MIN_DEPTH_D = 1.5
 
 
 def closed_agreement_bar(min_agreement: float) -> float:
