@@ -1265,14 +1265,15 @@ def detect_surface(
         s_px, r_px = (u_p + b * (w_p - a)) / norm, (w_p - (a + b * u_p)) / norm
         curve_agree = _curve_agreement(s_all[central], res, s_px, r_px, check_vals > check_thr)
         shape_agrees = curve_agree >= min_agreement
-        if not shape_agrees and _curve_depth(s_all[central], res) > CLOSED_MIN_DEPTH_D * grain_px:
+        if not shape_agrees and _curve_depth(s_all[central], res) > max(
+                CLOSED_MIN_DEPTH_D * grain_px, CLOSED_MIN_DEPTH_ROUGHNESS * rough):
             # A strongly bowed surface (8 d in tests/test_surface_scenes.py's steep bow) is
             # looser where it rises: 30 % of its bed dark between the grains, against 15 % on
             # a straight one, and even its true curve agrees at 0.83 only. Judged as a person
             # sees it: the bed's gaps closed at the grain scale, against the smooth curve of
             # the whole chord (its raised ends too), by a bar that leaves a wrong line no
             # more room than min_agreement does on a straight bed. Only where the curve is
-            # deep on the drum's scale (CLOSED_MIN_DEPTH_D): the cubic absorbs the line's
+            # deep on the drum's scale and beyond its roughness: the cubic absorbs the line's
             # tilt, so this check does not test theta, and a mildly curved bed that fails the
             # raw check is one the brightness does not show.
             img_c = small if moved is None else moved[0]
@@ -1419,6 +1420,11 @@ CLOSE_GAPS_D = 0.5
 #: scene 018, colour, blur and noise on a 1.55 d bow: 0.2-0.8 d; closed, wrong lines agreed at
 #: 0.95, 5-10 deg off in 7 of 60 frames, the run's theta -1.52 -> -2.81 deg).
 CLOSED_MIN_DEPTH_D = 1.5
+#: ... and more than this many times the interface's roughness about that curve (a straight
+#: interface's cubic wanders by up to ~2.5 x its roughness, :data:`S_CHORD_ROUGHNESS`): the
+#: steep bows 5.9-31; random scene 017, flat, small grains and holes in its top row, 1.8 d at
+#: 2.4 x in its frame 13, where the closed check took a line 3.0 deg off (surface_jumps).
+CLOSED_MIN_DEPTH_ROUGHNESS = 4.0
 
 
 def closed_agreement_bar(min_agreement: float) -> float:
