@@ -477,17 +477,12 @@ def _roughness(
     return rms, float(np.partition(rk, k_env)[k_env] - top.mean())
 
 
-def _curve_agreement(s_pts, r_pts, s_px, r_px, is_bed, deg: int = 3) -> float:
-    """Fraction of the drum where "bed" and "below the interface's smooth curve" agree.
-
-    ``s_pts, r_pts``: the interface points (position along the line, distance below it);
-    ``s_px, r_px``: the same coordinates of the interior pixels, ``is_bed`` their bed test. The
-    curve is the Tukey-reweighted cubic of :func:`_roughness`, held constant beyond the
-    points' ends (the chord ends curl against the wall; extrapolating a cubic there would not).
-    """
+def _smooth_cubic(s_pts, r_pts, deg: int = 3):
+    """The Tukey-reweighted cubic of :func:`_roughness` through ``r_pts(s_pts)``: ``(p, xm,
+    xs)``, evaluated as ``_polyval3(p, (s - xm) / xs)``; None with too few points."""
     n_min = 2 * (deg + 1)
     if len(s_pts) < n_min:
-        return 0.0
+        return None
     xm, xs = float(_sum(s_pts) / len(s_pts)), float(s_pts.max() - s_pts.min()) or 1.0
     xn = (s_pts - xm) / xs
     V = _vander(xn, deg + 1)
@@ -496,10 +491,38 @@ def _curve_agreement(s_pts, r_pts, s_px, r_px, is_bed, deg: int = 3) -> float:
         p = _polyfit(xn, r_pts, deg, w, V)
         w = _tukey(r_pts - _polyval3(p, xn))
         if np.count_nonzero(w) < n_min:
-            return 0.0
+            return None
+    return p, xm, xs
+
+
+def _curve_agreement(s_pts, r_pts, s_px, r_px, is_bed, deg: int = 3) -> float:
+    """Fraction of the drum where "bed" and "below the interface's smooth curve" agree.
+
+    ``s_pts, r_pts``: the interface points (position along the line, distance below it);
+    ``s_px, r_px``: the same coordinates of the interior pixels, ``is_bed`` their bed test. The
+    curve is the Tukey-reweighted cubic of :func:`_roughness`, held constant beyond the
+    points' ends (the chord ends curl against the wall; extrapolating a cubic there would not).
+    """
+    cubic = _smooth_cubic(s_pts, r_pts, deg)
+    if cubic is None:
+        return 0.0
+    p, xm, xs = cubic
     sp = (np.clip(s_px, s_pts.min(), s_pts.max()) - xm) / xs
     below = r_px > _polyval3(p, sp)
     return float(np.count_nonzero(below == is_bed) / max(len(is_bed), 1))
+
+
+def _curve_depth(s_pts, r_pts, n_samples: int = 64) -> float:
+    """How far the smooth curve of the interface (:func:`_smooth_cubic`) leaves its own
+    least-squares line over the points' span, units of ``r_pts`` (0 with too few points)."""
+    cubic = _smooth_cubic(s_pts, r_pts)
+    if cubic is None:
+        return 0.0
+    p, xm, span = cubic
+    lo = (float(s_pts.min()) - xm) / span  # the normalised points span [lo, lo + 1]
+    xs = np.linspace(lo, lo + 1.0, n_samples)
+    curve = _polyval3(p, xs)
+    return float(np.abs(curve - np.polyval(np.polyfit(xs, curve, 1), xs)).max())
 
 
 #: Interface points left out by the robust line that stand more than this many grain
@@ -509,6 +532,12 @@ def _curve_agreement(s_pts, r_pts, s_px, r_px, is_bed, deg: int = 3) -> float:
 #: frames of random scene 023 (an S of 0.46 d and a bow of 0.75 d under rows 1.12 d apart:
 #: one grain raised at the chord's uphill end, theta -1.2 deg) and in 8 of 12 of scene 020.
 ABOVE_LINE_D = 0.5
+
+#: Interface points within this many grain diameters of the strip band's edge are taken as
+#: cut by it; when more than :data:`BAND_EDGE_SHARE` of them are, the strip is sampled again
+#: in a band twice as wide (a strongly bowed surface: :func:`detect_surface`, step 4).
+BAND_EDGE_D = 0.5
+BAND_EDGE_SHARE = 0.02
 
 #: An interface whose smooth curve leaves its chord line by more than this many grain
 #: diameters (within the central chord) is curved: its chord is then the least-squares line
@@ -1050,11 +1079,8 @@ def detect_surface(
         raise ValueError(f"bed must be auto, bright or dark, got {bed!r}")
     if background is not None:
         bed = "bright"
-    dark = bed == "dark" or (
-        bed == "auto"
-        and len(bottom_idx)
-        and np.count_nonzero(small.ravel()[bottom_idx] > thr) / len(bottom_idx) < 0.5
-    )
+    dark = bed == "dark" or (bed == "auto" and len(bottom_idx) and _bottom_is_dark(
+        small.ravel()[bottom_idx], inside, thr))
     if dark:  # a dark bed on a bright drum: flip the intensities, the rest is the same
         small, inside, thr = -small, -inside, -thr
     bed_mask = ((small > thr) & interior).astype(np.uint8)
@@ -1121,6 +1147,17 @@ def detect_surface(
         small, bed_mask, plan, thr, F, t, n, half, band, float(f), 0.5 * f, grain_px, excl,
         edge_fraction,
     )
+    if len(u) and band < plan.r_in_px and np.count_nonzero(
+            np.abs(v) > band - BAND_EDGE_D * grain_px) > BAND_EDGE_SHARE * len(u):
+        # a surface bowed beyond the band (its raised ends 5 d above the first line in the
+        # steep bow of tests/test_surface_scenes.py) is cut at the band's edge and loses its
+        # ends: sampled again in a band twice as wide (only then: a straight surface stays
+        # within a few grains of its first line)
+        band = min(2.0 * band, plan.r_in_px)
+        u, v, edges = _strip_interface(
+            small, bed_mask, plan, thr, F, t, n, half, band, float(f), 0.5 * f, grain_px,
+            excl, edge_fraction,
+        )
     if len(u) < min_columns:
         return SurfaceLine(**_NO_LINE)
     wdown = -v  # distance below the first line: the fit code counts "down" positive
@@ -1225,10 +1262,25 @@ def detect_surface(
         X_in, Y_in = plan.interior_X[use], plan.interior_Y[use]
         u_p = (X_in - F[0]) * t[0] + (Y_in - F[1]) * t[1]
         w_p = -((X_in - F[0]) * n[0] + (Y_in - F[1]) * n[1])
-        curve_agree = _curve_agreement(
-            s_all[central], res, (u_p + b * (w_p - a)) / norm, (w_p - (a + b * u_p)) / norm,
-            check_vals > check_thr)
+        s_px, r_px = (u_p + b * (w_p - a)) / norm, (w_p - (a + b * u_p)) / norm
+        curve_agree = _curve_agreement(s_all[central], res, s_px, r_px, check_vals > check_thr)
         shape_agrees = curve_agree >= min_agreement
+        if not shape_agrees and _curve_depth(s_all[central], res) > max(
+                CLOSED_MIN_DEPTH_D * grain_px, CLOSED_MIN_DEPTH_ROUGHNESS * rough):
+            # A strongly bowed surface (8 d in tests/test_surface_scenes.py's steep bow) is
+            # looser where it rises: 30 % of its bed dark between the grains, against 15 % on
+            # a straight one, and even its true curve agrees at 0.83 only. Judged as a person
+            # sees it: the bed's gaps closed at the grain scale, against the smooth curve of
+            # the whole chord (its raised ends too), by a bar that leaves a wrong line no
+            # more room than min_agreement does on a straight bed. Only where the curve is
+            # deep on the drum's scale and beyond its roughness: the cubic absorbs the line's
+            # tilt, so this check does not test theta, and a mildly curved bed that fails the
+            # raw check is one the brightness does not show.
+            img_c = small if moved is None else moved[0]
+            bed_c = _closed_bed(img_c, check_thr, interior, grain_px / f)
+            curve_agree = _curve_agreement(s_all, res_all, s_px, r_px,
+                                           bed_c.ravel()[plan.interior_idx[use]])
+            shape_agrees = curve_agree >= closed_agreement_bar(min_agreement)
     ok = bool(
         shape_agrees
         and n_inl >= min_columns
@@ -1350,6 +1402,66 @@ def _brightness_inside_motion(raw, moving, interior, background, plan, grain_px)
         raw, bed_lv, back_lv = -raw, -bed_lv, -back_lv
     thr = 0.5 * (bed_lv + back_lv)
     return raw, thr, member & (raw > thr)
+
+
+#: The dark share of a straight bed's pixels between its grains (the smoothed image under
+#: Otsu's threshold: 15 % in labcam's scenes; the true surface agrees at 0.92 there), which
+#: the line's agreement bar ``min_agreement`` absorbs: half of it, over a half-full drum.
+BED_GAPS = 0.15
+#: The gaps between grains are closed by a disc of this radius, grain diameters, before the
+#: smooth curve of a strongly curved surface is checked (:func:`_closed_bed`): the true curve
+#: of labcam's 8 d bow then agrees at 0.98 (0.83 before closing), a straight one at 0.99.
+CLOSE_GAPS_D = 0.5
+#: ... and only on a surface curved on the drum's scale: its smooth curve over the central
+#: chord (:func:`_curve_depth`) more than this many grain diameters off its own line. The
+#: loose bed the closed check forgives is that of rows fanned out by a strong bow (labcam's
+#: 8 d bow: 2.6-4.1 d in every frame of tests/test_surface_scenes.py's steep bows); on a mildly
+#: curved surface a bed that fails the raw check is one the brightness does not show (random
+#: scene 018, colour, blur and noise on a 1.55 d bow: 0.2-0.8 d; closed, wrong lines agreed at
+#: 0.95, 5-10 deg off in 7 of 60 frames, the run's theta -1.52 -> -2.81 deg).
+CLOSED_MIN_DEPTH_D = 1.5
+#: ... and more than this many times the interface's roughness about that curve (a straight
+#: interface's cubic wanders by up to ~2.5 x its roughness, :data:`S_CHORD_ROUGHNESS`): the
+#: steep bows 5.9-31; random scene 017, flat, small grains and holes in its top row, 1.8 d at
+#: 2.4 x in its frame 13, where the closed check took a line 3.0 deg off (surface_jumps).
+CLOSED_MIN_DEPTH_ROUGHNESS = 4.0
+
+
+def closed_agreement_bar(min_agreement: float) -> float:
+    """The agreement a closed bed (:func:`_closed_bed`) must reach against the smooth curve.
+
+    ``min_agreement`` on the line's check leaves ``1 - min_agreement`` of the drum to the
+    bed's gaps (:data:`BED_GAPS` of a half-full bed) and to what is wrong; the gaps closed,
+    what is wrong keeps the same share: ``1 - (1 - min_agreement - BED_GAPS / 2)``, 0.925 for
+    0.85.
+    """
+    return min(1.0, min_agreement + 0.5 * BED_GAPS)
+
+
+def _closed_bed(img: np.ndarray, thr: float, interior: np.ndarray, grain_w: float) -> np.ndarray:
+    """The bed (``img > thr`` inside ``interior``) with its gaps between grains closed by a
+    disc of :data:`CLOSE_GAPS_D` grain diameters (``grain_w``: grain diameter, working px)."""
+    r = max(1, int(round(CLOSE_GAPS_D * grain_w)))
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    bed = ((img > thr) & interior).astype(np.uint8)
+    return cv2.morphologyEx(bed, cv2.MORPH_CLOSE, disc).view(bool) & interior
+
+
+def _bottom_is_dark(bottom: np.ndarray, inside: np.ndarray, thr: float) -> bool:
+    """Whether the drum's lowest cap (always bed) is dark: the bed is then the dark part.
+
+    Less than half of the cap above the threshold says so, unless the cap is still brighter
+    than the drum's interior as a whole: a loose bright bed (the raised ends of a strongly
+    bowed surface drawn with its rows fanned out, 30 % of its pixels dark between the grains)
+    leaves about half of its cap under Otsu's threshold (0.49 in frame 1 of
+    tests/test_surface_scenes.py's steep bow, taken for a dark bed before), but its cap is
+    brighter than the interior, where the empty drum lowers the share (0.40 there); a dark
+    bed's cap holds only the light between its grains, less than the interior's empty half.
+    """
+    frac_bottom = np.count_nonzero(bottom > thr) / len(bottom)
+    if frac_bottom >= 0.5:
+        return False
+    return frac_bottom < np.count_nonzero(inside > thr) / max(len(inside), 1)
 
 
 def _excluded_work(mask: np.ndarray, plan: _Plan, shape) -> np.ndarray:
