@@ -14,7 +14,7 @@ Usage::
 ``--random`` runs the random stressor suite instead (issue #19: every stressor drawn at once,
 30 fixed seeds for ``fast``, 200 for ``slow``), writes ``bench/robustness_random.json`` and the
 section "Random scenes" of ``bench/robustness.md`` (the one-at-a-time table is kept from
-``bench/robustness.json``).
+``bench/robustness.json``); ``slow`` writes ``bench/robustness_random_slow.json`` and ``.md``.
 
 ``--workdir`` (default ``bench/out/robustness``, git-ignored) holds one folder per case: the
 video and its truth under ``video/``, the calibration ``cal.toml`` and the outputs ``out/``.
@@ -167,7 +167,11 @@ def main(argv=None) -> int:
     ap.add_argument("--random", choices=["fast", "slow"],
                     help="run the random stressor suite (30 or 200 fixed seeds) instead")
     args = ap.parse_args(argv)
-    random_json = args.out.with_name("robustness_random.json")
+    # the slow suite (200 scenes) has its own record files, beside the fast one's section
+    random_json = args.out.with_name("robustness_random.json" if args.random != "slow"
+                                     else "robustness_random_slow.json")
+    if args.random == "slow" and args.out == HERE / "robustness.md":
+        args.out = HERE / "robustness_random_slow.md"
     if args.random:
         t0 = time.perf_counter()
         scenes = RANDOM_FAST if args.random == "fast" else RANDOM_SLOW
@@ -190,8 +194,12 @@ def main(argv=None) -> int:
         note = _stamp(t0, args) + f", `--random {args.random}`."
         random_json.write_text(json.dumps({"note": note, "rows": rows}, indent=1,
                                           default=str) + "\n")
-        text = args.out.read_text() if args.out.exists() else HEADER
-        text = text.split("## Random scenes (issue #19)")[0].rstrip("\n") + "\n\n"
+        if args.random == "slow":
+            text = ("# The random stressor suite, slow (`make test-slow`'s 200 scenes)\n\n"
+                    "The cases, the bars and the verdicts: [robustness.md](robustness.md).\n\n")
+        else:
+            text = args.out.read_text() if args.out.exists() else HEADER
+            text = text.split("## Random scenes (issue #19)")[0].rstrip("\n") + "\n\n"
         args.out.write_text(text + random_section(rows, note))
         sm = random_summary(rows)
         print(f"wrote {args.out}: {sm['within_bars']}/{sm['n']} random scenes within the bars")
