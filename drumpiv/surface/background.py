@@ -42,7 +42,13 @@ import cv2
 import numpy as np
 
 from drumpiv.camera.drum_frame import DrumFrame
-from drumpiv.surface.detect import _excluded_work, _plan, _working_image, detect_surface
+from drumpiv.surface.detect import (
+    _excluded_work,
+    _median_scratch,
+    _plan,
+    _working_image,
+    detect_surface,
+)
 
 __all__ = ["StillBackground", "still_background", "detect_moving_surface",
            "moving_surface_and_refinement", "median_alone_theta_rad", "refinements_kept",
@@ -154,8 +160,8 @@ class StillBackground:
 
 
 def _gain(small: np.ndarray, interior: np.ndarray) -> float:
-    vals = small[interior]
-    return max(float(np.median(vals)), 1e-6) if vals.size else 1.0
+    vals = small[interior]  # a copy: partitioned in place for np.median's number
+    return max(_median_scratch(vals), 1e-6) if vals.size else 1.0
 
 
 def _saturation(dtype) -> float:

@@ -359,6 +359,27 @@ def _median(a: np.ndarray, scratch: bool = False) -> float:
     return float(a[k])
 
 
+def _median_scratch(a: np.ndarray) -> float:
+    """``float(np.median(a))`` of a 1-D float array the caller drops, from one partition in
+    place.
+
+    np.median partitions a copy at the two middle elements and the last (its NaN check), then
+    takes their mean through np.mean: ~57 us on the ~16 000 pixels of a 720p drum's interior,
+    where partitioning at the upper middle alone takes ~12. The lower middle is the largest
+    value below it, the mean of the two is taken in the array's dtype as np.mean takes it
+    (``(a + b) / 2``, exact in halving), and a NaN anywhere (sorted to the upper part) gives
+    NaN as np.median does: the same number.
+    """
+    n = len(a)
+    k = n // 2
+    a.partition(k)
+    if np.isnan(a[k:].max()):
+        return math.nan
+    if n % 2:
+        return float(a[k])
+    return float((a[:k].max() + a[k]) / a.dtype.type(2))
+
+
 def _rms_about_mean(a: np.ndarray) -> float:
     """``sqrt(mean((a - mean(a))**2))``, the same sums as np.mean's, without its wrapper."""
     n = len(a)
@@ -1394,8 +1415,8 @@ def _brightness_inside_motion(raw, moving, interior, background, plan, grain_px)
     empty = interior & ~member & ~background.never_bed
     if np.count_nonzero(moving) < 16 or np.count_nonzero(empty) < 16:
         return None
-    bed_lv = float(np.median(raw[moving]))
-    back_lv = float(np.median(raw[empty]))
+    bed_lv = _median_scratch(raw[moving])  # np.median's number (the gathers are copies)
+    back_lv = _median_scratch(raw[empty])
     if not abs(bed_lv - back_lv) > MIN_LEVEL_STEP * max(abs(bed_lv), abs(back_lv), 1e-9):
         return None
     if bed_lv < back_lv:  # dark grains (a back-lit drum): flip, the rest is the same
