@@ -946,6 +946,57 @@ def _local_at_sigma(s_pos, res, s_sigma, window, upper_fraction, min_points):
     return float(a), float(b), int((w > 0).sum())
 
 
+_NO_BED = object()  # _bed_regions' "no line" (a cached outcome too)
+
+
+def _bed_regions(small, plan, excl, bed, bright):
+    """Steps 1-2 of :func:`detect_surface` on a smoothed working image: Otsu's threshold of the
+    drum's interior, the bed's side, and the bed's regions of more than a few grains.
+
+    Returns ``(small, inside, thr, interior, use, bed_mask)`` (``small``, ``inside`` and
+    ``thr`` negated for a dark bed; ``use`` selects the interior pixels not excluded;
+    ``bright``: the bed is the bright side whatever ``bed`` says, as on what moves), or
+    :data:`_NO_BED` where no line can be found. Its arrays are shared between the detections
+    of one frame: read, never written to.
+    """
+    use = slice(None) if excl is None else ~excl.ravel()[plan.interior_idx]
+    inside = small.ravel()[plan.interior_idx[use]]
+    if inside.size == 0:
+        return _NO_BED
+    lo, hi = float(inside.min()), float(inside.max())
+    if not hi - lo > 1e-6 * max(abs(hi), 1.0):
+        return _NO_BED
+    thr = _otsu(inside, lo=lo, hi=hi)
+    bottom_idx = plan.bottom_idx
+    if excl is not None:
+        bottom_idx = bottom_idx[~excl.ravel()[bottom_idx]]
+    interior = plan.interior if excl is None else plan.interior & ~excl
+    if bed not in ("auto", "bright", "dark"):
+        raise ValueError(f"bed must be auto, bright or dark, got {bed!r}")
+    if bright:
+        bed = "bright"
+    dark = bed == "dark" or (bed == "auto" and len(bottom_idx) and _bottom_is_dark(
+        small.ravel()[bottom_idx], inside, thr))
+    if dark:  # a dark bed on a bright drum: flip the intensities, the rest is the same
+        small, inside, thr = -small, -inside, -thr
+    bed_mask = ((small > thr) & interior).astype(np.uint8)
+    n_lab, labels = cv2.connectedComponents(bed_mask, connectivity=8)
+    if n_lab < 2:
+        return _NO_BED
+    # Grains flying above the surface are not the bed: drop bright regions of less than a few
+    # grains (the bed itself may come in several large pieces where it is loose).
+    if n_lab == 2:  # one region (the usual bed): the largest, always kept; no areas needed
+        bed_mask = bed_mask.view(bool)
+    elif (nb := _load_nb() if USE_NUMBA else None) is not None:
+        bed_mask = nb.keep_regions(labels, n_lab, float(plan.min_area_w))
+    else:
+        area = np.bincount(labels.ravel(), minlength=n_lab)
+        area[0] = 0
+        keep = area >= min(plan.min_area_w, area.max())
+        bed_mask = keep[labels]
+    return small, inside, thr, interior, use, bed_mask
+
+
 def detect_surface(
     frame: np.ndarray,
     drum: DrumFrame,
@@ -1083,42 +1134,19 @@ def detect_surface(
         if sub is None:
             sub = shared[("sub", id(background))] = background.subtract(small, plan.interior)
         raw, small = small, sub
-    excl = None if mask is None else _excluded_work(mask, plan, img.shape)
-    use = slice(None) if excl is None else ~excl.ravel()[plan.interior_idx]
-    inside = small.ravel()[plan.interior_idx[use]]
-    if inside.size == 0:
+    # the excluded grid and the bed's regions, shared too: against the same background the
+    # detection of what moves alone and the refinement inside it start from the same bed
+    excl_key = ("excl", id(mask))
+    if mask is None:
+        excl = None
+    elif (excl := shared.get(excl_key)) is None:
+        excl = shared[excl_key] = _excluded_work(mask, plan, img.shape)
+    bed_key = ("bed", id(background), id(mask), bed)
+    if (front := shared.get(bed_key)) is None:
+        front = shared[bed_key] = _bed_regions(small, plan, excl, bed, background is not None)
+    if front is _NO_BED:
         return SurfaceLine(**_NO_LINE)
-    lo, hi = float(inside.min()), float(inside.max())
-    if not hi - lo > 1e-6 * max(abs(hi), 1.0):
-        return SurfaceLine(**_NO_LINE)
-    thr = _otsu(inside, lo=lo, hi=hi)
-    bottom_idx = plan.bottom_idx
-    if excl is not None:
-        bottom_idx = bottom_idx[~excl.ravel()[bottom_idx]]
-    interior = plan.interior if excl is None else plan.interior & ~excl
-    if bed not in ("auto", "bright", "dark"):
-        raise ValueError(f"bed must be auto, bright or dark, got {bed!r}")
-    if background is not None:
-        bed = "bright"
-    dark = bed == "dark" or (bed == "auto" and len(bottom_idx) and _bottom_is_dark(
-        small.ravel()[bottom_idx], inside, thr))
-    if dark:  # a dark bed on a bright drum: flip the intensities, the rest is the same
-        small, inside, thr = -small, -inside, -thr
-    bed_mask = ((small > thr) & interior).astype(np.uint8)
-    n_lab, labels = cv2.connectedComponents(bed_mask, connectivity=8)
-    if n_lab < 2:
-        return SurfaceLine(**_NO_LINE)
-    # Grains flying above the surface are not the bed: drop bright regions of less than a few
-    # grains (the bed itself may come in several large pieces where it is loose).
-    if n_lab == 2:  # one region (the usual bed): the largest, always kept; no areas needed
-        bed_mask = bed_mask.view(bool)
-    elif (nb := _load_nb() if USE_NUMBA else None) is not None:
-        bed_mask = nb.keep_regions(labels, n_lab, float(plan.min_area_w))
-    else:
-        area = np.bincount(labels.ravel(), minlength=n_lab)
-        area[0] = 0
-        keep = area >= min(plan.min_area_w, area.max())
-        bed_mask = keep[labels]
+    small, inside, thr, interior, use, bed_mask = front
     moved = None
     if raw is not None and refine_brightness:
         # What moves says where the bed is; the frame's own brightness, where it tells the
