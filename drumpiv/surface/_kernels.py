@@ -309,3 +309,51 @@ def first_points(bed, cols, top_w, bottom_w, excl):  # pragma: no cover
         out_t[m] = top
         m += 1
     return out_c[:m], out_t[:m]
+
+
+@numba.njit(cache=True, nogil=True)
+def top_peaks(img_s, state, top, k):  # pragma: no cover
+    """Per column, the highest level of the bed-member pixels (state bit 1) in rows ``top`` to
+    ``top + k - 1`` (cut at the strip's foot), ``-inf`` where there is none: the k x 1
+    dilation anchored at its top of the member pixels (``-inf`` elsewhere), read at ``top``
+    (a maximum: exact in any order)."""
+    n_rows, n_cols = img_s.shape
+    peak = np.empty(n_cols, np.float32)
+    for j in range(n_cols):
+        best = np.float32(-np.inf)
+        for i in range(top[j], min(top[j] + k, n_rows)):
+            if state[i, j] & 2 and img_s[i, j] > best:
+                best = img_s[i, j]
+        peak[j] = best
+    return peak
+
+
+@numba.njit(cache=True, nogil=True)
+def crossings(img_s, top, ok, thr_u, u, v0, step_v):  # pragma: no cover
+    """The interface points ``(u, v)`` of the columns with one (``ok``): where the level
+    crosses the column's threshold between the first bed row ``top`` and the row above, in
+    the float32 steps of detect._crossing (the fraction) and its float64 ones (the height)."""
+    n = 0
+    for j in range(ok.shape[0]):
+        if ok[j]:
+            n += 1
+    out_u = np.empty(n)
+    out_v = np.empty(n)
+    eps = np.float32(1e-9)  # np.maximum(x, 1e-9) on float32: the bound in float32
+    q = 0
+    for j in range(ok.shape[0]):
+        if not ok[j]:
+            continue
+        t = top[j]
+        above, at = img_s[t - 1, j], img_s[t, j]
+        step = at - above
+        den = eps if step < eps else step  # np.maximum (a NaN stays)
+        frac = (at - thr_u[j]) / den
+        if frac < np.float32(0.0):  # np.clip(frac, 0, 1)
+            frac = np.float32(0.0)
+        elif frac > np.float32(1.0):
+            frac = np.float32(1.0)
+        out_u[q] = u[j]
+        out_v[q] = v0 - step_v * (np.float64(t) - np.float64(frac))
+        q += 1
+    return out_u, out_v

@@ -659,24 +659,48 @@ def _upper_line(x: np.ndarray, y: np.ndarray, w: np.ndarray, keep: float, a, b, 
     return a, b
 
 
-def _threshold_from_sums(ne, nb, se, sb, thr, grain_px, step):
-    """The per-column threshold from the per-column sums (see :func:`_local_threshold`)."""
+def _along_width(grain_px, step):
+    """Columns (odd) the per-column levels are smoothed over along the surface: ~8 grains."""
+    return max(3, int(round(8.0 * grain_px / step)) | 1)
+
+
+def _level_along(s, n, m, fallback):
+    """The mean level of the pixels counted in ``n`` (their sum ``s``) per column, over ``m``
+    columns about it (``np.convolve``'s "same"); ``fallback`` where none is."""
+    kern = np.ones(m)
+    cs, cn = np.convolve(s, kern, "same"), np.convolve(n, kern, "same")
+    return np.where(cn > 0, cs / np.maximum(cn, 1), fallback)
+
+
+def _empty_level(ne, se, m):
+    """The empty drum's level per column (:func:`_level_along` of its pixels, the global mean
+    where none is near), as :func:`_threshold_from_sums` and :func:`_edge_threshold` take it
+    over ``m`` columns; None if no column has an empty-drum pixel."""
+    if ne.sum() == 0:
+        return None
+    return _level_along(se, ne, m, se.sum() / ne.sum())
+
+
+def _threshold_from_sums(ne, nb, se, sb, thr, grain_px, step, empty=None):
+    """The per-column threshold from the per-column sums (see :func:`_local_threshold`).
+
+    ``empty``: the empty drum's level per column (:func:`_empty_level` over
+    :func:`_along_width` columns) if the caller has it already (the same array).
+    """
     if ne.sum() == 0 or nb.sum() == 0:
         return None
     e_g, b_g = se.sum() / ne.sum(), sb.sum() / nb.sum()
     if not b_g > e_g:
         return None
     rho = (thr - e_g) / (b_g - e_g)
-    m = max(3, int(round(8.0 * grain_px / step)) | 1)
-    kern = np.ones(m)
-    cse, cne = np.convolve(se, kern, "same"), np.convolve(ne, kern, "same")
-    csb, cnb = np.convolve(sb, kern, "same"), np.convolve(nb, kern, "same")
-    e = np.where(cne > 0, cse / np.maximum(cne, 1), e_g)
-    b = np.where(cnb > 0, csb / np.maximum(cnb, 1), b_g)
+    m = _along_width(grain_px, step)
+    e = _level_along(se, ne, m, e_g) if empty is None else empty
+    b = _level_along(sb, nb, m, b_g)
     return (e + rho * (b - e)).astype(np.float32)
 
 
-def _edge_threshold(img_s, member, top, ok, ne, se, thr_u, k, grain_px, step, edge_fraction):
+def _edge_threshold(img_s, member, top, ok, ne, se, thr_u, k, grain_px, step, edge_fraction,
+                    empty=None, peak=None):
     """A threshold per strip column at ``edge_fraction`` of the way from the empty drum's level
     to the peak of that column's own top grain.
 
@@ -695,22 +719,28 @@ def _edge_threshold(img_s, member, top, ok, ne, se, thr_u, k, grain_px, step, ed
     smoothed level of the ``k`` bed-member rows from there. ``ne`` and ``se`` are the columns'
     empty-drum pixel counts and sums, smoothed along the surface over ~8 grains as in
     :func:`_threshold_from_sums`. None if no column has an empty-drum level.
+
+    ``empty``: the empty drum's level per column over :func:`_along_width` columns
+    (:func:`_empty_level`), taken where this function smooths over as many (all but a chord
+    shorter than that); ``peak``: each column's peak, if the caller has them (the compiled
+    scans: ``member`` is then not read).
     """
     if ne.sum() == 0:
         return None
-    m = max(3, int(round(8.0 * grain_px / step)) | 1)
-    m = min(m, (len(se) - 1) | 1)  # "same" is as long as the longer of the two (a short chord)
-    kern = np.ones(m)
-    cse, cne = np.convolve(se, kern, "same"), np.convolve(ne, kern, "same")
-    empty = np.where(cne > 0, cse / np.maximum(cne, 1), se.sum() / ne.sum())
+    m_along = _along_width(grain_px, step)
+    # "same" is as long as the longer of the two (a short chord)
+    m = min(m_along, (len(se) - 1) | 1)
+    if empty is None or m != m_along:
+        empty = _level_along(se, ne, m, se.sum() / ne.sum())
     n_cols = img_s.shape[1]
-    # the highest bed level of rows top .. top + k - 1 (cut at the strip's foot): a k x 1
-    # dilation anchored at its top, read at the top rows (a k x n_cols fancy-index gather
-    # took 0.15 ms of the 720p frame, this 0.02)
-    masked = np.where(member, img_s, np.float32(-np.inf))
-    win = cv2.dilate(masked, np.ones((k, 1), np.uint8), anchor=(0, 0),
-                     borderType=cv2.BORDER_CONSTANT, borderValue=-np.inf)
-    peak = win[top, np.arange(n_cols)]
+    if peak is None:
+        # the highest bed level of rows top .. top + k - 1 (cut at the strip's foot): a k x 1
+        # dilation anchored at its top, read at the top rows (a k x n_cols fancy-index gather
+        # took 0.15 ms of the 720p frame, this 0.02)
+        masked = np.where(member, img_s, np.float32(-np.inf))
+        win = cv2.dilate(masked, np.ones((k, 1), np.uint8), anchor=(0, 0),
+                         borderType=cv2.BORDER_CONSTANT, borderValue=-np.inf)
+        peak = win[top, np.arange(n_cols)]
     edge = empty + edge_fraction * (peak - empty)
     # _threshold_from_sums's thr_u is longer than the strip where its kernel is (a short
     # chord: np.convolve's "same"); the scans read its first n_cols values
@@ -806,9 +836,9 @@ def _strip_interface(
     )
     u = -half + step * np.arange(n_cols)
     v = band - step_v * np.arange(n_rows)
-    kernels = _kernels() if USE_NUMBA else None
-    if kernels is not None:
-        scan, rescan = kernels[:2]
+    compiled = _load_nb() if USE_NUMBA else None
+    if compiled is not None:
+        scan, rescan = compiled.scan, compiled.rescan
         if excl is not None:
             excl_s = cv2.warpAffine(
                 excl.astype(np.float32), M, (n_cols, n_rows), flags=flags, borderValue=0.0
@@ -820,17 +850,22 @@ def _strip_interface(
             img_s, bed_s, excl_s, F[0] + u * t[0], F[1] + u * t[1], v * n[0], v * n[1],
             plan.r_in_px**2, np.float32(thr), k,
         )
-        thr_u = _threshold_from_sums(ne, nb, se, sb, thr, grain_px, step)
+        # the empty drum's level along the surface, once for the threshold and the edges
+        empty = _empty_level(ne, se, _along_width(grain_px, step))
+        thr_u = _threshold_from_sums(ne, nb, se, sb, thr, grain_px, step, empty)
         if thr_u is None:
             thr_u = np.full(n_cols, thr, dtype=np.float32)
         top, ok = rescan(img_s, state, thr_u)
+        v0 = float(v[0])
         edges = None
         if edge_fraction is not None:
-            thr_e = _edge_threshold(img_s, (state & 2) != 0, top, ok, ne, se, thr_u, k,
-                                    grain_px, step, edge_fraction)
+            thr_e = _edge_threshold(img_s, None, top, ok, ne, se, thr_u, k, grain_px, step,
+                                    edge_fraction, empty, compiled.top_peaks(img_s, state, top, k))
             if thr_e is not None:
-                edges = _points(u, v[0], step_v, img_s, *rescan(img_s, state, thr_e), thr_e)
-        return (*_points(u, v[0], step_v, img_s, top, ok, thr_u), edges)
+                edges = compiled.crossings(img_s, *rescan(img_s, state, thr_e), thr_e, u, v0,
+                                           float(step_v))
+        # the points as _points gives them (compiled: the same float32 and float64 steps)
+        return (*compiled.crossings(img_s, top, ok, thr_u, u, v0, float(step_v)), edges)
     # interior of the drum on the strip (analytic: the rim band is never bed nor empty)
     # (the same operations as (F0 + u t0 + v n0)**2 + (F1 + u t1 + v n1)**2, in place)
     rx = (v * n[0])[:, None] + (F[0] + u * t[0])
