@@ -495,7 +495,7 @@ def _roughness(
     k_up = min(int(upper * len(rk)), len(rk) - 1)
     top = rk[rk <= np.partition(rk, k_up)[k_up]]
     k_env = int(envelope * (len(rk) - 1))
-    return rms, float(np.partition(rk, k_env)[k_env] - top.mean())
+    return rms, float(np.partition(rk, k_env)[k_env] - _sum(top) / len(top))  # top.mean()
 
 
 def _smooth_cubic(s_pts, r_pts, deg: int = 3):
@@ -597,7 +597,8 @@ def _chord_of_curve(u, w, a, b, min_dev_px: float, n_samples: int = 64):
         mean_all = np.bincount(k, weights=r0, minlength=8) / c
         mid = (np.bincount(k, weights=u, minlength=8) / c)[has]
         mean = mean_all[has]
-        dm, dr = mid - mid.mean(), mean - mean.mean()
+        # the means as ndarray.mean sums them (np.add.reduce over n), without its wrapper
+        dm, dr = mid - _sum(mid) / len(mid), mean - _sum(mean) / len(mean)
         slope = float(dm @ dr) / max(float(dm @ dm), 1e-300)
         dev_b = float(np.abs(dr - slope * dm).max())
         within = r0 - mean_all[k]
