@@ -357,3 +357,45 @@ def crossings(img_s, top, ok, thr_u, u, v0, step_v):  # pragma: no cover
         out_v[q] = v0 - step_v * (np.float64(t) - np.float64(frac))
         q += 1
     return out_u, out_v
+
+
+@numba.njit(cache=True, nogil=True)
+def cubic_tukey(p, x, y, c_tukey):  # pragma: no cover
+    """One reweighting of detect._roughness: the residuals ``y - _polyval3(p, x)`` (its Horner
+    steps, in its order: no fused multiply-add without fastmath), their Tukey weights
+    (:func:`tukey`) and how many are nonzero: ``(r, w, n_nonzero)``."""
+    n = x.shape[0]
+    r = np.empty(n)
+    p0, p1, p2, p3 = p[0], p[1], p[2], p[3]
+    for i in range(n):
+        t = p0 * x[i] + p1
+        t = t * x[i]
+        t = t + p2
+        t = t * x[i]
+        t = t + p3
+        r[i] = y[i] - t
+    w = tukey(r, c_tukey)
+    m = 0
+    for i in range(n):
+        if w[i] != 0:
+            m += 1
+    return r, w, m
+
+
+@numba.njit(cache=True, nogil=True)
+def rough_tail(r, w, upper, envelope):  # pragma: no cover
+    """The end of detect._roughness on the kept residuals ``r[w > 0]``: ``(ok, rms, offset)``,
+    the rms about their mean (:func:`psum`'s sums, as np.add.reduce) and the envelope offset
+    (the partitions' order statistics: the same values); not ok with a NaN (np.partition's
+    NaN order is numpy's to keep)."""
+    rk = r[w > 0]
+    n = rk.shape[0]
+    for i in range(n):
+        if np.isnan(rk[i]):
+            return False, 0.0, 0.0
+    d = rk - psum(rk) / n
+    rms = np.sqrt(psum(d * d) / n)
+    k_up = min(int(upper * n), n - 1)
+    top = rk[rk <= np.partition(rk, k_up)[k_up]]
+    k_env = int(envelope * (n - 1))
+    return True, rms, np.partition(rk, k_env)[k_env] - psum(top) / top.shape[0]

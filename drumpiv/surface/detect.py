@@ -27,6 +27,12 @@ import numpy as np
 from drumpiv.camera.drum_frame import SURFACE_CHORD_FRACTION, DrumFrame, rotation_from_rise
 from drumpiv.errors import InputError
 
+try:  # np.linalg.solve's gufunc for one right-hand side (_polyfit)
+    from numpy.linalg._umath_linalg import solve1 as _solve1
+except ImportError:  # pragma: no cover - a numpy without it: the public function
+    def _solve1(a, b, signature=None):
+        return np.linalg.solve(a, b)
+
 __all__ = [
     "SurfaceLine",
     "detect_surface",
@@ -449,7 +455,16 @@ def _polyfit(
     if V is None:
         V = _vander(x, deg + 1)
     Vw = V if w is None else V * w[:, None]
-    return np.linalg.solve(Vw.T @ V, Vw.T @ y)
+    A, rhs = Vw.T @ V, Vw.T @ y
+    # np.linalg.solve's own gufunc (LAPACK gesv: the same numbers) without its wrapper's
+    # checks and type promotion, ~1.7 of its ~3.6 us, eight times a frame. A singular system
+    # gives NaN (its invalid-value flag silenced here) and is solved again by np.linalg.solve,
+    # which raises LinAlgError as it always did; a NaN in the data gives NaN either way.
+    with np.errstate(invalid="ignore"):
+        p = _solve1(A, rhs, signature="dd->d")
+    if not np.isfinite(p).all():
+        return np.linalg.solve(A, rhs)
+    return p
 
 
 def _polyval3(p: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -482,12 +497,26 @@ def _roughness(
     xn = (x - xm) / xs  # conditioning
     w = None  # unit weights: V * 1 is V
     V = _vander(xn, deg + 1)
-    for _ in range(3):
-        p = _polyfit(xn, y, deg, w, V)
-        r = y - (_polyval3(p, xn) if deg == 3 else np.polyval(p, xn))
-        w = _tukey(r)
-        if np.count_nonzero(w) < n_min:
-            return math.nan, 0.0
+    nb = _load_nb() if USE_NUMBA and deg == 3 else None
+    if nb is not None:
+        # the residuals, their weights and their count in one compiled call (~1/3 of this
+        # loop's small numpy steps), and the end likewise: the same numbers
+        xn, y = np.ascontiguousarray(xn, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64)
+        for _ in range(3):
+            r, w, n_w = nb.cubic_tukey(_polyfit(xn, y, deg, w, V), xn, y, 4.685)
+            if n_w < n_min:
+                return math.nan, 0.0
+        if envelope is not None:
+            ok, rms, offset = nb.rough_tail(r, w, float(upper), float(envelope))
+            if ok:
+                return float(rms), float(offset)
+    else:
+        for _ in range(3):
+            p = _polyfit(xn, y, deg, w, V)
+            r = y - (_polyval3(p, xn) if deg == 3 else np.polyval(p, xn))
+            w = _tukey(r)
+            if np.count_nonzero(w) < n_min:
+                return math.nan, 0.0
     rk = r[w > 0]
     rms = _rms_about_mean(rk)
     if envelope is None:
