@@ -27,12 +27,6 @@ import numpy as np
 from drumpiv.camera.drum_frame import SURFACE_CHORD_FRACTION, DrumFrame, rotation_from_rise
 from drumpiv.errors import InputError
 
-try:  # np.linalg.solve's gufunc for one right-hand side (_polyfit)
-    from numpy.linalg._umath_linalg import solve1 as _solve1
-except ImportError:  # pragma: no cover - a numpy without it: the public function
-    def _solve1(a, b, signature=None):
-        return np.linalg.solve(a, b)
-
 __all__ = [
     "SurfaceLine",
     "detect_surface",
@@ -456,15 +450,7 @@ def _polyfit(
         V = _vander(x, deg + 1)
     Vw = V if w is None else V * w[:, None]
     A, rhs = Vw.T @ V, Vw.T @ y
-    # np.linalg.solve's own gufunc (LAPACK gesv: the same numbers) without its wrapper's
-    # checks and type promotion, ~1.7 of its ~3.6 us, eight times a frame. A singular system
-    # gives NaN (its invalid-value flag silenced here) and is solved again by np.linalg.solve,
-    # which raises LinAlgError as it always did; a NaN in the data gives NaN either way.
-    with np.errstate(invalid="ignore"):
-        p = _solve1(A, rhs, signature="dd->d")
-    if not np.isfinite(p).all():
-        return np.linalg.solve(A, rhs)
-    return p
+    return np.linalg.solve(A, rhs)
 
 
 def _polyval3(p: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -501,7 +487,8 @@ def _roughness(
     if nb is not None:
         # the residuals, their weights and their count in one compiled call (~1/3 of this
         # loop's small numpy steps), and the end likewise: the same numbers
-        xn, y = np.ascontiguousarray(xn, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64)
+        xn = np.ascontiguousarray(xn, dtype=np.float64)
+        y = np.ascontiguousarray(y, dtype=np.float64)
         for _ in range(3):
             r, w, n_w = nb.cubic_tukey(_polyfit(xn, y, deg, w, V), xn, y, 4.685)
             if n_w < n_min:
