@@ -451,3 +451,25 @@ def test_a_level_line_seen_through_a_tilted_camera_gives_the_camera_roll():
         assert math.degrees(math.atan2(Y[1] - Y[0], X[1] - X[0])) == pytest.approx(0.0, abs=0.01)
     with pytest.raises(ValueError):
         roll_through_ellipse(1.0, 0.99, 0.0, "diagonal")
+
+
+def test_a_tilted_rim_through_a_barrel_lens_has_its_semi_major_axis_as_truth():
+    """The truth's rim radius is the shown rim's semi-major axis with or without a lens: a
+    lens that vanishes gives the lens-free truth (radius_px S[0]), and with a lens it is the
+    largest distance of the shown rim from its centre (random-1048: the circle through the
+    rim, 0.27 % short of it at axis ratio 0.9945, failed calibrate's right radius)."""
+    from drumpiv.synthetic.labcam import lab_truth, world_to_screen
+
+    tilted = replace(BASE, axis_ratio=0.985, ellipse_angle_deg=40.0)
+    no_lens = lab_truth(tilted)
+    tiny_lens = lab_truth(replace(tilted, barrel=1e-9))
+    assert tiny_lens["radius_px"] == pytest.approx(no_lens["radius_px"], abs=1e-3)
+    assert tiny_lens["center_px"] == pytest.approx(no_lens["center_px"], abs=1e-3)
+    lens = replace(tilted, barrel=0.008)
+    t = lab_truth(lens)
+    ang = np.linspace(0, 2 * np.pi, 20000, endpoint=False)
+    rim = world_to_screen(np.asarray(lens.center_px) + lens.radius_px
+                          * np.column_stack([np.cos(ang), np.sin(ang)]), lens)
+    farthest = float(np.max(np.hypot(*(rim - np.asarray(t["center_px"])).T)))
+    assert t["radius_px"] == pytest.approx(farthest, abs=0.02)
+    assert t["radius_px"] < no_lens["radius_px"]  # barrel pulls the rim in

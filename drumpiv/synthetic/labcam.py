@@ -82,6 +82,9 @@ GENERATOR_VERSION = 4  # 4: H.264 encoded on one thread (reproducible files)
 #: Bumped when only the drawing of curved surfaces changes: it is part of the drawing's version
 #: for curved scenes only (:func:`drawing_version`), so flat scenes' cached videos stay valid.
 CURVED_DRAWING_VERSION = 1  # 1: the rows follow the curve (were whole-row steps round it)
+#: Bumped when only the truth of a tilted rim seen through a barrel lens changes (the pixels do
+#: not): part of the version for such scenes only, so their cached truth.json is remade.
+BARREL_ELLIPSE_TRUTH_VERSION = 1  # 1: the rim's semi-major axis (was the circle through it)
 RIM_STYLES = ("bright", "dark", "none", "ribs")
 COLOUR_MODES = ("grey", "several", "isoluminant")
 CODECS = ("h264", "mjpeg")
@@ -337,10 +340,14 @@ def model_profile(z_m, *, theta_rad, H_m, R_m, d_m, omega_rad_s, k, xi, z_s_m, l
 
 def drawing_version(scene: LabScene) -> list[int]:
     """The versions of the drawing that show ``scene``: a cached video is valid only if drawn
-    with these (``[GENERATOR_VERSION]``, and ``CURVED_DRAWING_VERSION`` for a curved one)."""
+    with these (``[GENERATOR_VERSION]``, ``CURVED_DRAWING_VERSION`` for a curved one and
+    ``BARREL_ELLIPSE_TRUTH_VERSION`` for a tilted rim through a barrel lens)."""
+    version = [GENERATOR_VERSION]
     if scene.curve_bow_m or scene.curve_s_m:
-        return [GENERATOR_VERSION, CURVED_DRAWING_VERSION]
-    return [GENERATOR_VERSION]
+        version.append(CURVED_DRAWING_VERSION)
+    if scene.barrel and scene.axis_ratio != 1:
+        version.append(BARREL_ELLIPSE_TRUTH_VERSION)
+    return version
 
 
 def _basis(theta_rad: float, rotation: str) -> tuple[np.ndarray, np.ndarray]:
@@ -491,6 +498,21 @@ def _fit_circle(xy: np.ndarray) -> tuple[float, float, float]:
     sol, *_ = np.linalg.lstsq(A, b, rcond=None)
     cx, cy = sol[0] / 2, sol[1] / 2
     return float(cx), float(cy), float(math.sqrt(sol[2] + cx**2 + cy**2))
+
+
+def _fit_ellipse(xy: np.ndarray) -> tuple[float, float, float, float]:
+    """Algebraic least-squares conic ``A x^2 + B xy + C y^2 + D x + E y = 1`` about the points'
+    mean: centre x, y and semi-major, semi-minor axes."""
+    m = xy.mean(axis=0)
+    x, y = (xy - m).T
+    A, B, C, D, E = np.linalg.lstsq(np.column_stack([x * x, x * y, y * y, x, y]),
+                                    np.ones_like(x), rcond=None)[0]
+    Q = np.array([[A, B / 2], [B / 2, C]])
+    x0 = np.linalg.solve(2 * Q, -np.array([D, E]))  # where the conic's gradient vanishes
+    level = 1 + x0 @ Q @ x0  # the conic through the points is (p - x0)' Q (p - x0) = level
+    lam = np.linalg.eigvalsh(Q / level)
+    return (float(m[0] + x0[0]), float(m[1] + x0[1]), float(1 / math.sqrt(lam[0])),
+            float(1 / math.sqrt(lam[1])))
 
 
 # --------------------------------------------------------------------------------------------
@@ -1057,9 +1079,12 @@ def lab_truth(scene: LabScene, cam: LabCamera | None = None) -> dict:
     U, S, Vt = np.linalg.svd(M)
     major = U[:, 0]
     centre_screen = world_to_screen(c, scene)
-    cx, cy, r_fit = _fit_circle(rim_screen)
     if scene.barrel:  # the rim the camera shows is no longer the world's circle
-        center_px, radius_px = [cx, cy], r_fit
+        # its radius is the shown rim's semi-major axis, as without the lens (S[0]): the
+        # circle through a tilted rim averages in the foreshortened minor axis (random-1048,
+        # axis ratio 0.9945: 0.27 % short of the axis calibrate rightly measures)
+        ex, ey, radius_px, _ = _fit_ellipse(rim_screen)
+        center_px = [ex, ey]
     else:
         center_px, radius_px = [float(centre_screen[0]), float(centre_screen[1])], float(
             scene.radius_px * S[0])
