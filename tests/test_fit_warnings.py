@@ -54,3 +54,46 @@ def test_too_few_bins_is_refused_with_its_cause():
     msg = str(e.value)
     assert f"{MIN_POINTS - 1} measured bins" in msg and "3.6 grain diameters" in msg
     assert "--bin-d" in msg
+
+
+def test_errors_shared_by_bins_under_one_window_are_counted():
+    """Bins closer than a PIV window share its grains, so their errors are correlated: the
+    chi2-scaled fit error, which takes them as independent, is sqrt(w) too small for noise
+    averaged over w bins (Monte Carlo, 200 profiles: the scatter of z0/H is the truth), and
+    ``fit_warnings`` counts the window (random-1058: +- 0.027 -> 0.037, 0.049 off)."""
+    geo = dict(theta_rad=math.radians(33.0), H_m=0.13, R_m=0.14, d_m=0.0108, omega_rad_s=0.9)
+    H, d, w = geo["H_m"], geo["d_m"], 3
+    z = np.arange(0.25 * d, 0.95 * H, 0.5 * d)
+    v = model.velocity_profile(z, **geo, k=2.0, xi=2.0, z_s_m=0.48 * H, lambda_m=0.4 * H)
+    rng = np.random.default_rng(1)
+    fits = []
+    for _ in range(200):
+        shared = np.convolve(rng.normal(0.0, 2e-3, z.size + w - 1), np.ones(w) / math.sqrt(w),
+                             "valid")  # each bin the mean of w window's worth, std 2e-3
+        fits.append(fit_profile(z, v + shared, **geo, k=2.0, xi=2.0,
+                                sem_m_s=np.full(z.size, 2e-3)))
+    scatter = np.std([f.z0_over_H for f in fits])
+    reported = np.median([f.z0_over_H_err for f in fits])
+    assert scatter / reported > 1.4  # the fit alone is too sure
+    assert math.sqrt(w) * reported == pytest.approx(scatter, rel=0.2)
+    # a fit within the bar by its own error, outside it counting two bins per window
+    fit = fits[0]
+    sure = type("Fit", (), {**{k: getattr(fit, k) for k in ("z0_over_H", "lambda_over_H",
+                                                             "quality", "H_m", "d_m")},
+                            "z0_over_H_err": 0.8 * Z0_OVER_H_ERR_MAX, "lambda_over_H_err": 0.0})
+    assert fit_warnings(sure) == [] and fit_warnings(sure, 1.0) == []
+    (warn,) = fit_warnings(sure, 2.0)
+    assert warn["code"] == "fit_uncertain" and "2.0 bins per PIV window" in warn["message"]
+    assert f"+- {0.8 * Z0_OVER_H_ERR_MAX * math.sqrt(2):.3f}" in warn["message"]
+
+
+def test_window_bins_from_the_grain_size():
+    """20 px grains get 16 px tall last-pass windows (docs of window_sizes_for_grain: 16x64 for
+    15-20 px grains): 1.6 bins of 0.5 d each; bins taller than a window count as one."""
+    from drumpiv.pipeline.combine import window_bins
+    from drumpiv.pipeline.settings import AnalyzeSettings
+
+    s = AnalyzeSettings(grain_diameter_m=0.02, bin_d=0.5, drum_diameter_m=0.28)
+    assert window_bins(s, 1e-3) == pytest.approx(1.6)
+    coarse = AnalyzeSettings(grain_diameter_m=0.02, bin_d=2.0, drum_diameter_m=0.28)
+    assert window_bins(coarse, 1e-3) == 1.0

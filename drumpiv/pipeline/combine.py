@@ -23,6 +23,7 @@ __all__ = [
     "combine_runs",
     "fit_condition",
     "fit_warnings",
+    "window_bins",
 ]
 
 # The fit's own 1-sigma errors beyond which z0/H and lambda/H are not measured to the accuracy
@@ -220,27 +221,60 @@ def _enough_bins(n_bins: int, H_m: float, settings: AnalyzeSettings) -> None:
         "independent); a deeper fill gives a profile the model can be fitted to")
 
 
-def fit_warnings(fit) -> list[dict]:
-    """``fit_uncertain`` when the fit's own errors are larger than the accuracy promised.
+def window_bins(settings: AnalyzeSettings, m_per_px: float) -> float:
+    """How many of the profile's bins the last PIV pass's window spans across z (at least 1).
+
+    Neighbouring bins closer than a window's height share the grains their vectors were
+    correlated on, so their errors are not independent: the fit's ``n`` bins hold about
+    ``n / window_bins`` independent measurements (:func:`fit_warnings`).
+
+    Parameters
+    ----------
+    settings : AnalyzeSettings
+        The run's settings (grain diameter, ``bin_d``, the PIV's windows).
+    m_per_px : float
+        The image scale.
+
+    Returns
+    -------
+    float
+        Window height over bin height, both in image pixels, or 1 when the windows are
+        shorter than a bin (each bin then has its own vectors).
+    """
+    grain_px = settings.grain_diameter_m / m_per_px
+    piv = settings.piv_settings().to_dict(grain_px=grain_px)
+    window_px = piv["window_sizes"][-1][0] / piv.get("strip_scale", 1.0)  # strip px -> image px
+    return max(1.0, window_px / (settings.bin_d * grain_px))
+
+
+def fit_warnings(fit, window_bins: float = 1.0) -> list[dict]:
+    """``fit_uncertain`` when the fit's errors are larger than the accuracy promised.
 
     The fit's quality flags are not used: its weights are the PIV's standard errors, which miss
     the systematic error, so nearly every video profile is "poor" by its reduced chi2 (25 to
     1000 on the random scenes, good fits included). The 1-sigma errors of z0/H and lambda/H,
-    scaled by that reduced chi2, do separate them (see :data:`Z0_OVER_H_ERR_MAX`).
+    scaled by that reduced chi2, do separate them (see :data:`Z0_OVER_H_ERR_MAX`) once they
+    count the bins a PIV window spans: that scaling takes the residuals as independent, while
+    bins closer than a window share vectors' windows, so the errors are
+    ``sqrt(window_bins)`` larger (random-1058: z0/H +- 0.027 from 11 bins of 0.5 d under windows
+    1.0 d tall is +- 0.037, and it was 0.049 off).
 
     Parameters
     ----------
     fit : drumpiv.model.fit.ProfileFit
         The condition's fit.
+    window_bins : float
+        Bins per PIV window across z (:func:`window_bins`); 1 takes the bins as independent.
 
     Returns
     -------
     list of dict
         ``[{"code": "fit_uncertain", "message": ...}]`` or ``[]``.
     """
-    z0_err = float(fit.z0_over_H_err)
+    inflate = math.sqrt(max(1.0, float(window_bins)))
+    z0_err = inflate * float(fit.z0_over_H_err)
     lam = abs(float(fit.lambda_over_H))
-    lam_rel = float(fit.lambda_over_H_err) / lam if lam > 0 else math.inf
+    lam_rel = inflate * float(fit.lambda_over_H_err) / lam if lam > 0 else math.inf
     bad = []
     if not z0_err <= Z0_OVER_H_ERR_MAX:
         bad.append(f"z0/H = {fit.z0_over_H:.3f} +- {z0_err:.3f} (1 sigma, more than "
@@ -250,7 +284,10 @@ def fit_warnings(fit) -> list[dict]:
                    f"than {100 * LAMBDA_OVER_H_RELERR_MAX:g} %)")
     if not bad:
         return []
+    shared = (f", counting {window_bins:.1f} bins per PIV window as one measurement"
+              if inflate > 1 else "")
     return [{"code": "fit_uncertain",
              "message": "the profile does not pin the model: " + "; ".join(bad)
-             + f" (fit quality {fit.quality}); the flowing layer may hold too few grains "
-             f"(H = {fit.H_m / fit.d_m:.1f} d) or too few bins for z_s and lambda"}]
+             + f" (fit quality {fit.quality}{shared}); the flowing layer may hold too few grains "
+             f"(H = {fit.H_m / fit.d_m:.1f} d) or too few bins for z_s and lambda (finer bins "
+             "share their windows and add no independent points)"}]

@@ -23,7 +23,7 @@ import numpy as np
 
 from drumpiv import __version__
 from drumpiv.errors import InputError
-from drumpiv.pipeline.combine import ConditionResult, fit_warnings
+from drumpiv.pipeline.combine import ConditionResult, fit_warnings, window_bins
 from drumpiv.pipeline.measure import VideoResult
 from drumpiv.pipeline.run import AnalyzeResult
 
@@ -42,8 +42,10 @@ def run_warnings(res: AnalyzeResult) -> list[dict]:
     """Every warning of every video, each ``{"code", "message", "video"}``, in video order, then
     the fit's (``video`` None: the condition's, see
     :func:`drumpiv.pipeline.combine.fit_warnings`)."""
-    out = [{**w, "video": r.path} for r in res.condition.runs for w in r.warnings]
-    return out + [{**w, "video": None} for w in fit_warnings(res.fit)]
+    runs = res.condition.runs
+    out = [{**w, "video": r.path} for r in runs for w in r.warnings]
+    shared = window_bins(res.settings, runs[0].drum.drum.m_per_px) if runs else 1.0
+    return out + [{**w, "video": None} for w in fit_warnings(res.fit, shared)]
 
 
 def measured_record(res: AnalyzeResult) -> dict:
