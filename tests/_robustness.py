@@ -96,7 +96,10 @@ ACCEPT["bad_day"] = tuple(sorted({c for v in ACCEPT.values() for c in v}))
 # camera's roll and tilt, by the surface's shape and by holes in its top row of grains
 # (surface_rough: top grains lost against the back tilt the chord, random scene 017) and by
 # a level line read through an unknown lens (level_line_lens); the rim by the rim's look;
-# the profile and the fit by anything that moves z, the scale, the time step or the texture.
+# the profile and the fit by anything that moves z, the scale, the time step or the texture;
+# the fit's z0/H and lambda/H also by the fit's own error where it exceeds their bars
+# (fit_uncertain: the profile, its bins counted per PIV window, does not pin the model -- a
+# measured cause, not a stressor's, so it is accepted of the random scenes only).
 _GEOMETRY = ("level_unknown", "rim_ellipse", "surface_curved", "level_line_lens")
 _RIM = ("rim_not_found", "rim_ellipse", "rim_uncertain")
 BAR_CAUSES = {
@@ -105,6 +108,7 @@ BAR_CAUSES = {
     "rim": _RIM,
     "profile": tuple(sorted({c for v in ACCEPT.values() for c in v} - {"level_unknown"})),
 }
+BAR_CAUSES["fit"] = BAR_CAUSES["profile"] + ("fit_uncertain",)
 # Where the information is not in the video, a refusal (exit 1, a message) is a right answer.
 REFUSAL_OK = {"rim_none"}
 
@@ -252,7 +256,7 @@ class RandomCase:
 
     @property
     def accept(self) -> tuple[str, ...]:
-        return ACCEPT["bad_day"] + ("rim_not_found", "corrupt_frames")
+        return ACCEPT["bad_day"] + ("rim_not_found", "corrupt_frames", "fit_uncertain")
 
     def scene(self) -> LabScene:
         return random_scene(self.seed, hd_fraction=self.hd_fraction,
@@ -490,17 +494,18 @@ def _score_fit(s: dict, fit: dict, prof: pd.DataFrame, truth: dict) -> None:
         f.append(f"theta {s['theta_err_deg']:+.2f} deg")
         bars.add("theta")
     checks = [
-        (s["profile_rms_frac"] <= PROFILE_RMS_TOL, f"v_x RMS {100 * s['profile_rms_frac']:.1f} %"),
+        (s["profile_rms_frac"] <= PROFILE_RMS_TOL, f"v_x RMS {100 * s['profile_rms_frac']:.1f} %",
+         "profile"),
         (s["profile_bins"] >= BINS_FRACTION * s["profile_bins_truth"],
-         f"{s['profile_bins']}/{s['profile_bins_truth']} bins"),
-        (abs(s["z0_over_H_err"]) <= Z0_OVER_H_TOL, f"z0/H {s['z0_over_H_err']:+.3f}"),
+         f"{s['profile_bins']}/{s['profile_bins_truth']} bins", "profile"),
+        (abs(s["z0_over_H_err"]) <= Z0_OVER_H_TOL, f"z0/H {s['z0_over_H_err']:+.3f}", "fit"),
         (abs(s["lambda_over_H_relerr"]) <= LAMBDA_OVER_H_RELTOL,
-         f"lambda/H {100 * s['lambda_over_H_relerr']:+.0f} %"),
+         f"lambda/H {100 * s['lambda_over_H_relerr']:+.0f} %", "fit"),
     ]
-    for ok, text in checks:
+    for ok, text, bar in checks:
         if not ok:
             f.append(text)
-            bars.add("profile")
+            bars.add(bar)
 
 
 def describe(s: dict) -> str:

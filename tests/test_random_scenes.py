@@ -117,6 +117,42 @@ def _acceptance(rows, summary):
     "for the fit, H = 3.4 d; 019: a deep bed still at the given Omega; 025: a curved envelope "
     "of grains that hardly move), none silently wrong: bench/robustness.md, 'Random scenes'; "
     "the bar is 95 %"))
+def _scored(fit_err: dict, warnings: list[str]) -> dict:
+    """The score of a made-up run: the truth's own profile and rim, a fit off by ``fit_err``
+    (z0/H added, lambda/H relative), and ``warnings``."""
+    import pandas as pd
+
+    H, d = 0.12, 0.012
+    z = np.linspace(0.0, H, 121)
+    v = 0.1 * (z / H - 0.7)
+    truth = {"H_sigma_m": H, "H_m": H, "d_m": d, "R_m": 0.14, "theta_deg": 30.0,
+             "theta_sigma_deg": 30.0, "z0_over_H": 0.88, "lambda_over_H": 0.4,
+             "profile_z_m": list(z), "profile_vx_m_s": list(v), "center_px": [320.0, 180.0],
+             "radius_px": 150.0, "roll_deg": 0.0, "width_px": 640, "height_px": 360,
+             "n_frames": 90, "rim_ellipse": {"axis_ratio": 1.0}}
+    zb = (np.arange(19) + 0.5) * 0.5 * d
+    fit = {"theta_deg": 30.0, "H_m": H, "H_sigma_m": H,
+           "z0_over_H": 0.88 + fit_err.get("z0", 0.0),
+           "lambda_over_H": 0.4 * (1 + fit_err.get("lambda", 0.0))}
+    res = {"truth": truth, "commands": [], "calibrate": {"exit": 0}, "analyze": {"exit": 0},
+           "calibration": {"center_px": [320.0, 180.0], "radius_px": 150.0},
+           "fit": fit, "profile": pd.DataFrame({"z_m": zb, "vx_m_s": 0.1 * (zb / H - 0.7)}),
+           "run": {"warnings": [{"code": c, "message": ""} for c in warnings]}}
+    return score(RANDOM_SLOW[0], res)
+
+
+def test_fit_uncertain_excuses_the_fit_bars_only():
+    """A z0/H or lambda/H off by more than the bars is warned when the analyzer said the fit
+    does not pin them (fit_uncertain); it is still silent without, and fit_uncertain excuses
+    no other bar (random-1014: z0/H +0.050 under z0/H +- 0.032, was FAIL)."""
+    assert _scored({}, [])["verdict"] == "pass"
+    assert _scored({"z0": 0.05}, [])["verdict"] == "FAIL"
+    assert _scored({"z0": 0.05, "lambda": 0.25}, ["fit_uncertain"])["verdict"] == "warned"
+    assert _scored({"z0": 0.05}, ["omega_mismatch"])["verdict"] == "FAIL"
+    s = _scored({"z0": 0.05}, ["fit_uncertain"])
+    assert s["failed_bars"] == ["fit"]
+
+
 def test_random_scenes_fast(tmp_path_factory):
     _acceptance(*_run_suite(RANDOM_FAST, tmp_path_factory))
 
