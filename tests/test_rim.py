@@ -431,3 +431,21 @@ def test_a_wall_without_ribs_is_left_as_the_mean_image_found_it():
                                    drum_diameter_m=0.28)
     assert not found and drum == plain
     assert wall_behind_ribs(plain, mean, None, drum_diameter_m=0.28) == (plain, False)
+
+
+def test_glare_spots_by_the_wall_are_not_the_wall():
+    """Two saturating glare spots just inside the wall over the empty arc, on a mid-grey
+    interior about as bright as the bed (random scene 1103): the level classes take the spots'
+    rays for the empty arc, and the spots' outer flanks (a slope as wide as the spot) lie
+    within 3 % inside the wall there. Drawn here, apart from drumpiv: the wall is at R."""
+    img = ring_drum(center=C, radius=R, style="bright", levels=(150.0, 230.0, 45.0),
+                    ring_px=17.0)
+    yy, xx = np.mgrid[0:img.shape[0], 0:img.shape[1]]
+    for u, deg, sig, amp in [(0.91, 78.0, 0.073, 260.0), (0.88, 35.0, 0.10, 150.0)]:
+        x0 = C[0] + u * R * math.cos(math.radians(deg))
+        y0 = C[1] - u * R * math.sin(math.radians(deg))
+        img = img + amp * np.exp(-((xx - x0) ** 2 + (yy - y0) ** 2) / (2 * (sig * R) ** 2))
+    rim = find_rim(np.clip(img, 0, 255))
+    # before the sharpness test: radius -6.5 % (the flank at 0.97-0.99 R taken)
+    assert rim.radius_px == pytest.approx(R, rel=0.003)
+    assert math.hypot(rim.center_px[0] - C[0], rim.center_px[1] - C[1]) < 0.003 * R

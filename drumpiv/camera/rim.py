@@ -339,7 +339,16 @@ def _ray_edges(
         & (np.abs(step) >= min_step)
         & (np.sign(step) == np.sign(gs[ia, ir]))
     )
-    edges = {"ray": ia[ok], "rho": rr[ok], "u": u[ok], "g": gs[ia, ir][ok]}
+    # how sharp the step is: its change across +-1.5 px over the range within +-6 px. The
+    # wall is a step (blurred by a pixel or two: 0.6-1); a glare spot's flank is a slope as
+    # wide as the spot (tens of px: ~0.25)
+    kw = int(round(6.0 / d_rho))
+    win = polar[ia[ok][:, None], np.clip(ir[ok][:, None] + np.arange(-kw, kw + 1)[None, :],
+                                         0, len(rho) - 1)]
+    with np.errstate(all="ignore"):
+        span = np.nanmax(win, axis=1) - np.nanmin(win, axis=1)
+        sharp = np.where(span > 0, np.abs(step[ok]) / span, 1.0)
+    edges = {"ray": ia[ok], "rho": rr[ok], "u": u[ok], "g": gs[ia, ir][ok], "sharp": sharp}
     return polar, rho, phi, rho_m, edges
 
 
@@ -385,6 +394,7 @@ class _Hyp:
     rays: np.ndarray  # bool per ray: an edge within tolerance of u
     ray_u: np.ndarray | None = None  # per ray, that edge's own u (NaN where none)
     rising: float = float("nan")  # fraction of its edges that rise outward (sign consistency)
+    sharp: float = 1.0  # median sharpness of its edges (see _ray_edges: a step ~1, a slope less)
 
 
 def _hypotheses(edges, n_angles, visible, sigma_u, tol_u, min_support=0.08):
@@ -412,7 +422,8 @@ def _hypotheses(edges, n_angles, visible, sigma_u, tol_u, min_support=0.08):
             idx = idx[np.argsort(-np.abs(edges["u"][idx] - u0))]  # the nearest written last
             ray_u[edges["ray"][idx]] = edges["u"][idx]
             rising = float(np.mean(edges["g"][near] > 0))
-            out.append(_Hyp(float(np.median(edges["u"][near])), rays, ray_u, rising))
+            sharp = float(np.median(edges["sharp"][near])) if "sharp" in edges else 1.0
+            out.append(_Hyp(float(np.median(edges["u"][near])), rays, ray_u, rising, sharp))
     return sorted(out, key=lambda h: h.u)
 
 
@@ -466,6 +477,11 @@ def _level_between(polar, rho, rho_m, rays, u_a, u_b):
 #: frame.
 _MOAT_MAX = 0.045
 
+#: Least median sharpness (:func:`_ray_edges`) of a concentric step with edges of both signs
+#: taken for the wall over the empty arc: the wall's 0.86-0.90, glare spots' flanks
+#: 0.14-0.30 (random scene 1103).
+MIN_SHARP = 0.5
+
 #: Fraction of the visible rays on which a concentric step counts as a complete circle.
 COMPLETE_SUPPORT = 0.9
 #: Least fraction of a concentric step's edges of one sign for it to be a step that goes one
@@ -473,7 +489,8 @@ COMPLETE_SUPPORT = 0.9
 ONE_WAY = 0.85
 
 
-def _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, r_px, tol_u, visible=None):
+def _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, r_px, tol_u, visible=None,
+                 min_sharp=0.0):
     """The inner wall among the concentric edges: the innermost step where the interior ends.
 
     * Over the empty arc nothing lies inside the wall: its innermost concentric step is the
@@ -489,6 +506,9 @@ def _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, r_px, tol_u, vis
       (or only a frame far out); the wall is where the bed ends, i.e. the concentric step on the
       bed rays beyond which the image looks like the empty drum (grain layers along the wall
       are followed by more grains).
+    * Over the empty arc, a step softer than ``min_sharp`` (median sharpness of its edges,
+      :func:`_ray_edges`) whose edges go both ways is a slope, not a wall: the flank of a
+      glare spot by the wall.
     """
     if not hyps:
         return None
@@ -542,7 +562,15 @@ def _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, r_px, tol_u, vis
             ]
     wall = None
     if have_classes:
-        on_empty = [h for h in hyps if sup(h, empty) >= 0.3]
+        # a wall is a step going one way round; the flank of a glare spot a slope as wide as
+        # the spot, with edges of either sign (random scene 1103: two spots of 0.07-0.1 R by
+        # the wall, their flanks at 0.974-0.99 R on 78-91 % of the rays the level classes took
+        # for the empty arc, sharpness 0.14-0.27 and 21-37 % rising, against the wall's
+        # 0.86-0.90 and 91-100 %; the innermost was chosen, radius -3.8 %). Turning ribs
+        # average into a band R - h..R whose two steps lie within the sharpness window
+        # (0.43-0.46, random scene 1008) but go one way (93-100 % rising)
+        on_empty = [h for h in hyps if sup(h, empty) >= 0.3
+                    and (h.sharp >= min_sharp or abs(h.rising - 0.5) >= ONE_WAY - 0.5)]
         # a step seen all round the empty arc is a complete wall: a partial one just inside it
         # on the same rays is ripple or texture in front of it (MJPEG's ringing, 8x8 blocks
         # along the step), not ribs (whose tips hide the base: different rays)
@@ -916,8 +944,11 @@ def find_rim(
             hyps = [h for h in hyps
                     if abs(h.u - 1.0) <= 0.03 or (h.rays & empty).sum() < 0.1 * empty.sum()
                     or (h.u < 1.0 and (h.rays & empty).sum() >= COMPLETE_SUPPORT * empty.sum())]
+        # steps too soft for a wall are passed over once the model is near the rim (its first
+        # look, around a circle that may miss an ellipse by 2 %, mixes wall, ring and texture
+        # edges in one histogram peak: a 4 % ellipse drawn with a ring came out +6.8 %)
         wall = _choose_wall(hyps, empty, bed, L_e, L_b, polar, rho, rho_m, model.a_px, tol_u,
-                            visible)
+                            visible, min_sharp=MIN_SHARP if it else 0.0)
         seen_on_empty = wall is not None and (wall.rays & empty).sum() >= 0.1 * empty.sum()
         if it == 0 and empty.sum() >= 20 and not seen_on_empty:
             # a concentric step carried by most of the empty arc is a wall there (a ring):
