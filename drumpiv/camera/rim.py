@@ -776,6 +776,100 @@ def _circle_sigmas(x, y, cx, cy, r, rms):
     return float(np.sqrt(np.linalg.eigvalsh(cov[:2, :2]).max())), float(np.sqrt(cov[2, 2]))
 
 
+def _jackknife_rim(xs, ys, center, refit, n_sections: int = 8):
+    """Delete-one-section jackknife of the rim's centre and radius over arc sections.
+
+    Parameters
+    ----------
+    xs, ys : 1-D arrays
+        The edge points of the final fit.
+    center : (float, float)
+        The fitted centre (the points' angles are taken about it).
+    refit : callable
+        ``refit(mask) -> (cx, cy, radius)``: the final fit redone on ``xs[mask], ys[mask]``.
+    n_sections : int
+        Equal-angle sections of the arc the points cover.
+
+    Returns
+    -------
+    (float, float)
+        1-sigma of the centre (largest axis of its jackknife covariance) and of the radius,
+        px: ``sqrt((n-1)/n sum (c_i - c_mean)^2)`` over the ``n`` refits. Infinite when fewer
+        than three sections could be left out.
+
+    Notes
+    -----
+    The fit's own sigma (:func:`_circle_sigmas`) treats the points as independent; grains
+    at the wall pull its step inward by an amount shared along tens of degrees of arc, so
+    that sigma is several times too small on a short arc (random scene 1105: 0.076 px, the
+    centre 0.48 px off). Leaving whole sections out lets that shared error show.
+    """
+    ang = np.arctan2(ys - center[1], xs - center[0])
+    order = np.sort(ang)
+    gaps = np.diff(np.r_[order, order[0] + 2 * np.pi])
+    start = order[(int(np.argmax(gaps)) + 1) % len(order)]  # the arc begins after its gap
+    t = np.mod(ang - start, 2 * np.pi)
+    span = max(float(t.max()), 1e-9)
+    section = np.minimum((t / span * n_sections).astype(int), n_sections - 1)
+    fits = []
+    for k in range(n_sections):
+        keep = section != k
+        if keep.all() or keep.sum() < 20:
+            continue  # an empty section changes nothing; too few points left fit nothing
+        f = refit(keep)
+        if f is not None and np.all(np.isfinite(f[:3])):
+            fits.append(f[:3])
+    n = len(fits)
+    if n < 3:
+        return math.inf, math.inf
+    f = np.asarray(fits, float)
+    dev = f - f.mean(axis=0)
+    cov = (n - 1) / n * (dev[:, :2].T @ dev[:, :2])
+    return (float(np.sqrt(np.linalg.eigvalsh(cov).max())),
+            float(np.sqrt((n - 1) / n * np.sum(dev[:, 2] ** 2))))
+
+
+#: The design's bar on the rim (centre and radius), fraction of R.
+RIM_BAR = 0.003
+#: ``rim_uncertain`` is warned when the arc-section jackknife 1-sigma of the centre or the
+#: radius exceeds this fraction of R: a third of :data:`RIM_BAR`, so that a 3-sigma error
+#: could cross the bar.
+RIM_UNCERTAIN = RIM_BAR / 3
+
+
+def rim_uncertain_warning(radius_px, center_jackknife_px, radius_jackknife_px, arc_deg):
+    """The ``rim_uncertain`` warning ({code, message}) of a detected rim, or None.
+
+    Parameters
+    ----------
+    radius_px : float
+        The rim's radius (major semi-axis).
+    center_jackknife_px, radius_jackknife_px : float or None
+        Arc-section jackknife 1-sigma of the centre and radius (:class:`RimFit`); None: not
+        measured (geometry given, an old calibration), no warning.
+    arc_deg : float or None
+        Angular extent of the wall's edge points.
+    """
+    if center_jackknife_px is None or radius_jackknife_px is None:
+        return None
+    bound = RIM_UNCERTAIN * radius_px
+    if max(center_jackknife_px, radius_jackknife_px) <= bound:
+        return None
+    arc = "" if arc_deg is None else f" on an arc of {arc_deg:.0f} deg"
+    return {
+        "code": "rim_uncertain",
+        "message": (
+            f"rim uncertain: the wall was seen{arc}, and refitting it with each eighth of "
+            f"that arc left out moves the centre by +/- {center_jackknife_px:.2f} px "
+            f"({center_jackknife_px / radius_px:.2%} of R) and the radius by +/- "
+            f"{radius_jackknife_px:.2f} px ({radius_jackknife_px / radius_px:.2%}), more "
+            f"than {RIM_UNCERTAIN:.2%} of R (the grains at the wall pull its edge unevenly); "
+            "light the drum's inside or its ring, take a longer clip, or give "
+            "--center-px X,Y --radius-px R measured on a calibration image"
+        ),
+    }
+
+
 @dataclass(frozen=True)
 class RimFit:
     """Diagnostics of the rim detection (the DrumFrame is the result; this is the why).
@@ -797,6 +891,10 @@ class RimFit:
     arc_deg: float = 360.0  # angular extent of the rays carrying the rim
     center_sigma_px: float = 0.0  # 1-sigma of the centre from the fit
     radius_sigma_px: float = 0.0
+    # 1-sigma of the centre and radius by a jackknife over 8 arc sections (_jackknife_rim):
+    # the error shared along the arc that the fit's sigma misses
+    center_jackknife_px: float = 0.0
+    radius_jackknife_px: float = 0.0
 
 
 GIVE_GEOMETRY = "give the geometry by hand: --center-px X,Y --radius-px R (with --drum-diameter)"
@@ -1049,6 +1147,12 @@ def find_rim(
             rms = float(np.sqrt(np.mean(res[keep] ** 2)))
             xs, ys = x[keep], y[keep]
             circ = _fit_circle_geometric(xs, ys, (ell[0], ell[1]), ell[2])
+
+            # in the ellipse's shape: a free ellipse on part of an arc swings its axes (random
+            # scene 1103, 219 deg: the centre by 27 % of R with an eighth left out)
+            def refit(m, xs=xs, ys=ys, shape=(model.b_px / model.a_px, model.psi_img),
+                      c0=(model.cx, model.cy), a0=model.a_px):
+                return _fit_circle_in_shape(xs[m], ys[m], *shape, c0, a0)
         else:
             res = np.hypot(x - circ[0], y - circ[1]) - circ[2]
             if bed_pts is not None:
@@ -1060,9 +1164,18 @@ def find_rim(
                 circ = _fit_circle_offset(xs, ys, bed_pts[keep], circ[:2], circ[2])
             else:
                 circ = _fit_circle_geometric(xs, ys, circ[:2], circ[2])
+
+            def refit(m, xs=xs, ys=ys, bp=None if bed_pts is None else bed_pts[keep],
+                      c0=circ[:2], r0=circ[2], dl=circ[4] if bed_pts is not None else 0.0):
+                if bp is None or not bp[m].any():
+                    return _fit_circle_geometric(xs[m], ys[m], c0, r0)
+                if bp[m].all():  # the bed's points only: their radius less the bed's offset
+                    f = _fit_circle_geometric(xs[m], ys[m], c0, r0 + dl)
+                    return f[0], f[1], f[2] - dl
+                return _fit_circle_offset(xs[m], ys[m], bp[m], c0, r0)
             model = _RimModel(circ[0], circ[1], circ[2], circ[2])
             rms = circ[3]
-        fit = (model, rms, xs, ys, wall, visible, circ)
+        fit = (model, rms, xs, ys, wall, visible, circ, refit)
         # what is left for a wider search: the ellipse the circle misses (a cos 2 phi pattern
         # of the residuals), not the scatter of ribs or grains
         t = np.arctan2(ys - model.cy, xs - model.cx)
@@ -1070,7 +1183,7 @@ def find_rim(
         A = np.column_stack([np.cos(2 * t), np.sin(2 * t), np.ones_like(t)])
         coef, *_ = np.linalg.lstsq(A, res, rcond=None)
         rel_rms = float(np.hypot(coef[0], coef[1])) / model.a_px
-    model, rms, xs, ys, wall, visible, circ = fit
+    model, rms, xs, ys, wall, visible, circ, refit = fit
     if model.a_px == model.b_px and wall.rays.sum() < COMPLETE_SUPPORT * visible.sum():
         # the wall seen on part of the circumference (no ring: where the bed ends) fits a
         # circle as well as an ellipse; a complete step around it (the ring's outer edge, a
@@ -1079,6 +1192,9 @@ def find_rim(
         shape = _shape_of_complete_step(every_step, edges, model, phi, visible, wall.u, tol_u, rng)
         if shape is not None:
             cx, cy, a = _fit_circle_in_shape(xs, ys, *shape, (model.cx, model.cy), model.a_px)
+
+            def refit(m, c0=(cx, cy), a0=a):
+                return _fit_circle_in_shape(xs[m], ys[m], *shape, c0, a0)
             model = _RimModel(cx, cy, a, a * shape[0], shape[1])
             rms = float(np.sqrt(np.mean(_ellipse_residuals(xs, ys, (cx, cy, a, a * shape[0],
                                                                     shape[1])) ** 2)))
@@ -1088,6 +1204,7 @@ def find_rim(
     # the scatter about the fitted rim (the ellipse's when it is one: a circle's RMS on an
     # ellipse is its shape, not the points' noise)
     sig_c, sig_r = _circle_sigmas(xs, ys, model.cx, model.cy, model.a_px, rms)
+    jk_c, jk_r = _jackknife_rim(xs, ys, (model.cx, model.cy), refit)
     # rays with a step within 1 % (at least 1.5 px) of the fitted rim, over the visible ones
     # (the bed's lattice of grains leaves rays where the wall's own step is blurred)
     band = max(1.5 / model.a_px, 0.01)
@@ -1117,6 +1234,8 @@ def find_rim(
         arc_deg=arc_deg,
         center_sigma_px=sig_c,
         radius_sigma_px=sig_r,
+        center_jackknife_px=jk_c,
+        radius_jackknife_px=jk_r,
     )
 
 
