@@ -383,6 +383,7 @@ def ring_drum(
     levels=None,
     blur_px=0.0,
     jpeg_quality=0,
+    bed_pull_px=None,
     ss=4,
     seed=0,
 ):
@@ -406,7 +407,10 @@ def ring_drum(
     drumpiv.camera.drum_frame.DrumFrame). ``levels`` = (empty drum, ring, background) replaces the
     style's grey levels; ``blur_px`` blurs the drawing (optics, Gaussian sigma in px) and
     ``jpeg_quality`` > 0 passes it through a JPEG coder at that quality (MJPEG's ringing and
-    8x8 blocks along the edges). Returns float32 grey levels 0..255.
+    8x8 blocks along the edges). ``bed_pull_px``, a function of the scene angle (radians,
+    counter-clockwise from +X), ends the bed that many px inside the wall (grains pulling the
+    wall's edge inward, unevenly along the arc); the gap shows the empty drum.
+    Returns float32 grey levels 0..255.
     """
     from scipy.ndimage import gaussian_filter
 
@@ -462,6 +466,8 @@ def ring_drum(
     t = np.deg2rad(surface_deg)
     n_up = (-np.sin(t), np.cos(t))
     bed = inside & (X * n_up[0] + Y * n_up[1] < -fill_c_px)
+    if bed_pull_px is not None:
+        bed &= rr < radius - bed_pull_px(ang)
     tex = gaussian_filter(rng.normal(0, 1, (h, w)).astype(np.float32), 3.0)
     tex = np.repeat(np.repeat(tex / (tex.std() + 1e-9), ss, 0), ss, 1)
     grain = 165.0 + 20.0 * tex

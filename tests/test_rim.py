@@ -449,3 +449,59 @@ def test_glare_spots_by_the_wall_are_not_the_wall():
     # before the sharpness test: radius -6.5 % (the flank at 0.97-0.99 R taken)
     assert rim.radius_px == pytest.approx(R, rel=0.003)
     assert math.hypot(rim.center_px[0] - C[0], rim.center_px[1] - C[1]) < 0.003 * R
+
+
+def _pulled_bed(amplitude_px):
+    """Grains ending 0 .. ``amplitude_px`` inside the wall, three times round the drum."""
+    return lambda ang: amplitude_px * 0.5 * (1.0 + np.sin(3.0 * ang))
+
+
+def test_short_arc_with_an_uneven_pull_warns_rim_uncertain():
+    """No ring and an empty drum as dark as the background: the wall shows only where the bed
+    ends, on 120 deg, pulled inward by 0 .. 0.6 px along the arc (drawn here, the wall at R).
+    The centre moves by ~0.38 px (0.19 % of R) while the fit's own sigma says 0.06 px; the
+    arc-section jackknife sees it (~0.59 px) and the warning names the arc and the options."""
+    from drumpiv.camera.rim import RIM_UNCERTAIN, rim_uncertain_warning
+
+    c = R * math.cos(math.radians(60.0))
+    fit = find_rim(ring_drum(center=C, radius=R, style="none", fill_c_px=c,
+                             bed_pull_px=_pulled_bed(0.6)))
+    err = math.hypot(fit.center_px[0] - C[0], fit.center_px[1] - C[1])
+    assert 110 < fit.arc_deg < 130
+    assert err > 2 * fit.center_sigma_px  # the fit's sigma misses the shared pull
+    assert fit.center_jackknife_px > max(err, RIM_UNCERTAIN * fit.radius_px)
+    w = rim_uncertain_warning(fit.radius_px, fit.center_jackknife_px, fit.radius_jackknife_px,
+                              fit.arc_deg)
+    assert w is not None and w["code"] == "rim_uncertain"
+    assert "arc of 1" in w["message"] and "--center-px X,Y --radius-px R" in w["message"]
+
+
+def test_full_ring_with_the_same_pull_does_not_warn():
+    """The same bed and pull inside a bright ring: the empty arc pins the rim (jackknife
+    ~0.01 px, well under 0.1 % of R), no warning."""
+    from drumpiv.camera.rim import rim_uncertain_warning
+
+    c = R * math.cos(math.radians(60.0))
+    fit = find_rim(ring_drum(center=C, radius=R, style="bright", fill_c_px=c,
+                             bed_pull_px=_pulled_bed(0.6)))
+    assert math.hypot(fit.center_px[0] - C[0], fit.center_px[1] - C[1]) < 0.05
+    assert max(fit.center_jackknife_px, fit.radius_jackknife_px) < 0.05
+    assert rim_uncertain_warning(fit.radius_px, fit.center_jackknife_px,
+                                 fit.radius_jackknife_px, fit.arc_deg) is None
+
+
+def test_jackknife_kept_in_the_calibration_and_warned(tmp_path):
+    """The rim's arc and jackknife go into cal.toml and back; calibrate warns from them."""
+    from drumpiv.pipeline.calibrate import calibration_warnings
+
+    cal = validate_calibration({**GOOD1, "rim_arc_deg": 120.0, "center_jackknife_px": 0.6,
+                                "radius_jackknife_px": 0.7})
+    back = read_calibration(write_calibration(tmp_path / "c.toml", cal))
+    assert back == cal
+    codes = [w["code"] for w in calibration_warnings(back)]
+    assert "rim_uncertain" in codes
+    pinned = validate_calibration({**GOOD1, "center_jackknife_px": 0.01,
+                                   "radius_jackknife_px": 0.01})
+    assert "rim_uncertain" not in [w["code"] for w in calibration_warnings(pinned)]
+    with pytest.raises(InputError, match="'center_jackknife_px'"):
+        validate_calibration({**GOOD1, "center_jackknife_px": -1.0})

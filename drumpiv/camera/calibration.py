@@ -285,6 +285,10 @@ class Calibration:
     lens_k : float or None
         The lens's radial coefficient given to calibrate (:func:`undistort_points`), with
         which the roll line was read; None: not given.
+    rim_arc_deg, center_jackknife_px, radius_jackknife_px : float or None
+        A detected rim's arc (degrees of the circumference its edge points cover) and the
+        1-sigma of its centre and radius by a jackknife over arc sections
+        (:class:`~drumpiv.camera.rim.RimFit`); None: not measured (geometry given, older files).
     """
 
     center_px: tuple[float, float]
@@ -304,6 +308,9 @@ class Calibration:
     geometry_source: str = "detected"
     roll_line_px: tuple[float, float, float, float] | None = None
     lens_k: float | None = None
+    rim_arc_deg: float | None = None
+    center_jackknife_px: float | None = None
+    radius_jackknife_px: float | None = None
 
     @property
     def roll_known(self) -> bool:
@@ -365,6 +372,9 @@ _KNOWN = set(_REQUIRED) | {
     "geometry_source",
     "roll_line_px",
     "lens_k",
+    "rim_arc_deg",
+    "center_jackknife_px",
+    "radius_jackknife_px",
 }
 _ROLL_SOURCES = ("given", "level-line", "plumb-line")
 _GEOMETRY_SOURCES = ("detected", "given")
@@ -470,6 +480,13 @@ def validate_calibration(data: dict, where: str = "calibration") -> Calibration:
         raise InputError(
             f"{where}: key 'lens_k' must be a number in [-{MAX_LENS_K}, {MAX_LENS_K}], "
             f"got {lens_k!r}")
+    rim_numbers = {}
+    for key in ("rim_arc_deg", "center_jackknife_px", "radius_jackknife_px"):
+        v = data.get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
+                              or not v >= 0):
+            raise InputError(f"{where}: key '{key}' must be a number >= 0, got {v!r}")
+        rim_numbers[key] = None if v is None else float(v)
     notes = dict(data.get("notes", {})) if isinstance(data.get("notes", {}), dict) else {}
     unknown = sorted(set(data) - _KNOWN)
     if unknown:
@@ -495,6 +512,7 @@ def validate_calibration(data: dict, where: str = "calibration") -> Calibration:
         geometry_source=geo,
         roll_line_px=None if line is None else tuple(float(v) for v in line),
         lens_k=None if lens_k is None else float(lens_k),
+        **rim_numbers,
     )
 
 
@@ -551,6 +569,13 @@ def calibration_toml(cal: Calibration, header: str | None = None) -> str:
         ("axis_ratio", float(cal.axis_ratio), "rim ellipse minor/major (1 = circle)"),
         ("ellipse_angle_deg", float(cal.ellipse_angle_deg), "major axis, CCW on screen from +x"),
     ]
+    if cal.center_jackknife_px is not None and cal.radius_jackknife_px is not None:
+        if cal.rim_arc_deg is not None:
+            rows.append(("rim_arc_deg", float(cal.rim_arc_deg), "arc the rim's edge was seen on"))
+        rows.append(("center_jackknife_px", float(cal.center_jackknife_px),
+                     "1-sigma of the centre, jackknife over arc sections"))
+        rows.append(("radius_jackknife_px", float(cal.radius_jackknife_px),
+                     "1-sigma of the radius, the same"))
     if cal.roll_deg is not None:
         rows.append(("roll_deg", float(cal.roll_deg), "camera roll, > 0: horizon turned CCW"))
         rows.append(("roll_source", cal.roll_source or "given", "given | level-line | plumb-line"))

@@ -1243,6 +1243,7 @@ def detect_drum(
     mean_image: np.ndarray,
     *,
     drum_diameter_m: float,
+    fit: RimFit | None = None,
     **find_rim_kw,
 ) -> DrumFrame:
     """Drum frame (centre, inner radius, scale) from a time-averaged image.
@@ -1253,6 +1254,8 @@ def detect_drum(
         Time-averaged frame, e.g. :func:`drumpiv.camera.video.mean_image`.
     drum_diameter_m : float
         Known inner diameter of the drum (0.28 m for the paper's drum); sets ``m_per_px``.
+    fit : RimFit, optional
+        The rim already found on this image (:func:`find_rim` is then not run again).
     **find_rim_kw
         Passed to :func:`find_rim` (radius search range, rays, support).
 
@@ -1263,7 +1266,7 @@ def detect_drum(
     """
     if not (np.isfinite(drum_diameter_m) and drum_diameter_m > 0):
         raise InputError(f"drum diameter must be a positive length in m, got {drum_diameter_m!r}")
-    rim = find_rim(mean_image, **find_rim_kw)
+    rim = find_rim(mean_image, **find_rim_kw) if fit is None else fit
     return DrumFrame(
         center_px=rim.center_px,
         radius_px=rim.radius_px,

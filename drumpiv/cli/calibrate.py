@@ -111,6 +111,9 @@ def calibrate(
         )
         warn = 1 - cal.axis_ratio > WARN_ELLIPSE
         console.print(f"[yellow]{note}[/yellow]" if warn else note, soft_wrap=True)
+    for w in result.warnings:
+        if w["code"] == "rim_uncertain":
+            console.print(f"  [yellow]{w['message']}[/yellow]", soft_wrap=True)
     if cal.roll_deg is not None:
         lens = "" if cal.lens_k is None else f", through the lens k = {cal.lens_k:g}"
         console.print(f"  camera roll {cal.roll_deg:+.3f} deg ({cal.roll_source}{lens})")

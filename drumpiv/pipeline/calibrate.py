@@ -60,6 +60,17 @@ def _behind_ribs(rim, img, ext, drum_diameter_m):
                    axis_ratio=behind.axis_ratio, ellipse_angle_deg=behind.ellipse_angle_deg)
 
 
+def rim_uncertainty(rim) -> dict:
+    """The rim's arc and jackknife 1-sigmas (:class:`~drumpiv.camera.rim.RimFit`), as the
+    calibration and ``run.json`` keep them (infinite ones, too few sections left out, None)."""
+    def finite(v):
+        return float(v) if math.isfinite(v) else None
+
+    return {"rim_arc_deg": finite(rim.arc_deg),
+            "center_jackknife_px": finite(rim.center_jackknife_px),
+            "radius_jackknife_px": finite(rim.radius_jackknife_px)}
+
+
 def calibrate_video(
     path: str | os.PathLike,
     *,
@@ -224,6 +235,7 @@ def calibrate_video(
         roll_line_px=None if roll_line_px is None or line_kind is None else tuple(
             float(v) for v in roll_line_px),
         lens_k=None if lens_k is None else float(lens_k),
+        **(rim_uncertainty(rim) if geometry_source == "detected" else {}),
     )
     return CalibrationRun(cal, rim, series, sample, line, found, excluded)
 
@@ -237,11 +249,16 @@ def calibration_warnings(cal) -> list[dict]:
     (:func:`~drumpiv.camera.calibration.lens_warning`); ``analyze`` repeats it.
     """
     from drumpiv.camera.calibration import LEVEL_UNKNOWN, WARN_ELLIPSE, lens_warning
+    from drumpiv.camera.rim import rim_uncertain_warning
 
     out = []
     if cal.geometry_source != "given" and 1 - cal.axis_ratio > WARN_ELLIPSE:
         out.append({"code": "rim_ellipse", "message": f"rim ellipse: axis ratio "
                     f"{cal.axis_ratio:.4f}, major axis at {cal.ellipse_angle_deg:.1f} deg"})
+    if cal.geometry_source != "given" and (w := rim_uncertain_warning(
+            cal.radius_px, cal.center_jackknife_px, cal.radius_jackknife_px,
+            cal.rim_arc_deg)) is not None:
+        out.append(w)
     if cal.roll_deg is None:
         out.append({"code": "level_unknown", "message": LEVEL_UNKNOWN})
     elif (lens := lens_warning(cal)) is not None:

@@ -34,7 +34,11 @@ class DrumLocation:
     source: str  # "calibration:<file>" or "detected"
     nominal_radius_m: float  # half the drum diameter the user or the calibration gave
     rotation: str | None = None  # from the calibration, when it says
-    warnings: tuple = ()  # {"code", "message"} dicts: level_unknown, rim_ellipse, level_line_lens
+    warnings: tuple = ()  # {"code", "message"} dicts: level_unknown, rim_ellipse, rim_uncertain,
+    # level_line_lens
+    # the detected rim's arc and jackknife 1-sigmas (rim_arc_deg, center_jackknife_px,
+    # radius_jackknife_px; drumpiv.pipeline.calibrate.rim_uncertainty), or None
+    rim_uncertainty: dict | None = None
 
 
 def rim_from_video(settings: AnalyzeSettings) -> bool:
@@ -57,11 +61,13 @@ def locate_drum(
     from dataclasses import replace
 
     from drumpiv.camera import calibration as calib
-    from drumpiv.camera.rim import detect_drum, wall_behind_ribs
+    from drumpiv.camera.rim import detect_drum, find_rim, rim_uncertain_warning, wall_behind_ribs
+    from drumpiv.pipeline.calibrate import rim_uncertainty
     from drumpiv.camera.video import mean_image
 
     roll = settings.roll_deg
     lens_warnings = []
+    uncertainty = None
     if settings.calibration:
         cal = calib.read_calibration(settings.calibration)
         drum = cal.drum
@@ -79,6 +85,10 @@ def locate_drum(
             roll = cal.roll_deg
             lens = calib.lens_warning(cal)  # the calibration's roll line, read without the lens
             lens_warnings = [] if lens is None else [lens]
+        if cal.geometry_source == "detected" and cal.center_jackknife_px is not None:
+            uncertainty = {"rim_arc_deg": cal.rim_arc_deg,
+                           "center_jackknife_px": cal.center_jackknife_px,
+                           "radius_jackknife_px": cal.radius_jackknife_px}
     elif settings.center_px is not None:
         rim = calib.given_rim(settings.center_px, settings.radius_px, source.shape)
         mpp = settings.drum_diameter_m / (2 * rim.radius_px)
@@ -95,12 +105,18 @@ def locate_drum(
             excl = read_mask(settings.mask, img.shape)
             img = fill_excluded(img, excl)
             ext = {k: fill_excluded(v, excl) for k, v in ext.items()}
-        drum = detect_drum(img, drum_diameter_m=settings.drum_diameter_m)
+        fit = find_rim(img)
+        uncertainty = rim_uncertainty(fit)
+        drum = detect_drum(img, drum_diameter_m=settings.drum_diameter_m, fit=fit)
         drum, _ = wall_behind_ribs(drum, img, ext, drum_diameter_m=settings.drum_diameter_m)
         del ext
         calib.check_ellipse(drum.axis_ratio, settings.max_ellipse, str(source.path))
         rot, where, nominal = None, "detected", 0.5 * settings.drum_diameter_m
     warnings = list(lens_warnings)
+    if uncertainty is not None and (w := rim_uncertain_warning(
+            drum.radius_px, uncertainty["center_jackknife_px"],
+            uncertainty["radius_jackknife_px"], uncertainty["rim_arc_deg"])) is not None:
+        warnings.append(w)
     if roll is None:
         warnings.append({"code": "level_unknown", "message": calib.LEVEL_UNKNOWN})
     else:
@@ -113,7 +129,7 @@ def locate_drum(
                 "is not square to the drum; corrected, but square it up if you can",
             }
         )
-    return DrumLocation(drum, where, nominal, rot, tuple(warnings))
+    return DrumLocation(drum, where, nominal, rot, tuple(warnings), uncertainty)
 
 
 #: Grain diameters the rim must travel during the mean image for the grains to blur out, and

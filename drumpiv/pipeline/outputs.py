@@ -289,6 +289,7 @@ def run_record(res: AnalyzeResult, *, outputs=(), timings_extra: dict | None = N
                 "center_px": list(r.drum.drum.center_px),
                 "radius_px": r.drum.drum.radius_px,
                 "m_per_px": r.drum.drum.m_per_px,
+                "rim_uncertainty": r.drum.rim_uncertainty,
                 "rotation": r.rotation,
                 "rotation_source": r.rotation_source,
                 "regime": to_jsonable(r.regime),
