@@ -855,7 +855,8 @@ def rim_uncertain_warning(radius_px, center_jackknife_px, radius_jackknife_px, a
     bound = RIM_UNCERTAIN * radius_px
     if max(center_jackknife_px, radius_jackknife_px) <= bound:
         return None
-    arc = "" if arc_deg is None else f" on an arc of {arc_deg:.0f} deg"
+    # the span outside the largest gap: the wall may be seen on only part of it
+    arc = "" if arc_deg is None else f" within an arc of {arc_deg:.0f} deg"
     return {
         "code": "rim_uncertain",
         "message": (
@@ -863,7 +864,8 @@ def rim_uncertain_warning(radius_px, center_jackknife_px, radius_jackknife_px, a
             f"that arc left out moves the centre by +/- {center_jackknife_px:.2f} px "
             f"({center_jackknife_px / radius_px:.2%} of R) and the radius by +/- "
             f"{radius_jackknife_px:.2f} px ({radius_jackknife_px / radius_px:.2%}), more "
-            f"than {RIM_UNCERTAIN:.2%} of R (the grains at the wall pull its edge unevenly); "
+            f"than {RIM_UNCERTAIN:.2%} of R: the edge found is not the same circle all along "
+            "(where only the bed shows the wall, its grains pull the edge in unevenly); "
             "light the drum's inside or its ring, take a longer clip, or give "
             "--center-px X,Y --radius-px R measured on a calibration image"
         ),

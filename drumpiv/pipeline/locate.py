@@ -62,8 +62,8 @@ def locate_drum(
 
     from drumpiv.camera import calibration as calib
     from drumpiv.camera.rim import detect_drum, find_rim, rim_uncertain_warning, wall_behind_ribs
-    from drumpiv.pipeline.calibrate import rim_uncertainty
     from drumpiv.camera.video import mean_image
+    from drumpiv.pipeline.calibrate import rim_uncertainty
 
     roll = settings.roll_deg
     lens_warnings = []
