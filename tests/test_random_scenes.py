@@ -111,12 +111,6 @@ def _acceptance(rows, summary):
     assert not math.isnan(summary["within_bars_fraction"])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "issue #19 open: measured 2026-12-25 (evening) on these 30 seeds, 13 within the bars (8 "
-    "that morning, 5 on 2026-12-24, 0 on 2026-12-22), 14 warned, 3 refused (005: too few bins "
-    "for the fit, H = 3.4 d; 019: a deep bed still at the given Omega; 025: a curved envelope "
-    "of grains that hardly move), none silently wrong: bench/robustness.md, 'Random scenes'; "
-    "the bar is 95 %"))
 def _scored(fit_err: dict, warnings: list[str]) -> dict:
     """The score of a made-up run: the truth's own profile and rim, a fit off by ``fit_err``
     (z0/H added, lambda/H relative), and ``warnings``."""
@@ -153,6 +147,11 @@ def test_fit_uncertain_excuses_the_fit_bars_only():
     assert s["failed_bars"] == ["fit"]
 
 
+@pytest.mark.xfail(strict=True, reason=(
+    "issue #19 open: measured 2026-12-25 (session 9) on these 30 seeds, 14 within the bars "
+    "(13 in session 8, 8 in session 7, 5 on 2026-12-24, 0 on 2026-12-22), 14 warned, 2 "
+    "refused (005: too few bins for the fit, H = 3.4 d; 025: a curved envelope of grains that "
+    "hardly move), none silently wrong: bench/robustness.md, 'Random scenes'; the bar is 95 %"))
 def test_random_scenes_fast(tmp_path_factory):
     _acceptance(*_run_suite(RANDOM_FAST, tmp_path_factory))
 
