@@ -149,7 +149,7 @@ def test_fit_uncertain_excuses_the_fit_bars_only():
 
 @pytest.mark.xfail(strict=True, reason=(
     "issue #19 open: measured 2026-12-25 (session 9) on these 30 seeds, 14 within the bars "
-    "(13 in session 8, 8 in session 7, 5 on 2026-12-24, 0 on 2026-12-22), 14 warned, 2 "
+    "(13 and 8 earlier that day, 5 on 2026-12-24, 0 on 2026-12-22), 14 warned, 2 "
     "refused (005: too few bins for the fit, H = 3.4 d; 025: a curved envelope of grains that "
     "hardly move), none silently wrong: bench/robustness.md, 'Random scenes'; the bar is 95 %"))
 def test_random_scenes_fast(tmp_path_factory):
