@@ -339,15 +339,22 @@ def _ray_edges(
         & (np.abs(step) >= min_step)
         & (np.sign(step) == np.sign(gs[ia, ir]))
     )
-    # how sharp the step is: its change across +-1.5 px over the range within +-6 px. The
-    # wall is a step (blurred by a pixel or two: 0.6-1); a glare spot's flank is a slope as
-    # wide as the spot (tens of px: ~0.25)
-    kw = int(round(6.0 / d_rho))
+    # how sharp the step is: its change across +-1 % of R over the range within +-4 % of R
+    # (+-1.5 and +-6 px at least). The wall is a step (blurred by a pixel or two at 640x360:
+    # 0.6-1); a glare spot's flank is a slope as wide as the spot (tens of px: ~0.25). The
+    # scale goes with R, as blur and spots do with the resolution: in pixels, a 4K wall blurred
+    # over ~5 px read 0.27-0.32 and was passed over (no rim found at all)
+    r_scale = float(np.median(rho_m))
+    ks = max(k, int(round(0.01 * r_scale / d_rho)))
+    kw = max(int(round(6.0 / d_rho)), int(round(0.04 * r_scale / d_rho)))
+    n_rho = len(rho) - 1
+    ja, jr = ia[ok], ir[ok]
+    sharp_step = polar[ja, np.clip(jr + ks, 0, n_rho)] - polar[ja, np.clip(jr - ks, 0, n_rho)]
     win = polar[ia[ok][:, None], np.clip(ir[ok][:, None] + np.arange(-kw, kw + 1)[None, :],
-                                         0, len(rho) - 1)]
+                                         0, n_rho)]
     with np.errstate(all="ignore"):
         span = np.nanmax(win, axis=1) - np.nanmin(win, axis=1)
-        sharp = np.where(span > 0, np.abs(step[ok]) / span, 1.0)
+        sharp = np.where(span > 0, np.abs(np.nan_to_num(sharp_step, nan=0.0)) / span, 1.0)
     edges = {"ray": ia[ok], "rho": rr[ok], "u": u[ok], "g": gs[ia, ir][ok], "sharp": sharp}
     return polar, rho, phi, rho_m, edges
 
