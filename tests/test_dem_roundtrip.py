@@ -141,6 +141,15 @@ def test_render_by_default_films_what_the_dem_analysis_averages(short_run, monke
     assert cal.drum_diameter_m == pytest.approx(2 * summary["R_m"], rel=1e-12)
     assert cal.fps == truth["fps"] == 60.0 and cal.image_size == (320, 320)
     assert cal.rotation == summary["rotation"] == "cw"
+    # and the rim found on the film where the renderer drew it (at 720x720 the glare-flank
+    # rule with a 0.5 sharpness bar found none at all; at this size it did: a check, not the
+    # regression test, which is bench/accuracy.py's DEM cases and the lab record's 4k)
+    from drumpiv.camera.rim import find_rim
+    from drumpiv.camera.video import mean_image, open_frames
+
+    rim = find_rim(mean_image(open_frames("film/film.mp4"), n_frames=30))
+    assert rim.radius_px == pytest.approx(truth["radius_px"], rel=0.003)
+    assert np.hypot(*np.subtract(rim.center_px, truth["center_px"])) < 0.003 * truth["radius_px"]
 
     # the printed command: analyze parses it, its files exist, its numbers are the run's
     command = _printed_command(out)

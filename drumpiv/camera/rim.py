@@ -485,9 +485,10 @@ def _level_between(polar, rho, rho_m, rays, u_a, u_b):
 _MOAT_MAX = 0.045
 
 #: Least median sharpness (:func:`_ray_edges`) of a concentric step with edges of both signs
-#: taken for the wall over the empty arc: the wall's 0.86-0.90, glare spots' flanks
-#: 0.14-0.30 (random scene 1103).
-MIN_SHARP = 0.5
+#: taken for the wall over the empty arc: glare spots' flanks 0.19-0.31 (random scene 1103),
+#: walls 0.96-0.99, and 0.49 for a thin drawn ring whose two edges fall in one step (the DEM
+#: renderer's: at 0.5 its drums had no rim at all).
+MIN_SHARP = 0.4
 
 #: Fraction of the visible rays on which a concentric step counts as a complete circle.
 COMPLETE_SUPPORT = 0.9
