@@ -123,7 +123,7 @@ def _start_workers(ex: ProcessPoolExecutor, n: int) -> None:
     """
     for _ in range(n):
         try:
-            ex.submit(_warm)
+            ex.submit(_warm, WARM_HOLD_S)
         except RuntimeError:  # shut down (by its owner, or the interpreter): nothing to start
             return
         except Exception as exc:  # broken (a worker died): the real tasks will report it
@@ -144,8 +144,18 @@ def worker_pool(jobs: int):
             ex.shutdown(cancel_futures=True)
 
 
-def _warm() -> int:
-    """A no-op task: its only purpose is to make the pool start a worker."""
+#: How long a warm-up task keeps its worker busy. The pool spawns a worker on a submit only
+#: when none is idle: a warm-up that returned before the next submit left that worker idle,
+#: and on a loaded machine (the test suite beside two records) a pool of 2 started 1. The
+#: first real chunk comes after the drum is found (~1 s later), so this delays nothing.
+WARM_HOLD_S = 0.25
+
+
+def _warm(hold_s: float = 0.0) -> int:
+    """A task whose only purpose is to make the pool start a worker: it keeps the worker busy
+    for ``hold_s`` so that the next warm-up finds none idle (:data:`WARM_HOLD_S`)."""
+    if hold_s > 0:
+        time.sleep(hold_s)
     return os.getpid()
 
 
