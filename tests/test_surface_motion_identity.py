@@ -8,10 +8,10 @@ was done; tests/test_surface_identity.py holds the plain path to the frozen dete
 
 import numpy as np
 
-from drumpiv.surface.detect import _median_scratch
+from drumpiv.surface.detect import _np_median_in_place
 
 
-def test_median_scratch_is_numpys_median():
+def test_np_median_in_place_is_numpys_median():
     rng = np.random.default_rng(0)
     for i in range(2000):
         n = int(rng.integers(1, 300))
@@ -20,7 +20,7 @@ def test_median_scratch_is_numpys_median():
             a = np.round(3 * a).astype(a.dtype)
         if i % 7 == 0:
             a[rng.integers(0, n)] = np.nan
-        want, got = np.median(a), _median_scratch(a.copy())
+        want, got = np.median(a), _np_median_in_place(a.copy())
         assert got == want or (np.isnan(want) and np.isnan(got)), (i, n, got, want)
 
 

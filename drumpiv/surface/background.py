@@ -44,7 +44,7 @@ import numpy as np
 from drumpiv.camera.drum_frame import DrumFrame
 from drumpiv.surface.detect import (
     _excluded_work,
-    _median_scratch,
+    _np_median_in_place,
     _plan,
     _working_image,
     detect_surface,
@@ -161,7 +161,7 @@ class StillBackground:
 
 def _gain(small: np.ndarray, interior: np.ndarray) -> float:
     vals = small[interior]  # a copy: partitioned in place for np.median's number
-    return max(_median_scratch(vals), 1e-6) if vals.size else 1.0
+    return max(_np_median_in_place(vals), 1e-6) if vals.size else 1.0
 
 
 def _saturation(dtype) -> float:

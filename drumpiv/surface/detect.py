@@ -347,6 +347,10 @@ def _ls_line(x: np.ndarray, y: np.ndarray, w: np.ndarray | None):
     return ym - b * xm, b
 
 
+#: Tukey's biweight constant (95 % efficiency at the normal) of every robust fit here.
+TUKEY_C = 4.685
+
+
 def _median(a: np.ndarray, scratch: bool = False) -> float:
     """Median (upper middle element for an even count): np.median's overhead is not needed.
 
@@ -359,7 +363,7 @@ def _median(a: np.ndarray, scratch: bool = False) -> float:
     return float(a[k])
 
 
-def _median_scratch(a: np.ndarray) -> float:
+def _np_median_in_place(a: np.ndarray) -> float:
     """``float(np.median(a))`` of a 1-D float array the caller drops, from one partition in
     place.
 
@@ -387,7 +391,7 @@ def _rms_about_mean(a: np.ndarray) -> float:
     return math.sqrt(_sum(d * d) / n)
 
 
-def _tukey(r: np.ndarray, c_tukey: float = 4.685) -> np.ndarray:
+def _tukey(r: np.ndarray, c_tukey: float = TUKEY_C) -> np.ndarray:
     """Tukey-biweight weights of residuals ``r`` about their median, on their MAD scale
     (floored at 0.3 px so that an almost perfect line does not reject its own points)."""
     kernels = _fit_kernels() if USE_NUMBA else None
@@ -402,7 +406,7 @@ def _tukey(r: np.ndarray, c_tukey: float = 4.685) -> np.ndarray:
     return np.where(uu < 1, (1 - uu) ** 2, 0.0)
 
 
-def _robust_line(x: np.ndarray, y: np.ndarray, n_iter: int = 2, c_tukey: float = 4.685):
+def _robust_line(x: np.ndarray, y: np.ndarray, n_iter: int = 2, c_tukey: float = TUKEY_C):
     """``y = a + b x`` by least squares with Tukey-biweight reweighting (robust, fast).
 
     Returns ``(a, b, weights)`` or None; the scale is the MAD of the residuals, floored at
@@ -449,8 +453,7 @@ def _polyfit(
     if V is None:
         V = _vander(x, deg + 1)
     Vw = V if w is None else V * w[:, None]
-    A, rhs = Vw.T @ V, Vw.T @ y
-    return np.linalg.solve(A, rhs)
+    return np.linalg.solve(Vw.T @ V, Vw.T @ y)
 
 
 def _polyval3(p: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -490,7 +493,7 @@ def _roughness(
         xn = np.ascontiguousarray(xn, dtype=np.float64)
         y = np.ascontiguousarray(y, dtype=np.float64)
         for _ in range(3):
-            r, w, n_w = nb.cubic_tukey(_polyfit(xn, y, deg, w, V), xn, y, 4.685)
+            r, w, n_w = nb.cubic_tukey(_polyfit(xn, y, deg, w, V), xn, y, TUKEY_C)
             if n_w < n_min:
                 return math.nan, 0.0
         if envelope is not None:
@@ -1495,8 +1498,8 @@ def _brightness_inside_motion(raw, moving, interior, background, plan, grain_px)
     empty = interior & ~member & ~background.never_bed
     if np.count_nonzero(moving) < 16 or np.count_nonzero(empty) < 16:
         return None
-    bed_lv = _median_scratch(raw[moving])  # np.median's number (the gathers are copies)
-    back_lv = _median_scratch(raw[empty])
+    bed_lv = _np_median_in_place(raw[moving])  # np.median's number (the gathers are copies)
+    back_lv = _np_median_in_place(raw[empty])
     if not abs(bed_lv - back_lv) > MIN_LEVEL_STEP * max(abs(bed_lv), abs(back_lv), 1e-9):
         return None
     if bed_lv < back_lv:  # dark grains (a back-lit drum): flip, the rest is the same
