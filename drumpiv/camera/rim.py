@@ -350,12 +350,11 @@ def _ray_edges(
     n_rho = len(rho) - 1
     ja, jr = ia[ok], ir[ok]
     sharp_step = polar[ja, np.clip(jr + ks, 0, n_rho)] - polar[ja, np.clip(jr - ks, 0, n_rho)]
-    win = polar[ia[ok][:, None], np.clip(ir[ok][:, None] + np.arange(-kw, kw + 1)[None, :],
-                                         0, n_rho)]
+    win = polar[ja[:, None], np.clip(jr[:, None] + np.arange(-kw, kw + 1)[None, :], 0, n_rho)]
     with np.errstate(all="ignore"):
         span = np.nanmax(win, axis=1) - np.nanmin(win, axis=1)
         sharp = np.where(span > 0, np.abs(np.nan_to_num(sharp_step, nan=0.0)) / span, 1.0)
-    edges = {"ray": ia[ok], "rho": rr[ok], "u": u[ok], "g": gs[ia, ir][ok], "sharp": sharp}
+    edges = {"ray": ja, "rho": rr[ok], "u": u[ok], "g": gs[ja, jr], "sharp": sharp}
     return polar, rho, phi, rho_m, edges
 
 
@@ -429,7 +428,7 @@ def _hypotheses(edges, n_angles, visible, sigma_u, tol_u, min_support=0.08):
             idx = idx[np.argsort(-np.abs(edges["u"][idx] - u0))]  # the nearest written last
             ray_u[edges["ray"][idx]] = edges["u"][idx]
             rising = float(np.mean(edges["g"][near] > 0))
-            sharp = float(np.median(edges["sharp"][near])) if "sharp" in edges else 1.0
+            sharp = float(np.median(edges["sharp"][near]))
             out.append(_Hyp(float(np.median(edges["u"][near])), rays, ray_u, rising, sharp))
     return sorted(out, key=lambda h: h.u)
 
