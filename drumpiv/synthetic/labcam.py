@@ -490,16 +490,6 @@ def world_to_screen(xy_px, scene: LabScene) -> np.ndarray:
     return q
 
 
-def _fit_circle(xy: np.ndarray) -> tuple[float, float, float]:
-    """Algebraic (Kasa) least-squares circle: centre x, y and radius."""
-    x, y = xy[:, 0], xy[:, 1]
-    A = np.column_stack([x, y, np.ones_like(x)])
-    b = x**2 + y**2
-    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
-    cx, cy = sol[0] / 2, sol[1] / 2
-    return float(cx), float(cy), float(math.sqrt(sol[2] + cx**2 + cy**2))
-
-
 def _fit_ellipse(xy: np.ndarray) -> tuple[float, float, float, float]:
     """Algebraic least-squares conic ``A x^2 + B xy + C y^2 + D x + E y = 1`` about the points'
     mean: centre x, y and semi-major, semi-minor axes."""
