@@ -313,6 +313,14 @@ class Calibration:
     radius_jackknife_px: float | None = None
 
     @property
+    def rim_uncertainty(self) -> dict | None:
+        """The detected rim's arc and jackknife 1-sigmas (:data:`RIM_UNCERTAINTY_KEYS`), or
+        None where not measured (geometry given, a file older than them)."""
+        if self.geometry_source != "detected" or self.center_jackknife_px is None:
+            return None
+        return {k: getattr(self, k) for k in RIM_UNCERTAINTY_KEYS}
+
+    @property
     def roll_known(self) -> bool:
         """Whether the camera roll was measured or given (else theta assumes a level camera)."""
         return self.roll_deg is not None
@@ -357,6 +365,10 @@ _REQUIRED = (
     "image_width_px",
     "image_height_px",
 )
+#: A detected rim's uncertainty as the calibration keeps it: the arc its edge points cover and
+#: the arc-section jackknife 1-sigmas of its centre and radius (:class:`RimFit
+#: <drumpiv.camera.rim.RimFit>`).
+RIM_UNCERTAINTY_KEYS = ("rim_arc_deg", "center_jackknife_px", "radius_jackknife_px")
 # "piv": the set-up's PIV settings (drumpiv.piv.config reads and checks that table)
 _KNOWN = set(_REQUIRED) | {
     "format",
@@ -372,9 +384,7 @@ _KNOWN = set(_REQUIRED) | {
     "geometry_source",
     "roll_line_px",
     "lens_k",
-    "rim_arc_deg",
-    "center_jackknife_px",
-    "radius_jackknife_px",
+    *RIM_UNCERTAINTY_KEYS,
 }
 _ROLL_SOURCES = ("given", "level-line", "plumb-line")
 _GEOMETRY_SOURCES = ("detected", "given")
@@ -481,7 +491,7 @@ def validate_calibration(data: dict, where: str = "calibration") -> Calibration:
             f"{where}: key 'lens_k' must be a number in [-{MAX_LENS_K}, {MAX_LENS_K}], "
             f"got {lens_k!r}")
     rim_numbers = {}
-    for key in ("rim_arc_deg", "center_jackknife_px", "radius_jackknife_px"):
+    for key in RIM_UNCERTAINTY_KEYS:
         v = data.get(key)
         if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
                               or not v >= 0):

@@ -85,10 +85,7 @@ def locate_drum(
             roll = cal.roll_deg
             lens = calib.lens_warning(cal)  # the calibration's roll line, read without the lens
             lens_warnings = [] if lens is None else [lens]
-        if cal.geometry_source == "detected" and cal.center_jackknife_px is not None:
-            uncertainty = {"rim_arc_deg": cal.rim_arc_deg,
-                           "center_jackknife_px": cal.center_jackknife_px,
-                           "radius_jackknife_px": cal.radius_jackknife_px}
+        uncertainty = cal.rim_uncertainty
     elif settings.center_px is not None:
         rim = calib.given_rim(settings.center_px, settings.radius_px, source.shape)
         mpp = settings.drum_diameter_m / (2 * rim.radius_px)
