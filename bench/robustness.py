@@ -151,6 +151,16 @@ def _stamp(t0: float, args) -> str:
             + (", videos reused" if args.reuse else "") + ")")
 
 
+def _merged(old_rows: list[dict], new_rows: list[dict], cases) -> list[dict]:
+    """``old_rows`` with the cases of ``new_rows`` replaced, in the order of ``cases`` (rows of
+    cases no longer listed last)."""
+    by_case = {r["case"]: r for r in old_rows}
+    by_case.update({r["case"]: r for r in new_rows})
+    order = [c.name for c in cases]
+    return sorted(by_case.values(), key=lambda r: order.index(r["case"])
+                  if r["case"] in order else len(order))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fast", action="store_true", help="only the fast cases (make test's)")
@@ -186,11 +196,8 @@ def main(argv=None) -> int:
                 print(r["case"], describe(r))
             return 0
         if args.merge and random_json.exists():
-            old = {r["case"]: r for r in json.loads(random_json.read_text())["rows"]}
-            old.update({r["case"]: r for r in rows})
-            order = [c.name for c in (RANDOM_FAST if args.random == "fast" else RANDOM_SLOW)]
-            rows = sorted(old.values(), key=lambda r: order.index(r["case"])
-                          if r["case"] in order else len(order))
+            rows = _merged(json.loads(random_json.read_text())["rows"], rows,
+                           RANDOM_FAST if args.random == "fast" else RANDOM_SLOW)
         note = _stamp(t0, args) + f", `--random {args.random}`."
         random_json.write_text(json.dumps({"note": note, "rows": rows}, indent=1,
                                           default=str) + "\n")
@@ -209,11 +216,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     rows = _run_rows(cases, args)
     if args.merge and args.out.with_suffix(".json").exists():
-        old = {r["case"]: r for r in json.loads(args.out.with_suffix(".json").read_text())}
-        old.update({r["case"]: r for r in rows})
-        order = [c.name for c in CASES]
-        rows = sorted(old.values(), key=lambda r: order.index(r["case"])
-                      if r["case"] in order else len(order))
+        rows = _merged(json.loads(args.out.with_suffix(".json").read_text()), rows, CASES)
     from drumpiv import __version__
 
     n_pass = sum(1 for r in rows if r.get("passed"))
