@@ -4,6 +4,8 @@ TIFF stacks, .cine, natural order. Files are written here with the bundled FFmpe
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 from _videos import write_ffmpeg
@@ -346,3 +348,37 @@ def test_still_pairs_excluded_when_rare_merged_back_when_the_rule():
     assert excluded == 0 and acc.merged == 1 and warn == []
     warn, excluded = _frame_warnings(src, results(0), Acc(), st)
     assert excluded == 0 and warn == []
+
+
+def test_vfr_avi_is_whole_not_truncated(tmp_path):
+    # AVI keeps no timestamps: a variable-rate stream is written at the clock's rate with the
+    # empty slots counted in the header (random-1013: 906 announced for 90 frames). Every
+    # frame is there; it must not be called truncated, and each frame is read at its time.
+    keep = np.r_[np.arange(0, 30, 2), np.arange(30, 40), np.arange(40, 60, 4), 66,
+                 np.arange(70, 96, 2)]
+    path = write_ffmpeg(tmp_path / "vfr.avi", _bars(96, step=1), fps=120, keep=keep,
+                        codec="mjpeg")
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    announced = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    cap.release()
+    assert announced > len(keep)  # the case: the header counts the slots
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        src = open_frames(path)
+    assert src.n_frames == len(keep) and not src.truncated
+    got = src.time_s(np.arange(src.n_frames))
+    assert np.max(np.abs(got - (keep - keep[0]) / 120.0)) < 1e-6
+    for k in (20, 3, 31, 0, len(keep) - 1):
+        assert _bar_x(src.read(k)) == pytest.approx(keep[k], abs=0.6)
+
+
+def test_cut_vfr_avi_is_still_truncated(tmp_path):
+    keep = np.r_[np.arange(0, 40, 2), np.arange(40, 96)]
+    full = write_ffmpeg(tmp_path / "vfr.avi", _bars(96, step=1), fps=120, keep=keep,
+                        codec="mjpeg")
+    cut = tmp_path / "cut.avi"
+    cut.write_bytes(full.read_bytes()[: int(full.stat().st_size * 0.6)])
+    with pytest.raises(InputError, match="truncated"):
+        open_frames(cut)

@@ -774,6 +774,22 @@ def _probe_stack(path: Path, kind: str):
     return n, first.shape, first.dtype, fps, times, samples
 
 
+def _header_counts_time_slots(packets, header: int, fps: float) -> bool:
+    """Whether a clean packet list shorter than the header's count still reaches its end.
+
+    AVI has no timestamps of its own: FFmpeg writes a variable-rate stream at a fine time base
+    and counts the empty slots between frames in the header (a 1.5 s clip at 1/600 s: 906
+    announced, 90 packets). A file cut short ends its packets early; this one does not.
+    """
+    if packets is None or not packets[1] or len(packets[0]) < 2 or not fps > 0:
+        return False
+    t = packets[0]
+    if len(t) >= header:
+        return False
+    end_s = float(t[-1] + np.median(np.diff(t)))  # the last frame's slot ends one usual frame on
+    return end_s >= (header - 1) / fps
+
+
 def _probe_video(path: Path, allow_truncated: bool, packets=None):
     """Open a video, read its metadata and check that the frames the header announces decode.
 
@@ -828,6 +844,11 @@ def _probe_video(path: Path, allow_truncated: bool, packets=None):
             n_good = header
         elif packets is not None and packets[1] and len(packets[0]) >= header:
             n_good = header
+        elif _header_counts_time_slots(packets, header, fps):
+            # A variable-rate file in a container that counts time slots (AVI at a fine time
+            # base, 1/600 s: 906 "frames" for 90): every packet read cleanly and they reach the
+            # header's end, so the file is whole and holds one frame per packet.
+            n_good = header = len(packets[0])
         elif decodes(header - 1):
             n_good = header
         else:
