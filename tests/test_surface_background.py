@@ -14,6 +14,7 @@ import pytest
 
 from drumpiv.camera.drum_frame import DrumFrame
 from drumpiv.surface.background import (
+    StillBackground,
     detect_moving_surface,
     moving_surface_and_refinement,
     still_background,
@@ -326,3 +327,24 @@ def test_a_curved_span_line_is_no_surface():
     assert not span_is_straight(line(0.0), None)
     assert not span_is_straight(line(0.0, ok=False), d)
     assert not span_is_straight(line(float("nan")), d)
+
+
+def test_refusal_names_what_failed_against_the_still_background():
+    """When neither detection finds a surface, the refusal gives the still background's own
+    failed tests (random-1070, 5.4 rpm and 11 px a frame, was told its grains "move too
+    little between frames"), and says nothing of the grains' speed it did not measure."""
+    from drumpiv.pipeline.measure import _motion_words
+
+    n = 10
+    none = [SurfaceLine(math.nan, True, 0.01, 0.1, False, 50, 0.5, bed_agreement=0.62)
+            for _ in range(n)]
+    z = np.zeros((4, 4), np.float32)
+    bg = StillBackground(z, z, z.astype(bool), n, (None, (4, 4), 12.0, 120, 0.02))
+    c = choose_detector(none, none, bg, kept=["span_curved"] * n)
+    assert c.method == "brightness"
+    assert "bed agreement" in c.numbers["motion_why"] and "0.62" in c.numbers["motion_why"]
+    words = _motion_words(c)
+    assert "0 of 10 frames: " + c.numbers["motion_why"] in words
+    assert "curved in 10 of them" in words and "too little" not in words
+    c = choose_detector(none, none, object())  # no still background: no words of it
+    assert "motion_why" not in c.numbers

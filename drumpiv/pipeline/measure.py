@@ -536,18 +536,21 @@ def _motion_words(detector) -> str:
     if "motion_ok" not in n:
         return ""
     curved = n.get("motion_span_curved_frames", 0)
+    head = (f" Against what does not move (the frames' still background) no surface either "
+            f"({n['motion_ok']} of {n['n_sampled']} frames"
+            + (f": {n['motion_why']}" if n.get("motion_why") else "") + ")")
     if curved:
         from drumpiv.surface.background import SPAN_STRAIGHT_D
 
-        return (f" Against what does not move (the frames' still background) no surface either "
-                f"({n['motion_ok']} of {n['n_sampled']} frames): the grains move too little "
-                "between frames to show the bed, and the envelope of the top grains over the "
-                f"sampled frames is curved in {curved} of them (its chord's height and its "
-                f"height at Sigma more than {SPAN_STRAIGHT_D} d apart): its chord is not the "
-                "surface's (random scene 025: 3.4 deg off), so it is not taken.")
-    return (f" Against what does not move (the frames' still background) no surface either "
-            f"({n['motion_ok']} of {n['n_sampled']} frames): is the drum turning, and do the "
-            "sampled frames span at least a second of it?")
+        # the measured causes, not a guess at them: random-1070 turns at 5.4 rpm, 11 px a
+        # frame, and was told its grains "move too little between frames"
+        return (head + "; the envelope of the top grains over the sampled frames is curved in "
+                f"{curved} of them (its chord's height and its height at Sigma more than "
+                f"{SPAN_STRAIGHT_D} d apart): its chord is not the surface's (random scene 025: "
+                "3.4 deg off), so it is not taken. A longer recording, or a back that differs "
+                "more from the grains, gives the motion more to go on.")
+    return head + (": is the drum turning, and do the sampled frames span at least a second "
+                   "of it?")
 
 
 def _where(source: str) -> str:

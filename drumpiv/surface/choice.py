@@ -236,6 +236,11 @@ def choose_detector(bright, moving, background, *, why_bright: str = "",
     numbers.update(motion_ok=nm, motion_theta_deg=tm, motion_refinements=list(refine),
                    motion_span_frames=list(kept).count("span"),
                    motion_span_curved_frames=list(kept).count("span_curved"))
+    if nm == 0 and moving and isinstance(background, StillBackground):
+        # the tests that failed against the still background, for the refusal's words
+        from drumpiv.surface.detect import why_no_surface
+
+        numbers["motion_why"] = why_no_surface(moving, grain_px=background.key[2], hint=False)
     half = max(1, math.ceil(n / 2))
     if nm < half or (nb >= half and abs(tb - tm) <= DISAGREE_DEG):
         return DetectorChoice("brightness", list(bright), None, (), numbers)
