@@ -97,3 +97,28 @@ def test_window_bins_from_the_grain_size():
     assert window_bins(s, 1e-3) == pytest.approx(1.6)
     coarse = AnalyzeSettings(grain_diameter_m=0.02, bin_d=2.0, drum_diameter_m=0.28)
     assert window_bins(coarse, 1e-3) == 1.0
+
+
+def test_fit_json_errors_count_the_window():
+    """fit_condition's fit carries errors sqrt(window bins) larger (the Monte Carlo above: the
+    scatter of z0/H is sqrt(w) times the independent-bin error), every 1-sigma error alike,
+    the bootstrap intervals over repeats not; and fit_warnings does not inflate it again."""
+    geo = dict(theta_rad=math.radians(33.0), H_m=0.13, R_m=0.14, d_m=0.0108, omega_rad_s=0.9)
+    H, d = geo["H_m"], geo["d_m"]
+    z = np.arange(0.25 * d, 0.95 * H, 0.5 * d)
+    v = model.velocity_profile(z, **geo, k=2.0, xi=2.0, z_s_m=0.48 * H, lambda_m=0.4 * H)
+    v = v + np.random.default_rng(2).normal(0.0, 2e-2, z.size)  # z0/H +- 0.022 alone
+    raw = fit_profile(z, v, **geo, k=2.0, xi=2.0, sem_m_s=np.full(z.size, 2e-3))
+    fit = raw.with_correlated_bins(2.25)
+    assert fit.error_inflation == pytest.approx(1.5)
+    for k in ("z_s_err_m", "lambda_err_m", "z0_err_m", "lambda_over_H_err", "z0_over_H_err"):
+        assert getattr(fit, k) == pytest.approx(1.5 * getattr(raw, k), rel=1e-12)
+    assert (fit.z_s_m, fit.lambda_m, fit.z0_over_H_ci) == (raw.z_s_m, raw.lambda_m,
+                                                            raw.z0_over_H_ci)
+    assert fit.to_dict()["error_inflation"] == pytest.approx(1.5)
+    assert raw.with_correlated_bins(0.5) is raw  # windows shorter than a bin: as they are
+    # the warning's numbers are the same whichever carries the window's factor
+    assert fit_warnings(raw) == []  # within the bar taking the bins as independent ...
+    (warn,) = fit_warnings(raw, 2.25)  # ... outside it counting the window
+    assert "2.2 bins per PIV window" in warn["message"]
+    assert fit_warnings(fit, 2.25) == [warn] and fit_warnings(fit) == [warn]

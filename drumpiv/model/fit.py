@@ -22,7 +22,7 @@ import itertools
 import logging
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pandas as pd
@@ -286,6 +286,9 @@ class ProfileFit:
     quality_reasons: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     g_m_s2: float = model.G_M_S2
+    #: What the 1-sigma errors were multiplied by for bins that are not independent
+    #: (:meth:`with_correlated_bins`); 1 when the bins are taken as independent.
+    error_inflation: float = 1.0
     z_m: np.ndarray | None = field(default=None, repr=False)
     vx_m_s: np.ndarray | None = field(default=None, repr=False)
     sem_m_s: np.ndarray | None = field(default=None, repr=False)
@@ -293,6 +296,28 @@ class ProfileFit:
     @property
     def theta_rad(self) -> float:
         return math.radians(self.theta_deg)
+
+    def with_correlated_bins(self, window_bins: float) -> ProfileFit:
+        """This fit with 1-sigma errors that count ``window_bins`` bins as one measurement.
+
+        The chi2-scaled errors take the residuals as independent. Bins closer than a PIV
+        window share the grains their vectors were correlated on, so the profile holds about
+        ``n / window_bins`` independent points, and the errors are ``sqrt(window_bins)`` too
+        small (a Monte Carlo of shared-window noise: tests/test_fit_warnings.py). The
+        bootstrap intervals over repeats resample whole profiles and are left as they are.
+        """
+        f = math.sqrt(max(1.0, float(window_bins)))
+        if f == 1.0:
+            return self
+
+        def scaled(x):
+            return None if x is None else float(x) * f
+
+        return replace(self, z_s_err_m=scaled(self.z_s_err_m),
+                       lambda_err_m=scaled(self.lambda_err_m), z0_err_m=scaled(self.z0_err_m),
+                       lambda_over_H_err=scaled(self.lambda_over_H_err),
+                       z0_over_H_err=scaled(self.z0_over_H_err), k_err=scaled(self.k_err),
+                       xi_err=scaled(self.xi_err), error_inflation=self.error_inflation * f)
 
     def predict(self, z_m):
         """The fitted model's v_x at heights ``z_m`` (m/s)."""

@@ -185,7 +185,7 @@ def fit_condition(cond: ConditionResult, settings: AnalyzeSettings):
         for r in cond.runs:
             ok = np.isfinite(r.profile.vx_m_s)
             repeats.append(np.interp(z[keep], r.profile.z_m[ok], r.profile.vx_m_s[ok]))
-    return fit_profile(
+    fit = fit_profile(
         z[keep],
         np.asarray(prof.vx_m_s)[keep],
         theta_rad=math.radians(cond.theta_deg),
@@ -198,6 +198,9 @@ def fit_condition(cond: ConditionResult, settings: AnalyzeSettings):
         sem_m_s=sem,
         repeats=repeats,
     )
+    # fit.json's errors count the bins a PIV window spans as one measurement (random-1058:
+    # z0/H +- 0.027 taking its 11 bins as independent, +- 0.037 counting 1.9 per window)
+    return fit.with_correlated_bins(window_bins(settings, cond.runs[0].drum.drum.m_per_px))
 
 
 def _enough_bins(n_bins: int, H_m: float, settings: AnalyzeSettings) -> None:
@@ -262,7 +265,8 @@ def fit_warnings(fit, window_bins: float = 1.0) -> list[dict]:
     Parameters
     ----------
     fit : drumpiv.model.fit.ProfileFit
-        The condition's fit.
+        The condition's fit. A fit whose errors already count the window
+        (``error_inflation``, :func:`fit_condition`) is not inflated twice.
     window_bins : float
         Bins per PIV window across z (:func:`window_bins`); 1 takes the bins as independent.
 
@@ -271,7 +275,10 @@ def fit_warnings(fit, window_bins: float = 1.0) -> list[dict]:
     list of dict
         ``[{"code": "fit_uncertain", "message": ...}]`` or ``[]``.
     """
-    inflate = math.sqrt(max(1.0, float(window_bins)))
+    # a fit from fit_condition carries errors already counted so (error_inflation)
+    done = float(getattr(fit, "error_inflation", 1.0))
+    inflate = max(1.0, math.sqrt(max(1.0, float(window_bins))) / done)
+    total = done * inflate
     z0_err = inflate * float(fit.z0_over_H_err)
     lam = abs(float(fit.lambda_over_H))
     lam_rel = inflate * float(fit.lambda_over_H_err) / lam if lam > 0 else math.inf
@@ -284,8 +291,8 @@ def fit_warnings(fit, window_bins: float = 1.0) -> list[dict]:
                    f"than {100 * LAMBDA_OVER_H_RELERR_MAX:g} %)")
     if not bad:
         return []
-    shared = (f", counting {window_bins:.1f} bins per PIV window as one measurement"
-              if inflate > 1 else "")
+    shared = (f", counting {total**2:.1f} bins per PIV window as one measurement"
+              if total > 1 else "")
     return [{"code": "fit_uncertain",
              "message": "the profile does not pin the model: " + "; ".join(bad)
              + f" (fit quality {fit.quality}{shared}); the flowing layer may hold too few grains "

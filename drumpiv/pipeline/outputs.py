@@ -159,6 +159,8 @@ FIT_LONG_NAMES = {
     "lambda_over_H_err": "standard error of lambda / H",
     "z0_over_H_err": "standard error of z0 / H",
     "corr_z_s_lambda": "correlation of the errors of z_s and lambda",
+    "error_inflation": "factor of the standard errors for bins sharing PIV windows "
+                       "(sqrt of the bins a window spans)",
     "n_points": "number of profile points fitted",
     "n_params": "number of fitted parameters",
     "n_repeats": "number of repeats (videos) combined",
