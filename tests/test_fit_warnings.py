@@ -1,6 +1,7 @@
 """fit_warnings: a fit whose own errors exceed the promised accuracy says so (fit_uncertain)."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -78,11 +79,9 @@ def test_errors_shared_by_bins_under_one_window_are_counted():
     assert math.sqrt(w) * reported == pytest.approx(scatter, rel=0.2)
     # a fit within the bar by its own error, outside it counting two bins per window
     fit = fits[0]
-    sure = type("Fit", (), {**{k: getattr(fit, k) for k in ("z0_over_H", "lambda_over_H",
-                                                             "quality", "H_m", "d_m")},
-                            "z0_over_H_err": 0.8 * Z0_OVER_H_ERR_MAX, "lambda_over_H_err": 0.0})
-    assert fit_warnings(sure) == [] and fit_warnings(sure, 1.0) == []
-    (warn,) = fit_warnings(sure, 2.0)
+    sure = replace(fit, z0_over_H_err=0.8 * Z0_OVER_H_ERR_MAX, lambda_over_H_err=0.0)
+    assert fit_warnings(sure) == [] and fit_warnings(sure.with_correlated_bins(1.0)) == []
+    (warn,) = fit_warnings(sure.with_correlated_bins(2.0))
     assert warn["code"] == "fit_uncertain" and "2.0 bins per PIV window" in warn["message"]
     assert f"+- {0.8 * Z0_OVER_H_ERR_MAX * math.sqrt(2):.3f}" in warn["message"]
 
@@ -102,7 +101,7 @@ def test_window_bins_from_the_grain_size():
 def test_fit_json_errors_count_the_window():
     """fit_condition's fit carries errors sqrt(window bins) larger (the Monte Carlo above: the
     scatter of z0/H is sqrt(w) times the independent-bin error), every 1-sigma error alike,
-    the bootstrap intervals over repeats not; and fit_warnings does not inflate it again."""
+    the bootstrap intervals over repeats not; fit_warnings judges the errors it carries."""
     geo = dict(theta_rad=math.radians(33.0), H_m=0.13, R_m=0.14, d_m=0.0108, omega_rad_s=0.9)
     H, d = geo["H_m"], geo["d_m"]
     z = np.arange(0.25 * d, 0.95 * H, 0.5 * d)
@@ -117,8 +116,7 @@ def test_fit_json_errors_count_the_window():
                                                             raw.z0_over_H_ci)
     assert fit.to_dict()["error_inflation"] == pytest.approx(1.5)
     assert raw.with_correlated_bins(0.5) is raw  # windows shorter than a bin: as they are
-    # the warning's numbers are the same whichever carries the window's factor
     assert fit_warnings(raw) == []  # within the bar taking the bins as independent ...
-    (warn,) = fit_warnings(raw, 2.25)  # ... outside it counting the window
+    (warn,) = fit_warnings(fit)  # ... outside it counting the window
     assert "2.2 bins per PIV window" in warn["message"]
-    assert fit_warnings(fit, 2.25) == [warn] and fit_warnings(fit) == [warn]
+    assert f"+- {fit.z0_over_H_err:.3f}" in warn["message"]

@@ -784,8 +784,6 @@ def _header_counts_time_slots(packets, header: int, fps: float) -> bool:
     if packets is None or not packets[1] or len(packets[0]) < 2 or not fps > 0:
         return False
     t = packets[0]
-    if len(t) >= header:
-        return False
     end_s = float(t[-1] + np.median(np.diff(t)))  # the last frame's slot ends one usual frame on
     return end_s >= (header - 1) / fps
 

@@ -250,38 +250,33 @@ def window_bins(settings: AnalyzeSettings, m_per_px: float) -> float:
     return max(1.0, window_px / (settings.bin_d * grain_px))
 
 
-def fit_warnings(fit, window_bins: float = 1.0) -> list[dict]:
+def fit_warnings(fit) -> list[dict]:
     """``fit_uncertain`` when the fit's errors are larger than the accuracy promised.
 
     The fit's quality flags are not used: its weights are the PIV's standard errors, which miss
     the systematic error, so nearly every video profile is "poor" by its reduced chi2 (25 to
     1000 on the random scenes, good fits included). The 1-sigma errors of z0/H and lambda/H,
     scaled by that reduced chi2, do separate them (see :data:`Z0_OVER_H_ERR_MAX`) once they
-    count the bins a PIV window spans: that scaling takes the residuals as independent, while
-    bins closer than a window share vectors' windows, so the errors are
-    ``sqrt(window_bins)`` larger (random-1058: z0/H +- 0.027 from 11 bins of 0.5 d under windows
-    1.0 d tall is +- 0.037, and it was 0.049 off).
+    count the bins a PIV window spans (:meth:`~drumpiv.model.fit.ProfileFit.
+    with_correlated_bins`, which :func:`fit_condition` applies): that scaling takes the
+    residuals as independent, while bins closer than a window share vectors' windows, so the
+    errors are ``sqrt(window_bins)`` larger (random-1058: z0/H +- 0.027 from 11 bins of 0.5 d
+    under windows 1.0 d tall is +- 0.037, and it was 0.049 off).
 
     Parameters
     ----------
     fit : drumpiv.model.fit.ProfileFit
-        The condition's fit. A fit whose errors already count the window
-        (``error_inflation``, :func:`fit_condition`) is not inflated twice.
-    window_bins : float
-        Bins per PIV window across z (:func:`window_bins`); 1 takes the bins as independent.
+        The condition's fit, its errors as :func:`fit_condition` reports them.
 
     Returns
     -------
     list of dict
         ``[{"code": "fit_uncertain", "message": ...}]`` or ``[]``.
     """
-    # a fit from fit_condition carries errors already counted so (error_inflation)
-    done = float(getattr(fit, "error_inflation", 1.0))
-    inflate = max(1.0, math.sqrt(max(1.0, float(window_bins))) / done)
-    total = done * inflate
-    z0_err = inflate * float(fit.z0_over_H_err)
+    inflation = float(getattr(fit, "error_inflation", 1.0))
+    z0_err = float(fit.z0_over_H_err)
     lam = abs(float(fit.lambda_over_H))
-    lam_rel = inflate * float(fit.lambda_over_H_err) / lam if lam > 0 else math.inf
+    lam_rel = float(fit.lambda_over_H_err) / lam if lam > 0 else math.inf
     bad = []
     if not z0_err <= Z0_OVER_H_ERR_MAX:
         bad.append(f"z0/H = {fit.z0_over_H:.3f} +- {z0_err:.3f} (1 sigma, more than "
@@ -291,8 +286,8 @@ def fit_warnings(fit, window_bins: float = 1.0) -> list[dict]:
                    f"than {100 * LAMBDA_OVER_H_RELERR_MAX:g} %)")
     if not bad:
         return []
-    shared = (f", counting {total**2:.1f} bins per PIV window as one measurement"
-              if total > 1 else "")
+    shared = (f", counting {inflation**2:.1f} bins per PIV window as one measurement"
+              if inflation > 1 else "")
     return [{"code": "fit_uncertain",
              "message": "the profile does not pin the model: " + "; ".join(bad)
              + f" (fit quality {fit.quality}{shared}); the flowing layer may hold too few grains "

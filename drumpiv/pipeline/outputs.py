@@ -23,7 +23,7 @@ import numpy as np
 
 from drumpiv import __version__
 from drumpiv.errors import InputError
-from drumpiv.pipeline.combine import ConditionResult, fit_warnings, window_bins
+from drumpiv.pipeline.combine import ConditionResult, fit_warnings
 from drumpiv.pipeline.measure import VideoResult
 from drumpiv.pipeline.run import AnalyzeResult
 
@@ -44,8 +44,7 @@ def run_warnings(res: AnalyzeResult) -> list[dict]:
     :func:`drumpiv.pipeline.combine.fit_warnings`)."""
     runs = res.condition.runs
     out = [{**w, "video": r.path} for r in runs for w in r.warnings]
-    shared = window_bins(res.settings, runs[0].drum.drum.m_per_px) if runs else 1.0
-    return out + [{**w, "video": None} for w in fit_warnings(res.fit, shared)]
+    return out + [{**w, "video": None} for w in fit_warnings(res.fit)]
 
 
 def measured_record(res: AnalyzeResult) -> dict:
